@@ -1,0 +1,68 @@
+"""One robot's mind, free of transport: feedback in, pose and command out.
+
+`RobotBrain.on_feedback` is the whole of what an agent does each step, both in
+the one-process runner and behind Zenoh in `agent/node.py`; the equivalence of
+the two modes rests on this being the only place the decision is made.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from agent.policies import PolicyBase, make_policy
+from agent.rng import RandomStream
+from agent.walk import MetropolisWalk, Move, RobotState
+from protocol.messages import Command, Event, Feedback, Pose
+from world.scenario import Scenario
+
+
+@dataclass(frozen=True, slots=True)
+class Reply:
+    """What a robot sends after a step's feedback."""
+
+    pose: Pose
+    command: Command
+    events: tuple[Event, ...]
+
+
+class RobotBrain:
+    """A robot's policy, walk, random stream and memory of its last move."""
+
+    def __init__(self, robot: int, policy: str, scenario: Scenario, run_seed: int) -> None:
+        self.robot = robot
+        self.policy_name = policy
+        self.walk = MetropolisWalk(scenario.walk)
+        self.policy: PolicyBase = make_policy(policy, scenario.policy_params, self.walk)
+        self.rng = RandomStream.for_robot(run_seed, robot)
+        self.last_move: Move | None = None
+
+    def on_feedback(self, fb: Feedback) -> Reply:
+        """Decide the next step from the world's feedback on the last one."""
+        state = RobotState(
+            robot=self.robot,
+            step=fb.step + 1,
+            x_m=fb.x,
+            y_m=fb.y,
+            heading_rad=fb.heading,
+            centre_x_m=fb.centre_x,
+            centre_y_m=fb.centre_y,
+            last_move=self.last_move,
+            executed=fb.executed,
+        )
+        move = self.policy.decide(state, fb.contact, self.rng)
+        self.last_move = move
+        events = tuple(
+            Event(step=fb.step, name=e.name, robot=self.robot, detail=e.detail)
+            for e in self.policy.drain_events()
+        )
+        return Reply(
+            pose=Pose(robot=self.robot, step=fb.step, x=fb.x, y=fb.y, heading=fb.heading),
+            command=Command(
+                robot=self.robot,
+                step=fb.step + 1,
+                heading=move.heading_rad,
+                distance=move.distance_m,
+                avoid=move.avoid,
+            ),
+            events=events,
+        )

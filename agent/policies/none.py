@@ -1,0 +1,34 @@
+"""`none`: no obstacle avoidance; every step is the plain exploration candidate.
+
+The paper's "absence of the obstacle avoidance approach" (Sec. III-B).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+from agent.policies.base import PolicyBase
+from agent.rng import RandomStream
+from agent.walk import MetropolisWalk, Move, RobotState
+from protocol.messages import Contact
+
+
+@dataclass(frozen=True, slots=True)
+class NoneConfig:
+    """`none` has no parameters."""
+
+
+class NoAvoidance(PolicyBase):
+    """Ignores contacts: the robot just keeps drawing exploration moves."""
+
+    name: ClassVar[str] = "none"
+
+    def __init__(self, walk: MetropolisWalk, config: NoneConfig | None = None) -> None:
+        super().__init__(walk)
+        self.config = config or NoneConfig()
+
+    def decide(self, state: RobotState, contact: Contact | None, rng: RandomStream) -> Move:
+        """The plain exploration candidate, contact or not."""
+        del contact
+        return self.walk.explore(state, rng)

@@ -1,0 +1,109 @@
+"""`vfh`: the conventional, deterministic Vector Field Histogram (Borenstein & Koren 1991).
+
+The robot keeps a local map of its own contact points. After a contact it
+builds the polar obstacle density over `sectors` (72, 5 deg each) from the
+points within `window_m` (3 m): each point adds m = c^2 (a - b d), c its
+certainty (times sensed), d its distance, with a = 1 and b = a / window_m so
+that a - b * window_m = 0. The density is smoothed with the weights
+1, 2, ..., l, ..., 2, 1 over 2l - 1 sectors (l = 5), divided by 2l + 1. The
+robot then heads for the centre of the minimum-density sector nearest to the
+bearing of the swarm centre (ties: the lowest sector index) and travels d_Ray.
+Without a contact it explores.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+from agent.policies.base import PolicyBase
+from agent.policies.localmap import ContactMap
+from agent.rng import RandomStream
+from agent.walk import TWO_PI, MetropolisWalk, Move, RobotState, wrap_angle
+from protocol.messages import Contact
+
+TIE_TOLERANCE = 1e-12
+"""Densities within this of the minimum count as the minimum."""
+
+
+@dataclass(frozen=True, slots=True)
+class VfhConfig:
+    """Parameters of the conventional VFH (TOML table `[vfh]`)."""
+
+    sectors: int = 72
+    """Number of polar sectors (5 deg each), SPEC `vfh_sectors`."""
+    window_m: float = 3.0
+    """Points farther than this do not count, SPEC `vfh_window`."""
+    smoothing_l: int = 5
+    """Smoothing half-width l (Borenstein & Koren 1991)."""
+    known_radius_m: float = 0.3
+    """Contacts within this of a recorded point raise its certainty instead."""
+
+
+def angular_distance(a_rad: float, b_rad: float) -> float:
+    """Smallest absolute difference between two angles, in [0, pi]."""
+    d = abs(wrap_angle(a_rad) - wrap_angle(b_rad))
+    return min(d, TWO_PI - d)
+
+
+class ConventionalVFH(PolicyBase):
+    """Deterministic steering to the free sector nearest the swarm centre."""
+
+    name: ClassVar[str] = "vfh"
+
+    def __init__(self, walk: MetropolisWalk, config: VfhConfig | None = None) -> None:
+        super().__init__(walk)
+        self.config = config or VfhConfig()
+        if self.config.sectors < 1 or self.config.smoothing_l < 1 or self.config.window_m <= 0:
+            raise ValueError("vfh: sectors >= 1, smoothing_l >= 1 and window_m > 0 are required")
+        self.map = ContactMap(self.config.known_radius_m)
+
+    def density(self, x_m: float, y_m: float) -> list[float]:
+        """The raw polar obstacle density h_k around (x, y)."""
+        n, w = self.config.sectors, self.config.window_m
+        a, b = 1.0, 1.0 / w
+        h = [0.0] * n
+        for px, py, c in zip(self.map.xs, self.map.ys, self.map.counts, strict=True):
+            d = math.hypot(px - x_m, py - y_m)
+            if d > w:
+                continue
+            beta = wrap_angle(math.atan2(py - y_m, px - x_m))
+            k = min(int(beta / (TWO_PI / n)), n - 1)
+            h[k] += c * c * (a - b * d)
+        return h
+
+    def smooth(self, h: list[float]) -> list[float]:
+        """h'_k = sum_{|j|<l} (l - |j|) h_{k+j} / (2l + 1), circular."""
+        n, lw = len(h), self.config.smoothing_l
+        out = []
+        for k in range(n):
+            s = 0.0
+            for j in range(-(lw - 1), lw):
+                s += (lw - abs(j)) * h[(k + j) % n]
+            out.append(s / (2 * lw + 1))
+        return out
+
+    def choose_sector(self, smoothed: list[float], goal_bearing_rad: float) -> int:
+        """Minimum-density sector nearest to `goal_bearing_rad`; ties to the lowest index."""
+        n = len(smoothed)
+        width = TWO_PI / n
+        low = min(smoothed)
+        best, best_d = -1, math.inf
+        for k, v in enumerate(smoothed):
+            if v <= low + TIE_TOLERANCE:
+                d = angular_distance((k + 0.5) * width, goal_bearing_rad)
+                if d < best_d - TIE_TOLERANCE:
+                    best, best_d = k, d
+        return best
+
+    def decide(self, state: RobotState, contact: Contact | None, rng: RandomStream) -> Move:
+        """Steer by the smoothed histogram after a contact, else explore."""
+        if contact is None:
+            return self.walk.explore(state, rng)
+        self.map.record(contact.x, contact.y)
+        smoothed = self.smooth(self.density(state.x_m, state.y_m))
+        goal = math.atan2(state.centre_y_m - state.y_m, state.centre_x_m - state.x_m)
+        k = self.choose_sector(smoothed, goal)
+        heading = (k + 0.5) * TWO_PI / self.config.sectors
+        return Move(wrap_angle(heading), self.walk.step_length(rng), avoid=True)

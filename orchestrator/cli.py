@@ -1,0 +1,148 @@
+"""`pvfh-orchestrate`: run a scenario with N robots, distributed or in one process.
+
+Thin: parse flags, build the run specs, call one function per run, print the
+summary. The work is in `orchestrator.inproc` and `orchestrator.distributed`.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Callable
+from enum import Enum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from agent.policies import POLICY_NAMES
+from orchestrator.runspec import RunResult, RunSpec, format_result, make_run_id, prepare_scenario
+from world.engine import StepOutcome
+from world.scenario import ScenarioError
+
+app = typer.Typer(add_completion=False, no_args_is_help=False, help=__doc__)
+
+PolicyName = Enum("PolicyName", {n: n for n in POLICY_NAMES}, type=str)  # type: ignore[misc]
+
+DEFAULT_STEP_DEADLINE_S = 2.0
+"""Long enough that a loaded 2-core machine never misses it."""
+
+
+def _stamp() -> str:
+    return time.strftime("%Y%m%dT%H%M%S", time.gmtime()) + f"{time.time_ns() % 1_000_000_000 // 1_000_000:03d}"
+
+
+@app.command()
+def orchestrate(
+    robots: Annotated[int | None, typer.Option(help="Number of robots (default: the scenario's).", min=1)] = None,
+    policy: Annotated[PolicyName, typer.Option(help="Obstacle-avoidance policy.")] = PolicyName("pvfh"),  # type: ignore[call-arg]
+    scenario: Annotated[str, typer.Option(help="Shipped scenario name (sec3, sim1, sim2) or a TOML path.")] = "sim2",
+    seed: Annotated[int, typer.Option(help="Run seed; run k of --runs uses seed + k.", min=0)] = 1,
+    runs: Annotated[int, typer.Option(help="Number of runs.", min=1)] = 1,
+    max_steps: Annotated[int | None, typer.Option(help="Step cap (default: the scenario's).", min=1)] = None,
+    out: Annotated[Path, typer.Option(help="Folder for the MCAP logs (one per run).")] = Path("runs"),
+    inproc: Annotated[bool, typer.Option("--inproc", help="Run everything in this process (no Zenoh).")] = False,
+    param: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Scenario override section.key=value (TOML value), repeatable."),
+    ] = None,
+    step_deadline: Annotated[
+        float, typer.Option(help="Seconds the world waits for every live agent's command each step.", min=0.01)
+    ] = DEFAULT_STEP_DEADLINE_S,
+    listen: Annotated[
+        str | None, typer.Option(help="Endpoint the world's embedded router listens on (default: a free loopback port).")
+    ] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON lines.")] = False,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+) -> None:
+    """Run a scenario: the world and one process per robot (or --inproc), logged to MCAP."""
+    console = Console(stderr=True)
+    overrides = tuple(param or ())
+    try:
+        scen = prepare_scenario(scenario, robots, max_steps, overrides)
+    except ScenarioError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        console.print(f"[red]error:[/red] --out {out}: {exc}")
+        raise typer.Exit(2) from None
+    policy_name = policy.value
+    results: list[RunResult] = []
+    failed = False
+    for k in range(runs):
+        run_seed = seed + k
+        spec = RunSpec(
+            run_id=make_run_id(scen.name, policy_name, run_seed, _stamp()),
+            scenario=scen,
+            policy=policy_name,
+            seed=run_seed,
+            max_steps=scen.max_steps,
+            transport="inproc" if inproc else "zenoh",
+            overrides=overrides,
+        )
+        path = out / f"{spec.run_id}.mcap"
+        with _progress(console, progress, spec) as on_step:
+            if inproc:
+                from orchestrator.inproc import run_logged
+
+                result = run_logged(spec, path, on_step=on_step)
+            else:
+                from orchestrator.distributed import run_distributed
+
+                result = run_distributed(spec, path, step_deadline_s=step_deadline, listen=listen, on_step=on_step)
+        results.append(result)
+        failed = failed or result.failed is not None
+        if json_out:
+            print(json.dumps({**result.as_dict(), "log": str(path)}), flush=True)
+        else:
+            print(format_result(result) + f"  [log {path}]", flush=True)
+    if failed:
+        raise typer.Exit(1)
+
+
+class _progress:
+    """Context manager giving an on_step callback that drives a rich progress bar."""
+
+    def __init__(self, console: Console, enabled: bool, spec: RunSpec) -> None:
+        self.enabled = enabled and console.is_terminal
+        self.spec = spec
+        self.bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            TextColumn("step {task.completed:.0f}/{task.total:.0f}"),
+            TextColumn("coverage {task.fields[coverage]:.3f}"),
+            TimeElapsedColumn(),
+            console=console,
+            transient=True,
+        )
+        self.task = 0
+
+    def __enter__(self) -> Callable[[StepOutcome], None] | None:
+        if not self.enabled:
+            return None
+        self.bar.start()
+        self.task = self.bar.add_task(self.spec.run_id, total=self.spec.max_steps, coverage=0.0)
+
+        def on_step(outcome: StepOutcome) -> None:
+            self.bar.update(self.task, completed=outcome.tick.step, coverage=outcome.tick.coverage)
+
+        return on_step
+
+    def __exit__(self, *exc: object) -> None:
+        if self.enabled:
+            self.bar.stop()
+
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app(prog_name="pvfh-orchestrate")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,107 @@
+"""The one-process runner: world engine and every robot's brain in one loop.
+
+No transport at all: the loop hands each robot's feedback to its brain and the
+brains' commands to the engine, in the same order and with the same messages
+the distributed runtime sends over Zenoh, and gives every message to a sink
+(the MCAP recorder) under the same key it would cross the bus on.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from agent.brain import RobotBrain
+from orchestrator.recorder import (
+    RESULT_METADATA_NAME,
+    SCENARIO_ATTACHMENT,
+    SCENARIO_MEDIA_TYPE,
+    McapRecorder,
+)
+from orchestrator.runspec import RunResult, RunSpec, Sink, result_of
+from protocol import keys
+from protocol.codec import encode
+from protocol.messages import Command, Event, Message
+from world.engine import StepOutcome, WorldEngine
+
+
+def _no_sink(key: str, msg: object) -> None:
+    del key, msg
+
+
+def run_inproc(
+    spec: RunSpec,
+    sink: Sink | None = None,
+    on_step: Callable[[StepOutcome], None] | None = None,
+) -> RunResult:
+    """Run `spec` to its measure or its step cap in this process.
+
+    Args:
+        spec: The run.
+        sink: Receives (key, message) for every message, in bus order.
+        on_step: Called with each step's outcome (progress display).
+
+    Returns:
+        The run's result.
+    """
+    emit = sink or _no_sink
+    run = spec.run_id
+    engine = WorldEngine(spec.scenario)
+    brains = {r: RobotBrain(r, spec.policy, spec.scenario, spec.seed) for r in engine.live}
+    emit(keys.world_event(run), Event(step=0, name="run_started", detail=spec.policy))
+    outcome = engine.start()
+    while True:
+        _publish_world(emit, run, outcome)
+        if on_step is not None:
+            on_step(outcome)
+        commands: dict[int, Command] = {}
+        for fb in outcome.feedbacks:
+            reply = brains[fb.robot].on_feedback(fb)
+            emit(keys.pose(run, fb.robot), reply.pose)
+            for ev in reply.events:
+                emit(keys.robot_event(run, fb.robot), ev)
+            emit(keys.command(run, fb.robot), reply.command)
+            commands[fb.robot] = reply.command
+        if engine.done:
+            break
+        outcome = engine.resolve(commands)
+    result = result_of(spec, engine)
+    emit(keys.world_event(run), Event(step=engine.step, name="run_finished", detail=result_json(result)))
+    return result
+
+
+def _publish_world(emit: Sink, run: str, outcome: StepOutcome) -> None:
+    for fb in outcome.feedbacks:
+        emit(keys.contact(run, fb.robot), fb)
+    for ev in outcome.events:
+        emit(keys.world_event(run), ev)
+    emit(keys.tick(run), outcome.tick)
+
+
+def result_json(result: RunResult) -> str:
+    """The result as compact JSON (carried in the run_finished event)."""
+    return json.dumps(result.as_dict(), separators=(",", ":"), sort_keys=True)
+
+
+def result_metadata(result: RunResult) -> dict[str, str]:
+    """The run's result as an MCAP metadata record (str -> str)."""
+    return {k: json.dumps(v) for k, v in result.as_dict().items()}
+
+
+def run_logged(
+    spec: RunSpec, path: Path, on_step: Callable[[StepOutcome], None] | None = None
+) -> RunResult:
+    """`run_inproc` with every message recorded to the MCAP file `path`."""
+    attachments = [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, spec.scenario.text.encode("utf-8"))]
+    with McapRecorder(path, spec.metadata(), attachments) as rec:
+        write = rec.write
+        clock = time.time_ns
+
+        def sink(key: str, msg: Message) -> None:
+            write(key, encode(msg), clock())
+
+        result = run_inproc(spec, sink, on_step)
+        rec.add_metadata(RESULT_METADATA_NAME, result_metadata(result))
+    return result

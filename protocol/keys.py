@@ -1,0 +1,119 @@
+"""Key expressions: the only place where the bus's key strings are spelled.
+
+Layout (`<run>` is the run id, `<id>` a robot id, 0..N-1):
+
+    pvfh/<run>/robot/<id>/pose      agent -> all     Pose after every step
+    pvfh/<run>/robot/<id>/cmd       agent -> world   Command for the next step
+    pvfh/<run>/robot/<id>/contact   world -> agent   Feedback (pose, contact) after a step
+    pvfh/<run>/robot/<id>/event     agent -> all     Event (e.g. pvfh_reset)
+    pvfh/<run>/world/step           world -> all     Tick after every step
+    pvfh/<run>/world/event          world -> all     Event (joins, losses, misses, drops)
+    pvfh/<run>/world/run            world queryable  RunInfo for joining agents
+    pvfh/<run>/alive/robot/<id>     agent token      liveliness: the robot is up
+    pvfh/<run>/alive/world          world token      liveliness: the world is up
+"""
+
+from __future__ import annotations
+
+import re
+
+ROOT = "pvfh"
+_RUN_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+class InvalidKey(ValueError):
+    """A run id or robot id that cannot be part of a key expression."""
+
+
+def check_run_id(run: str) -> str:
+    """Return `run` if it is a valid run id (1-64 of A-Z a-z 0-9 _ -), else raise."""
+    if not isinstance(run, str) or not _RUN_ID.match(run):
+        raise InvalidKey(f"run id {run!r} must be 1-64 characters of A-Z, a-z, 0-9, '_' or '-'")
+    return run
+
+
+def _robot(run: str, robot: int) -> str:
+    if not isinstance(robot, int) or isinstance(robot, bool) or robot < 0:
+        raise InvalidKey(f"robot id {robot!r} must be an integer >= 0")
+    return f"{ROOT}/{check_run_id(run)}/robot/{robot}"
+
+
+def pose(run: str, robot: int) -> str:
+    """Key on which robot `robot` publishes its Pose."""
+    return f"{_robot(run, robot)}/pose"
+
+
+def command(run: str, robot: int) -> str:
+    """Key on which robot `robot` publishes its Command."""
+    return f"{_robot(run, robot)}/cmd"
+
+
+def contact(run: str, robot: int) -> str:
+    """Key on which the world sends robot `robot` its Feedback (pose and contact)."""
+    return f"{_robot(run, robot)}/contact"
+
+
+def robot_event(run: str, robot: int) -> str:
+    """Key on which robot `robot` publishes its Events."""
+    return f"{_robot(run, robot)}/event"
+
+
+def all_commands(run: str) -> str:
+    """Wildcard over every robot's Command key (the world subscribes to it)."""
+    return f"{ROOT}/{check_run_id(run)}/robot/*/cmd"
+
+
+def all_poses(run: str) -> str:
+    """Wildcard over every robot's Pose key."""
+    return f"{ROOT}/{check_run_id(run)}/robot/*/pose"
+
+
+def all_robot_events(run: str) -> str:
+    """Wildcard over every robot's Event key."""
+    return f"{ROOT}/{check_run_id(run)}/robot/*/event"
+
+
+def tick(run: str) -> str:
+    """Key of the world's per-step Tick."""
+    return f"{ROOT}/{check_run_id(run)}/world/step"
+
+
+def world_event(run: str) -> str:
+    """Key of the world's Events."""
+    return f"{ROOT}/{check_run_id(run)}/world/event"
+
+
+def run_info(run: str) -> str:
+    """Key of the world's RunInfo queryable."""
+    return f"{ROOT}/{check_run_id(run)}/world/run"
+
+
+def alive_robot(run: str, robot: int) -> str:
+    """Liveliness token key of robot `robot`."""
+    if not isinstance(robot, int) or isinstance(robot, bool) or robot < 0:
+        raise InvalidKey(f"robot id {robot!r} must be an integer >= 0")
+    return f"{ROOT}/{check_run_id(run)}/alive/robot/{robot}"
+
+
+def alive_robots(run: str) -> str:
+    """Wildcard over every robot's liveliness token."""
+    return f"{ROOT}/{check_run_id(run)}/alive/robot/*"
+
+
+def alive_world(run: str) -> str:
+    """Liveliness token key of the world."""
+    return f"{ROOT}/{check_run_id(run)}/alive/world"
+
+
+def everything(run: str) -> str:
+    """Wildcard over every key of a run (what the recorder subscribes to)."""
+    return f"{ROOT}/{check_run_id(run)}/**"
+
+
+def robot_of(key: str) -> int | None:
+    """The robot id in a `.../robot/<id>/...` or `.../alive/robot/<id>` key, else None."""
+    parts = key.split("/")
+    for i, part in enumerate(parts[:-1]):
+        if part == "robot" and parts[i + 1].isdigit():
+            return int(parts[i + 1])
+    return None

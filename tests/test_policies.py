@@ -1,0 +1,380 @@
+"""The paper's equations (1)-(5), the walk and the policy contract, by hand-computed values."""
+
+from __future__ import annotations
+
+import ast
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agent.policies import POLICY_NAMES, REGISTRY, make_policy, policy_config
+from agent.policies.backstep import BackStep
+from agent.policies.pvfh import ProbabilisticVFH, PvfhConfig
+from agent.policies.stress import StressBased, StressConfig
+from agent.policies.vfh import ConventionalVFH, VfhConfig
+from agent.rng import RandomStream
+from agent.walk import TWO_PI, MetropolisWalk, Move, RobotState, wrap_angle
+from protocol.messages import Contact
+from world.scenario import ScenarioError, WalkConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class _Scripted:
+    """A stand-in numpy Generator whose `random` hands out scripted uniforms."""
+
+    def __init__(self, values: list[float]) -> None:
+        self.values = list(values)
+
+    def random(self, n: int) -> np.ndarray:
+        out, self.values = self.values[:n], self.values[n:]
+        if not out:
+            raise AssertionError("the test's scripted uniforms ran out")
+        return np.array(out)
+
+
+def scripted(*values: float) -> RandomStream:
+    return RandomStream(_Scripted(list(values)))  # type: ignore[arg-type]
+
+
+def u_for_rayleigh(d: float, sigma: float = 1.0) -> float:
+    """The uniform that the inverse transform maps to Rayleigh length d."""
+    return 1.0 - math.exp(-(d * d) / (2 * sigma * sigma))
+
+
+WALK = MetropolisWalk(WalkConfig(step_sigma_m=1.0, step_max_m=3.0, mu_m=0.0, sigma_r_m=4.0, max_redraws=10))
+
+
+def state(x: float = 5.0, y: float = 5.0, last: Move | None = None, cx: float = 10.0, cy: float = 10.0) -> RobotState:
+    return RobotState(robot=0, step=1, x_m=x, y_m=y, heading_rad=0.0, centre_x_m=cx, centre_y_m=cy, last_move=last)
+
+
+def contact(bearing: float, d_star: float = 0.05, x: float = 6.0, y: float = 5.0) -> Contact:
+    return Contact(x=x, y=y, bearing=bearing, d_star=d_star, nx=-1.0, ny=0.0)
+
+
+# ------------------------------------------------------------------ random stream and walk
+
+
+def test_rayleigh_is_the_inverse_transform() -> None:
+    rng = scripted(0.5)
+    assert rng.rayleigh(2.0) == pytest.approx(2.0 * math.sqrt(2.0 * math.log(2.0)))
+
+
+def test_step_length_is_capped() -> None:
+    assert WALK.step_length(scripted(u_for_rayleigh(5.0))) == 3.0
+    assert WALK.step_length(scripted(u_for_rayleigh(1.25))) == pytest.approx(1.25)
+
+
+def test_metropolis_ratio_is_phi_new_over_phi_now() -> None:
+    walk = MetropolisWalk(WalkConfig(mu_m=1.0, sigma_r_m=2.0))
+    phi = lambda r: math.exp(-((r - 1.0) ** 2) / (2 * 4.0))  # noqa: E731
+    assert math.exp(walk.log_acceptance(5.0, 3.0)) == pytest.approx(phi(3.0) / phi(5.0))
+    assert math.exp(walk.log_acceptance(3.0, 5.0)) == pytest.approx(phi(5.0) / phi(3.0))
+
+
+def test_walk_accepts_a_move_toward_the_centre_without_drawing_a_test() -> None:
+    # heading 0 from (5, 10) toward centre (10, 10): r shrinks, accepted outright.
+    rng = scripted(0.0, u_for_rayleigh(1.0))
+    move = WALK.explore(state(5.0, 10.0), rng)
+    assert move == Move(0.0, pytest.approx(1.0), avoid=False)
+    assert rng.drawn == 2
+
+
+def test_walk_rejects_then_stays_after_max_redraws() -> None:
+    # Every candidate heads away (heading pi) by 3 m, and every test uniform is 0.999.
+    cfg = WalkConfig(sigma_r_m=1.0, max_redraws=2)
+    walk = MetropolisWalk(cfg)
+    a = math.exp(walk.log_acceptance(5.0, 8.0))
+    assert a < 0.999
+    rng = scripted(*([0.5, u_for_rayleigh(3.0), 0.999] * 3))
+    move = walk.explore(state(5.0, 10.0), rng)
+    assert move.distance_m == 0.0 and not move.avoid
+    assert rng.drawn == 9  # 1 + max_redraws candidates, three uniforms each
+
+
+def test_walk_accepts_an_outward_move_with_probability_ratio() -> None:
+    walk = MetropolisWalk(WalkConfig(sigma_r_m=4.0))
+    a = math.exp(walk.log_acceptance(5.0, 6.0))
+    accepted = walk.explore(state(5.0, 10.0), scripted(0.5, u_for_rayleigh(1.0), a * 0.99))
+    assert accepted.distance_m == pytest.approx(1.0)
+    rejected_then_stay = MetropolisWalk(WalkConfig(sigma_r_m=4.0, max_redraws=0))
+    move = rejected_then_stay.explore(state(5.0, 10.0), scripted(0.5, u_for_rayleigh(1.0), a * 1.01))
+    assert move.distance_m == 0.0
+
+
+def test_streams_are_deterministic_and_differ_by_robot() -> None:
+    a = [RandomStream.for_robot(7, 3).uniform() for _ in range(3)]
+    b = RandomStream.for_robot(7, 3)
+    assert a[0] == b.uniform()
+    s0 = RandomStream.for_robot(7, 0)
+    s1 = RandomStream.for_robot(7, 1)
+    assert [s0.uniform() for _ in range(5)] != [s1.uniform() for _ in range(5)]
+    other_seed = RandomStream.for_robot(8, 3)
+    assert other_seed.uniform() != a[0]
+
+
+# ------------------------------------------------------------------ back step
+
+
+def test_backstep_reverses_the_contacted_step() -> None:
+    pol = BackStep(WALK)
+    last = Move(0.25, 1.7)
+    move = pol.decide(state(last=last), contact(0.25), scripted())
+    assert move == Move(pytest.approx(0.25 + math.pi), 1.7, avoid=True)
+
+
+# ------------------------------------------------------------------ stress (Eqs. 1-3)
+
+
+def test_eq1_amplification_and_cap() -> None:
+    pol = StressBased(WALK, StressConfig(a=0.5, a_max=5.0))
+    assert [pol.amplification(n) for n in (0, 1, 3, 8, 20)] == [1.0, 1.5, 2.5, 5.0, 5.0]
+
+
+def test_stress_first_contact_turns_120_and_scales_distance() -> None:
+    pol = StressBased(WALK)
+    # u = 0.3 < p_left = 0.5 -> left turn; Rayleigh length 1.0; N_cs = 1 -> A = 1.5.
+    move = pol.decide(state(last=Move(1.0, 1.0)), contact(1.0), scripted(0.3, u_for_rayleigh(1.0)))
+    assert move.heading_rad == pytest.approx(wrap_angle(1.0 + math.radians(120)))
+    assert move.distance_m == pytest.approx(1.5)
+    assert move.avoid and pol.n_cs == 1 and pol.last_turn == 1
+    pol2 = StressBased(WALK)
+    move2 = pol2.decide(state(), contact(1.0), scripted(0.7, u_for_rayleigh(1.0)))
+    assert move2.heading_rad == pytest.approx(wrap_angle(1.0 - math.radians(120)))
+    assert pol2.last_turn == -1
+
+
+def test_eqs2_3_failure_stress_shifts_probabilities() -> None:
+    pol = StressBased(WALK)
+    pol.decide(state(), contact(1.0), scripted(0.3, u_for_rayleigh(1.0)))  # left turn
+    # The left avoidance move met an obstacle again: N_afs = +1, p_left = 0.5 - 0.1.
+    pol.decide(state(), contact(2.0), scripted(0.1, u_for_rayleigh(1.0)))
+    assert pol.n_afs == 1
+    assert pol.p_left == pytest.approx(0.4) and pol.p_right == pytest.approx(0.6)
+    # N_cs: 1 (first) + 1 (second) + |N_afs| = 3.
+    assert pol.n_cs == 3
+    # Another left failure: N_afs = 2, p_left = 0.4 - 0.2 = 0.2; N_cs = 3 + 1 + 2.
+    pol.decide(state(), contact(2.0), scripted(0.9, u_for_rayleigh(1.0)))  # this one turns right
+    assert pol.n_afs == 2 and pol.p_left == pytest.approx(0.2) and pol.n_cs == 6
+    # A right failure: N_afs = 1, p_left = 0.2 - 0.1 = 0.1.
+    pol.decide(state(), contact(2.0), scripted(0.9, u_for_rayleigh(1.0)))
+    assert pol.n_afs == 1 and pol.p_left == pytest.approx(0.1)
+    assert pol.p_left + pol.p_right == pytest.approx(1.0)
+
+
+def test_stress_probabilities_are_clamped() -> None:
+    pol = StressBased(WALK, StressConfig(b=0.3, p_min=0.05))
+    for _ in range(6):  # always turns left (u = 0) and always fails again
+        pol.decide(state(), contact(1.0), scripted(0.0, u_for_rayleigh(1.0)))
+    assert pol.p_left == pytest.approx(0.05)
+    assert pol.p_right == pytest.approx(0.95)
+    pol = StressBased(WALK, StressConfig(b=0.3, p_min=0.05))
+    for _ in range(6):  # always right
+        pol.decide(state(), contact(1.0), scripted(0.999, u_for_rayleigh(1.0)))
+    assert pol.p_left == pytest.approx(0.95)
+
+
+def test_stress_resets_after_three_contact_free_steps() -> None:
+    pol = StressBased(WALK)
+    pol.decide(state(), contact(1.0), scripted(0.3, u_for_rayleigh(1.0)))
+    pol.decide(state(), contact(1.0), scripted(0.3, u_for_rayleigh(1.0)))
+    assert pol.n_cs > 0 and pol.p_left != 0.5
+    explore = [0.0, u_for_rayleigh(1.0), 0.0]  # a heading, a length, an acceptance uniform
+    for i in range(3):
+        pol.decide(state(5.0, 10.0), None, scripted(*explore))
+        if i < 2:
+            assert pol.n_cs > 0
+    assert (pol.n_cs, pol.n_afs, pol.p_left) == (0, 0, 0.5)
+
+
+# ------------------------------------------------------------------ VFH
+
+
+def test_vfh_density_magnitude_and_sector() -> None:
+    pol = ConventionalVFH(WALK, VfhConfig(sectors=72, window_m=3.0))
+    pol.map.record(6.5, 5.0)  # 1.5 m east of (5, 5): sector 0, m = 1^2 (1 - 1.5/3) = 0.5
+    pol.map.record(5.0, 9.0)  # 4 m north: outside the window
+    h = pol.density(5.0, 5.0)
+    assert h[0] == pytest.approx(0.5) and sum(h) == pytest.approx(0.5)
+    pol.map.record(6.5, 5.1)  # within known radius: certainty 2 -> c^2 = 4
+    assert pol.density(5.0, 5.0)[0] == pytest.approx(4 * 0.5)
+
+
+def test_vfh_smoothing_weights() -> None:
+    pol = ConventionalVFH(WALK, VfhConfig(sectors=12, smoothing_l=3))
+    h = [0.0] * 12
+    h[5] = 7.0
+    out = pol.smooth(h)
+    # weights 1, 2, 3, 2, 1 over sectors 3..7, divided by 2l + 1 = 7
+    assert out[3:8] == pytest.approx([1.0, 2.0, 3.0, 2.0, 1.0])
+    assert out[2] == 0.0 and out[8] == 0.0
+
+
+def test_vfh_heads_for_the_free_sector_nearest_the_centre() -> None:
+    pol = ConventionalVFH(WALK)
+    # Centre due north; the contact is due north (bearing pi/2) at 0.05 m.
+    c = Contact(x=5.0, y=5.05, bearing=math.pi / 2, d_star=0.05, nx=0.0, ny=-1.0)
+    move = pol.decide(state(5.0, 5.0, cx=5.0, cy=15.0), c, scripted(u_for_rayleigh(1.0)))
+    # The contact falls in sector 18 ([90, 95) deg); smoothing blocks sectors 14..22,
+    # so the free sectors nearest to 90 deg are 13 (67.5 deg centre) and 23 (117.5 deg):
+    # equally near, the tie goes to the lower index.
+    assert math.degrees(move.heading_rad) == pytest.approx(67.5)
+    assert move.distance_m == pytest.approx(1.0) and move.avoid
+    # Deterministic: the same inputs give the same move.
+    pol2 = ConventionalVFH(WALK)
+    assert pol2.decide(state(5.0, 5.0, cx=5.0, cy=15.0), c, scripted(u_for_rayleigh(1.0))) == move
+
+
+# ------------------------------------------------------------------ p-VFH (Eqs. 4-5)
+
+
+def test_eq4_eq5_unknown_contact_updates_one_sector() -> None:
+    pol = ProbabilisticVFH(WALK, PvfhConfig(sectors=36))
+    c = contact(math.radians(47.0), d_star=0.05)  # sector 4 ([40, 50) deg)
+    pol.decide(state(), c, scripted(0.5, u_for_rayleigh(1.0)))
+    expected = 1.0 - math.exp(0.05)
+    assert pol.h[4] == pytest.approx(expected)
+    assert all(v == 1.0 for i, v in enumerate(pol.h) if i != 4)
+    p = pol.probabilities()
+    total = 35.0 + expected
+    assert p[4] == 0.0  # H/sum H <= 0 -> 0
+    assert p[0] == pytest.approx((1.0 / total) / (35.0 / total))
+    assert sum(p) == pytest.approx(1.0)
+
+
+def test_eq4_decay_kernel_and_partial_update() -> None:
+    pol = ProbabilisticVFH(WALK, PvfhConfig(sectors=4, kernel="decay", decay_lambda_m=0.5))
+    pol.update(0.1, 0.2)  # sector 0, K = exp(-0.2 / 0.5)
+    k = math.exp(-0.4)
+    assert pol.h == pytest.approx([1.0 - k, 1.0, 1.0, 1.0])
+    total = 4.0 - k
+    assert pol.probabilities() == pytest.approx([(1.0 - k) / total, 1 / total, 1 / total, 1 / total])
+
+
+def test_pvfh_spread_updates_the_cone() -> None:
+    pol = ProbabilisticVFH(WALK, PvfhConfig(sectors=36, spread_deg=15.0))
+    assert pol.sectors_hit(math.radians(45.0)) == [3, 4, 5]  # centres 35, 45, 55 deg
+
+
+def test_pvfh_known_contact_backsteps_without_update() -> None:
+    pol = ProbabilisticVFH(WALK)
+    pol.decide(state(), contact(0.0, x=6.0, y=5.0), scripted(0.5, u_for_rayleigh(1.0)))
+    before = list(pol.h)
+    last = Move(0.0, 1.2, avoid=True)
+    move = pol.decide(state(last=last), contact(0.0, x=6.1, y=5.1), scripted())
+    assert move == Move(pytest.approx(math.pi), 1.2, avoid=True)
+    assert pol.h == before
+
+
+def test_pvfh_heading_is_drawn_from_p() -> None:
+    pol = ProbabilisticVFH(WALK, PvfhConfig(sectors=4))
+    pol.h = [0.0, 0.0, 2.0, 0.0]  # only sector 2 ([pi, 3pi/2)) is open
+    pol.update(0.1, -50.0)  # a negligible update (exp(-50)) to refresh the distribution
+    for u in (0.0, 0.3, 0.99):
+        h = pol.sample_heading(scripted(u))
+        assert math.pi <= h <= 1.5 * math.pi
+    uniform = ProbabilisticVFH(WALK, PvfhConfig(sectors=36))
+    for u in (0.0, 0.123, 0.5, 0.987):
+        assert uniform.sample_heading(scripted(u)) == pytest.approx(TWO_PI * u, abs=1e-12)
+
+
+def test_pvfh_resets_when_every_h_is_used_up() -> None:
+    pol = ProbabilisticVFH(WALK, PvfhConfig(sectors=2))
+    pol.update(0.1, 0.05)  # sector 0 -> 1 - e^0.05 < 0
+    assert pol.resets == 0
+    pol.update(math.pi + 0.1, 0.05)  # sector 1 too: sum H < 0 -> reset
+    assert pol.resets == 1 and pol.h == [1.0, 1.0]
+    events = pol.drain_events()
+    assert [e.name for e in events] == ["pvfh_reset"]
+    assert pol.drain_events() == []
+
+
+def test_pvfh_before_any_contact_is_the_base_walk() -> None:
+    from agent.policies.none import NoAvoidance
+
+    a = ProbabilisticVFH(WALK)
+    b = NoAvoidance(WALK)
+    ra, rb = RandomStream.for_robot(3, 0), RandomStream.for_robot(3, 0)
+    for i in range(200):
+        s = state(3.0 + (i % 7), 4.0 + (i % 5))
+        ma, mb = a.decide(s, None, ra), b.decide(s, None, rb)
+        assert ma.distance_m == mb.distance_m
+        assert ma.heading_rad == pytest.approx(mb.heading_rad, abs=1e-12)
+
+
+# ------------------------------------------------------------------ registry and contract
+
+
+def test_every_policy_module_is_registered() -> None:
+    helpers = {"__init__", "base", "localmap"}
+    modules = {p.stem for p in (ROOT / "agent" / "policies").glob("*.py")} - helpers
+    registered = {spec.cls.__module__.rsplit(".", 1)[1] for spec in REGISTRY.values()}
+    assert modules == registered
+    assert set(POLICY_NAMES) == {"none", "backstep", "stress", "vfh", "pvfh"}
+
+
+def test_policies_never_import_the_world_or_the_transport() -> None:
+    forbidden = ("world.engine", "world.geometry", "world.coverage", "zenoh", "msgpack", "mcap", "time")
+    for path in (ROOT / "agent" / "policies").glob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            for n in names:
+                assert not any(n == f or n.startswith(f + ".") for f in forbidden), f"{path.name} imports {n}"
+
+
+def test_policy_tables_are_validated_naming_the_field() -> None:
+    with pytest.raises(ScenarioError, match=r"pvfh\.scope"):
+        policy_config("pvfh", {"pvfh": {"scope": "sometimes"}})
+    with pytest.raises(ScenarioError, match=r"stress\.bogus"):
+        policy_config("stress", {"stress": {"bogus": 1}})
+    with pytest.raises(ValueError, match="unknown policy"):
+        policy_config("astar", {})
+
+
+contacts = st.one_of(
+    st.none(),
+    st.builds(
+        Contact,
+        x=st.floats(0, 20),
+        y=st.floats(0, 20),
+        bearing=st.floats(-10, 10),
+        d_star=st.floats(0, 0.05),
+        nx=st.just(1.0),
+        ny=st.just(0.0),
+    ),
+)
+
+
+@pytest.mark.parametrize("name", POLICY_NAMES)
+@settings(max_examples=60, deadline=None)
+@given(
+    seq=st.lists(st.tuples(st.floats(0.1, 19.9), st.floats(0.1, 19.9), contacts), min_size=1, max_size=12),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_policy_contract_valid_and_deterministic(name: str, seq: list[tuple[float, float, Contact | None]], seed: int) -> None:
+    def play() -> list[Move]:
+        pol = make_policy(name, {}, WALK)
+        rng = RandomStream.for_robot(seed, 0)
+        moves: list[Move] = []
+        last = None
+        for x, y, c in seq:
+            m = pol.decide(state(x, y, last=last), c, rng)
+            moves.append(m)
+            last = m
+        return moves
+
+    first = play()
+    for m in first:
+        assert math.isfinite(m.heading_rad) and 0.0 <= m.heading_rad < TWO_PI
+        assert math.isfinite(m.distance_m) and m.distance_m >= 0.0
+    assert play() == first

@@ -1,0 +1,196 @@
+"""The world's step, pure: commands in, feedback, tick and events out.
+
+The world is the authority over where robots are. One lockstep step: every
+live robot has commanded (heading, distance) or not (it missed the deadline, or
+it is new); the engine moves each along its straight segment with
+`world.geometry`, stops it short of the first hit, reports the contact, marks
+coverage along the travelled segments, and checks the scenario's measure.
+No clock, no transport: `world/node.py` and the one-process runner drive it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocol.messages import Command, Contact, Event, Feedback, Tick
+from world.coverage import CoverageGrid
+from world.geometry import Geometry
+from world.scenario import Scenario
+
+
+@dataclass(frozen=True, slots=True)
+class StepOutcome:
+    """Everything a step produced, in the order it is published."""
+
+    feedbacks: tuple[Feedback, ...]
+    tick: Tick
+    events: tuple[Event, ...]
+
+
+def command_limit_m(scenario: Scenario) -> float:
+    """The longest distance a command may ask for: the field's diagonal."""
+    return math.hypot(scenario.field.width_m, scenario.field.height_m)
+
+
+class WorldEngine:
+    """Field, obstacles, robot positions, coverage and the step counter."""
+
+    def __init__(self, scenario: Scenario, robots: Iterable[int] | None = None) -> None:
+        self.scenario = scenario
+        ids = list(range(scenario.robots)) if robots is None else sorted(set(robots))
+        starts = scenario.start.place(max(ids) + 1 if ids else 0)
+        self.geometry = Geometry(scenario.field, scenario.obstacles)
+        self.coverage = CoverageGrid(scenario.field, scenario.coverage, scenario.obstacles)
+        self.x: dict[int, float] = {i: starts[i][0] for i in ids}
+        self.y: dict[int, float] = {i: starts[i][1] for i in ids}
+        self.heading: dict[int, float] = dict.fromkeys(ids, 0.0)
+        self.live: list[int] = list(ids)
+        self.lost: list[int] = []
+        self.step = 0
+        self.goal_step: dict[int, int] = {}
+        self.coverage_step: int | None = None
+        self.limit_m = command_limit_m(scenario)
+
+    # -- membership -----------------------------------------------------------
+
+    def remove(self, robot: int) -> None:
+        """A robot is gone (its process died): it no longer moves or counts."""
+        if robot in self.live:
+            self.live.remove(robot)
+            self.lost.append(robot)
+
+    def add(self, robot: int, x_m: float | None = None, y_m: float | None = None) -> None:
+        """A robot (re)joins at (x, y), by default where it was last seen."""
+        if robot in self.live:
+            return
+        if x_m is None or y_m is None:
+            if robot not in self.x:
+                raise ValueError(f"robot {robot} has no known pose to rejoin at")
+            x_m, y_m = self.x[robot], self.y[robot]
+        if not self.geometry.is_free(x_m, y_m):
+            raise ValueError(f"robot {robot} cannot join at ({x_m}, {y_m}): not free space")
+        self.x[robot], self.y[robot] = x_m, y_m
+        self.heading.setdefault(robot, 0.0)
+        self.live.append(robot)
+        self.live.sort()
+        if robot in self.lost:
+            self.lost.remove(robot)
+
+    # -- measure --------------------------------------------------------------
+
+    @property
+    def done(self) -> bool:
+        """Whether the run is over: measure met, or the step cap reached."""
+        if self.step >= self.scenario.max_steps:
+            return True
+        if self.scenario.measure == "coverage":
+            return self.coverage_step is not None
+        return bool(self.live) and all(r in self.goal_step for r in self.live)
+
+    def _check_measure(self, movers: Iterable[int]) -> list[Event]:
+        events: list[Event] = []
+        goal = self.scenario.goal
+        if self.scenario.measure == "goal":
+            for r in movers:
+                if r not in self.goal_step and goal.contains(self.x[r], self.y[r]):
+                    self.goal_step[r] = self.step
+                    events.append(Event(step=self.step, name="goal_reached", robot=r))
+        elif self.coverage_step is None and self.coverage.ratio >= self.scenario.coverage.target_ratio:
+            self.coverage_step = self.step
+            events.append(
+                Event(step=self.step, name="coverage_reached", value=float(self.coverage.ratio))
+            )
+        return events
+
+    # -- the step -------------------------------------------------------------
+
+    def _feedback(self, robot: int, executed: bool, contact: Contact | None) -> Feedback:
+        cx, cy = self.scenario.centre.at(self.step + 1)
+        return Feedback(
+            robot=robot,
+            step=self.step,
+            x=self.x[robot],
+            y=self.y[robot],
+            heading=self.heading[robot],
+            centre_x=cx,
+            centre_y=cy,
+            executed=executed,
+            contact=contact,
+        )
+
+    def _tick(self) -> Tick:
+        cx, cy = self.scenario.centre.at(self.step + 1)
+        return Tick(
+            step=self.step,
+            coverage=float(self.coverage.ratio),
+            live=tuple(self.live),
+            centre_x=cx,
+            centre_y=cy,
+        )
+
+    def start(self) -> StepOutcome:
+        """Step 0: every robot's start pose; coverage around the start points."""
+        xs = np.array([self.x[r] for r in self.live])
+        ys = np.array([self.y[r] for r in self.live])
+        if len(xs):
+            self.coverage.mark_segments(xs, ys, xs, ys)
+        events = self._check_measure(self.live)
+        feedbacks = tuple(self._feedback(r, True, None) for r in self.live)
+        return StepOutcome(feedbacks, self._tick(), tuple(events))
+
+    def resolve(self, commands: Mapping[int, Command]) -> StepOutcome:
+        """Advance one step with the commands received for it.
+
+        Args:
+            commands: Robot id to its command for step `self.step + 1`. A live
+                robot without one stays still (`executed` False in its
+                feedback). Commands must already be validated (finite numbers,
+                0 <= distance <= `command_limit_m`); others are ignored.
+
+        Returns:
+            Feedback for every live robot, the tick, and measure events.
+        """
+        self.step += 1
+        live = self.live
+        n = len(live)
+        x0 = np.empty(n)
+        y0 = np.empty(n)
+        head = np.zeros(n)
+        dist = np.zeros(n)
+        executed = [False] * n
+        for j, r in enumerate(live):
+            x0[j] = self.x[r]
+            y0[j] = self.y[r]
+            cmd = commands.get(r)
+            if cmd is not None and cmd.step == self.step:
+                head[j] = cmd.heading
+                dist[j] = cmd.distance
+                executed[j] = True
+        cast = self.geometry.cast(x0, y0, head, dist)
+        self.coverage.mark_segments(x0, y0, cast.end_x_m, cast.end_y_m)
+        ex = cast.end_x_m.tolist()
+        ey = cast.end_y_m.tolist()
+        hit = cast.hit.tolist()
+        feedbacks = []
+        for j, r in enumerate(live):
+            contact = None
+            if executed[j]:
+                self.x[r], self.y[r] = ex[j], ey[j]
+                if dist[j] > 0.0:
+                    self.heading[r] = float(head[j])
+                if hit[j]:
+                    contact = Contact(
+                        x=float(cast.hit_x_m[j]),
+                        y=float(cast.hit_y_m[j]),
+                        bearing=float(head[j]),
+                        d_star=float(cast.d_star_m[j]),
+                        nx=float(cast.normal_x[j]),
+                        ny=float(cast.normal_y[j]),
+                    )
+            feedbacks.append(self._feedback(r, executed[j], contact))
+        events = self._check_measure(live)
+        return StepOutcome(tuple(feedbacks), self._tick(), tuple(events))
