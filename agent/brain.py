@@ -52,8 +52,7 @@ class RobotBrain:
         move = self.policy.decide(state, fb.contact, self.rng)
         self.last_move = move
         events = tuple(
-            Event(step=fb.step, name=e.name, robot=self.robot, detail=e.detail)
-            for e in self.policy.drain_events()
+            Event(step=fb.step, name=e.name, robot=self.robot, detail=e.detail) for e in self.policy.drain_events()
         )
         return Reply(
             pose=Pose(robot=self.robot, step=fb.step, x=fb.x, y=fb.y, heading=fb.heading),

@@ -94,9 +94,7 @@ class MetropolisWalk:
         mu = self.config.mu_m
         return ((r_now_m - mu) ** 2 - (r_new_m - mu) ** 2) * self._inv_two_var
 
-    def explore(
-        self, state: RobotState, rng: RandomStream, heading: HeadingSampler | None = None
-    ) -> Move:
+    def explore(self, state: RobotState, rng: RandomStream, heading: HeadingSampler | None = None) -> Move:
         """One exploration move: Metropolis-accepted candidate, or stay.
 
         Args:

@@ -10,7 +10,6 @@ import json
 import sys
 import time
 from collections.abc import Callable
-from enum import Enum
 from pathlib import Path
 from typing import Annotated
 
@@ -19,13 +18,13 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from agent.policies import POLICY_NAMES
-from orchestrator.runspec import RunResult, RunSpec, format_result, make_run_id, prepare_scenario
+from orchestrator.runspec import RunSpec, make_run_id, prepare_scenario
 from world.engine import StepOutcome
+from world.result import RunResult, format_result
 from world.scenario import ScenarioError
 
 app = typer.Typer(add_completion=False, no_args_is_help=False, help=__doc__)
 
-PolicyName = Enum("PolicyName", {n: n for n in POLICY_NAMES}, type=str)  # type: ignore[misc]
 
 DEFAULT_STEP_DEADLINE_S = 2.0
 """Long enough that a loaded 2-core machine never misses it."""
@@ -38,7 +37,7 @@ def _stamp() -> str:
 @app.command()
 def orchestrate(
     robots: Annotated[int | None, typer.Option(help="Number of robots (default: the scenario's).", min=1)] = None,
-    policy: Annotated[PolicyName, typer.Option(help="Obstacle-avoidance policy.")] = PolicyName("pvfh"),  # type: ignore[call-arg]
+    policy: Annotated[str, typer.Option(help=f"Obstacle-avoidance policy: {', '.join(POLICY_NAMES)}.")] = "pvfh",
     scenario: Annotated[str, typer.Option(help="Shipped scenario name (sec3, sim1, sim2) or a TOML path.")] = "sim2",
     seed: Annotated[int, typer.Option(help="Run seed; run k of --runs uses seed + k.", min=0)] = 1,
     runs: Annotated[int, typer.Option(help="Number of runs.", min=1)] = 1,
@@ -53,7 +52,8 @@ def orchestrate(
         float, typer.Option(help="Seconds the world waits for every live agent's command each step.", min=0.01)
     ] = DEFAULT_STEP_DEADLINE_S,
     listen: Annotated[
-        str | None, typer.Option(help="Endpoint the world's embedded router listens on (default: a free loopback port).")
+        str | None,
+        typer.Option(help="Endpoint the world's embedded router listens on (default: a free loopback port)."),
     ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON lines.")] = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
@@ -61,6 +61,9 @@ def orchestrate(
     """Run a scenario: the world and one process per robot (or --inproc), logged to MCAP."""
     console = Console(stderr=True)
     overrides = tuple(param or ())
+    if policy not in POLICY_NAMES:
+        console.print(f"[red]error:[/red] --policy {policy!r}: expected one of {', '.join(POLICY_NAMES)}")
+        raise typer.Exit(2)
     try:
         scen = prepare_scenario(scenario, robots, max_steps, overrides)
     except ScenarioError as exc:
@@ -71,7 +74,7 @@ def orchestrate(
     except OSError as exc:
         console.print(f"[red]error:[/red] --out {out}: {exc}")
         raise typer.Exit(2) from None
-    policy_name = policy.value
+    policy_name = policy
     results: list[RunResult] = []
     failed = False
     for k in range(runs):
@@ -136,7 +139,6 @@ class _progress:
     def __exit__(self, *exc: object) -> None:
         if self.enabled:
             self.bar.stop()
-
 
 
 def main() -> None:

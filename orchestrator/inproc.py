@@ -13,6 +13,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from protocol.codec import encode
+
 from agent.brain import RobotBrain
 from orchestrator.recorder import (
     RESULT_METADATA_NAME,
@@ -20,11 +22,11 @@ from orchestrator.recorder import (
     SCENARIO_MEDIA_TYPE,
     McapRecorder,
 )
-from orchestrator.runspec import RunResult, RunSpec, Sink, result_of
+from orchestrator.runspec import RunSpec, Sink
 from protocol import keys
-from protocol.codec import encode
 from protocol.messages import Command, Event, Message
 from world.engine import StepOutcome, WorldEngine
+from world.result import RunResult, result_json, result_of
 
 
 def _no_sink(key: str, msg: object) -> None:
@@ -67,7 +69,7 @@ def run_inproc(
         if engine.done:
             break
         outcome = engine.resolve(commands)
-    result = result_of(spec, engine)
+    result = result_of(spec.run_id, spec.policy, spec.seed, engine)
     emit(keys.world_event(run), Event(step=engine.step, name="run_finished", detail=result_json(result)))
     return result
 
@@ -80,19 +82,12 @@ def _publish_world(emit: Sink, run: str, outcome: StepOutcome) -> None:
     emit(keys.tick(run), outcome.tick)
 
 
-def result_json(result: RunResult) -> str:
-    """The result as compact JSON (carried in the run_finished event)."""
-    return json.dumps(result.as_dict(), separators=(",", ":"), sort_keys=True)
-
-
 def result_metadata(result: RunResult) -> dict[str, str]:
     """The run's result as an MCAP metadata record (str -> str)."""
     return {k: json.dumps(v) for k, v in result.as_dict().items()}
 
 
-def run_logged(
-    spec: RunSpec, path: Path, on_step: Callable[[StepOutcome], None] | None = None
-) -> RunResult:
+def run_logged(spec: RunSpec, path: Path, on_step: Callable[[StepOutcome], None] | None = None) -> RunResult:
     """`run_inproc` with every message recorded to the MCAP file `path`."""
     attachments = [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, spec.scenario.text.encode("utf-8"))]
     with McapRecorder(path, spec.metadata(), attachments) as rec:

@@ -11,6 +11,7 @@ Layout (`<run>` is the run id, `<id>` a robot id, 0..N-1):
     pvfh/<run>/world/run            world queryable  RunInfo for joining agents
     pvfh/<run>/alive/robot/<id>     agent token      liveliness: the robot is up
     pvfh/<run>/alive/world          world token      liveliness: the world is up
+    pvfh/<run>/alive/recorder       recorder token   liveliness: the recorder is listening
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from __future__ import annotations
 import re
 
 ROOT = "pvfh"
-_RUN_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+RUN_ID_PATTERN = re.compile(r"[A-Za-z0-9_-]{1,64}")
+"""What a run id may be (matched in full): it becomes one chunk of every key."""
 
 
 class InvalidKey(ValueError):
@@ -27,7 +29,7 @@ class InvalidKey(ValueError):
 
 def check_run_id(run: str) -> str:
     """Return `run` if it is a valid run id (1-64 of A-Z a-z 0-9 _ -), else raise."""
-    if not isinstance(run, str) or not _RUN_ID.match(run):
+    if not isinstance(run, str) or not RUN_ID_PATTERN.fullmatch(run):
         raise InvalidKey(f"run id {run!r} must be 1-64 characters of A-Z, a-z, 0-9, '_' or '-'")
     return run
 
@@ -103,6 +105,16 @@ def alive_robots(run: str) -> str:
 def alive_world(run: str) -> str:
     """Liveliness token key of the world."""
     return f"{ROOT}/{check_run_id(run)}/alive/world"
+
+
+def alive_recorder(run: str) -> str:
+    """Liveliness token key of the run's recorder (the world may wait for it)."""
+    return f"{ROOT}/{check_run_id(run)}/alive/recorder"
+
+
+def alive_all(run: str) -> str:
+    """Wildcard over every liveliness token of a run."""
+    return f"{ROOT}/{check_run_id(run)}/alive/**"
 
 
 def everything(run: str) -> str:

@@ -101,9 +101,7 @@ class WorldEngine:
                     events.append(Event(step=self.step, name="goal_reached", robot=r))
         elif self.coverage_step is None and self.coverage.ratio >= self.scenario.coverage.target_ratio:
             self.coverage_step = self.step
-            events.append(
-                Event(step=self.step, name="coverage_reached", value=float(self.coverage.ratio))
-            )
+            events.append(Event(step=self.step, name="coverage_reached", value=float(self.coverage.ratio)))
         return events
 
     # -- the step -------------------------------------------------------------

@@ -120,9 +120,7 @@ class StartConfig:
         """Start positions of robots 0..robots-1."""
         if self.positions:
             if robots > len(self.positions):
-                raise ScenarioError(
-                    f"start.positions lists {len(self.positions)} positions, {robots} robots asked for"
-                )
+                raise ScenarioError(f"start.positions lists {len(self.positions)} positions, {robots} robots asked for")
             return list(self.positions[:robots])
         return [
             (
@@ -362,10 +360,7 @@ def _positive(obj: object, where: _Where, *names: str, allow_zero: bool = False)
 
 
 def _polygon_area2(points: Sequence[tuple[float, float]]) -> float:
-    return sum(
-        x0 * y1 - x1 * y0
-        for (x0, y0), (x1, y1) in zip(points, list(points[1:]) + [points[0]], strict=True)
-    )
+    return sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(points, [*points[1:], points[0]], strict=True))
 
 
 def point_in_obstacle(x: float, y: float, obstacle: Obstacle) -> bool:
@@ -386,7 +381,7 @@ def point_in_obstacle(x: float, y: float, obstacle: Obstacle) -> bool:
 
 def _obstacle(table: object, where: _Where) -> Obstacle:
     if not isinstance(table, dict):
-        raise where.error("a table with kind = \"polygon\" or \"circle\"", table)
+        raise where.error('a table with kind = "polygon" or "circle"', table)
     kind = table.get("kind")
     rest = {k: v for k, v in table.items() if k not in ("kind", "label")}
     if "label" in table and not isinstance(table["label"], str):
@@ -437,9 +432,7 @@ def parse_scenario(text: str, source: str = "<string>", overrides: Sequence[str]
     sections = {"field", "coverage", "centre", "goal", "start", "walk", "obstacles", *POLICY_SECTIONS}
     unknown = sorted(set(data) - top - sections)
     if unknown:
-        raise where.child(unknown[0]).error(
-            "one of the known keys " + ", ".join(sorted(top | sections))
-        )
+        raise where.child(unknown[0]).error("one of the known keys " + ", ".join(sorted(top | sections)))
     for key in ("name", "robots", "max_steps", "measure"):
         if key not in data:
             raise where.child(key).error("this key to be present")
@@ -457,8 +450,10 @@ def parse_scenario(text: str, source: str = "<string>", overrides: Sequence[str]
     _positive(fld, where.child("field"), "width_m", "height_m", "stop_margin_m")
     _positive(fld, where.child("field"), "robot_radius_m", allow_zero=True)
     if fld.robot_radius_m != 0.0:
-        raise where.child("field").child("robot_radius_m").error(
-            "0 (robot-robot collisions are not implemented yet)", fld.robot_radius_m
+        raise (
+            where.child("field")
+            .child("robot_radius_m")
+            .error("0 (robot-robot collisions are not implemented yet)", fld.robot_radius_m)
         )
     cov = _section(CoverageConfig, data, "coverage", where)
     _positive(cov, where.child("coverage"), "cell_m", "radius_m")
@@ -589,9 +584,7 @@ def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Sc
     return parse_scenario(text, str(path), overrides)
 
 
-def scenario_for_run(
-    text: str, source: str, overrides: Sequence[str], robots: int, max_steps: int
-) -> Scenario:
+def scenario_for_run(text: str, source: str, overrides: Sequence[str], robots: int, max_steps: int) -> Scenario:
     """Rebuild a run's scenario from its TOML text, overrides, robot count and cap.
 
     This is how an agent gets the exact scenario the world runs (from RunInfo).

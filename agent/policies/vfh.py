@@ -14,8 +14,11 @@ Without a contact it explores.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar
+
+import numpy as np
 
 from agent.policies.base import PolicyBase
 from agent.policies.localmap import ContactMap
@@ -58,12 +61,14 @@ class ConventionalVFH(PolicyBase):
         if self.config.sectors < 1 or self.config.smoothing_l < 1 or self.config.window_m <= 0:
             raise ValueError("vfh: sectors >= 1, smoothing_l >= 1 and window_m > 0 are required")
         self.map = ContactMap(self.config.known_radius_m)
+        lw = self.config.smoothing_l
+        self._weights = np.array([lw - abs(j) for j in range(-(lw - 1), lw)], dtype=float)
 
-    def density(self, x_m: float, y_m: float) -> list[float]:
+    def density(self, x_m: float, y_m: float) -> np.ndarray:
         """The raw polar obstacle density h_k around (x, y)."""
         n, w = self.config.sectors, self.config.window_m
         a, b = 1.0, 1.0 / w
-        h = [0.0] * n
+        h = np.zeros(n)
         for px, py, c in zip(self.map.xs, self.map.ys, self.map.counts, strict=True):
             d = math.hypot(px - x_m, py - y_m)
             if d > w:
@@ -73,29 +78,24 @@ class ConventionalVFH(PolicyBase):
             h[k] += c * c * (a - b * d)
         return h
 
-    def smooth(self, h: list[float]) -> list[float]:
+    def smooth(self, h: Sequence[float] | np.ndarray) -> np.ndarray:
         """h'_k = sum_{|j|<l} (l - |j|) h_{k+j} / (2l + 1), circular."""
-        n, lw = len(h), self.config.smoothing_l
-        out = []
-        for k in range(n):
-            s = 0.0
-            for j in range(-(lw - 1), lw):
-                s += (lw - abs(j)) * h[(k + j) % n]
-            out.append(s / (2 * lw + 1))
+        arr = np.asarray(h, dtype=float)
+        pad = self._weights.size // 2
+        wrapped = np.concatenate([arr[len(arr) - pad :], arr, arr[:pad]]) if pad else arr
+        out: np.ndarray = np.convolve(wrapped, self._weights, mode="valid") / (2 * self.config.smoothing_l + 1)
         return out
 
-    def choose_sector(self, smoothed: list[float], goal_bearing_rad: float) -> int:
+    def choose_sector(self, smoothed: Sequence[float] | np.ndarray, goal_bearing_rad: float) -> int:
         """Minimum-density sector nearest to `goal_bearing_rad`; ties to the lowest index."""
-        n = len(smoothed)
-        width = TWO_PI / n
-        low = min(smoothed)
-        best, best_d = -1, math.inf
-        for k, v in enumerate(smoothed):
-            if v <= low + TIE_TOLERANCE:
-                d = angular_distance((k + 0.5) * width, goal_bearing_rad)
-                if d < best_d - TIE_TOLERANCE:
-                    best, best_d = k, d
-        return best
+        sm = np.asarray(smoothed, dtype=float)
+        n = len(sm)
+        centres = (np.arange(n) + 0.5) * (TWO_PI / n)
+        diff = np.abs(centres - wrap_angle(goal_bearing_rad))
+        dist = np.minimum(diff, TWO_PI - diff)
+        dist[sm > sm.min() + TIE_TOLERANCE] = np.inf
+        # the first index within the tolerance of the nearest: ties go to the lowest index
+        return int(np.flatnonzero(dist <= dist.min() + TIE_TOLERANCE)[0])
 
     def decide(self, state: RobotState, contact: Contact | None, rng: RandomStream) -> Move:
         """Steer by the smoothed histogram after a contact, else explore."""

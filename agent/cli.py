@@ -1,0 +1,80 @@
+"""`pvfh-agent`: one robot process, a Zenoh client of the world's router.
+
+Exit 0 when the run finished, 1 when the world disappeared or the run failed,
+2 when it could not join (bad flags, no world, unusable RunInfo).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+from typing import Annotated
+
+import typer
+
+from agent.node import DEFAULT_JOIN_TIMEOUT_S, AgentNode, JoinError, stderr_log
+from agent.policies import POLICY_NAMES
+from protocol import keys
+
+app = typer.Typer(add_completion=False, help=__doc__)
+
+
+@app.command()
+def agent(
+    id: Annotated[int, typer.Option("--id", help="This robot's id (0..N-1).", min=0)],
+    policy: Annotated[str | None, typer.Option(help="Policy (default: the run's).")] = None,
+    connect: Annotated[list[str] | None, typer.Option(help="World router endpoint.")] = None,
+    run_id: Annotated[str, typer.Option(help="Run id to join.")] = "run",
+    config: Annotated[str | None, typer.Option(help="Zenoh JSON5 config file (overrides defaults).")] = None,
+    join_timeout: Annotated[float, typer.Option(help="Seconds to keep asking for the world.", min=0.1)] = (
+        DEFAULT_JOIN_TIMEOUT_S
+    ),
+    lease_ms: Annotated[int | None, typer.Option(help="Zenoh transport lease (ms).")] = None,
+) -> None:
+    """Run one robot."""
+    from protocol.zenoh_bus import ZenohBus, zenoh_config
+
+    log = stderr_log(id)
+    try:
+        keys.check_run_id(run_id)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(2) from None
+    if policy is not None and policy not in POLICY_NAMES:
+        print(f"error: --policy {policy!r}: expected one of {', '.join(POLICY_NAMES)}", file=sys.stderr)
+        raise typer.Exit(2)
+    endpoints = list(connect or ["tcp/127.0.0.1:7447"])
+    try:
+        bus = ZenohBus(zenoh_config("client", connect=endpoints, lease_ms=lease_ms, config_file=config))
+    except Exception as exc:  # zenoh's own error type: no router reachable, bad endpoint
+        print(f"error: cannot connect to the world at {endpoints}: {exc}", file=sys.stderr)
+        raise typer.Exit(2) from None
+    node = AgentNode(bus, run_id, id, policy, log)
+
+    def on_signal(signum: int, frame: object) -> None:
+        del frame
+        node.stop(f"signal {signal.Signals(signum).name}", 0)
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    try:
+        try:
+            node.join(join_timeout)
+        except JoinError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            raise typer.Exit(2) from None
+        code = node.wait()
+        log(f"exiting: {node.reason}")
+    finally:
+        node.close()
+        bus.close()
+    raise typer.Exit(code)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app(prog_name="pvfh-agent")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

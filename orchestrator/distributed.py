@@ -1,0 +1,362 @@
+"""The distributed run: a world process, N agent processes, the recorder here.
+
+Order of events: start the world (its embedded Zenoh router listens on a
+loopback port), wait for its "waiting for robots" line, connect the recorder
+(a Zenoh client subscribed to every key of the run, declaring its own
+liveliness token, which the world waits for), start the agents (fresh
+interpreters via subprocess, never a fork of a process holding a session),
+follow the ticks for progress, and wait for the world's `run_finished` (or
+`run_failed`) event. Then the agents exit by themselves, the recorder
+finishes the MCAP file, and the world exits. Every child is killed in a
+`finally`, whatever happened.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+from orchestrator.inproc import result_metadata
+from orchestrator.recorder import RESULT_METADATA_NAME, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, McapRecorder
+from orchestrator.runspec import RunSpec
+from protocol import keys
+from protocol.codec import DecodeError, decode
+from protocol.messages import Event, Tick
+from world.engine import StepOutcome
+from world.result import RunResult, result_from_json
+
+WORLD_READY_LINE = "waiting for robots"
+"""The world's stderr line that says its router is up and its keys are declared."""
+
+START_TIMEOUT_S = 60.0
+"""Bound on the world coming up and on all agents joining."""
+
+EXIT_GRACE_S = 10.0
+"""How long children get to exit by themselves before SIGTERM, then SIGKILL."""
+
+
+@dataclass
+class KillPlan:
+    """Fault injection: SIGKILL robot `robot` once the world reaches `step`."""
+
+    robot: int
+    step: int
+    done: bool = False
+
+
+@dataclass
+class _Watch:
+    """What the recorder's callback learns (shared with the main thread)."""
+
+    finished: threading.Event = field(default_factory=threading.Event)
+    final: Event | None = None
+    step: int = 0
+    tick: Tick | None = None
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+class Children:
+    """Child processes of one run; `close()` leaves none behind."""
+
+    def __init__(self, log_file: IO[str]) -> None:
+        self.procs: dict[str, subprocess.Popen[str]] = {}
+        self.log_file = log_file
+        self.outputs: dict[str, list[str]] = {}
+        self._threads: list[threading.Thread] = []
+
+    def start(
+        self, name: str, argv: Sequence[str], on_line: Callable[[str], None] | None = None
+    ) -> subprocess.Popen[str]:
+        """Start `argv` as child `name`; its stderr lines go to the run's log file."""
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        proc = subprocess.Popen(
+            list(argv),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+            start_new_session=True,
+        )
+        self.procs[name] = proc
+        for stream, tag in ((proc.stderr, "err"), (proc.stdout, "out")):
+            t = threading.Thread(
+                target=self._pump, args=(name, tag, stream, on_line), daemon=True, name=f"pump-{name}-{tag}"
+            )
+            t.start()
+            self._threads.append(t)
+        return proc
+
+    def _pump(self, name: str, tag: str, stream: IO[str] | None, on_line: Callable[[str], None] | None) -> None:
+        if stream is None:
+            return
+        for line in stream:
+            if tag == "out":
+                self.outputs.setdefault(name, []).append(line)
+            with contextlib.suppress(ValueError):
+                self.log_file.write(f"{name}: {line}" if line.endswith("\n") else f"{name}: {line}\n")
+            if on_line is not None:
+                on_line(line)
+
+    def kill(self, name: str) -> None:
+        """SIGKILL child `name` (fault injection)."""
+        proc = self.procs.get(name)
+        if proc is not None and proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+
+    def wait_all(self, names: Sequence[str], timeout_s: float) -> bool:
+        """Wait up to `timeout_s` for the named children to exit; True if all did."""
+        deadline = time.monotonic() + timeout_s
+        for n in names:
+            proc = self.procs[n]
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                return False
+        return True
+
+    def close(self, grace_s: float = EXIT_GRACE_S) -> None:
+        """SIGTERM every child still running, then SIGKILL after `grace_s`; reap all."""
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for proc in self.procs.values():
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    proc.kill()
+                proc.wait()
+        for t in self._threads:
+            t.join(timeout=2.0)
+
+
+def world_argv(spec: RunSpec, endpoint: str, step_deadline_s: float, listen: str) -> list[str]:
+    """The world process's command line for `spec`."""
+    argv = [
+        sys.executable,
+        "-m",
+        "world.cli",
+        "--run-id",
+        spec.run_id,
+        "--scenario",
+        spec.scenario.source,
+        "--robots",
+        str(spec.robots),
+        "--seed",
+        str(spec.seed),
+        "--max-steps",
+        str(spec.max_steps),
+        "--policy",
+        spec.policy,
+        "--listen",
+        listen,
+        "--step-deadline",
+        repr(step_deadline_s),
+        "--wait-recorder",
+    ]
+    for item in spec.overrides:
+        argv += ["--set", item]
+    del endpoint
+    return argv
+
+
+def agent_argv(spec: RunSpec, robot: int, endpoint: str) -> list[str]:
+    """An agent process's command line."""
+    return [
+        sys.executable,
+        "-m",
+        "agent.cli",
+        "--id",
+        str(robot),
+        "--policy",
+        spec.policy,
+        "--connect",
+        endpoint,
+        "--run-id",
+        spec.run_id,
+    ]
+
+
+def connect_endpoint(listen: str) -> str:
+    """The endpoint local clients use to reach a world listening on `listen`."""
+    return listen.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+
+
+def run_distributed(
+    spec: RunSpec,
+    path: Path,
+    step_deadline_s: float = 2.0,
+    listen: str | None = None,
+    on_step: Callable[[StepOutcome], None] | None = None,
+    kills: Sequence[KillPlan] = (),
+    external_agents: int = 0,
+) -> RunResult:
+    """Run `spec` with one process per robot over Zenoh, recording to `path`.
+
+    Args:
+        spec: The run.
+        path: The MCAP log to write.
+        step_deadline_s: The world's step deadline.
+        listen: The world router's listen endpoint (default: a free loopback port).
+        on_step: Progress callback (gets a StepOutcome with only the tick filled).
+        kills: Fault injection plan.
+        external_agents: Robots (the highest ids) whose agents this does not start.
+
+    Returns:
+        The world's result; `failed` says why if the run did not finish.
+    """
+    from protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+
+    listen = listen or f"tcp/127.0.0.1:{free_tcp_port()}"
+    endpoint = connect_endpoint(listen)
+    run = spec.run_id
+    attachments = [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, spec.scenario.text.encode("utf-8"))]
+    log_path = path.with_suffix(".log")
+    watch = _Watch()
+    world_ready = threading.Event()
+    plans = [KillPlan(k.robot, k.step) for k in kills]
+    started_agents = [r for r in range(spec.robots - external_agents)]
+
+    def on_world_line(line: str) -> None:
+        if WORLD_READY_LINE in line:
+            world_ready.set()
+
+    with (
+        open(log_path, "w", encoding="utf-8", buffering=1) as log_file,
+        McapRecorder(path, spec.metadata(), attachments) as rec,
+    ):
+        children = Children(log_file)
+        bus: ZenohBus | None = None
+        stop_reason: list[str] = []
+        old_handlers = _install_signal_handlers(stop_reason, watch)
+        try:
+            world = children.start("world", world_argv(spec, endpoint, step_deadline_s, listen), on_world_line)
+            if not _wait(world_ready, START_TIMEOUT_S, lambda: world.poll() is not None or bool(stop_reason)):
+                return _failed(spec, f"the world did not come up (exit code {world.poll()}); see {log_path}")
+            bus = ZenohBus(zenoh_config("client", connect=[endpoint]))
+            write = rec.write
+            clock = time.time_ns
+
+            def on_sample(key: str, payload: bytes) -> None:
+                write(key, payload, clock())
+                if key.endswith("/world/step") or key.endswith("/world/event"):
+                    _observe(key, payload, watch, on_step, plans, children)
+
+            bus.subscribe(keys.everything(run), on_sample)
+            bus.declare_token(keys.alive_recorder(run))
+            for r in started_agents:
+                children.start(f"agent{r}", agent_argv(spec, r, endpoint))
+            while not watch.finished.is_set():
+                if world.poll() is not None or stop_reason:
+                    break
+                watch.finished.wait(0.1)
+            if stop_reason:
+                reason = f"interrupted by {stop_reason[0]}"
+                world.send_signal(signal.SIGTERM)
+                children.wait_all(["world"], EXIT_GRACE_S)
+                return _failed(spec, reason, watch)
+            if not watch.finished.is_set():
+                # The world may have exited just after publishing its final event.
+                watch.finished.wait(1.0)
+            final = watch.final
+            if final is None:
+                return _failed(spec, f"the world exited (code {world.poll()}) without a result; see {log_path}", watch)
+            result = result_from_json(final.detail)
+            children.wait_all([f"agent{r}" for r in started_agents], EXIT_GRACE_S)
+            rec.add_metadata(RESULT_METADATA_NAME, result_metadata(result))
+            return result
+        finally:
+            if bus is not None:
+                bus.close()
+            children.close()
+            _restore_signal_handlers(old_handlers)
+
+
+def _wait(event: threading.Event, timeout_s: float, abort: Callable[[], bool]) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if event.wait(0.05):
+            return True
+        if abort():
+            return event.is_set()
+    return False
+
+
+def _observe(
+    key: str,
+    payload: bytes,
+    watch: _Watch,
+    on_step: Callable[[StepOutcome], None] | None,
+    plans: Sequence[KillPlan],
+    children: Children,
+) -> None:
+    try:
+        msg = decode(payload)
+    except DecodeError:
+        return
+    if isinstance(msg, Tick):
+        with watch.lock:
+            watch.step, watch.tick = msg.step, msg
+        for plan in plans:
+            if not plan.done and msg.step >= plan.step:
+                plan.done = True
+                children.kill(f"agent{plan.robot}")
+        if on_step is not None:
+            on_step(StepOutcome((), msg, ()))
+    elif isinstance(msg, Event) and msg.name in ("run_finished", "run_failed"):
+        watch.final = msg
+        watch.finished.set()
+
+
+def _failed(spec: RunSpec, reason: str, watch: _Watch | None = None) -> RunResult:
+    step = watch.step if watch is not None else 0
+    coverage = watch.tick.coverage if watch is not None and watch.tick is not None else 0.0
+    return RunResult(
+        run_id=spec.run_id,
+        scenario=spec.scenario.name,
+        policy=spec.policy,
+        seed=spec.seed,
+        measure=spec.scenario.measure,
+        success=False,
+        steps=None,
+        robot_steps={},
+        final_coverage=coverage,
+        steps_run=step,
+        robots=spec.robots,
+        failed=reason,
+    )
+
+
+_Handlers = dict[int, object]
+
+
+def _install_signal_handlers(stop_reason: list[str], watch: _Watch) -> _Handlers:
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+
+    def handler(signum: int, frame: object) -> None:
+        del frame
+        stop_reason.append(signal.Signals(signum).name)
+        watch.finished.set()
+
+    old: _Handlers = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        old[sig] = signal.signal(sig, handler)
+    return old
+
+
+def _restore_signal_handlers(old: _Handlers) -> None:
+    for sig, h in old.items():
+        signal.signal(sig, h)  # type: ignore[arg-type]

@@ -1,0 +1,90 @@
+"""Closed loop in one process: every policy on every map, determinism, invariants, messages."""
+
+from __future__ import annotations
+
+import pytest
+
+from agent.policies import POLICY_NAMES
+from orchestrator.inproc import run_inproc
+from orchestrator.runspec import RunSpec, prepare_scenario
+from protocol.messages import Command, Feedback, Message, Pose, Tick
+from world.geometry import Geometry
+from world.result import RunResult
+
+
+def spec_for(scenario: str, policy: str, seed: int = 1, overrides: tuple[str, ...] = (), **kw: int) -> RunSpec:
+    s = prepare_scenario(scenario, kw.get("robots"), kw.get("max_steps"), overrides)
+    return RunSpec(
+        run_id=f"t-{scenario}-{policy}-{seed}",
+        scenario=s,
+        policy=policy,
+        seed=seed,
+        max_steps=s.max_steps,
+        transport="inproc",
+        overrides=overrides,
+    )
+
+
+def collect(spec: RunSpec) -> tuple[list[tuple[str, Message]], RunResult]:
+    out: list[tuple[str, Message]] = []
+    result = run_inproc(spec, lambda k, m: out.append((k, m)))
+    return out, result
+
+
+@pytest.mark.parametrize("policy", POLICY_NAMES)
+@pytest.mark.parametrize("scenario", ["sim1", "sim2"])
+def test_every_policy_runs_to_the_cap(scenario: str, policy: str) -> None:
+    # An unreachable measure forces the run to its step cap.
+    never = ("coverage.target_ratio=1.0",) if scenario == "sim2" else ("goal.radius_m=0.001",)
+    spec = spec_for(scenario, policy, overrides=never)
+    msgs, result = collect(spec)
+    assert result.steps_run == spec.max_steps
+    geo = Geometry(spec.scenario.field, spec.scenario.obstacles)
+    poses = [m for _, m in msgs if isinstance(m, Pose)]
+    assert len(poses) == spec.robots * (spec.max_steps + 1)
+    for p in poses:
+        assert geo.is_free(p.x, p.y), p
+    ticks = [m.coverage for _, m in msgs if isinstance(m, Tick)]
+    assert ticks == sorted(ticks) and 0.0 < ticks[-1] <= 1.0
+
+
+def test_same_seed_same_messages_other_seed_other_messages() -> None:
+    a, ra = collect(spec_for("sim2", "pvfh", seed=5, max_steps=60))
+    b, rb = collect(spec_for("sim2", "pvfh", seed=5, max_steps=60))
+    assert a == b and ra == rb
+    c, _ = collect(spec_for("sim2", "pvfh", seed=6, max_steps=60))
+    assert [m for _, m in a if isinstance(m, Pose)] != [m for _, m in c if isinstance(m, Pose)]
+
+
+def test_robots_draw_different_streams() -> None:
+    msgs, _ = collect(spec_for("sim2", "none", max_steps=5))
+    first = [m for _, m in msgs if isinstance(m, Command) and m.step == 1]
+    assert len({(c.heading, c.distance) for c in first}) == len(first) == 10
+
+
+def test_each_step_carries_feedback_pose_and_command_per_robot() -> None:
+    spec = spec_for("sim2", "stress", max_steps=3, overrides=("coverage.target_ratio=1.0",))
+    msgs, _ = collect(spec)
+    for step in range(4):
+        fb = [m for _, m in msgs if isinstance(m, Feedback) and m.step == step]
+        po = [m for _, m in msgs if isinstance(m, Pose) and m.step == step]
+        cm = [m for _, m in msgs if isinstance(m, Command) and m.step == step + 1]
+        assert [m.robot for m in fb] == [m.robot for m in po] == [m.robot for m in cm] == list(range(10))
+        for f, p in zip(fb, po, strict=True):
+            assert (f.x, f.y, f.heading) == (p.x, p.y, p.heading)
+    keys = {k for k, _ in msgs}
+    assert "pvfh/t-sim2-stress-1/robot/3/pose" in keys
+    assert "pvfh/t-sim2-stress-1/robot/3/contact" in keys
+    assert "pvfh/t-sim2-stress-1/world/step" in keys
+
+
+def test_results_count_as_the_paper_does() -> None:
+    _, r = collect(spec_for("sim1", "pvfh", seed=2))
+    if r.success:
+        assert r.steps == r.robot_steps[0] <= 200
+    else:
+        assert r.steps is None and r.steps_run == 200
+    _, r2 = collect(spec_for("sim2", "backstep", seed=2))
+    if r2.success:
+        assert r2.steps == r2.steps_run
+        assert r2.final_coverage >= 0.8

@@ -1,0 +1,149 @@
+"""`pvfh-world`: the world authority process (embedded Zenoh router by default).
+
+Thin: parse flags, load the scenario, open the bus, run `WorldNode`, print the
+result as one JSON line on stdout. Exit 0 when the run finished, 1 when it
+failed (robots never joined, every robot lost, stopped by a signal), 2 on bad
+input.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from typing import Annotated
+
+import typer
+
+from agent.policies import POLICY_NAMES, policy_config
+from protocol import keys
+from protocol.messages import RunInfo
+from world.node import DEFAULT_JOIN_TIMEOUT_S, WorldNode, stderr_log
+from world.result import result_json
+from world.scenario import ScenarioError, load_scenario, scenario_for_run
+
+app = typer.Typer(add_completion=False, help=__doc__)
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+LINGER_S = 5.0
+"""After the run, how long the world waits for agents and observers to leave before closing."""
+
+
+def parse_overrides(items: list[str]) -> tuple[tuple[str, str], ...]:
+    """ "section.key=value" strings as RunInfo params pairs."""
+    out = []
+    for item in items:
+        if "=" not in item:
+            raise ScenarioError(f"override {item!r}: expected section.key=value")
+        k, v = item.split("=", 1)
+        out.append((k.strip(), v.strip()))
+    return tuple(out)
+
+
+@app.command()
+def world(
+    run_id: Annotated[str, typer.Option(help="Run id (part of every key).")] = "run",
+    scenario: Annotated[str, typer.Option(help="Shipped scenario name or TOML path.")] = "sim2",
+    param: Annotated[list[str] | None, typer.Option("--set", help="Scenario override section.key=value.")] = None,
+    robots: Annotated[int | None, typer.Option(help="Number of robots (ids 0..N-1).", min=1)] = None,
+    seed: Annotated[int, typer.Option(help="Run seed.", min=0)] = 1,
+    max_steps: Annotated[int | None, typer.Option(help="Step cap (default: the scenario's).", min=1)] = None,
+    policy: Annotated[str, typer.Option(help="Policy agents use unless told their own.")] = "pvfh",
+    listen: Annotated[list[str] | None, typer.Option(help=f"Endpoint to listen on (default {DEFAULT_LISTEN}).")] = None,
+    connect: Annotated[list[str] | None, typer.Option(help="Router endpoint to connect to instead.")] = None,
+    config: Annotated[str | None, typer.Option(help="Zenoh JSON5 config file (overrides defaults).")] = None,
+    step_deadline: Annotated[float, typer.Option(help="Seconds to wait for every command each step.", min=0.01)] = 2.0,
+    join_timeout: Annotated[float, typer.Option(help="Seconds to wait for every robot to join.", min=0.1)] = (
+        DEFAULT_JOIN_TIMEOUT_S
+    ),
+    wait_recorder: Annotated[bool, typer.Option(help="Also wait for the recorder's liveliness token.")] = False,
+    lease_ms: Annotated[
+        int | None, typer.Option(help="Zenoh transport lease (ms); short detects cut links fast.")
+    ] = None,
+) -> None:
+    """Run the world authority for one run."""
+    from protocol.zenoh_bus import ZenohBus, zenoh_config
+
+    log = stderr_log
+    try:
+        keys.check_run_id(run_id)
+        if policy not in POLICY_NAMES:
+            raise ScenarioError(f"--policy {policy!r}: expected one of {', '.join(POLICY_NAMES)}")
+        overrides = parse_overrides(param or [])
+        base = load_scenario(scenario, [f"{k}={v}" for k, v in overrides])
+        n = robots if robots is not None else base.robots
+        cap = max_steps if max_steps is not None else base.max_steps
+        scen = scenario_for_run(base.text, base.source, [f"{k}={v}" for k, v in overrides], n, cap)
+        policy_config(policy, scen.policy_params)
+    except (ScenarioError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(2) from None
+    info = RunInfo(
+        run_id=run_id,
+        seed=seed,
+        scenario_toml=scen.text,
+        max_steps=scen.max_steps,
+        robots=tuple(range(scen.robots)),
+        policy=policy,
+        params=overrides,
+    )
+    mode = "peer" if connect else "router"
+    conf = zenoh_config(
+        mode,
+        listen=list(listen or ([] if connect else [DEFAULT_LISTEN])),
+        connect=list(connect or []),
+        lease_ms=lease_ms,
+        config_file=config,
+    )
+    try:
+        bus = ZenohBus(conf)
+    except Exception as exc:  # zenoh raises its own error type for bad endpoints/ports in use
+        print(
+            f"error: cannot open the Zenoh session ({mode}, listen={listen}, connect={connect}): {exc}", file=sys.stderr
+        )
+        raise typer.Exit(2) from None
+    wait_for = [keys.alive_recorder(run_id)] if wait_recorder else []
+    node = WorldNode(bus, info, scen, step_deadline_s=step_deadline, join_timeout_s=join_timeout, wait_for=wait_for)
+
+    def on_signal(signum: int, frame: object) -> None:
+        del frame
+        log(f"signal {signal.Signals(signum).name}: stopping")
+        node.stop()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    code = 0
+    try:
+        node.open()
+        log(f"run {run_id}: {scen.name}, {scen.robots} robots, policy {policy}, seed {seed}; waiting for robots")
+        if not node.wait_joined():
+            code = 1
+        else:
+            result = node.run_loop()
+            print(result_json(result), flush=True)
+            code = 0 if result.failed is None else 1
+            linger(node)
+    finally:
+        node.close()
+        bus.close()
+    raise typer.Exit(code)
+
+
+def linger(node: WorldNode) -> None:
+    """Give agents and the recorder a bounded moment to take the final event and leave."""
+    done = threading.Event()
+    deadline = time.monotonic() + LINGER_S
+    while time.monotonic() < deadline and not done.is_set():
+        if not node.present():
+            return
+        done.wait(0.02)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app(prog_name="pvfh-world")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,324 @@
+"""The world authority as a bus node: the engine's step loop in lockstep over a `Bus`.
+
+Lifecycle: joining (serving RunInfo, waiting for the expected robots'
+liveliness tokens) -> running (one lockstep step after another) -> stopping
+(publishing the result, closing). Each step: feedback goes to every live
+robot on its `contact` key; the node then waits until every live robot's
+command for the next step has arrived, or the step deadline passes (a robot
+that misses it stays still for that step, logged as `deadline_missed`). A
+robot whose liveliness token goes away is removed (`robot_lost`). Every
+incoming payload is validated; anything malformed, of the wrong kind, for
+the wrong robot or out of range is dropped with a logged reason.
+
+Wall-clock time lives only here (deadlines, loss timing); the engine is pure.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from enum import Enum
+
+from protocol import keys
+from protocol.bus import Bus, Handle
+from protocol.codec import DecodeError, decode, encode
+from protocol.messages import Command, Event, Message, Pose, RunInfo
+from world.engine import StepOutcome, WorldEngine
+from world.result import RunResult, result_json, result_of
+from world.scenario import Scenario
+
+MAX_DROP_EVENTS_PER_STEP = 20
+"""Dropped-message events published per step; more are only counted (no amplification)."""
+
+DEFAULT_JOIN_TIMEOUT_S = 60.0
+"""How long the world waits for every expected robot to join."""
+
+
+class Phase(Enum):
+    """The world's lifecycle states."""
+
+    JOINING = "joining"
+    RUNNING = "running"
+    STOPPING = "stopping"
+    DONE = "done"
+
+
+def stderr_log(line: str) -> None:
+    """Default log sink: one line on stderr."""
+    print(f"[world] {line}", file=sys.stderr, flush=True)
+
+
+@dataclass
+class _StepState:
+    """What has arrived for the step being waited on (guarded by the node's lock)."""
+
+    step: int = 0
+    commands: dict[int, Command] = field(default_factory=dict)
+
+
+class WorldNode:
+    """Runs one run of a scenario as the authority on a bus.
+
+    Args:
+        bus: The bus (a Zenoh session in the world process, or in-memory).
+        run_info: The run (id, seed, scenario text, cap, expected robot ids, policy).
+        scenario: The scenario parsed from `run_info` (with overrides applied).
+        step_deadline_s: How long a step waits for every live robot's command.
+        join_timeout_s: How long to wait for every expected robot to join.
+        wait_for: Extra liveliness keys to wait for before starting (e.g. the recorder).
+        log: Where log lines go.
+        on_step: Called with each step's outcome (after it is published).
+    """
+
+    def __init__(
+        self,
+        bus: Bus,
+        run_info: RunInfo,
+        scenario: Scenario,
+        step_deadline_s: float = 2.0,
+        join_timeout_s: float = DEFAULT_JOIN_TIMEOUT_S,
+        wait_for: Iterable[str] = (),
+        log: Callable[[str], None] = stderr_log,
+        on_step: Callable[[StepOutcome], None] | None = None,
+    ) -> None:
+        self.bus = bus
+        self.info = run_info
+        self.run = run_info.run_id
+        self.scenario = scenario
+        self.engine = WorldEngine(scenario, run_info.robots)
+        self.expected = frozenset(run_info.robots)
+        self.step_deadline_s = step_deadline_s
+        self.join_timeout_s = join_timeout_s
+        self.wait_for = set(wait_for)
+        self.log = log
+        self.on_step = on_step
+        self.phase = Phase.JOINING
+        self.missed = 0
+        self.dropped = 0
+        self._drops_this_step = 0
+        self._lock = threading.Condition()
+        self._joined: set[int] = set()
+        self._left: set[int] = set()
+        self._present_extra: set[str] = set()
+        self._last_seen_ns: dict[int, int] = {}
+        self._pending = _StepState()
+        self._handles: list[Handle] = []
+        self._stop = threading.Event()
+        self.result: RunResult | None = None
+
+    # -- bus callbacks (run on transport threads) ------------------------------
+
+    def _drop(self, key: str, reason: str) -> None:
+        with self._lock:
+            self.dropped += 1
+            self._drops_this_step += 1
+            publish = self._drops_this_step <= MAX_DROP_EVENTS_PER_STEP
+        self.log(f"dropped message on {key}: {reason}")
+        if publish:
+            self._event(Event(step=self.engine.step, name="message_dropped", detail=f"{key}: {reason}"[:500]))
+
+    def _decode(self, key: str, payload: bytes, kind: type[Message]) -> Message | None:
+        try:
+            msg = decode(payload)
+        except DecodeError as exc:
+            self._drop(key, str(exc))
+            return None
+        if not isinstance(msg, kind):
+            self._drop(key, f"expected a {kind.KIND} message, got {msg.KIND}")
+            return None
+        robot = keys.robot_of(key)
+        if robot is None or robot not in self.expected:
+            self._drop(key, f"robot id in key {robot!r} is not one of this run's robots")
+            return None
+        if getattr(msg, "robot", robot) != robot:
+            self._drop(key, f"message robot {getattr(msg, 'robot', None)} does not match the key's robot {robot}")
+            return None
+        with self._lock:
+            self._last_seen_ns[robot] = time.monotonic_ns()
+        return msg
+
+    def _on_command(self, key: str, payload: bytes) -> None:
+        msg = self._decode(key, payload, Command)
+        if not isinstance(msg, Command):
+            return
+        if not (0.0 <= msg.distance <= self.engine.limit_m) or not math.isfinite(msg.heading):
+            self._drop(key, f"distance {msg.distance} outside [0, {self.engine.limit_m:.3f}] m")
+            return
+        with self._lock:
+            if msg.step != self._pending.step or self.phase is not Phase.RUNNING:
+                stale = msg.step < self._pending.step
+                why = "stale" if stale else "not for the current step"
+            else:
+                self._pending.commands[msg.robot] = msg
+                self._lock.notify_all()
+                return
+        self._drop(key, f"command for step {msg.step} is {why} (waiting for step {self._pending.step})")
+
+    def _on_pose(self, key: str, payload: bytes) -> None:
+        self._decode(key, payload, Pose)
+
+    def _on_robot_event(self, key: str, payload: bytes) -> None:
+        self._decode(key, payload, Event)
+
+    def _on_join(self, key: str) -> None:
+        robot = keys.robot_of(key)
+        with self._lock:
+            if key in self.wait_for:
+                self._present_extra.add(key)
+                self._lock.notify_all()
+                return
+            if robot is None or robot not in self.expected:
+                self.log(f"ignoring liveliness token {key}: not one of this run's robots")
+                return
+            self._joined.add(robot)
+            self._left.discard(robot)
+            self._last_seen_ns[robot] = time.monotonic_ns()
+            self._lock.notify_all()
+        self.log(f"robot {robot} joined")
+        self._event(Event(step=self.engine.step, name="robot_joined", robot=robot))
+
+    def _on_leave(self, key: str) -> None:
+        if key in self.wait_for:
+            with self._lock:
+                self._present_extra.discard(key)
+            return
+        robot = keys.robot_of(key)
+        if robot is None or robot not in self.expected:
+            return
+        with self._lock:
+            self._left.add(robot)
+            self._joined.discard(robot)
+            self._lock.notify_all()
+
+    # -- publishing ------------------------------------------------------------
+
+    def _event(self, ev: Event) -> None:
+        self.bus.publish(keys.world_event(self.run), encode(ev))
+
+    def _publish(self, outcome: StepOutcome) -> None:
+        for fb in outcome.feedbacks:
+            self.bus.publish(keys.contact(self.run, fb.robot), encode(fb))
+        for ev in outcome.events:
+            self._event(ev)
+        self.bus.publish(keys.tick(self.run), encode(outcome.tick))
+        if self.on_step is not None:
+            self.on_step(outcome)
+
+    # -- lifecycle -------------------------------------------------------------
+
+    def open(self) -> None:
+        """Serve RunInfo, listen on the run's keys, declare the world's token."""
+        run, bus = self.run, self.bus
+        info = encode(self.info)
+        self._handles += [
+            bus.serve(keys.run_info(run), lambda: info),
+            bus.subscribe(keys.all_commands(run), self._on_command),
+            bus.subscribe(keys.all_poses(run), self._on_pose),
+            bus.subscribe(keys.all_robot_events(run), self._on_robot_event),
+            bus.watch_tokens(keys.alive_robots(run), self._on_join, self._on_leave),
+        ]
+        for extra in self.wait_for:
+            self._handles.append(bus.watch_tokens(extra, self._on_join, self._on_leave))
+        self._handles.append(bus.declare_token(keys.alive_world(run)))
+
+    def present(self) -> bool:
+        """Whether any robot or awaited observer still holds its liveliness token."""
+        with self._lock:
+            return bool(self._joined) or bool(self._present_extra)
+
+    def stop(self) -> None:
+        """Ask a running `run()` to stop after the current step (thread-safe)."""
+        self._stop.set()
+        with self._lock:
+            self._lock.notify_all()
+
+    def close(self) -> None:
+        """Undeclare everything this node declared (the bus stays open)."""
+        for h in reversed(self._handles):
+            h.close()
+        self._handles.clear()
+
+    def wait_joined(self) -> bool:
+        """Wait until every expected robot (and `wait_for` key) is present."""
+        deadline = time.monotonic() + self.join_timeout_s
+        with self._lock:
+            while not (self._joined >= self.expected and self._present_extra >= self.wait_for):
+                left = deadline - time.monotonic()
+                if left <= 0 or self._stop.is_set():
+                    missing = sorted(self.expected - self._joined)
+                    self.log(f"join timeout: robots {missing} did not join within {self.join_timeout_s} s")
+                    return False
+                self._lock.wait(left)
+        return True
+
+    def _apply_losses(self) -> None:
+        """Remove robots whose token left (called with the lock held)."""
+        now = time.monotonic_ns()
+        for robot in sorted(self._left):
+            if robot in self.engine.live:
+                self.engine.remove(robot)
+                silent_ms = (now - self._last_seen_ns.get(robot, now)) / 1e6
+                self.log(f"robot {robot} lost at step {self.engine.step} ({silent_ms:.1f} ms after its last message)")
+                self._event(
+                    Event(step=self.engine.step, name="robot_lost", robot=robot, value=silent_ms, detail="liveliness")
+                )
+        self._left.clear()
+
+    def run_loop(self) -> RunResult:
+        """Run the scenario to its measure or cap; publish and return the result."""
+        engine = self.engine
+        self._event(Event(step=0, name="run_started", detail=self.info.policy))
+        with self._lock:
+            self.phase = Phase.RUNNING
+            self._pending = _StepState(step=1)
+            self._apply_losses()
+        outcome = engine.start()
+        self._publish(outcome)
+        failed: str | None = None
+        while not engine.done:
+            if self._stop.is_set():
+                failed = "stopped"
+                break
+            deadline = time.monotonic() + self.step_deadline_s
+            with self._lock:
+                while True:
+                    self._apply_losses()
+                    live = engine.live
+                    if all(r in self._pending.commands for r in live) or self._stop.is_set():
+                        break
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        break
+                    self._lock.wait(left)
+                commands = self._pending.commands
+                missing = [r for r in engine.live if r not in commands]
+                self._pending = _StepState(step=engine.step + 2)
+                self._drops_this_step = 0
+            if not engine.live:
+                failed = "every robot was lost"
+                break
+            for r in missing:
+                self.missed += 1
+                self._event(
+                    Event(
+                        step=engine.step + 1,
+                        name="deadline_missed",
+                        robot=r,
+                        value=self.step_deadline_s * 1000.0,
+                    )
+                )
+            outcome = engine.resolve(commands)
+            self._publish(outcome)
+        with self._lock:
+            self.phase = Phase.STOPPING
+        result = result_of(self.run, self.info.policy, self.info.seed, engine, self.missed, failed)
+        self.result = result
+        name = "run_finished" if failed is None else "run_failed"
+        self._event(Event(step=engine.step, name=name, detail=result_json(result)))
+        self.log(f"{name} at step {engine.step}")
+        self.phase = Phase.DONE
+        return result
