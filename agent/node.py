@@ -94,6 +94,7 @@ class AgentNode:
         self.exit_code = 0
         self._lock = threading.Lock()
         self._last_step = -1
+        self._last_command: bytes | None = None
         self._handles: list[Handle] = []
         self._world_seen = threading.Event()
 
@@ -130,7 +131,13 @@ class AgentNode:
             self.log(f"dropped message on {key}: not feedback for robot {self.robot}")
             return
         with self._lock:
-            if fb.step <= self._last_step or self.brain is None or self.phase is not Phase.RUNNING:
+            if self.brain is None or self.phase is not Phase.RUNNING:
+                return
+            if fb.step == self._last_step and self._last_command is not None:
+                # The world repeats a feedback when our command did not reach it.
+                self.bus.publish(keys.command(self.run, self.robot), self._last_command)
+                return
+            if fb.step < self._last_step:
                 self.log(f"dropped feedback for step {fb.step}: already answered step {self._last_step}")
                 return
             self._last_step = fb.step
@@ -138,7 +145,8 @@ class AgentNode:
             self.bus.publish(keys.pose(self.run, self.robot), encode(reply.pose))
             for ev in reply.events:
                 self.bus.publish(keys.robot_event(self.run, self.robot), encode(ev))
-            self.bus.publish(keys.command(self.run, self.robot), encode(reply.command))
+            self._last_command = encode(reply.command)
+            self.bus.publish(keys.command(self.run, self.robot), self._last_command)
 
     def _on_world_event(self, key: str, payload: bytes) -> None:
         try:

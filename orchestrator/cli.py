@@ -7,7 +7,6 @@ summary. The work is in `orchestrator.inproc` and `orchestrator.distributed`.
 from __future__ import annotations
 
 import json
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -15,7 +14,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
 from agent.policies import POLICY_NAMES
 from orchestrator.runspec import RunSpec, make_run_id, prepare_scenario
@@ -123,7 +122,7 @@ class _progress:
             console=console,
             transient=True,
         )
-        self.task = 0
+        self.task = TaskID(0)
 
     def __enter__(self) -> Callable[[StepOutcome], None] | None:
         if not self.enabled:
@@ -147,4 +146,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

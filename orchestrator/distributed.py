@@ -140,6 +140,10 @@ class Children:
                 proc.wait()
         for t in self._threads:
             t.join(timeout=2.0)
+        for proc in self.procs.values():
+            for stream in (proc.stdout, proc.stderr):
+                if stream is not None:
+                    stream.close()
 
 
 def world_argv(spec: RunSpec, endpoint: str, step_deadline_s: float, listen: str) -> list[str]:
@@ -279,7 +283,9 @@ def run_distributed(
             return result
         finally:
             if bus is not None:
-                bus.close()
+                bus.close()  # the recorder's token leaves: the world stops lingering
+            if not stop_reason:
+                children.wait_all(list(children.procs), EXIT_GRACE_S)
             children.close()
             _restore_signal_handlers(old_handlers)
 

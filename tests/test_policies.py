@@ -361,7 +361,9 @@ contacts = st.one_of(
     seq=st.lists(st.tuples(st.floats(0.1, 19.9), st.floats(0.1, 19.9), contacts), min_size=1, max_size=12),
     seed=st.integers(0, 2**32 - 1),
 )
-def test_policy_contract_valid_and_deterministic(name: str, seq: list[tuple[float, float, Contact | None]], seed: int) -> None:
+def test_policy_contract_valid_and_deterministic(
+    name: str, seq: list[tuple[float, float, Contact | None]], seed: int
+) -> None:
     def play() -> list[Move]:
         pol = make_policy(name, {}, WALK)
         rng = RandomStream.for_robot(seed, 0)

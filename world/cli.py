@@ -63,7 +63,7 @@ def world(
     ] = None,
 ) -> None:
     """Run the world authority for one run."""
-    from protocol.zenoh_bus import ZenohBus, zenoh_config
+    from protocol.zenoh_bus import Mode, ZenohBus, zenoh_config
 
     log = stderr_log
     try:
@@ -88,7 +88,7 @@ def world(
         policy=policy,
         params=overrides,
     )
-    mode = "peer" if connect else "router"
+    mode: Mode = "peer" if connect else "router"
     conf = zenoh_config(
         mode,
         listen=list(listen or ([] if connect else [DEFAULT_LISTEN])),
@@ -146,4 +146,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

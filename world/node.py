@@ -34,6 +34,9 @@ from world.scenario import Scenario
 MAX_DROP_EVENTS_PER_STEP = 20
 """Dropped-message events published per step; more are only counted (no amplification)."""
 
+DEFAULT_RESEND_AFTER_S = 0.5
+"""A robot that has not answered a step's feedback after this gets it again."""
+
 DEFAULT_JOIN_TIMEOUT_S = 60.0
 """How long the world waits for every expected robot to join."""
 
@@ -70,6 +73,7 @@ class WorldNode:
         step_deadline_s: How long a step waits for every live robot's command.
         join_timeout_s: How long to wait for every expected robot to join.
         wait_for: Extra liveliness keys to wait for before starting (e.g. the recorder).
+        resend_after_s: Repeat a step's feedback to robots that have not answered after this.
         log: Where log lines go.
         on_step: Called with each step's outcome (after it is published).
     """
@@ -82,6 +86,7 @@ class WorldNode:
         step_deadline_s: float = 2.0,
         join_timeout_s: float = DEFAULT_JOIN_TIMEOUT_S,
         wait_for: Iterable[str] = (),
+        resend_after_s: float = DEFAULT_RESEND_AFTER_S,
         log: Callable[[str], None] = stderr_log,
         on_step: Callable[[StepOutcome], None] | None = None,
     ) -> None:
@@ -99,6 +104,9 @@ class WorldNode:
         self.phase = Phase.JOINING
         self.missed = 0
         self.dropped = 0
+        self.resent = 0
+        self.resend_after_s = resend_after_s
+        self._sent_feedback: dict[int, bytes] = {}
         self._drops_this_step = 0
         self._lock = threading.Condition()
         self._joined: set[int] = set()
@@ -149,14 +157,18 @@ class WorldNode:
             self._drop(key, f"distance {msg.distance} outside [0, {self.engine.limit_m:.3f}] m")
             return
         with self._lock:
-            if msg.step != self._pending.step or self.phase is not Phase.RUNNING:
-                stale = msg.step < self._pending.step
-                why = "stale" if stale else "not for the current step"
-            else:
-                self._pending.commands[msg.robot] = msg
-                self._lock.notify_all()
-                return
-        self._drop(key, f"command for step {msg.step} is {why} (waiting for step {self._pending.step})")
+            if self.phase is not Phase.RUNNING:
+                return  # the answers to the final feedback: nothing to do with them
+            if msg.step == self._pending.step:
+                if msg.robot not in self._pending.commands:
+                    self._pending.commands[msg.robot] = msg
+                    self._lock.notify_all()
+                return  # a repeat of a command already taken is not an error
+            pending = self._pending.step
+            if msg.step == pending - 1:
+                return  # a late repeat for the step just resolved
+        why = "stale" if msg.step < pending else "from the future"
+        self._drop(key, f"command for step {msg.step} is {why} (waiting for step {pending})")
 
     def _on_pose(self, key: str, payload: bytes) -> None:
         self._decode(key, payload, Pose)
@@ -200,8 +212,12 @@ class WorldNode:
         self.bus.publish(keys.world_event(self.run), encode(ev))
 
     def _publish(self, outcome: StepOutcome) -> None:
+        sent = {}
         for fb in outcome.feedbacks:
-            self.bus.publish(keys.contact(self.run, fb.robot), encode(fb))
+            payload = encode(fb)
+            sent[fb.robot] = payload
+            self.bus.publish(keys.contact(self.run, fb.robot), payload)
+        self._sent_feedback = sent
         for ev in outcome.events:
             self._event(ev)
         self.bus.publish(keys.tick(self.run), encode(outcome.tick))
@@ -255,6 +271,20 @@ class WorldNode:
                 self._lock.wait(left)
         return True
 
+    def _resend(self, robots: list[int]) -> None:
+        """Publish this step's feedback again to robots that have not answered.
+
+        Delivery is at least once: a feedback (or the command answering it)
+        lost on the way, e.g. before a new subscriber's declaration reached
+        the router, is repeated every `resend_after_s` until the deadline. An
+        agent answers a repeated feedback by repeating its command.
+        """
+        for r in robots:
+            payload = self._sent_feedback.get(r)
+            if payload is not None:
+                self.resent += 1
+                self.bus.publish(keys.contact(self.run, r), payload)
+
     def _apply_losses(self) -> None:
         """Remove robots whose token left (called with the lock held)."""
         now = time.monotonic_ns()
@@ -268,8 +298,42 @@ class WorldNode:
                 )
         self._left.clear()
 
+    def _collect(self) -> tuple[dict[int, Command], list[int]]:
+        """Wait for every live robot's answer to the last feedback, or the deadline.
+
+        Returns the commands received for the pending step and the live robots
+        that missed it; the next step's pending state is set up.
+        """
+        engine = self.engine
+        now = time.monotonic()
+        deadline = now + self.step_deadline_s
+        resend_at = now + self.resend_after_s
+        with self._lock:
+            while True:
+                self._apply_losses()
+                live = engine.live
+                if all(r in self._pending.commands for r in live) or self._stop.is_set():
+                    break
+                now = time.monotonic()
+                if now >= deadline:
+                    break
+                if now >= resend_at:
+                    self._resend([r for r in live if r not in self._pending.commands])
+                    resend_at = now + self.resend_after_s
+                self._lock.wait(min(deadline, resend_at) - now)
+            commands = self._pending.commands
+            missing = [r for r in engine.live if r not in commands]
+            self._pending = _StepState(step=engine.step + 2)
+            self._drops_this_step = 0
+        return commands, missing
+
     def run_loop(self) -> RunResult:
-        """Run the scenario to its measure or cap; publish and return the result."""
+        """Run the scenario to its measure or cap; publish and return the result.
+
+        The last step's feedback is answered too (every robot publishes its
+        final pose) before `run_finished` is published, as in the one-process
+        runner, so the log holds the same messages in both modes.
+        """
         engine = self.engine
         self._event(Event(step=0, name="run_started", detail=self.info.policy))
         with self._lock:
@@ -279,37 +343,20 @@ class WorldNode:
         outcome = engine.start()
         self._publish(outcome)
         failed: str | None = None
-        while not engine.done:
+        while True:
+            commands, missing = self._collect()
+            if engine.done:
+                break
             if self._stop.is_set():
                 failed = "stopped"
                 break
-            deadline = time.monotonic() + self.step_deadline_s
-            with self._lock:
-                while True:
-                    self._apply_losses()
-                    live = engine.live
-                    if all(r in self._pending.commands for r in live) or self._stop.is_set():
-                        break
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        break
-                    self._lock.wait(left)
-                commands = self._pending.commands
-                missing = [r for r in engine.live if r not in commands]
-                self._pending = _StepState(step=engine.step + 2)
-                self._drops_this_step = 0
             if not engine.live:
                 failed = "every robot was lost"
                 break
             for r in missing:
                 self.missed += 1
                 self._event(
-                    Event(
-                        step=engine.step + 1,
-                        name="deadline_missed",
-                        robot=r,
-                        value=self.step_deadline_s * 1000.0,
-                    )
+                    Event(step=engine.step + 1, name="deadline_missed", robot=r, value=self.step_deadline_s * 1000.0)
                 )
             outcome = engine.resolve(commands)
             self._publish(outcome)

@@ -48,6 +48,10 @@ class PolicyBase:
         self.walk = walk
         self._events: list[PolicyEvent] = []
 
+    def decide(self, state: RobotState, contact: Contact | None, rng: RandomStream) -> Move:
+        """The next move; every policy overrides this."""
+        raise NotImplementedError
+
     def drain_events(self) -> list[PolicyEvent]:
         """Events since the last call (and forget them)."""
         out, self._events = self._events, []

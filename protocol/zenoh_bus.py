@@ -1,0 +1,284 @@
+"""`ZenohBus`: the `Bus` over a real Zenoh session (zenoh-python 1.x).
+
+The world process opens a router (`zenoh_config("router", listen=[...])`, an
+embedded router in its own session); agents, the recorder and the orchestrator
+open clients that connect to it (`zenoh_config("client", connect=[...])`).
+
+Threads: Zenoh calls every callback (subscriber, token watcher, queryable) on a
+Python thread of its own, one per declaration (zenoh-python's "indirect"
+callbacks), never on the caller's thread. One declaration's callbacks run one
+at a time; different declarations' callbacks may run concurrently. A slow
+callback delays only its own declaration, but must still not block for long.
+A callback may close its handle or the whole bus.
+
+Shutdown: those callback threads are not daemons, so a process that exits with
+a session open would hang; every `ZenohBus` therefore closes itself when the
+interpreter shuts down (before non-daemon threads are joined). Close it
+explicitly (it is a context manager) to make its tokens leave at a time of your
+choosing.
+
+Latency and loss: publishers are declared once per key and cached, with the
+QoS in `LOW_LATENCY`: express (no batching wait), real-time priority lane, and
+congestion control BLOCK. On an idle loopback link the QoS options move the
+round trip by less than the run-to-run noise (`bench/bench_rtt.py`); BLOCK is
+chosen because Zenoh's default, DROP, lost samples of 50-200-message bursts
+through the router in our tests, and a dropped command is a missed deadline.
+The price: a publisher whose peer stops reading blocks (Zenoh closes such a
+link after `transport/link/tx/queue/congestion_control/block/wait_before_close`).
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import os
+import socket
+import threading
+import weakref
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import zenoh
+
+from protocol.bus import (
+    Bus,
+    Gate,
+    Handle,
+    HandleSet,
+    QueryHandler,
+    SampleCallback,
+    TokenCallback,
+    check_key,
+    check_key_expr,
+)
+
+Mode = Literal["router", "peer", "client"]
+
+CONNECT_RETRY_JSON5 = "{period_init_ms: 50, period_max_ms: 500, period_increase_factor: 2}"
+"""How often a session retries its connect endpoints while `connect_timeout_ms` lasts."""
+
+
+@dataclass(frozen=True, slots=True)
+class PublisherQos:
+    """The QoS every publisher of a `ZenohBus` is declared with.
+
+    Attributes:
+        express: Send each sample at once instead of letting Zenoh batch it.
+        priority: Zenoh priority lane (per-priority queues; REAL_TIME is served first).
+        congestion_control: BLOCK (wait for room in a full queue, never drop) or
+            DROP (never wait; may drop when a queue is full).
+    """
+
+    express: bool = True
+    # zenoh's enums are unhashable, which dataclasses take for mutable: hence the factories.
+    priority: zenoh.Priority = field(default_factory=lambda: zenoh.Priority.REAL_TIME)
+    congestion_control: zenoh.CongestionControl = field(default_factory=lambda: zenoh.CongestionControl.BLOCK)
+
+
+LOW_LATENCY = PublisherQos()
+"""The default publisher QoS (see the module docstring and bench/bench_rtt.py)."""
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (for tests and benches)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+def zenoh_config(
+    mode: Mode,
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    *,
+    multicast_scouting: bool = False,
+    lease_ms: int | None = None,
+    connect_timeout_ms: int | None = None,
+    config_file: str | os.PathLike[str] | None = None,
+    extra_json5: Mapping[str, str] | None = None,
+) -> zenoh.Config:
+    """Build a Zenoh config.
+
+    Args:
+        mode: "router" (the world), "client" (agents and tools) or "peer".
+        listen: Endpoints to listen on, e.g. "tcp/127.0.0.1:7447". None by
+            default: unlike Zenoh's own default, a router does not open
+            tcp/[::]:7447 unless asked.
+        connect: Endpoints to connect to.
+        multicast_scouting: Discover peers by UDP multicast. Off by default
+            (tests use loopback only); when off, Zenoh's 500 ms scouting delay
+            on `open` is also turned off.
+        lease_ms: Link lease (ms): how long a silent link (e.g. a host that lost
+            power) lives before its tokens leave. A killed *process* is noticed
+            sooner, when the OS closes its socket. Zenoh's default is 10000.
+        connect_timeout_ms: How long `open` retries the connect endpoints (every
+            50-500 ms) before giving up; -1 retries forever. None keeps Zenoh's
+            default, under which a client fails at once if no router listens yet.
+        config_file: A Zenoh JSON5 config file. Whatever it sets wins over the
+            settings above (they only fill in what it leaves unset).
+        extra_json5: More settings, config path -> JSON5 value, applied last.
+
+    Returns:
+        The config, for `ZenohBus` or `zenoh.open`.
+    """
+    if mode not in ("router", "peer", "client"):
+        raise ValueError(f"mode {mode!r} must be 'router', 'peer' or 'client'")
+    conf = zenoh.Config.from_file(os.fspath(config_file)) if config_file is not None else zenoh.Config()
+    unset = zenoh.Config()
+
+    def put(path: str, value: object, *, raw: bool = False) -> None:
+        if config_file is not None and conf.get_json(path) != unset.get_json(path):
+            return  # the file set it
+        conf.insert_json5(path, value if raw else json.dumps(value))
+
+    put("mode", mode)
+    put("listen/endpoints", list(listen))
+    put("connect/endpoints", list(connect))
+    put("scouting/multicast/enabled", multicast_scouting)
+    if conf.get_json("scouting/multicast/enabled") == "false":
+        put("scouting/delay", 0)  # nothing to wait for
+    if lease_ms is not None:
+        put("transport/link/tx/lease", lease_ms)
+    if connect_timeout_ms is not None:
+        put("connect/timeout_ms", connect_timeout_ms)
+        put("connect/retry", CONNECT_RETRY_JSON5, raw=True)
+    for path, value in (extra_json5 or {}).items():
+        conf.insert_json5(path, value)
+    return conf
+
+
+class ZenohBus(Bus):
+    """A `Bus` over one Zenoh session, which it opens and owns.
+
+    Args:
+        config: The session's config (see `zenoh_config`).
+        qos: The QoS of every publisher.
+
+    Raises:
+        zenoh.ZError: The session could not be opened (e.g. a client found no router).
+    """
+
+    def __init__(self, config: zenoh.Config, *, qos: PublisherQos = LOW_LATENCY) -> None:
+        self.qos = qos
+        self._session = zenoh.open(config)
+        self._handles = HandleSet()
+        self._lock = threading.Lock()
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        # zenoh-python's callback threads are not daemons: a process that ends with a
+        # session still open never exits. So close at interpreter shutdown, in the
+        # hook CPython runs *before* it joins non-daemon threads (atexit runs after).
+        register = getattr(threading, "_register_atexit", atexit.register)
+        register(_close_if_alive, weakref.ref(self))
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The underlying session (for diagnostics such as `session.info`)."""
+        return self._session
+
+    @property
+    def closed(self) -> bool:
+        """Whether `close()` has been called."""
+        return self._handles.closed
+
+    def _publisher(self, key: str) -> zenoh.Publisher:
+        with self._lock:
+            self._handles.check_open()
+            publisher = self._publishers.get(key)
+            if publisher is None:
+                publisher = self._publishers[key] = self._session.declare_publisher(
+                    check_key(key),
+                    express=self.qos.express,
+                    priority=self.qos.priority,
+                    congestion_control=self.qos.congestion_control,
+                )
+        return publisher
+
+    def publish(self, key: str, payload: bytes) -> None:
+        """See `Bus.publish`. The first publish on a key declares its publisher."""
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            publisher = self._publisher(key)
+        self._handles.check_open()
+        publisher.put(payload)
+
+    def subscribe(self, key_expr: str, callback: SampleCallback) -> Handle:
+        """See `Bus.subscribe`. `callback` runs on a Zenoh thread."""
+        check_key_expr(key_expr)
+        self._handles.check_open()
+        gate = Gate()
+        what = f"subscriber {key_expr!r}"
+        put = zenoh.SampleKind.PUT
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == put:
+                gate.call(what, callback, str(sample.key_expr), sample.payload.to_bytes())
+
+        subscriber = self._session.declare_subscriber(key_expr, on_sample)
+        return self._handles.track(lambda: _undeclare(gate, subscriber))
+
+    def declare_token(self, key: str) -> Handle:
+        """See `Bus.declare_token`."""
+        check_key(key)
+        self._handles.check_open()
+        token = self._session.liveliness().declare_token(key)  # undeclared if garbage-collected
+        return self._handles.track(token.undeclare, token=True)
+
+    def watch_tokens(self, key_expr: str, on_join: TokenCallback, on_leave: TokenCallback) -> Handle:
+        """See `Bus.watch_tokens`. The callbacks run on a Zenoh thread."""
+        check_key_expr(key_expr)
+        self._handles.check_open()
+        gate = Gate()
+        put = zenoh.SampleKind.PUT
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == put:
+                gate.call(f"on_join of {key_expr!r}", on_join, str(sample.key_expr))
+            else:
+                gate.call(f"on_leave of {key_expr!r}", on_leave, str(sample.key_expr))
+
+        subscriber = self._session.liveliness().declare_subscriber(key_expr, on_sample, history=True)
+        return self._handles.track(lambda: _undeclare(gate, subscriber))
+
+    def serve(self, key: str, handler: QueryHandler) -> Handle:
+        """See `Bus.serve`. `handler` runs on a Zenoh thread; if it raises, the query gets no reply."""
+        check_key(key)
+        self._handles.check_open()
+        gate = Gate()
+
+        def on_query(query: zenoh.Query) -> None:
+            with query:  # dropping the query tells the querier that this replier is done
+                gate.call(f"queryable {key!r}", lambda: query.reply(key, handler()))
+
+        queryable = self._session.declare_queryable(key, on_query)
+        return self._handles.track(lambda: _undeclare(gate, queryable))
+
+    def query(self, key: str, timeout_s: float) -> bytes | None:
+        """See `Bus.query`. Returns as soon as the first successful reply arrives."""
+        check_key_expr(key)
+        self._handles.check_open()
+        replies = self._session.get(key, timeout=max(timeout_s, 0.001), consolidation=zenoh.ConsolidationMode.NONE)
+        for reply in replies:
+            ok = reply.ok
+            if ok is not None:
+                return ok.payload.to_bytes()
+        return None
+
+    def close(self) -> None:
+        """See `Bus.close`: undeclares everything (tokens last), then closes the session."""
+        if self._handles.close_all():
+            with self._lock:
+                self._publishers.clear()
+            self._session.close()  # type: ignore[no-untyped-call]  # zenoh's stub lacks '-> None'
+
+
+def _close_if_alive(bus: weakref.ref[ZenohBus]) -> None:
+    alive = bus()
+    if alive is not None:
+        alive.close()
+
+
+def _undeclare(gate: Gate, declared: zenoh.Subscriber[None] | zenoh.Queryable[None]) -> None:
+    gate.shut()  # first, so that no callback starts while (or after) Zenoh undeclares
+    declared.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stub lacks '-> None'

@@ -1,0 +1,302 @@
+"""world.coverage: hand-computed grids, a brute-force reference, monotone ratio."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from world.coverage import CoverageGrid, cells_across
+from world.scenario import (
+    Circle,
+    CoverageConfig,
+    FieldConfig,
+    Obstacle,
+    Polygon,
+    load_scenario,
+    point_in_obstacle,
+)
+
+SMALL = FieldConfig(width_m=2.0, height_m=2.0)
+HALF = CoverageConfig(cell_m=0.5, radius_m=0.5)
+SIM2 = load_scenario("sim2")
+
+
+def grid(
+    field: FieldConfig = SMALL, coverage: CoverageConfig = HALF, obstacles: tuple[Obstacle, ...] = ()
+) -> CoverageGrid:
+    return CoverageGrid(field, coverage, obstacles)
+
+
+def mark(g: CoverageGrid, *segments: tuple[float, float, float, float]) -> None:
+    cols = [np.array(c, dtype=np.float64) for c in zip(*segments, strict=True)]
+    g.mark_segments(cols[0], cols[1], cols[2], cols[3])
+
+
+def cells(g: CoverageGrid) -> set[tuple[int, int]]:
+    """Covered cells as (i, j) = (column, row)."""
+    rows, columns = np.nonzero(g.covered)
+    return {(int(i), int(j)) for j, i in zip(rows, columns, strict=True)}
+
+
+# ------------------------------------------------------------------ the reference
+
+
+def distance2(px: float, py: float, x0: float, y0: float, x1: float, y1: float) -> float:
+    """Squared point-to-segment distance, written out as the module docstring states it."""
+    dx, dy = px - x0, py - y0
+    sx, sy = x1 - x0, y1 - y0
+    len2 = sx * sx + sy * sy
+    t = (dx * sx + dy * sy) / (len2 if len2 > 0.0 else 1.0)
+    t = min(max(t, 0.0), 1.0)
+    ex, ey = dx - t * sx, dy - t * sy
+    return ex * ex + ey * ey
+
+
+def brute_force_loop(
+    field: FieldConfig,
+    coverage: CoverageConfig,
+    obstacles: tuple[Obstacle, ...],
+    segments: list[tuple[float, float, float, float]],
+) -> np.ndarray:
+    """Every cell, every segment, in plain Python."""
+    nx = cells_across(field.width_m, coverage.cell_m)
+    ny = cells_across(field.height_m, coverage.cell_m)
+    out = np.zeros((ny, nx), dtype=bool)
+    r2 = coverage.radius_m * coverage.radius_m
+    for j in range(ny):
+        for i in range(nx):
+            cx, cy = (i + 0.5) * coverage.cell_m, (j + 0.5) * coverage.cell_m
+            if any(point_in_obstacle(cx, cy, ob) for ob in obstacles):
+                continue
+            out[j, i] = any(distance2(cx, cy, *seg) <= r2 for seg in segments)
+    return out
+
+
+def brute_force_numpy(g: CoverageGrid, segments: list[tuple[float, float, float, float]]) -> np.ndarray:
+    """Every cell at once, one segment at a time, same arithmetic (for the 80 x 80 grid)."""
+    cx, cy = np.meshgrid(g.centre_x_m, g.centre_y_m)
+    out = np.zeros(cx.shape, dtype=bool)
+    for x0, y0, x1, y1 in segments:
+        dx, dy = cx - x0, cy - y0
+        sx, sy = x1 - x0, y1 - y0
+        len2 = sx * sx + sy * sy
+        t = np.minimum(np.maximum((dx * sx + dy * sy) / (len2 if len2 > 0.0 else 1.0), 0.0), 1.0)
+        ex, ey = dx - t * sx, dy - t * sy
+        out |= ex * ex + ey * ey <= g.radius_m * g.radius_m
+    return out & g.free
+
+
+# ------------------------------------------------------------------ hand-computed grids
+
+
+def test_grid_shape_and_cell_centres() -> None:
+    g = grid()
+    assert (g.nx, g.ny) == (4, 4)
+    assert g.centre_x_m.tolist() == [0.25, 0.75, 1.25, 1.75]
+    assert g.free.shape == g.covered.shape == (4, 4)
+    assert g.free_count == 16 and g.covered_count == 0 and g.ratio == 0.0
+
+
+def test_a_point_on_a_cell_centre_covers_a_plus() -> None:
+    g = grid()
+    mark(g, (0.75, 0.75, 0.75, 0.75))
+    # Centres 0.5 away (on the radius) count; the diagonal ones (0.71 away) do not.
+    assert cells(g) == {(1, 1), (0, 1), (2, 1), (1, 0), (1, 2)}
+    assert g.covered_count == 5 and g.ratio == pytest.approx(5 / 16)
+
+
+def test_a_point_on_a_grid_corner_covers_the_four_cells_around_it() -> None:
+    g = grid()
+    mark(g, (1.0, 1.0, 1.0, 1.0))
+    assert cells(g) == {(1, 1), (2, 1), (1, 2), (2, 2)}
+
+
+def test_a_segment_covers_its_row_only() -> None:
+    g = grid(coverage=CoverageConfig(cell_m=0.5, radius_m=0.3))
+    mark(g, (0.25, 0.25, 1.75, 0.25))
+    assert cells(g) == {(0, 0), (1, 0), (2, 0), (3, 0)}
+
+
+def test_a_diagonal_segment() -> None:
+    g = grid(coverage=CoverageConfig(cell_m=0.5, radius_m=0.2))
+    mark(g, (0.0, 0.0, 2.0, 2.0))
+    assert cells(g) == {(0, 0), (1, 1), (2, 2), (3, 3)}  # off-diagonal centres are 0.35 away
+
+
+def test_obstacle_cells_are_not_free_and_never_count() -> None:
+    block = Polygon(((1.0, 1.0), (2.0, 1.0), (2.0, 2.0), (1.0, 2.0)))
+    g = grid(obstacles=(block,))
+    assert g.free_count == 12
+    assert not g.free[2:, 2:].any() and g.free[:2, :].all()
+    mark(g, (0.0, 0.0, 2.0, 2.0), (0.0, 2.0, 2.0, 0.0))
+    assert g.covered_count == 12 and g.ratio == 1.0
+    assert not (g.covered & ~g.free).any()
+
+
+def test_circle_obstacle_blocks_the_centres_strictly_inside() -> None:
+    g = grid(obstacles=(Circle(1.0, 1.0, 0.36),))  # the four centres around (1, 1) are 0.354 away
+    assert g.free_count == 12
+    g = grid(obstacles=(Circle(0.25, 0.25, 0.5),))  # centres exactly 0.5 away stay free
+    assert not g.free[0, 0] and g.free[0, 1] and g.free[1, 0]
+
+
+def test_a_long_segment_across_the_whole_field() -> None:
+    g = CoverageGrid(SIM2.field, SIM2.coverage, SIM2.obstacles)
+    segment = (0.1, 0.2, 19.9, 19.7)
+    mark(g, segment, (10.0, 10.0, 10.0, 10.0))
+    assert np.array_equal(g.covered, brute_force_numpy(g, [segment, (10.0, 10.0, 10.0, 10.0)]))
+    assert 0 < g.covered_count < g.free_count
+
+
+def test_empty_call_and_copies() -> None:
+    g = grid()
+    empty = np.array([], dtype=np.float64)
+    g.mark_segments(empty, empty, empty, empty)
+    assert g.covered_count == 0
+    mark(g, (0.75, 0.75, 0.75, 0.75))
+    snapshot = g.covered
+    snapshot[:] = False
+    assert g.covered_count == 5
+    with pytest.raises(ValueError):
+        g.free[0, 0] = False
+
+
+def test_grid_rule_for_fields_that_are_not_a_multiple_of_the_cell() -> None:
+    assert cells_across(20.0, 0.25) == 80
+    assert cells_across(2.1, 0.5) == 4  # the 0.1 m strip is not part of the grid
+    assert cells_across(0.3 * 3, 0.3) == 3  # 0.8999999999999999 / 0.3 is just below 3
+    g = grid(field=FieldConfig(width_m=2.1, height_m=1.0))
+    assert (g.nx, g.ny) == (4, 2)
+    with pytest.raises(ValueError, match="does not fit"):
+        grid(field=FieldConfig(width_m=0.4, height_m=2.0))
+
+
+def test_sim2_grid() -> None:
+    g = CoverageGrid(SIM2.field, SIM2.coverage, SIM2.obstacles)
+    assert (g.nx, g.ny) == (80, 80)
+    assert 0 < g.free_count < 80 * 80
+
+
+# ------------------------------------------------------------------ properties
+
+_SMALL_FIELDS = st.tuples(st.sampled_from([1.0, 2.0, 3.0]), st.sampled_from([1.0, 2.0, 2.5]))
+_SMALL_COVERAGE = st.builds(
+    CoverageConfig,
+    cell_m=st.sampled_from([0.25, 0.5]),
+    radius_m=st.one_of(st.sampled_from([0.25, 0.5, 0.75]), st.floats(0.05, 1.5)),
+)
+_SMALL_OBSTACLES = st.lists(
+    st.one_of(
+        st.builds(Circle, st.floats(0.0, 3.0), st.floats(0.0, 2.5), st.floats(0.1, 0.8)),
+        st.builds(
+            lambda x, y, w, h: Polygon(((x, y), (x + w, y), (x + w, y + h), (x, y + h))),
+            st.floats(0.0, 2.5),
+            st.floats(0.0, 2.0),
+            st.floats(0.2, 1.0),
+            st.floats(0.2, 1.0),
+        ),
+    ),
+    max_size=3,
+).map(tuple)
+
+
+def _coords(limit: float) -> st.SearchStrategy[float]:
+    return st.one_of(
+        st.floats(-0.5, limit + 0.5),
+        st.integers(0, int(limit * 8)).map(lambda k: k / 8),
+    )
+
+
+@st.composite
+def _segments(draw: st.DrawFn, width: float, height: float, max_size: int) -> list[tuple[float, float, float, float]]:
+    out = []
+    for _ in range(draw(st.integers(1, max_size))):
+        x0, y0 = draw(_coords(width)), draw(_coords(height))
+        kind = draw(st.sampled_from(["free", "point", "horizontal", "vertical"]))
+        if kind == "point":
+            x1, y1 = x0, y0
+        elif kind == "horizontal":
+            x1, y1 = draw(_coords(width)), y0
+        elif kind == "vertical":
+            x1, y1 = x0, draw(_coords(height))
+        else:
+            x1, y1 = draw(_coords(width)), draw(_coords(height))
+        out.append((x0, y0, x1, y1))
+    return out
+
+
+@settings(max_examples=150, deadline=None)
+@given(_SMALL_FIELDS, _SMALL_COVERAGE, _SMALL_OBSTACLES, st.data())
+def test_equals_a_plain_python_brute_force_on_small_grids(
+    size: tuple[float, float],
+    coverage: CoverageConfig,
+    obstacles: tuple[Obstacle, ...],
+    data: st.DataObject,
+) -> None:
+    field = FieldConfig(width_m=size[0], height_m=size[1])
+    segments = data.draw(_segments(*size, max_size=6))
+    g = CoverageGrid(field, coverage, obstacles)
+    mark(g, *segments)
+    expected = brute_force_loop(field, coverage, obstacles, segments)
+    assert np.array_equal(g.covered, expected)
+    assert g.covered_count == int(expected.sum())
+
+
+@st.composite
+def _sim2_segments(draw: st.DrawFn) -> list[tuple[float, float, float, float]]:
+    out = []
+    for _ in range(draw(st.integers(1, 12))):
+        x0, y0 = draw(_coords(20.0)), draw(_coords(20.0))
+        length = draw(st.one_of(st.floats(0.0, 3.0), st.floats(0.0, 22.0), st.sampled_from([0.0, 0.25, 15.0])))
+        heading = draw(st.one_of(st.floats(-math.pi, math.pi), st.sampled_from([0.0, math.pi / 2, math.pi / 4])))
+        out.append((x0, y0, x0 + length * math.cos(heading), y0 + length * math.sin(heading)))
+    return out
+
+
+@settings(max_examples=150, deadline=None)
+@given(_sim2_segments())
+def test_equals_a_brute_force_on_the_sim2_grid_including_long_segments(
+    segments: list[tuple[float, float, float, float]],
+) -> None:
+    g = CoverageGrid(SIM2.field, SIM2.coverage, SIM2.obstacles)
+    mark(g, *segments)
+    assert np.array_equal(g.covered, brute_force_numpy(g, segments))
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.sampled_from([(0.25, 1.7), (0.25, 2.3), (0.1, 0.35), (0.5, 0.2), (0.3, 0.9)]),
+    st.sampled_from([(8.0, 6.0), (6.0, 8.0)]),
+    st.data(),
+)
+def test_equals_a_brute_force_for_other_cells_and_radii(
+    cell_radius: tuple[float, float], size: tuple[float, float], data: st.DataObject
+) -> None:
+    """Radii large against the cell, where the band across the major axis matters."""
+    field = FieldConfig(width_m=size[0], height_m=size[1])
+    g = CoverageGrid(field, CoverageConfig(cell_m=cell_radius[0], radius_m=cell_radius[1]), ())
+    segments = data.draw(_segments(*size, max_size=6))
+    mark(g, *segments)
+    assert np.array_equal(g.covered, brute_force_numpy(g, segments))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(_sim2_segments(), min_size=1, max_size=8))
+def test_coverage_never_decreases_and_never_exceeds_one(
+    calls: list[list[tuple[float, float, float, float]]],
+) -> None:
+    g = CoverageGrid(SIM2.field, SIM2.coverage, SIM2.obstacles)
+    before = g.covered
+    ratio = g.ratio
+    for segments in calls:
+        mark(g, *segments)
+        now = g.covered
+        assert (now | before).tolist() == now.tolist()  # nothing uncovered
+        assert not (now & ~g.free).any()
+        assert ratio <= g.ratio <= 1.0
+        assert g.covered_count == int(now.sum()) <= g.free_count
+        before, ratio = now, g.ratio

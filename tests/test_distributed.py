@@ -1,0 +1,186 @@
+"""The distributed runtime for real: a world process, agent processes, Zenoh on loopback.
+
+The equivalence tests are the proof that the distributed runtime is the model:
+the same scenario, policy and seed give the same trajectories and step counts
+over Zenoh as in one process, with no deadline missed.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from collections.abc import Iterator
+from pathlib import Path
+
+import msgpack
+import pytest
+
+from analysis.logread import read_log
+from orchestrator.distributed import run_distributed
+from orchestrator.inproc import run_logged
+from orchestrator.runspec import RunSpec, prepare_scenario
+from protocol import keys
+from protocol.codec import DecodeError, decode, encode
+from protocol.messages import Command, Event, Feedback, Message, Pose, Tick
+from protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+
+pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(240)]
+
+
+def spec(scenario: str, policy: str, seed: int, transport: str, run_id: str, **kw: int) -> RunSpec:
+    s = prepare_scenario(scenario, kw.get("robots"), kw.get("max_steps"))
+    return RunSpec(run_id, s, policy, seed, s.max_steps, transport)
+
+
+def decoded(path: Path) -> Iterator[tuple[str, Message]]:
+    """Every decodable message of a log (hostile payloads are recorded too, and skipped)."""
+    log = read_log(path)
+    assert not log.truncated, log.error
+    for rec in log.messages:
+        try:
+            yield rec.topic, decode(rec.payload)
+        except DecodeError:
+            continue
+
+
+def trajectories(path: Path) -> dict[str, list[object]]:
+    """Per key, the decoded pose/command/feedback/tick sequence of a log."""
+    out: dict[str, list[object]] = defaultdict(list)
+    for topic, msg in decoded(path):
+        if isinstance(msg, Pose | Command | Feedback | Tick):
+            # keys differ only by run id: normalise it away
+            out[topic.split("/", 2)[2]].append(msg)
+    return out
+
+
+def events(path: Path) -> list[Event]:
+    return [m for _, m in decoded(path) if isinstance(m, Event)]
+
+
+@pytest.mark.parametrize(
+    ("scenario", "policy", "seed", "max_steps"),
+    [("sim2", "pvfh", 3, 80), ("sim1", "vfh", 4, None), ("sec3", "stress", 5, 60)],
+)
+def test_distributed_run_equals_inproc_run(
+    tmp_path: Path, scenario: str, policy: str, seed: int, max_steps: int | None
+) -> None:
+    kw = {"max_steps": max_steps} if max_steps else {}
+    a = spec(scenario, policy, seed, "inproc", "eqa", **kw)
+    b = spec(scenario, policy, seed, "zenoh", "eqb", **kw)
+    ra = run_logged(a, tmp_path / "a.mcap")
+    rb = run_distributed(b, tmp_path / "b.mcap")
+    assert rb.failed is None
+    assert rb.missed_deadlines == 0
+    assert not [e for e in events(tmp_path / "b.mcap") if e.name == "deadline_missed"]
+    assert (ra.steps, ra.steps_run, ra.success, ra.robot_steps) == (rb.steps, rb.steps_run, rb.success, rb.robot_steps)
+    assert ra.final_coverage == rb.final_coverage
+    ta, tb = trajectories(tmp_path / "a.mcap"), trajectories(tmp_path / "b.mcap")
+    assert ta.keys() == tb.keys()
+    for key in ta:
+        # message for message; a repeated feedback (at-least-once delivery) may
+        # appear twice in the distributed log, so compare the distinct sequence
+        dedup = [m for i, m in enumerate(tb[key]) if i == 0 or m != tb[key][i - 1]]
+        assert ta[key] == dedup, key
+
+
+def test_malformed_payloads_are_dropped_and_the_run_is_unchanged(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    run = "hostile"
+    b = spec("sim2", "pvfh", 7, "zenoh", run, max_steps=40)
+    a = spec("sim2", "pvfh", 7, "inproc", "calm", max_steps=40)
+    ra = run_logged(a, tmp_path / "a.mcap")
+    garbage = [
+        b"",
+        b"\xc1",  # never valid msgpack
+        b"\x93\x01\x02",  # truncated array
+        msgpack.packb({"v": 1, "k": "command"}),  # missing fields
+        msgpack.packb({"v": 99, "k": "command", "robot": 0}),  # unknown version
+        msgpack.packb({"v": 1, "k": "teleport", "robot": 0}),  # unknown kind
+        encode(Pose(robot=1, step=1, x=1.0, y=1.0, heading=0.0)),  # pose on robot 0's keys
+        encode(Command(robot=0, step=10**6, heading=0.0, distance=1.0, avoid=False)),  # far future
+        encode(Command(robot=0, step=1, heading=0.0, distance=1e9, avoid=False)),  # too far
+        msgpack.packb(
+            {"v": 1, "k": "command", "robot": 0, "step": 1, "heading": float("nan"), "distance": 1.0, "avoid": False}
+        ),
+        b"\x00" * 2_000_000,  # over the size limit
+    ]
+    targets = [keys.command(run, 0), keys.pose(run, 0), keys.robot_event(run, 0), keys.command(run, 999)]
+    done = threading.Event()
+    sent = [0]
+
+    def inject() -> None:
+        with ZenohBus(zenoh_config("client", connect=[endpoint], connect_timeout_ms=20_000)) as bus:
+            started = threading.Event()
+            bus.subscribe(keys.tick(run), lambda _k, _p: started.set())
+            if not started.wait(60):
+                return
+            for _ in range(3):
+                for key in targets:
+                    for g in garbage:
+                        bus.publish(key, g)
+                        sent[0] += 1
+            done.set()
+
+    t = threading.Thread(target=inject, daemon=True)
+    t.start()
+    rb = run_distributed(b, tmp_path / "b.mcap", listen=endpoint)
+    t.join(30)
+    assert done.is_set() and sent[0] > 0
+    assert rb.failed is None and rb.missed_deadlines == 0
+    drops = [e for e in events(tmp_path / "b.mcap") if e.name == "message_dropped"]
+    assert drops, "no message_dropped event"
+    log_text = (tmp_path / "b.log").read_text()
+    assert "dropped message on" in log_text
+    assert (ra.steps_run, ra.final_coverage) == (rb.steps_run, rb.final_coverage)
+
+
+def test_agent_that_leaves_is_lost_and_the_run_goes_on(tmp_path: Path) -> None:
+    from orchestrator.distributed import KillPlan
+
+    b = spec("sim2", "pvfh", 2, "zenoh", "leave", max_steps=40, robots=4)
+    t0 = time.monotonic()
+    rb = run_distributed(b, tmp_path / "b.mcap", kills=[KillPlan(robot=2, step=10)])
+    assert time.monotonic() - t0 < 120
+    assert rb.failed is None
+    assert rb.robots_lost == (2,)
+    lost = [e for e in events(tmp_path / "b.mcap") if e.name == "robot_lost"]
+    assert [e.robot for e in lost] == [2] and lost[0].step >= 10
+    poses = trajectories(tmp_path / "b.mcap")
+    assert max(p.step for p in poses["robot/2/pose"]) < 40 <= max(p.step for p in poses["robot/1/pose"])  # type: ignore[attr-defined]
+
+
+def test_late_joiner_is_waited_for(tmp_path: Path) -> None:
+    """The world waits, through liveliness, for an agent that starts late (here: by hand)."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    run = "late"
+    b = spec("sim1", "pvfh", 1, "zenoh", run, max_steps=5)
+    procs: list[subprocess.Popen[bytes]] = []
+
+    def start_late() -> None:
+        with ZenohBus(zenoh_config("client", connect=[endpoint], connect_timeout_ms=30_000)) as bus:
+            world_up = threading.Event()
+            bus.watch_tokens(keys.alive_world(run), lambda _k: world_up.set(), lambda _k: None)
+            if not world_up.wait(60):
+                return
+        time.sleep(1.0)  # deliberately late: the world must wait, not start without it
+        argv = [sys.executable, "-m", "agent.cli", "--id", "0", "--connect", endpoint, "--run-id", run]
+        procs.append(subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+
+    t = threading.Thread(target=start_late, daemon=True)
+    t.start()
+    try:
+        rb = run_distributed(b, tmp_path / "b.mcap", listen=endpoint, external_agents=1)
+        t.join(30)
+        assert procs, "the late agent was never started"
+        assert procs[0].wait(30) == 0
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert rb.failed is None and rb.steps_run >= 1
+    joined = [e for e in events(tmp_path / "b.mcap") if e.name == "robot_joined"]
+    assert [e.robot for e in joined] == [0]
