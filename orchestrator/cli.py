@@ -17,6 +17,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
 from agent.policies import POLICY_NAMES
+from orchestrator.distributed import Faults, KillPlan
 from orchestrator.runspec import RunSpec, make_run_id, prepare_scenario
 from world.engine import StepOutcome
 from world.result import RunResult, format_result
@@ -54,6 +55,17 @@ def orchestrate(
         str | None,
         typer.Option(help="Endpoint the world's embedded router listens on (default: a free loopback port)."),
     ] = None,
+    kill: Annotated[
+        list[str] | None,
+        typer.Option(help="Fault injection: SIGKILL robot ROBOT (or 'world') at step STEP, as ROBOT@STEP; repeatable."),
+    ] = None,
+    chaos: Annotated[
+        float, typer.Option(help="Fault injection: each step, kill each live agent with this probability (seeded).")
+    ] = 0.0,
+    respawn: Annotated[bool, typer.Option(help="Start a replacement process for every killed robot.")] = False,
+    external_agents: Annotated[
+        int, typer.Option(help="Wait for this many agents (the highest ids) started elsewhere, e.g. on boards.", min=0)
+    ] = 0,
     json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON lines.")] = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
@@ -74,6 +86,22 @@ def orchestrate(
         console.print(f"[red]error:[/red] --out {out}: {exc}")
         raise typer.Exit(2) from None
     policy_name = policy
+    try:
+        faults = Faults(tuple(KillPlan.parse(k) for k in kill or ()), chaos, respawn)
+        if not 0.0 <= chaos <= 1.0:
+            raise ValueError(f"--chaos {chaos}: expected a probability in [0, 1]")
+        if not 0 <= external_agents <= scen.robots:
+            raise ValueError(f"--external-agents {external_agents}: expected 0..{scen.robots} (the robot count)")
+        for plan in faults.kills:
+            if plan.robot >= scen.robots:
+                raise ValueError(f"--kill {plan.robot}@{plan.step}: no robot {plan.robot} (ids 0..{scen.robots - 1})")
+        if inproc and (faults.kills or chaos or respawn or external_agents):
+            raise ValueError(
+                "--kill, --chaos, --respawn and --external-agents need the distributed runtime (no --inproc)"
+            )
+    except ValueError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
     results: list[RunResult] = []
     failed = False
     for k in range(runs):
@@ -96,7 +124,15 @@ def orchestrate(
             else:
                 from orchestrator.distributed import run_distributed
 
-                result = run_distributed(spec, path, step_deadline_s=step_deadline, listen=listen, on_step=on_step)
+                result = run_distributed(
+                    spec,
+                    path,
+                    step_deadline_s=step_deadline,
+                    listen=listen,
+                    on_step=on_step,
+                    faults=faults,
+                    external_agents=external_agents,
+                )
         results.append(result)
         failed = failed or result.failed is not None
         if json_out:

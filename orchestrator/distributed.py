@@ -25,11 +25,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+import numpy as np
+
 from orchestrator.inproc import result_metadata
 from orchestrator.recorder import RESULT_METADATA_NAME, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, McapRecorder
 from orchestrator.runspec import RunSpec
 from protocol import keys
-from protocol.codec import DecodeError, decode
+from protocol.codec import DecodeError, decode, encode
 from protocol.messages import Event, Tick
 from world.engine import StepOutcome
 from world.result import RunResult, result_from_json
@@ -44,13 +46,44 @@ EXIT_GRACE_S = 10.0
 """How long children get to exit by themselves before SIGTERM, then SIGKILL."""
 
 
+WORLD = -1
+"""KillPlan target meaning the world process."""
+
+CHAOS_SPAWN_KEY = 2**31 - 1
+"""spawn_key of the chaos stream: apart from every robot's (robot ids are < 2**31 - 1)."""
+
+
 @dataclass
 class KillPlan:
-    """Fault injection: SIGKILL robot `robot` once the world reaches `step`."""
+    """Fault injection: SIGKILL robot `robot` (or the world, `WORLD`) once the world reaches `step`."""
 
     robot: int
     step: int
     done: bool = False
+
+    @classmethod
+    def parse(cls, text: str) -> KillPlan:
+        """`ROBOT@STEP` or `world@STEP`."""
+        who, sep, when = text.partition("@")
+        if not sep or not when.strip().isdigit():
+            raise ValueError(f"--kill {text!r}: expected ROBOT@STEP or world@STEP, e.g. 3@20")
+        who = who.strip()
+        if who == "world":
+            return cls(WORLD, int(when))
+        if not who.isdigit():
+            raise ValueError(f"--kill {text!r}: robot must be a non-negative integer or 'world'")
+        return cls(int(who), int(when))
+
+
+@dataclass(frozen=True)
+class Faults:
+    """What the orchestrator does to its own children during a run."""
+
+    kills: tuple[KillPlan, ...] = ()
+    chaos_rate: float = 0.0
+    """Each step, each live started agent is killed with this probability."""
+    respawn: bool = False
+    """Start a replacement process for every killed robot."""
 
 
 @dataclass
@@ -204,7 +237,7 @@ def run_distributed(
     step_deadline_s: float = 2.0,
     listen: str | None = None,
     on_step: Callable[[StepOutcome], None] | None = None,
-    kills: Sequence[KillPlan] = (),
+    faults: Faults = Faults(),
     external_agents: int = 0,
 ) -> RunResult:
     """Run `spec` with one process per robot over Zenoh, recording to `path`.
@@ -215,7 +248,7 @@ def run_distributed(
         step_deadline_s: The world's step deadline.
         listen: The world router's listen endpoint (default: a free loopback port).
         on_step: Progress callback (gets a StepOutcome with only the tick filled).
-        kills: Fault injection plan.
+        faults: Fault injection: kills at given steps, chaos, respawn.
         external_agents: Robots (the highest ids) whose agents this does not start.
 
     Returns:
@@ -230,8 +263,9 @@ def run_distributed(
     log_path = path.with_suffix(".log")
     watch = _Watch()
     world_ready = threading.Event()
-    plans = [KillPlan(k.robot, k.step) for k in kills]
-    started_agents = [r for r in range(spec.robots - external_agents)]
+    if not 0 <= external_agents <= spec.robots:
+        raise ValueError(f"external agents {external_agents} must be in [0, {spec.robots}]")
+    started_agents = list(range(spec.robots - external_agents))
 
     def on_world_line(line: str) -> None:
         if WORLD_READY_LINE in line:
@@ -252,16 +286,17 @@ def run_distributed(
             bus = ZenohBus(zenoh_config("client", connect=[endpoint]))
             write = rec.write
             clock = time.time_ns
+            injector = _Injector(spec, faults, children, rec, endpoint, started_agents)
 
             def on_sample(key: str, payload: bytes) -> None:
                 write(key, payload, clock())
                 if key.endswith("/world/step") or key.endswith("/world/event"):
-                    _observe(key, payload, watch, on_step, plans, children)
+                    _observe(payload, watch, on_step, injector)
 
             bus.subscribe(keys.everything(run), on_sample)
             bus.declare_token(keys.alive_recorder(run))
             for r in started_agents:
-                children.start(f"agent{r}", agent_argv(spec, r, endpoint))
+                injector.start_agent(r)
             while not watch.finished.is_set():
                 if world.poll() is not None or stop_reason:
                     break
@@ -278,7 +313,7 @@ def run_distributed(
             if final is None:
                 return _failed(spec, f"the world exited (code {world.poll()}) without a result; see {log_path}", watch)
             result = result_from_json(final.detail)
-            children.wait_all([f"agent{r}" for r in started_agents], EXIT_GRACE_S)
+            children.wait_all([n for n in children.procs if n != "world"], EXIT_GRACE_S)
             rec.add_metadata(RESULT_METADATA_NAME, result_metadata(result))
             return result
         finally:
@@ -300,13 +335,74 @@ def _wait(event: threading.Event, timeout_s: float, abort: Callable[[], bool]) -
     return False
 
 
+class _Injector:
+    """Starts agents and carries out the fault plan; called from the recorder's thread."""
+
+    def __init__(
+        self,
+        spec: RunSpec,
+        faults: Faults,
+        children: Children,
+        rec: McapRecorder,
+        endpoint: str,
+        started: Sequence[int],
+    ) -> None:
+        self.spec = spec
+        self.faults = faults
+        self.plans = [KillPlan(k.robot, k.step) for k in faults.kills]
+        self.children = children
+        self.rec = rec
+        self.endpoint = endpoint
+        self.started = set(started)
+        self.current: dict[int, str] = {}
+        self.generation: dict[int, int] = {}
+        self.rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(CHAOS_SPAWN_KEY,)))
+        self.lock = threading.Lock()
+
+    def start_agent(self, robot: int) -> None:
+        """Start (or restart) robot `robot`'s process."""
+        gen = self.generation.get(robot, -1) + 1
+        self.generation[robot] = gen
+        name = f"agent{robot}" if gen == 0 else f"agent{robot}.{gen}"
+        self.current[robot] = name
+        self.children.start(name, agent_argv(self.spec, robot, self.endpoint))
+
+    def _record(self, ev: Event) -> None:
+        self.rec.write(keys.orchestrator_event(self.spec.run_id), encode(ev), time.time_ns())
+
+    def kill(self, robot: int, step: int, why: str) -> None:
+        """SIGKILL robot `robot` (or the world) and log it; respawn if asked."""
+        if robot == WORLD:
+            self.children.kill("world")
+            self._record(Event(step=step, name="world_killed", detail=why))
+            return
+        name = self.current.get(robot)
+        if name is None:
+            return  # not one of ours (an external board)
+        self.children.kill(name)
+        self._record(Event(step=step, name="robot_killed", robot=robot, detail=why))
+        del self.current[robot]
+        if self.faults.respawn:
+            self.start_agent(robot)
+
+    def on_tick(self, tick: Tick) -> None:
+        """Apply the plan for the world having reached `tick.step`."""
+        with self.lock:
+            for plan in self.plans:
+                if not plan.done and tick.step >= plan.step:
+                    plan.done = True
+                    self.kill(plan.robot, tick.step, f"--kill at step {plan.step}")
+            if self.faults.chaos_rate > 0.0:
+                for robot in sorted(self.current):
+                    if robot in tick.live and self.rng.random() < self.faults.chaos_rate:
+                        self.kill(robot, tick.step, f"--chaos {self.faults.chaos_rate}")
+
+
 def _observe(
-    key: str,
     payload: bytes,
     watch: _Watch,
     on_step: Callable[[StepOutcome], None] | None,
-    plans: Sequence[KillPlan],
-    children: Children,
+    injector: _Injector,
 ) -> None:
     try:
         msg = decode(payload)
@@ -315,10 +411,7 @@ def _observe(
     if isinstance(msg, Tick):
         with watch.lock:
             watch.step, watch.tick = msg.step, msg
-        for plan in plans:
-            if not plan.done and msg.step >= plan.step:
-                plan.done = True
-                children.kill(f"agent{plan.robot}")
+        injector.on_tick(msg)
         if on_step is not None:
             on_step(StepOutcome((), msg, ()))
     elif isinstance(msg, Event) and msg.name in ("run_finished", "run_failed"):

@@ -9,6 +9,7 @@ Layout (`<run>` is the run id, `<id>` a robot id, 0..N-1):
     pvfh/<run>/world/step           world -> all     Tick after every step
     pvfh/<run>/world/event          world -> all     Event (joins, losses, misses, drops)
     pvfh/<run>/world/run            world queryable  RunInfo for joining agents
+    pvfh/<run>/orchestrator/event   orchestrator     Event (robot_killed, world_killed), log only
     pvfh/<run>/alive/robot/<id>     agent token      liveliness: the robot is up
     pvfh/<run>/alive/world          world token      liveliness: the world is up
     pvfh/<run>/alive/recorder       recorder token   liveliness: the recorder is listening
@@ -83,6 +84,11 @@ def tick(run: str) -> str:
 def world_event(run: str) -> str:
     """Key of the world's Events."""
     return f"{ROOT}/{check_run_id(run)}/world/event"
+
+
+def orchestrator_event(run: str) -> str:
+    """Key of the orchestrator's own Events (fault injection), written to the log."""
+    return f"{ROOT}/{check_run_id(run)}/orchestrator/event"
 
 
 def run_info(run: str) -> str:

@@ -153,6 +153,8 @@ EVENT_NAMES = frozenset(
         "robot_joined",
         "robot_lost",
         "robot_respawned",
+        "robot_killed",
+        "world_killed",
         "deadline_missed",
         "message_dropped",
         "pvfh_reset",

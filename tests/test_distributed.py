@@ -138,11 +138,11 @@ def test_malformed_payloads_are_dropped_and_the_run_is_unchanged(tmp_path: Path)
 
 
 def test_agent_that_leaves_is_lost_and_the_run_goes_on(tmp_path: Path) -> None:
-    from orchestrator.distributed import KillPlan
+    from orchestrator.distributed import Faults, KillPlan
 
     b = spec("sim2", "pvfh", 2, "zenoh", "leave", max_steps=40, robots=4)
     t0 = time.monotonic()
-    rb = run_distributed(b, tmp_path / "b.mcap", kills=[KillPlan(robot=2, step=10)])
+    rb = run_distributed(b, tmp_path / "b.mcap", faults=Faults(kills=(KillPlan(robot=2, step=10),)))
     assert time.monotonic() - t0 < 120
     assert rb.failed is None
     assert rb.robots_lost == (2,)

@@ -45,7 +45,16 @@ IntArray = NDArray[np.intp]
 
 
 def cells_across(length_m: float, cell_m: float) -> int:
-    """Number of whole cells of side `cell_m` in `length_m` (1e-9 relative slack)."""
+    """Number of whole cells along one side of the field (the grid rule).
+
+    Args:
+        length_m: The field's width or height.
+        cell_m: The cell's side.
+
+    Returns:
+        floor(length / cell), a ratio within 1e-9 (relative) below an integer
+        counting as that integer.
+    """
     return math.floor(length_m / cell_m * (1.0 + 1e-9))
 
 
@@ -97,7 +106,9 @@ class CoverageGrid:
         # Half-width, across the major axis, of the band that holds every cell
         # within r of a segment whose slope against that axis is at most 1.
         band_m = self.radius_m * math.sqrt(2.0)
-        self._minor_width = min(math.ceil(2.0 * band_m / self.cell_m) + 3, n_max + 2)
+        # ceil(2 band / cell) + 1 cells hold every centre in a band of that
+        # width; one more absorbs rounding in where the window starts.
+        self._minor_width = min(math.ceil(2.0 * band_m / self.cell_m) + 2, n_max + 2)
         self._minor_offset = band_m / self.cell_m + 0.5
         self._major_offset = self.radius_m / self.cell_m + 0.5
         self._minor_range = np.arange(self._minor_width)
@@ -164,7 +175,7 @@ class CoverageGrid:
         hi_a = np.maximum(a0, a1)
         first_a = np.minimum(np.maximum(np.floor(lo_a * inv_cell - self._major_offset), 0.0), top)
         span = float(np.abs(sa).max()) + 2.0 * self.radius_m
-        width_a = min(math.ceil(span * inv_cell) + 3, self._n_max + 2)
+        width_a = min(math.ceil(span * inv_cell) + 2, self._n_max + 2)  # as for the minor width
         ia = first_a.astype(np.intp) + self._major_range[:width_a]
         ca = self._centre_m[ia]
         # Minor window: around the segment's line at the clamped column centre.

@@ -50,6 +50,8 @@ class WorldEngine:
         self.heading: dict[int, float] = dict.fromkeys(ids, 0.0)
         self.live: list[int] = list(ids)
         self.lost: list[int] = []
+        self.losses: list[tuple[int, int]] = []
+        """Every loss as (robot, step), including robots that later rejoined."""
         self.step = 0
         self.goal_step: dict[int, int] = {}
         self.coverage_step: int | None = None
@@ -62,6 +64,7 @@ class WorldEngine:
         if robot in self.live:
             self.live.remove(robot)
             self.lost.append(robot)
+            self.losses.append((robot, self.step))
 
     def add(self, robot: int, x_m: float | None = None, y_m: float | None = None) -> None:
         """A robot (re)joins at (x, y), by default where it was last seen."""
@@ -106,7 +109,8 @@ class WorldEngine:
 
     # -- the step -------------------------------------------------------------
 
-    def _feedback(self, robot: int, executed: bool, contact: Contact | None) -> Feedback:
+    def feedback_for(self, robot: int, executed: bool, contact: Contact | None = None) -> Feedback:
+        """Robot `robot`'s feedback for the step just resolved."""
         cx, cy = self.scenario.centre.at(self.step + 1)
         return Feedback(
             robot=robot,
@@ -137,7 +141,7 @@ class WorldEngine:
         if len(xs):
             self.coverage.mark_segments(xs, ys, xs, ys)
         events = self._check_measure(self.live)
-        feedbacks = tuple(self._feedback(r, True, None) for r in self.live)
+        feedbacks = tuple(self.feedback_for(r, True, None) for r in self.live)
         return StepOutcome(feedbacks, self._tick(), tuple(events))
 
     def resolve(self, commands: Mapping[int, Command]) -> StepOutcome:
@@ -189,6 +193,6 @@ class WorldEngine:
                         nx=float(cast.normal_x[j]),
                         ny=float(cast.normal_y[j]),
                     )
-            feedbacks.append(self._feedback(r, executed[j], contact))
+            feedbacks.append(self.feedback_for(r, executed[j], contact))
         events = self._check_measure(live)
         return StepOutcome(tuple(feedbacks), self._tick(), tuple(events))

@@ -16,7 +16,8 @@ the path runs (nearly) parallel to is skipped: the first point such a path
 shares with it is a vertex, which the neighbouring edge reports. The walls need
 neither that skip nor the vertex tests: a robot inside the field leaves it
 through the first wall line it meets going outward. A circle counts only while
-the robot moves toward its centre.
+the robot moves toward its centre (by more than the tolerance, so a robot on a
+circle moving along its tangent leaves it).
 
 Every test is a closed interval widened by `HIT_TOLERANCE_M`: a vertex within
 that distance of the path's line is on it (so a path through a vertex cannot
@@ -127,7 +128,7 @@ def _constant(value: FloatArray | float, rows: int) -> FloatArray:
 
 
 def points_in_obstacle(x_m: FloatArray, y_m: FloatArray, obstacle: Obstacle) -> BoolArray:
-    """Vectorised `world.scenario.point_in_obstacle`: strictly inside, same arithmetic.
+    """Vectorised `world.scenario.point_in_obstacle`, with the same arithmetic.
 
     Args:
         x_m: Point x coordinates, any shape.
@@ -135,9 +136,10 @@ def points_in_obstacle(x_m: FloatArray, y_m: FloatArray, obstacle: Obstacle) -> 
         obstacle: A circle or a polygon.
 
     Returns:
-        A bool array of the broadcast shape, True where the point is strictly
-        inside. The arithmetic is the scalar function's, operation for
-        operation, so the two agree on every point.
+        A bool array of the broadcast shape, True where the point is inside
+        (strictly for circles; by ray casting toward +x for polygons). The
+        arithmetic is the scalar function's, operation for operation, so the
+        two agree on every point, boundary points included.
     """
     x = np.asarray(x_m, dtype=np.float64)
     y = np.asarray(y_m, dtype=np.float64)
@@ -246,10 +248,18 @@ class Geometry:
         self._normal_table = table
 
     def is_free(self, x_m: float, y_m: float) -> bool:
-        """Whether (x, y) is strictly inside the field and not strictly inside any obstacle.
+        """Whether a point is free space: strictly inside the field, inside no obstacle.
 
-        The scenario loader's rule for start positions; a point on an obstacle's
-        boundary counts as free.
+        The scenario loader's rule for start positions: obstacles are tested with
+        `world.scenario.point_in_obstacle` (a point on a circle, or on most of a
+        polygon's boundary, counts as free).
+
+        Args:
+            x_m: Point x, world frame.
+            y_m: Point y, world frame.
+
+        Returns:
+            True if a robot may stand at (x_m, y_m).
         """
         if not (0.0 < x_m < self.field.width_m and 0.0 < y_m < self.field.height_m):
             return False
@@ -278,9 +288,9 @@ class Geometry:
         free space: inside the field and not inside any obstacle (a robot is
         always left there by the previous step). A start exactly on an obstacle's
         boundary is allowed: moving away from it is not a hit, moving into it
-        is, at s_hit = 0 (a start on a polygon's edge that moves within about
-        1e-9 rad of parallel to it is the one case not guarded). Results for a
-        start that breaks the invariant are unspecified.
+        is, at s_hit = 0. Not guarded: a start exactly on a polygon's edge (or a
+        small circle) moving within about 1e-9 rad of parallel (tangent) to it.
+        Results for a start that breaks the invariant are unspecified.
 
         Args:
             x_m: Start x of each robot, shape (N,).

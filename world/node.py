@@ -111,6 +111,7 @@ class WorldNode:
         self._lock = threading.Condition()
         self._joined: set[int] = set()
         self._left: set[int] = set()
+        self._rejoined: set[int] = set()
         self._present_extra: set[str] = set()
         self._last_seen_ns: dict[int, int] = {}
         self._pending = _StepState()
@@ -189,6 +190,8 @@ class WorldNode:
             self._joined.add(robot)
             self._left.discard(robot)
             self._last_seen_ns[robot] = time.monotonic_ns()
+            if self.phase is Phase.RUNNING and robot not in self.engine.live:
+                self._rejoined.add(robot)
             self._lock.notify_all()
         self.log(f"robot {robot} joined")
         self._event(Event(step=self.engine.step, name="robot_joined", robot=robot))
@@ -285,8 +288,13 @@ class WorldNode:
                 self.resent += 1
                 self.bus.publish(keys.contact(self.run, r), payload)
 
-    def _apply_losses(self) -> None:
-        """Remove robots whose token left (called with the lock held)."""
+    def _apply_membership(self) -> None:
+        """Remove robots whose token left; re-admit lost robots that came back.
+
+        Called with the lock held. A robot that rejoins (a respawned process)
+        continues from its last pose with whatever memory its new process has;
+        it gets the current step's feedback at once so it can answer this step.
+        """
         now = time.monotonic_ns()
         for robot in sorted(self._left):
             if robot in self.engine.live:
@@ -297,6 +305,16 @@ class WorldNode:
                     Event(step=self.engine.step, name="robot_lost", robot=robot, value=silent_ms, detail="liveliness")
                 )
         self._left.clear()
+        for robot in sorted(self._rejoined):
+            if robot in self.engine.live or robot not in self.engine.x:
+                continue
+            self.engine.add(robot)
+            self.log(f"robot {robot} rejoined at step {self.engine.step}")
+            self._event(Event(step=self.engine.step, name="robot_respawned", robot=robot))
+            payload = encode(self.engine.feedback_for(robot, executed=False))
+            self._sent_feedback[robot] = payload
+            self.bus.publish(keys.contact(self.run, robot), payload)
+        self._rejoined.clear()
 
     def _collect(self) -> tuple[dict[int, Command], list[int]]:
         """Wait for every live robot's answer to the last feedback, or the deadline.
@@ -310,7 +328,7 @@ class WorldNode:
         resend_at = now + self.resend_after_s
         with self._lock:
             while True:
-                self._apply_losses()
+                self._apply_membership()
                 live = engine.live
                 if all(r in self._pending.commands for r in live) or self._stop.is_set():
                     break
@@ -339,7 +357,7 @@ class WorldNode:
         with self._lock:
             self.phase = Phase.RUNNING
             self._pending = _StepState(step=1)
-            self._apply_losses()
+            self._apply_membership()
         outcome = engine.start()
         self._publish(outcome)
         failed: str | None = None

@@ -81,7 +81,7 @@ def result_of(
         final_coverage=float(engine.coverage.ratio),
         steps_run=engine.step,
         robots=s.robots,
-        robots_lost=tuple(engine.lost),
+        robots_lost=tuple(r for r, _ in engine.losses),
         missed_deadlines=missed,
         failed=failed,
     )

@@ -1,0 +1,372 @@
+"""Zenoh authentication and access control for a secure run (`--secure`).
+
+What it does: the world's embedded router authenticates every client with a
+user name and password (Zenoh's `transport/auth/usrpwd`, checked against a
+dictionary file) and filters every message through an access-control list
+(Zenoh's `access_control`) that denies everything by default. Each robot's
+user may publish only its own keys and declare only its own liveliness
+token; the recorder's user may listen to the whole run. See docs/SECURITY.md
+for the threat model.
+
+Verified with eclipse-zenoh 1.10.2 (tests/test_security.py): a client with a
+wrong password, an unknown user or no credentials is refused at `open`
+("Unable to connect to any of [...]"), and ACL subjects matched by
+`usernames` filter puts, declarations, liveliness tokens, queries and
+replies in both directions. The world's own (in-process) session is not a
+transport face of its router, so the ACL never filters it.
+
+Identification: an ACL subject is a user name, which Zenoh only knows for
+clients that authenticated with usrpwd. (Subjects by network interface or by
+TLS certificate common name also exist in Zenoh; interfaces do not tell two
+robots on one board apart, and certificates need a PKI, see docs/SECURITY.md.)
+
+Files (all written 0600, in a 0700 directory): `<user>.password` (the
+password, one line), `<user>.json5` (a client Zenoh config with the user and
+password, usable as `--config`), and `router.dict` (`user:password` lines,
+the router's `dictionary_file`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import secrets
+import stat
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from protocol import keys
+
+RECORDER_USER = "recorder"
+"""User name of the recorder (the orchestrator's session): listens to the whole run."""
+
+DICTIONARY_FILE = "router.dict"
+"""Name of the router's user:password dictionary inside a credentials directory."""
+
+PASSWORD_SUFFIX = ".password"
+CLIENT_CONFIG_SUFFIX = ".json5"
+USER_NAME_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-")
+PASSWORD_BYTES = 24
+"""Entropy of a generated password (bytes; 32 URL-safe characters)."""
+
+
+class CredentialError(ValueError):
+    """A credentials file that is missing, malformed or readable by others."""
+
+
+@dataclass(frozen=True, slots=True)
+class Credentials:
+    """Where the credentials of one run live.
+
+    Attributes:
+        directory: The credentials directory (mode 0700).
+        dictionary_file: The router's `user:password` dictionary (mode 0600).
+        users: User name -> password file (mode 0600), for every user in the dictionary.
+    """
+
+    directory: Path
+    dictionary_file: Path
+    users: Mapping[str, Path]
+
+    def password_file(self, user: str) -> Path:
+        """The password file of `user` (KeyError if it has none)."""
+        return self.users[user]
+
+    def client_config_file(self, user: str) -> Path:
+        """The client Zenoh config (JSON5, user and password) of `user`."""
+        return self.directory / f"{check_user(user)}{CLIENT_CONFIG_SUFFIX}"
+
+
+def robot_user(robot: int) -> str:
+    """The user name of robot `robot` (e.g. "robot3")."""
+    if not isinstance(robot, int) or isinstance(robot, bool) or robot < 0:
+        raise ValueError(f"robot id {robot!r} must be an integer >= 0")
+    return f"robot{robot}"
+
+
+def check_user(user: str) -> str:
+    """Return `user` if it is a valid user name (1-64 of A-Z a-z 0-9 _ -), else raise ValueError."""
+    if not isinstance(user, str) or not 0 < len(user) <= 64 or not set(user) <= USER_NAME_CHARS:
+        raise ValueError(f"user name {user!r} must be 1-64 characters of A-Z, a-z, 0-9, '_' or '-'")
+    return user
+
+
+def _write_private(path: Path, text: str) -> None:
+    """Write `text` to `path` so that it is never readable by anyone but the owner."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with contextlib.suppress(FileNotFoundError):
+        tmp.unlink()
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(text)
+    os.chmod(tmp, 0o600)  # in case the umask or the file system widened it
+    os.replace(tmp, path)
+
+
+def check_private(path: Path) -> None:
+    """Raise CredentialError unless `path` is a regular file readable by its owner only."""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise CredentialError(f"{path}: no such file") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise CredentialError(f"{path}: not a regular file")
+    if st.st_mode & 0o077:
+        raise CredentialError(f"{path}: mode {stat.S_IMODE(st.st_mode):04o} lets others read it; chmod 600 it")
+
+
+def read_password(path: str | os.PathLike[str]) -> str:
+    """The password in `path` (its first line), after checking the file is private (0600).
+
+    Raises:
+        CredentialError: The file is missing, readable by group or others, or empty.
+    """
+    p = Path(path)
+    check_private(p)
+    lines = p.read_text(encoding="utf-8").splitlines()
+    password = lines[0].strip() if lines else ""
+    if not password:
+        raise CredentialError(f"{p}: empty password file")
+    if ":" in password or any(c.isspace() for c in password):
+        raise CredentialError(f"{p}: a password may contain neither ':' nor whitespace")
+    return password
+
+
+def _dictionary_text(passwords: Mapping[str, str]) -> str:
+    return "".join(f"{user}:{pw}\n" for user, pw in sorted(passwords.items()))
+
+
+def generate_credentials(
+    directory: str | os.PathLike[str],
+    robots: Iterable[int],
+    *,
+    extra_users: Sequence[str] = (RECORDER_USER,),
+) -> Credentials:
+    """Create (or complete) a credentials directory for a run.
+
+    Every user (`robot<id>` for each robot, plus `extra_users`) gets a
+    password file and a client config; the router gets the dictionary of all
+    of them. A password file that already exists is kept (an operator may
+    have given a board its password), so calling this twice is harmless;
+    the dictionary is always rewritten from the password files.
+
+    Args:
+        directory: Where the files go (created with mode 0700 if missing).
+        robots: The run's robot ids.
+        extra_users: More users (default: the recorder).
+
+    Returns:
+        The paths of what was written.
+
+    Raises:
+        CredentialError: An existing password file is readable by others or malformed.
+    """
+    d = Path(directory)
+    d.mkdir(mode=0o700, parents=True, exist_ok=True)
+    os.chmod(d, 0o700)
+    users = [robot_user(r) for r in robots] + [check_user(u) for u in extra_users]
+    if len(set(users)) != len(users):
+        raise ValueError(f"duplicate user names in {users}")
+    passwords: dict[str, str] = {}
+    files: dict[str, Path] = {}
+    for user in users:
+        path = d / f"{user}{PASSWORD_SUFFIX}"
+        if path.exists():
+            passwords[user] = read_password(path)
+        else:
+            passwords[user] = secrets.token_urlsafe(PASSWORD_BYTES)
+            _write_private(path, passwords[user] + "\n")
+        files[user] = path
+        _write_private(d / f"{user}{CLIENT_CONFIG_SUFFIX}", client_config_json5(user, passwords[user]))
+    dictionary = d / DICTIONARY_FILE
+    _write_private(dictionary, _dictionary_text(passwords))
+    return Credentials(directory=d, dictionary_file=dictionary, users=files)
+
+
+def load_credentials(directory: str | os.PathLike[str]) -> Credentials:
+    """The credentials already in `directory` (every `<user>.password` and the dictionary).
+
+    Raises:
+        CredentialError: The dictionary is missing or a file is not private.
+    """
+    d = Path(directory)
+    dictionary = d / DICTIONARY_FILE
+    check_private(dictionary)
+    users = {p.name.removesuffix(PASSWORD_SUFFIX): p for p in sorted(d.glob(f"*{PASSWORD_SUFFIX}"))}
+    for path in users.values():
+        check_private(path)
+    return Credentials(directory=d, dictionary_file=dictionary, users=users)
+
+
+# -- ACL ------------------------------------------------------------------------
+
+JsonObject = dict[str, object]
+
+
+def _rule(rule_id: str, flow: str, messages: Sequence[str], key_exprs: Sequence[str]) -> JsonObject:
+    return {
+        "id": rule_id,
+        "permission": "allow",
+        "flows": [flow],
+        "messages": list(messages),
+        "key_exprs": list(key_exprs),
+    }
+
+
+def robot_rules(run: str, robot: int) -> list[JsonObject]:
+    """The ACL rules of robot `robot`'s user: exactly what an agent does, nothing more.
+
+    Ingress (from the agent): put on its own pose/cmd/event keys; its own
+    liveliness token; subscribe to its own contact key and the world's
+    events; watch the world's token; query the world's RunInfo. Egress (to
+    the agent): what those declarations bring back.
+    """
+    rid = f"robot{robot}"
+    return [
+        _rule(
+            f"{rid}-put",
+            "ingress",
+            ["put"],
+            [keys.pose(run, robot), keys.command(run, robot), keys.robot_event(run, robot)],
+        ),
+        _rule(f"{rid}-token", "ingress", ["liveliness_token"], [keys.alive_robot(run, robot)]),
+        _rule(f"{rid}-sub", "ingress", ["declare_subscriber"], [keys.contact(run, robot), keys.world_event(run)]),
+        _rule(f"{rid}-watch", "ingress", ["declare_liveliness_subscriber"], [keys.alive_world(run)]),
+        _rule(f"{rid}-query", "ingress", ["query"], [keys.run_info(run)]),
+        _rule(f"{rid}-recv", "egress", ["put"], [keys.contact(run, robot), keys.world_event(run)]),
+        _rule(f"{rid}-recv-token", "egress", ["liveliness_token"], [keys.alive_world(run)]),
+        _rule(f"{rid}-recv-reply", "egress", ["reply"], [keys.run_info(run)]),
+    ]
+
+
+def observer_rules(run: str, user: str) -> list[JsonObject]:
+    """The ACL rules of an observer such as the recorder: listen to everything of the run.
+
+    Ingress: subscribe to and watch tokens under `pvfh/<run>/**`, query the
+    RunInfo, declare its own token `pvfh/<run>/alive/<user>`. Egress: every
+    put, token and reply of the run. It may not publish anything.
+    """
+    everything = keys.everything(run)
+    own_token = f"{keys.ROOT}/{keys.check_run_id(run)}/alive/{check_user(user)}"
+    return [
+        _rule(f"{user}-sub", "ingress", ["declare_subscriber", "declare_liveliness_subscriber"], [everything]),
+        _rule(f"{user}-query", "ingress", ["query", "liveliness_query"], [everything]),
+        _rule(f"{user}-token", "ingress", ["liveliness_token"], [own_token]),
+        _rule(f"{user}-recv", "egress", ["put", "liveliness_token", "reply"], [everything]),
+    ]
+
+
+def access_control(run: str, robots: Iterable[int], *, observers: Sequence[str] = (RECORDER_USER,)) -> JsonObject:
+    """The router's `access_control` section: default deny, one policy per user.
+
+    Args:
+        run: The run id.
+        robots: The run's robot ids (user `robot<id>` each).
+        observers: Users allowed to listen to the whole run (the recorder).
+
+    Returns:
+        The JSON object (enabled, default_permission, rules, subjects, policies).
+    """
+    rules: list[JsonObject] = []
+    subjects: list[JsonObject] = []
+    policies: list[JsonObject] = []
+
+    def add(user: str, user_rules: list[JsonObject]) -> None:
+        rules.extend(user_rules)
+        subjects.append({"id": f"{user}-subject", "usernames": [user]})
+        policies.append(
+            {"id": f"{user}-policy", "rules": [r["id"] for r in user_rules], "subjects": [f"{user}-subject"]}
+        )
+
+    keys.check_run_id(run)
+    for robot in sorted(set(robots)):
+        add(robot_user(robot), robot_rules(run, robot))
+    for user in observers:
+        add(check_user(user), observer_rules(run, user))
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+# -- configs ----------------------------------------------------------------------
+
+
+def router_security_config(
+    run: str,
+    robots: Iterable[int],
+    credentials_dictionary_path: str | os.PathLike[str],
+    *,
+    observers: Sequence[str] = (RECORDER_USER,),
+) -> dict[str, str]:
+    """The world router's security settings, as `zenoh_config(extra_json5=...)` takes them.
+
+    Args:
+        run: The run id.
+        robots: The run's robot ids.
+        credentials_dictionary_path: The `user:password` dictionary (checked to be 0600).
+        observers: Users allowed to listen to the whole run.
+
+    Returns:
+        Config path -> JSON5 value: `transport/auth/usrpwd/dictionary_file` and `access_control`.
+
+    Raises:
+        CredentialError: The dictionary is missing or readable by others.
+    """
+    path = Path(credentials_dictionary_path).resolve()
+    check_private(path)
+    return {
+        "transport/auth/usrpwd/dictionary_file": json.dumps(str(path)),
+        "access_control": json.dumps(access_control(run, robots, observers=observers)),
+    }
+
+
+def client_security_config(user: str, password_file: str | os.PathLike[str]) -> dict[str, str]:
+    """A client's credentials, as `zenoh_config(extra_json5=...)` takes them.
+
+    Args:
+        user: The user name (e.g. `robot_user(3)` or RECORDER_USER).
+        password_file: The user's password file (checked to be 0600).
+
+    Returns:
+        Config path -> JSON5 value: `transport/auth/usrpwd/user` and `.../password`.
+
+    Raises:
+        CredentialError: The password file is missing, not private or malformed.
+    """
+    return {
+        "transport/auth/usrpwd/user": json.dumps(check_user(user)),
+        "transport/auth/usrpwd/password": json.dumps(read_password(password_file)),
+    }
+
+
+def client_config_json5(user: str, password: str) -> str:
+    """A whole client Zenoh config file (JSON5) holding only `user`'s credentials (for `--config`)."""
+    return (
+        "// Zenoh client credentials for a pvfh-swarm secure run. Keep this file mode 0600.\n"
+        + json.dumps({"transport": {"auth": {"usrpwd": {"user": check_user(user), "password": password}}}}, indent=2)
+        + "\n"
+    )
+
+
+def settings_json5(settings: Mapping[str, str]) -> str:
+    """Render `extra_json5`-style settings (path -> JSON5 value) as one JSON5 config document.
+
+    Values must be JSON (as the functions of this module produce).
+    """
+    doc: JsonObject = {}
+    for path, value in settings.items():
+        node = doc
+        parts = path.split("/")
+        for part in parts[:-1]:
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise ValueError(f"config path {path!r} crosses a value")
+            node = child
+        node[parts[-1]] = json.loads(value)
+    return json.dumps(doc, indent=2) + "\n"
