@@ -52,34 +52,43 @@ def run_inproc(
     run = spec.run_id
     engine = WorldEngine(spec.scenario)
     brains = {r: RobotBrain(r, spec.policy, spec.scenario, spec.seed) for r in engine.live}
-    emit(keys.world_event(run), Event(step=0, name="run_started", detail=spec.policy))
+    k = _RunKeys(run, engine.live)
+    emit(k.world_event, Event(step=0, name="run_started", detail=spec.policy))
     outcome = engine.start()
     while True:
-        _publish_world(emit, run, outcome)
+        for fb in outcome.feedbacks:
+            emit(k.contact[fb.robot], fb)
+        for ev in outcome.events:
+            emit(k.world_event, ev)
+        emit(k.tick, outcome.tick)
         if on_step is not None:
             on_step(outcome)
         commands: dict[int, Command] = {}
         for fb in outcome.feedbacks:
             reply = brains[fb.robot].on_feedback(fb)
-            emit(keys.pose(run, fb.robot), reply.pose)
+            emit(k.pose[fb.robot], reply.pose)
             for ev in reply.events:
-                emit(keys.robot_event(run, fb.robot), ev)
-            emit(keys.command(run, fb.robot), reply.command)
+                emit(k.robot_event[fb.robot], ev)
+            emit(k.command[fb.robot], reply.command)
             commands[fb.robot] = reply.command
         if engine.done:
             break
         outcome = engine.resolve(commands)
     result = result_of(spec.run_id, spec.policy, spec.seed, engine)
-    emit(keys.world_event(run), Event(step=engine.step, name="run_finished", detail=result_json(result)))
+    emit(k.world_event, Event(step=engine.step, name="run_finished", detail=result_json(result)))
     return result
 
 
-def _publish_world(emit: Sink, run: str, outcome: StepOutcome) -> None:
-    for fb in outcome.feedbacks:
-        emit(keys.contact(run, fb.robot), fb)
-    for ev in outcome.events:
-        emit(keys.world_event(run), ev)
-    emit(keys.tick(run), outcome.tick)
+class _RunKeys:
+    """Every key of a run, spelled once (by `protocol.keys`) and reused each step."""
+
+    def __init__(self, run: str, robots: list[int]) -> None:
+        self.world_event = keys.world_event(run)
+        self.tick = keys.tick(run)
+        self.contact = {r: keys.contact(run, r) for r in robots}
+        self.pose = {r: keys.pose(run, r) for r in robots}
+        self.command = {r: keys.command(run, r) for r in robots}
+        self.robot_event = {r: keys.robot_event(run, r) for r in robots}
 
 
 def result_metadata(result: RunResult) -> dict[str, str]:

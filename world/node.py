@@ -163,7 +163,8 @@ class WorldNode:
             if msg.step == self._pending.step:
                 if msg.robot not in self._pending.commands:
                     self._pending.commands[msg.robot] = msg
-                    self._lock.notify_all()
+                    if len(self._pending.commands) >= len(self.engine.live):
+                        self._lock.notify_all()  # wake the step loop once, when the set is complete
                 return  # a repeat of a command already taken is not an error
             pending = self._pending.step
             if msg.step == pending - 1:

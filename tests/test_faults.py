@@ -1,0 +1,162 @@
+"""Faults for real: SIGKILLed agents and worlds, respawns, a SIGTERMed orchestrator."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from analysis.logread import read_log
+from orchestrator.distributed import WORLD, Faults, KillPlan, run_distributed
+from orchestrator.runspec import RunSpec, prepare_scenario
+from protocol.codec import DecodeError, decode
+from protocol.messages import Event
+
+pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(240)]
+
+
+def spec(run_id: str, robots: int, max_steps: int, overrides: tuple[str, ...] = ()) -> RunSpec:
+    s = prepare_scenario("sim2", robots, max_steps, overrides)
+    return RunSpec(run_id, s, "pvfh", 3, s.max_steps, "zenoh", overrides)
+
+
+def events(path: Path) -> list[tuple[int, Event]]:
+    out = []
+    for r in read_log(path).messages:
+        try:
+            m = decode(r.payload)
+        except DecodeError:
+            continue
+        if isinstance(m, Event):
+            out.append((r.log_time_ns, m))
+    return out
+
+
+def _stat(pid: int) -> list[str]:
+    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+
+
+def _zombie(pid: int) -> bool:
+    try:
+        return _stat(pid)[0] == "Z"
+    except OSError:
+        return True
+
+
+def children_of(parent: int) -> list[int]:
+    """Live processes whose parent is `parent`."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                st = _stat(int(entry.name))
+            except OSError:
+                continue
+            if int(st[1]) == parent and st[0] != "Z":
+                out.append(int(entry.name))
+    return out
+
+
+def test_two_kills_are_two_losses_and_the_run_finishes(tmp_path: Path) -> None:
+    faults = Faults(kills=(KillPlan(3, 20), KillPlan(7, 60)))
+    r = run_distributed(spec("kills", 10, 120), tmp_path / "k.mcap", faults=faults)
+    assert r.failed is None and r.steps_run > 60
+    assert sorted(r.robots_lost) == [3, 7]
+    evs = events(tmp_path / "k.mcap")
+    killed = {m.robot: t for t, m in evs if m.name == "robot_killed"}
+    lost = {m.robot: (t, m) for t, m in evs if m.name == "robot_lost"}
+    assert killed.keys() == lost.keys() == {3, 7}
+    for robot, (t, m) in lost.items():
+        detect_ms = (t - killed[robot]) / 1e6
+        assert 0 <= detect_ms < 2000, f"robot {robot}: {detect_ms:.1f} ms from SIGKILL to robot_lost"
+        assert m.step >= {3: 20, 7: 60}[robot]
+
+
+def test_respawned_robot_rejoins_at_its_last_pose(tmp_path: Path) -> None:
+    # a long run (coverage target 1.0 is never met) so the new process has time to start
+    s = spec("respawn", 3, 3000, ("coverage.target_ratio=1.0",))
+    r = run_distributed(s, tmp_path / "r.mcap", faults=Faults(kills=(KillPlan(1, 5),), respawn=True))
+    assert r.failed is None
+    names = [(m.name, m.robot) for _, m in events(tmp_path / "r.mcap")]
+    assert ("robot_killed", 1) in names and ("robot_lost", 1) in names and ("robot_respawned", 1) in names
+    assert r.robots_lost == (1,)
+
+
+def test_world_death_fails_the_run_and_agents_exit(tmp_path: Path) -> None:
+    t0 = time.monotonic()
+    r = run_distributed(spec("wdeath", 3, 400), tmp_path / "w.mcap", faults=Faults(kills=(KillPlan(WORLD, 10),)))
+    assert r.failed is not None and "world exited" in r.failed
+    assert time.monotonic() - t0 < 60
+    log = read_log(tmp_path / "w.mcap")
+    assert not log.truncated and log.messages
+    text = (tmp_path / "w.log").read_text()
+    assert text.count("the world disappeared") == 3, text[-2000:]
+
+
+def test_sigterm_to_the_orchestrator_stops_every_child_and_keeps_the_log(tmp_path: Path) -> None:
+    argv = [
+        sys.executable,
+        "-m",
+        "orchestrator.cli",
+        "--robots",
+        "3",
+        "--max-steps",
+        "100000",
+        "--set",
+        "coverage.target_ratio=1.0",
+        "--out",
+        str(tmp_path),
+        "--no-progress",
+    ]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        logs: list[Path] = []
+        while time.monotonic() < deadline:
+            logs = list(tmp_path.glob("*.log"))
+            if logs and "robot 2 joined" in logs[0].read_text():
+                break
+            time.sleep(0.05)  # polling a file for a condition, bounded by the deadline
+        assert logs, "the run never started"
+        kids = children_of(proc.pid)
+        assert len(kids) == 4, kids  # the world and three agents
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 1, err
+    assert "interrupted by SIGTERM" in out
+    mcap = next(tmp_path.glob("*.mcap"))
+    log = read_log(mcap)
+    assert log.messages and not log.truncated
+    survivors = [pid for pid in kids if Path(f"/proc/{pid}").exists() and not _zombie(pid)]
+    for pid in survivors:
+        os.kill(pid, signal.SIGKILL)
+    assert not survivors, f"children outlived the orchestrator: {survivors}"
+
+
+def test_result_json_on_stdout(tmp_path: Path) -> None:
+    argv = [
+        sys.executable,
+        "-m",
+        "orchestrator.cli",
+        "--robots",
+        "2",
+        "--max-steps",
+        "5",
+        "--json",
+        "--out",
+        str(tmp_path),
+    ]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    row = json.loads(done.stdout.strip().splitlines()[-1])
+    assert row["steps_run"] == 5 and row["robots"] == 2 and Path(row["log"]).exists()
