@@ -137,8 +137,10 @@ class AgentNode:
                 # The world repeats a feedback when our command did not reach it.
                 self.bus.publish(keys.command(self.run, self.robot), self._last_command)
                 return
-            if fb.step < self._last_step:
-                self.log(f"dropped feedback for step {fb.step}: already answered step {self._last_step}")
+            if self._last_step >= 0 and fb.step != self._last_step + 1:
+                # Only the next step (or a repeat, above) is accepted once running: a
+                # stray or hostile feedback for another step must not derail the robot.
+                self.log(f"dropped feedback for step {fb.step}: expected step {self._last_step + 1}")
                 return
             self._last_step = fb.step
             reply = self.brain.on_feedback(fb)

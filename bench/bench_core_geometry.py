@@ -26,14 +26,16 @@ import math
 import statistics
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
 
 import numpy as np
+from numpy.typing import NDArray
 
 from world.coverage import CoverageGrid
 from world.geometry import Geometry
 from world.scenario import load_scenario
 
-FloatArray = np.ndarray
+FloatArray = NDArray[np.float64]
 
 
 def median_us(call: Callable[[], object], samples: int, inner: int) -> float:
@@ -83,21 +85,22 @@ def run(scenario_name: str, samples: int, inner: int, seed: int) -> dict[str, fl
     b = rng.uniform(size=10)
     out["numpy_add_10_us"] = median_us(lambda: a + b, samples, inner)
 
-    walk_steps: dict[int, tuple[FloatArray, ...]] = {}
+    walk_steps = {}
     for n in (10, 100):
         x, y = free_starts(geo, n, rng)
         heading = rng.uniform(-math.pi, math.pi, n)
         distance = np.minimum(rng.rayleigh(1.0, n), 3.0)
         walk_steps[n] = (x, y, heading, distance)
-        out[f"cast_{n}_us"] = median_us(lambda: geo.cast(x, y, heading, distance), samples, inner)
+        out[f"cast_{n}_us"] = median_us(partial(geo.cast, x, y, heading, distance), samples, inner)
 
     x, y, heading, distance = walk_steps[10]
     step = geo.cast(x, y, heading, distance)
-    travelled = (x, y, step.end_x_m, step.end_y_m)
-    out["coverage_10_us"] = median_us(lambda: grid.mark_segments(*travelled), samples, inner)
+    travelled = partial(grid.mark_segments, x, y, step.end_x_m, step.end_y_m)
+    out["coverage_10_us"] = median_us(travelled, samples, inner)
     for name, n, length in (("10x3m", 10, 3.0), ("100x3m", 100, 3.0), ("10x15m", 10, 15.0)):
-        segs = segments(geo, n, length, rng)
-        out[f"coverage_{name}_us"] = median_us(lambda segs=segs: grid.mark_segments(*segs), samples, inner)
+        out[f"coverage_{name}_us"] = median_us(
+            partial(grid.mark_segments, *segments(geo, n, length, rng)), samples, inner
+        )
     return out
 
 

@@ -14,6 +14,7 @@ percentiles, and the ratio step / RTT (issue 3 target: <= 3 with 10 agents).
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import statistics
 import subprocess
@@ -64,7 +65,7 @@ def step_times_us(robots: int, steps: int, out_dir: Path) -> tuple[list[float], 
         raise RuntimeError(f"run failed: {result.failed}")
     ticks = [(r.log_time_ns, decode(r.payload)) for r in read_log(path).messages if r.topic.endswith("/world/step")]
     times = [t for t, m in ticks if isinstance(m, Tick) and m.step >= WARMUP_STEPS]
-    return [(b - a) / 1e3 for a, b in zip(times, times[1:], strict=False)], result.missed_deadlines, wall
+    return [(b - a) / 1e3 for a, b in itertools.pairwise(times)], result.missed_deadlines, wall
 
 
 def main(argv: list[str] | None = None) -> int:

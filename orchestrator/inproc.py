@@ -13,8 +13,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from protocol.codec import encode
-
 from agent.brain import RobotBrain
 from orchestrator.recorder import (
     RESULT_METADATA_NAME,
@@ -24,6 +22,7 @@ from orchestrator.recorder import (
 )
 from orchestrator.runspec import RunSpec, Sink
 from protocol import keys
+from protocol.codec import encode
 from protocol.messages import Command, Event, Message
 from world.engine import StepOutcome, WorldEngine
 from world.result import RunResult, result_json, result_of

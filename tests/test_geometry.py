@@ -267,6 +267,16 @@ def test_start_on_a_boundary_can_leave_but_not_enter() -> None:
     assert not r.hit and close(r.end, (9.0, 9.0))
 
 
+def test_start_on_a_long_edge_moving_slightly_into_it_is_a_hit() -> None:
+    """Found by Hypothesis: the tolerance of S = s * q must survive S's own rounding."""
+    sec3_u = load_scenario("sec3").obstacles
+    geo = Geometry(FIELD, sec3_u)
+    r = cast_one(geo, 5.0, 12.5, -5.960464477539063e-08, 1.0)  # on the top face, heading in
+    assert r.hit and r.end == (5.0, 12.5) and r.d_star == 0.0
+    r = cast_one(geo, 5.0, 12.5, 5.960464477539063e-08, 1.0)  # ... and heading out
+    assert not r.hit and close(r.end, (6.0, 12.5), 1e-6)
+
+
 def test_empty_batch_and_frozen_result() -> None:
     empty = np.array([], dtype=np.float64)
     c = Geometry(FIELD, (SQUARE, ROCK)).cast(empty, empty, empty, empty)

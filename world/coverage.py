@@ -41,7 +41,6 @@ from world.scenario import CoverageConfig, FieldConfig, Obstacle
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
-IntArray = NDArray[np.intp]
 
 
 def cells_across(length_m: float, cell_m: float) -> int:
@@ -143,6 +142,9 @@ class CoverageGrid:
 
     def mark_segments(self, x0_m: FloatArray, y0_m: FloatArray, x1_m: FloatArray, y1_m: FloatArray) -> None:
         """Cover every free cell whose centre is within the radius of any segment.
+
+        Segments may run anywhere (also outside the field, where they cover
+        nothing) and be of any length; the work grows with their length.
 
         Args:
             x0_m: Segment start x, shape (N,).

@@ -213,7 +213,16 @@ class Geometry:
         s_q[:, 0] = e[:, 0] * a[:, 1] - e[:, 1] * a[:, 0]
         s_q[:, 1], s_q[:, 2] = e[:, 1], -e[:, 0]
         tol_e = _constant(HIT_TOLERANCE_M, n_edges)
-        edge_blocks = [g_a + tol_e, tol_e - g_b, s_q + HIT_TOLERANCE_M * q, q - _constant(_PARALLEL_M, n_edges)]
+        # S >= -tolerance * q means s >= -tolerance. S sums terms up to
+        # |e| (|a| + |p|) in size, so it also gets a few dozen ulps of those:
+        # a robot lying on the edge (S = 0 up to rounding) must still count.
+        s_slack = _constant(64.0 * np.finfo(np.float64).eps * length * (np.abs(a).sum(axis=1) + w + h), n_edges)
+        edge_blocks = [
+            g_a + tol_e,
+            tol_e - g_b,
+            s_q + HIT_TOLERANCE_M * q + s_slack,
+            q - _constant(_PARALLEL_M, n_edges),
+        ]
         # A robot is inside the field, so it leaves through the first wall
         # line it meets going outward: walls need neither the vertex tests nor
         # the parallel skip (which would let a robot within tolerance of a wall
