@@ -415,6 +415,10 @@ def _observe(
         if on_step is not None:
             on_step(StepOutcome((), msg, ()))
     elif isinstance(msg, Event) and msg.name in ("run_finished", "run_failed"):
+        try:
+            result_from_json(msg.detail)
+        except (ValueError, TypeError, KeyError):
+            return  # not the world's result (a stray or spoofed event): ignore it
         watch.final = msg
         watch.finished.set()
 

@@ -1,0 +1,145 @@
+"""Hostile input: random and malformed payloads on every key the world and an agent listen to.
+
+Neither crashes; each logs and drops; the run's result is unchanged. Payloads
+that happen to decode into a *well-formed* message a node would act on (a
+plausible feedback for a robot, a world event ending the run) are spoofs, not
+malformed input: keeping those off the bus is what `--secure` access control
+is for (docs/SECURITY.md), so the corpus leaves them out and says so.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from pathlib import Path
+
+import msgpack
+import pytest
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import strategies as st
+
+from orchestrator.distributed import run_distributed
+from orchestrator.inproc import run_inproc
+from orchestrator.runspec import RunSpec, prepare_scenario
+from protocol import keys
+from protocol.codec import DecodeError, decode, encode
+from protocol.messages import KINDS, Command, Event, Feedback, Pose
+from protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+
+pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(300)]
+
+wild = st.one_of(
+    st.integers(min_value=-(2**63), max_value=2**64 - 1),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=20),
+    st.binary(max_size=20),
+    st.booleans(),
+    st.none(),
+    st.lists(st.integers(min_value=-(2**63), max_value=2**63 - 1), max_size=5),
+)
+field_names = st.sampled_from(
+    ["robot", "step", "x", "y", "heading", "distance", "avoid", "name", "detail", "value", "contact", "live", "zzz"]
+)
+
+
+@st.composite
+def mutated(draw: st.DrawFn) -> bytes:
+    """A message-shaped map with random kinds, versions and field values."""
+    m: dict[object, object] = {
+        "v": draw(st.one_of(st.just(1), wild)),
+        "k": draw(st.one_of(st.sampled_from(sorted(KINDS)), st.text(max_size=8))),
+    }
+    m.update(draw(st.dictionaries(field_names, wild, max_size=9)))
+    packed: bytes = msgpack.packb(m, use_bin_type=True)
+    if draw(st.booleans()):
+        packed = packed[: draw(st.integers(0, max(0, len(packed) - 1)))]
+    return packed
+
+
+@st.composite
+def bad_valid(draw: st.DrawFn) -> bytes:
+    """Real messages with one field out of its limits (unknown robot, NaN, huge numbers...)."""
+    choice = draw(st.integers(0, 3))
+    if choice == 0:
+        return encode(Command(robot=draw(st.integers(4, 2**31 - 1)), step=1, heading=0.0, distance=1.0, avoid=False))
+    if choice == 1:
+        return encode(
+            Command(robot=0, step=draw(st.integers(2**20, 2**31 - 1)), heading=0.0, distance=1.0, avoid=False)
+        )
+    if choice == 2:
+        raw = {
+            "v": 1,
+            "k": "command",
+            "robot": 0,
+            "step": 1,
+            "heading": draw(st.sampled_from([math.nan, math.inf])),
+            "distance": 1.0,
+            "avoid": False,
+        }
+        return msgpack.packb(raw)
+    return encode(Pose(robot=draw(st.integers(4, 2**31 - 1)), step=1, x=1e308, y=-1e308, heading=0.0))
+
+
+payloads = st.one_of(st.binary(max_size=300), mutated(), bad_valid())
+
+
+def is_spoof(payload: bytes) -> bool:
+    """A payload that is a well-formed message a node would act on (not malformed input)."""
+    try:
+        msg = decode(payload)
+    except DecodeError:
+        return False
+    return isinstance(msg, Feedback) or (isinstance(msg, Event) and msg.name in ("run_finished", "run_failed"))
+
+
+@settings(
+    max_examples=3,
+    deadline=None,
+    phases=[Phase.generate],
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(corpus=st.lists(payloads, min_size=30, max_size=60))
+def test_fuzzed_run_is_unchanged(tmp_path_factory: pytest.TempPathFactory, corpus: list[bytes]) -> None:
+    corpus = [p for p in corpus if not is_spoof(p)]
+    tmp = tmp_path_factory.mktemp("fuzz")
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    run = "fuzz"
+    s = prepare_scenario("sim2", 4, 30)
+    calm = run_inproc(RunSpec("calm", s, "stress", 11, 30, "inproc"))
+    targets = [
+        keys.command(run, 0),  # world
+        keys.pose(run, 1),  # world
+        keys.robot_event(run, 2),  # world
+        keys.command(run, 77),  # world, an unknown robot
+        keys.contact(run, 0),  # agent 0
+        keys.world_event(run),  # every agent
+    ]
+    stop = threading.Event()
+    sent = [0]
+
+    def flood() -> None:
+        with ZenohBus(zenoh_config("client", connect=[endpoint], connect_timeout_ms=30_000)) as bus:
+            ticking = threading.Event()
+            bus.subscribe(keys.tick(run), lambda _k, _p: ticking.set())
+            if not ticking.wait(60):
+                return
+            for payload in corpus:
+                for key in targets:
+                    if stop.is_set():
+                        return
+                    bus.publish(key, payload)
+                    sent[0] += 1
+
+    t = threading.Thread(target=flood, daemon=True)
+    t.start()
+    try:
+        r = run_distributed(RunSpec(run, s, "stress", 11, 30, "zenoh"), tmp / "f.mcap", listen=endpoint)
+    finally:
+        stop.set()
+        t.join(30)
+    assert r.failed is None and r.missed_deadlines == 0
+    assert (r.steps_run, r.final_coverage, r.robots_lost) == (calm.steps_run, calm.final_coverage, ())
+    text = (tmp / "f.log").read_text()
+    assert "Traceback" not in text
+    if sent[0]:
+        assert "dropped message on" in text
