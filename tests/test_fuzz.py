@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 import threading
-from pathlib import Path
 
 import msgpack
 import pytest

@@ -322,8 +322,8 @@ def _boundary_distance(x: float, y: float, field: FieldConfig, obstacles: tuple[
 def _first_hit(x: float, y: float, h: float, field: FieldConfig, obstacles: tuple[Obstacle, ...], grow: float) -> float:
     """Path length of the first surface on the ray from (x, y), two-sided, no culling.
 
-    Every surface is grown by `grow` metres (edges lengthened at both ends,
-    circles' radii), or shrunk for a negative `grow`. inf if none.
+    Every surface is grown by `grow` metres (edges, walls included, lengthened
+    at both ends; circles' radii), or shrunk for a negative `grow`. inf if none.
     """
     ux, uy = math.cos(h), math.sin(h)
     w, hh = field.width_m, field.height_m
@@ -342,11 +342,9 @@ def _first_hit(x: float, y: float, h: float, field: FieldConfig, obstacles: tupl
         else:
             pts = ob.points
             edges += list(zip(pts, pts[1:] + pts[:1], strict=True))
-    wall_count = 4
-    for k, ((ax, ay), (bx, by)) in enumerate(edges):
+    for (ax, ay), (bx, by) in edges:
         ex, ey = bx - ax, by - ay
-        length = math.hypot(ex, ey)
-        g = 0.0 if k < wall_count else grow / length  # walls are left as they are
+        g = grow / math.hypot(ex, ey)
         den = ux * ey - uy * ex
         if den == 0.0:
             continue
