@@ -235,6 +235,10 @@ class Node:
         """Check an unpacked scalar; return its Python value."""
         raise NotImplementedError
 
+    def from_value(self, value: Any) -> Any:
+        """Check a value unpacked whole by the fast path (maps as pair lists, arrays as tuples)."""
+        return self.from_wire(value)
+
 
 @dataclass(frozen=True, slots=True)
 class IntNode(Node):
@@ -401,6 +405,13 @@ class SeqNode(Node):
                 raise exc.within(f"[{i}]") from None
         return out
 
+    def from_value(self, value: Any) -> Any:
+        """See `Node.from_value`."""
+        if type(value) is not tuple:
+            raise _Invalid(f"expected {self.expected}")
+        self._check_len(len(value))
+        return tuple(self.item.from_value(v) for v in value)
+
     def read(self, reader: _Reader) -> Any:
         """See `Node.read`."""
         count = reader.header("array", self.expected)
@@ -439,6 +450,13 @@ class TupleNode(Node):
                 raise exc.within(f"[{i}]") from None
         return out
 
+    def from_value(self, value: Any) -> Any:
+        """See `Node.from_value`."""
+        if type(value) is not tuple:
+            raise _Invalid(f"expected {self.expected}")
+        self._check_len(len(value))
+        return tuple(node.from_value(v) for node, v in zip(self.items, value, strict=True))
+
     def read(self, reader: _Reader) -> Any:
         """See `Node.read`."""
         self._check_len(reader.header("array", self.expected))
@@ -461,6 +479,10 @@ class OptionalNode(Node):
     def to_wire(self, value: Any) -> Any:
         """See `Node.to_wire`."""
         return None if value is None else self.inner.to_wire(value)
+
+    def from_value(self, value: Any) -> Any:
+        """See `Node.from_value`."""
+        return None if value is None else self.inner.from_value(value)
 
     def read(self, reader: _Reader) -> Any:
         """See `Node.read`."""
@@ -498,6 +520,25 @@ class RecordNode(Node):
             except _Invalid as exc:
                 raise exc.within(name) from None
         return out
+
+    def from_value(self, value: Any) -> Any:
+        """See `Node.from_value`: a map arrives as a list of (key, value) pairs."""
+        if type(value) is not list:
+            raise _Invalid(f"expected {self.expected}")
+        return self.from_pairs(value)
+
+    def from_pairs(self, pairs: list[tuple[Any, Any]]) -> Any:
+        """Build the record from exactly its fields' (name, value) pairs."""
+        nodes = self._nodes
+        values: dict[str, Any] = {}
+        for name, value in pairs:
+            node = nodes.get(name) if type(name) is str else None
+            if node is None or name in values:
+                raise _Invalid(f"unknown or repeated field {name!r}")
+            values[name] = node.from_value(value)
+        if len(values) != len(self.fields):
+            raise _Invalid("missing fields")
+        return self.cls(**values)
 
     def read(self, reader: _Reader) -> Any:
         """See `Node.read`."""
@@ -614,6 +655,48 @@ def encode(msg: Message) -> bytes:
     return packed
 
 
+FAST_PATH_BYTES: Final = 4096
+"""Payloads up to this size are first unpacked whole by msgpack's C unpacker and then
+checked (a payload this small cannot cost much memory or time, whatever it holds);
+anything the fast path does not accept outright goes through the one-pass schema
+reader, which accepts exactly the same payloads and names the problem."""
+
+
+def _fast_decode(data: bytes) -> Message | None:
+    """The message in a small, valid payload, or None (then the schema reader decides)."""
+    try:
+        obj = msgpack.unpackb(
+            data,
+            raw=False,
+            use_list=False,
+            object_pairs_hook=list,
+            strict_map_key=True,
+            max_str_len=FAST_PATH_BYTES,
+            max_bin_len=FAST_PATH_BYTES,
+            max_array_len=MAX_ITEMS,
+            max_map_len=MAX_MAP_ITEMS,
+            max_ext_len=0,
+        )
+        if type(obj) is not list or len(obj) < 2:
+            return None
+        (k0, v0), (k1, v1) = obj[0], obj[1]
+        if k0 == VERSION_KEY and k1 == KIND_KEY:
+            version, kind = v0, v1
+        elif k0 == KIND_KEY and k1 == VERSION_KEY:
+            version, kind = v1, v0
+        else:
+            return None
+        if type(version) is not int or version != PROTOCOL_VERSION or type(kind) is not str:
+            return None
+        record = _RECORDS.get(kind)
+        if record is None:
+            return None
+        msg: Message = record.from_pairs(list(obj[2:]))
+        return msg
+    except Exception:  # anything odd: the schema reader gives the precise verdict
+        return None
+
+
 def _decode(data: bytes) -> Message:
     reader = _Reader(data)
     count = reader.header("map", "a msgpack map")
@@ -657,8 +740,13 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
     size = memoryview(data).nbytes
     if size > MAX_PAYLOAD_BYTES:
         raise DecodeError(f"payload of {size} bytes, over the limit of {MAX_PAYLOAD_BYTES}")
+    raw = bytes(data)
+    if size <= FAST_PATH_BYTES:
+        fast = _fast_decode(raw)
+        if fast is not None:
+            return fast
     try:
-        return _decode(bytes(data))
+        return _decode(raw)
     except DecodeError:
         raise
     except _Invalid as exc:

@@ -346,10 +346,19 @@ def decodes_or_rejects(data: bytes) -> None:
     assert decode(encode(msg)) == msg
 
 
+def same_verdict_on_both_paths(data: bytes) -> None:
+    """The C fast path accepts nothing the schema reader would reject, and decodes the same."""
+    fast = codec._fast_decode(data)
+    if fast is None:
+        return
+    assert codec._decode(data) == fast
+
+
 @settings(max_examples=500, suppress_health_check=[HealthCheck.too_slow])
 @given(st.binary(max_size=300))
 def test_fuzz_arbitrary_bytes(data: bytes) -> None:
     decodes_or_rejects(data)
+    same_verdict_on_both_paths(data)
 
 
 @st.composite
@@ -374,6 +383,7 @@ def mutated(draw: st.DrawFn) -> bytes:
 @given(mutated())
 def test_fuzz_mutated_payloads(data: bytes) -> None:
     decodes_or_rejects(data)
+    same_verdict_on_both_paths(data)
 
 
 @settings(max_examples=300)
@@ -393,6 +403,7 @@ def test_fuzz_well_formed_msgpack_of_any_shape(obj: object) -> None:
         except (OverflowError, TypeError, ValueError):
             continue  # a nested int msgpack cannot carry
         decodes_or_rejects(data)
+        same_verdict_on_both_paths(data)
 
 
 def hostile_payloads() -> list[bytes]:
