@@ -30,8 +30,11 @@ def agent(
         DEFAULT_JOIN_TIMEOUT_S
     ),
     lease_ms: Annotated[int | None, typer.Option(help="Zenoh transport lease (ms).")] = None,
+    user: Annotated[str | None, typer.Option(help="Zenoh user name (a --secure world), e.g. robot3.")] = None,
+    password_file: Annotated[str | None, typer.Option(help="File holding the user's password (mode 0600).")] = None,
 ) -> None:
     """Run one robot."""
+    from protocol.security import CredentialError, client_security_config
     from protocol.zenoh_bus import ZenohBus, zenoh_config
 
     log = stderr_log(id)
@@ -45,7 +48,18 @@ def agent(
         raise typer.Exit(2)
     endpoints = list(connect or ["tcp/127.0.0.1:7447"])
     try:
-        bus = ZenohBus(zenoh_config("client", connect=endpoints, lease_ms=lease_ms, config_file=config))
+        if (user is None) != (password_file is None):
+            raise CredentialError("--user and --password-file go together")
+        extra = client_security_config(user, password_file) if user and password_file else {}
+        conf = zenoh_config("client", connect=endpoints, lease_ms=lease_ms, config_file=config, extra_json5=extra)
+    except (CredentialError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(2) from None
+    except Exception as exc:  # zenoh's own error type for a bad config file
+        print(f"error: --config {config}: {exc}", file=sys.stderr)
+        raise typer.Exit(2) from None
+    try:
+        bus = ZenohBus(conf)
     except Exception as exc:  # zenoh's own error type: no router reachable, bad endpoint
         print(f"error: cannot connect to the world at {endpoints}: {exc}", file=sys.stderr)
         raise typer.Exit(2) from None

@@ -17,7 +17,8 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
 from agent.policies import POLICY_NAMES
-from orchestrator.distributed import Faults, KillPlan
+from protocol import keys
+from orchestrator.distributed import Faults, KillPlan, Transport
 from orchestrator.runspec import RunSpec, make_run_id, prepare_scenario
 from world.engine import StepOutcome
 from world.result import RunResult, format_result
@@ -66,6 +67,18 @@ def orchestrate(
     external_agents: Annotated[
         int, typer.Option(help="Wait for this many agents (the highest ids) started elsewhere, e.g. on boards.", min=0)
     ] = 0,
+    run_id: Annotated[
+        str | None,
+        typer.Option(help="Run id (keys and log name); default scenario-policy-s<seed>-<time>; -<k> added per run."),
+    ] = None,
+    lease_ms: Annotated[int | None, typer.Option(help="Zenoh lease (ms) for world and agents.", min=100)] = None,
+    secure: Annotated[
+        bool, typer.Option(help="Zenoh user/password authentication and per-robot access control (docs/SECURITY.md).")
+    ] = False,
+    credentials_dir: Annotated[
+        Path | None,
+        typer.Option(help="With --secure: where credentials are generated (default OUT/<run>.credentials)."),
+    ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON lines.")] = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
@@ -95,10 +108,14 @@ def orchestrate(
         for plan in faults.kills:
             if plan.robot >= scen.robots:
                 raise ValueError(f"--kill {plan.robot}@{plan.step}: no robot {plan.robot} (ids 0..{scen.robots - 1})")
-        if inproc and (faults.kills or chaos or respawn or external_agents):
+        if inproc and (faults.kills or chaos or respawn or external_agents or secure or lease_ms):
             raise ValueError(
-                "--kill, --chaos, --respawn and --external-agents need the distributed runtime (no --inproc)"
+                "--kill, --chaos, --respawn, --external-agents, --secure and --lease-ms need the distributed runtime"
             )
+        if credentials_dir is not None and not secure:
+            raise ValueError("--credentials-dir is only used with --secure")
+        if run_id is not None:
+            keys.check_run_id(run_id if runs == 1 else f"{run_id}-{runs - 1}")
     except ValueError as exc:
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
@@ -106,8 +123,12 @@ def orchestrate(
     failed = False
     for k in range(runs):
         run_seed = seed + k
+        if run_id is None:
+            this_id = make_run_id(scen.name, policy_name, run_seed, _stamp())
+        else:
+            this_id = run_id if runs == 1 else f"{run_id}-{k}"
         spec = RunSpec(
-            run_id=make_run_id(scen.name, policy_name, run_seed, _stamp()),
+            run_id=this_id,
             scenario=scen,
             policy=policy_name,
             seed=run_seed,
@@ -132,6 +153,7 @@ def orchestrate(
                     on_step=on_step,
                     faults=faults,
                     external_agents=external_agents,
+                    transport=Transport(lease_ms=lease_ms, secure=secure, credentials_dir=credentials_dir),
                 )
         results.append(result)
         failed = failed or result.failed is not None

@@ -30,6 +30,7 @@ import numpy as np
 from orchestrator.inproc import result_metadata
 from orchestrator.recorder import RESULT_METADATA_NAME, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, McapRecorder
 from orchestrator.runspec import RunSpec
+from protocol.security import RECORDER_USER, Credentials, client_security_config, generate_credentials, robot_user
 from protocol import keys
 from protocol.codec import DecodeError, decode, encode
 from protocol.messages import Event, Tick
@@ -179,7 +180,23 @@ class Children:
                     stream.close()
 
 
-def world_argv(spec: RunSpec, endpoint: str, step_deadline_s: float, listen: str) -> list[str]:
+@dataclass(frozen=True)
+class Transport:
+    """How the processes of a run reach each other."""
+
+    listen: str | None = None
+    """The world router's listen endpoint (default: a free loopback port)."""
+    lease_ms: int | None = None
+    """Zenoh lease for world and agents (short: a cut link is noticed fast)."""
+    secure: bool = False
+    """User/password authentication and per-robot access control (docs/SECURITY.md)."""
+    credentials_dir: Path | None = None
+    """Where --secure credentials are generated (default: OUT/<run-id>.credentials)."""
+
+
+def world_argv(
+    spec: RunSpec, step_deadline_s: float, listen: str, transport: Transport, creds: Credentials | None
+) -> list[str]:
     """The world process's command line for `spec`."""
     argv = [
         sys.executable,
@@ -205,13 +222,16 @@ def world_argv(spec: RunSpec, endpoint: str, step_deadline_s: float, listen: str
     ]
     for item in spec.overrides:
         argv += ["--set", item]
-    del endpoint
+    if transport.lease_ms is not None:
+        argv += ["--lease-ms", str(transport.lease_ms)]
+    if creds is not None:
+        argv += ["--secure", "--credentials-dir", str(creds.directory)]
     return argv
 
 
-def agent_argv(spec: RunSpec, robot: int, endpoint: str) -> list[str]:
+def agent_argv(spec: RunSpec, robot: int, endpoint: str, transport: Transport, creds: Credentials | None) -> list[str]:
     """An agent process's command line."""
-    return [
+    argv = [
         sys.executable,
         "-m",
         "agent.cli",
@@ -224,6 +244,12 @@ def agent_argv(spec: RunSpec, robot: int, endpoint: str) -> list[str]:
         "--run-id",
         spec.run_id,
     ]
+    if transport.lease_ms is not None:
+        argv += ["--lease-ms", str(transport.lease_ms)]
+    if creds is not None:
+        user = robot_user(robot)
+        argv += ["--user", user, "--password-file", str(creds.password_file(user))]
+    return argv
 
 
 def connect_endpoint(listen: str) -> str:
@@ -239,6 +265,7 @@ def run_distributed(
     on_step: Callable[[StepOutcome], None] | None = None,
     faults: Faults = Faults(),
     external_agents: int = 0,
+    transport: Transport = Transport(),
 ) -> RunResult:
     """Run `spec` with one process per robot over Zenoh, recording to `path`.
 
@@ -250,13 +277,14 @@ def run_distributed(
         on_step: Progress callback (gets a StepOutcome with only the tick filled).
         faults: Fault injection: kills at given steps, chaos, respawn.
         external_agents: Robots (the highest ids) whose agents this does not start.
+        transport: Endpoints, lease and security of the run's sessions.
 
     Returns:
         The world's result; `failed` says why if the run did not finish.
     """
     from protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
-    listen = listen or f"tcp/127.0.0.1:{free_tcp_port()}"
+    listen = listen or transport.listen or f"tcp/127.0.0.1:{free_tcp_port()}"
     endpoint = connect_endpoint(listen)
     run = spec.run_id
     attachments = [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, spec.scenario.text.encode("utf-8"))]
@@ -280,13 +308,19 @@ def run_distributed(
         stop_reason: list[str] = []
         old_handlers = _install_signal_handlers(stop_reason, watch)
         try:
-            world = children.start("world", world_argv(spec, endpoint, step_deadline_s, listen), on_world_line)
+            creds = None
+            recorder_security: dict[str, str] = {}
+            if transport.secure:
+                where = transport.credentials_dir or path.with_name(f"{spec.run_id}.credentials")
+                creds = generate_credentials(where, range(spec.robots))
+                recorder_security = client_security_config(RECORDER_USER, creds.password_file(RECORDER_USER))
+            world = children.start("world", world_argv(spec, step_deadline_s, listen, transport, creds), on_world_line)
             if not _wait(world_ready, START_TIMEOUT_S, lambda: world.poll() is not None or bool(stop_reason)):
                 return _failed(spec, f"the world did not come up (exit code {world.poll()}); see {log_path}")
-            bus = ZenohBus(zenoh_config("client", connect=[endpoint]))
+            bus = ZenohBus(zenoh_config("client", connect=[endpoint], extra_json5=recorder_security))
             write = rec.write
             clock = time.time_ns
-            injector = _Injector(spec, faults, children, rec, endpoint, started_agents)
+            injector = _Injector(spec, faults, children, rec, lambda r: agent_argv(spec, r, endpoint, transport, creds))
 
             def on_sample(key: str, payload: bytes) -> None:
                 write(key, payload, clock())
@@ -344,16 +378,14 @@ class _Injector:
         faults: Faults,
         children: Children,
         rec: McapRecorder,
-        endpoint: str,
-        started: Sequence[int],
+        argv: Callable[[int], list[str]],
     ) -> None:
         self.spec = spec
         self.faults = faults
         self.plans = [KillPlan(k.robot, k.step) for k in faults.kills]
         self.children = children
         self.rec = rec
-        self.endpoint = endpoint
-        self.started = set(started)
+        self.argv = argv
         self.current: dict[int, str] = {}
         self.generation: dict[int, int] = {}
         self.rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(CHAOS_SPAWN_KEY,)))
@@ -365,7 +397,7 @@ class _Injector:
         self.generation[robot] = gen
         name = f"agent{robot}" if gen == 0 else f"agent{robot}.{gen}"
         self.current[robot] = name
-        self.children.start(name, agent_argv(self.spec, robot, self.endpoint))
+        self.children.start(name, self.argv(robot))
 
     def _record(self, ev: Event) -> None:
         self.rec.write(keys.orchestrator_event(self.spec.run_id), encode(ev), time.time_ns())

@@ -61,8 +61,15 @@ def world(
     lease_ms: Annotated[
         int | None, typer.Option(help="Zenoh transport lease (ms); short detects cut links fast.")
     ] = None,
+    secure: Annotated[
+        bool, typer.Option(help="User/password authentication and per-robot access control on the router.")
+    ] = False,
+    credentials_dir: Annotated[
+        str | None, typer.Option(help="With --secure: folder of credentials (router.dict, <user>.password).")
+    ] = None,
 ) -> None:
     """Run the world authority for one run."""
+    from protocol.security import CredentialError, load_credentials, router_security_config
     from protocol.zenoh_bus import Mode, ZenohBus, zenoh_config
 
     log = stderr_log
@@ -89,13 +96,29 @@ def world(
         params=overrides,
     )
     mode: Mode = "peer" if connect else "router"
-    conf = zenoh_config(
-        mode,
-        listen=list(listen or ([] if connect else [DEFAULT_LISTEN])),
-        connect=list(connect or []),
-        lease_ms=lease_ms,
-        config_file=config,
-    )
+    try:
+        extra = {}
+        if secure:
+            if credentials_dir is None:
+                raise CredentialError("--secure needs --credentials-dir (the orchestrator generates one)")
+            creds = load_credentials(credentials_dir)
+            extra = router_security_config(run_id, info.robots, creds.dictionary_file)
+        elif credentials_dir is not None:
+            raise CredentialError("--credentials-dir is only used with --secure")
+        conf = zenoh_config(
+            mode,
+            listen=list(listen or ([] if connect else [DEFAULT_LISTEN])),
+            connect=list(connect or []),
+            lease_ms=lease_ms,
+            config_file=config,
+            extra_json5=extra,
+        )
+    except (CredentialError, OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(2) from None
+    except Exception as exc:  # zenoh's own error type for a bad config file
+        print(f"error: --config {config}: {exc}", file=sys.stderr)
+        raise typer.Exit(2) from None
     try:
         bus = ZenohBus(conf)
     except Exception as exc:  # zenoh raises its own error type for bad endpoints/ports in use

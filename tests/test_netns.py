@@ -1,0 +1,196 @@
+"""Separate hosts for real: a base station and two boards as network namespaces joined by veth links.
+
+The world runs in the base namespace listening on tcp/0.0.0.0:7447 (as on a
+base station), two agents on each board connect to the base's address on
+their link. Skipped, with the reason, where namespaces cannot be created.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import _netns_helpers as nh
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RUN = "netns"
+PORT = 7447
+LEASE_MS = 1000
+
+_why_not = nh.netns_unavailable()
+pytestmark = [
+    pytest.mark.netns,
+    pytest.mark.usefixtures("no_leftover_processes"),
+    pytest.mark.timeout(90),
+    pytest.mark.skipif(_why_not is not None, reason=f"network namespaces unavailable: {_why_not}"),
+]
+
+
+class Procs:
+    """Every process a test started (killed and reaped in `close`), with their output."""
+
+    def __init__(self) -> None:
+        self.procs: dict[str, subprocess.Popen[str]] = {}
+        self.out: dict[str, nh.Lines] = {}
+        self.err: dict[str, nh.Lines] = {}
+
+    def start(self, name: str, netns: str, argv: list[str]) -> subprocess.Popen[str]:
+        proc = subprocess.Popen(
+            nh.netns_argv(netns, argv),
+            cwd=ROOT,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.procs[name] = proc
+        self.out[name] = nh.Lines(proc.stdout)
+        self.err[name] = nh.Lines(proc.stderr)
+        return proc
+
+    def close(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.kill()
+        for proc in self.procs.values():
+            proc.wait(timeout=10)
+        for lines in (*self.out.values(), *self.err.values()):
+            lines.join()
+        for proc in self.procs.values():
+            for stream in (proc.stdout, proc.stderr):
+                if stream is not None:
+                    stream.close()
+
+
+@pytest.fixture
+def topology() -> Iterator[nh.Topology]:
+    topo = nh.Topology(boards_wanted=2)
+    try:
+        yield topo.open()
+    finally:
+        topo.close()
+        assert topo.leftovers() == [], "namespaces left behind"
+
+
+@pytest.fixture
+def procs() -> Iterator[Procs]:
+    p = Procs()
+    try:
+        yield p
+    finally:
+        p.close()
+
+
+def start_world(procs: Procs, topo: nh.Topology, max_steps: int) -> None:
+    argv = [
+        sys.executable,
+        "-m",
+        "world.cli",
+        "--run-id",
+        RUN,
+        "--scenario",
+        "sim2",
+        "--robots",
+        "4",
+        "--max-steps",
+        str(max_steps),
+        "--set",
+        "coverage.target_ratio=0.99",  # the run goes to the cap: no early finish by coverage
+        "--listen",
+        f"tcp/0.0.0.0:{PORT}",
+        "--lease-ms",
+        str(LEASE_MS),
+        "--step-deadline",
+        "0.5",
+        "--join-timeout",
+        "30",
+    ]
+    procs.start("world", topo.base, argv)
+    if procs.err["world"].wait(lambda line: "waiting for robots" in line, 30) is None:
+        pytest.fail(f"the world did not come up: {procs.err['world'].text()}")
+
+
+def start_agents(procs: Procs, topo: nh.Topology) -> None:
+    """Robots 0, 1 on board 1; robots 2, 3 on board 2."""
+    for board in topo.boards:
+        for robot in (2 * board.index - 2, 2 * board.index - 1):
+            argv = [
+                sys.executable,
+                "-m",
+                "agent.cli",
+                "--id",
+                str(robot),
+                "--connect",
+                f"tcp/{board.base_address}:{PORT}",
+                "--run-id",
+                RUN,
+                "--lease-ms",
+                str(LEASE_MS),
+                "--join-timeout",
+                "20",
+            ]
+            procs.start(f"agent{robot}", board.netns, argv)
+
+
+def world_result(procs: Procs, timeout_s: float) -> dict[str, object]:
+    world = procs.procs["world"]
+    try:
+        world.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"the world did not finish in {timeout_s} s: {procs.err['world'].text()}")
+    procs.out["world"].join()
+    assert world.returncode == 0, procs.err["world"].text()
+    lines = [line for line in procs.out["world"].lines if line.startswith("{")]
+    assert lines, procs.err["world"].text()
+    result: dict[str, object] = json.loads(lines[-1])
+    return result
+
+
+def test_run_across_namespaces(topology: nh.Topology, procs: Procs) -> None:
+    """Base station + two boards, two robots each: the run completes."""
+    start_world(procs, topology, max_steps=60)
+    start_agents(procs, topology)
+    result = world_result(procs, 45)
+    assert result["failed"] is None and result["steps_run"] == 60 and result["robots"] == 4
+    assert result["robots_lost"] == []
+    for robot in range(4):
+        agent = procs.procs[f"agent{robot}"]
+        agent.wait(15)
+        assert agent.returncode == 0, procs.err[f"agent{robot}"].text()
+
+
+def test_cut_board_link_loses_its_robots(topology: nh.Topology, procs: Procs) -> None:
+    """Pull board 1's cable mid-run: robots 0 and 1 are lost once the lease expires; 2 and 3 finish."""
+    max_steps = 400
+    start_world(procs, topology, max_steps=max_steps)
+    observer = [sys.executable, str(Path(nh.__file__)), "observe", "--connect", f"tcp/127.0.0.1:{PORT}"]
+    procs.start("observer", topology.base, [*observer, "--run-id", RUN])
+    assert procs.out["observer"].wait(lambda line: line == "observing", 20), procs.err["observer"].text()
+    start_agents(procs, topology)
+    cut_at = 50
+    step = procs.out["observer"].wait(lambda line: line.startswith("step ") and int(line.split()[1]) >= cut_at, 40)
+    assert step is not None, procs.err["world"].text()
+    topology.boards[0].cut()
+    cut_t = time.monotonic()
+    lost = procs.out["observer"].wait(lambda line: line.startswith("event robot_lost"), 20)
+    lost_after_s = time.monotonic() - cut_t
+    assert lost is not None, procs.err["world"].text()
+    result = world_result(procs, 60)
+    err = procs.err["world"].text()
+    assert result["failed"] is None and result["steps_run"] == max_steps, err
+    assert sorted(result["robots_lost"]) == [0, 1], result  # type: ignore[type-var]
+    assert "robot 0 lost at step" in err and "robot 1 lost at step" in err
+    assert "robot 2 lost" not in err and "robot 3 lost" not in err
+    # Noticed by the lease, not at once (no FIN/RST crossed the cut link) and not much later.
+    assert 0.3 * LEASE_MS / 1000 <= lost_after_s <= 3 * LEASE_MS / 1000 + 1.0, lost_after_s
+    for robot in (2, 3):
+        agent = procs.procs[f"agent{robot}"]
+        agent.wait(15)
+        assert agent.returncode == 0, procs.err[f"agent{robot}"].text()
