@@ -17,9 +17,9 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
 from agent.policies import POLICY_NAMES
-from protocol import keys
 from orchestrator.distributed import Faults, KillPlan, Transport
 from orchestrator.runspec import RunSpec, make_run_id, prepare_scenario
+from protocol import keys
 from world.engine import StepOutcome
 from world.result import RunResult, format_result
 from world.scenario import ScenarioError

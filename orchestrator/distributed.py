@@ -30,10 +30,10 @@ import numpy as np
 from orchestrator.inproc import result_metadata
 from orchestrator.recorder import RESULT_METADATA_NAME, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, McapRecorder
 from orchestrator.runspec import RunSpec
-from protocol.security import RECORDER_USER, Credentials, client_security_config, generate_credentials, robot_user
 from protocol import keys
 from protocol.codec import DecodeError, decode, encode
 from protocol.messages import Event, Tick
+from protocol.security import RECORDER_USER, Credentials, client_security_config, generate_credentials, robot_user
 from world.engine import StepOutcome
 from world.result import RunResult, result_from_json
 

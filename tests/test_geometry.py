@@ -275,6 +275,27 @@ def test_start_on_a_long_edge_moving_slightly_into_it_is_a_hit() -> None:
     assert r.hit and r.end == (5.0, 12.5) and r.d_star == 0.0
     r = cast_one(geo, 5.0, 12.5, 5.960464477539063e-08, 1.0)  # ... and heading out
     assert not r.hit and close(r.end, (6.0, 12.5), 1e-6)
+    r = cast_one(geo, 5.0, 12.5, -4.0781315425650306e-13, 1.0)  # in, nearly parallel (Hypothesis)
+    assert r.hit and r.end == (5.0, 12.5)
+    r = cast_one(geo, 5.0, 12.5, 0.0, 1.0)  # exactly along the face: touching it, so stays
+    assert r.hit and r.end == (5.0, 12.5) and close(r.normal, (0.0, 1.0))
+
+
+@pytest.mark.parametrize("turn", [1e-12, 1e-6, 0.5])
+def test_start_on_a_slanted_edge_stays_put_unless_heading_clearly_out(turn: float) -> None:
+    wedge = Polygon(((13.0, 14.0), (16.0, 14.0), (14.5, 16.5)))
+    geo = Geometry(FIELD, (wedge,))
+    start = (15.25, 15.25)  # the middle of the edge (16, 14)-(14.5, 16.5)
+    assert geo.is_free(*start)
+    along = math.atan2(2.5, -1.5)
+    r = cast_one(geo, *start, along + turn, 1.0)  # left of the edge's direction: into the wedge
+    assert r.hit and r.end == start and r.d_star == 0.0
+    assert close(r.normal, (2.5 / math.hypot(2.5, 1.5), 1.5 / math.hypot(2.5, 1.5)))
+    r = cast_one(geo, *start, along - turn, 1.0)  # out of it: leaves, unless still along it
+    if turn < 1e-9:
+        assert r.hit and r.end == start
+    else:
+        assert not r.hit and geo.is_free(*r.end)
 
 
 def test_empty_batch_and_frozen_result() -> None:

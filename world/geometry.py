@@ -15,7 +15,9 @@ sitting exactly on a boundary can therefore move away from it. A polygon edge
 the path runs (nearly) parallel to is skipped: the first point such a path
 shares with it is a vertex, which the neighbouring edge reports. The walls need
 neither that skip nor the vertex tests: a robot inside the field leaves it
-through the first wall line it meets going outward. A circle counts only while
+through the first wall line it meets going outward. A robot that already
+touches a polygon edge at its start and heads into the solid or along the edge
+(not clearly away from it) stays where it is: a hit at s = 0. A circle counts only while
 the robot moves toward its centre (by more than the tolerance, so a robot on a
 circle moving along its tangent leaves it).
 
@@ -69,7 +71,7 @@ _N_FEATURES = 9
 _N_WALLS = 4
 """The first four edges are the field's walls."""
 
-_N_BLOCKS = 8
+_N_BLOCKS = 13
 """Rows of linear forms per surface evaluated by the one matrix product in `cast`."""
 
 
@@ -238,15 +240,37 @@ class Geometry:
         # n_b > tolerance, not > 0: a robot on a circle moving along its tangent
         # leaves it, whatever the last bit of n_b says.
         circle_blocks = [n_b - tol_c, r_c - g_c + tol_c, r_c + g_c + tol_c, one_c]
+        # A robot already touching a polygon edge (within tolerance of it) and
+        # not clearly leaving it (q > -_PARALLEL_M: heading into the solid, or
+        # along the edge) does not move, whatever the angle: the tests above
+        # skip a (nearly) parallel edge, and s = S / q is only rounding over
+        # rounding there. proj = (p - a) . e; never for walls or circles.
+        proj = np.zeros((n_edges, _N_FEATURES))
+        proj[:, 0] = -(a[:, 0] * e[:, 0] + a[:, 1] * e[:, 1])
+        proj[:, 1], proj[:, 2] = e[:, 0], e[:, 1]
+        near_e = _constant(HIT_TOLERANCE_M * length, n_edges) + s_slack
+        contact_blocks = [
+            proj + near_e,
+            _constant(length * length, n_edges) + near_e - proj,
+            near_e - s_q,
+            near_e + s_q,
+            q + _constant(_PARALLEL_M, n_edges),
+        ]
+        contact_blocks[0][:_N_WALLS] = _constant(-1.0, _N_WALLS)
+        never_c = _constant(-1.0, n_circles)
         blocks = [
             # 0-3: a surface is a candidate iff all four are > 0.
             *zip(edge_blocks, circle_blocks, strict=True),
-            # 4-6: s = numerator / denominator; a circle's numerator is
-            # n_b - sqrt((r - g)(r + g)), finished in `cast` (7: n_b).
+            # 4: numerator of s; a circle's, n_b - sqrt((r - g)(r + g)), is
+            # finished in `cast` from 4 (r - g), 5 (r + g) and 6 (n_b).
             (s_q, r_c - g_c),
             (np.zeros((n_edges, _N_FEATURES)), r_c + g_c),
-            (q, one_c),
             (np.zeros((n_edges, _N_FEATURES)), n_b),
+            # 7: denominator of s (q for edges, 1 for circles).
+            (q, one_c),
+            # 8-12: touching at the start iff all five are > 0.
+            (contact_blocks[0], never_c),
+            *((blk, one_c) for blk in contact_blocks[1:]),
         ]
         self._coef = np.concatenate([np.concatenate(pair) for pair in blocks])
         # Normal at hit point h: n = h * scale + offset (edges: scale 0; circles: (h - c) / r).
@@ -296,10 +320,11 @@ class Geometry:
         The caller guarantees finite inputs, distance_m >= 0, and every start in
         free space: inside the field and not inside any obstacle (a robot is
         always left there by the previous step). A start exactly on an obstacle's
-        boundary is allowed: moving away from it is not a hit, moving into it
-        is, at s_hit = 0. Not guarded: a start exactly on a polygon's edge (or a
-        small circle) moving within about 1e-9 rad of parallel (tangent) to it.
-        Results for a start that breaks the invariant are unspecified.
+        boundary is allowed: moving away from it is not a hit, moving into or
+        along it is, at s_hit = 0, at any angle. (A start on a circle moving inward
+        within about 1e-9 rad of its tangent is let through: the chord it cuts
+        is then below rounding.) Results for a start that breaks the invariant
+        are unspecified.
 
         Args:
             x_m: Start x of each robot, shape (N,).
@@ -325,12 +350,14 @@ class Geometry:
         forms = (self._coef @ feat).reshape(_N_BLOCKS, self._n_surfaces, n)
 
         candidate = forms[:4].min(axis=0) > 0.0
+        touching = forms[8:13].min(axis=0) > 0.0
         ne = self._n_edges
         disc = forms[4, ne:] * forms[5, ne:]
-        np.subtract(forms[7, ne:], np.sqrt(np.maximum(disc, 0.0)), out=forms[4, ne:])
+        np.subtract(forms[6, ne:], np.sqrt(np.maximum(disc, 0.0)), out=forms[4, ne:])
         # inf / den stays +inf (no warning), so non-candidates never win; the
         # floor keeps a wall met at a grazing angle from overflowing.
-        s_all = np.where(candidate, forms[4], np.inf) / np.maximum(np.abs(forms[6]), _DEN_FLOOR)
+        s_all = np.where(candidate, forms[4], np.inf) / np.maximum(np.abs(forms[7]), _DEN_FLOOR)
+        s_all[touching] = 0.0
         s_min = s_all.min(axis=0)
         # Ties (a corner, a vertex) go to the first surface within _TIE_M of the
         # nearest, so the reported normal does not hang on the last bit of s.
