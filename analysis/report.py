@@ -1,0 +1,306 @@
+"""REPORT.md: our table beside the paper's Table I, the findings checked, ablation, sweep, figures.
+
+Every verdict in the report is computed from the summary and pairwise tables here
+(`findings`), never written by hand: a finding is "confirmed" when our numbers show
+the same ordering the paper reports, "not confirmed" when they do not, and "not
+testable" when a group it needs has no data. Orderings of means are shown with the
+Mann-Whitney p-value of the pair that decides them, so a confirmed ordering that is
+not significant says so.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from analysis.cli import Analysis
+from analysis.table import SummaryRow, mann_whitney_u, markdown_pairwise, markdown_table
+
+PAPER_TABLE: Mapping[tuple[str, str], str] = {
+    ("sec3", "stress"): "5/7 (13, 15, 20, 34, 34)",
+    ("sec3", "none"): "1/7 (52)",
+    ("sim1", "backstep"): "88.83 ± 46.30, 60%",
+    ("sim1", "stress"): "74.6 ± 29.92, 50%",
+    ("sim1", "vfh"): "67.83 ± 41.90, 60%",
+    ("sim1", "pvfh"): "77.8 ± 49.60, 100%",
+    ("sim2", "backstep"): "142.7 ± 30.74",
+    ("sim2", "stress"): "154.3 ± 29.58",
+    ("sim2", "vfh"): "188.2 ± 35.27",
+    ("sim2", "pvfh"): "159.5 ± 37.87",
+}
+"""The paper's Table I (SPEC section 4), as printed."""
+
+ABSTRACT_NOTE = (
+    "The paper's abstract says p-VFH needed the fewest steps to 80% coverage, while its own "
+    "Table I shows Back step fastest in Sim 2 (142.7 against p-VFH's 159.5). The finding rows "
+    "below test both statements against our runs."
+)
+
+ALPHA = 0.05
+
+
+@dataclass(frozen=True, slots=True)
+class ReportContext:
+    """How the runs were made (stated at the top of the report).
+
+    Attributes:
+        runs: Runs per cell.
+        transport: How they ran.
+        shard: The shard this invocation ran.
+        seconds: Wall time of the runs made now.
+        ran: Jobs run now.
+        skipped: Jobs skipped (log already complete).
+        failed: Jobs that failed.
+        sweep_delta_m: The sigma_r sweep's offset.
+    """
+
+    runs: int
+    transport: str
+    shard: str
+    seconds: float
+    ran: int
+    skipped: int
+    failed: int
+    sweep_delta_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class Finding:
+    """One of the paper's claims, checked against our numbers.
+
+    Attributes:
+        claim: The claim, as the paper makes it.
+        verdict: "confirmed", "not confirmed" or "not testable".
+        evidence: Our numbers behind the verdict.
+    """
+
+    claim: str
+    verdict: str
+    evidence: str
+
+
+def _fmt(x: float | None, digits: int = 1) -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+
+
+def _ours(s: SummaryRow) -> str:
+    if s.measure == "goal" and s.robots > 1:
+        best = max(s.reached_per_run, key=lambda t: int(t.split("/")[0])) if s.reached_per_run else "-"
+        return f"{s.robots_reached}/{s.robots_total} robots over {s.runs} runs; best run {best}"
+    if s.steps_mean is None:
+        ms = "no success"
+    elif s.steps_std is None:
+        ms = _fmt(s.steps_mean, 2)
+    else:
+        ms = f"{_fmt(s.steps_mean, 2)} ± {_fmt(s.steps_std, 2)}"
+    ci = f" [CI {_fmt(s.steps_ci95[0])}, {_fmt(s.steps_ci95[1])}]" if s.steps_ci95 else ""
+    return f"{ms}{ci}, {100 * s.success_rate:.0f}% ({s.successes}/{s.runs})"
+
+
+def _p(a: SummaryRow, b: SummaryRow) -> str:
+    if not a.steps or not b.steps:
+        return "p n/a"
+    mw = mann_whitney_u(a.steps, b.steps)
+    sig = "significant" if mw.p_value < ALPHA else "not significant"
+    return f"Mann-Whitney p = {mw.p_value:.3g} vs {b.policy}, {sig} at {ALPHA}"
+
+
+def _extreme(base: Mapping[str, SummaryRow], policy: str, policies: Sequence[str], lowest: bool, claim: str) -> Finding:
+    have = {p: base[p] for p in policies if p in base and base[p].steps_mean is not None}
+    if policy not in have or len(have) < 2:
+        missing = [p for p in policies if p not in base]
+        empty = [p for p in policies if p in base and p not in have]
+        why = "; ".join(
+            part
+            for part in (
+                "no runs: " + ", ".join(missing) if missing else "",
+                "no successful runs: " + ", ".join(empty) if empty else "",
+            )
+            if part
+        )
+        return Finding(claim, "not testable", why)
+    means = {p: float(s.steps_mean) for p, s in have.items() if s.steps_mean is not None}
+    ranked = sorted(means, key=lambda p: means[p], reverse=not lowest)
+    ok = ranked[0] == policy and all(means[p] != means[policy] for p in ranked[1:])
+    runner = ranked[1] if ranked[0] == policy else ranked[0]
+    evidence = ", ".join(f"{p} {means[p]:.1f}" for p in ranked) + f"; {_p(have[policy], have[runner])}"
+    return Finding(claim, "confirmed" if ok else "not confirmed", "ours (mean steps): " + evidence)
+
+
+def findings(summary: Sequence[SummaryRow]) -> list[Finding]:
+    """The paper's claims (Table I, Sec. III, the abstract), each checked against `summary`'s base runs."""
+    base: dict[str, dict[str, SummaryRow]] = {}
+    for s in summary:
+        if s.variant == "":
+            base.setdefault(s.scenario, {})[s.policy] = s
+    sim1, sim2, sec3 = base.get("sim1", {}), base.get("sim2", {}), base.get("sec3", {})
+    out: list[Finding] = []
+
+    claim = "p-VFH has the highest sim1 success rate (Table I: 100% against 60/50/60%)"
+    if "pvfh" in sim1 and len(sim1) > 1:
+        rates = {p: s.success_rate for p, s in sim1.items()}
+        top = rates["pvfh"]
+        ok = all(top > r for p, r in rates.items() if p != "pvfh")
+        ev = ", ".join(f"{p} {100 * r:.0f}% ({sim1[p].successes}/{sim1[p].runs})" for p, r in rates.items())
+        out.append(Finding(claim, "confirmed" if ok else "not confirmed", "ours: " + ev))
+    else:
+        out.append(Finding(claim, "not testable", "no sim1 runs of p-VFH and another policy"))
+
+    four = ("backstep", "stress", "vfh", "pvfh")
+    out.append(_extreme(sim1, "vfh", four, True, "VFH needs the fewest steps in sim1 (Table I: 67.83)"))
+    out.append(_extreme(sim2, "backstep", four, True, "Back step is fastest in sim2 (Table I: 142.7)"))
+    out.append(_extreme(sim2, "vfh", four, False, "VFH is slowest in sim2 (Table I: 188.2)"))
+    out.append(_extreme(sim2, "pvfh", four, True, "p-VFH needs the fewest steps to 80% coverage (abstract)"))
+
+    claim = "stress beats none in sec3 (5/7 robots against 1/7)"
+    if "stress" in sec3 and "none" in sec3:
+        st, no = sec3["stress"], sec3["none"]
+        ok = st.robots_reached > no.robots_reached
+        ev = f"ours: stress {st.robots_reached}/{st.robots_total}, none {no.robots_reached}/{no.robots_total} robots"
+        if st.reached_counts and no.reached_counts:
+            mw = mann_whitney_u(st.reached_counts, no.reached_counts)
+            ev += f"; Mann-Whitney on robots per run p = {mw.p_value:.3g}"
+        out.append(Finding(claim, "confirmed" if ok else "not confirmed", ev))
+    else:
+        out.append(Finding(claim, "not testable", "no sec3 runs of both stress and none"))
+    return out
+
+
+def _reading(variant: str) -> tuple[str, str]:
+    parts = dict(p.split("=", 1) for p in variant.split(",") if "=" in p)
+    return parts.get("pvfh.scope", "always"), parts.get("pvfh.kernel", "paper")
+
+
+def ablation_md(summary: Sequence[SummaryRow]) -> str:
+    """The p-VFH readings of SPEC section 3 on sim1 and sim2 as a Markdown table."""
+    lines = [
+        "| scenario | pvfh.scope | pvfh.kernel | runs | success rate | steps mean ± std | 95% CI | p vs default |",
+        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for scen in ("sim1", "sim2"):
+        rows = [
+            s
+            for s in summary
+            if s.scenario == scen
+            and s.policy == "pvfh"
+            and all(p.startswith("pvfh.") for p in s.variant.split(",") if p)
+        ]
+        default = next((s for s in rows if s.variant == ""), None)
+        for s in sorted(rows, key=lambda r: _reading(r.variant)):
+            scope, kernel = _reading(s.variant)
+            ci = f"[{_fmt(s.steps_ci95[0])}, {_fmt(s.steps_ci95[1])}]" if s.steps_ci95 else "-"
+            p = "-"
+            if default is not None and s is not default and s.steps and default.steps:
+                p = f"{mann_whitney_u(s.steps, default.steps).p_value:.3g}"
+            lines.append(
+                f"| {scen} | {scope} | {kernel} | {s.runs} | {100 * s.success_rate:.0f}% | "
+                f"{_fmt(s.steps_mean, 2)} ± {_fmt(s.steps_std, 2)} | {ci} | {p} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def _sigma(variant: str) -> float | None:
+    for p in variant.split(","):
+        if p.startswith("walk.sigma_r_m="):
+            try:
+                return float(p.split("=", 1)[1])
+            except ValueError:
+                return None
+    return None
+
+
+def sweep_md(summary: Sequence[SummaryRow], calibrated: Mapping[str, float]) -> str:
+    """Success rate (and robots reached for sec3) against walk.sigma_r_m as a Markdown table."""
+    lines = [
+        "| scenario | policy | sigma_r (m) | runs | success rate | robots reached | steps mean |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for scen in ("sim1", "sec3"):
+        cells: list[tuple[str, float, SummaryRow]] = []
+        for s in summary:
+            if s.scenario != scen:
+                continue
+            sig = calibrated.get(scen) if s.variant == "" else _sigma(s.variant)
+            only_sigma = s.variant == "" or s.variant.count("=") == 1
+            if sig is not None and only_sigma:
+                cells.append((s.policy, sig, s))
+        for policy, sig, s in sorted(cells, key=lambda c: (c[0], c[1])):
+            mark = " (calibrated)" if s.variant == "" else ""
+            reached = f"{s.robots_reached}/{s.robots_total}" if s.robots > 1 else "-"
+            lines.append(
+                f"| {scen} | {policy} | {sig:g}{mark} | {s.runs} | {100 * s.success_rate:.0f}% | {reached} | "
+                f"{_fmt(s.steps_mean)} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def write_report(analysis: Analysis, out: Path, ctx: ReportContext) -> Path:
+    """Write ``out/REPORT.md`` from the analysis tables.
+
+    Args:
+        analysis: What `analysis.cli.analyze` returned for the experiment's logs.
+        out: The folder (figures are already there).
+        ctx: How the runs were made.
+
+    Returns:
+        The report's path.
+    """
+    from orchestrator.runspec import prepare_scenario
+
+    summary = analysis.summary
+    by_key = {(s.scenario, s.policy): s for s in summary if s.variant == ""}
+    calibrated = {name: prepare_scenario(name, None, None).walk.sigma_r_m for name in ("sim1", "sec3")}
+    runs = analysis.dataset.runs
+    transports = sorted({r.transport for r in runs})
+    lines = [
+        "# p-VFH reproduction: results",
+        "",
+        f"{len(runs)} run logs analysed ({', '.join(transports)}); {ctx.runs} runs per cell, seeds 1..{ctx.runs}. "
+        f"This invocation (shard {ctx.shard}, {ctx.transport}) ran {ctx.ran} jobs in {ctx.seconds:.0f} s, "
+        f"skipped {ctx.skipped} already complete, {ctx.failed} failed. "
+        f"Truncated logs: {sum(r.truncated for r in runs)}; results recomputed from messages: "
+        f"{sum(r.result_source == 'recomputed' for r in runs)}; files skipped: {len(analysis.dataset.skipped)}.",
+        "",
+        "Steps are over successful runs (as the paper counts them), mean ± sample std (ddof = 1), "
+        "with a 95% percentile-bootstrap CI of the mean (10 000 resamples, seeded).",
+        "",
+        "## Table I: the paper beside our runs",
+        "",
+        "| scenario | policy | paper | ours |",
+        "| --- | --- | --- | --- |",
+    ]
+    for (scen, pol), paper in PAPER_TABLE.items():
+        s = by_key.get((scen, pol))
+        lines.append(f"| {scen} | {pol} | {paper} | {_ours(s) if s else 'not run'} |")
+    lines += ["", "## The paper's findings, checked", ""]
+    for f in findings(summary):
+        lines.append(f"- **{f.claim}**: {f.verdict}. {f.evidence}.")
+    lines += ["", f"Note: {ABSTRACT_NOTE}", ""]
+    lines += [
+        "## Ablation: the two readings SPEC section 3 keeps open (p-VFH)",
+        "",
+        "`pvfh.scope`: `always` draws every exploration heading from p, `on_contact` only the step after a "
+        "contact; `pvfh.kernel`: Eq. 4 as printed, exp(+d*) (`paper`), or exp(-d*/lambda) (`decay`).",
+        "",
+        ablation_md(summary),
+        f"## Sensitivity: success against `walk.sigma_r_m` (calibrated ± {ctx.sweep_delta_m:g} m)",
+        "",
+        sweep_md(summary, calibrated),
+        "## Pairwise tests",
+        "",
+        markdown_pairwise(analysis.pairwise),
+        "## Every group",
+        "",
+        markdown_table(summary),
+        "## Figures",
+        "",
+    ]
+    for fig in sorted(p for p in analysis.files if p.suffix == ".png"):
+        rel = fig.relative_to(out) if fig.is_relative_to(out) else fig
+        lines.append(f"![{fig.stem}]({rel})")
+        lines.append("")
+    path = out / "REPORT.md"
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return path
