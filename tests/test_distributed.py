@@ -140,7 +140,9 @@ def test_malformed_payloads_are_dropped_and_the_run_is_unchanged(tmp_path: Path)
 def test_agent_that_leaves_is_lost_and_the_run_goes_on(tmp_path: Path) -> None:
     from orchestrator.distributed import Faults, KillPlan
 
-    b = spec("sim2", "pvfh", 2, "zenoh", "leave", max_steps=40, robots=4)
+    # long enough (the coverage stop is off) that the kill lands long before the end
+    s = prepare_scenario("sim2", 4, 1500, ["coverage.target_ratio=1.0"])
+    b = RunSpec("leave", s, "pvfh", 2, 1500, "zenoh", ("coverage.target_ratio=1.0",))
     t0 = time.monotonic()
     rb = run_distributed(b, tmp_path / "b.mcap", faults=Faults(kills=(KillPlan(robot=2, step=10),)))
     assert time.monotonic() - t0 < 120
@@ -149,7 +151,7 @@ def test_agent_that_leaves_is_lost_and_the_run_goes_on(tmp_path: Path) -> None:
     lost = [e for e in events(tmp_path / "b.mcap") if e.name == "robot_lost"]
     assert [e.robot for e in lost] == [2] and lost[0].step >= 10
     poses = trajectories(tmp_path / "b.mcap")
-    assert max(p.step for p in poses["robot/2/pose"]) < 40 <= max(p.step for p in poses["robot/1/pose"])  # type: ignore[attr-defined]
+    assert max(p.step for p in poses["robot/2/pose"]) < 1500 == max(p.step for p in poses["robot/1/pose"])  # type: ignore[attr-defined]
 
 
 def test_late_joiner_is_waited_for(tmp_path: Path) -> None:

@@ -65,8 +65,9 @@ def children_of(parent: int) -> list[int]:
 
 def test_two_kills_are_two_losses_and_the_run_finishes(tmp_path: Path) -> None:
     faults = Faults(kills=(KillPlan(3, 20), KillPlan(7, 60)))
-    r = run_distributed(spec("kills", 10, 120), tmp_path / "k.mcap", faults=faults)
-    assert r.failed is None and r.steps_run > 60
+    # long enough (the coverage stop is off) that both kills land long before the end
+    r = run_distributed(spec("kills", 10, 1000, ("coverage.target_ratio=1.0",)), tmp_path / "k.mcap", faults=faults)
+    assert r.failed is None and r.steps_run == 1000
     assert sorted(r.robots_lost) == [3, 7]
     evs = events(tmp_path / "k.mcap")
     killed = {m.robot: t for t, m in evs if m.name == "robot_killed"}
@@ -80,7 +81,7 @@ def test_two_kills_are_two_losses_and_the_run_finishes(tmp_path: Path) -> None:
 
 def test_respawned_robot_rejoins_at_its_last_pose(tmp_path: Path) -> None:
     # a long run (coverage target 1.0 is never met) so the new process has time to start
-    s = spec("respawn", 3, 3000, ("coverage.target_ratio=1.0",))
+    s = spec("respawn", 3, 10_000, ("coverage.target_ratio=1.0",))
     r = run_distributed(s, tmp_path / "r.mcap", faults=Faults(kills=(KillPlan(1, 5),), respawn=True))
     assert r.failed is None
     names = [(m.name, m.robot) for _, m in events(tmp_path / "r.mcap")]
@@ -90,7 +91,8 @@ def test_respawned_robot_rejoins_at_its_last_pose(tmp_path: Path) -> None:
 
 def test_world_death_fails_the_run_and_agents_exit(tmp_path: Path) -> None:
     t0 = time.monotonic()
-    r = run_distributed(spec("wdeath", 3, 400), tmp_path / "w.mcap", faults=Faults(kills=(KillPlan(WORLD, 10),)))
+    s = spec("wdeath", 3, 100_000, ("coverage.target_ratio=1.0",))
+    r = run_distributed(s, tmp_path / "w.mcap", faults=Faults(kills=(KillPlan(WORLD, 10),)))
     assert r.failed is not None and "world exited" in r.failed
     assert time.monotonic() - t0 < 60
     log = read_log(tmp_path / "w.mcap")

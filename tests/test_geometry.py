@@ -10,7 +10,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from world.geometry import HIT_TOLERANCE_M, Cast, Geometry, points_in_obstacle
+from world.geometry import Cast, Geometry, points_in_obstacle
 from world.scenario import SHIPPED, Circle, FieldConfig, Obstacle, Polygon, load_scenario, point_in_obstacle
 
 FIELD = FieldConfig()  # 20 m x 20 m, stop margin 0.05 m
@@ -33,9 +33,9 @@ class One:
     normal: tuple[float, float]
 
 
-def cast_one(geo: Geometry, x: float, y: float, heading: float, distance: float, index: int = 0) -> One:
+def cast_one(geo: Geometry, x: float, y: float, heading: float, distance: float) -> One:
     c = geo.cast(np.array([x]), np.array([y]), np.array([heading]), np.array([distance]))
-    return _row(c, index)
+    return _row(c, 0)
 
 
 def _row(c: Cast, i: int) -> One:
@@ -396,13 +396,15 @@ _MAPS = st.one_of(
 )
 
 _HEADINGS = st.one_of(
-    st.floats(-2 * math.pi, 2 * math.pi),
+    st.floats(-2 * math.pi, 2 * math.pi, allow_subnormal=False),
     st.sampled_from([0.0, math.pi / 4, math.pi / 2, math.pi, -math.pi / 2, 3 * math.pi / 4]),
 )
 
-_COORD = st.one_of(st.floats(0.0, 20.0), st.integers(0, 40).map(lambda k: k / 2))
+# Subnormal numbers are left out: a robot 5e-324 m from a wall moving 5e-324 m
+# lands on it by the granularity of subnormals, not by anything `cast` decides.
+_COORD = st.one_of(st.floats(0.0, 20.0, allow_subnormal=False), st.integers(0, 40).map(lambda k: k / 2))
 
-_DISTANCES = st.one_of(st.floats(0.0, 20.0), st.sampled_from([0.0, 1.0, 2.5, 20.0]))
+_DISTANCES = st.one_of(st.floats(0.0, 20.0, allow_subnormal=False), st.sampled_from([0.0, 1.0, 2.5, 20.0]))
 
 
 def _check_robot(
@@ -494,6 +496,36 @@ def test_first_hit_matches_a_scalar_reference(
         assert early - 1e-6 <= s_hit <= late + 1e-6
 
 
+_SHIPPED_POLYGONS = [ob for name in SHIPPED for ob in load_scenario(name).obstacles if isinstance(ob, Polygon)]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.sampled_from(_SHIPPED_POLYGONS),
+    st.data(),
+    st.floats(0.0, 1.0),
+    st.sampled_from([0.0, math.pi]),
+    st.one_of(
+        st.floats(-1e-6, 1e-6, allow_subnormal=False),
+        st.floats(-4.0, 4.0),
+        st.sampled_from([0.0, 1e-12, -1e-12, -1e-15]),
+    ),
+    _DISTANCES,
+)
+def test_a_start_on_a_polygon_boundary_never_ends_inside(
+    polygon: Polygon, data: st.DataObject, t: float, reverse: float, turn: float, d: float
+) -> None:
+    """Starts on an edge, headings along it (either way) give or take a little."""
+    k = data.draw(st.integers(0, len(polygon.points) - 1))
+    (ax, ay), (bx, by) = polygon.points[k], polygon.points[(k + 1) % len(polygon.points)]
+    x, y = ax + t * (bx - ax), ay + t * (by - ay)
+    geo = Geometry(FIELD, (polygon,))
+    assume(geo.is_free(x, y))
+    h = math.atan2(by - ay, bx - ax) + reverse + turn
+    r = cast_one(geo, x, y, h, d)
+    assert geo.is_free(*r.end), (x, y, h, d, r)
+
+
 @settings(max_examples=100, deadline=None)
 @given(_MAPS, st.lists(st.tuples(st.floats(-1.0, 21.0), st.floats(-1.0, 21.0)), min_size=1, max_size=50))
 def test_points_in_obstacle_agrees_with_the_scalar_test(
@@ -504,7 +536,3 @@ def test_points_in_obstacle_agrees_with_the_scalar_test(
     for ob in obstacles:
         got = points_in_obstacle(xs, ys, ob)
         assert got.tolist() == [point_in_obstacle(px, py, ob) for px, py in points]
-
-
-def test_tolerance_is_tiny() -> None:
-    assert 0 < HIT_TOLERANCE_M < 1e-6 < MARGIN
