@@ -27,6 +27,7 @@ from typing import IO
 
 import numpy as np
 
+from orchestrator.foxglove import FoxgloveMirror
 from orchestrator.inproc import result_metadata
 from orchestrator.recorder import RESULT_METADATA_NAME, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, McapRecorder
 from orchestrator.runspec import RunSpec
@@ -322,10 +323,13 @@ def run_distributed(
             clock = time.time_ns
             injector = _Injector(spec, faults, children, rec, lambda r: agent_argv(spec, r, endpoint, transport, creds))
 
+            mirror = FoxgloveMirror(rec, spec.scenario)
+
             def on_sample(key: str, payload: bytes) -> None:
-                write(key, payload, clock())
-                if key.endswith("/world/step") or key.endswith("/world/event"):
-                    _observe(payload, watch, on_step, injector)
+                now = clock()
+                write(key, payload, now)
+                if key.endswith("/world/step") or key.endswith("/world/event") or key.endswith("/contact"):
+                    _observe(payload, now, watch, on_step, injector, mirror)
 
             bus.subscribe(keys.everything(run), on_sample)
             bus.declare_token(keys.alive_recorder(run))
@@ -432,14 +436,17 @@ class _Injector:
 
 def _observe(
     payload: bytes,
+    log_time_ns: int,
     watch: _Watch,
     on_step: Callable[[StepOutcome], None] | None,
     injector: _Injector,
+    mirror: FoxgloveMirror,
 ) -> None:
     try:
         msg = decode(payload)
     except DecodeError:
         return
+    mirror.on_message(msg, log_time_ns)
     if isinstance(msg, Tick):
         with watch.lock:
             watch.step, watch.tick = msg.step, msg

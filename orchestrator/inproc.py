@@ -14,6 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from agent.brain import RobotBrain
+from orchestrator.foxglove import FoxgloveMirror
 from orchestrator.recorder import (
     RESULT_METADATA_NAME,
     SCENARIO_ATTACHMENT,
@@ -101,9 +102,12 @@ def run_logged(spec: RunSpec, path: Path, on_step: Callable[[StepOutcome], None]
     with McapRecorder(path, spec.metadata(), attachments) as rec:
         write = rec.write
         clock = time.time_ns
+        mirror = FoxgloveMirror(rec, spec.scenario)
 
         def sink(key: str, msg: Message) -> None:
-            write(key, encode(msg), clock())
+            now = clock()
+            write(key, encode(msg), now)
+            mirror.on_message(msg, now)
 
         result = run_inproc(spec, sink, on_step)
         rec.add_metadata(RESULT_METADATA_NAME, result_metadata(result))
