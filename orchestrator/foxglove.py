@@ -3,10 +3,10 @@
 Beside the msgpack channels (the bus traffic, as it crossed), the recorder
 writes two JSON channels that Foxglove's 3D panel understands by schema name:
 
-| topic | schema | content |
-| --- | --- | --- |
-| `/foxglove/robots` | `foxglove.PosesInFrame` | every live robot's pose after each step, frame `world` |
-| `/foxglove/scene` | `foxglove.SceneUpdate` | the field boundary, obstacles, goal area (once) and the swarm centre (each step) |
+- `/foxglove/robots`, schema `foxglove.PosesInFrame`: every live robot's pose
+  after each step, frame `world`;
+- `/foxglove/scene`, schema `foxglove.SceneUpdate`: the field boundary,
+  obstacles and goal area (once), and the swarm centre (each step).
 
 Poses come from the world's feedback of the step (published before its tick),
 so they are the authority's positions. The schemas written to the file are
