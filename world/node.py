@@ -107,6 +107,10 @@ class WorldNode:
         self.resent = 0
         self.resend_after_s = resend_after_s
         self._sent_feedback: dict[int, bytes] = {}
+        self._finished = False
+        self._failed: str | None = None
+        self._deadline = 0.0
+        self._resend_at = 0.0
         self._drops_this_step = 0
         self._lock = threading.Condition()
         self._joined: set[int] = set()
@@ -164,7 +168,9 @@ class WorldNode:
                 if msg.robot not in self._pending.commands:
                     self._pending.commands[msg.robot] = msg
                     if len(self._pending.commands) >= len(self.engine.live):
-                        self._lock.notify_all()  # wake the step loop once, when the set is complete
+                        # The set may be complete: step right here, on the transport's thread,
+                        # rather than waking the step loop (a thread hand-off per step).
+                        self._step_if_complete()
                 return  # a repeat of a command already taken is not an error
             pending = self._pending.step
             if msg.step == pending - 1:
@@ -317,34 +323,49 @@ class WorldNode:
             self.bus.publish(keys.contact(self.run, robot), payload)
         self._rejoined.clear()
 
-    def _collect(self) -> tuple[dict[int, Command], list[int]]:
-        """Wait for every live robot's answer to the last feedback, or the deadline.
+    # -- the step loop ------------------------------------------------------------
+    #
+    # Whoever completes a step's set of commands resolves it, under the lock: the
+    # transport thread that delivered the last command (the fast path), or the
+    # step loop in `run_loop` when the deadline passes, a robot is lost, or the
+    # run is stopped. Either way `_advance` does the same thing.
 
-        Returns the commands received for the pending step and the live robots
-        that missed it; the next step's pending state is set up.
-        """
+    def _complete(self) -> bool:
+        return all(r in self._pending.commands for r in self.engine.live)
+
+    def _step_if_complete(self) -> None:
+        """Resolve the pending step if every live robot has answered (lock held)."""
+        if self.phase is Phase.RUNNING and not self._finished:
+            self._apply_membership()
+            if self._complete():
+                self._advance()
+
+    def _advance(self) -> None:
+        """Close the pending step: resolve it (or finish the run) and publish (lock held)."""
         engine = self.engine
+        commands = self._pending.commands
+        missing = [r for r in engine.live if r not in commands]
+        self._drops_this_step = 0
+        if engine.done:
+            self._finished = True  # the answers to the final feedback are in (or timed out)
+            self._lock.notify_all()
+            return
+        if not engine.live:
+            self._failed, self._finished = "every robot was lost", True
+            self._lock.notify_all()
+            return
+        for r in missing:
+            self.missed += 1
+            self._event(
+                Event(step=engine.step + 1, name="deadline_missed", robot=r, value=self.step_deadline_s * 1000.0)
+            )
+        self._pending = _StepState(step=engine.step + 2)
+        outcome = engine.resolve(commands)
+        self._publish(outcome)
         now = time.monotonic()
-        deadline = now + self.step_deadline_s
-        resend_at = now + self.resend_after_s
-        with self._lock:
-            while True:
-                self._apply_membership()
-                live = engine.live
-                if all(r in self._pending.commands for r in live) or self._stop.is_set():
-                    break
-                now = time.monotonic()
-                if now >= deadline:
-                    break
-                if now >= resend_at:
-                    self._resend([r for r in live if r not in self._pending.commands])
-                    resend_at = now + self.resend_after_s
-                self._lock.wait(min(deadline, resend_at) - now)
-            commands = self._pending.commands
-            missing = [r for r in engine.live if r not in commands]
-            self._pending = _StepState(step=engine.step + 2)
-            self._drops_this_step = 0
-        return commands, missing
+        self._deadline = now + self.step_deadline_s
+        self._resend_at = now + self.resend_after_s
+        self._lock.notify_all()
 
     def run_loop(self) -> RunResult:
         """Run the scenario to its measure or cap; publish and return the result.
@@ -359,28 +380,26 @@ class WorldNode:
             self.phase = Phase.RUNNING
             self._pending = _StepState(step=1)
             self._apply_membership()
-        outcome = engine.start()
-        self._publish(outcome)
-        failed: str | None = None
-        while True:
-            commands, missing = self._collect()
-            if engine.done:
-                break
-            if self._stop.is_set():
-                failed = "stopped"
-                break
-            if not engine.live:
-                failed = "every robot was lost"
-                break
-            for r in missing:
-                self.missed += 1
-                self._event(
-                    Event(step=engine.step + 1, name="deadline_missed", robot=r, value=self.step_deadline_s * 1000.0)
-                )
-            outcome = engine.resolve(commands)
+            outcome = engine.start()
             self._publish(outcome)
-        with self._lock:
+            now = time.monotonic()
+            self._deadline = now + self.step_deadline_s
+            self._resend_at = now + self.resend_after_s
+            while not self._finished:
+                self._apply_membership()
+                if self._stop.is_set():
+                    self._failed = "stopped"
+                    break
+                now = time.monotonic()
+                if self._complete() or now >= self._deadline:
+                    self._advance()
+                    continue
+                if now >= self._resend_at:
+                    self._resend([r for r in engine.live if r not in self._pending.commands])
+                    self._resend_at = now + self.resend_after_s
+                self._lock.wait(min(self._deadline, self._resend_at) - now)
             self.phase = Phase.STOPPING
+        failed = self._failed
         result = result_of(self.run, self.info.policy, self.info.seed, engine, self.missed, failed)
         self.result = result
         name = "run_finished" if failed is None else "run_failed"
