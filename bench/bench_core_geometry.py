@@ -1,7 +1,7 @@
 """Cost of the world's two pure cores: `Geometry.cast` and `CoverageGrid.mark_segments`.
 
 On a shipped scenario (default `sim2`: 8 obstacles, an 80 x 80 coverage grid)
-it times, as medians over many repetitions:
+it times, as medians (and minima) over many repetitions:
 
 - `cast_10_us`, `cast_100_us`: one `cast` for 10 / 100 robots at free start
   points, headings uniform, distances Rayleigh(1 m) capped at 3 m (the walk's
@@ -38,8 +38,8 @@ from world.scenario import load_scenario
 FloatArray = NDArray[np.float64]
 
 
-def median_us(call: Callable[[], object], samples: int, inner: int) -> float:
-    """Median over `samples` of the mean time of `inner` back-to-back calls, in microseconds."""
+def timing_us(call: Callable[[], object], samples: int, inner: int) -> tuple[float, float]:
+    """Median and minimum over `samples` of the mean time of `inner` back-to-back calls, in us."""
     for _ in range(inner):
         call()
     times = []
@@ -48,7 +48,7 @@ def median_us(call: Callable[[], object], samples: int, inner: int) -> float:
         for _ in range(inner):
             call()
         times.append((time.perf_counter_ns() - start) / inner / 1000.0)
-    return statistics.median(times)
+    return statistics.median(times), min(times)
 
 
 def free_starts(geo: Geometry, n: int, rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
@@ -73,17 +73,17 @@ def segments(
     return x0, y0, cast.end_x_m, cast.end_y_m
 
 
-def run(scenario_name: str, samples: int, inner: int, seed: int) -> dict[str, float]:
-    """All the figures, by name."""
+def run(scenario_name: str, samples: int, inner: int, seed: int) -> dict[str, tuple[float, float]]:
+    """All the figures, by name: (median, minimum) in microseconds."""
     scenario = load_scenario(scenario_name)
     geo = Geometry(scenario.field, scenario.obstacles)
     grid = CoverageGrid(scenario.field, scenario.coverage, scenario.obstacles)
     rng = np.random.default_rng(seed)
-    out: dict[str, float] = {}
+    out: dict[str, tuple[float, float]] = {}
 
     a = rng.uniform(size=10)
     b = rng.uniform(size=10)
-    out["numpy_add_10_us"] = median_us(lambda: a + b, samples, inner)
+    out["numpy_add_10_us"] = timing_us(lambda: a + b, samples, inner)
 
     walk_steps = {}
     for n in (10, 100):
@@ -91,14 +91,14 @@ def run(scenario_name: str, samples: int, inner: int, seed: int) -> dict[str, fl
         heading = rng.uniform(-math.pi, math.pi, n)
         distance = np.minimum(rng.rayleigh(1.0, n), 3.0)
         walk_steps[n] = (x, y, heading, distance)
-        out[f"cast_{n}_us"] = median_us(partial(geo.cast, x, y, heading, distance), samples, inner)
+        out[f"cast_{n}_us"] = timing_us(partial(geo.cast, x, y, heading, distance), samples, inner)
 
     x, y, heading, distance = walk_steps[10]
     step = geo.cast(x, y, heading, distance)
     travelled = partial(grid.mark_segments, x, y, step.end_x_m, step.end_y_m)
-    out["coverage_10_us"] = median_us(travelled, samples, inner)
+    out["coverage_10_us"] = timing_us(travelled, samples, inner)
     for name, n, length in (("10x3m", 10, 3.0), ("100x3m", 100, 3.0), ("10x15m", 10, 15.0)):
-        out[f"coverage_{name}_us"] = median_us(
+        out[f"coverage_{name}_us"] = timing_us(
             partial(grid.mark_segments, *segments(geo, n, length, rng)), samples, inner
         )
     return out
@@ -114,10 +114,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     figures = run(args.scenario, args.samples, args.inner, args.seed)
     if args.json:
-        print(json.dumps({"scenario": args.scenario, **figures}))
+        medians = {name: median for name, (median, _) in figures.items()}
+        minima = {f"{name}_min": low for name, (_, low) in figures.items()}
+        print(json.dumps({"scenario": args.scenario, **medians, **minima}))
         return
-    for name, value in figures.items():
-        print(f"{name}: {value:.1f} us")
+    for name, (median, low) in figures.items():
+        print(f"{name}: {median:.1f} us  (min {low:.1f})")
 
 
 if __name__ == "__main__":

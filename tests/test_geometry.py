@@ -19,6 +19,10 @@ SQUARE = Polygon(((4.0, 4.0), (6.0, 4.0), (6.0, 6.0), (4.0, 6.0)))
 SQUARE_CW = Polygon(tuple(reversed(SQUARE.points)))
 ROCK = Circle(10.0, 10.0, 1.0)
 U_TRAP = load_scenario("sim1").obstacles[0]
+U_TRAP_POINTS = ((6.0, 7.0), (6.5, 7.0), (6.5, 12.0), (13.5, 12.0), (13.5, 7.0), (14.0, 7.0), (14.0, 12.5), (6.0, 12.5))
+WIDE_U = Polygon(
+    ((4.0, 5.0), (4.5, 5.0), (4.5, 12.0), (15.5, 12.0), (15.5, 5.0), (16.0, 5.0), (16.0, 12.5), (4.0, 12.5))
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -223,13 +227,20 @@ def test_a_robot_hugging_a_wall_cannot_slip_through_it() -> None:
     geo = Geometry(FIELD, ())
     r = cast_one(geo, 1.0, 2.225073858507203e-309, -1.0651037474583204e-296, 1.0)  # found by Hypothesis
     assert r.hit and r.end[1] >= 0.0 and close(r.at, (1.0, 0.0))
-    r = cast_one(geo, 1.0, 1e-12, -1e-9, 5.0)
-    assert r.hit and r.end == (1.0, 1e-12) and r.d_star == pytest.approx(1e-3)
-    r = cast_one(geo, 1.0, 1e-12, 1e-300, 5.0)  # parallel within 1e-300 rad: no overflow, no hit
-    assert not r.hit and close(r.end, (6.0, 1e-12))
+    r = cast_one(geo, 1.0, 1e-12, -1e-9, 5.0)  # within tolerance of it, heading in: stays
+    assert r.hit and r.end == (1.0, 1e-12) and r.d_star == 0.0
+    r = cast_one(geo, 1.0, 1e-6, -1e-3, 5.0)  # a micrometre off it: meets it 1 mm on
+    assert r.hit and r.end == (1.0, 1e-6) and r.d_star == pytest.approx(1e-3, rel=1e-6)
+    r = cast_one(geo, 1.0, 1e-12, 1e-300, 5.0)  # touching it, moving along it: stays, no overflow
+    assert r.hit and r.end == (1.0, 1e-12)
+    r = cast_one(geo, 1.0, 1e-6, 1e-300, 5.0)  # a micrometre off it: slides along, no overflow
+    assert not r.hit and close(r.end, (6.0, 1e-6))
+    r = cast_one(geo, 15.0, 19.999999999999996, math.pi, 15.0)  # 1 ulp below the top (Hypothesis)
+    assert r.hit and r.end == (15.0, 19.999999999999996) and close(r.normal, (0.0, -1.0))
 
 
 def test_u_trap_pocket_and_arms() -> None:
+    assert isinstance(U_TRAP, Polygon) and U_TRAP.points == U_TRAP_POINTS, "sim1's U changed: update this test"
     geo = Geometry(FIELD, (U_TRAP,))
     r = cast_one(geo, 10.0, 2.5, math.pi / 2, 15.0)  # into the pocket, onto its back wall
     assert r.hit and close(r.at, (10.0, 12.0)) and close(r.normal, (0.0, -1.0))
@@ -269,8 +280,7 @@ def test_start_on_a_boundary_can_leave_but_not_enter() -> None:
 
 def test_start_on_a_long_edge_moving_slightly_into_it_is_a_hit() -> None:
     """Found by Hypothesis: the tolerance of S = s * q must survive S's own rounding."""
-    sec3_u = load_scenario("sec3").obstacles
-    geo = Geometry(FIELD, sec3_u)
+    geo = Geometry(FIELD, (WIDE_U,))
     r = cast_one(geo, 5.0, 12.5, -5.960464477539063e-08, 1.0)  # on the top face, heading in
     assert r.hit and r.end == (5.0, 12.5) and r.d_star == 0.0
     r = cast_one(geo, 5.0, 12.5, 5.960464477539063e-08, 1.0)  # ... and heading out
@@ -496,12 +506,17 @@ def test_first_hit_matches_a_scalar_reference(
         assert early - 1e-6 <= s_hit <= late + 1e-6
 
 
-_SHIPPED_POLYGONS = [ob for name in SHIPPED for ob in load_scenario(name).obstacles if isinstance(ob, Polygon)]
+_POLYGONS = [
+    *(ob for name in SHIPPED for ob in load_scenario(name).obstacles if isinstance(ob, Polygon)),
+    WIDE_U,
+    SQUARE_CW,
+    Polygon(((5.0, 4.0), (6.0, 5.0), (5.0, 6.0), (4.0, 5.0))),
+]
 
 
 @settings(max_examples=200, deadline=None)
 @given(
-    st.sampled_from(_SHIPPED_POLYGONS),
+    st.sampled_from(_POLYGONS),
     st.data(),
     st.floats(0.0, 1.0),
     st.sampled_from([0.0, math.pi]),

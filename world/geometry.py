@@ -16,8 +16,8 @@ the path runs (nearly) parallel to is skipped: the first point such a path
 shares with it is a vertex, which the neighbouring edge reports. The walls need
 neither that skip nor the vertex tests: a robot inside the field leaves it
 through the first wall line it meets going outward. A robot that already
-touches a polygon edge at its start and heads into the solid or along the edge
-(not clearly away from it) stays where it is: a hit at s = 0. A circle counts only while
+touches an edge or a wall at its start and heads into the solid or along the
+surface (not clearly away from it) stays where it is: a hit at s = 0. A circle counts only while
 the robot moves toward its centre (by more than the tolerance, so a robot on a
 circle moving along its tangent leaves it).
 
@@ -240,11 +240,12 @@ class Geometry:
         # n_b > tolerance, not > 0: a robot on a circle moving along its tangent
         # leaves it, whatever the last bit of n_b says.
         circle_blocks = [n_b - tol_c, r_c - g_c + tol_c, r_c + g_c + tol_c, one_c]
-        # A robot already touching a polygon edge (within tolerance of it) and
-        # not clearly leaving it (q > -_PARALLEL_M: heading into the solid, or
-        # along the edge) does not move, whatever the angle: the tests above
-        # skip a (nearly) parallel edge, and s = S / q is only rounding over
-        # rounding there. proj = (p - a) . e; never for walls or circles.
+        # A robot already touching an edge or a wall (within tolerance of it)
+        # and not clearly leaving it (q > -_PARALLEL_M: heading into the solid,
+        # or along the edge) does not move, whatever the angle: the tests above
+        # skip a (nearly) parallel edge, s = S / q is only rounding over
+        # rounding there, and an end point rounded onto the surface would no
+        # longer be free. proj = (p - a) . e; never for circles.
         proj = np.zeros((n_edges, _N_FEATURES))
         proj[:, 0] = -(a[:, 0] * e[:, 0] + a[:, 1] * e[:, 1])
         proj[:, 1], proj[:, 2] = e[:, 0], e[:, 1]
@@ -256,7 +257,6 @@ class Geometry:
             near_e + s_q,
             q + _constant(_PARALLEL_M, n_edges),
         ]
-        contact_blocks[0][:_N_WALLS] = _constant(-1.0, _N_WALLS)
         never_c = _constant(-1.0, n_circles)
         blocks = [
             # 0-3: a surface is a candidate iff all four are > 0.
