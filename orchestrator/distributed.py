@@ -109,20 +109,30 @@ class Children:
         self._threads: list[threading.Thread] = []
 
     def start(
-        self, name: str, argv: Sequence[str], on_line: Callable[[str], None] | None = None
+        self, name: str, argv: Sequence[str], on_line: Callable[[str], None] | None = None, pipe: bool = True
     ) -> subprocess.Popen[str]:
-        """Start `argv` as child `name`; its stderr lines go to the run's log file."""
+        """Start `argv` as child `name`; its output lines go to the run's log file.
+
+        With `pipe`, its output passes through this process (prefixed with `name`,
+        and `on_line` sees each line); without, the child writes to the log file
+        itself (agents: their lines carry their own `[agent N]` prefix), which
+        spares two threads per child when there are a hundred of them.
+        """
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        out: int | IO[str] = subprocess.PIPE if pipe else self.log_file
+        self.log_file.flush()
         proc = subprocess.Popen(
             list(argv),
             stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
+            stdout=out,
+            stderr=out,
             text=True,
             env=env,
             start_new_session=True,
         )
         self.procs[name] = proc
+        if not pipe:
+            return proc
         for stream, tag in ((proc.stderr, "err"), (proc.stdout, "out")):
             t = threading.Thread(
                 target=self._pump, args=(name, tag, stream, on_line), daemon=True, name=f"pump-{name}-{tag}"
@@ -401,7 +411,7 @@ class _Injector:
         self.generation[robot] = gen
         name = f"agent{robot}" if gen == 0 else f"agent{robot}.{gen}"
         self.current[robot] = name
-        self.children.start(name, self.argv(robot))
+        self.children.start(name, self.argv(robot), pipe=False)
 
     def _record(self, ev: Event) -> None:
         self.rec.write(keys.orchestrator_event(self.spec.run_id), encode(ev), time.time_ns())

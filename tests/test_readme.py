@@ -48,4 +48,4 @@ def test_main_job_runs_as_the_readme_says(tmp_path: Path) -> None:
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics is not None and summary.statistics.message_count > 0
     log_text = Path(row["log"]).with_suffix(".log").read_text()
-    assert all(f"agent{i}:" in log_text for i in range(10)) and "world:" in log_text
+    assert all(f"[agent {i}] joined run" in log_text for i in range(10)) and "world:" in log_text
