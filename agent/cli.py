@@ -52,11 +52,8 @@ def agent(
             raise CredentialError("--user and --password-file go together")
         extra = client_security_config(user, password_file) if user and password_file else {}
         conf = zenoh_config("client", connect=endpoints, lease_ms=lease_ms, config_file=config, extra_json5=extra)
-    except (CredentialError, OSError) as exc:
+    except (OSError, ValueError) as exc:  # bad credentials or config file (CredentialError is a ValueError)
         print(f"error: {exc}", file=sys.stderr)
-        raise typer.Exit(2) from None
-    except Exception as exc:  # zenoh's own error type for a bad config file
-        print(f"error: --config {config}: {exc}", file=sys.stderr)
         raise typer.Exit(2) from None
     try:
         bus = ZenohBus(conf)

@@ -122,10 +122,16 @@ def zenoh_config(
 
     Returns:
         The config, for `ZenohBus` or `zenoh.open`.
+
+    Raises:
+        ValueError: a bad mode, or a config file that cannot be read or parsed (named).
     """
     if mode not in ("router", "peer", "client"):
         raise ValueError(f"mode {mode!r} must be 'router', 'peer' or 'client'")
-    conf = zenoh.Config.from_file(os.fspath(config_file)) if config_file is not None else zenoh.Config()
+    try:
+        conf = zenoh.Config.from_file(os.fspath(config_file)) if config_file is not None else zenoh.Config()
+    except Exception as exc:  # zenoh's own error type: missing file, bad JSON5, unknown key
+        raise ValueError(f"Zenoh config file {str(config_file)!r}: {exc}") from None
     unset = zenoh.Config()
 
     def put(path: str, value: object, *, raw: bool = False) -> None:

@@ -113,11 +113,8 @@ def world(
             config_file=config,
             extra_json5=extra,
         )
-    except (CredentialError, OSError, ValueError) as exc:
+    except (OSError, ValueError) as exc:  # bad credentials or config file (CredentialError is a ValueError)
         print(f"error: {exc}", file=sys.stderr)
-        raise typer.Exit(2) from None
-    except Exception as exc:  # zenoh's own error type for a bad config file
-        print(f"error: --config {config}: {exc}", file=sys.stderr)
         raise typer.Exit(2) from None
     try:
         bus = ZenohBus(conf)
