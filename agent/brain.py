@@ -9,11 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from agent.policies import PolicyBase, make_policy
-from agent.rng import RandomStream
-from agent.walk import MetropolisWalk, Move, RobotState
-from protocol.messages import Command, Event, Feedback, Pose
-from world.scenario import Scenario
+from pvfh_swarm.agent.policies import PolicyBase, make_policy
+from pvfh_swarm.agent.rng import RandomStream
+from pvfh_swarm.agent.walk import MetropolisWalk, Move, RobotState
+from pvfh_swarm.protocol.messages import Command, Event, Feedback, Pose
+from pvfh_swarm.world.scenario import Scenario
 
 
 @dataclass(frozen=True, slots=True)

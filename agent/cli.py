@@ -12,9 +12,9 @@ from typing import Annotated
 
 import typer
 
-from agent.node import DEFAULT_JOIN_TIMEOUT_S, AgentNode, JoinError, stderr_log
-from agent.policies import POLICY_NAMES
-from protocol import keys
+from pvfh_swarm.agent.node import DEFAULT_JOIN_TIMEOUT_S, AgentNode, JoinError, stderr_log
+from pvfh_swarm.agent.policies import POLICY_NAMES
+from pvfh_swarm.protocol import keys
 
 app = typer.Typer(add_completion=False, help=__doc__)
 
@@ -34,8 +34,8 @@ def agent(
     password_file: Annotated[str | None, typer.Option(help="File holding the user's password (mode 0600).")] = None,
 ) -> None:
     """Run one robot."""
-    from protocol.security import CredentialError, client_security_config
-    from protocol.zenoh_bus import ZenohBus, zenoh_config
+    from pvfh_swarm.protocol.security import CredentialError, client_security_config
+    from pvfh_swarm.protocol.zenoh_bus import ZenohBus, zenoh_config
 
     log = stderr_log(id)
     try:

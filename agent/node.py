@@ -15,12 +15,12 @@ import time
 from collections.abc import Callable
 from enum import Enum
 
-from agent.brain import RobotBrain
-from protocol import keys
-from protocol.bus import Bus, Handle
-from protocol.codec import DecodeError, decode, encode
-from protocol.messages import Event, Feedback, RunInfo
-from world.scenario import Scenario, ScenarioError, scenario_for_run
+from pvfh_swarm.agent.brain import RobotBrain
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.bus import Bus, Handle
+from pvfh_swarm.protocol.codec import DecodeError, decode, encode
+from pvfh_swarm.protocol.messages import Event, Feedback, RunInfo
+from pvfh_swarm.world.scenario import Scenario, ScenarioError, scenario_for_run
 
 DEFAULT_JOIN_TIMEOUT_S = 30.0
 """How long an agent keeps asking for the world's RunInfo."""

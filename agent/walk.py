@@ -14,8 +14,8 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from agent.rng import RandomStream
-from world.scenario import WalkConfig
+from pvfh_swarm.agent.rng import RandomStream
+from pvfh_swarm.world.scenario import WalkConfig
 
 TWO_PI = 2.0 * math.pi
 

@@ -17,8 +17,8 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from analysis.logread import MAGIC, iter_logs
-from analysis.table import (
+from pvfh_swarm.analysis.logread import MAGIC, iter_logs
+from pvfh_swarm.analysis.table import (
     Dataset,
     PairwiseRow,
     SummaryRow,
@@ -143,7 +143,7 @@ def analyze(paths: Sequence[Path], out: Path, figures: bool = True, console: Con
     write("runs.md", runs_md)
     write("runs.csv", runs_csv(dataset.runs))
     if figures:
-        from analysis.plots import write_figures
+        from pvfh_swarm.analysis.plots import write_figures
 
         files += write_figures(dataset, summary, out)
     return Analysis(dataset, summary, tests, files)

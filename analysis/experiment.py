@@ -28,10 +28,10 @@ from typing import Annotated
 
 import typer
 
-from analysis.logread import LogError, read_log
-from orchestrator.recorder import RESULT_METADATA_NAME
-from orchestrator.runspec import RunSpec, make_run_id, prepare_scenario
-from world.result import RunResult, format_result
+from pvfh_swarm.analysis.logread import LogError, read_log
+from pvfh_swarm.orchestrator.recorder import RESULT_METADATA_NAME
+from pvfh_swarm.orchestrator.runspec import RunSpec, make_run_id, prepare_scenario
+from pvfh_swarm.world.result import RunResult, format_result
 
 app = typer.Typer(add_completion=False, help=__doc__, no_args_is_help=True)
 
@@ -155,10 +155,10 @@ def run_job(job: Job, logs: Path, inproc: bool, step_deadline_s: float = 2.0) ->
     )
     path = logs / f"{job.name}.mcap"
     if inproc:
-        from orchestrator.inproc import run_logged
+        from pvfh_swarm.orchestrator.inproc import run_logged
 
         return run_logged(spec, path)
-    from orchestrator.distributed import run_distributed
+    from pvfh_swarm.orchestrator.distributed import run_distributed
 
     return run_distributed(spec, path, step_deadline_s=step_deadline_s)
 
@@ -284,8 +284,8 @@ def paper(
     )
     if not analyze_logs:
         return
-    from analysis.cli import UsageError, analyze
-    from analysis.report import ReportContext, write_report
+    from pvfh_swarm.analysis.cli import UsageError, analyze
+    from pvfh_swarm.analysis.report import ReportContext, write_report
 
     try:
         result = analyze([logs], out, figures=figures)

@@ -27,8 +27,16 @@ from matplotlib.patches import Circle as CirclePatch
 from matplotlib.patches import Polygon as PolygonPatch
 from matplotlib.patches import Rectangle
 
-from analysis.table import CoverageCurves, CoverageMap, Dataset, LongTable, SummaryRow, coverage_curves, coverage_map
-from world.scenario import Circle, Scenario
+from pvfh_swarm.analysis.table import (
+    CoverageCurves,
+    CoverageMap,
+    Dataset,
+    LongTable,
+    SummaryRow,
+    coverage_curves,
+    coverage_map,
+)
+from pvfh_swarm.world.scenario import Circle, Scenario
 
 FORMATS = ("png", "svg")
 """Every figure is written in each of these formats."""

@@ -15,8 +15,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from analysis.cli import Analysis
-from analysis.table import SummaryRow, mann_whitney_u, markdown_pairwise, markdown_table
+from pvfh_swarm.analysis.cli import Analysis
+from pvfh_swarm.analysis.table import SummaryRow, mann_whitney_u, markdown_pairwise, markdown_table
 
 PAPER_TABLE: Mapping[tuple[str, str], str] = {
     ("sec3", "stress"): "5/7 (13, 15, 20, 34, 34)",
@@ -247,7 +247,7 @@ def write_report(analysis: Analysis, out: Path, ctx: ReportContext) -> Path:
     Returns:
         The report's path.
     """
-    from orchestrator.runspec import prepare_scenario
+    from pvfh_swarm.orchestrator.runspec import prepare_scenario
 
     summary = analysis.summary
     by_key = {(s.scenario, s.policy): s for s in summary if s.variant == ""}

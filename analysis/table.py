@@ -37,13 +37,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from analysis.logread import Log, LogError, read_log
-from orchestrator.recorder import METADATA_NAME, RESULT_METADATA_NAME, SCENARIO_ATTACHMENT
-from protocol.codec import DecodeError, decode
-from protocol.messages import Event, Feedback, Tick
-from world.coverage import CoverageGrid
-from world.result import RunResult, result_from_json
-from world.scenario import Scenario, ScenarioError, parse_scenario, with_robots
+from pvfh_swarm.analysis.logread import Log, LogError, read_log
+from pvfh_swarm.orchestrator.recorder import METADATA_NAME, RESULT_METADATA_NAME, SCENARIO_ATTACHMENT
+from pvfh_swarm.protocol.codec import DecodeError, decode
+from pvfh_swarm.protocol.messages import Event, Feedback, Tick
+from pvfh_swarm.world.coverage import CoverageGrid
+from pvfh_swarm.world.result import RunResult, result_from_json
+from pvfh_swarm.world.scenario import Scenario, ScenarioError, parse_scenario, with_robots
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

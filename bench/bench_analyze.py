@@ -30,10 +30,10 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from analysis.logread import iter_logs
-from analysis.table import load_dataset, pairwise, summarize
-from orchestrator.inproc import run_logged
-from orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.analysis.logread import iter_logs
+from pvfh_swarm.analysis.table import load_dataset, pairwise, summarize
+from pvfh_swarm.orchestrator.inproc import run_logged
+from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
 
 
 def generate(folder: Path, runs: int) -> None:

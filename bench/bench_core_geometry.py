@@ -31,9 +31,9 @@ from functools import partial
 import numpy as np
 from numpy.typing import NDArray
 
-from world.coverage import CoverageGrid
-from world.geometry import Geometry
-from world.scenario import load_scenario
+from pvfh_swarm.world.coverage import CoverageGrid
+from pvfh_swarm.world.geometry import Geometry
+from pvfh_swarm.world.scenario import load_scenario
 
 FloatArray = NDArray[np.float64]
 

@@ -22,11 +22,11 @@ from pathlib import Path
 
 def kill_detect_ms(robots: int, kills: int, out_dir: Path) -> list[float]:
     """SIGKILL-to-robot_lost gaps (ms) of one run."""
-    from analysis.logread import read_log
-    from orchestrator.distributed import Faults, KillPlan, run_distributed
-    from orchestrator.runspec import RunSpec, prepare_scenario
-    from protocol.codec import DecodeError, decode
-    from protocol.messages import Event
+    from pvfh_swarm.analysis.logread import read_log
+    from pvfh_swarm.orchestrator.distributed import Faults, KillPlan, run_distributed
+    from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+    from pvfh_swarm.protocol.codec import DecodeError, decode
+    from pvfh_swarm.protocol.messages import Event
 
     if kills >= robots:
         raise SystemExit("--kills must be smaller than --robots (someone has to finish the run)")

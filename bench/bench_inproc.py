@@ -19,9 +19,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from agent.policies import POLICY_NAMES
-from orchestrator.inproc import run_inproc, run_logged
-from orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.agent.policies import POLICY_NAMES
+from pvfh_swarm.orchestrator.inproc import run_inproc, run_logged
+from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -43,7 +43,7 @@ from typing import Protocol
 
 import zenoh
 
-from protocol.zenoh_bus import PublisherQos, ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.protocol.zenoh_bus import PublisherQos, ZenohBus, free_tcp_port, zenoh_config
 
 PING_KEY = "bench/rtt/ping"
 PONG_KEY = "bench/rtt/pong"

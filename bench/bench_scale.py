@@ -32,7 +32,7 @@ def agent_rss_mb(run_id: str) -> list[float]:
             continue
         try:
             cmd = (entry / "cmdline").read_bytes().split(b"\0")
-            if b"agent.cli" not in cmd or run_id.encode() not in cmd:
+            if b"pvfh_swarm.agent.cli" not in cmd or run_id.encode() not in cmd:
                 continue
             for line in (entry / "status").read_text().splitlines():
                 if line.startswith("VmRSS:"):
@@ -44,9 +44,9 @@ def agent_rss_mb(run_id: str) -> list[float]:
 
 def scale_run(robots: int, steps: int, out_dir: Path) -> dict[str, float]:
     """One distributed run of `robots` agents; its join time, memory and throughput."""
-    from orchestrator.distributed import run_distributed
-    from orchestrator.runspec import RunSpec, prepare_scenario
-    from world.engine import StepOutcome
+    from pvfh_swarm.orchestrator.distributed import run_distributed
+    from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+    from pvfh_swarm.world.engine import StepOutcome
 
     scen = prepare_scenario("sim2", robots, steps, ["coverage.target_ratio=1.0"])
     run_id = f"bench-scale-{robots}"

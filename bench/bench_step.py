@@ -49,11 +49,11 @@ def step_times_us(robots: int, steps: int, out_dir: Path) -> tuple[list[float], 
     """Tick intervals (us), missed deadlines and wall time of one distributed run."""
     import time
 
-    from analysis.logread import read_log
-    from orchestrator.distributed import run_distributed
-    from orchestrator.runspec import RunSpec, prepare_scenario
-    from protocol.codec import decode
-    from protocol.messages import Tick
+    from pvfh_swarm.analysis.logread import read_log
+    from pvfh_swarm.orchestrator.distributed import run_distributed
+    from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+    from pvfh_swarm.protocol.codec import decode
+    from pvfh_swarm.protocol.messages import Tick
 
     scen = prepare_scenario("sim2", robots, steps, ["coverage.target_ratio=1.0"])
     spec = RunSpec(f"bench-step-{robots}", scen, "pvfh", 1, steps, "zenoh")

@@ -16,13 +16,13 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
-from agent.policies import POLICY_NAMES
-from orchestrator.distributed import Faults, KillPlan, Transport
-from orchestrator.runspec import RunSpec, make_run_id, prepare_scenario
-from protocol import keys
-from world.engine import StepOutcome
-from world.result import RunResult, format_result
-from world.scenario import ScenarioError
+from pvfh_swarm.agent.policies import POLICY_NAMES
+from pvfh_swarm.orchestrator.distributed import Faults, KillPlan, Transport
+from pvfh_swarm.orchestrator.runspec import RunSpec, make_run_id, prepare_scenario
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.world.engine import StepOutcome
+from pvfh_swarm.world.result import RunResult, format_result
+from pvfh_swarm.world.scenario import ScenarioError
 
 app = typer.Typer(add_completion=False, no_args_is_help=False, help=__doc__)
 
@@ -139,11 +139,11 @@ def orchestrate(
         path = out / f"{spec.run_id}.mcap"
         with _progress(console, progress, spec) as on_step:
             if inproc:
-                from orchestrator.inproc import run_logged
+                from pvfh_swarm.orchestrator.inproc import run_logged
 
                 result = run_logged(spec, path, on_step=on_step)
             else:
-                from orchestrator.distributed import run_distributed
+                from pvfh_swarm.orchestrator.distributed import run_distributed
 
                 result = run_distributed(
                     spec,

@@ -27,16 +27,27 @@ from typing import IO
 
 import numpy as np
 
-from orchestrator.foxglove import FoxgloveMirror
-from orchestrator.inproc import result_metadata
-from orchestrator.recorder import RESULT_METADATA_NAME, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, McapRecorder
-from orchestrator.runspec import RunSpec
-from protocol import keys
-from protocol.codec import DecodeError, decode, encode
-from protocol.messages import Event, Tick
-from protocol.security import RECORDER_USER, Credentials, client_security_config, generate_credentials, robot_user
-from world.engine import StepOutcome
-from world.result import RunResult, result_from_json
+from pvfh_swarm.orchestrator.foxglove import FoxgloveMirror
+from pvfh_swarm.orchestrator.inproc import result_metadata
+from pvfh_swarm.orchestrator.recorder import (
+    RESULT_METADATA_NAME,
+    SCENARIO_ATTACHMENT,
+    SCENARIO_MEDIA_TYPE,
+    McapRecorder,
+)
+from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.codec import DecodeError, decode, encode
+from pvfh_swarm.protocol.messages import Event, Tick
+from pvfh_swarm.protocol.security import (
+    RECORDER_USER,
+    Credentials,
+    client_security_config,
+    generate_credentials,
+    robot_user,
+)
+from pvfh_swarm.world.engine import StepOutcome
+from pvfh_swarm.world.result import RunResult, result_from_json
 
 WORLD_READY_LINE = "waiting for robots"
 """The world's stderr line that says its router is up and its keys are declared."""
@@ -212,7 +223,7 @@ def world_argv(
     argv = [
         sys.executable,
         "-m",
-        "world.cli",
+        "pvfh_swarm.world.cli",
         "--run-id",
         spec.run_id,
         "--scenario",
@@ -245,7 +256,7 @@ def agent_argv(spec: RunSpec, robot: int, endpoint: str, transport: Transport, c
     argv = [
         sys.executable,
         "-m",
-        "agent.cli",
+        "pvfh_swarm.agent.cli",
         "--id",
         str(robot),
         "--policy",
@@ -293,7 +304,7 @@ def run_distributed(
     Returns:
         The world's result; `failed` says why if the run did not finish.
     """
-    from protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+    from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
     listen = listen or transport.listen or f"tcp/127.0.0.1:{free_tcp_port()}"
     endpoint = connect_endpoint(listen)

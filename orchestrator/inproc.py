@@ -13,20 +13,20 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from agent.brain import RobotBrain
-from orchestrator.foxglove import FoxgloveMirror
-from orchestrator.recorder import (
+from pvfh_swarm.agent.brain import RobotBrain
+from pvfh_swarm.orchestrator.foxglove import FoxgloveMirror
+from pvfh_swarm.orchestrator.recorder import (
     RESULT_METADATA_NAME,
     SCENARIO_ATTACHMENT,
     SCENARIO_MEDIA_TYPE,
     McapRecorder,
 )
-from orchestrator.runspec import RunSpec, Sink
-from protocol import keys
-from protocol.codec import encode
-from protocol.messages import Command, Event, Message
-from world.engine import StepOutcome, WorldEngine
-from world.result import RunResult, result_json, result_of
+from pvfh_swarm.orchestrator.runspec import RunSpec, Sink
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.codec import encode
+from pvfh_swarm.protocol.messages import Command, Event, Message
+from pvfh_swarm.world.engine import StepOutcome, WorldEngine
+from pvfh_swarm.world.result import RunResult, result_json, result_of
 
 
 def _no_sink(key: str, msg: object) -> None:

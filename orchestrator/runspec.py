@@ -9,10 +9,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib import metadata as importlib_metadata
 
-from agent.policies import POLICY_NAMES, policy_config
-from protocol import keys
-from protocol.messages import Message
-from world.scenario import Scenario, ScenarioError, load_scenario, with_robots
+from pvfh_swarm.agent.policies import POLICY_NAMES, policy_config
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.messages import Message
+from pvfh_swarm.world.scenario import Scenario, ScenarioError, load_scenario, with_robots
 
 Sink = Callable[[str, Message], None]
 """Where a run's messages go: (key, message); the recorder, or nothing."""

@@ -40,8 +40,8 @@ from typing import Any, ClassVar, Final, TypeGuard, Union
 import msgpack
 import numpy as np
 
-from protocol import keys
-from protocol.messages import EVENT_NAMES, KINDS, NO_ROBOT, PROTOCOL_VERSION, Message
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.messages import EVENT_NAMES, KINDS, NO_ROBOT, PROTOCOL_VERSION, Message
 
 MAX_PAYLOAD_BYTES: Final = 1 << 20
 """Largest payload `decode` accepts (1 MiB)."""

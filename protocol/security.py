@@ -37,7 +37,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from protocol import keys
+from pvfh_swarm.protocol import keys
 
 RECORDER_USER = "recorder"
 """User name of the recorder (the orchestrator's session): listens to the whole run."""

@@ -41,7 +41,7 @@ from typing import Literal
 
 import zenoh
 
-from protocol.bus import (
+from pvfh_swarm.protocol.bus import (
     Bus,
     Gate,
     Handle,

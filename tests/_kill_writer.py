@@ -17,7 +17,7 @@ import time
 
 import msgpack
 
-from orchestrator.recorder import SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, McapRecorder
+from pvfh_swarm.orchestrator.recorder import SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, McapRecorder
 
 KEYS = (*(f"pvfh/kill/robot/{robot}/pose" for robot in range(3)), "pvfh/kill/world/step")
 METADATA = {"run": "kill", "seed": "3"}

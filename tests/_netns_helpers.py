@@ -176,10 +176,10 @@ class Lines:
 
 def observe(connect: str, run: str) -> None:
     """Print `step N` per tick and `event NAME ROBOT` per world event, until killed."""
-    from protocol import keys
-    from protocol.codec import DecodeError, decode
-    from protocol.messages import Event, Tick
-    from protocol.zenoh_bus import ZenohBus, zenoh_config
+    from pvfh_swarm.protocol import keys
+    from pvfh_swarm.protocol.codec import DecodeError, decode
+    from pvfh_swarm.protocol.messages import Event, Tick
+    from pvfh_swarm.protocol.zenoh_bus import ZenohBus, zenoh_config
 
     def on_sample(key: str, payload: bytes) -> None:
         try:

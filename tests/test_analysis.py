@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from analysis.cli import analyze
-from analysis.cli import app as analyze_app
-from analysis.experiment import Job, log_complete, paper_jobs, parse_shard, shard
-from analysis.table import (
+from pvfh_swarm.analysis.cli import analyze
+from pvfh_swarm.analysis.cli import app as analyze_app
+from pvfh_swarm.analysis.experiment import Job, log_complete, paper_jobs, parse_shard, shard
+from pvfh_swarm.analysis.table import (
     RESULT_EVENT,
     RESULT_METADATA,
     RESULT_RECOMPUTED,
@@ -26,13 +26,18 @@ from analysis.table import (
     read_run,
     summarize,
 )
-from orchestrator.inproc import result_metadata, run_logged
-from orchestrator.recorder import RESULT_METADATA_NAME, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, McapRecorder
-from orchestrator.runspec import RunSpec, prepare_scenario
-from protocol import keys
-from protocol.codec import encode
-from protocol.messages import Event, Feedback, Tick
-from world.result import RunResult, result_json
+from pvfh_swarm.orchestrator.inproc import result_metadata, run_logged
+from pvfh_swarm.orchestrator.recorder import (
+    RESULT_METADATA_NAME,
+    SCENARIO_ATTACHMENT,
+    SCENARIO_MEDIA_TYPE,
+    McapRecorder,
+)
+from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.codec import encode
+from pvfh_swarm.protocol.messages import Event, Feedback, Tick
+from pvfh_swarm.world.result import RunResult, result_json
 
 # ---------------------------------------------------------------- hand-made logs
 
@@ -294,7 +299,7 @@ def test_shards_partition_the_job_list() -> None:
 
 
 def test_a_complete_log_is_skipped_on_resume(tmp_path: Path) -> None:
-    from analysis.experiment import run_jobs
+    from pvfh_swarm.analysis.experiment import run_jobs
 
     job = Job("main", "sim1", "pvfh", 1, max_steps=15)
     lines: list[str] = []

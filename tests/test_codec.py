@@ -17,8 +17,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from protocol import codec
-from protocol.codec import (
+from pvfh_swarm.protocol import codec
+from pvfh_swarm.protocol.codec import (
     MAX_ITEMS,
     MAX_PAYLOAD_BYTES,
     MAX_SCENARIO_CHARS,
@@ -28,7 +28,7 @@ from protocol.codec import (
     decode,
     encode,
 )
-from protocol.messages import (
+from pvfh_swarm.protocol.messages import (
     KINDS,
     MESSAGE_TYPES,
     NO_ROBOT,

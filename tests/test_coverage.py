@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from world.coverage import CoverageGrid, cells_across
-from world.scenario import (
+from pvfh_swarm.world.coverage import CoverageGrid, cells_across
+from pvfh_swarm.world.scenario import (
     Circle,
     CoverageConfig,
     FieldConfig,

@@ -18,14 +18,14 @@ from pathlib import Path
 import msgpack
 import pytest
 
-from analysis.logread import read_log
-from orchestrator.distributed import run_distributed
-from orchestrator.inproc import run_logged
-from orchestrator.runspec import RunSpec, prepare_scenario
-from protocol import keys
-from protocol.codec import DecodeError, decode, encode
-from protocol.messages import Command, Event, Feedback, Message, Pose, Tick
-from protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.analysis.logread import read_log
+from pvfh_swarm.orchestrator.distributed import run_distributed
+from pvfh_swarm.orchestrator.inproc import run_logged
+from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.codec import DecodeError, decode, encode
+from pvfh_swarm.protocol.messages import Command, Event, Feedback, Message, Pose, Tick
+from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(240)]
 
@@ -138,7 +138,7 @@ def test_malformed_payloads_are_dropped_and_the_run_is_unchanged(tmp_path: Path)
 
 
 def test_agent_that_leaves_is_lost_and_the_run_goes_on(tmp_path: Path) -> None:
-    from orchestrator.distributed import Faults, KillPlan
+    from pvfh_swarm.orchestrator.distributed import Faults, KillPlan
 
     # long enough (the coverage stop is off) that the kill lands long before the end
     s = prepare_scenario("sim2", 4, 1500, ["coverage.target_ratio=1.0"])
@@ -168,7 +168,7 @@ def test_late_joiner_is_waited_for(tmp_path: Path) -> None:
             if not world_up.wait(60):
                 return
         time.sleep(1.0)  # deliberately late: the world must wait, not start without it
-        argv = [sys.executable, "-m", "agent.cli", "--id", "0", "--connect", endpoint, "--run-id", run]
+        argv = [sys.executable, "-m", "pvfh_swarm.agent.cli", "--id", "0", "--connect", endpoint, "--run-id", run]
         procs.append(subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
 
     t = threading.Thread(target=start_late, daemon=True)

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from analysis.logread import read_log
-from orchestrator.distributed import WORLD, Faults, KillPlan, run_distributed
-from orchestrator.runspec import RunSpec, prepare_scenario
-from protocol.codec import DecodeError, decode
-from protocol.messages import Event
+from pvfh_swarm.analysis.logread import read_log
+from pvfh_swarm.orchestrator.distributed import WORLD, Faults, KillPlan, run_distributed
+from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.protocol.codec import DecodeError, decode
+from pvfh_swarm.protocol.messages import Event
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(240)]
 
@@ -105,7 +105,7 @@ def test_sigterm_to_the_orchestrator_stops_every_child_and_keeps_the_log(tmp_pat
     argv = [
         sys.executable,
         "-m",
-        "orchestrator.cli",
+        "pvfh_swarm.orchestrator.cli",
         "--robots",
         "3",
         "--max-steps",
@@ -149,7 +149,7 @@ def test_result_json_on_stdout(tmp_path: Path) -> None:
     argv = [
         sys.executable,
         "-m",
-        "orchestrator.cli",
+        "pvfh_swarm.orchestrator.cli",
         "--robots",
         "2",
         "--max-steps",

@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from orchestrator.distributed import run_distributed
-from orchestrator.foxglove import ROBOTS_TOPIC, SCENE_TOPIC
-from orchestrator.inproc import run_logged
-from orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.orchestrator.distributed import run_distributed
+from pvfh_swarm.orchestrator.foxglove import ROBOTS_TOPIC, SCENE_TOPIC
+from pvfh_swarm.orchestrator.inproc import run_logged
+from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
 
 
 def foxglove_view(path: Path) -> tuple[dict[str, tuple[str, str, str]], dict[str, list[dict[str, object]]]]:

@@ -17,13 +17,13 @@ import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from orchestrator.distributed import run_distributed
-from orchestrator.inproc import run_inproc
-from orchestrator.runspec import RunSpec, prepare_scenario
-from protocol import keys
-from protocol.codec import DecodeError, decode, encode
-from protocol.messages import KINDS, Command, Event, Feedback, Pose
-from protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.orchestrator.distributed import run_distributed
+from pvfh_swarm.orchestrator.inproc import run_inproc
+from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.codec import DecodeError, decode, encode
+from pvfh_swarm.protocol.messages import KINDS, Command, Event, Feedback, Pose
+from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(300)]
 

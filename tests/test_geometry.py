@@ -10,8 +10,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from world.geometry import Cast, Geometry, points_in_obstacle
-from world.scenario import SHIPPED, Circle, FieldConfig, Obstacle, Polygon, load_scenario, point_in_obstacle
+from pvfh_swarm.world.geometry import Cast, Geometry, points_in_obstacle
+from pvfh_swarm.world.scenario import SHIPPED, Circle, FieldConfig, Obstacle, Polygon, load_scenario, point_in_obstacle
 
 FIELD = FieldConfig()  # 20 m x 20 m, stop margin 0.05 m
 MARGIN = FIELD.stop_margin_m

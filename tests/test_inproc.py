@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import pytest
 
-from agent.policies import POLICY_NAMES
-from orchestrator.inproc import run_inproc
-from orchestrator.runspec import RunSpec, prepare_scenario
-from protocol.messages import Command, Feedback, Message, Pose, Tick
-from world.geometry import Geometry
-from world.result import RunResult
+from pvfh_swarm.agent.policies import POLICY_NAMES
+from pvfh_swarm.orchestrator.inproc import run_inproc
+from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.protocol.messages import Command, Feedback, Message, Pose, Tick
+from pvfh_swarm.world.geometry import Geometry
+from pvfh_swarm.world.result import RunResult
 
 
 def spec_for(scenario: str, policy: str, seed: int = 1, overrides: tuple[str, ...] = (), **kw: int) -> RunSpec:

@@ -92,7 +92,7 @@ def start_world(procs: Procs, topo: nh.Topology, max_steps: int) -> None:
     argv = [
         sys.executable,
         "-m",
-        "world.cli",
+        "pvfh_swarm.world.cli",
         "--run-id",
         RUN,
         "--scenario",
@@ -124,7 +124,7 @@ def start_agents(procs: Procs, topo: nh.Topology) -> None:
             argv = [
                 sys.executable,
                 "-m",
-                "agent.cli",
+                "pvfh_swarm.agent.cli",
                 "--id",
                 str(robot),
                 "--connect",

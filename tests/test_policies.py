@@ -11,15 +11,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.policies import POLICY_NAMES, REGISTRY, make_policy, policy_config
-from agent.policies.backstep import BackStep
-from agent.policies.pvfh import ProbabilisticVFH, PvfhConfig
-from agent.policies.stress import StressBased, StressConfig
-from agent.policies.vfh import ConventionalVFH, VfhConfig
-from agent.rng import RandomStream
-from agent.walk import TWO_PI, MetropolisWalk, Move, RobotState, wrap_angle
-from protocol.messages import Contact
-from world.scenario import ScenarioError, WalkConfig
+from pvfh_swarm.agent.policies import POLICY_NAMES, REGISTRY, make_policy, policy_config
+from pvfh_swarm.agent.policies.backstep import BackStep
+from pvfh_swarm.agent.policies.pvfh import ProbabilisticVFH, PvfhConfig
+from pvfh_swarm.agent.policies.stress import StressBased, StressConfig
+from pvfh_swarm.agent.policies.vfh import ConventionalVFH, VfhConfig
+from pvfh_swarm.agent.rng import RandomStream
+from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState, wrap_angle
+from pvfh_swarm.protocol.messages import Contact
+from pvfh_swarm.world.scenario import ScenarioError, WalkConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -295,7 +295,7 @@ def test_pvfh_resets_when_every_h_is_used_up() -> None:
 
 
 def test_pvfh_before_any_contact_is_the_base_walk() -> None:
-    from agent.policies.none import NoAvoidance
+    from pvfh_swarm.agent.policies.none import NoAvoidance
 
     a = ProbabilisticVFH(WALK)
     b = NoAvoidance(WALK)
@@ -319,7 +319,15 @@ def test_every_policy_module_is_registered() -> None:
 
 
 def test_policies_never_import_the_world_or_the_transport() -> None:
-    forbidden = ("world.engine", "world.geometry", "world.coverage", "zenoh", "msgpack", "mcap", "time")
+    forbidden = (
+        "pvfh_swarm.world.engine",
+        "pvfh_swarm.world.geometry",
+        "pvfh_swarm.world.coverage",
+        "zenoh",
+        "msgpack",
+        "mcap",
+        "time",
+    )
     for path in (ROOT / "agent" / "policies").glob("*.py"):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):

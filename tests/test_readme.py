@@ -35,7 +35,7 @@ def test_quick_start_is_two_commands_and_ci_runs_the_second() -> None:
 def test_main_job_runs_as_the_readme_says(tmp_path: Path) -> None:
     """`pvfh-orchestrate --robots 10 --policy pvfh`: 11 processes, an MCAP log, steps to 80% coverage."""
     exe = Path(sys.executable).with_name("pvfh-orchestrate")
-    argv = [str(exe)] if exe.exists() else [sys.executable, "-m", "orchestrator.cli"]
+    argv = [str(exe)] if exe.exists() else [sys.executable, "-m", "pvfh_swarm.orchestrator.cli"]
     argv += ["--robots", "10", "--policy", "pvfh", "--out", str(tmp_path), "--json"]
     done = subprocess.run(argv, capture_output=True, text=True, timeout=170, cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]

@@ -18,8 +18,8 @@ import msgpack
 import pytest
 from mcap.reader import make_reader
 
-from analysis.logread import MAGIC, Log, LogError, LogRecord, iter_logs, read_log
-from orchestrator.recorder import (
+from pvfh_swarm.analysis.logread import MAGIC, Log, LogError, LogRecord, iter_logs, read_log
+from pvfh_swarm.orchestrator.recorder import (
     DEFAULT_CHUNK_SIZE,
     MESSAGE_ENCODING,
     METADATA_NAME,

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from world.scenario import (
+from pvfh_swarm.world.scenario import (
     SHIPPED,
     Circle,
     Polygon,

@@ -22,8 +22,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from protocol import keys, security
-from protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.protocol import keys, security
+from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(120)]
 
@@ -336,7 +336,17 @@ def secure_world(tmp: Path, robots: int, *extra: str) -> tuple[list[str], securi
     conf = tmp / "world.json5"
     conf.write_text(security.settings_json5(security.router_security_config(RUN, range(robots), creds.dictionary_file)))
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    argv = [sys.executable, "-m", "world.cli", "--run-id", RUN, "--robots", str(robots), "--listen", endpoint]
+    argv = [
+        sys.executable,
+        "-m",
+        "pvfh_swarm.world.cli",
+        "--run-id",
+        RUN,
+        "--robots",
+        str(robots),
+        "--listen",
+        endpoint,
+    ]
     return [*argv, "--config", str(conf), *extra], creds, endpoint
 
 
@@ -344,7 +354,7 @@ def agent_argv(robot: int, endpoint: str, config: Path) -> list[str]:
     return [
         sys.executable,
         "-m",
-        "agent.cli",
+        "pvfh_swarm.agent.cli",
         "--id",
         str(robot),
         "--connect",
@@ -440,9 +450,9 @@ def test_deploy_configs_are_valid_zenoh_configs(name: str) -> None:
 @pytest.mark.timeout(180)
 def test_orchestrated_secure_run_equals_the_open_run(tmp_path: Path) -> None:
     """`--secure` end to end: generated credentials, ACL on the router, same result as without."""
-    from orchestrator.distributed import Transport, run_distributed
-    from orchestrator.inproc import run_inproc
-    from orchestrator.runspec import RunSpec, prepare_scenario
+    from pvfh_swarm.orchestrator.distributed import Transport, run_distributed
+    from pvfh_swarm.orchestrator.inproc import run_inproc
+    from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
 
     s = prepare_scenario("sim2", 3, 25)
     open_run = run_inproc(RunSpec("open", s, "pvfh", 4, 25, "inproc"))

@@ -16,12 +16,12 @@ from typing import Annotated
 
 import typer
 
-from agent.policies import POLICY_NAMES, policy_config
-from protocol import keys
-from protocol.messages import RunInfo
-from world.node import DEFAULT_JOIN_TIMEOUT_S, WorldNode, stderr_log
-from world.result import result_json
-from world.scenario import ScenarioError, load_scenario, scenario_for_run
+from pvfh_swarm.agent.policies import POLICY_NAMES, policy_config
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.messages import RunInfo
+from pvfh_swarm.world.node import DEFAULT_JOIN_TIMEOUT_S, WorldNode, stderr_log
+from pvfh_swarm.world.result import result_json
+from pvfh_swarm.world.scenario import ScenarioError, load_scenario, scenario_for_run
 
 app = typer.Typer(add_completion=False, help=__doc__)
 
@@ -69,8 +69,8 @@ def world(
     ] = None,
 ) -> None:
     """Run the world authority for one run."""
-    from protocol.security import CredentialError, load_credentials, router_security_config
-    from protocol.zenoh_bus import Mode, ZenohBus, zenoh_config
+    from pvfh_swarm.protocol.security import CredentialError, load_credentials, router_security_config
+    from pvfh_swarm.protocol.zenoh_bus import Mode, ZenohBus, zenoh_config
 
     log = stderr_log
     try:

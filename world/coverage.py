@@ -36,8 +36,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from world.geometry import points_in_obstacle
-from world.scenario import CoverageConfig, FieldConfig, Obstacle
+from pvfh_swarm.world.geometry import points_in_obstacle
+from pvfh_swarm.world.scenario import CoverageConfig, FieldConfig, Obstacle
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from world.scenario import Circle, FieldConfig, Obstacle, Polygon, point_in_obstacle
+from pvfh_swarm.world.scenario import Circle, FieldConfig, Obstacle, Polygon, point_in_obstacle
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]

@@ -8,7 +8,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from world.engine import WorldEngine
+from pvfh_swarm.world.engine import WorldEngine
 
 
 @dataclass(frozen=True, slots=True)

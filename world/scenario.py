@@ -559,7 +559,7 @@ def apply_override(data: dict[str, Any], item: str) -> None:
 
 def shipped_path(name: str) -> Path:
     """Path of a shipped scenario file."""
-    return Path(str(resources.files("world") / "scenarios" / f"{name}.toml"))
+    return Path(str(resources.files("pvfh_swarm.world") / "scenarios" / f"{name}.toml"))
 
 
 def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Scenario:

@@ -11,14 +11,14 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from agent.policies.backstep import BackStep, BackstepConfig
-from agent.policies.base import Policy, PolicyBase, PolicyEvent
-from agent.policies.none import NoAvoidance, NoneConfig
-from agent.policies.pvfh import ProbabilisticVFH, PvfhConfig
-from agent.policies.stress import StressBased, StressConfig
-from agent.policies.vfh import ConventionalVFH, VfhConfig
-from agent.walk import MetropolisWalk
-from world.scenario import check_config
+from pvfh_swarm.agent.policies.backstep import BackStep, BackstepConfig
+from pvfh_swarm.agent.policies.base import Policy, PolicyBase, PolicyEvent
+from pvfh_swarm.agent.policies.none import NoAvoidance, NoneConfig
+from pvfh_swarm.agent.policies.pvfh import ProbabilisticVFH, PvfhConfig
+from pvfh_swarm.agent.policies.stress import StressBased, StressConfig
+from pvfh_swarm.agent.policies.vfh import ConventionalVFH, VfhConfig
+from pvfh_swarm.agent.walk import MetropolisWalk
+from pvfh_swarm.world.scenario import check_config
 
 __all__ = ["REGISTRY", "Policy", "PolicyBase", "PolicyEvent", "PolicySpec", "make_policy", "policy_config"]
 

@@ -8,10 +8,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from agent.policies.base import PolicyBase
-from agent.rng import RandomStream
-from agent.walk import MetropolisWalk, Move, RobotState
-from protocol.messages import Contact
+from pvfh_swarm.agent.policies.base import PolicyBase
+from pvfh_swarm.agent.rng import RandomStream
+from pvfh_swarm.agent.walk import MetropolisWalk, Move, RobotState
+from pvfh_swarm.protocol.messages import Contact
 
 
 @dataclass(frozen=True, slots=True)

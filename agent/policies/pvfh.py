@@ -25,12 +25,12 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
-from agent.policies.base import PolicyBase, PolicyEvent
-from agent.policies.localmap import ContactMap
-from agent.policies.vfh import angular_distance
-from agent.rng import RandomStream
-from agent.walk import TWO_PI, MetropolisWalk, Move, RobotState, wrap_angle
-from protocol.messages import Contact
+from pvfh_swarm.agent.policies.base import PolicyBase, PolicyEvent
+from pvfh_swarm.agent.policies.localmap import ContactMap
+from pvfh_swarm.agent.policies.vfh import angular_distance
+from pvfh_swarm.agent.rng import RandomStream
+from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState, wrap_angle
+from pvfh_swarm.protocol.messages import Contact
 
 
 @dataclass(frozen=True, slots=True)

@@ -15,10 +15,10 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
-from agent.policies.base import PolicyBase
-from agent.rng import RandomStream
-from agent.walk import MetropolisWalk, Move, RobotState, wrap_angle
-from protocol.messages import Contact
+from pvfh_swarm.agent.policies.base import PolicyBase
+from pvfh_swarm.agent.rng import RandomStream
+from pvfh_swarm.agent.walk import MetropolisWalk, Move, RobotState, wrap_angle
+from pvfh_swarm.protocol.messages import Contact
 
 
 @dataclass(frozen=True, slots=True)

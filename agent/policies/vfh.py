@@ -20,11 +20,11 @@ from typing import ClassVar
 
 import numpy as np
 
-from agent.policies.base import PolicyBase
-from agent.policies.localmap import ContactMap
-from agent.rng import RandomStream
-from agent.walk import TWO_PI, MetropolisWalk, Move, RobotState, wrap_angle
-from protocol.messages import Contact
+from pvfh_swarm.agent.policies.base import PolicyBase
+from pvfh_swarm.agent.policies.localmap import ContactMap
+from pvfh_swarm.agent.rng import RandomStream
+from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState, wrap_angle
+from pvfh_swarm.protocol.messages import Contact
 
 TIE_TOLERANCE = 1e-12
 """Densities within this of the minimum count as the minimum."""

@@ -1,0 +1,12 @@
+"""pvfh-swarm: a Zenoh-distributed swarm robotics runtime reproducing p-VFH (Sakamoto & Kunii).
+
+The parts live in the repository's top-level folders and import as
+`pvfh_swarm.<part>` (setuptools `package-dir`, see pyproject.toml):
+
+- `pvfh_swarm.protocol`: the wire contract (keys, messages, codec, bus);
+- `pvfh_swarm.config`: scenarios and policy configs, the config layer below world and agent;
+- `pvfh_swarm.world`: the world authority (geometry, coverage, engine, node);
+- `pvfh_swarm.agent`: one robot (walk, policies, brain, node);
+- `pvfh_swarm.orchestrator`: runs, recorder, fault injection;
+- `pvfh_swarm.analysis`: logs into tables, statistics, figures, experiments.
+"""
