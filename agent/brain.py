@@ -12,8 +12,8 @@ from dataclasses import dataclass
 from pvfh_swarm.agent.policies import PolicyBase, make_policy
 from pvfh_swarm.agent.rng import RandomStream
 from pvfh_swarm.agent.walk import MetropolisWalk, Move, RobotState
+from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.protocol.messages import Command, Event, Feedback, Pose
-from pvfh_swarm.world.scenario import Scenario
 
 
 @dataclass(frozen=True, slots=True)

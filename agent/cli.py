@@ -13,7 +13,7 @@ from typing import Annotated
 import typer
 
 from pvfh_swarm.agent.node import DEFAULT_JOIN_TIMEOUT_S, AgentNode, JoinError, stderr_log
-from pvfh_swarm.agent.policies import POLICY_NAMES
+from pvfh_swarm.config.policies import check_policy_name
 from pvfh_swarm.protocol import keys
 
 app = typer.Typer(add_completion=False, help=__doc__)
@@ -43,9 +43,12 @@ def agent(
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(2) from None
-    if policy is not None and policy not in POLICY_NAMES:
-        print(f"error: --policy {policy!r}: expected one of {', '.join(POLICY_NAMES)}", file=sys.stderr)
-        raise typer.Exit(2)
+    try:
+        if policy is not None:
+            check_policy_name(policy)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(2) from None
     endpoints = list(connect or ["tcp/127.0.0.1:7447"])
     try:
         if (user is None) != (password_file is None):

@@ -16,11 +16,13 @@ from collections.abc import Callable
 from enum import Enum
 
 from pvfh_swarm.agent.brain import RobotBrain
+from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.run import prepare_scenario
+from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.bus import Bus, Handle
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
 from pvfh_swarm.protocol.messages import Event, Feedback, RunInfo
-from pvfh_swarm.world.scenario import Scenario, ScenarioError, scenario_for_run
 
 DEFAULT_JOIN_TIMEOUT_S = 30.0
 """How long an agent keeps asking for the world's RunInfo."""
@@ -104,11 +106,11 @@ class AgentNode:
         if self.robot not in info.robots:
             raise JoinError(f"robot {self.robot} is not one of run {self.run!r}'s robots {list(info.robots)}")
         try:
-            self.scenario = scenario_for_run(
+            self.scenario = prepare_scenario(
                 info.scenario_toml, "<run info>", [f"{k}={v}" for k, v in info.params], len(info.robots), info.max_steps
             )
             self.brain = RobotBrain(self.robot, self.policy or info.policy, self.scenario, info.seed)
-        except (ScenarioError, ValueError) as exc:
+        except (ConfigError, ValueError) as exc:
             raise JoinError(f"run {self.run!r}: unusable RunInfo: {exc}") from None
         run, bus = self.run, self.bus
         self._handles += [

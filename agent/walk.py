@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from pvfh_swarm.agent.rng import RandomStream
-from pvfh_swarm.world.scenario import WalkConfig
+from pvfh_swarm.config.scenario import WalkConfig
 
 TWO_PI = 2.0 * math.pi
 

@@ -22,8 +22,9 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
+from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.inproc import run_inproc
-from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.orchestrator.runspec import RunSpec
 
 GRID_STEP_M = 0.5
 GRID_MAX_M = 20.0
@@ -48,7 +49,7 @@ class Point:
 
 def success_rate(scenario: str, sigma_r_m: float, seeds: range) -> Point:
     """Run the plain walk without obstacles at `sigma_r_m` over `seeds`."""
-    s = prepare_scenario(scenario, None, None, [f"walk.sigma_r_m={sigma_r_m}"]).with_obstacles(())
+    s = load_run_scenario(scenario, [f"walk.sigma_r_m={sigma_r_m}"]).with_obstacles(())
     wins = 0
     for seed in seeds:
         spec = RunSpec(f"cal-{scenario}", s, "none", seed, s.max_steps, "inproc")

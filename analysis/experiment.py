@@ -29,8 +29,9 @@ from typing import Annotated
 import typer
 
 from pvfh_swarm.analysis.logread import LogError, read_log
+from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.recorder import RESULT_METADATA_NAME
-from pvfh_swarm.orchestrator.runspec import RunSpec, make_run_id, prepare_scenario
+from pvfh_swarm.orchestrator.runspec import RunSpec, make_run_id
 from pvfh_swarm.world.result import RunResult, format_result
 
 app = typer.Typer(add_completion=False, help=__doc__, no_args_is_help=True)
@@ -80,7 +81,7 @@ class Job:
 
 def sigma_values(scenario: str) -> tuple[float, ...]:
     """The sweep's sigma_r values for `scenario` (the calibrated one is left to the main runs)."""
-    calibrated = prepare_scenario(scenario, None, None).walk.sigma_r_m
+    calibrated = load_run_scenario(scenario).walk.sigma_r_m
     return tuple(v for v in (calibrated - SWEEP_DELTA_M, calibrated + SWEEP_DELTA_M) if v > 0)
 
 
@@ -141,7 +142,7 @@ def log_complete(path: Path) -> bool:
 
 def run_job(job: Job, logs: Path, inproc: bool, step_deadline_s: float = 2.0) -> RunResult:
     """Run one job, logging to ``logs/<job.name>.mcap``."""
-    scen = prepare_scenario(job.scenario, None, job.max_steps, job.overrides)
+    scen = load_run_scenario(job.scenario, job.overrides, max_steps=job.max_steps)
     stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
     tag = f"{zlib.crc32(job.name.encode()):08x}" if job.overrides else "b"
     spec = RunSpec(

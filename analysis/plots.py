@@ -36,7 +36,7 @@ from pvfh_swarm.analysis.table import (
     coverage_curves,
     coverage_map,
 )
-from pvfh_swarm.world.scenario import Circle, Scenario
+from pvfh_swarm.config.scenario import Circle, Scenario
 
 FORMATS = ("png", "svg")
 """Every figure is written in each of these formats."""

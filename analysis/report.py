@@ -247,11 +247,11 @@ def write_report(analysis: Analysis, out: Path, ctx: ReportContext) -> Path:
     Returns:
         The report's path.
     """
-    from pvfh_swarm.orchestrator.runspec import prepare_scenario
+    from pvfh_swarm.config.run import load_run_scenario
 
     summary = analysis.summary
     by_key = {(s.scenario, s.policy): s for s in summary if s.variant == ""}
-    calibrated = {name: prepare_scenario(name, None, None).walk.sigma_r_m for name in ("sim1", "sec3")}
+    calibrated = {name: load_run_scenario(name).walk.sigma_r_m for name in ("sim1", "sec3")}
     runs = analysis.dataset.runs
     transports = sorted({r.transport for r in runs})
     lines = [

@@ -38,12 +38,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pvfh_swarm.analysis.logread import Log, LogError, read_log
+from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.loader import parse_scenario, with_robots
+from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.recorder import METADATA_NAME, RESULT_METADATA_NAME, SCENARIO_ATTACHMENT
 from pvfh_swarm.protocol.codec import DecodeError, decode
 from pvfh_swarm.protocol.messages import Event, Feedback, Tick
 from pvfh_swarm.world.coverage import CoverageGrid
 from pvfh_swarm.world.result import RunResult, result_from_json
-from pvfh_swarm.world.scenario import Scenario, ScenarioError, parse_scenario, with_robots
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -389,7 +391,7 @@ def _scenario_of(log: Log, meta: Mapping[str, str], overrides: Sequence[str]) ->
         return None
     try:
         return parse_scenario(blob.decode("utf-8"), meta.get("scenario_source", SCENARIO_ATTACHMENT), overrides)
-    except (ScenarioError, UnicodeDecodeError):
+    except (ConfigError, UnicodeDecodeError):
         return None
 
 
@@ -440,7 +442,7 @@ def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenari
         try:
             sized = with_robots(base, robots) if robots != base.robots else base
             scenario = dataclasses.replace(sized, max_steps=max_steps)
-        except ScenarioError:
+        except ConfigError:
             scenario = None
 
     cols = _Columns()

@@ -32,13 +32,14 @@ from mcap.reader import make_reader
 
 from pvfh_swarm.analysis.logread import iter_logs
 from pvfh_swarm.analysis.table import load_dataset, pairwise, summarize
+from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.inproc import run_logged
-from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.orchestrator.runspec import RunSpec
 
 
 def generate(folder: Path, runs: int) -> None:
     """`runs` in-process sim2 pvfh runs (seeds 1..runs) logged into `folder`."""
-    scen = prepare_scenario("sim2", None, None)
+    scen = load_run_scenario("sim2")
     for seed in range(1, runs + 1):
         spec = RunSpec(f"bench-sim2-pvfh-s{seed}", scen, "pvfh", seed, scen.max_steps, "inproc")
         run_logged(spec, folder / f"{spec.run_id}.mcap")

@@ -31,9 +31,9 @@ from functools import partial
 import numpy as np
 from numpy.typing import NDArray
 
+from pvfh_swarm.config.loader import load_scenario
 from pvfh_swarm.world.coverage import CoverageGrid
 from pvfh_swarm.world.geometry import Geometry
-from pvfh_swarm.world.scenario import load_scenario
 
 FloatArray = NDArray[np.float64]
 

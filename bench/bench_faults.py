@@ -23,15 +23,16 @@ from pathlib import Path
 def kill_detect_ms(robots: int, kills: int, out_dir: Path) -> list[float]:
     """SIGKILL-to-robot_lost gaps (ms) of one run."""
     from pvfh_swarm.analysis.logread import read_log
+    from pvfh_swarm.config.run import load_run_scenario
     from pvfh_swarm.orchestrator.distributed import Faults, KillPlan, run_distributed
-    from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+    from pvfh_swarm.orchestrator.runspec import RunSpec
     from pvfh_swarm.protocol.codec import DecodeError, decode
     from pvfh_swarm.protocol.messages import Event
 
     if kills >= robots:
         raise SystemExit("--kills must be smaller than --robots (someone has to finish the run)")
     steps = 40 * (kills + 2)
-    scen = prepare_scenario("sim2", robots, steps, ["coverage.target_ratio=1.0"])
+    scen = load_run_scenario("sim2", ["coverage.target_ratio=1.0"], robots, steps)
     plan = tuple(KillPlan(robot=r, step=40 * (r + 1)) for r in range(kills))
     path = out_dir / "faults.mcap"
     result = run_distributed(RunSpec("bench-faults", scen, "pvfh", 1, steps, "zenoh"), path, faults=Faults(plan))

@@ -19,9 +19,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from pvfh_swarm.agent.policies import POLICY_NAMES
+from pvfh_swarm.config.policies import BUILTIN_POLICIES as POLICY_NAMES
+from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.inproc import run_inproc, run_logged
-from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.orchestrator.runspec import RunSpec
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--policies", default=",".join(POLICY_NAMES))
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    scen = prepare_scenario("sim2", args.robots, args.steps, ["coverage.target_ratio=1.0"])
+    scen = load_run_scenario("sim2", ["coverage.target_ratio=1.0"], args.robots, args.steps)
     out: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for policy in args.policies.split(","):

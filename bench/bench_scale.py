@@ -44,11 +44,12 @@ def agent_rss_mb(run_id: str) -> list[float]:
 
 def scale_run(robots: int, steps: int, out_dir: Path) -> dict[str, float]:
     """One distributed run of `robots` agents; its join time, memory and throughput."""
+    from pvfh_swarm.config.run import load_run_scenario
     from pvfh_swarm.orchestrator.distributed import run_distributed
-    from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+    from pvfh_swarm.orchestrator.runspec import RunSpec
     from pvfh_swarm.world.engine import StepOutcome
 
-    scen = prepare_scenario("sim2", robots, steps, ["coverage.target_ratio=1.0"])
+    scen = load_run_scenario("sim2", ["coverage.target_ratio=1.0"], robots, steps)
     run_id = f"bench-scale-{robots}"
     spec = RunSpec(run_id, scen, "pvfh", 1, steps, "zenoh")
     first: list[float] = []

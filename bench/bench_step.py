@@ -50,12 +50,13 @@ def step_times_us(robots: int, steps: int, out_dir: Path) -> tuple[list[float], 
     import time
 
     from pvfh_swarm.analysis.logread import read_log
+    from pvfh_swarm.config.run import load_run_scenario
     from pvfh_swarm.orchestrator.distributed import run_distributed
-    from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+    from pvfh_swarm.orchestrator.runspec import RunSpec
     from pvfh_swarm.protocol.codec import decode
     from pvfh_swarm.protocol.messages import Tick
 
-    scen = prepare_scenario("sim2", robots, steps, ["coverage.target_ratio=1.0"])
+    scen = load_run_scenario("sim2", ["coverage.target_ratio=1.0"], robots, steps)
     spec = RunSpec(f"bench-step-{robots}", scen, "pvfh", 1, steps, "zenoh")
     path = out_dir / f"step-{robots}.mcap"
     t = time.perf_counter()

@@ -16,13 +16,14 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
-from pvfh_swarm.agent.policies import POLICY_NAMES
+from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.policies import BUILTIN_POLICIES, check_policy_name
+from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.distributed import Faults, KillPlan, Transport
-from pvfh_swarm.orchestrator.runspec import RunSpec, make_run_id, prepare_scenario
+from pvfh_swarm.orchestrator.runspec import RunSpec, make_run_id
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.world.engine import StepOutcome
 from pvfh_swarm.world.result import RunResult, format_result
-from pvfh_swarm.world.scenario import ScenarioError
 
 app = typer.Typer(add_completion=False, no_args_is_help=False, help=__doc__)
 
@@ -38,7 +39,7 @@ def _stamp() -> str:
 @app.command()
 def orchestrate(
     robots: Annotated[int | None, typer.Option(help="Number of robots (default: the scenario's).", min=1)] = None,
-    policy: Annotated[str, typer.Option(help=f"Obstacle-avoidance policy: {', '.join(POLICY_NAMES)}.")] = "pvfh",
+    policy: Annotated[str, typer.Option(help=f"Obstacle-avoidance policy: {', '.join(BUILTIN_POLICIES)}.")] = "pvfh",
     scenario: Annotated[str, typer.Option(help="Shipped scenario name (sec3, sim1, sim2) or a TOML path.")] = "sim2",
     seed: Annotated[int, typer.Option(help="Run seed; run k of --runs uses seed + k.", min=0)] = 1,
     runs: Annotated[int, typer.Option(help="Number of runs.", min=1)] = 1,
@@ -85,12 +86,10 @@ def orchestrate(
     """Run a scenario: the world and one process per robot (or --inproc), logged to MCAP."""
     console = Console(stderr=True)
     overrides = tuple(param or ())
-    if policy not in POLICY_NAMES:
-        console.print(f"[red]error:[/red] --policy {policy!r}: expected one of {', '.join(POLICY_NAMES)}")
-        raise typer.Exit(2)
     try:
-        scen = prepare_scenario(scenario, robots, max_steps, overrides)
-    except ScenarioError as exc:
+        check_policy_name(policy)
+        scen = load_run_scenario(scenario, overrides, robots, max_steps)
+    except ConfigError as exc:
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
     try:

@@ -20,9 +20,9 @@ import json
 import math
 from typing import Any
 
+from pvfh_swarm.config.scenario import Circle, Scenario
 from pvfh_swarm.orchestrator.recorder import ChannelSchema, McapRecorder
 from pvfh_swarm.protocol.messages import Feedback, Message, Tick
-from pvfh_swarm.world.scenario import Circle, Scenario
 
 ROBOTS_TOPIC = "/foxglove/robots"
 SCENE_TOPIC = "/foxglove/scene"

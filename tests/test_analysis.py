@@ -26,6 +26,7 @@ from pvfh_swarm.analysis.table import (
     read_run,
     summarize,
 )
+from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.inproc import result_metadata, run_logged
 from pvfh_swarm.orchestrator.recorder import (
     RESULT_METADATA_NAME,
@@ -33,7 +34,7 @@ from pvfh_swarm.orchestrator.recorder import (
     SCENARIO_MEDIA_TYPE,
     McapRecorder,
 )
-from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import encode
 from pvfh_swarm.protocol.messages import Event, Feedback, Tick
@@ -45,7 +46,7 @@ from pvfh_swarm.world.result import RunResult, result_json
 def _spec(
     scenario: str, policy: str, seed: int, max_steps: int | None = None, overrides: tuple[str, ...] = ()
 ) -> RunSpec:
-    s = prepare_scenario(scenario, None, max_steps, overrides)
+    s = load_run_scenario(scenario, overrides, None, max_steps)
     return RunSpec(f"{scenario}-{policy}-s{seed}-hand", s, policy, seed, s.max_steps, "inproc", overrides)
 
 

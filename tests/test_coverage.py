@@ -9,16 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from pvfh_swarm.config.loader import load_scenario
+from pvfh_swarm.config.scenario import Circle, CoverageConfig, FieldConfig, Obstacle, Polygon, point_in_obstacle
 from pvfh_swarm.world.coverage import CoverageGrid, cells_across
-from pvfh_swarm.world.scenario import (
-    Circle,
-    CoverageConfig,
-    FieldConfig,
-    Obstacle,
-    Polygon,
-    load_scenario,
-    point_in_obstacle,
-)
 
 SMALL = FieldConfig(width_m=2.0, height_m=2.0)
 HALF = CoverageConfig(cell_m=0.5, radius_m=0.5)

@@ -19,9 +19,10 @@ import msgpack
 import pytest
 
 from pvfh_swarm.analysis.logread import read_log
+from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.distributed import run_distributed
 from pvfh_swarm.orchestrator.inproc import run_logged
-from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
 from pvfh_swarm.protocol.messages import Command, Event, Feedback, Message, Pose, Tick
@@ -31,7 +32,7 @@ pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.time
 
 
 def spec(scenario: str, policy: str, seed: int, transport: str, run_id: str, **kw: int) -> RunSpec:
-    s = prepare_scenario(scenario, kw.get("robots"), kw.get("max_steps"))
+    s = load_run_scenario(scenario, robots=kw.get("robots"), max_steps=kw.get("max_steps"))
     return RunSpec(run_id, s, policy, seed, s.max_steps, transport)
 
 
@@ -141,7 +142,7 @@ def test_agent_that_leaves_is_lost_and_the_run_goes_on(tmp_path: Path) -> None:
     from pvfh_swarm.orchestrator.distributed import Faults, KillPlan
 
     # long enough (the coverage stop is off) that the kill lands long before the end
-    s = prepare_scenario("sim2", 4, 1500, ["coverage.target_ratio=1.0"])
+    s = load_run_scenario("sim2", ["coverage.target_ratio=1.0"], 4, 1500)
     b = RunSpec("leave", s, "pvfh", 2, 1500, "zenoh", ("coverage.target_ratio=1.0",))
     t0 = time.monotonic()
     rb = run_distributed(b, tmp_path / "b.mcap", faults=Faults(kills=(KillPlan(robot=2, step=10),)))

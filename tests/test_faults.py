@@ -13,8 +13,9 @@ from pathlib import Path
 import pytest
 
 from pvfh_swarm.analysis.logread import read_log
+from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.distributed import WORLD, Faults, KillPlan, run_distributed
-from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol.codec import DecodeError, decode
 from pvfh_swarm.protocol.messages import Event
 
@@ -22,7 +23,7 @@ pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.time
 
 
 def spec(run_id: str, robots: int, max_steps: int, overrides: tuple[str, ...] = ()) -> RunSpec:
-    s = prepare_scenario("sim2", robots, max_steps, overrides)
+    s = load_run_scenario("sim2", overrides, robots, max_steps)
     return RunSpec(run_id, s, "pvfh", 3, s.max_steps, "zenoh", overrides)
 
 

@@ -8,10 +8,11 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.distributed import run_distributed
 from pvfh_swarm.orchestrator.foxglove import ROBOTS_TOPIC, SCENE_TOPIC
 from pvfh_swarm.orchestrator.inproc import run_logged
-from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.orchestrator.runspec import RunSpec
 
 
 def foxglove_view(path: Path) -> tuple[dict[str, tuple[str, str, str]], dict[str, list[dict[str, object]]]]:
@@ -44,7 +45,7 @@ def check(path: Path, robots: int, steps: int, obstacles: int) -> None:
 
 
 def test_inproc_log_has_foxglove_channels(tmp_path: Path) -> None:
-    s = prepare_scenario("sim2", None, 12)
+    s = load_run_scenario("sim2", robots=None, max_steps=12)
     run_logged(RunSpec("fox", s, "pvfh", 1, 12, "inproc"), tmp_path / "f.mcap")
     check(tmp_path / "f.mcap", 10, 12, len(s.obstacles))
 
@@ -52,6 +53,6 @@ def test_inproc_log_has_foxglove_channels(tmp_path: Path) -> None:
 @pytest.mark.usefixtures("no_leftover_processes")
 @pytest.mark.timeout(120)
 def test_distributed_log_has_foxglove_channels(tmp_path: Path) -> None:
-    s = prepare_scenario("sim1", None, 10)
+    s = load_run_scenario("sim1", robots=None, max_steps=10)
     run_distributed(RunSpec("foxd", s, "vfh", 1, 10, "zenoh"), tmp_path / "f.mcap")
     check(tmp_path / "f.mcap", 1, 10, len(s.obstacles))

@@ -17,9 +17,10 @@ import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
+from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.distributed import run_distributed
 from pvfh_swarm.orchestrator.inproc import run_inproc
-from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
 from pvfh_swarm.protocol.messages import KINDS, Command, Event, Feedback, Pose
@@ -103,7 +104,7 @@ def test_fuzzed_run_is_unchanged(tmp_path_factory: pytest.TempPathFactory, corpu
     tmp = tmp_path_factory.mktemp("fuzz")
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     run = "fuzz"
-    s = prepare_scenario("sim2", 4, 30)
+    s = load_run_scenario("sim2", robots=4, max_steps=30)
     calm = run_inproc(RunSpec("calm", s, "stress", 11, 30, "inproc"))
     targets = [
         keys.command(run, 0),  # world

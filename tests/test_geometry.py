@@ -10,8 +10,9 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from pvfh_swarm.world.geometry import Cast, Geometry, points_in_obstacle
-from pvfh_swarm.world.scenario import SHIPPED, Circle, FieldConfig, Obstacle, Polygon, load_scenario, point_in_obstacle
+from pvfh_swarm.config.loader import SHIPPED, load_scenario
+from pvfh_swarm.config.scenario import Circle, FieldConfig, Obstacle, Polygon, point_in_obstacle
+from pvfh_swarm.world.geometry import Cast, Geometry
 
 FIELD = FieldConfig()  # 20 m x 20 m, stop margin 0.05 m
 MARGIN = FIELD.stop_margin_m
@@ -543,11 +544,11 @@ def test_a_start_on_a_polygon_boundary_never_ends_inside(
 
 @settings(max_examples=100, deadline=None)
 @given(_MAPS, st.lists(st.tuples(st.floats(-1.0, 21.0), st.floats(-1.0, 21.0)), min_size=1, max_size=50))
-def test_points_in_obstacle_agrees_with_the_scalar_test(
+def test_point_in_obstacle_on_arrays_agrees_with_floats(
     obstacles: tuple[Obstacle, ...], points: list[tuple[float, float]]
 ) -> None:
     xs = np.array([p[0] for p in points])
     ys = np.array([p[1] for p in points])
     for ob in obstacles:
-        got = points_in_obstacle(xs, ys, ob)
+        got = point_in_obstacle(xs, ys, ob)
         assert got.tolist() == [point_in_obstacle(px, py, ob) for px, py in points]

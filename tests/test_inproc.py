@@ -4,16 +4,17 @@ from __future__ import annotations
 
 import pytest
 
-from pvfh_swarm.agent.policies import POLICY_NAMES
+from pvfh_swarm.config.policies import BUILTIN_POLICIES as POLICY_NAMES
+from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.inproc import run_inproc
-from pvfh_swarm.orchestrator.runspec import RunSpec, prepare_scenario
+from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol.messages import Command, Feedback, Message, Pose, Tick
 from pvfh_swarm.world.geometry import Geometry
 from pvfh_swarm.world.result import RunResult
 
 
 def spec_for(scenario: str, policy: str, seed: int = 1, overrides: tuple[str, ...] = (), **kw: int) -> RunSpec:
-    s = prepare_scenario(scenario, kw.get("robots"), kw.get("max_steps"), overrides)
+    s = load_run_scenario(scenario, overrides, kw.get("robots"), kw.get("max_steps"))
     return RunSpec(
         run_id=f"t-{scenario}-{policy}-{seed}",
         scenario=s,

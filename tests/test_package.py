@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-PARTS = ("protocol", "world", "agent", "orchestrator", "analysis")
+PARTS = ("protocol", "config", "world", "agent", "orchestrator", "analysis")
 
 
 def _python(code: str, cwd: Path) -> subprocess.CompletedProcess[str]:

@@ -11,15 +11,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pvfh_swarm.agent.policies import POLICY_NAMES, REGISTRY, make_policy, policy_config
+from pvfh_swarm.agent.policies import POLICY_NAMES, REGISTRY, make_policy
 from pvfh_swarm.agent.policies.backstep import BackStep
-from pvfh_swarm.agent.policies.pvfh import ProbabilisticVFH, PvfhConfig
-from pvfh_swarm.agent.policies.stress import StressBased, StressConfig
-from pvfh_swarm.agent.policies.vfh import ConventionalVFH, VfhConfig
+from pvfh_swarm.agent.policies.pvfh import ProbabilisticVFH
+from pvfh_swarm.agent.policies.stress import StressBased
+from pvfh_swarm.agent.policies.vfh import ConventionalVFH
 from pvfh_swarm.agent.rng import RandomStream
 from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState, wrap_angle
+from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.policies import PvfhConfig, StressConfig, VfhConfig, policy_config
+from pvfh_swarm.config.scenario import WalkConfig
 from pvfh_swarm.protocol.messages import Contact
-from pvfh_swarm.world.scenario import ScenarioError, WalkConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -313,7 +315,7 @@ def test_pvfh_before_any_contact_is_the_base_walk() -> None:
 def test_every_policy_module_is_registered() -> None:
     helpers = {"__init__", "base", "localmap"}
     modules = {p.stem for p in (ROOT / "agent" / "policies").glob("*.py")} - helpers
-    registered = {spec.cls.__module__.rsplit(".", 1)[1] for spec in REGISTRY.values()}
+    registered = {cls.__module__.rsplit(".", 1)[1] for cls in REGISTRY.values()}
     assert modules == registered
     assert set(POLICY_NAMES) == {"none", "backstep", "stress", "vfh", "pvfh"}
 
@@ -341,11 +343,11 @@ def test_policies_never_import_the_world_or_the_transport() -> None:
 
 
 def test_policy_tables_are_validated_naming_the_field() -> None:
-    with pytest.raises(ScenarioError, match=r"pvfh\.scope"):
+    with pytest.raises(ConfigError, match=r"pvfh\.scope"):
         policy_config("pvfh", {"pvfh": {"scope": "sometimes"}})
-    with pytest.raises(ScenarioError, match=r"stress\.bogus"):
+    with pytest.raises(ConfigError, match=r"stress\.bogus"):
         policy_config("stress", {"stress": {"bogus": 1}})
-    with pytest.raises(ValueError, match="unknown policy"):
+    with pytest.raises(ValueError, match="policy .astar.: expected one of"):
         policy_config("astar", {})
 
 

@@ -6,17 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from pvfh_swarm.world.scenario import (
-    SHIPPED,
-    Circle,
-    Polygon,
-    ScenarioError,
-    load_scenario,
-    parse_scenario,
-    point_in_obstacle,
-    shipped_path,
-    with_robots,
-)
+from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.loader import SHIPPED, load_scenario, parse_scenario, shipped_path, with_robots
+from pvfh_swarm.config.scenario import Circle, Polygon, point_in_obstacle
 
 GOOD = """
 name = "t"
@@ -84,7 +76,7 @@ def test_good_file_parses_to_typed_config() -> None:
 def test_bad_values_name_file_field_and_line(change: tuple[str, str], field: str, line: int) -> None:
     text = GOOD.replace(*change)
     assert text != GOOD
-    with pytest.raises(ScenarioError) as info:
+    with pytest.raises(ConfigError) as info:
         parse_scenario(text, "mine.toml")
     msg = str(info.value)
     assert "mine.toml" in msg and f"'{field}'" in msg and f"line {line}" in msg, msg
@@ -92,14 +84,14 @@ def test_bad_values_name_file_field_and_line(change: tuple[str, str], field: str
 
 
 def test_missing_key_and_unknown_section() -> None:
-    with pytest.raises(ScenarioError, match=r"'max_steps'.*present"):
+    with pytest.raises(ConfigError, match=r"'max_steps'.*present"):
         parse_scenario(GOOD.replace("max_steps = 10\n", ""), "m.toml")
-    with pytest.raises(ScenarioError, match="'wlak'"):
+    with pytest.raises(ConfigError, match="'wlak'"):
         parse_scenario(GOOD + "\n[wlak]\nx = 1\n", "m.toml")
 
 
 def test_syntax_error_names_file_and_line() -> None:
-    with pytest.raises(ScenarioError, match=r"m\.toml: not valid TOML.*line 3"):
+    with pytest.raises(ConfigError, match=r"m\.toml: not valid TOML.*line 3"):
         parse_scenario('name = "t"\nrobots = 2\nmax_steps = = 3\n', "m.toml")
 
 
@@ -107,33 +99,33 @@ def test_start_inside_an_obstacle_is_refused() -> None:
     text = GOOD.replace("x_m = 3.0\ny_m = 3.0", "x_m = 10.0\ny_m = 10.0\n").replace(
         "radius_m = 1.0\n\n[[", "radius_m = 3.0\n\n[["
     )
-    with pytest.raises(ScenarioError, match="inside obstacles\\[0\\]"):
+    with pytest.raises(ConfigError, match="inside obstacles\\[0\\]"):
         parse_scenario(text, "m.toml")
 
 
 def test_start_outside_the_field_is_refused() -> None:
-    with pytest.raises(ScenarioError, match="inside the field"):
+    with pytest.raises(ConfigError, match="inside the field"):
         parse_scenario(GOOD.replace("[start]\nx_m = 10.0", "[start]\nx_m = 25.0"), "m.toml")
 
 
 def test_overrides_apply_and_are_validated() -> None:
     s = parse_scenario(GOOD, "m.toml", ["walk.sigma_r_m=5.5", "pvfh.scope=on_contact"])
     assert s.walk.sigma_r_m == 5.5 and s.policy_params["pvfh"]["scope"] == "on_contact"
-    with pytest.raises(ScenarioError, match=r"section\.key=value"):
+    with pytest.raises(ConfigError, match=r"section\.key=value"):
         parse_scenario(GOOD, "m.toml", ["walk.sigma_r_m"])
-    with pytest.raises(ScenarioError, match=r"walk\.sigma_r_m"):
+    with pytest.raises(ConfigError, match=r"walk\.sigma_r_m"):
         parse_scenario(GOOD, "m.toml", ["walk.sigma_r_m=-2"])
 
 
 def test_robot_count_override() -> None:
     s = with_robots(load_scenario("sim2"), 50)
     assert s.robots == 50 and len(s.start.place(50)) == 50
-    with pytest.raises(ScenarioError, match="positions"):
+    with pytest.raises(ConfigError, match="positions"):
         with_robots(load_scenario("sim1"), 3)
 
 
 def test_missing_file_and_user_path(tmp_path: Path) -> None:
-    with pytest.raises(ScenarioError, match="no such file"):
+    with pytest.raises(ConfigError, match="no such file"):
         load_scenario(tmp_path / "nope.toml")
     p = tmp_path / "mine.toml"
     p.write_text(GOOD)

@@ -16,12 +16,13 @@ from typing import Annotated
 
 import typer
 
-from pvfh_swarm.agent.policies import POLICY_NAMES, policy_config
+from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.policies import check_policy_name
+from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.messages import RunInfo
 from pvfh_swarm.world.node import DEFAULT_JOIN_TIMEOUT_S, WorldNode, stderr_log
 from pvfh_swarm.world.result import result_json
-from pvfh_swarm.world.scenario import ScenarioError, load_scenario, scenario_for_run
 
 app = typer.Typer(add_completion=False, help=__doc__)
 
@@ -35,7 +36,7 @@ def parse_overrides(items: list[str]) -> tuple[tuple[str, str], ...]:
     out = []
     for item in items:
         if "=" not in item:
-            raise ScenarioError(f"override {item!r}: expected section.key=value")
+            raise ConfigError(f"override {item!r}: expected section.key=value")
         k, v = item.split("=", 1)
         out.append((k.strip(), v.strip()))
     return tuple(out)
@@ -75,15 +76,10 @@ def world(
     log = stderr_log
     try:
         keys.check_run_id(run_id)
-        if policy not in POLICY_NAMES:
-            raise ScenarioError(f"--policy {policy!r}: expected one of {', '.join(POLICY_NAMES)}")
+        check_policy_name(policy)
         overrides = parse_overrides(param or [])
-        base = load_scenario(scenario, [f"{k}={v}" for k, v in overrides])
-        n = robots if robots is not None else base.robots
-        cap = max_steps if max_steps is not None else base.max_steps
-        scen = scenario_for_run(base.text, base.source, [f"{k}={v}" for k, v in overrides], n, cap)
-        policy_config(policy, scen.policy_params)
-    except (ScenarioError, ValueError) as exc:
+        scen = load_run_scenario(scenario, [f"{k}={v}" for k, v in overrides], robots, max_steps)
+    except (ConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(2) from None
     info = RunInfo(

@@ -3,7 +3,7 @@
 The field is cut into square cells of side `coverage.cell_m`, cell (i, j)
 (column i, row j) centred at ((i + 0.5) * cell, (j + 0.5) * cell). A cell is
 free when its centre is not inside any obstacle, as
-`world.scenario.point_in_obstacle` decides. A free cell becomes covered once
+`pvfh_swarm.config.scenario.point_in_obstacle` decides (on the whole grid at once). A free cell becomes covered once
 some marked segment s0 -> s1 passes within `coverage.radius_m` of its centre c:
 with d = c - s0, s = s1 - s0, t = clamp((d . s) / (s . s), 0, 1) (t = 0 for a
 point), e = d - t s, the cell is covered iff e . e <= radius^2. That is the
@@ -25,8 +25,7 @@ a common size and tested at once, each candidate with the exact test, so a
 window only has to hold every cell that can be covered; the work grows with a
 segment's length, not its bounding box.
 
-Pure core: numpy, the standard library and `world.scenario` (plus the
-vectorised point-in-obstacle test of `world.geometry`).
+Pure core: numpy, the standard library and `pvfh_swarm.config`.
 """
 
 from __future__ import annotations
@@ -36,8 +35,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from pvfh_swarm.world.geometry import points_in_obstacle
-from pvfh_swarm.world.scenario import CoverageConfig, FieldConfig, Obstacle
+from pvfh_swarm.config.scenario import CoverageConfig, FieldConfig, Obstacle, point_in_obstacle
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -92,7 +90,7 @@ class CoverageGrid:
         gx, gy = np.meshgrid(self.centre_x_m, self.centre_y_m)
         blocked = np.zeros((self.ny, self.nx), dtype=np.bool_)
         for ob in obstacles:
-            blocked |= points_in_obstacle(gx, gy, ob)
+            blocked |= point_in_obstacle(gx, gy, ob)
         free = np.zeros((self._side, self._side), dtype=np.bool_)
         free[: self.ny, : self.nx] = ~blocked
         self._free_flat = free.ravel()

@@ -16,10 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.protocol.messages import Command, Contact, Event, Feedback, Tick
 from pvfh_swarm.world.coverage import CoverageGrid
 from pvfh_swarm.world.geometry import Geometry
-from pvfh_swarm.world.scenario import Scenario
 
 
 @dataclass(frozen=True, slots=True)

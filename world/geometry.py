@@ -33,7 +33,7 @@ so one matrix product evaluates them for every robot and every surface; the
 rest is a handful of element-wise operations. On a machine where a numpy call
 costs about a microsecond, the call overhead, not the arithmetic, sets the cost.
 
-Pure core: numpy, the standard library and `world.scenario` only.
+Pure core: numpy, the standard library and `pvfh_swarm.config` only.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from pvfh_swarm.world.scenario import Circle, FieldConfig, Obstacle, Polygon, point_in_obstacle
+from pvfh_swarm.config.scenario import FieldConfig, Obstacle, Polygon, point_in_obstacle
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -127,37 +127,6 @@ def _constant(value: FloatArray | float, rows: int) -> FloatArray:
     out = np.zeros((rows, _N_FEATURES))
     out[:, 0] = value
     return out
-
-
-def points_in_obstacle(x_m: FloatArray, y_m: FloatArray, obstacle: Obstacle) -> BoolArray:
-    """Vectorised `world.scenario.point_in_obstacle`, with the same arithmetic.
-
-    Args:
-        x_m: Point x coordinates, any shape.
-        y_m: Point y coordinates, broadcastable against `x_m`.
-        obstacle: A circle or a polygon.
-
-    Returns:
-        A bool array of the broadcast shape, True where the point is inside
-        (strictly for circles; by ray casting toward +x for polygons). The
-        arithmetic is the scalar function's, operation for operation, so the
-        two agree on every point, boundary points included.
-    """
-    x = np.asarray(x_m, dtype=np.float64)
-    y = np.asarray(y_m, dtype=np.float64)
-    if isinstance(obstacle, Circle):
-        return np.asarray(np.hypot(x - obstacle.x_m, y - obstacle.y_m) < obstacle.radius_m)
-    inside = np.zeros(np.broadcast(x, y).shape, dtype=np.bool_)
-    pts = obstacle.points
-    n = len(pts)
-    for i in range(n):
-        (x0, y0), (x1, y1) = pts[i], pts[(i + 1) % n]
-        if y0 == y1:
-            continue  # never straddles the ray's height; the scalar code skips it too
-        straddles = (y0 > y) != (y1 > y)
-        xc = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
-        inside ^= straddles & (xc > x)
-    return inside
 
 
 class Geometry:
@@ -284,7 +253,7 @@ class Geometry:
         """Whether a point is free space: strictly inside the field, inside no obstacle.
 
         The scenario loader's rule for start positions: obstacles are tested with
-        `world.scenario.point_in_obstacle` (a point on a circle, or on most of a
+        `pvfh_swarm.config.scenario.point_in_obstacle` (a point on a circle, or on most of a
         polygon's boundary, counts as free).
 
         Args:

@@ -23,13 +23,13 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import Enum
 
+from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.bus import Bus, Handle
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
 from pvfh_swarm.protocol.messages import Command, Event, Message, Pose, RunInfo
 from pvfh_swarm.world.engine import StepOutcome, WorldEngine
 from pvfh_swarm.world.result import RunResult, result_json, result_of
-from pvfh_swarm.world.scenario import Scenario
 
 MAX_DROP_EVENTS_PER_STEP = 20
 """Dropped-message events published per step; more are only counted (no amplification)."""

@@ -1,60 +1,44 @@
-"""The policy registry: the one place that lists every policy.
+"""The policy registry: the one place that lists every policy class.
 
-`make_policy(name, params, walk)` builds a policy with its typed config from a
-scenario's raw parameter table (unknown keys and bad values are errors naming
-the field).
+`make_policy(name, params, walk)` builds a policy with its typed config
+(`pvfh_swarm.config.policies`) from a scenario's raw parameter tables.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from typing import Any
 
-from pvfh_swarm.agent.policies.backstep import BackStep, BackstepConfig
+from pvfh_swarm.agent.policies.backstep import BackStep
 from pvfh_swarm.agent.policies.base import Policy, PolicyBase, PolicyEvent
-from pvfh_swarm.agent.policies.none import NoAvoidance, NoneConfig
-from pvfh_swarm.agent.policies.pvfh import ProbabilisticVFH, PvfhConfig
-from pvfh_swarm.agent.policies.stress import StressBased, StressConfig
-from pvfh_swarm.agent.policies.vfh import ConventionalVFH, VfhConfig
+from pvfh_swarm.agent.policies.none import NoAvoidance
+from pvfh_swarm.agent.policies.pvfh import ProbabilisticVFH
+from pvfh_swarm.agent.policies.stress import StressBased
+from pvfh_swarm.agent.policies.vfh import ConventionalVFH
 from pvfh_swarm.agent.walk import MetropolisWalk
-from pvfh_swarm.world.scenario import check_config
+from pvfh_swarm.config.policies import BUILTIN_CONFIGS, policy_config
 
-__all__ = ["REGISTRY", "Policy", "PolicyBase", "PolicyEvent", "PolicySpec", "make_policy", "policy_config"]
+__all__ = ["POLICY_NAMES", "REGISTRY", "Policy", "PolicyBase", "PolicyEvent", "make_policy"]
 
+PolicyClass = Callable[[MetropolisWalk, Any], PolicyBase]
 
-@dataclass(frozen=True, slots=True)
-class PolicySpec:
-    """A registered policy: its class, its config class, its scenario table."""
-
-    cls: Callable[[MetropolisWalk, Any], PolicyBase]
-    config: type[Any]
-    section: str | None
-
-
-REGISTRY: dict[str, PolicySpec] = {
-    NoAvoidance.name: PolicySpec(NoAvoidance, NoneConfig, None),
-    BackStep.name: PolicySpec(BackStep, BackstepConfig, None),
-    StressBased.name: PolicySpec(StressBased, StressConfig, "stress"),
-    ConventionalVFH.name: PolicySpec(ConventionalVFH, VfhConfig, "vfh"),
-    ProbabilisticVFH.name: PolicySpec(ProbabilisticVFH, PvfhConfig, "pvfh"),
+REGISTRY: dict[str, PolicyClass] = {
+    NoAvoidance.name: NoAvoidance,
+    BackStep.name: BackStep,
+    StressBased.name: StressBased,
+    ConventionalVFH.name: ConventionalVFH,
+    ProbabilisticVFH.name: ProbabilisticVFH,
 }
+"""Policy name to class; the names are the config layer's (`BUILTIN_CONFIGS`)."""
 POLICY_NAMES = tuple(REGISTRY)
-
-
-def policy_config(name: str, policy_params: Mapping[str, Mapping[str, Any]]) -> Any:
-    """The typed config of policy `name` from a scenario's policy tables.
-
-    Raises:
-        ValueError: unknown policy, or a bad key/value in its table (named).
-    """
-    if name not in REGISTRY:
-        raise ValueError(f"unknown policy {name!r}; known: {', '.join(POLICY_NAMES)}")
-    spec = REGISTRY[name]
-    table = policy_params.get(spec.section, {}) if spec.section else {}
-    return check_config(spec.config, table, spec.section or name)
+assert set(REGISTRY) == set(BUILTIN_CONFIGS), "every policy has a config and every config a policy"
 
 
 def make_policy(name: str, policy_params: Mapping[str, Mapping[str, Any]], walk: MetropolisWalk) -> PolicyBase:
-    """Build policy `name` on `walk`, with its config from `policy_params`."""
-    return REGISTRY[name].cls(walk, policy_config(name, policy_params))
+    """Build policy `name` on `walk`, with its config from `policy_params`.
+
+    Raises:
+        ConfigError: an unknown policy, or a bad value in its table.
+    """
+    config = policy_config(name, policy_params)
+    return REGISTRY[name](walk, config)

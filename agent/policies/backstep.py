@@ -7,18 +7,13 @@ exploration behavior."
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import ClassVar
 
 from pvfh_swarm.agent.policies.base import PolicyBase
 from pvfh_swarm.agent.rng import RandomStream
 from pvfh_swarm.agent.walk import MetropolisWalk, Move, RobotState
+from pvfh_swarm.config.policies import BackstepConfig
 from pvfh_swarm.protocol.messages import Contact
-
-
-@dataclass(frozen=True, slots=True)
-class BackstepConfig:
-    """`backstep` has no parameters."""
 
 
 class BackStep(PolicyBase):

@@ -5,18 +5,13 @@ The paper's "absence of the obstacle avoidance approach" (Sec. III-B).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import ClassVar
 
 from pvfh_swarm.agent.policies.base import PolicyBase
 from pvfh_swarm.agent.rng import RandomStream
 from pvfh_swarm.agent.walk import MetropolisWalk, Move, RobotState
+from pvfh_swarm.config.policies import NoneConfig
 from pvfh_swarm.protocol.messages import Contact
-
-
-@dataclass(frozen=True, slots=True)
-class NoneConfig:
-    """`none` has no parameters."""
 
 
 class NoAvoidance(PolicyBase):

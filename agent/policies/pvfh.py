@@ -22,35 +22,15 @@ without the Metropolis test).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import ClassVar, Literal
+from typing import ClassVar
 
 from pvfh_swarm.agent.policies.base import PolicyBase, PolicyEvent
 from pvfh_swarm.agent.policies.localmap import ContactMap
 from pvfh_swarm.agent.policies.vfh import angular_distance
 from pvfh_swarm.agent.rng import RandomStream
 from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState, wrap_angle
+from pvfh_swarm.config.policies import PvfhConfig
 from pvfh_swarm.protocol.messages import Contact
-
-
-@dataclass(frozen=True, slots=True)
-class PvfhConfig:
-    """Parameters of p-VFH (TOML table `[pvfh]`)."""
-
-    sectors: int = 36
-    """n, SPEC `pvfh_sectors`."""
-    known_radius_m: float = 0.3
-    """A contact within this of a recorded point is known, SPEC `known_radius`."""
-    spread_deg: float = 0.0
-    """Also update sectors within this angle of the bearing, SPEC `pvfh_spread_deg`."""
-    known: Literal["backstep", "explore"] = "backstep"
-    """Avoidance behaviour on a known contact, SPEC `pvfh_known`."""
-    scope: Literal["always", "on_contact"] = "always"
-    """Which headings are drawn from p, SPEC `pvfh_scope`."""
-    kernel: Literal["paper", "decay"] = "paper"
-    """Eq. 4's K(d*): exp(d*) ("paper") or exp(-d*/decay_lambda_m), SPEC `pvfh_kernel`."""
-    decay_lambda_m: float = 1.0
-    """Length scale of the "decay" kernel."""
 
 
 class ProbabilisticVFH(PolicyBase):
@@ -61,8 +41,6 @@ class ProbabilisticVFH(PolicyBase):
     def __init__(self, walk: MetropolisWalk, config: PvfhConfig | None = None) -> None:
         super().__init__(walk)
         self.config = config or PvfhConfig()
-        if self.config.sectors < 1 or self.config.decay_lambda_m <= 0:
-            raise ValueError("pvfh: sectors >= 1 and decay_lambda_m > 0 are required")
         self.map = ContactMap(self.config.known_radius_m)
         self.h = [1.0] * self.config.sectors
         self.resets = 0

@@ -12,31 +12,13 @@ contact-free steps every counter and p reset.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import ClassVar
 
 from pvfh_swarm.agent.policies.base import PolicyBase
 from pvfh_swarm.agent.rng import RandomStream
 from pvfh_swarm.agent.walk import MetropolisWalk, Move, RobotState, wrap_angle
+from pvfh_swarm.config.policies import StressConfig
 from pvfh_swarm.protocol.messages import Contact
-
-
-@dataclass(frozen=True, slots=True)
-class StressConfig:
-    """Parameters of the stress-based policy (TOML table `[stress]`)."""
-
-    a: float = 0.5
-    """A(N) = 1 + a * N (Eq. 1), SPEC `stress_a`."""
-    a_max: float = 5.0
-    """Cap on A(N), SPEC `stress_a_max`."""
-    b: float = 0.1
-    """B(N) = b * N (Eqs. 2-3), SPEC `stress_b`."""
-    p_min: float = 0.05
-    """p_left and p_right are kept in [p_min, 1 - p_min]."""
-    turn_deg: float = 120.0
-    """Turn relative to the obstacle's bearing (the paper's +-120 deg)."""
-    reset_after_steps: int = 3
-    """Contact-free steps after which every counter and p reset."""
 
 
 class StressBased(PolicyBase):

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
@@ -24,24 +23,11 @@ from pvfh_swarm.agent.policies.base import PolicyBase
 from pvfh_swarm.agent.policies.localmap import ContactMap
 from pvfh_swarm.agent.rng import RandomStream
 from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState, wrap_angle
+from pvfh_swarm.config.policies import VfhConfig
 from pvfh_swarm.protocol.messages import Contact
 
 TIE_TOLERANCE = 1e-12
 """Densities within this of the minimum count as the minimum."""
-
-
-@dataclass(frozen=True, slots=True)
-class VfhConfig:
-    """Parameters of the conventional VFH (TOML table `[vfh]`)."""
-
-    sectors: int = 72
-    """Number of polar sectors (5 deg each), SPEC `vfh_sectors`."""
-    window_m: float = 3.0
-    """Points farther than this do not count, SPEC `vfh_window`."""
-    smoothing_l: int = 5
-    """Smoothing half-width l (Borenstein & Koren 1991)."""
-    known_radius_m: float = 0.3
-    """Contacts within this of a recorded point raise its certainty instead."""
 
 
 def angular_distance(a_rad: float, b_rad: float) -> float:
@@ -58,8 +44,6 @@ class ConventionalVFH(PolicyBase):
     def __init__(self, walk: MetropolisWalk, config: VfhConfig | None = None) -> None:
         super().__init__(walk)
         self.config = config or VfhConfig()
-        if self.config.sectors < 1 or self.config.smoothing_l < 1 or self.config.window_m <= 0:
-            raise ValueError("vfh: sectors >= 1, smoothing_l >= 1 and window_m > 0 are required")
         self.map = ContactMap(self.config.known_radius_m)
         lw = self.config.smoothing_l
         self._weights = np.array([lw - abs(j) for j in range(-(lw - 1), lw)], dtype=float)

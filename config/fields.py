@@ -1,0 +1,202 @@
+"""TOML tables into frozen dataclasses: one validator for every config section.
+
+`from_table(cls, table, where)` builds `cls` from a parsed TOML table, field by
+field from the class's type hints. Unknown keys are errors (a typo must never
+fall back to a default), numbers must be finite, and a field annotated
+`Annotated[T, Range(...)]` must lie in its range. Every error is a
+`ConfigError` naming the source, the dotted field and, where it can be found,
+the line of the TOML text: `mine.toml, line 13: field 'walk.sigma_r_m':
+expected a number > 0, got -1.0`.
+
+Pure standard library: robot processes load this too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal, TypeVar
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A config (scenario file, override or policy table) that cannot be used; says where and why."""
+
+
+@dataclass(frozen=True, slots=True)
+class Range:
+    """Bounds of a number field, used as `Annotated[float, Range(gt=0.0)]`.
+
+    Attributes:
+        ge: Smallest allowed value (inclusive).
+        gt: The value must be greater than this.
+        le: Largest allowed value (inclusive).
+        lt: The value must be less than this.
+    """
+
+    ge: float | None = None
+    gt: float | None = None
+    le: float | None = None
+    lt: float | None = None
+
+    def check(self, value: float) -> str | None:
+        """None if `value` is in range, else what was expected ("a number > 0")."""
+        bounds = (
+            (">=", self.ge, self.ge is None or value >= self.ge),
+            (">", self.gt, self.gt is None or value > self.gt),
+            ("<=", self.le, self.le is None or value <= self.le),
+            ("<", self.lt, self.lt is None or value < self.lt),
+        )
+        if all(ok for _, _, ok in bounds):
+            return None
+        return "a number " + " and ".join(f"{op} {bound:g}" for op, bound, _ in bounds if bound is not None)
+
+
+@dataclass(slots=True)
+class Where:
+    """Where a value came from (source, TOML text, dotted path), for error messages."""
+
+    source: str
+    text: str
+    path: list[str] = field(default_factory=list)
+
+    def child(self, key: str | int) -> Where:
+        """The location of `key` inside this one."""
+        return Where(self.source, self.text, [*self.path, str(key)])
+
+    def name(self) -> str:
+        """The dotted field name, e.g. `obstacles[1].points[2][1]`."""
+        out = ""
+        for part in self.path:
+            out += f"[{part}]" if part.isdigit() else (f".{part}" if out else part)
+        return out or "<top level>"
+
+    def error(self, expected: str, got: object = dataclasses.MISSING) -> ConfigError:
+        """A ConfigError saying what was expected here (and what was found)."""
+        line = find_line(self.text, self.path)
+        at = f"{self.source}" + (f", line {line}" if line else "")
+        got_s = "" if got is dataclasses.MISSING else f", got {got!r}"
+        return ConfigError(f"{at}: field '{self.name()}': expected {expected}{got_s}")
+
+
+def find_line(text: str, path: Sequence[str]) -> int | None:
+    """Best-effort line of a dotted path in TOML text (sections, arrays of tables, keys)."""
+    if not text or not path:
+        return None
+    lines = text.splitlines()
+    start = 0
+    table: list[str] = []
+    keys = list(path)
+    for depth in range(len(keys), 0, -1):  # the longest table header matching a prefix of the path
+        head = keys[:depth]
+        if head[-1].isdigit():
+            index, name = int(head[-1]), ".".join(head[:-1])
+            pattern = re.compile(r"^\s*\[\[\s*" + re.escape(name) + r"\s*\]\]")
+            hits = [i for i, ln in enumerate(lines) if pattern.match(ln)]
+            if index < len(hits):
+                start, table = hits[index], head
+                break
+        else:
+            pattern = re.compile(r"^\s*\[\s*" + re.escape(".".join(head)) + r"\s*\]")
+            hits = [i for i, ln in enumerate(lines) if pattern.match(ln)]
+            if hits:
+                start, table = hits[0], head
+                break
+    rest = keys[len(table) :]
+    if not rest:
+        return start + 1 if table else None
+    key_pattern = re.compile(r"^\s*" + re.escape(rest[0]) + r"\s*=")
+    for i in range(start + (1 if table else 0), len(lines)):
+        if re.match(r"^\s*\[", lines[i]) and (not table or i > start):
+            break
+        if key_pattern.match(lines[i]):
+            return i + 1
+    return start + 1 if table else None
+
+
+def number(value: object, where: Where, *, integer: bool = False) -> float | int:
+    """`value` as a finite float (or an int if `integer`), else a ConfigError at `where`."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise where.error("an integer" if integer else "a number", value)
+    if integer:
+        if isinstance(value, float):
+            raise where.error("an integer", value)
+        return value
+    if not math.isfinite(value):
+        raise where.error("a finite number", value)
+    return float(value)
+
+
+def point(value: object, where: Where) -> tuple[float, float]:
+    """`value` as a point [x, y] of finite numbers."""
+    if not isinstance(value, list) or len(value) != 2:
+        raise where.error("a point [x, y] in metres", value)
+    return (float(number(value[0], where.child(0))), float(number(value[1], where.child(1))))
+
+
+Converter = typing.Callable[[object, Where], Any]
+CONVERTERS: dict[Any, Converter] = {}
+"""Conversions for field types beyond the scalars (registered by the modules that define them)."""
+
+
+def convert(value: object, tp: Any, where: Where) -> Any:
+    """Convert a TOML value to the annotated type `tp`, or raise naming `where`."""
+    origin = typing.get_origin(tp)
+    if origin is typing.Annotated:
+        base, *extras = typing.get_args(tp)
+        out = convert(value, base, where)
+        for extra in extras:
+            if isinstance(extra, Range) and (expected := extra.check(out)) is not None:
+                raise where.error(expected, out)
+        return out
+    if tp is float:
+        return number(value, where)
+    if tp is int:
+        return number(value, where, integer=True)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise where.error("true or false", value)
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise where.error("a string", value)
+        return value
+    if origin is Literal:
+        allowed = typing.get_args(tp)
+        if value not in allowed:
+            raise where.error("one of " + ", ".join(repr(a) for a in allowed), value)
+        return value
+    if tp in CONVERTERS:
+        return CONVERTERS[tp](value, where)
+    if origin in (types.UnionType, typing.Union):
+        raise where.error(f"a value of type {tp}", value)
+    raise TypeError(f"no TOML conversion for {tp!r} at {where.name()}")
+
+
+def from_table(cls: type[T], table: object, where: Where) -> T:
+    """Build the frozen dataclass `cls` from a TOML table, naming any bad field.
+
+    Fields are converted by their type hints (`convert`); keys the class does not
+    have are errors.
+    """
+    if not isinstance(table, dict):
+        raise where.error("a table", table)
+    hints = typing.get_type_hints(cls, include_extras=True)
+    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    unknown = sorted(set(table) - set(names))
+    if unknown:
+        raise where.child(unknown[0]).error("one of the known keys " + ", ".join(names))
+    kwargs = {k: convert(v, hints[k], where.child(k)) for k, v in table.items()}
+    return cls(**kwargs)
+
+
+def check_config(cls: type[T], table: Mapping[str, Any], section: str, where: Where | None = None) -> T:
+    """Typed config `cls` from a policy's table, errors naming `section.key` (and its line if `where` has text)."""
+    base = where if where is not None else Where("<scenario>", "")
+    return from_table(cls, dict(table), base.child(section))

@@ -1,0 +1,317 @@
+"""Scenario files: TOML text in, a validated `Scenario` out, every error naming file, field and line.
+
+`load_scenario` reads a shipped scenario by name (`SHIPPED`) or a file by
+path; `parse_scenario` reads TOML text, with "section.key=value" overrides
+applied on top. Everything is checked once, here: types and ranges (the
+schema's `Range` annotations), obstacles (simple polygons, bounded sizes),
+the coverage grid's size, start positions in free space, the centre inside
+the field, and every policy table (`pvfh_swarm.config.policies`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+from pvfh_swarm.config.fields import CONVERTERS, ConfigError, Where, convert, from_table, number, point
+from pvfh_swarm.config.scenario import (
+    MAX_COORD_M,
+    MAX_GRID_CELLS,
+    MAX_OBSTACLES,
+    MAX_ROBOTS,
+    MAX_STEPS,
+    MAX_VERTICES,
+    CentreConfig,
+    Circle,
+    CoverageConfig,
+    FieldConfig,
+    GoalConfig,
+    Obstacle,
+    Polygon,
+    Scenario,
+    StartConfig,
+    WalkConfig,
+    Waypoint,
+    point_in_obstacle,
+    polygon_area2,
+    self_intersection,
+)
+
+SHIPPED = ("sec3", "sim1", "sim2")
+"""The scenarios shipped with the package (`config/scenarios/<name>.toml`)."""
+MAX_SCENARIO_BYTES = 512 * 1024
+"""Largest scenario file (it travels whole in the RunInfo every agent fetches)."""
+
+T = TypeVar("T")
+
+
+# ---------------------------------------------------------------- field types beyond scalars
+
+
+def _coord_point(value: object, where: Where) -> tuple[float, float]:
+    x, y = point(value, where)
+    for i, v in enumerate((x, y)):
+        if abs(v) > MAX_COORD_M:
+            raise where.child(i).error(f"a coordinate within +-{MAX_COORD_M:g} m", v)
+    return x, y
+
+
+def _points(value: object, where: Where) -> tuple[tuple[float, float], ...]:
+    if not isinstance(value, list):
+        raise where.error("a list of points [[x, y], ...]", value)
+    if len(value) > MAX_VERTICES:
+        raise where.error(f"at most {MAX_VERTICES} points", len(value))
+    return tuple(_coord_point(v, where.child(i)) for i, v in enumerate(value))
+
+
+def _waypoints(value: object, where: Where) -> tuple[Waypoint, ...]:
+    if not isinstance(value, list):
+        raise where.error("a list of [step, x, y]", value)
+    out = []
+    for i, v in enumerate(value):
+        w = where.child(i)
+        if not isinstance(v, list) or len(v) != 3:
+            raise w.error("[step, x, y]", v)
+        step = int(number(v[0], w.child(0), integer=True))
+        if not 0 <= step <= MAX_STEPS:
+            raise w.child(0).error(f"a step in [0, {MAX_STEPS}]", step)
+        x, y = _coord_point(v[1:], w)
+        out.append(Waypoint(step, x, y))
+    return tuple(out)
+
+
+CONVERTERS[tuple[tuple[float, float], ...]] = _points
+CONVERTERS[tuple[Waypoint, ...]] = _waypoints
+
+
+# ---------------------------------------------------------------- obstacles
+
+
+def _obstacle(table: object, where: Where) -> Obstacle:
+    if not isinstance(table, dict):
+        raise where.error('a table with kind = "polygon" or "circle"', table)
+    kind = table.get("kind")
+    rest = {k: v for k, v in table.items() if k not in ("kind", "label")}
+    if "label" in table and not isinstance(table["label"], str):
+        raise where.child("label").error("a string", table["label"])
+    if kind == "circle":
+        return from_table(Circle, rest, where)
+    if kind == "polygon":
+        p = from_table(Polygon, rest, where)
+        if len(p.points) < 3:
+            raise where.child("points").error("at least 3 vertices", len(p.points))
+        if abs(polygon_area2(p.points)) < 1e-12:
+            raise where.child("points").error("a polygon of non-zero area")
+        crossing = self_intersection(p.points)
+        if crossing is not None:
+            i, j = crossing
+            raise where.child("points").error(f"a simple polygon; its edges {i} and {j} touch or cross")
+        return p
+    raise where.child("kind").error('"polygon" or "circle"', kind)
+
+
+# ---------------------------------------------------------------- the whole file
+
+
+def _section(cls: type[T], data: dict[str, Any], key: str, where: Where) -> T:
+    if key not in data:
+        return cls()
+    return from_table(cls, data[key], where.child(key))
+
+
+TOP_KEYS = ("name", "description", "robots", "max_steps", "measure")
+SECTIONS = ("field", "coverage", "centre", "goal", "start", "walk", "obstacles")
+
+
+def parse_scenario(text: str, source: str = "<string>", overrides: Sequence[str] = ()) -> Scenario:
+    """Parse and validate scenario TOML `text`; `source` names it in errors.
+
+    Args:
+        text: The TOML document.
+        source: File name (or other label) used in error messages.
+        overrides: "section.key=value" strings applied on top (value in TOML
+            syntax; a bare word is taken as a string).
+
+    Raises:
+        ConfigError: naming the source, field, line and what was expected.
+    """
+    from pvfh_swarm.config.policies import policy_sections, validate_policy_tables
+
+    if len(text.encode("utf-8")) > MAX_SCENARIO_BYTES:
+        raise ConfigError(f"{source}: a scenario file of at most {MAX_SCENARIO_BYTES // 1024} KiB expected")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    for item in overrides:
+        apply_override(data, item)
+    where = Where(source, text)
+    known = {*TOP_KEYS, *SECTIONS, *policy_sections()}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise where.child(unknown[0]).error("one of the known keys " + ", ".join(sorted(known)))
+    for key in ("name", "robots", "max_steps", "measure"):
+        if key not in data:
+            raise where.child(key).error("this key to be present")
+    robots = int(convert(data["robots"], int, where.child("robots")))
+    if not 1 <= robots <= MAX_ROBOTS:
+        raise where.child("robots").error(f"an integer in [1, {MAX_ROBOTS}]", robots)
+    max_steps = int(convert(data["max_steps"], int, where.child("max_steps")))
+    if not 1 <= max_steps <= MAX_STEPS:
+        raise where.child("max_steps").error(f"an integer in [1, {MAX_STEPS}]", max_steps)
+    fld = _section(FieldConfig, data, "field", where)
+    if fld.robot_radius_m != 0.0:
+        raise (
+            where.child("field")
+            .child("robot_radius_m")
+            .error("0 (robot-robot collisions are not implemented yet)", fld.robot_radius_m)
+        )
+    goal = _section(GoalConfig, data, "goal", where)
+    if goal.kind == "rect" and not (goal.x_min_m < goal.x_max_m and goal.y_min_m < goal.y_max_m):
+        raise where.child("goal").error("x_min_m < x_max_m and y_min_m < y_max_m for a rect")
+    raw_obstacles = data.get("obstacles", [])
+    if not isinstance(raw_obstacles, list):
+        raise where.child("obstacles").error("an array of tables [[obstacles]]", raw_obstacles)
+    if len(raw_obstacles) > MAX_OBSTACLES:
+        raise where.child("obstacles").error(f"at most {MAX_OBSTACLES} obstacles", len(raw_obstacles))
+    scenario = Scenario(
+        name=convert(data["name"], str, where.child("name")),
+        robots=robots,
+        max_steps=max_steps,
+        measure=convert(data["measure"], Literal["goal", "coverage"], where.child("measure")),
+        description=convert(data.get("description", ""), str, where.child("description")),
+        field=fld,
+        coverage=_section(CoverageConfig, data, "coverage", where),
+        centre=_section(CentreConfig, data, "centre", where),
+        goal=goal,
+        start=_section(StartConfig, data, "start", where),
+        walk=_section(WalkConfig, data, "walk", where),
+        obstacles=tuple(_obstacle(t, where.child("obstacles").child(i)) for i, t in enumerate(raw_obstacles)),
+        policy_params=validate_policy_tables(data, where),
+        source=source,
+        text=text,
+    )
+    _check_grid(scenario, where)
+    check_placement(scenario, scenario.robots, where)
+    return scenario
+
+
+def _check_grid(s: Scenario, where: Where) -> None:
+    cells = (s.field.width_m / s.coverage.cell_m) * (s.field.height_m / s.coverage.cell_m)
+    if cells > MAX_GRID_CELLS:
+        raise (
+            where.child("coverage")
+            .child("cell_m")
+            .error(
+                f"a cell that divides the {s.field.width_m:g} m x {s.field.height_m:g} m field into at most "
+                f"{MAX_GRID_CELLS:,} cells (this one makes {cells:,.0f})",
+                s.coverage.cell_m,
+            )
+        )
+    if s.coverage.cell_m > min(s.field.width_m, s.field.height_m):
+        raise (
+            where.child("coverage").child("cell_m").error("a cell no larger than the field's sides", s.coverage.cell_m)
+        )
+
+
+def check_placement(s: Scenario, robots: int, where: Where) -> None:
+    """Start positions of `robots` robots must be free space inside the field; the centre inside the field.
+
+    Raises:
+        ConfigError: naming the robot and the obstacle.
+    """
+    try:
+        positions = s.start.place(robots)
+    except ValueError as exc:
+        raise where.child("start").child("positions").error(str(exc)) from None
+    for i, (x, y) in enumerate(positions):
+        if not (0.0 < x < s.field.width_m and 0.0 < y < s.field.height_m):
+            raise where.child("start").error(f"robot {i}'s start ({x:.3f}, {y:.3f}) inside the field")
+        for j, ob in enumerate(s.obstacles):
+            if point_in_obstacle(x, y, ob):
+                raise where.child("start").error(
+                    f"robot {i}'s start ({x:.3f}, {y:.3f}) outside every obstacle; it is inside obstacles[{j}]"
+                )
+    for wp in ((s.centre.x_m, s.centre.y_m), *((w.x_m, w.y_m) for w in s.centre.waypoints)):
+        if not (0.0 <= wp[0] <= s.field.width_m and 0.0 <= wp[1] <= s.field.height_m):
+            raise where.child("centre").error(f"a centre inside the field, got {wp}")
+
+
+def apply_override(data: dict[str, Any], item: str) -> None:
+    """Apply one "section.key=value" override to parsed TOML `data` in place.
+
+    Raises:
+        ConfigError: not of the form section.key=value, or a path through a non-table.
+    """
+    if "=" not in item:
+        raise ConfigError(f"override {item!r}: expected section.key=value")
+    path, raw = item.split("=", 1)
+    parts = [p.strip() for p in path.strip().split(".")]
+    if not all(parts):
+        raise ConfigError(f"override {item!r}: expected section.key=value")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    node = data
+    for p in parts[:-1]:
+        child = node.setdefault(p, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"override {item!r}: '{p}' is not a table")
+        node = child
+    node[parts[-1]] = value
+
+
+def shipped_path(name: str) -> Path:
+    """Path of a shipped scenario file."""
+    return Path(str(resources.files("pvfh_swarm.config") / "scenarios" / f"{name}.toml"))
+
+
+def read_scenario_text(name_or_path: str | Path) -> tuple[str, str]:
+    """The TOML text of a shipped scenario (by name) or a file (by path), and its source label.
+
+    Raises:
+        ConfigError: the file is missing, too large or unreadable.
+    """
+    text_name = str(name_or_path)
+    if text_name in SHIPPED:
+        path = shipped_path(text_name)
+    else:
+        path = Path(text_name)
+        if not path.is_file():
+            raise ConfigError(
+                f"scenario {text_name!r}: no such file, and not a shipped scenario ({', '.join(SHIPPED)})"
+            )
+    try:
+        if path.stat().st_size > MAX_SCENARIO_BYTES:
+            raise ConfigError(f"{path}: a scenario file of at most {MAX_SCENARIO_BYTES // 1024} KiB expected")
+        return path.read_text(encoding="utf-8"), str(path)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read: {exc}") from None
+
+
+def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
+    """Load a shipped scenario by name, or a scenario file by path.
+
+    Raises:
+        ConfigError: the file is missing, unreadable or invalid.
+    """
+    text, source = read_scenario_text(name_or_path)
+    return parse_scenario(text, source, overrides)
+
+
+def with_robots(s: Scenario, robots: int) -> Scenario:
+    """The scenario with another robot count, start placement re-checked.
+
+    Raises:
+        ConfigError: a count out of range, or starts that do not fit.
+    """
+    if not 1 <= robots <= MAX_ROBOTS:
+        raise ConfigError(f"--robots must be in [1, {MAX_ROBOTS}], got {robots}")
+    out = dataclasses.replace(s, robots=robots)
+    check_placement(out, robots, Where(s.source, s.text))
+    return out

@@ -1,0 +1,267 @@
+"""The scenario schema: frozen, typed sections with units in their names and their valid ranges.
+
+A scenario is data: the field, obstacles, start, swarm centre, goal, coverage
+grid, the exploration walk's parameters and each policy's parameter table
+(kept raw here; `pvfh_swarm.config.policies` types them). Each number field
+carries its range as `Annotated[..., Range(...)]`, which the loader
+(`pvfh_swarm.config.loader`) checks with the one validator of
+`pvfh_swarm.config.fields`. The format is documented field by field in
+`docs/SCENARIOS.md`.
+
+Pure standard library: world and robot processes alike load this.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
+
+from pvfh_swarm.config.fields import Range
+
+MAX_LENGTH_M = 100_000.0
+"""Largest length any field takes (field sides, step lengths, radii): 100 km."""
+MAX_COORD_M = 1_000_000.0
+"""Largest absolute coordinate of a vertex or a point (1000 km): far from overflow."""
+MAX_GRID_CELLS = 4_000_000
+"""Most coverage cells a field may hold (the grid costs ~20 bytes per cell)."""
+MAX_ROBOTS = 4096
+"""Most robots a run may have (what a RunInfo's robot list carries)."""
+MAX_STEPS = 2**31 - 1
+"""Largest step cap (steps travel as integers below 2**31)."""
+MAX_OBSTACLES = 1024
+"""Most obstacles a scenario may list."""
+MAX_VERTICES = 1024
+"""Most vertices a polygon may have."""
+
+Length = Annotated[float, Range(gt=0.0, le=MAX_LENGTH_M)]
+"""A positive length in metres."""
+Distance = Annotated[float, Range(ge=0.0, le=MAX_LENGTH_M)]
+"""A non-negative length in metres."""
+Coord = Annotated[float, Range(ge=-MAX_COORD_M, le=MAX_COORD_M)]
+"""A coordinate in metres, world frame."""
+Step = Annotated[int, Range(ge=0, le=MAX_STEPS)]
+"""A step number."""
+
+
+@dataclass(frozen=True, slots=True)
+class FieldConfig:
+    """The field: a walled rectangle with its origin at the lower-left corner."""
+
+    width_m: Length = 20.0
+    height_m: Length = 20.0
+    stop_margin_m: Length = 0.05
+    """A robot whose step meets a surface stops this far short of the hit."""
+    robot_radius_m: Distance = 0.0
+    """0: robots are points and never collide with each other (the paper)."""
+
+
+@dataclass(frozen=True, slots=True)
+class CoverageConfig:
+    """The coverage grid (SPEC section 1)."""
+
+    cell_m: Length = 0.25
+    radius_m: Length = 0.5
+    target_ratio: Annotated[float, Range(gt=0.0, le=1.0)] = 0.8
+    """Coverage ratio at which a `coverage` scenario counts as done."""
+
+
+@dataclass(frozen=True, slots=True)
+class Waypoint:
+    """From `step` on, the swarm centre is at (x_m, y_m)."""
+
+    step: Step
+    x_m: Coord
+    y_m: Coord
+
+
+@dataclass(frozen=True, slots=True)
+class CentreConfig:
+    """The swarm centre (the LED marker the robots see)."""
+
+    x_m: Coord = 10.0
+    y_m: Coord = 10.0
+    waypoints: tuple[Waypoint, ...] = ()
+
+    def at(self, step: int) -> tuple[float, float]:
+        """The centre in force for `step` (the last waypoint whose step <= `step`)."""
+        x, y = self.x_m, self.y_m
+        for wp in self.waypoints:
+            if wp.step <= step:
+                x, y = wp.x_m, wp.y_m
+        return x, y
+
+
+@dataclass(frozen=True, slots=True)
+class GoalConfig:
+    """The target area: a circle (`kind = "circle"`) or a rectangle (`"rect"`)."""
+
+    kind: Literal["circle", "rect"] = "circle"
+    x_m: Coord = 10.0
+    y_m: Coord = 10.0
+    radius_m: Length = 3.0
+    x_min_m: Coord = 0.0
+    y_min_m: Coord = 0.0
+    x_max_m: Coord = 0.0
+    y_max_m: Coord = 0.0
+
+    def contains(self, x: float, y: float) -> bool:
+        """Whether the point (x, y) is inside the target area (boundary included)."""
+        if self.kind == "circle":
+            return math.hypot(x - self.x_m, y - self.y_m) <= self.radius_m
+        return self.x_min_m <= x <= self.x_max_m and self.y_min_m <= y <= self.y_max_m
+
+
+@dataclass(frozen=True, slots=True)
+class StartConfig:
+    """Start positions: `positions` if given, else N robots evenly on a ring."""
+
+    x_m: Coord = 10.0
+    y_m: Coord = 10.0
+    radius_m: Distance = 1.0
+    positions: tuple[tuple[float, float], ...] = ()
+
+    def place(self, robots: int) -> list[tuple[float, float]]:
+        """Start positions of robots 0..robots-1."""
+        if self.positions:
+            if robots > len(self.positions):
+                raise ValueError(f"start.positions lists {len(self.positions)} positions, {robots} robots asked for")
+            return list(self.positions[:robots])
+        return [
+            (
+                self.x_m + self.radius_m * math.cos(2.0 * math.pi * i / robots),
+                self.y_m + self.radius_m * math.sin(2.0 * math.pi * i / robots),
+            )
+            for i in range(robots)
+        ]
+
+
+@dataclass(frozen=True, slots=True)
+class WalkConfig:
+    """The Metropolis exploration walk around the swarm centre (SPEC section 2)."""
+
+    step_sigma_m: Length = 1.0
+    """Rayleigh scale of a candidate step's length."""
+    step_max_m: Length = 3.0
+    """Cap on a candidate step's length."""
+    mu_m: Distance = 0.0
+    """Mean of the normal density phi over the distance to the centre."""
+    sigma_r_m: Length = 4.0
+    """Spread of phi; calibrated per scenario (docs/CALIBRATION.md)."""
+    max_redraws: Annotated[int, Range(ge=0, le=1000)] = 10
+    """A rejected candidate is redrawn up to this many times, then the robot stays."""
+
+
+@dataclass(frozen=True, slots=True)
+class Circle:
+    """A circular obstacle."""
+
+    x_m: Coord
+    y_m: Coord
+    radius_m: Length
+
+
+@dataclass(frozen=True, slots=True)
+class Polygon:
+    """A simple polygon obstacle, vertices in order (either orientation)."""
+
+    points: tuple[tuple[float, float], ...]
+
+
+Obstacle = Circle | Polygon
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """A whole scenario, validated."""
+
+    name: str
+    robots: int
+    max_steps: int
+    measure: Literal["goal", "coverage"]
+    description: str = ""
+    field: FieldConfig = FieldConfig()
+    coverage: CoverageConfig = CoverageConfig()
+    centre: CentreConfig = CentreConfig()
+    goal: GoalConfig = GoalConfig()
+    start: StartConfig = StartConfig()
+    walk: WalkConfig = WalkConfig()
+    obstacles: tuple[Obstacle, ...] = ()
+    policy_params: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
+    source: str = "<string>"
+    text: str = ""
+    """The TOML text it was read from (logged as an attachment)."""
+
+    def with_obstacles(self, obstacles: tuple[Obstacle, ...]) -> Scenario:
+        """A copy with other obstacles (e.g. none, for calibration)."""
+        return dataclasses.replace(self, obstacles=obstacles)
+
+
+def point_in_obstacle(x: Any, y: Any, obstacle: Obstacle) -> Any:
+    """Whether (x, y) is strictly inside `obstacle`: for floats, or elementwise for numpy arrays.
+
+    Circles: distance to the centre below the radius. Polygons: ray casting
+    toward +x (an edge counts when it straddles the point's height and crosses
+    the ray right of it). The one definition of "inside" of the project: the
+    loader checks start positions with it and the world's coverage grid finds
+    its blocked cells with it, on arrays, so the two agree on every point.
+    Written with operators only, so it needs no numpy.
+    """
+    if isinstance(obstacle, Circle):
+        dx, dy = x - obstacle.x_m, y - obstacle.y_m
+        return dx * dx + dy * dy < obstacle.radius_m * obstacle.radius_m
+    inside = (x != x) & False  # False, or an all-False array of x's shape
+    pts = obstacle.points
+    n = len(pts)
+    for i in range(n):
+        (x0, y0), (x1, y1) = pts[i], pts[(i + 1) % n]
+        if y0 == y1:
+            continue  # never straddles the ray's height
+        straddles = (y0 > y) != (y1 > y)
+        xc = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+        inside = inside ^ (straddles & (xc > x))
+    return inside
+
+
+def polygon_area2(points: tuple[tuple[float, float], ...]) -> float:
+    """Twice the signed area of a polygon (> 0 counter-clockwise)."""
+    return sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(points, [*points[1:], points[0]], strict=True))
+
+
+def _segments_cross(
+    a: tuple[float, float], b: tuple[float, float], c: tuple[float, float], d: tuple[float, float]
+) -> bool:
+    """Whether the closed segments ab and cd share a point."""
+
+    def orient(p: tuple[float, float], q: tuple[float, float], r: tuple[float, float]) -> float:
+        return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+
+    def on(p: tuple[float, float], q: tuple[float, float], r: tuple[float, float]) -> bool:
+        return min(p[0], q[0]) <= r[0] <= max(p[0], q[0]) and min(p[1], q[1]) <= r[1] <= max(p[1], q[1])
+
+    o1, o2, o3, o4 = orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b)
+    if ((o1 > 0) != (o2 > 0)) and o1 != 0 and o2 != 0 and ((o3 > 0) != (o4 > 0)) and o3 != 0 and o4 != 0:
+        return True
+    return (
+        (o1 == 0 and on(a, b, c)) or (o2 == 0 and on(a, b, d)) or (o3 == 0 and on(c, d, a)) or (o4 == 0 and on(c, d, b))
+    )
+
+
+def self_intersection(points: tuple[tuple[float, float], ...]) -> tuple[int, int] | None:
+    """The first pair of non-adjacent edges (i, j) of a polygon that touch, or None if it is simple.
+
+    Edge i runs from vertex i to vertex i + 1. Adjacent edges share their common
+    vertex and are not compared (but a repeated vertex makes them overlap, found
+    as a zero-length edge touching its neighbours' neighbours).
+    """
+    n = len(points)
+    for i in range(n):
+        a, b = points[i], points[(i + 1) % n]
+        for j in range(i + 2, n):
+            if i == 0 and j == n - 1:
+                continue  # the closing edge is adjacent to the first
+            if _segments_cross(a, b, points[j], points[(j + 1) % n]):
+                return i, j
+    return None
