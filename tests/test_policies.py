@@ -347,7 +347,7 @@ def test_policy_tables_are_validated_naming_the_field() -> None:
         policy_config("pvfh", {"pvfh": {"scope": "sometimes"}})
     with pytest.raises(ConfigError, match=r"stress\.bogus"):
         policy_config("stress", {"stress": {"bogus": 1}})
-    with pytest.raises(ValueError, match="policy .astar.: expected one of"):
+    with pytest.raises(ValueError, match="expected one of none, backstep"):
         policy_config("astar", {})
 
 
