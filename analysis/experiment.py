@@ -30,7 +30,7 @@ import typer
 
 from pvfh_swarm.analysis.logread import LogError, read_log
 from pvfh_swarm.config.run import load_run_scenario
-from pvfh_swarm.orchestrator.recorder import RESULT_METADATA_NAME
+from pvfh_swarm.orchestrator.logformat import RESULT_METADATA
 from pvfh_swarm.orchestrator.runspec import RunSpec, make_run_id
 from pvfh_swarm.world.result import RunResult, format_result
 
@@ -137,7 +137,7 @@ def log_complete(path: Path) -> bool:
         log = read_log(path)
     except (LogError, OSError):
         return False
-    return not log.truncated and RESULT_METADATA_NAME in log.metadata
+    return not log.truncated and RESULT_METADATA in log.metadata
 
 
 def run_job(job: Job, logs: Path, inproc: bool, step_deadline_s: float = 2.0) -> RunResult:

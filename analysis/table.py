@@ -3,8 +3,8 @@
 Three tables, each built only from the one before it:
 
 * `RunRow`, one per log: the run's parameters (metadata record
-  `orchestrator.recorder.METADATA_NAME`), its result and how trustworthy that is
-  (`result_source`: the `RESULT_METADATA_NAME` record, the world's `run_finished`
+  `orchestrator.logformat.RUN_METADATA`), its result and how trustworthy that is
+  (`result_source`: the `RESULT_METADATA` record, the world's `run_finished`
   event, or recomputed from the messages of a truncated log; `truncated`,
   `bad_payloads`).
 * `LongTable`, indexed by (run, step, robot): where the world put each robot after
@@ -41,7 +41,14 @@ from pvfh_swarm.analysis.logread import Log, LogError, read_log
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.loader import parse_scenario, with_robots
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.orchestrator.recorder import METADATA_NAME, RESULT_METADATA_NAME, SCENARIO_ATTACHMENT
+from pvfh_swarm.orchestrator.logformat import (
+    RESULT_METADATA,
+    RUN_METADATA,
+    SCENARIO_ATTACHMENT,
+    LogFormatError,
+    RunMetadata,
+    result_from_record,
+)
 from pvfh_swarm.protocol.codec import DecodeError, decode
 from pvfh_swarm.protocol.messages import Event, Feedback, Tick
 from pvfh_swarm.world.coverage import CoverageGrid
@@ -62,9 +69,9 @@ BOOTSTRAP_SEED = 20240601
 EXACT_MW_MAX_N = 20
 """Mann-Whitney p-values are exact (no ties, both samples at most this big), else normal."""
 
-RESULT_METADATA = "metadata"
-RESULT_EVENT = "event"
-RESULT_RECOMPUTED = "recomputed"
+SOURCE_METADATA = "metadata"
+SOURCE_EVENT = "event"
+SOURCE_RECOMPUTED = "recomputed"
 
 
 class AnalysisError(ValueError):
@@ -395,14 +402,6 @@ def _scenario_of(log: Log, meta: Mapping[str, str], overrides: Sequence[str]) ->
         return None
 
 
-def _result_from_metadata(values: Mapping[str, str]) -> RunResult | None:
-    try:
-        d = {k: json.loads(v) for k, v in values.items()}
-        return result_from_json(json.dumps(d))
-    except (ValueError, TypeError, KeyError):
-        return None
-
-
 def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenario | None]:
     """Read one log into its run row and its slice of the long table.
 
@@ -421,20 +420,16 @@ def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenari
         log = read_log(path)
     except LogError as exc:
         raise AnalysisError(str(exc)) from None
-    meta = log.metadata.get(METADATA_NAME)
+    meta = log.metadata.get(RUN_METADATA)
     if meta is None:
-        raise AnalysisError(f"{path}: MCAP file without a {METADATA_NAME!r} metadata record (not a pvfh run log)")
+        raise AnalysisError(f"{path}: MCAP file without a {RUN_METADATA!r} metadata record (not a pvfh run log)")
     try:
-        overrides = tuple(str(o) for o in json.loads(meta.get("overrides", "[]")))
-        robots = int(meta["robots"])
-        max_steps = int(meta["max_steps"])
-        seed = int(meta["seed"])
-        scenario_name = meta["scenario"]
-        policy = meta["policy"]
-        measure = meta.get("measure", "goal")
-        target_ratio = float(meta.get("target_ratio", "0.8"))
-    except (KeyError, ValueError, TypeError) as exc:
-        raise AnalysisError(f"{path}: run metadata is incomplete or malformed: {exc!r}") from None
+        run_meta = RunMetadata.from_record(meta)
+    except LogFormatError as exc:
+        raise AnalysisError(f"{path}: run metadata is incomplete or malformed: {exc}") from None
+    overrides, robots, max_steps = run_meta.overrides, run_meta.robots, run_meta.max_steps
+    seed, scenario_name, policy = run_meta.seed, run_meta.scenario, run_meta.policy
+    measure, target_ratio = run_meta.measure, run_meta.target_ratio
 
     base = _scenario_of(log, meta, overrides)
     scenario: Scenario | None = None
@@ -494,18 +489,21 @@ def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenari
     table = _long_table(run, cols, coverage_at)
 
     result: RunResult | None = None
-    source = RESULT_RECOMPUTED
-    if RESULT_METADATA_NAME in log.metadata:
-        result = _result_from_metadata(log.metadata[RESULT_METADATA_NAME])
-        source = RESULT_METADATA
+    source = SOURCE_RECOMPUTED
+    if RESULT_METADATA in log.metadata:
+        try:
+            result = result_from_record(log.metadata[RESULT_METADATA])
+        except LogFormatError:
+            result = None
+        source = SOURCE_METADATA
     if result is None and final_event is not None:
         try:
             result = result_from_json(final_event.detail)
-            source = RESULT_EVENT
+            source = SOURCE_EVENT
         except (ValueError, TypeError, KeyError):
             result = None
     if result is None:
-        source = RESULT_RECOMPUTED
+        source = SOURCE_RECOMPUTED
         row_result = _recompute(table, coverage_at, scenario, measure, robots, target_ratio, len(lost_events))
     else:
         row_result = (
@@ -520,7 +518,7 @@ def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenari
     success, steps, robot_steps, final_cov, steps_run, lost, failed = row_result
     row = RunRow(
         run=run,
-        run_id=meta.get("run_id", Path(path).stem),
+        run_id=run_meta.run_id or Path(path).stem,
         path=str(path),
         scenario=scenario_name,
         policy=policy,
@@ -530,7 +528,7 @@ def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenari
         max_steps=max_steps,
         measure=measure,
         target_ratio=target_ratio,
-        transport=meta.get("transport", ""),
+        transport=run_meta.transport,
         success=success,
         steps=steps,
         robot_steps=robot_steps,
@@ -831,7 +829,7 @@ def summarize(runs: Sequence[RunRow], seed: int = BOOTSTRAP_SEED) -> list[Summar
                 robots_lost=sum(r.robots_lost for r in rows),
                 failed_runs=sum(r.failed is not None for r in rows),
                 truncated_logs=sum(r.truncated for r in rows),
-                recomputed=sum(r.result_source == RESULT_RECOMPUTED for r in rows),
+                recomputed=sum(r.result_source == SOURCE_RECOMPUTED for r in rows),
                 bad_payloads=sum(r.bad_payloads for r in rows),
                 final_coverage_mean=float(np.mean([r.final_coverage for r in rows])),
             )

@@ -28,13 +28,8 @@ from typing import IO
 import numpy as np
 
 from pvfh_swarm.orchestrator.foxglove import FoxgloveMirror
-from pvfh_swarm.orchestrator.inproc import result_metadata
-from pvfh_swarm.orchestrator.recorder import (
-    RESULT_METADATA_NAME,
-    SCENARIO_ATTACHMENT,
-    SCENARIO_MEDIA_TYPE,
-    McapRecorder,
-)
+from pvfh_swarm.orchestrator.logformat import RESULT_METADATA, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, result_record
+from pvfh_swarm.orchestrator.recorder import McapRecorder
 from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
@@ -323,7 +318,7 @@ def run_distributed(
 
     with (
         open(log_path, "w", encoding="utf-8", buffering=1) as log_file,
-        McapRecorder(path, spec.metadata(), attachments) as rec,
+        McapRecorder(path, spec.metadata().to_record(), attachments) as rec,
     ):
         children = Children(log_file)
         bus: ZenohBus | None = None
@@ -373,7 +368,7 @@ def run_distributed(
                 return _failed(spec, f"the world exited (code {world.poll()}) without a result; see {log_path}", watch)
             result = result_from_json(final.detail)
             children.wait_all([n for n in children.procs if n != "world"], EXIT_GRACE_S)
-            rec.add_metadata(RESULT_METADATA_NAME, result_metadata(result))
+            rec.add_metadata(RESULT_METADATA, result_record(result))
             return result
         finally:
             if bus is not None:

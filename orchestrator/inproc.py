@@ -8,19 +8,14 @@ the distributed runtime sends over Zenoh, and gives every message to a sink
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 from pvfh_swarm.agent.brain import RobotBrain
 from pvfh_swarm.orchestrator.foxglove import FoxgloveMirror
-from pvfh_swarm.orchestrator.recorder import (
-    RESULT_METADATA_NAME,
-    SCENARIO_ATTACHMENT,
-    SCENARIO_MEDIA_TYPE,
-    McapRecorder,
-)
+from pvfh_swarm.orchestrator.logformat import RESULT_METADATA, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, result_record
+from pvfh_swarm.orchestrator.recorder import McapRecorder
 from pvfh_swarm.orchestrator.runspec import RunSpec, Sink
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import encode
@@ -91,15 +86,10 @@ class _RunKeys:
         self.robot_event = {r: keys.robot_event(run, r) for r in robots}
 
 
-def result_metadata(result: RunResult) -> dict[str, str]:
-    """The run's result as an MCAP metadata record (str -> str)."""
-    return {k: json.dumps(v) for k, v in result.as_dict().items()}
-
-
 def run_logged(spec: RunSpec, path: Path, on_step: Callable[[StepOutcome], None] | None = None) -> RunResult:
     """`run_inproc` with every message recorded to the MCAP file `path`."""
     attachments = [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, spec.scenario.text.encode("utf-8"))]
-    with McapRecorder(path, spec.metadata(), attachments) as rec:
+    with McapRecorder(path, spec.metadata().to_record(), attachments) as rec:
         write = rec.write
         clock = time.time_ns
         mirror = FoxgloveMirror(rec, spec.scenario)
@@ -110,5 +100,5 @@ def run_logged(spec: RunSpec, path: Path, on_step: Callable[[StepOutcome], None]
             mirror.on_message(msg, now)
 
         result = run_inproc(spec, sink, on_step)
-        rec.add_metadata(RESULT_METADATA_NAME, result_metadata(result))
+        rec.add_metadata(RESULT_METADATA, result_record(result))
     return result

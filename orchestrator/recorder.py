@@ -6,7 +6,7 @@ schema (schema id 0, which MCAP allows for self-describing encodings). Channels 
 another encoding and a schema (e.g. JSON with a Foxglove JSON schema) are declared up
 front with `McapRecorder.add_channel` and then written with the same `write`.
 
-Crash safety: the run's parameters (metadata record `METADATA_NAME`) and attachments
+Crash safety: the run's parameters (metadata record `logformat.RUN_METADATA`) and attachments
 are written straight after the header, outside any chunk, before the first message, so
 even a log cut after a few hundred bytes still says what run it was. Messages are
 grouped in small chunks (`DEFAULT_CHUNK_SIZE`, no compression); the file is opened
@@ -29,16 +29,10 @@ from typing import IO, Self, cast
 
 from mcap.writer import CompressionType, Writer
 
+from pvfh_swarm.orchestrator.logformat import RUN_METADATA
+
 MESSAGE_ENCODING = "msgpack"
 """Message encoding of every bus channel (as `mcap.well_known.MessageEncoding.MessagePack`)."""
-METADATA_NAME = "pvfh_run"
-"""Name of the metadata record holding the run's parameters (str -> str)."""
-RESULT_METADATA_NAME = "pvfh_result"
-"""Suggested name of a metadata record written just before `close` with the run's outcome."""
-SCENARIO_ATTACHMENT = "scenario.toml"
-"""Attachment name of the scenario file the run was started from."""
-SCENARIO_MEDIA_TYPE = "application/toml"
-"""Media type for the `SCENARIO_ATTACHMENT`."""
 PROFILE = "pvfh"
 """MCAP header profile of our logs."""
 DEFAULT_CHUNK_SIZE = 32 * 1024
@@ -101,7 +95,7 @@ class McapRecorder:
 
     Args:
         path: File to create (truncated if it exists).
-        metadata: The run's parameters, written as metadata record `METADATA_NAME`.
+        metadata: The run's parameters, written as metadata record `logformat.RUN_METADATA`.
         attachments: ``(name, media_type, data)`` triples, e.g. the scenario TOML under
             `SCENARIO_ATTACHMENT`, written right after the metadata.
         chunk_size: Chunk size in bytes; a killed recorder loses at most about this much.
@@ -139,7 +133,7 @@ class McapRecorder:
             self._writer.start(profile=PROFILE, library=LIBRARY)
             # Metadata and attachments are written outside chunks, directly at the
             # current file position: here, right after the header.
-            self._writer.add_metadata(METADATA_NAME, _str_map(METADATA_NAME, metadata))
+            self._writer.add_metadata(RUN_METADATA, _str_map(RUN_METADATA, metadata))
             now_ns = time.time_ns()
             for name, media_type, data in attachments:
                 self._writer.add_attachment(
@@ -250,7 +244,7 @@ class McapRecorder:
             self._messages_written += 1
 
     def add_metadata(self, name: str, mapping: Mapping[str, str]) -> None:
-        """Write a metadata record now, e.g. `RESULT_METADATA_NAME` just before `close`.
+        """Write a metadata record now, e.g. `logformat.RESULT_METADATA` just before `close`.
 
         The mcap writer puts metadata records between chunks at the current file
         position (the chunk in progress stays open), so this works at any time until

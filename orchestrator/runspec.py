@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata as importlib_metadata
 
 from pvfh_swarm.config.scenario import Scenario
+from pvfh_swarm.orchestrator.logformat import RunMetadata
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.messages import Message
 
@@ -40,22 +40,22 @@ class RunSpec:
         """Number of robots."""
         return self.scenario.robots
 
-    def metadata(self) -> dict[str, str]:
-        """The MCAP metadata record: every parameter as a string."""
-        return {
-            "run_id": self.run_id,
-            "scenario": self.scenario.name,
-            "scenario_source": self.scenario.source,
-            "policy": self.policy,
-            "robots": str(self.robots),
-            "seed": str(self.seed),
-            "max_steps": str(self.max_steps),
-            "measure": self.scenario.measure,
-            "target_ratio": repr(self.scenario.coverage.target_ratio),
-            "transport": self.transport,
-            "overrides": json.dumps(list(self.overrides)),
-            "package_version": package_version(),
-        }
+    def metadata(self) -> RunMetadata:
+        """The run's parameters as logged."""
+        return RunMetadata(
+            run_id=self.run_id,
+            scenario=self.scenario.name,
+            scenario_source=self.scenario.source,
+            policy=self.policy,
+            robots=self.robots,
+            seed=self.seed,
+            max_steps=self.max_steps,
+            measure=self.scenario.measure,
+            target_ratio=self.scenario.coverage.target_ratio,
+            transport=self.transport,
+            overrides=self.overrides,
+            package_version=package_version(),
+        )
 
 
 def make_run_id(scenario: str, policy: str, seed: int, stamp: str) -> str:

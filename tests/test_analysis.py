@@ -15,9 +15,9 @@ from pvfh_swarm.analysis.cli import analyze
 from pvfh_swarm.analysis.cli import app as analyze_app
 from pvfh_swarm.analysis.experiment import Job, log_complete, paper_jobs, parse_shard, shard
 from pvfh_swarm.analysis.table import (
-    RESULT_EVENT,
-    RESULT_METADATA,
-    RESULT_RECOMPUTED,
+    SOURCE_EVENT,
+    SOURCE_METADATA,
+    SOURCE_RECOMPUTED,
     bootstrap_ci,
     fisher_exact,
     load_dataset,
@@ -27,13 +27,9 @@ from pvfh_swarm.analysis.table import (
     summarize,
 )
 from pvfh_swarm.config.run import load_run_scenario
-from pvfh_swarm.orchestrator.inproc import result_metadata, run_logged
-from pvfh_swarm.orchestrator.recorder import (
-    RESULT_METADATA_NAME,
-    SCENARIO_ATTACHMENT,
-    SCENARIO_MEDIA_TYPE,
-    McapRecorder,
-)
+from pvfh_swarm.orchestrator.inproc import run_logged
+from pvfh_swarm.orchestrator.logformat import RESULT_METADATA, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, result_record
+from pvfh_swarm.orchestrator.recorder import McapRecorder
 from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import encode
@@ -68,7 +64,7 @@ def write_goal_log(
     gx, gy = scen.goal.x_m, scen.goal.y_m
     attachments = [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, scen.text.encode())]
     run = spec.run_id
-    with McapRecorder(path, spec.metadata(), attachments) as rec:
+    with McapRecorder(path, spec.metadata().to_record(), attachments) as rec:
         t = 1
 
         def put(key: str, payload: bytes) -> None:
@@ -102,7 +98,7 @@ def write_goal_log(
         if result in ("metadata", "event"):
             put(keys.world_event(run), encode(Event(step=steps_run, name="run_finished", detail=result_json(res))))
         if result == "metadata":
-            rec.add_metadata(RESULT_METADATA_NAME, result_metadata(res))
+            rec.add_metadata(RESULT_METADATA, result_record(res))
 
 
 @pytest.fixture
@@ -123,11 +119,11 @@ def test_summary_of_hand_made_logs_equals_the_hand_computed_table(hand_logs: Pat
     assert not ds.skipped
     sources = {Path(r.path).name: r.result_source for r in ds.runs}
     assert sources == {
-        "a.mcap": RESULT_METADATA,
-        "b.mcap": RESULT_EVENT,
-        "c.mcap": RESULT_RECOMPUTED,
-        "d.mcap": RESULT_METADATA,
-        "e.mcap": RESULT_METADATA,
+        "a.mcap": SOURCE_METADATA,
+        "b.mcap": SOURCE_EVENT,
+        "c.mcap": SOURCE_RECOMPUTED,
+        "d.mcap": SOURCE_METADATA,
+        "e.mcap": SOURCE_METADATA,
     }
     # Long table: one row per (run, step, robot), sorted, coverage from the ticks.
     assert len(ds.steps) == 11 + 21 + 31 + 13 + 8
@@ -163,7 +159,7 @@ def test_recomputed_goal_step_comes_from_the_poses(tmp_path: Path) -> None:
     write_goal_log(path, _spec("sim1", "pvfh", 4, 40), 17, 25, result="none")
     row, table, scen = read_run(path)
     assert scen is not None
-    assert (row.result_source, row.success, row.steps, dict(row.robot_steps)) == (RESULT_RECOMPUTED, True, 17, {0: 17})
+    assert (row.result_source, row.success, row.steps, dict(row.robot_steps)) == (SOURCE_RECOMPUTED, True, 17, {0: 17})
     assert row.steps_run == 25 and len(table) == 26
 
 
@@ -180,7 +176,7 @@ def test_truncated_real_log_still_counts_and_is_flagged(tmp_path: Path) -> None:
     ds = load_dataset(sorted(cut.parent.glob("*.mcap")))
     assert len(ds.runs) == 2
     half = next(r for r in ds.runs if r.path.endswith("half.mcap"))
-    assert half.truncated and half.result_source == RESULT_RECOMPUTED
+    assert half.truncated and half.result_source == SOURCE_RECOMPUTED
     assert 0 < half.steps_run < 60
     (row,) = summarize(ds.runs)
     assert (row.runs, row.truncated_logs, row.recomputed) == (2, 1, 1)

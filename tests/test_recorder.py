@@ -19,20 +19,17 @@ import pytest
 from mcap.reader import make_reader
 
 from pvfh_swarm.analysis.logread import MAGIC, Log, LogError, LogRecord, iter_logs, read_log
+from pvfh_swarm.orchestrator.logformat import RESULT_METADATA, RUN_METADATA, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE
 from pvfh_swarm.orchestrator.recorder import (
     DEFAULT_CHUNK_SIZE,
     MESSAGE_ENCODING,
-    METADATA_NAME,
     PROFILE,
-    RESULT_METADATA_NAME,
-    SCENARIO_ATTACHMENT,
-    SCENARIO_MEDIA_TYPE,
     ChannelSchema,
     McapRecorder,
 )
 
 SCENARIO = b'[world]\nname = "test"\nseed = 7\n'
-RUN_METADATA = {"run": "r1", "seed": "7", "robots": "4"}
+RUN_META_VALUES = {"run": "r1", "seed": "7", "robots": "4"}
 KILL_WRITER = Path(__file__).with_name("_kill_writer.py")
 MESSAGE_RECORD_OVERHEAD = 9 + 22  # record prefix + channel id, sequence, log and publish time
 
@@ -75,13 +72,13 @@ def test_round_trip_from_many_threads(tmp_path: Path) -> None:
         except BaseException as exc:  # surfaced in the main thread below
             errors.append(exc)
 
-    with McapRecorder(path, RUN_METADATA, [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, SCENARIO)]) as recorder:
+    with McapRecorder(path, RUN_META_VALUES, [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, SCENARIO)]) as recorder:
         threads = [threading.Thread(target=worker, args=(recorder, r)) for r in range(threads_n)]
         for t in threads:
             t.start()
         for t in threads:
             t.join()
-        recorder.add_metadata(RESULT_METADATA_NAME, {"coverage": "0.5"})
+        recorder.add_metadata(RESULT_METADATA, {"coverage": "0.5"})
         assert recorder.messages_written == threads_n * per_thread
         assert recorder.path == path
     assert not errors
@@ -90,7 +87,7 @@ def test_round_trip_from_many_threads(tmp_path: Path) -> None:
     log = read_log(path)
     assert not log.truncated and log.error is None
     assert log.path == path
-    assert log.metadata == {METADATA_NAME: RUN_METADATA, RESULT_METADATA_NAME: {"coverage": "0.5"}}
+    assert log.metadata == {RUN_METADATA: RUN_META_VALUES, RESULT_METADATA: {"coverage": "0.5"}}
     assert log.attachments == {SCENARIO_ATTACHMENT: SCENARIO}
     assert len(log.messages) == threads_n * per_thread
     assert {m.encoding for m in log.messages} == {MESSAGE_ENCODING}
@@ -126,7 +123,7 @@ def test_round_trip_from_many_threads(tmp_path: Path) -> None:
 def test_declared_channel_with_schema(tmp_path: Path) -> None:
     path = tmp_path / "json.mcap"
     schema = ChannelSchema("foxglove.Log", "jsonschema", b'{"type": "object"}')
-    with McapRecorder(path, RUN_METADATA) as recorder:
+    with McapRecorder(path, RUN_META_VALUES) as recorder:
         first = recorder.add_channel("/foxglove/log", "json", schema)
         assert recorder.add_channel("/foxglove/log", "json", schema) == first
         recorder.add_channel("/foxglove/log2", "json", schema)
@@ -155,14 +152,14 @@ def test_declared_channel_with_schema(tmp_path: Path) -> None:
 
 
 def test_closed_recorder_refuses_and_close_is_idempotent(tmp_path: Path) -> None:
-    recorder = McapRecorder(tmp_path / "c.mcap", RUN_METADATA)
+    recorder = McapRecorder(tmp_path / "c.mcap", RUN_META_VALUES)
     recorder.write("pvfh/r1/world/step", b"\x80", log_time_ns=1)
     recorder.close()
     recorder.close()
     with pytest.raises(RuntimeError, match="closed"):
         recorder.write("pvfh/r1/world/step", b"\x80", log_time_ns=2)
     with pytest.raises(RuntimeError, match="closed"):
-        recorder.add_metadata(RESULT_METADATA_NAME, {})
+        recorder.add_metadata(RESULT_METADATA, {})
     assert len(read_log(tmp_path / "c.mcap").messages) == 1
 
 
@@ -176,12 +173,12 @@ def test_open_file_is_readable_up_to_the_last_complete_chunk(tmp_path: Path) -> 
     path = tmp_path / "live.mcap"
     chunk_size = 4096
     recorder = McapRecorder(
-        path, RUN_METADATA, [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, SCENARIO)], chunk_size=chunk_size
+        path, RUN_META_VALUES, [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, SCENARIO)], chunk_size=chunk_size
     )
     try:
         early = read_log(path)
         assert early.truncated and early.messages == []
-        assert early.metadata == {METADATA_NAME: RUN_METADATA}
+        assert early.metadata == {RUN_METADATA: RUN_META_VALUES}
         assert early.attachments == {SCENARIO_ATTACHMENT: SCENARIO}
         payload = b"\x91" + bytes(40)
         n = 1000
@@ -200,7 +197,7 @@ def test_write_error_stops_the_recorder_and_leaves_a_salvageable_log(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     path = tmp_path / "full-disk.mcap"
-    recorder = McapRecorder(path, RUN_METADATA, chunk_size=1024)
+    recorder = McapRecorder(path, RUN_META_VALUES, chunk_size=1024)
     for i in range(100):
         recorder.write("pvfh/r1/world/step", bytes(20), log_time_ns=i)
     on_disk = len(read_log(path).messages)
@@ -217,7 +214,7 @@ def test_write_error_stops_the_recorder_and_leaves_a_salvageable_log(
         recorder.write("pvfh/r1/world/step", bytes(20), log_time_ns=200)
     recorder.close()  # closes the file without trying to finish it
     log = read_log(path)
-    assert log.truncated and log.metadata == {METADATA_NAME: RUN_METADATA}
+    assert log.truncated and log.metadata == {RUN_METADATA: RUN_META_VALUES}
     assert [m.log_time_ns for m in log.messages] == list(range(on_disk))
 
 
@@ -229,12 +226,12 @@ def finished_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Log]:
     """A finished log of 3000 messages on 4 keys in ~4 KiB chunks, log time = write index."""
     path = tmp_path_factory.mktemp("trunc") / "full.mcap"
     with McapRecorder(
-        path, RUN_METADATA, [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, SCENARIO)], chunk_size=4096
+        path, RUN_META_VALUES, [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, SCENARIO)], chunk_size=4096
     ) as recorder:
         for i in range(3000):
             key = f"pvfh/r1/robot/{i % 4}/pose"
             recorder.write(key, msgpack.packb({"seq": i // 4, "x": i * 0.5}), log_time_ns=i)
-        recorder.add_metadata(RESULT_METADATA_NAME, {"steps": "750"})
+        recorder.add_metadata(RESULT_METADATA, {"steps": "750"})
     log = read_log(path)
     assert not log.truncated and len(log.messages) == 3000
     return path, log
@@ -391,7 +388,7 @@ def test_sigkilled_writer_leaves_every_complete_chunk(
 
     log = read_log(path)
     assert log.truncated and log.error
-    assert log.metadata == {METADATA_NAME: {"run": "kill", "seed": "3"}}
+    assert log.metadata == {RUN_METADATA: {"run": "kill", "seed": "3"}}
     assert log.attachments == {SCENARIO_ATTACHMENT: b'[world]\nname = "kill"\n'}
     min_record = MESSAGE_RECORD_OVERHEAD + len(msgpack.packb({"key": "pvfh/kill/world/step", "seq": 0}))
     per_chunk = DEFAULT_CHUNK_SIZE // min_record + 1
