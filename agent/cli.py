@@ -12,7 +12,8 @@ from typing import Annotated
 
 import typer
 
-from pvfh_swarm.agent.node import DEFAULT_JOIN_TIMEOUT_S, AgentNode, JoinError, stderr_log
+from pvfh_swarm import logs
+from pvfh_swarm.agent.node import DEFAULT_JOIN_TIMEOUT_S, AgentNode
 from pvfh_swarm.config.policies import check_policy_name
 from pvfh_swarm.protocol import keys
 
@@ -37,7 +38,7 @@ def agent(
     from pvfh_swarm.protocol.security import CredentialError, client_security_config
     from pvfh_swarm.protocol.zenoh_bus import ZenohBus, zenoh_config
 
-    log = stderr_log(id)
+    logs.configure(f"agent {id}")
     try:
         keys.check_run_id(run_id)
     except ValueError as exc:
@@ -63,7 +64,7 @@ def agent(
     except Exception as exc:  # zenoh's own error type: no router reachable, bad endpoint
         print(f"error: cannot connect to the world at {endpoints}: {exc}", file=sys.stderr)
         raise typer.Exit(2) from None
-    node = AgentNode(bus, run_id, id, policy, log)
+    node = AgentNode(bus, run_id, id, policy, join_timeout_s=join_timeout)
 
     def on_signal(signum: int, frame: object) -> None:
         del frame
@@ -72,17 +73,15 @@ def agent(
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     try:
-        try:
-            node.join(join_timeout)
-        except JoinError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            raise typer.Exit(2) from None
-        code = node.wait()
-        log(f"exiting: {node.reason}")
+        node.start()
+        while not node.stopped.wait(0.5):  # a timed wait, so that signals are handled promptly
+            pass
+        if node.exit_code == 2:
+            print(f"error: {node.reason}", file=sys.stderr)
     finally:
         node.close()
         bus.close()
-    raise typer.Exit(code)
+    raise typer.Exit(node.exit_code)
 
 
 def main() -> None:

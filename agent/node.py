@@ -1,31 +1,52 @@
-"""One robot as a bus node: the brain behind the run's keys.
+"""One robot as a bus node: the brain behind the run's keys, driven by bus events and timers.
 
-Lifecycle: joining (fetch RunInfo from the world's queryable, build the brain,
-subscribe to its feedback and the world's events, declare its liveliness
-token) -> running (each feedback -> pose, events, command) -> stopping (the
-run finished, the world disappeared, or a signal). The decision is made on
-the transport's callback thread, the shortest path from feedback to command.
+Lifecycle: joining (ask the world's queryable for RunInfo until it answers,
+build the brain, subscribe to its feedback and the world's events, declare its
+liveliness token) -> running (each feedback -> pose, events, command, decided
+on the transport's callback thread: the shortest path from feedback to
+command) -> stopped (the run finished, the world disappeared, it could not
+join, or it was told to stop).
+
+Feedback for the next step is taken; a repeat of the last one is answered by
+repeating the last command (the world's at-least-once delivery). Feedback for
+any other step is dropped, unless the very same payload comes twice: that is
+the world repeating a step this robot missed (e.g. after a burst of forged
+feedback moved it on), and the robot resynchronises to it. A `run_finished` or
+`run_failed` event stops the robot only if it is for the step the robot is at;
+the world's token going away always does.
+
+No blocking, no clock of its own: timers are the bus's, so the same node runs
+over Zenoh in real time and in memory in virtual time.
 """
 
 from __future__ import annotations
 
-import sys
+import contextlib
+import logging
 import threading
-import time
-from collections.abc import Callable
 from enum import Enum
 
 from pvfh_swarm.agent.brain import RobotBrain
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.run import prepare_scenario
-from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.protocol import keys
-from pvfh_swarm.protocol.bus import Bus, Handle
+from pvfh_swarm.protocol.bus import Bus, BusClosedError, Handle
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
 from pvfh_swarm.protocol.messages import Event, Feedback, RunInfo
 
+_LOG = logging.getLogger("pvfh_swarm.agent")
+
 DEFAULT_JOIN_TIMEOUT_S = 30.0
 """How long an agent keeps asking for the world's RunInfo."""
+DEFAULT_WORLD_TIMEOUT_S = 10.0
+"""After joining, how long an agent waits to see the world's liveliness token."""
+QUERY_TIMEOUT_S = 1.0
+"""How long one RunInfo query waits for an answer."""
+RETRY_S = 0.05
+"""Pause between RunInfo queries that got no answer."""
+
+EXIT_FINISHED, EXIT_FAILED, EXIT_NOT_JOINED = 0, 1, 2
+"""Exit codes: the run finished; the world disappeared or the run failed; could not join."""
 
 
 class Phase(Enum):
@@ -33,40 +54,7 @@ class Phase(Enum):
 
     JOINING = "joining"
     RUNNING = "running"
-    STOPPING = "stopping"
-
-
-class JoinError(RuntimeError):
-    """The agent could not join: no world answered, or its RunInfo is unusable."""
-
-
-def stderr_log(robot: int) -> Callable[[str], None]:
-    """A log sink writing `[agent N] ...` lines on stderr."""
-
-    def log(line: str) -> None:
-        print(f"[agent {robot}] {line}", file=sys.stderr, flush=True)
-
-    return log
-
-
-def fetch_run_info(bus: Bus, run: str, timeout_s: float, stop: threading.Event | None = None) -> RunInfo:
-    """Ask the world's queryable for RunInfo until it answers or `timeout_s` passes."""
-    deadline = time.monotonic() + timeout_s
-    last_error = "no world answered"
-    while time.monotonic() < deadline and not (stop and stop.is_set()):
-        reply = bus.query(keys.run_info(run), timeout_s=min(1.0, max(0.05, deadline - time.monotonic())))
-        if reply is not None:
-            try:
-                msg = decode(reply)
-            except DecodeError as exc:
-                last_error = f"bad RunInfo: {exc}"
-                continue
-            if isinstance(msg, RunInfo) and msg.run_id == run:
-                return msg
-            last_error = f"unexpected reply of kind {msg.KIND}"
-        else:
-            time.sleep(0.05)  # a poll interval between queries, not a wait for an event
-    raise JoinError(f"could not join run {run!r}: {last_error} within {timeout_s} s")
+    STOPPED = "stopped"
 
 
 class AgentNode:
@@ -77,123 +65,178 @@ class AgentNode:
         run: The run id.
         robot: This robot's id.
         policy: Policy name, or None to use the run's.
-        log: Where log lines go.
+        join_timeout_s: How long to keep asking for RunInfo.
+        world_timeout_s: After joining, stop if the world's token is not seen within this.
     """
 
     def __init__(
-        self, bus: Bus, run: str, robot: int, policy: str | None = None, log: Callable[[str], None] | None = None
+        self,
+        bus: Bus,
+        run: str,
+        robot: int,
+        policy: str | None = None,
+        join_timeout_s: float = DEFAULT_JOIN_TIMEOUT_S,
+        world_timeout_s: float = DEFAULT_WORLD_TIMEOUT_S,
     ) -> None:
         self.bus = bus
         self.run = keys.check_run_id(run)
         self.robot = robot
         self.policy = policy
-        self.log = log or stderr_log(robot)
+        self.join_timeout_s = join_timeout_s
+        self.world_timeout_s = world_timeout_s
         self.phase = Phase.JOINING
+        self.info: RunInfo | None = None
         self.brain: RobotBrain | None = None
-        self.scenario: Scenario | None = None
         self.stopped = threading.Event()
         self.reason = ""
-        self.exit_code = 0
+        self.exit_code = EXIT_FINISHED
         self._lock = threading.Lock()
+        self._handles: list[Handle] = []
+        self._join_deadline_s = 0.0
+        self._world_seen = False
         self._last_step = -1
         self._last_command: bytes | None = None
-        self._handles: list[Handle] = []
-        self._world_seen = threading.Event()
+        self._stray: tuple[int, bytes] | None = None
+        self._pose_key = keys.pose(self.run, robot)
+        self._command_key = keys.command(self.run, robot)
+        self._event_key = keys.robot_event(self.run, robot)
 
-    def join(self, timeout_s: float = DEFAULT_JOIN_TIMEOUT_S) -> RunInfo:
-        """Fetch RunInfo, build the brain, subscribe, declare the liveliness token."""
-        info = fetch_run_info(self.bus, self.run, timeout_s, self.stopped)
+    # -- lifecycle ---------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start joining: ask for RunInfo until it comes or `join_timeout_s` passes."""
+        self._join_deadline_s = self.bus.now() + self.join_timeout_s
+        self._ask()
+
+    def stop(self, reason: str, code: int = EXIT_FINISHED) -> None:
+        """Stop the node (thread-safe, also from a signal handler)."""
+        with self._lock:
+            self._stop(reason, code)
+
+    def close(self) -> None:
+        """Undeclare everything (the token first, so the world sees the robot leave)."""
+        for h in reversed(self._handles):
+            h.close()
+        self._handles.clear()
+
+    def _stop(self, reason: str, code: int) -> None:
+        if self.phase is Phase.STOPPED:
+            return
+        self.phase = Phase.STOPPED
+        self.reason, self.exit_code = reason, code
+        _LOG.info("stopping: %s", reason)
+        self.stopped.set()
+
+    # -- joining -------------------------------------------------------------------
+
+    def _ask(self) -> None:
+        if self.phase is not Phase.JOINING:
+            return
+        left = self._join_deadline_s - self.bus.now()
+        with contextlib.suppress(BusClosedError):
+            self.bus.query(keys.run_info(self.run), min(QUERY_TIMEOUT_S, max(0.05, left)), self._on_run_info)
+
+    def _on_run_info(self, payload: bytes | None) -> None:
+        with self._lock:
+            if self.phase is not Phase.JOINING:
+                return
+            problem = "no world answered"
+            if payload is not None:
+                try:
+                    info = decode(payload)
+                except DecodeError as exc:
+                    info, problem = None, f"bad RunInfo: {exc}"
+                if isinstance(info, RunInfo) and info.run_id == self.run:
+                    self._join(info)
+                    return
+                if info is not None:
+                    problem = f"unexpected reply of kind {info.KIND}"
+            if self.bus.now() + RETRY_S >= self._join_deadline_s:
+                why = f"could not join run {self.run!r}: {problem} within {self.join_timeout_s} s"
+                self._stop(why, EXIT_NOT_JOINED)
+                return
+            with contextlib.suppress(BusClosedError):
+                self.bus.call_later(RETRY_S, self._ask)  # a poll interval between queries
+
+    def _join(self, info: RunInfo) -> None:
+        """Build the brain from RunInfo, subscribe, declare the token (lock held)."""
         if self.robot not in info.robots:
-            raise JoinError(f"robot {self.robot} is not one of run {self.run!r}'s robots {list(info.robots)}")
+            self._stop(f"robot {self.robot} is not one of run {self.run!r}'s robots {list(info.robots)}", 2)
+            return
         try:
-            self.scenario = prepare_scenario(
-                info.scenario_toml, "<run info>", [f"{k}={v}" for k, v in info.params], len(info.robots), info.max_steps
-            )
-            self.brain = RobotBrain(self.robot, self.policy or info.policy, self.scenario, info.seed)
+            overrides = [f"{k}={v}" for k, v in info.params]
+            scenario = prepare_scenario(info.scenario_toml, "<run info>", overrides, len(info.robots), info.max_steps)
+            self.brain = RobotBrain(self.robot, self.policy or info.policy, scenario, info.seed)
         except (ConfigError, ValueError) as exc:
-            raise JoinError(f"run {self.run!r}: unusable RunInfo: {exc}") from None
+            self._stop(f"run {self.run!r}: unusable RunInfo: {exc}", EXIT_NOT_JOINED)
+            return
+        self.info = info
         run, bus = self.run, self.bus
         self._handles += [
             bus.subscribe(keys.contact(run, self.robot), self._on_feedback),
             bus.subscribe(keys.world_event(run), self._on_world_event),
             bus.watch_tokens(keys.alive_world(run), self._on_world_join, self._on_world_leave),
+            bus.call_later(self.world_timeout_s, self._on_world_timeout),
         ]
         self._handles.append(bus.declare_token(keys.alive_robot(run, self.robot)))
         self.phase = Phase.RUNNING
-        self.log(f"joined run {run} with policy {self.brain.policy_name}")
-        return info
+        _LOG.info("joined run %s with policy %s", run, self.brain.policy_name)
+
+    # -- running -------------------------------------------------------------------
 
     def _on_feedback(self, key: str, payload: bytes) -> None:
         try:
             fb = decode(payload)
         except DecodeError as exc:
-            self.log(f"dropped message on {key}: {exc}")
+            _LOG.info("dropped message on %s: %s", key, exc)
             return
         if not isinstance(fb, Feedback) or fb.robot != self.robot:
-            self.log(f"dropped message on {key}: not feedback for robot {self.robot}")
+            _LOG.info("dropped message on %s: not feedback for robot %d", key, self.robot)
             return
         with self._lock:
             if self.brain is None or self.phase is not Phase.RUNNING:
                 return
             if fb.step == self._last_step and self._last_command is not None:
-                # The world repeats a feedback when our command did not reach it.
-                self.bus.publish(keys.command(self.run, self.robot), self._last_command)
+                self.bus.publish(self._command_key, self._last_command)  # the world did not get it
                 return
             if self._last_step >= 0 and fb.step != self._last_step + 1:
-                # Only the next step (or a repeat, above) is accepted once running: a
-                # stray or hostile feedback for another step must not derail the robot.
-                self.log(f"dropped feedback for step {fb.step}: expected step {self._last_step + 1}")
-                return
+                if self._stray != (fb.step, payload):
+                    self._stray = (fb.step, payload)
+                    _LOG.info("dropped feedback for step %d: expected step %d", fb.step, self._last_step + 1)
+                    return
+                _LOG.info("resynchronised to the world's repeated feedback for step %d", fb.step)
+            self._stray = None
             self._last_step = fb.step
             reply = self.brain.on_feedback(fb)
-            self.bus.publish(keys.pose(self.run, self.robot), encode(reply.pose))
+            publish = self.bus.publish
+            publish(self._pose_key, encode(reply.pose))
             for ev in reply.events:
-                self.bus.publish(keys.robot_event(self.run, self.robot), encode(ev))
+                publish(self._event_key, encode(ev))
             self._last_command = encode(reply.command)
-            self.bus.publish(keys.command(self.run, self.robot), self._last_command)
+            publish(self._command_key, self._last_command)
 
     def _on_world_event(self, key: str, payload: bytes) -> None:
         try:
             ev = decode(payload)
-        except DecodeError as exc:
-            self.log(f"dropped message on {key}: {exc}")
+        except DecodeError:
             return
-        if isinstance(ev, Event) and ev.name in ("run_finished", "run_failed"):
-            self._finish(f"the world says {ev.name} at step {ev.step}", 0 if ev.name == "run_finished" else 1)
+        if not isinstance(ev, Event) or ev.name not in ("run_finished", "run_failed"):
+            return
+        with self._lock:
+            if ev.step != self._last_step:
+                _LOG.info("ignored %s for step %d: this robot is at step %d", ev.name, ev.step, self._last_step)
+                return
+            code = EXIT_FINISHED if ev.name == "run_finished" else EXIT_FAILED
+            self._stop(f"the world says {ev.name} at step {ev.step}", code)
 
     def _on_world_join(self, key: str) -> None:
-        del key
-        self._world_seen.set()
+        with self._lock:
+            self._world_seen = True
 
     def _on_world_leave(self, key: str) -> None:
-        del key
-        self._finish("the world disappeared (its liveliness token is gone)", 1)
+        self.stop("the world disappeared (its liveliness token is gone)", EXIT_FAILED)
 
-    def _finish(self, reason: str, code: int) -> None:
+    def _on_world_timeout(self) -> None:
         with self._lock:
-            if self.stopped.is_set():
-                return
-            self.phase = Phase.STOPPING
-            self.reason, self.exit_code = reason, code
-        self.stopped.set()
-
-    def stop(self, reason: str, code: int = 0) -> None:
-        """Stop the node (thread-safe), e.g. from a signal handler."""
-        self._finish(reason, code)
-
-    def wait(self, world_timeout_s: float = 10.0) -> int:
-        """Block until the node stops; return its exit code.
-
-        Args:
-            world_timeout_s: If the world's token is never seen within this, stop.
-        """
-        if not self._world_seen.wait(world_timeout_s) and not self.stopped.is_set():
-            self._finish(f"no world token seen within {world_timeout_s} s", 1)
-        self.stopped.wait()
-        return self.exit_code
-
-    def close(self) -> None:
-        """Undeclare everything (token first, so the world sees the robot leave)."""
-        for h in reversed(self._handles):
-            h.close()
-        self._handles.clear()
+            if not self._world_seen:
+                self._stop(f"no world token seen within {self.world_timeout_s} s", EXIT_FAILED)

@@ -153,6 +153,7 @@ def run_job(job: Job, logs: Path, inproc: bool, step_deadline_s: float = 2.0) ->
         max_steps=scen.max_steps,
         transport="inproc" if inproc else "zenoh",
         overrides=job.overrides,
+        step_deadline_s=step_deadline_s,
     )
     path = logs / f"{job.name}.mcap"
     if inproc:
@@ -161,7 +162,7 @@ def run_job(job: Job, logs: Path, inproc: bool, step_deadline_s: float = 2.0) ->
         return run_logged(spec, path)
     from pvfh_swarm.orchestrator.distributed import run_distributed
 
-    return run_distributed(spec, path, step_deadline_s=step_deadline_s)
+    return run_distributed(spec, path)
 
 
 @dataclass(frozen=True, slots=True)

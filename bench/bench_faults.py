@@ -2,52 +2,92 @@
 
     python bench/bench_faults.py [--robots 10] [--kills 8] [--json]
 
-One real distributed run; the orchestrator SIGKILLs `--kills` agents at
-different steps and logs `robot_killed` at the moment it sends the signal
-(orchestrator clock), the world logs `robot_lost` when the robot's liveliness
-token goes; the recorder (in the orchestrator) receives both, so the gap is
-measured on one clock. Prints the median and the maximum (target, issue 5/6:
-median <= 50 ms on loopback).
+One real distributed run. This script SIGKILLs `--kills` agent processes from
+outside, one every `GAP_S` seconds, noting the wall clock of each signal; the
+world notices each loss by liveliness (an unplanned death, not a planned
+`--kill`, which the world applies itself at its step) and logs `robot_lost`,
+which the recorder stamps with the same host clock on arrival. Prints the
+median and the maximum (target: median <= 50 ms on loopback).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
+import signal
 import statistics
 import sys
 import tempfile
+import threading
+import time
 from pathlib import Path
+
+GAP_S = 0.3
+"""Pause between kills."""
+
+
+def _agent_pids(parent: int) -> dict[int, int]:
+    """Robot id -> pid of the agent processes whose parent is `parent`."""
+    out = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            cmd = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if int(stat[1]) == parent and b"pvfh_swarm.agent.cli" in cmd:
+            out[int(cmd[cmd.index(b"--id") + 1])] = int(entry.name)
+    return out
 
 
 def kill_detect_ms(robots: int, kills: int, out_dir: Path) -> list[float]:
     """SIGKILL-to-robot_lost gaps (ms) of one run."""
     from pvfh_swarm.analysis.logread import read_log
     from pvfh_swarm.config.run import load_run_scenario
-    from pvfh_swarm.orchestrator.distributed import Faults, KillPlan, run_distributed
+    from pvfh_swarm.orchestrator.distributed import run_distributed
     from pvfh_swarm.orchestrator.runspec import RunSpec
     from pvfh_swarm.protocol.codec import DecodeError, decode
     from pvfh_swarm.protocol.messages import Event
 
     if kills >= robots:
         raise SystemExit("--kills must be smaller than --robots (someone has to finish the run)")
-    steps = 40 * (kills + 2)
-    scen = load_run_scenario("sim2", ["coverage.target_ratio=1.0"], robots, steps)
-    plan = tuple(KillPlan(robot=r, step=40 * (r + 1)) for r in range(kills))
+    steps = 100_000  # the kills end it early: the script stops the run once they are done
+    never = ("coverage.target_ratio=1.0",)
+    scen = load_run_scenario("sim2", never, robots, steps)
     path = out_dir / "faults.mcap"
-    result = run_distributed(RunSpec("bench-faults", scen, "pvfh", 1, steps, "zenoh"), path, faults=Faults(plan))
-    if result.failed:
-        raise RuntimeError(result.failed)
+    box: list[object] = []
+    runner = threading.Thread(
+        target=lambda: box.append(
+            run_distributed(RunSpec("bench-faults", scen, "pvfh", 1, steps, "zenoh", never), path)
+        )
+    )
+    runner.start()
+    log = path.with_suffix(".log")
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (log.exists() and "run started" in log.read_text()):
+        time.sleep(0.05)  # polling the run's log for its start, bounded
+    pids = _agent_pids(os.getpid())
     killed: dict[int, int] = {}
+    for robot in range(kills):
+        time.sleep(GAP_S)
+        killed[robot] = time.time_ns()
+        os.kill(pids[robot], signal.SIGKILL)
+    time.sleep(GAP_S)
+    for robot in range(kills, robots):  # the last agents go too: the world finds every robot lost
+        with contextlib.suppress(ProcessLookupError):  # gone already once the run ended
+            os.kill(pids[robot], signal.SIGKILL)
+    runner.join(60)
     gaps = []
     for rec in read_log(path).messages:
         try:
             msg = decode(rec.payload)
         except DecodeError:
             continue
-        if isinstance(msg, Event) and msg.name == "robot_killed":
-            killed[msg.robot] = rec.log_time_ns
-        elif isinstance(msg, Event) and msg.name == "robot_lost" and msg.robot in killed:
+        if isinstance(msg, Event) and msg.name == "robot_lost" and msg.robot in killed:
             gaps.append((rec.log_time_ns - killed[msg.robot]) / 1e6)
     return gaps
 

@@ -47,27 +47,28 @@ def scale_run(robots: int, steps: int, out_dir: Path) -> dict[str, float]:
     from pvfh_swarm.config.run import load_run_scenario
     from pvfh_swarm.orchestrator.distributed import run_distributed
     from pvfh_swarm.orchestrator.runspec import RunSpec
-    from pvfh_swarm.world.engine import StepOutcome
+    from pvfh_swarm.protocol.messages import Tick
 
-    scen = load_run_scenario("sim2", ["coverage.target_ratio=1.0"], robots, steps)
+    never = ("coverage.target_ratio=1.0",)
+    scen = load_run_scenario("sim2", never, robots, steps)
     run_id = f"bench-scale-{robots}"
-    spec = RunSpec(run_id, scen, "pvfh", 1, steps, "zenoh")
+    spec = RunSpec(run_id, scen, "pvfh", 1, steps, "zenoh", never)
     first: list[float] = []
     last: list[float] = []
     rss: list[float] = []
     sampled = threading.Event()
 
-    def on_step(outcome: StepOutcome) -> None:
+    def on_tick(tick: Tick) -> None:
         now = time.perf_counter()
         if not first:
             first.append(now)
         last[:] = [now]
-        if outcome.tick.step == min(20, steps) and not sampled.is_set():
+        if tick.step == min(20, steps) and not sampled.is_set():
             sampled.set()
             threading.Thread(target=lambda: rss.extend(agent_rss_mb(run_id)), daemon=True).start()
 
     t0 = time.perf_counter()
-    result = run_distributed(spec, out_dir / f"scale-{robots}.mcap", on_step=on_step)
+    result = run_distributed(spec, out_dir / f"scale-{robots}.mcap", on_tick=on_tick)
     if result.failed or not first:
         raise RuntimeError(f"{robots} robots: run failed: {result.failed}")
     time.sleep(0.2)  # let the /proc sampling thread finish (it started during the run)

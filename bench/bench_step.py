@@ -56,8 +56,9 @@ def step_times_us(robots: int, steps: int, out_dir: Path) -> tuple[list[float], 
     from pvfh_swarm.protocol.codec import decode
     from pvfh_swarm.protocol.messages import Tick
 
-    scen = load_run_scenario("sim2", ["coverage.target_ratio=1.0"], robots, steps)
-    spec = RunSpec(f"bench-step-{robots}", scen, "pvfh", 1, steps, "zenoh")
+    never = ("coverage.target_ratio=1.0",)
+    scen = load_run_scenario("sim2", never, robots, steps)
+    spec = RunSpec(f"bench-step-{robots}", scen, "pvfh", 1, steps, "zenoh", never)
     path = out_dir / f"step-{robots}.mcap"
     t = time.perf_counter()
     result = run_distributed(spec, path)

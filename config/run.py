@@ -16,6 +16,7 @@ from pathlib import Path
 from pvfh_swarm.config.fields import ConfigError, Where
 from pvfh_swarm.config.loader import check_placement, parse_scenario, read_scenario_text
 from pvfh_swarm.config.scenario import MAX_ROBOTS, MAX_STEPS, Scenario
+from pvfh_swarm.protocol.messages import RunInfo
 
 
 def prepare_scenario(
@@ -56,3 +57,35 @@ def load_run_scenario(
     """
     text, source = read_scenario_text(name_or_path)
     return prepare_scenario(text, source, overrides, robots, max_steps)
+
+
+def override_pairs(overrides: Sequence[str]) -> tuple[tuple[str, str], ...]:
+    """ "section.key=value" strings as (section.key, value) pairs, as RunInfo carries them.
+
+    Raises:
+        ConfigError: an item without "=".
+    """
+    out = []
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ConfigError(f"override {item!r}: expected section.key=value")
+        out.append((key.strip(), value.strip()))
+    return tuple(out)
+
+
+def run_info(run_id: str, scenario: Scenario, policy: str, seed: int, overrides: Sequence[str] = ()) -> RunInfo:
+    """What the world serves to joining agents: everything they need to rebuild `scenario`.
+
+    Raises:
+        ConfigError: a malformed override.
+    """
+    return RunInfo(
+        run_id=run_id,
+        seed=seed,
+        scenario_toml=scenario.text,
+        max_steps=scenario.max_steps,
+        robots=tuple(range(scenario.robots)),
+        policy=policy,
+        params=override_pairs(overrides),
+    )

@@ -7,8 +7,8 @@ summary. The work is in `orchestrator.inproc` and `orchestrator.distributed`.
 from __future__ import annotations
 
 import json
+import math
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated
 
@@ -16,20 +16,22 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
-from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.faults import FaultPlan, KillPlan
 from pvfh_swarm.config.policies import BUILTIN_POLICIES, check_policy_name
 from pvfh_swarm.config.run import load_run_scenario
-from pvfh_swarm.orchestrator.distributed import Faults, KillPlan, Transport
-from pvfh_swarm.orchestrator.runspec import RunSpec, make_run_id
+from pvfh_swarm.orchestrator.distributed import Transport
+from pvfh_swarm.orchestrator.runspec import DEFAULT_STEP_DEADLINE_S, OnTick, RunSpec, make_run_id
 from pvfh_swarm.protocol import keys
-from pvfh_swarm.world.engine import StepOutcome
-from pvfh_swarm.world.result import RunResult, format_result
+from pvfh_swarm.protocol.messages import Tick
+from pvfh_swarm.world.result import format_result
 
 app = typer.Typer(add_completion=False, no_args_is_help=False, help=__doc__)
 
 
-DEFAULT_STEP_DEADLINE_S = 2.0
-"""Long enough that a loaded 2-core machine never misses it."""
+MAX_STEP_DEADLINE_S = 3600.0
+"""Longest step deadline (an hour: a robot that silent is lost anyway)."""
+MAX_LEASE_MS = 3_600_000
+"""Longest Zenoh lease (an hour)."""
 
 
 def _stamp() -> str:
@@ -89,7 +91,12 @@ def orchestrate(
     try:
         check_policy_name(policy)
         scen = load_run_scenario(scenario, overrides, robots, max_steps)
-    except ConfigError as exc:
+        faults = FaultPlan(tuple(KillPlan.parse(k) for k in kill or ()), chaos, respawn)
+        faults.check_robots(scen.robots)
+        _check_flags(scen.robots, faults, step_deadline, external_agents, inproc, secure, lease_ms, credentials_dir)
+        if run_id is not None:
+            keys.check_run_id(run_id if runs == 1 else f"{run_id}-{runs - 1}")
+    except ValueError as exc:  # ConfigError, InvalidKey
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
     try:
@@ -97,71 +104,76 @@ def orchestrate(
     except OSError as exc:
         console.print(f"[red]error:[/red] --out {out}: {exc}")
         raise typer.Exit(2) from None
-    policy_name = policy
-    try:
-        faults = Faults(tuple(KillPlan.parse(k) for k in kill or ()), chaos, respawn)
-        if not 0.0 <= chaos <= 1.0:
-            raise ValueError(f"--chaos {chaos}: expected a probability in [0, 1]")
-        if not 0 <= external_agents <= scen.robots:
-            raise ValueError(f"--external-agents {external_agents}: expected 0..{scen.robots} (the robot count)")
-        for plan in faults.kills:
-            if plan.robot >= scen.robots:
-                raise ValueError(f"--kill {plan.robot}@{plan.step}: no robot {plan.robot} (ids 0..{scen.robots - 1})")
-        if inproc and (faults.kills or chaos or respawn or external_agents or secure or lease_ms):
-            raise ValueError(
-                "--kill, --chaos, --respawn, --external-agents, --secure and --lease-ms need the distributed runtime"
-            )
-        if credentials_dir is not None and not secure:
-            raise ValueError("--credentials-dir is only used with --secure")
-        if run_id is not None:
-            keys.check_run_id(run_id if runs == 1 else f"{run_id}-{runs - 1}")
-    except ValueError as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
-    results: list[RunResult] = []
     failed = False
     for k in range(runs):
         run_seed = seed + k
         if run_id is None:
-            this_id = make_run_id(scen.name, policy_name, run_seed, _stamp())
+            this_id = make_run_id(scen.name, policy, run_seed, _stamp())
         else:
             this_id = run_id if runs == 1 else f"{run_id}-{k}"
         spec = RunSpec(
             run_id=this_id,
             scenario=scen,
-            policy=policy_name,
+            policy=policy,
             seed=run_seed,
             max_steps=scen.max_steps,
             transport="inproc" if inproc else "zenoh",
             overrides=overrides,
+            faults=faults,
+            step_deadline_s=step_deadline,
         )
         path = out / f"{spec.run_id}.mcap"
-        with _progress(console, progress, spec) as on_step:
+        with _progress(console, progress, spec) as on_tick:
             if inproc:
                 from pvfh_swarm.orchestrator.inproc import run_logged
 
-                result = run_logged(spec, path, on_step=on_step)
+                result = run_logged(spec, path, on_tick)
             else:
                 from pvfh_swarm.orchestrator.distributed import run_distributed
 
                 result = run_distributed(
                     spec,
                     path,
-                    step_deadline_s=step_deadline,
                     listen=listen,
-                    on_step=on_step,
-                    faults=faults,
+                    on_tick=on_tick,
                     external_agents=external_agents,
                     transport=Transport(lease_ms=lease_ms, secure=secure, credentials_dir=credentials_dir),
                 )
-        results.append(result)
         failed = failed or result.failed is not None
         if json_out:
             print(json.dumps({**result.as_dict(), "log": str(path)}), flush=True)
         else:
-            print(format_result(result) + f"  [log {path}]", flush=True)
+            print(format_result(result, scen.coverage.target_ratio) + f"  [log {path}]", flush=True)
     if failed:
         raise typer.Exit(1)
+
+
+def _check_flags(
+    robots: int,
+    faults: FaultPlan,
+    step_deadline_s: float,
+    external_agents: int,
+    inproc: bool,
+    secure: bool,
+    lease_ms: int | None,
+    credentials_dir: Path | None,
+) -> None:
+    """Refuse flag combinations the runtime cannot serve (ValueError naming the flag)."""
+    if not (math.isfinite(step_deadline_s) and 0.01 <= step_deadline_s <= MAX_STEP_DEADLINE_S):
+        raise ValueError(f"--step-deadline {step_deadline_s}: expected seconds in [0.01, {MAX_STEP_DEADLINE_S:g}]")
+    if not 0 <= external_agents <= robots:
+        raise ValueError(f"--external-agents {external_agents}: expected 0..{robots} (the robot count)")
+    if external_agents and faults.chaos_rate:
+        raise ValueError("--chaos needs every agent started here (not with --external-agents)")
+    for plan in faults.kills:
+        if plan.robot >= robots - external_agents:
+            raise ValueError(f"--kill {plan.flag()}: robot {plan.robot}'s agent runs elsewhere (--external-agents)")
+    if inproc and (external_agents or secure or lease_ms):
+        raise ValueError("--external-agents, --secure and --lease-ms need the distributed runtime (not --inproc)")
+    if lease_ms is not None and not 100 <= lease_ms <= MAX_LEASE_MS:
+        raise ValueError(f"--lease-ms {lease_ms}: expected milliseconds in [100, {MAX_LEASE_MS}]")
+    if credentials_dir is not None and not secure:
+        raise ValueError("--credentials-dir is only used with --secure")
 
 
 class _progress:
@@ -181,16 +193,16 @@ class _progress:
         )
         self.task = TaskID(0)
 
-    def __enter__(self) -> Callable[[StepOutcome], None] | None:
+    def __enter__(self) -> OnTick | None:
         if not self.enabled:
             return None
         self.bar.start()
         self.task = self.bar.add_task(self.spec.run_id, total=self.spec.max_steps, coverage=0.0)
 
-        def on_step(outcome: StepOutcome) -> None:
-            self.bar.update(self.task, completed=outcome.tick.step, coverage=outcome.tick.coverage)
+        def on_tick(tick: Tick) -> None:
+            self.bar.update(self.task, completed=tick.step, coverage=tick.coverage)
 
-        return on_step
+        return on_tick
 
     def __exit__(self, *exc: object) -> None:
         if self.enabled:

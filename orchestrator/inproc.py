@@ -1,104 +1,121 @@
-"""The one-process runner: world engine and every robot's brain in one loop.
+"""The in-process run: the real world and agent nodes on an in-memory bus in virtual time.
 
-No transport at all: the loop hands each robot's feedback to its brain and the
-brains' commands to the engine, in the same order and with the same messages
-the distributed runtime sends over Zenoh, and gives every message to a sink
-(the MCAP recorder) under the same key it would cross the bus on.
+The same `WorldNode` and `AgentNode`s as in a distributed run, each on its own
+`InMemoryBus` of one virtual-time `InMemoryNetwork`, and the same observer
+recording every payload under the key it crossed. Only the transport differs:
+deadlines, repeats, losses, `--kill`, `--chaos` and `--respawn` behave as over
+Zenoh, and a two-second deadline costs no time. The network is driven on the
+calling thread until the world publishes its result (or dies, or the log
+fails, or a signal stops the run).
 """
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from pathlib import Path
 
-from pvfh_swarm.agent.brain import RobotBrain
-from pvfh_swarm.orchestrator.foxglove import FoxgloveMirror
-from pvfh_swarm.orchestrator.logformat import RESULT_METADATA, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, result_record
-from pvfh_swarm.orchestrator.recorder import McapRecorder
-from pvfh_swarm.orchestrator.runspec import RunSpec, Sink
+from pvfh_swarm.agent.node import AgentNode
+from pvfh_swarm.orchestrator.faults import FaultInjector
+from pvfh_swarm.orchestrator.observer import Mirror, RunLog, RunObserver, Write
+from pvfh_swarm.orchestrator.processes import stop_on_signals
+from pvfh_swarm.orchestrator.runspec import OnTick, RunSpec
 from pvfh_swarm.protocol import keys
-from pvfh_swarm.protocol.codec import encode
-from pvfh_swarm.protocol.messages import Command, Event, Message
-from pvfh_swarm.world.engine import StepOutcome, WorldEngine
-from pvfh_swarm.world.result import RunResult, result_json, result_of
+from pvfh_swarm.protocol.memory import InMemoryBus, InMemoryNetwork
+from pvfh_swarm.world.node import WorldNode
+from pvfh_swarm.world.result import RunResult
 
 
-def _no_sink(key: str, msg: object) -> None:
-    del key, msg
+class MemoryLauncher:
+    """Starts and kills a run's nodes on an in-memory network (see `faults.Launcher`)."""
+
+    def __init__(self, net: InMemoryNetwork, spec: RunSpec, world_bus: InMemoryBus) -> None:
+        self.net = net
+        self.spec = spec
+        self.world_bus = world_bus
+        self.agents: dict[int, tuple[InMemoryBus, AgentNode]] = {}
+        self.buses: list[InMemoryBus] = []
+
+    def start_agent(self, robot: int) -> None:
+        """A fresh agent node for `robot` on a bus of its own."""
+        bus = self.net.bus()
+        self.buses.append(bus)
+        node = AgentNode(bus, self.spec.run_id, robot, self.spec.policy)
+        self.agents[robot] = (bus, node)
+        node.start()
+
+    def kill_agent(self, robot: int) -> bool:
+        """Close the agent's bus: its token leaves, as when a process dies."""
+        entry = self.agents.pop(robot, None)
+        if entry is None:
+            return False
+        entry[0].close()
+        return True
+
+    def kill_world(self) -> None:
+        """Close the world's bus: it stops at once, without a result."""
+        self.world_bus.close()
+
+    def close(self) -> None:
+        """Close every bus started here."""
+        for bus in self.buses:
+            bus.close()
 
 
 def run_inproc(
     spec: RunSpec,
-    sink: Sink | None = None,
-    on_step: Callable[[StepOutcome], None] | None = None,
+    write: Write | None = None,
+    on_tick: OnTick | None = None,
+    mirror: Mirror | None = None,
 ) -> RunResult:
     """Run `spec` to its measure or its step cap in this process.
 
     Args:
         spec: The run.
-        sink: Receives (key, message) for every message, in bus order.
-        on_step: Called with each step's outcome (progress display).
+        write: Gets (key, payload, log time) for every payload, in bus order.
+        on_tick: Called with each tick (progress display).
+        mirror: Gets every decoded tick, feedback and world event (the Foxglove channels).
 
     Returns:
-        The run's result.
+        The world's result; `failed` says why if the run did not finish.
     """
-    emit = sink or _no_sink
-    run = spec.run_id
-    engine = WorldEngine(spec.scenario)
-    brains = {r: RobotBrain(r, spec.policy, spec.scenario, spec.seed) for r in engine.live}
-    k = _RunKeys(run, engine.live)
-    emit(k.world_event, Event(step=0, name="run_started", detail=spec.policy))
-    outcome = engine.start()
-    while True:
-        for fb in outcome.feedbacks:
-            emit(k.contact[fb.robot], fb)
-        for ev in outcome.events:
-            emit(k.world_event, ev)
-        emit(k.tick, outcome.tick)
-        if on_step is not None:
-            on_step(outcome)
-        commands: dict[int, Command] = {}
-        for fb in outcome.feedbacks:
-            reply = brains[fb.robot].on_feedback(fb)
-            emit(k.pose[fb.robot], reply.pose)
-            for ev in reply.events:
-                emit(k.robot_event[fb.robot], ev)
-            emit(k.command[fb.robot], reply.command)
-            commands[fb.robot] = reply.command
-        if engine.done:
-            break
-        outcome = engine.resolve(commands)
-    result = result_of(spec.run_id, spec.policy, spec.seed, engine)
-    emit(k.world_event, Event(step=engine.step, name="run_finished", detail=result_json(result)))
-    return result
+    net = InMemoryNetwork(virtual_time=True)
+    world_bus = net.bus()
+    world = WorldNode(
+        world_bus,
+        spec.run_info(),
+        spec.scenario,
+        step_deadline_s=spec.step_deadline_s,
+        wait_for=[keys.alive_recorder(spec.run_id)],
+        faults=spec.faults,
+    )
+    launcher = MemoryLauncher(net, spec, world_bus)
+    observer = RunObserver(spec.run_id, write, mirror)
+    injector = FaultInjector(spec, launcher, observer.record)
+    observer.follow(injector, on_tick)
+    observer_bus = net.bus()
+    stop: list[str] = []
+    try:
+        with stop_on_signals(stop):
+            observer.attach(observer_bus)
+            world.open()
+            for robot in range(spec.robots):
+                launcher.start_agent(robot)
+            net.run(until=lambda: world.done.is_set() or observer.failed.is_set() or bool(stop))
+    finally:
+        launcher.close()
+        observer_bus.close()
+        world_bus.close()
+    if stop:
+        return spec.failed(f"interrupted by {stop[0]}", observer.tick)
+    if observer.failure is not None:
+        return spec.failed(observer.failure, observer.tick)
+    if world.result is None:
+        return spec.failed(f"the world stopped without a result at step {observer.step}", observer.tick)
+    return world.result
 
 
-class _RunKeys:
-    """Every key of a run, spelled once (by `protocol.keys`) and reused each step."""
-
-    def __init__(self, run: str, robots: list[int]) -> None:
-        self.world_event = keys.world_event(run)
-        self.tick = keys.tick(run)
-        self.contact = {r: keys.contact(run, r) for r in robots}
-        self.pose = {r: keys.pose(run, r) for r in robots}
-        self.command = {r: keys.command(run, r) for r in robots}
-        self.robot_event = {r: keys.robot_event(run, r) for r in robots}
-
-
-def run_logged(spec: RunSpec, path: Path, on_step: Callable[[StepOutcome], None] | None = None) -> RunResult:
-    """`run_inproc` with every message recorded to the MCAP file `path`."""
-    attachments = [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, spec.scenario.text.encode("utf-8"))]
-    with McapRecorder(path, spec.metadata().to_record(), attachments) as rec:
-        write = rec.write
-        clock = time.time_ns
-        mirror = FoxgloveMirror(rec, spec.scenario)
-
-        def sink(key: str, msg: Message) -> None:
-            now = clock()
-            write(key, encode(msg), now)
-            mirror.on_message(msg, now)
-
-        result = run_inproc(spec, sink, on_step)
-        rec.add_metadata(RESULT_METADATA, result_record(result))
+def run_logged(spec: RunSpec, path: Path, on_tick: OnTick | None = None) -> RunResult:
+    """`run_inproc` with every message recorded to the MCAP file `path`, the result written last."""
+    with RunLog(spec, path) as log:
+        result = run_inproc(spec, log.write, on_tick, log.mirror.on_message)
+        log.finish(result)
     return result

@@ -17,7 +17,10 @@ Layout (`<run>` is the run id, `<id>` a robot id, 0..N-1):
 
 from __future__ import annotations
 
+import functools
 import re
+from dataclasses import dataclass
+from enum import Enum
 
 ROOT = "pvfh"
 RUN_ID_PATTERN = re.compile(r"[A-Za-z0-9_-]{1,64}")
@@ -134,4 +137,52 @@ def robot_of(key: str) -> int | None:
     for i, part in enumerate(parts[:-1]):
         if part == "robot" and parts[i + 1].isdigit():
             return int(parts[i + 1])
+    return None
+
+
+class Kind(Enum):
+    """What a concrete key of a run carries (the table in the module docstring)."""
+
+    POSE = "pose"
+    COMMAND = "cmd"
+    FEEDBACK = "contact"
+    ROBOT_EVENT = "robot_event"
+    TICK = "step"
+    WORLD_EVENT = "world_event"
+    RUN_INFO = "run"
+    ORCHESTRATOR_EVENT = "orchestrator_event"
+    ALIVE = "alive"
+
+
+@dataclass(frozen=True, slots=True)
+class Parsed:
+    """A run's concrete key, taken apart."""
+
+    run: str
+    kind: Kind
+    robot: int | None = None
+    """The robot id, for robot keys and robot tokens."""
+
+
+_ROBOT_LEAVES = {"pose": Kind.POSE, "cmd": Kind.COMMAND, "contact": Kind.FEEDBACK, "event": Kind.ROBOT_EVENT}
+_WORLD_LEAVES = {"step": Kind.TICK, "event": Kind.WORLD_EVENT, "run": Kind.RUN_INFO}
+
+
+@functools.lru_cache(maxsize=8192)
+def parse(key: str) -> Parsed | None:
+    """What `key` is (one of the run's keys built above), or None for any other key."""
+    parts = key.split("/")
+    if len(parts) < 3 or parts[0] != ROOT or not RUN_ID_PATTERN.fullmatch(parts[1]):
+        return None
+    run, area, rest = parts[1], parts[2], parts[3:]
+    if area == "robot" and len(rest) == 2 and rest[0].isdigit() and rest[1] in _ROBOT_LEAVES:
+        return Parsed(run, _ROBOT_LEAVES[rest[1]], int(rest[0]))
+    if area == "world" and len(rest) == 1 and rest[0] in _WORLD_LEAVES:
+        return Parsed(run, _WORLD_LEAVES[rest[0]])
+    if area == "orchestrator" and rest == ["event"]:
+        return Parsed(run, Kind.ORCHESTRATOR_EVENT)
+    if area == "alive" and rest[:1] == ["robot"] and len(rest) == 2 and rest[1].isdigit():
+        return Parsed(run, Kind.ALIVE, int(rest[1]))
+    if area == "alive" and len(rest) == 1 and rest[0] in ("world", "recorder"):
+        return Parsed(run, Kind.ALIVE)
     return None

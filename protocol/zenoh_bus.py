@@ -34,8 +34,9 @@ import json
 import os
 import socket
 import threading
+import time
 import weakref
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -43,15 +44,15 @@ import zenoh
 
 from pvfh_swarm.protocol.bus import (
     Bus,
-    Gate,
-    Handle,
-    HandleSet,
     QueryHandler,
+    ReplyCallback,
     SampleCallback,
     TokenCallback,
     check_key,
     check_key_expr,
 )
+from pvfh_swarm.protocol.handles import Gate, Handle, HandleSet, call_logged
+from pvfh_swarm.protocol.scheduler import ThreadedScheduler, schedule_timer
 
 Mode = Literal["router", "peer", "client"]
 
@@ -172,6 +173,7 @@ class ZenohBus(Bus):
         self._handles = HandleSet()
         self._lock = threading.Lock()
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._timers = ThreadedScheduler("zenoh-bus-timers")  # its thread starts with the first timer
         # zenoh-python's callback threads are not daemons: a process that ends with a
         # session still open never exits. So close at interpreter shutdown, in the
         # hook CPython runs *before* it joins non-daemon threads (atexit runs after).
@@ -260,20 +262,38 @@ class ZenohBus(Bus):
         queryable = self._session.declare_queryable(key, on_query)
         return self._handles.track(lambda: _undeclare(gate, queryable))
 
-    def query(self, key: str, timeout_s: float) -> bytes | None:
-        """See `Bus.query`. Returns as soon as the first successful reply arrives."""
+    def query(self, key: str, timeout_s: float, on_reply: ReplyCallback) -> None:
+        """See `Bus.query`. `on_reply` runs on a Zenoh thread, at the first good reply or when the query ends."""
         check_key_expr(key)
         self._handles.check_open()
-        replies = self._session.get(key, timeout=max(timeout_s, 0.001), consolidation=zenoh.ConsolidationMode.NONE)
-        for reply in replies:
+        answered = threading.Lock()
+        what = f"reply callback of {key!r}"
+
+        def answer(payload: bytes | None) -> None:
+            if answered.acquire(blocking=False):  # the first answer wins
+                call_logged(what, on_reply, payload)
+
+        def on_item(reply: zenoh.Reply) -> None:
             ok = reply.ok
             if ok is not None:
-                return ok.payload.to_bytes()
-        return None
+                answer(ok.payload.to_bytes())
+
+        # `drop` runs once every replier has answered or the timeout has passed.
+        handler = zenoh.handlers.Callback(on_item, lambda: answer(None))
+        self._session.get(key, handler, timeout=max(timeout_s, 0.001), consolidation=zenoh.ConsolidationMode.NONE)
+
+    def now(self) -> float:
+        """See `Bus.now`: the monotonic clock."""
+        return time.monotonic()
+
+    def call_later(self, delay_s: float, fn: Callable[[], None]) -> Handle:
+        """See `Bus.call_later`. Timers run on one thread of this bus, one at a time."""
+        return schedule_timer(self._handles, lambda timer: self._timers.schedule(delay_s, timer), fn)
 
     def close(self) -> None:
         """See `Bus.close`: undeclares everything (tokens last), then closes the session."""
         if self._handles.close_all():
+            self._timers.stop()
             with self._lock:
                 self._publishers.clear()
             self._session.close()  # type: ignore[no-untyped-call]  # zenoh's stub lacks '-> None'

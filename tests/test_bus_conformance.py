@@ -24,7 +24,8 @@ from typing import cast
 import pytest
 import zenoh
 
-from pvfh_swarm.protocol.bus import Bus, BusClosedError, InMemoryNetwork, InvalidKeyExpr, key_matches
+from pvfh_swarm.protocol.bus import Bus, BusClosedError, InvalidKeyExpr, key_matches, query_wait
+from pvfh_swarm.protocol.memory import InMemoryNetwork
 from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 TIMEOUT_S = 10.0
@@ -276,14 +277,14 @@ def test_closed_watcher_reports_nothing(net: Net) -> None:
 
 def test_query_gets_the_served_reply(net: Net) -> None:
     net.a.serve("svc/info", lambda: b"hello")
-    assert wait_until(lambda: net.b.query("svc/info", timeout_s=0.5) == b"hello")
-    assert net.b.query("svc/*", timeout_s=1.0) == b"hello"
-    assert net.a.query("svc/info", timeout_s=1.0) == b"hello"  # the serving bus itself
+    assert wait_until(lambda: query_wait(net.b, "svc/info", 0.5) == b"hello")
+    assert query_wait(net.b, "svc/*", 1.0) == b"hello"
+    assert query_wait(net.a, "svc/info", 1.0) == b"hello"  # the serving bus itself
 
 
 def test_query_without_replier_returns_none(net: Net) -> None:
     start = time.monotonic()
-    assert net.b.query("svc/nobody", timeout_s=0.3) is None
+    assert query_wait(net.b, "svc/nobody", 0.3) is None
     assert time.monotonic() - start < 0.3 + 2.0
 
 
@@ -301,7 +302,7 @@ def test_query_times_out_on_a_slow_replier(net: Net) -> None:
 
         def timed_query() -> bool:
             start = time.monotonic()
-            assert net.b.query("svc/slow", timeout_s=0.3) is None
+            assert query_wait(net.b, "svc/slow", 0.3) is None
             timings.append(time.monotonic() - start)
             return entered.is_set()
 
@@ -319,14 +320,60 @@ def test_a_raising_handler_gives_no_reply(net: Net) -> None:
         raise RuntimeError("handler failure (expected by the test)")
 
     net.a.serve("svc/broken", broken)
-    assert wait_until(lambda: net.b.query("svc/broken", timeout_s=0.3) is None and bool(calls.snapshot()))
+    assert wait_until(lambda: query_wait(net.b, "svc/broken", 0.3) is None and bool(calls.snapshot()))
 
 
 def test_closed_queryable_does_not_reply(net: Net) -> None:
     handle = net.a.serve("svc/gone", lambda: b"here")
-    assert wait_until(lambda: net.b.query("svc/gone", timeout_s=0.5) == b"here")
+    assert wait_until(lambda: query_wait(net.b, "svc/gone", 0.5) == b"here")
     handle.close()
-    assert net.b.query("svc/gone", timeout_s=0.3) is None
+    assert query_wait(net.b, "svc/gone", 0.3) is None
+
+
+def test_query_answers_exactly_once_on_a_bus_thread(net: Net) -> None:
+    net.a.serve("svc/once", lambda: b"one")
+    net.b.serve("svc/once", lambda: b"two")  # two repliers: still one answer
+    assert wait_until(lambda: query_wait(net.b, "svc/once", 0.5) is not None)
+    answers = Inbox()
+    net.b.query("svc/once", 0.5, lambda payload: answers.add(payload, threading.get_ident()))
+    assert answers.wait_for(lambda items: len(items) >= 1)
+    assert not answers.wait_for(lambda items: len(items) > 1, 1.0)  # the timeout passes: no second call
+    assert answers.snapshot()[0][0] in (b"one", b"two")
+    assert answers.snapshot()[0][1] != threading.get_ident()
+
+
+# --------------------------------------------------------------------------- timers
+
+
+def test_timers_fire_in_order_after_their_delay(net: Net) -> None:
+    fired = Inbox()
+    start = net.a.now()
+    for delay in (0.15, 0.05, 0.1):
+        net.a.call_later(delay, lambda d=delay: fired.add(d, net.a.now() - start, threading.get_ident()))
+    assert fired.wait_for(lambda items: len(items) == 3)
+    assert [item[0] for item in fired.snapshot()] == [0.05, 0.1, 0.15]
+    assert all(cast(float, elapsed) >= delay for delay, elapsed, _ in fired.snapshot())
+    assert all(item[2] != threading.get_ident() for item in fired.snapshot())
+
+
+def test_a_cancelled_timer_never_fires(net: Net) -> None:
+    fired = Inbox()
+    kept = net.a.call_later(0.1, lambda: fired.add("kept"))
+    dropped = net.a.call_later(0.05, lambda: fired.add("dropped"))
+    dropped.close()
+    assert fired.wait_contains(("kept",))
+    assert fired.snapshot() == [("kept",)] and kept.closed  # a fired timer's handle closes itself
+
+
+def test_closing_the_bus_cancels_its_timers(net: Net) -> None:
+    bus, fired = net.bus(), Inbox()
+    bus.call_later(0.05, lambda: fired.add("late"))
+    bus.close()
+    net.a.call_later(0.2, lambda: fired.add("marker"))
+    assert fired.wait_contains(("marker",))
+    assert ("late",) not in fired.snapshot()
+    with pytest.raises(BusClosedError):
+        bus.call_later(0.1, lambda: None)
 
 
 # --------------------------------------------------------------------------- close
@@ -348,7 +395,7 @@ def test_close_is_idempotent_and_final(net: Net) -> None:
     with pytest.raises(BusClosedError):
         bus.declare_token("z/alive")
     with pytest.raises(BusClosedError):
-        bus.query("z/q", timeout_s=0.1)
+        bus.query("z/q", 0.1, lambda payload: None)
 
 
 def test_a_callback_may_close_its_own_bus(net: Net) -> None:

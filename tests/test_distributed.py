@@ -7,6 +7,7 @@ over Zenoh as in one process, with no deadline missed.
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 import threading
@@ -19,6 +20,7 @@ import msgpack
 import pytest
 
 from pvfh_swarm.analysis.logread import read_log
+from pvfh_swarm.config.faults import FaultPlan, KillPlan
 from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.distributed import run_distributed
 from pvfh_swarm.orchestrator.inproc import run_logged
@@ -138,21 +140,30 @@ def test_malformed_payloads_are_dropped_and_the_run_is_unchanged(tmp_path: Path)
     assert (ra.steps_run, ra.final_coverage) == (rb.steps_run, rb.final_coverage)
 
 
-def test_agent_that_leaves_is_lost_and_the_run_goes_on(tmp_path: Path) -> None:
-    from pvfh_swarm.orchestrator.distributed import Faults, KillPlan
-
-    # long enough (the coverage stop is off) that the kill lands long before the end
-    s = load_run_scenario("sim2", ["coverage.target_ratio=1.0"], 4, 1500)
-    b = RunSpec("leave", s, "pvfh", 2, 1500, "zenoh", ("coverage.target_ratio=1.0",))
-    t0 = time.monotonic()
-    rb = run_distributed(b, tmp_path / "b.mcap", faults=Faults(kills=(KillPlan(robot=2, step=10),)))
-    assert time.monotonic() - t0 < 120
-    assert rb.failed is None
-    assert rb.robots_lost == (2,)
-    lost = [e for e in events(tmp_path / "b.mcap") if e.name == "robot_lost"]
-    assert [e.robot for e in lost] == [2] and lost[0].step >= 10
-    poses = trajectories(tmp_path / "b.mcap")
-    assert max(p.step for p in poses["robot/2/pose"]) < 1500 == max(p.step for p in poses["robot/1/pose"])  # type: ignore[attr-defined]
+@pytest.mark.parametrize("respawn", [False, True])
+def test_planned_losses_are_the_same_in_both_modes(tmp_path: Path, respawn: bool) -> None:
+    """A killed (and respawned) robot: same losses at the same steps, same messages, over Zenoh as in memory."""
+    plan = FaultPlan(kills=(KillPlan(robot=2, step=10),), respawn=respawn)
+    s = load_run_scenario("sim2", ["coverage.target_ratio=1.0"], 4, 40)
+    a = RunSpec("kia", s, "pvfh", 2, 40, "inproc", ("coverage.target_ratio=1.0",), plan)
+    b = dataclasses.replace(a, run_id="kib", transport="zenoh")
+    ra = run_logged(a, tmp_path / "a.mcap")
+    rb = run_distributed(b, tmp_path / "b.mcap")
+    assert rb.failed is None and ra.failed is None
+    assert ra.robots_lost == rb.robots_lost == (2,)
+    assert (ra.final_coverage, ra.steps_run) == (rb.final_coverage, rb.steps_run)
+    for path in (tmp_path / "a.mcap", tmp_path / "b.mcap"):
+        evs = events(path)
+        assert [(e.step, e.robot) for e in evs if e.name == "robot_lost"] == [(10, 2)]
+        assert [(e.step, e.robot) for e in evs if e.name == "robot_killed"] == [(10, 2)]
+        assert [(e.step, e.robot) for e in evs if e.name == "robot_respawned"] == ([(10, 2)] if respawn else [])
+    ta, tb = trajectories(tmp_path / "a.mcap"), trajectories(tmp_path / "b.mcap")
+    assert ta.keys() == tb.keys()
+    for key in ta:
+        dedup = [m for i, m in enumerate(tb[key]) if i == 0 or m != tb[key][i - 1]]
+        assert ta[key] == dedup, key
+    last = max(p.step for p in ta["robot/2/pose"])  # type: ignore[attr-defined]
+    assert last == (40 if respawn else 9)
 
 
 def test_late_joiner_is_waited_for(tmp_path: Path) -> None:

@@ -13,8 +13,9 @@ from pathlib import Path
 import pytest
 
 from pvfh_swarm.analysis.logread import read_log
+from pvfh_swarm.config.faults import NO_FAULTS, WORLD, FaultPlan, KillPlan
 from pvfh_swarm.config.run import load_run_scenario
-from pvfh_swarm.orchestrator.distributed import WORLD, Faults, KillPlan, run_distributed
+from pvfh_swarm.orchestrator.distributed import run_distributed
 from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol.codec import DecodeError, decode
 from pvfh_swarm.protocol.messages import Event
@@ -22,9 +23,11 @@ from pvfh_swarm.protocol.messages import Event
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(240)]
 
 
-def spec(run_id: str, robots: int, max_steps: int, overrides: tuple[str, ...] = ()) -> RunSpec:
+def spec(
+    run_id: str, robots: int, max_steps: int, overrides: tuple[str, ...] = (), faults: FaultPlan = NO_FAULTS
+) -> RunSpec:
     s = load_run_scenario("sim2", overrides, robots, max_steps)
-    return RunSpec(run_id, s, "pvfh", 3, s.max_steps, "zenoh", overrides)
+    return RunSpec(run_id, s, "pvfh", 3, s.max_steps, "zenoh", overrides, faults)
 
 
 def events(path: Path) -> list[tuple[int, Event]]:
@@ -65,25 +68,56 @@ def children_of(parent: int) -> list[int]:
 
 
 def test_two_kills_are_two_losses_and_the_run_finishes(tmp_path: Path) -> None:
-    faults = Faults(kills=(KillPlan(3, 20), KillPlan(7, 60)))
-    # long enough (the coverage stop is off) that both kills land long before the end
-    r = run_distributed(spec("kills", 10, 1000, ("coverage.target_ratio=1.0",)), tmp_path / "k.mcap", faults=faults)
-    assert r.failed is None and r.steps_run == 1000
+    faults = FaultPlan(kills=(KillPlan(3, 20), KillPlan(7, 60)))
+    r = run_distributed(spec("kills", 10, 100, ("coverage.target_ratio=1.0",), faults), tmp_path / "k.mcap")
+    assert r.failed is None and r.steps_run == 100
     assert sorted(r.robots_lost) == [3, 7]
     evs = events(tmp_path / "k.mcap")
     killed = {m.robot: t for t, m in evs if m.name == "robot_killed"}
     lost = {m.robot: (t, m) for t, m in evs if m.name == "robot_lost"}
     assert killed.keys() == lost.keys() == {3, 7}
     for robot, (t, m) in lost.items():
-        detect_ms = (t - killed[robot]) / 1e6
-        assert 0 <= detect_ms < 2000, f"robot {robot}: {detect_ms:.1f} ms from SIGKILL to robot_lost"
-        assert m.step >= {3: 20, 7: 60}[robot]
+        # the world applies a planned loss at its step; the orchestrator then kills the process
+        kill_ms = (killed[robot] - t) / 1e6
+        assert 0 <= kill_ms < 2000, f"robot {robot}: {kill_ms:.1f} ms from robot_lost to SIGKILL"
+        assert m.step == {3: 20, 7: 60}[robot] and m.detail.startswith("fault injection")
+
+
+def test_an_agent_killed_from_outside_is_lost_by_liveliness(tmp_path: Path) -> None:
+    """An unplanned death (SIGKILL by someone else): the world notices its token leave within milliseconds."""
+    import threading
+
+    s = spec("outside", 3, 3000, ("coverage.target_ratio=1.0",))  # long enough that the kill lands first
+    box: list[object] = []
+    t = threading.Thread(target=lambda: box.append(run_distributed(s, tmp_path / "o.mcap")), daemon=True)
+    t.start()
+    deadline = time.monotonic() + 60
+    victim = None
+    while victim is None and time.monotonic() < deadline:
+        for pid in children_of(os.getpid()):
+            try:
+                cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"pvfh_swarm.agent.cli" in cmd and cmd[cmd.index(b"--id") + 1] == b"1":
+                victim = pid
+        time.sleep(0.05)  # polling /proc for the process, bounded by the deadline
+    assert victim is not None, "agent 1 never started"
+    log = tmp_path / "o.log"
+    while "run started" not in log.read_text() and time.monotonic() < deadline:
+        time.sleep(0.05)  # polling a file for a condition, bounded by the deadline
+    os.kill(victim, signal.SIGKILL)
+    t.join(120)
+    assert box and box[0].failed is None  # type: ignore[attr-defined]
+    lost = [m for _, m in events(tmp_path / "o.mcap") if m.name == "robot_lost"]
+    assert [(m.robot, m.detail) for m in lost] == [(1, "liveliness")]
+    assert 0 <= lost[0].value < 2000
 
 
 def test_respawned_robot_rejoins_at_its_last_pose(tmp_path: Path) -> None:
-    # a long run (coverage target 1.0 is never met) so the new process has time to start
-    s = spec("respawn", 3, 10_000, ("coverage.target_ratio=1.0",))
-    r = run_distributed(s, tmp_path / "r.mcap", faults=Faults(kills=(KillPlan(1, 5),), respawn=True))
+    # the world waits at the next step for the new process: a short run is enough
+    faults = FaultPlan(kills=(KillPlan(1, 5),), respawn=True)
+    r = run_distributed(spec("respawn", 3, 20, ("coverage.target_ratio=1.0",), faults), tmp_path / "r.mcap")
     assert r.failed is None
     names = [(m.name, m.robot) for _, m in events(tmp_path / "r.mcap")]
     assert ("robot_killed", 1) in names and ("robot_lost", 1) in names and ("robot_respawned", 1) in names
@@ -92,8 +126,8 @@ def test_respawned_robot_rejoins_at_its_last_pose(tmp_path: Path) -> None:
 
 def test_world_death_fails_the_run_and_agents_exit(tmp_path: Path) -> None:
     t0 = time.monotonic()
-    s = spec("wdeath", 3, 100_000, ("coverage.target_ratio=1.0",))
-    r = run_distributed(s, tmp_path / "w.mcap", faults=Faults(kills=(KillPlan(WORLD, 10),)))
+    s = spec("wdeath", 3, 100_000, ("coverage.target_ratio=1.0",), FaultPlan(kills=(KillPlan(WORLD, 10),)))
+    r = run_distributed(s, tmp_path / "w.mcap")
     assert r.failed is not None and "world exited" in r.failed
     assert time.monotonic() - t0 < 60
     log = read_log(tmp_path / "w.mcap")

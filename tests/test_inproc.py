@@ -8,6 +8,7 @@ from pvfh_swarm.config.policies import BUILTIN_POLICIES as POLICY_NAMES
 from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.inproc import run_inproc
 from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.protocol.codec import decode
 from pvfh_swarm.protocol.messages import Command, Feedback, Message, Pose, Tick
 from pvfh_swarm.world.geometry import Geometry
 from pvfh_swarm.world.result import RunResult
@@ -28,7 +29,7 @@ def spec_for(scenario: str, policy: str, seed: int = 1, overrides: tuple[str, ..
 
 def collect(spec: RunSpec) -> tuple[list[tuple[str, Message]], RunResult]:
     out: list[tuple[str, Message]] = []
-    result = run_inproc(spec, lambda k, m: out.append((k, m)))
+    result = run_inproc(spec, lambda key, payload, _ns: out.append((key, decode(payload))))
     return out, result
 
 

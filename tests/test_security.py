@@ -23,6 +23,7 @@ import pytest
 import zenoh
 
 from pvfh_swarm.protocol import keys, security
+from pvfh_swarm.protocol.bus import query_wait
 from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(120)]
@@ -274,7 +275,7 @@ def test_robot_gets_what_an_agent_needs(router: SecureRouter) -> None:
     robot1 = router.client("robot1")
     world = Inbox()
     robot1.watch_tokens(keys.alive_world(RUN), world.add, lambda key: None)
-    assert robot1.query(keys.run_info(RUN), timeout_s=WAIT_S) == b"run-info"
+    assert query_wait(robot1, keys.run_info(RUN), WAIT_S) == b"run-info"
     assert world.wait_for(has(keys.alive_world(RUN)))
     got = Inbox()
     robot1.subscribe(keys.world_event(RUN), got.add)

@@ -1,13 +1,15 @@
 """`pvfh-world`: the world authority process (embedded Zenoh router by default).
 
 Thin: parse flags, load the scenario, open the bus, run `WorldNode`, print the
-result as one JSON line on stdout. Exit 0 when the run finished, 1 when it
-failed (robots never joined, every robot lost, stopped by a signal), 2 on bad
-input.
+result as one JSON line on stdout (the orchestrator that started this process
+takes the result from there, never from the bus). Exit 0 when the run
+finished, 1 when it failed (robots never joined, every robot lost, the
+recorder left, stopped by a signal), 2 on bad input.
 """
 
 from __future__ import annotations
 
+import logging
 import signal
 import sys
 import threading
@@ -16,12 +18,13 @@ from typing import Annotated
 
 import typer
 
+from pvfh_swarm import logs
+from pvfh_swarm.config.faults import FaultPlan, KillPlan
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.policies import check_policy_name
-from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.run import load_run_scenario, run_info
 from pvfh_swarm.protocol import keys
-from pvfh_swarm.protocol.messages import RunInfo
-from pvfh_swarm.world.node import DEFAULT_JOIN_TIMEOUT_S, WorldNode, stderr_log
+from pvfh_swarm.world.node import DEFAULT_JOIN_TIMEOUT_S, WorldNode
 from pvfh_swarm.world.result import result_json
 
 app = typer.Typer(add_completion=False, help=__doc__)
@@ -29,17 +32,6 @@ app = typer.Typer(add_completion=False, help=__doc__)
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 LINGER_S = 5.0
 """After the run, how long the world waits for agents and observers to leave before closing."""
-
-
-def parse_overrides(items: list[str]) -> tuple[tuple[str, str], ...]:
-    """ "section.key=value" strings as RunInfo params pairs."""
-    out = []
-    for item in items:
-        if "=" not in item:
-            raise ConfigError(f"override {item!r}: expected section.key=value")
-        k, v = item.split("=", 1)
-        out.append((k.strip(), v.strip()))
-    return tuple(out)
 
 
 @app.command()
@@ -68,29 +60,31 @@ def world(
     credentials_dir: Annotated[
         str | None, typer.Option(help="With --secure: folder of credentials (router.dict, <user>.password).")
     ] = None,
+    kill: Annotated[
+        list[str] | None, typer.Option(help="Planned loss ROBOT@STEP (the orchestrator kills the process).")
+    ] = None,
+    chaos: Annotated[float, typer.Option(help="Each step, lose each live robot with this probability (seeded).")] = 0.0,
+    respawn: Annotated[
+        bool, typer.Option(help="Wait at the next step for a replacement of each planned loss.")
+    ] = False,
 ) -> None:
     """Run the world authority for one run."""
     from pvfh_swarm.protocol.security import CredentialError, load_credentials, router_security_config
     from pvfh_swarm.protocol.zenoh_bus import Mode, ZenohBus, zenoh_config
 
-    log = stderr_log
+    logs.configure("world")
+    log = logging.getLogger("pvfh_swarm.world").info
     try:
         keys.check_run_id(run_id)
         check_policy_name(policy)
-        overrides = parse_overrides(param or [])
-        scen = load_run_scenario(scenario, [f"{k}={v}" for k, v in overrides], robots, max_steps)
+        faults = FaultPlan(tuple(KillPlan.parse(k) for k in kill or ()), chaos, respawn)
+        overrides = tuple(param or ())
+        scen = load_run_scenario(scenario, overrides, robots, max_steps)
+        faults.check_robots(scen.robots)
+        info = run_info(run_id, scen, policy, seed, overrides)
     except (ConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(2) from None
-    info = RunInfo(
-        run_id=run_id,
-        seed=seed,
-        scenario_toml=scen.text,
-        max_steps=scen.max_steps,
-        robots=tuple(range(scen.robots)),
-        policy=policy,
-        params=overrides,
-    )
     mode: Mode = "peer" if connect else "router"
     try:
         extra = {}
@@ -120,30 +114,30 @@ def world(
         )
         raise typer.Exit(2) from None
     wait_for = [keys.alive_recorder(run_id)] if wait_recorder else []
-    node = WorldNode(bus, info, scen, step_deadline_s=step_deadline, join_timeout_s=join_timeout, wait_for=wait_for)
+    node = WorldNode(
+        bus, info, scen, step_deadline_s=step_deadline, join_timeout_s=join_timeout, wait_for=wait_for, faults=faults
+    )
 
     def on_signal(signum: int, frame: object) -> None:
         del frame
         log(f"signal {signal.Signals(signum).name}: stopping")
-        node.stop()
+        node.stop(f"stopped by {signal.Signals(signum).name}")
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    code = 0
     try:
         node.open()
         log(f"run {run_id}: {scen.name}, {scen.robots} robots, policy {policy}, seed {seed}; waiting for robots")
-        if not node.wait_joined():
-            code = 1
-        else:
-            result = node.run_loop()
-            print(result_json(result), flush=True)
-            code = 0 if result.failed is None else 1
-            linger(node)
+        while not node.done.wait(0.5):  # a timed wait, so that signals are handled promptly
+            pass
+        result = node.result
+        assert result is not None
+        print(result_json(result), flush=True)
+        linger(node)
     finally:
         node.close()
         bus.close()
-    raise typer.Exit(code)
+    raise typer.Exit(0 if result.failed is None else 1)
 
 
 def linger(node: WorldNode) -> None:

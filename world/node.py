@@ -1,44 +1,52 @@
-"""The world authority as a bus node: the engine's step loop in lockstep over a `Bus`.
+"""The world authority as a bus node: the engine's lockstep, driven by bus events and timers.
 
-Lifecycle: joining (serving RunInfo, waiting for the expected robots'
-liveliness tokens) -> running (one lockstep step after another) -> stopping
-(publishing the result, closing). Each step: feedback goes to every live
-robot on its `contact` key; the node then waits until every live robot's
-command for the next step has arrived, or the step deadline passes (a robot
-that misses it stays still for that step, logged as `deadline_missed`). A
-robot whose liveliness token goes away is removed (`robot_lost`). Every
-incoming payload is validated; anything malformed, of the wrong kind, for
-the wrong robot or out of range is dropped with a logged reason.
+Lifecycle: joining (serving RunInfo, waiting for the expected robots' liveliness
+tokens and any awaited observer) -> running (one lockstep step after another)
+-> done (the result published). Each step: feedback goes to every live robot on
+its `contact` key; once every live robot's command for the next step has
+arrived, or the step deadline passes (a robot that misses it stays still for
+that step, logged as `deadline_missed`), the engine resolves the step.
+Feedback not answered within `resend_after_s` is sent again (at least once).
+A robot whose token goes away is lost (`robot_lost`); one that comes back
+rejoins at its last pose. Planned losses (`FaultPlan`) are applied at their
+step, and with `respawn` the world waits at the next step for the replacement.
+If an awaited observer (the recorder of the orchestrator that started the run)
+leaves, the run fails: no run goes on without anyone to record it.
 
-Wall-clock time lives only here (deadlines, loss timing); the engine is pure.
+Nothing here blocks or reads a clock of its own: every handler runs on a bus
+thread (a Zenoh callback, a timer, or the one thread of a virtual-time
+in-memory network) under the node's lock, and time is the bus's `now()`. So the
+same node runs a distributed run in real time and an in-process run in virtual
+time, where a two-second deadline takes no time at all.
 """
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import math
-import sys
 import threading
-import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import Enum
 
+from pvfh_swarm.config.faults import FAULT_DETAIL, NO_FAULTS, FaultPlan
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.protocol import keys
-from pvfh_swarm.protocol.bus import Bus, Handle
+from pvfh_swarm.protocol.bus import Bus, BusClosedError, Handle
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
-from pvfh_swarm.protocol.messages import Command, Event, Message, Pose, RunInfo
+from pvfh_swarm.protocol.messages import Command, Event, Message, Pose, RunInfo, Tick
 from pvfh_swarm.world.engine import StepOutcome, WorldEngine
 from pvfh_swarm.world.result import RunResult, result_json, result_of
 
+_LOG = logging.getLogger("pvfh_swarm.world")
+
 MAX_DROP_EVENTS_PER_STEP = 20
 """Dropped-message events published per step; more are only counted (no amplification)."""
-
 DEFAULT_RESEND_AFTER_S = 0.5
 """A robot that has not answered a step's feedback after this gets it again."""
-
 DEFAULT_JOIN_TIMEOUT_S = 60.0
-"""How long the world waits for every expected robot to join."""
+"""How long the world waits for every expected robot to join (and for a respawned one to rejoin)."""
 
 
 class Phase(Enum):
@@ -46,21 +54,17 @@ class Phase(Enum):
 
     JOINING = "joining"
     RUNNING = "running"
-    STOPPING = "stopping"
     DONE = "done"
 
 
-def stderr_log(line: str) -> None:
-    """Default log sink: one line on stderr."""
-    print(f"[world] {line}", file=sys.stderr, flush=True)
-
-
 @dataclass
-class _StepState:
-    """What has arrived for the step being waited on (guarded by the node's lock)."""
+class _Pending:
+    """The step being waited on: the commands in, and when to give up or resend."""
 
     step: int = 0
     commands: dict[int, Command] = field(default_factory=dict)
+    deadline_s: float = 0.0
+    resend_s: float = 0.0
 
 
 class WorldNode:
@@ -69,13 +73,13 @@ class WorldNode:
     Args:
         bus: The bus (a Zenoh session in the world process, or in-memory).
         run_info: The run (id, seed, scenario text, cap, expected robot ids, policy).
-        scenario: The scenario parsed from `run_info` (with overrides applied).
+        scenario: The scenario built from `run_info` (`pvfh_swarm.config.run.prepare_scenario`).
         step_deadline_s: How long a step waits for every live robot's command.
-        join_timeout_s: How long to wait for every expected robot to join.
-        wait_for: Extra liveliness keys to wait for before starting (e.g. the recorder).
+        join_timeout_s: How long to wait for every expected robot (and a respawned one) to join.
+        wait_for: Liveliness keys of observers to wait for before starting (the recorder);
+            the run fails if one leaves while it runs.
         resend_after_s: Repeat a step's feedback to robots that have not answered after this.
-        log: Where log lines go.
-        on_step: Called with each step's outcome (after it is published).
+        faults: Robots lost on purpose (`--kill`, `--chaos`, `--respawn`).
     """
 
     def __init__(
@@ -87,54 +91,128 @@ class WorldNode:
         join_timeout_s: float = DEFAULT_JOIN_TIMEOUT_S,
         wait_for: Iterable[str] = (),
         resend_after_s: float = DEFAULT_RESEND_AFTER_S,
-        log: Callable[[str], None] = stderr_log,
-        on_step: Callable[[StepOutcome], None] | None = None,
+        faults: FaultPlan = NO_FAULTS,
     ) -> None:
         self.bus = bus
         self.info = run_info
         self.run = run_info.run_id
-        self.scenario = scenario
         self.engine = WorldEngine(scenario, run_info.robots)
         self.expected = frozenset(run_info.robots)
         self.step_deadline_s = step_deadline_s
         self.join_timeout_s = join_timeout_s
-        self.wait_for = set(wait_for)
-        self.log = log
-        self.on_step = on_step
+        self.resend_after_s = resend_after_s
+        self.faults = faults
+        self.wait_for = frozenset(wait_for)
         self.phase = Phase.JOINING
         self.missed = 0
         self.dropped = 0
         self.resent = 0
-        self.resend_after_s = resend_after_s
-        self._sent_feedback: dict[int, bytes] = {}
-        self._finished = False
-        self._failed: str | None = None
-        self._deadline = 0.0
-        self._resend_at = 0.0
-        self._drops_this_step = 0
-        self._lock = threading.Condition()
-        self._joined: set[int] = set()
-        self._left: set[int] = set()
-        self._rejoined: set[int] = set()
-        self._present_extra: set[str] = set()
-        self._last_seen_ns: dict[int, int] = {}
-        self._pending = _StepState()
-        self._handles: list[Handle] = []
-        self._stop = threading.Event()
         self.result: RunResult | None = None
+        self.done = threading.Event()
+        """Set once the result is published."""
+        self._lock = threading.Lock()
+        self._handles: list[Handle] = []
+        self._timer: Handle | None = None
+        self._joined: set[int] = set()
+        self._present: set[str] = set()
+        self._last_seen_s: dict[int, float] = {}
+        self._pending = _Pending()
+        self._sent: dict[int, bytes] = {}
+        self._drops_this_step = 0
+        self._respawn: set[int] = set()
+        self._respawn_deadline_s = 0.0
+        self._final = False
+        self._contact_keys = {r: keys.contact(self.run, r) for r in run_info.robots}
 
-    # -- bus callbacks (run on transport threads) ------------------------------
+    # -- lifecycle ---------------------------------------------------------------
+
+    def open(self) -> None:
+        """Serve RunInfo, listen on the run's keys, declare the world's token; start once everyone is there."""
+        run, bus = self.run, self.bus
+        info = encode(self.info)
+        self._handles += [
+            bus.serve(keys.run_info(run), lambda: info),
+            bus.subscribe(keys.all_commands(run), self._on_command),
+            bus.subscribe(keys.all_poses(run), self._on_pose),
+            bus.subscribe(keys.all_robot_events(run), self._on_robot_event),
+            bus.watch_tokens(keys.alive_robots(run), self._on_join, self._on_leave),
+        ]
+        for extra in sorted(self.wait_for):
+            self._handles.append(bus.watch_tokens(extra, self._on_join, self._on_leave))
+        self._handles.append(bus.declare_token(keys.alive_world(run)))
+        with self._lock:
+            self._set_timer(self.join_timeout_s, self._on_join_timeout)
+
+    def stop(self, reason: str = "stopped") -> None:
+        """Fail the run with `reason` as soon as a bus thread can (safe from a signal handler)."""
+        with contextlib.suppress(BusClosedError):
+            self.bus.call_later(0.0, lambda: self._locked(self._finish, reason))
+
+    def close(self) -> None:
+        """Undeclare everything this node declared (the bus stays open)."""
+        with self._lock:
+            self._cancel_timer()
+        for h in reversed(self._handles):
+            h.close()
+        self._handles.clear()
+
+    def present(self) -> bool:
+        """Whether any robot or awaited observer still holds its token (the process lingers for them)."""
+        with self._lock:
+            return bool(self._joined) or bool(self._present)
+
+    def _locked(self, fn: Callable[..., None], *args: object) -> None:
+        with self._lock:
+            fn(*args)
+
+    # -- timers ------------------------------------------------------------------
+
+    def _set_timer(self, delay_s: float, fn: Callable[[], None]) -> None:
+        self._cancel_timer()
+        self._timer = self.bus.call_later(delay_s, lambda: self._locked(fn))
+
+    def _cancel_timer(self) -> None:
+        if self._timer is not None:
+            self._timer.close()
+            self._timer = None
+
+    def _on_join_timeout(self) -> None:
+        if self.phase is Phase.JOINING:
+            missing = sorted(self.expected - self._joined)
+            extra = sorted(self.wait_for - self._present)
+            what = f"robots {missing}" if missing else f"observers {extra}"
+            self._finish(f"join timeout: {what} did not join within {self.join_timeout_s} s")
+
+    def _on_step_timer(self) -> None:
+        if self.phase is not Phase.RUNNING:
+            return
+        now = self.bus.now()
+        if self._ready(now):
+            self._advance()
+            return
+        p = self._pending
+        if now >= p.resend_s:
+            for r in self.engine.live:
+                payload = self._sent.get(r)
+                if r not in p.commands and payload is not None:
+                    self.resent += 1
+                    self.bus.publish(self._contact_keys[r], payload)
+            p.resend_s = now + self.resend_after_s
+        wake = min(p.deadline_s, p.resend_s, self._respawn_deadline_s if self._respawn else math.inf)
+        self._set_timer(max(0.0, wake - now), self._on_step_timer)
+
+    # -- bus callbacks -----------------------------------------------------------
 
     def _drop(self, key: str, reason: str) -> None:
-        with self._lock:
-            self.dropped += 1
-            self._drops_this_step += 1
-            publish = self._drops_this_step <= MAX_DROP_EVENTS_PER_STEP
-        self.log(f"dropped message on {key}: {reason}")
-        if publish:
+        """Count and log a dropped message (lock held)."""
+        self.dropped += 1
+        self._drops_this_step += 1
+        _LOG.info("dropped message on %s: %s", key, reason)
+        if self._drops_this_step <= MAX_DROP_EVENTS_PER_STEP:
             self._event(Event(step=self.engine.step, name="message_dropped", detail=f"{key}: {reason}"[:500]))
 
     def _decode(self, key: str, payload: bytes, kind: type[Message]) -> Message | None:
+        """The message on a robot's key, or None (dropped, logged) if it is not a valid one of `kind` (lock held)."""
         try:
             msg = decode(payload)
         except DecodeError as exc:
@@ -150,260 +228,188 @@ class WorldNode:
         if getattr(msg, "robot", robot) != robot:
             self._drop(key, f"message robot {getattr(msg, 'robot', None)} does not match the key's robot {robot}")
             return None
-        with self._lock:
-            self._last_seen_ns[robot] = time.monotonic_ns()
+        self._last_seen_s[robot] = self.bus.now()
         return msg
 
     def _on_command(self, key: str, payload: bytes) -> None:
-        msg = self._decode(key, payload, Command)
-        if not isinstance(msg, Command):
-            return
-        if not (0.0 <= msg.distance <= self.engine.limit_m) or not math.isfinite(msg.heading):
-            self._drop(key, f"distance {msg.distance} outside [0, {self.engine.limit_m:.3f}] m")
-            return
         with self._lock:
+            msg = self._decode(key, payload, Command)
+            if not isinstance(msg, Command):
+                return
+            if not (0.0 <= msg.distance <= self.engine.limit_m) or not math.isfinite(msg.heading):
+                self._drop(key, f"distance {msg.distance} outside [0, {self.engine.limit_m:.3f}] m")
+                return
             if self.phase is not Phase.RUNNING:
-                return  # the answers to the final feedback: nothing to do with them
-            if msg.step == self._pending.step:
-                if msg.robot not in self._pending.commands:
-                    self._pending.commands[msg.robot] = msg
-                    if len(self._pending.commands) >= len(self.engine.live):
-                        # The set may be complete: step right here, on the transport's thread,
-                        # rather than waking the step loop (a thread hand-off per step).
-                        self._step_if_complete()
-                return  # a repeat of a command already taken is not an error
+                return  # before the start, or the answers to the final feedback after the end
             pending = self._pending.step
+            if msg.step == pending:
+                if msg.robot in self.engine.live and msg.robot not in self._pending.commands:
+                    self._pending.commands[msg.robot] = msg
+                    if self._ready(self.bus.now()):
+                        self._advance()
+                return  # a repeat of a command already taken is not an error
             if msg.step == pending - 1:
                 return  # a late repeat for the step just resolved
-        why = "stale" if msg.step < pending else "from the future"
-        self._drop(key, f"command for step {msg.step} is {why} (waiting for step {pending})")
+            why = "stale" if msg.step < pending else "from the future"
+            self._drop(key, f"command for step {msg.step} is {why} (waiting for step {pending})")
 
     def _on_pose(self, key: str, payload: bytes) -> None:
-        self._decode(key, payload, Pose)
+        with self._lock:
+            self._decode(key, payload, Pose)
 
     def _on_robot_event(self, key: str, payload: bytes) -> None:
-        self._decode(key, payload, Event)
+        with self._lock:
+            self._decode(key, payload, Event)
 
     def _on_join(self, key: str) -> None:
-        robot = keys.robot_of(key)
         with self._lock:
             if key in self.wait_for:
-                self._present_extra.add(key)
-                self._lock.notify_all()
+                self._present.add(key)
+                self._start_if_ready()
                 return
+            robot = keys.robot_of(key)
             if robot is None or robot not in self.expected:
-                self.log(f"ignoring liveliness token {key}: not one of this run's robots")
+                _LOG.info("ignoring liveliness token %s: not one of this run's robots", key)
                 return
             self._joined.add(robot)
-            self._left.discard(robot)
-            self._last_seen_ns[robot] = time.monotonic_ns()
-            if self.phase is Phase.RUNNING and robot not in self.engine.live:
-                self._rejoined.add(robot)
-            self._lock.notify_all()
-        self.log(f"robot {robot} joined")
-        self._event(Event(step=self.engine.step, name="robot_joined", robot=robot))
+            self._last_seen_s[robot] = self.bus.now()
+            _LOG.info("robot %d joined", robot)
+            self._event(Event(step=self.engine.step, name="robot_joined", robot=robot))
+            if self.phase is Phase.JOINING:
+                self._start_if_ready()
+            elif self.phase is Phase.RUNNING and robot not in self.engine.live:
+                self._rejoin(robot)
 
     def _on_leave(self, key: str) -> None:
-        if key in self.wait_for:
-            with self._lock:
-                self._present_extra.discard(key)
-            return
-        robot = keys.robot_of(key)
-        if robot is None or robot not in self.expected:
-            return
         with self._lock:
-            self._left.add(robot)
+            if key in self.wait_for:
+                self._present.discard(key)
+                if self.phase is Phase.RUNNING:
+                    self._finish(f"{key} left: nobody records the run any more")
+                return
+            robot = keys.robot_of(key)
+            if robot is None or robot not in self.expected:
+                return
             self._joined.discard(robot)
-            self._lock.notify_all()
+            if self.phase is Phase.RUNNING and robot in self.engine.live:
+                silent_ms = (self.bus.now() - self._last_seen_s.get(robot, self.bus.now())) * 1000.0
+                self._lose(robot, silent_ms, "liveliness")
+                if self._ready(self.bus.now()):
+                    self._advance()
 
-    # -- publishing ------------------------------------------------------------
+    # -- membership (lock held) --------------------------------------------------
+
+    def _lose(self, robot: int, value: float, detail: str) -> None:
+        self.engine.remove(robot)
+        _LOG.info("robot %d lost at step %d (%s)", robot, self.engine.step, detail)
+        self._event(Event(step=self.engine.step, name="robot_lost", robot=robot, value=value, detail=detail))
+
+    def _rejoin(self, robot: int) -> None:
+        """A lost robot's token is back (a respawned process): it continues from its last pose."""
+        if robot not in self.engine.x:
+            return
+        self.engine.add(robot)
+        self._respawn.discard(robot)
+        _LOG.info("robot %d rejoined at step %d", robot, self.engine.step)
+        self._event(Event(step=self.engine.step, name="robot_respawned", robot=robot))
+        payload = encode(self.engine.feedback_for(robot, executed=False))
+        self._sent[robot] = payload
+        self.bus.publish(self._contact_keys[robot], payload)
+        p = self._pending
+        p.deadline_s = max(p.deadline_s, self.bus.now() + self.step_deadline_s)  # time to answer
+
+    def _start_if_ready(self) -> None:
+        if self.phase is Phase.JOINING and self._joined >= self.expected and self._present >= self.wait_for:
+            self._start()
+
+    # -- the step loop (lock held) -----------------------------------------------
+
+    def _start(self) -> None:
+        _LOG.info("run started with robots %s", sorted(self.engine.live))
+        self.phase = Phase.RUNNING
+        self._event(Event(step=0, name="run_started", detail=self.info.policy))
+        self._pending = _Pending(step=1)
+        self._publish(self.engine.start())
+
+    def _ready(self, now: float) -> bool:
+        """Whether the pending step can be resolved: every live robot answered or the deadline passed."""
+        if self._respawn:
+            if now < self._respawn_deadline_s:
+                return False
+            for robot in sorted(self._respawn):
+                _LOG.info("robot %d was not respawned within %s s", robot, self.join_timeout_s)
+            self._respawn.clear()
+        p = self._pending
+        return now >= p.deadline_s or all(r in p.commands for r in self.engine.live)
+
+    def _advance(self) -> None:
+        """Close the pending step: resolve it and publish, or finish the run."""
+        engine, commands = self.engine, self._pending.commands
+        self._drops_this_step = 0
+        if self._final:
+            self._finish(None)  # the answers to the final feedback are in (or timed out)
+            return
+        if not engine.live:
+            self._finish("every robot was lost")
+            return
+        for r in engine.live:
+            if r not in commands:
+                self.missed += 1
+                self._event(
+                    Event(step=engine.step + 1, name="deadline_missed", robot=r, value=self.step_deadline_s * 1000.0)
+                )
+        outcome = engine.resolve(commands)
+        self._pending = _Pending(step=engine.step + 1)
+        if self.faults.active:
+            lost = self.faults.losses_at(self.info.seed, engine.step, engine.live)
+            for robot in lost:
+                self._lose(robot, 0.0, f"{FAULT_DETAIL} at step {engine.step}")
+            if lost:
+                t = outcome.tick
+                tick = Tick(
+                    step=t.step, coverage=t.coverage, live=tuple(engine.live), centre_x=t.centre_x, centre_y=t.centre_y
+                )
+                feedbacks = tuple(fb for fb in outcome.feedbacks if fb.robot not in lost)
+                outcome = StepOutcome(feedbacks, tick, outcome.events)
+                if self.faults.respawn:
+                    self._respawn.update(lost)
+                    self._respawn_deadline_s = self.bus.now() + self.join_timeout_s
+        self._publish(outcome)
+
+    def _publish(self, outcome: StepOutcome) -> None:
+        """Send the step's feedback, events and tick; arm the step timer."""
+        sent = {}
+        publish, contact = self.bus.publish, self._contact_keys
+        for fb in outcome.feedbacks:
+            sent[fb.robot] = payload = encode(fb)
+            publish(contact[fb.robot], payload)
+        self._sent = sent
+        for ev in outcome.events:
+            self._event(ev)
+        publish(keys.tick(self.run), encode(outcome.tick))
+        self._final = self.engine.done
+        now = self.bus.now()
+        p = self._pending
+        p.deadline_s = now + self.step_deadline_s
+        p.resend_s = now + self.resend_after_s
+        if not self.engine.live:
+            self._finish("every robot was lost")
+            return
+        self._set_timer(min(self.step_deadline_s, self.resend_after_s), self._on_step_timer)
 
     def _event(self, ev: Event) -> None:
         self.bus.publish(keys.world_event(self.run), encode(ev))
 
-    def _publish(self, outcome: StepOutcome) -> None:
-        sent = {}
-        for fb in outcome.feedbacks:
-            payload = encode(fb)
-            sent[fb.robot] = payload
-            self.bus.publish(keys.contact(self.run, fb.robot), payload)
-        self._sent_feedback = sent
-        for ev in outcome.events:
-            self._event(ev)
-        self.bus.publish(keys.tick(self.run), encode(outcome.tick))
-        if self.on_step is not None:
-            self.on_step(outcome)
-
-    # -- lifecycle -------------------------------------------------------------
-
-    def open(self) -> None:
-        """Serve RunInfo, listen on the run's keys, declare the world's token."""
-        run, bus = self.run, self.bus
-        info = encode(self.info)
-        self._handles += [
-            bus.serve(keys.run_info(run), lambda: info),
-            bus.subscribe(keys.all_commands(run), self._on_command),
-            bus.subscribe(keys.all_poses(run), self._on_pose),
-            bus.subscribe(keys.all_robot_events(run), self._on_robot_event),
-            bus.watch_tokens(keys.alive_robots(run), self._on_join, self._on_leave),
-        ]
-        for extra in self.wait_for:
-            self._handles.append(bus.watch_tokens(extra, self._on_join, self._on_leave))
-        self._handles.append(bus.declare_token(keys.alive_world(run)))
-
-    def present(self) -> bool:
-        """Whether any robot or awaited observer still holds its liveliness token."""
-        with self._lock:
-            return bool(self._joined) or bool(self._present_extra)
-
-    def stop(self) -> None:
-        """Ask a running `run()` to stop after the current step (thread-safe)."""
-        self._stop.set()
-        with self._lock:
-            self._lock.notify_all()
-
-    def close(self) -> None:
-        """Undeclare everything this node declared (the bus stays open)."""
-        for h in reversed(self._handles):
-            h.close()
-        self._handles.clear()
-
-    def wait_joined(self) -> bool:
-        """Wait until every expected robot (and `wait_for` key) is present."""
-        deadline = time.monotonic() + self.join_timeout_s
-        with self._lock:
-            while not (self._joined >= self.expected and self._present_extra >= self.wait_for):
-                left = deadline - time.monotonic()
-                if left <= 0 or self._stop.is_set():
-                    missing = sorted(self.expected - self._joined)
-                    self.log(f"join timeout: robots {missing} did not join within {self.join_timeout_s} s")
-                    return False
-                self._lock.wait(left)
-        return True
-
-    def _resend(self, robots: list[int]) -> None:
-        """Publish this step's feedback again to robots that have not answered.
-
-        Delivery is at least once: a feedback (or the command answering it)
-        lost on the way, e.g. before a new subscriber's declaration reached
-        the router, is repeated every `resend_after_s` until the deadline. An
-        agent answers a repeated feedback by repeating its command.
-        """
-        for r in robots:
-            payload = self._sent_feedback.get(r)
-            if payload is not None:
-                self.resent += 1
-                self.bus.publish(keys.contact(self.run, r), payload)
-
-    def _apply_membership(self) -> None:
-        """Remove robots whose token left; re-admit lost robots that came back.
-
-        Called with the lock held. A robot that rejoins (a respawned process)
-        continues from its last pose with whatever memory its new process has;
-        it gets the current step's feedback at once so it can answer this step.
-        """
-        now = time.monotonic_ns()
-        for robot in sorted(self._left):
-            if robot in self.engine.live:
-                self.engine.remove(robot)
-                silent_ms = (now - self._last_seen_ns.get(robot, now)) / 1e6
-                self.log(f"robot {robot} lost at step {self.engine.step} ({silent_ms:.1f} ms after its last message)")
-                self._event(
-                    Event(step=self.engine.step, name="robot_lost", robot=robot, value=silent_ms, detail="liveliness")
-                )
-        self._left.clear()
-        for robot in sorted(self._rejoined):
-            if robot in self.engine.live or robot not in self.engine.x:
-                continue
-            self.engine.add(robot)
-            self.log(f"robot {robot} rejoined at step {self.engine.step}")
-            self._event(Event(step=self.engine.step, name="robot_respawned", robot=robot))
-            payload = encode(self.engine.feedback_for(robot, executed=False))
-            self._sent_feedback[robot] = payload
-            self.bus.publish(keys.contact(self.run, robot), payload)
-        self._rejoined.clear()
-
-    # -- the step loop ------------------------------------------------------------
-    #
-    # Whoever completes a step's set of commands resolves it, under the lock: the
-    # transport thread that delivered the last command (the fast path), or the
-    # step loop in `run_loop` when the deadline passes, a robot is lost, or the
-    # run is stopped. Either way `_advance` does the same thing.
-
-    def _complete(self) -> bool:
-        return all(r in self._pending.commands for r in self.engine.live)
-
-    def _step_if_complete(self) -> None:
-        """Resolve the pending step if every live robot has answered (lock held)."""
-        if self.phase is Phase.RUNNING and not self._finished:
-            self._apply_membership()
-            if self._complete():
-                self._advance()
-
-    def _advance(self) -> None:
-        """Close the pending step: resolve it (or finish the run) and publish (lock held)."""
-        engine = self.engine
-        commands = self._pending.commands
-        missing = [r for r in engine.live if r not in commands]
-        self._drops_this_step = 0
-        if engine.done:
-            self._finished = True  # the answers to the final feedback are in (or timed out)
-            self._lock.notify_all()
+    def _finish(self, failed: str | None) -> None:
+        """Publish the result (`failed`: why the run did not finish) and stop (lock held)."""
+        if self.phase is Phase.DONE:
             return
-        if not engine.live:
-            self._failed, self._finished = "every robot was lost", True
-            self._lock.notify_all()
-            return
-        for r in missing:
-            self.missed += 1
-            self._event(
-                Event(step=engine.step + 1, name="deadline_missed", robot=r, value=self.step_deadline_s * 1000.0)
-            )
-        self._pending = _StepState(step=engine.step + 2)
-        outcome = engine.resolve(commands)
-        self._publish(outcome)
-        now = time.monotonic()
-        self._deadline = now + self.step_deadline_s
-        self._resend_at = now + self.resend_after_s
-        self._lock.notify_all()
-
-    def run_loop(self) -> RunResult:
-        """Run the scenario to its measure or cap; publish and return the result.
-
-        The last step's feedback is answered too (every robot publishes its
-        final pose) before `run_finished` is published, as in the one-process
-        runner, so the log holds the same messages in both modes.
-        """
+        self.phase = Phase.DONE
+        self._cancel_timer()
         engine = self.engine
-        self._event(Event(step=0, name="run_started", detail=self.info.policy))
-        with self._lock:
-            self.phase = Phase.RUNNING
-            self._pending = _StepState(step=1)
-            self._apply_membership()
-            outcome = engine.start()
-            self._publish(outcome)
-            now = time.monotonic()
-            self._deadline = now + self.step_deadline_s
-            self._resend_at = now + self.resend_after_s
-            while not self._finished:
-                self._apply_membership()
-                if self._stop.is_set():
-                    self._failed = "stopped"
-                    break
-                now = time.monotonic()
-                if self._complete() or now >= self._deadline:
-                    self._advance()
-                    continue
-                if now >= self._resend_at:
-                    self._resend([r for r in engine.live if r not in self._pending.commands])
-                    self._resend_at = now + self.resend_after_s
-                self._lock.wait(min(self._deadline, self._resend_at) - now)
-            self.phase = Phase.STOPPING
-        failed = self._failed
         result = result_of(self.run, self.info.policy, self.info.seed, engine, self.missed, failed)
         self.result = result
         name = "run_finished" if failed is None else "run_failed"
         self._event(Event(step=engine.step, name=name, detail=result_json(result)))
-        self.log(f"{name} at step {engine.step}")
-        self.phase = Phase.DONE
-        return result
+        _LOG.info("%s at step %d%s", name, engine.step, f": {failed}" if failed else "")
+        self.done.set()

@@ -87,13 +87,14 @@ def result_of(
     )
 
 
-def format_result(r: RunResult) -> str:
-    """One summary line for a run."""
+def format_result(r: RunResult, target_ratio: float = 0.8) -> str:
+    """One summary line for a run (`target_ratio`: the coverage a coverage run aims for)."""
     if r.failed:
         return f"{r.run_id}: FAILED ({r.failed}) after {r.steps_run} steps"
     cov = f"coverage {r.final_coverage:.3f}"
+    target = f"{100.0 * target_ratio:g}% coverage"
     if r.measure == "coverage":
-        what = f"80% coverage at step {r.steps}" if r.steps is not None else "80% coverage not reached"
+        what = f"{target} at step {r.steps}" if r.steps is not None else f"{target} not reached"
     elif r.robots == 1:
         what = f"goal at step {r.robot_steps[0]}" if 0 in r.robot_steps else "goal not reached"
     else:

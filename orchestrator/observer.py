@@ -1,0 +1,180 @@
+"""The orchestrator's side of a run: its log, and the observer that records the bus into it.
+
+`RunLog` is a run's MCAP file: the run's metadata and scenario first, every
+payload that crosses the bus as it arrives, the Foxglove channels, the result
+last. `RunObserver` is the bus client that fills it: it subscribes to every
+key of the run and declares the recorder's token (the world starts only once
+it listens, and fails the run if it goes). It writes every payload as it came
+and decodes only what it acts on: ticks (progress, fault injection, the
+Foxglove mirror), feedback (the mirror) and the world's events (fault
+injection, and the finishing event, kept to be checked against the world's own
+result). A write that fails ends the run: the observer reports it once, and
+the runner stops everything.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import TracebackType
+from typing import Protocol, Self
+
+from pvfh_swarm.orchestrator.foxglove import FoxgloveMirror
+from pvfh_swarm.orchestrator.logformat import RESULT_METADATA, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, result_record
+from pvfh_swarm.orchestrator.recorder import McapRecorder
+from pvfh_swarm.orchestrator.runspec import OnTick, RunSpec
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.bus import Bus, Handle
+from pvfh_swarm.protocol.codec import DecodeError, decode, encode
+from pvfh_swarm.protocol.messages import Event, Message, Tick
+from pvfh_swarm.world.result import RunResult
+
+_LOG = logging.getLogger("pvfh_swarm.orchestrator")
+
+Write = Callable[[str, bytes, int], None]
+"""Where payloads go: (key, payload, log time in ns since the epoch)."""
+Mirror = Callable[[Message, int], None]
+"""Gets decoded ticks, feedback and world events with their log time (the Foxglove channels, a live view)."""
+
+
+class Follower(Protocol):
+    """What reacts to a run's ticks and world events (the fault injector)."""
+
+    def on_tick(self, tick: Tick) -> None: ...
+
+    def on_event(self, ev: Event) -> None: ...
+
+
+class RunLog:
+    """A run's MCAP log: metadata and scenario first, then what `write` gets, the result on `finish`.
+
+    Raises:
+        OSError: The file cannot be created.
+    """
+
+    def __init__(self, spec: RunSpec, path: Path) -> None:
+        attachments = [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, spec.scenario.text.encode("utf-8"))]
+        self.path = path
+        self.recorder = McapRecorder(path, spec.metadata().to_record(), attachments)
+        self.mirror = FoxgloveMirror(self.recorder, spec.scenario)
+
+    def write(self, key: str, payload: bytes, log_time_ns: int) -> None:
+        """Record one payload (OSError or RuntimeError once the file cannot be written)."""
+        self.recorder.write(key, payload, log_time_ns)
+
+    def finish(self, result: RunResult) -> None:
+        """Write the result record (a log that already failed stays as it is: readable up to the failure)."""
+        with contextlib.suppress(OSError, RuntimeError):
+            self.recorder.add_metadata(RESULT_METADATA, result_record(result))
+
+    def close(self) -> None:
+        """Finish the file as far as it can be finished."""
+        with contextlib.suppress(OSError, RuntimeError):
+            self.recorder.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+class RunObserver:
+    """Records every payload of a run and follows its ticks and events.
+
+    Args:
+        run: The run id.
+        write: Where payloads go (None: nowhere).
+        mirror: Gets every decoded tick, feedback and world event (the Foxglove channels).
+    """
+
+    def __init__(self, run: str, write: Write | None = None, mirror: Mirror | None = None) -> None:
+        self.run = run
+        self.write = write
+        self.mirror = mirror
+        self.follower: Follower | None = None
+        self.on_tick: OnTick | None = None
+        self.tick: Tick | None = None
+        self.finals: list[Event] = []
+        """Every run_finished/run_failed seen on the bus (checked against the world's own result)."""
+        self.failure: str | None = None
+        """Why the log could not be written, once it could not."""
+        self.failed = threading.Event()
+        self._lock = threading.Lock()
+        self._final_seen = threading.Condition(self._lock)
+
+    def follow(self, follower: Follower | None, on_tick: OnTick | None = None) -> None:
+        """Hand ticks and world events to `follower`, and ticks to `on_tick` too (progress)."""
+        self.follower, self.on_tick = follower, on_tick
+
+    def attach(self, bus: Bus) -> list[Handle]:
+        """Subscribe to every key of the run and declare the recorder's token."""
+        return [
+            bus.subscribe(keys.everything(self.run), self.on_sample),
+            bus.declare_token(keys.alive_recorder(self.run)),
+        ]
+
+    @property
+    def step(self) -> int:
+        """The last step the world announced."""
+        return self.tick.step if self.tick is not None else 0
+
+    def wait_final(self, detail: str, timeout_s: float) -> bool:
+        """Wait until a finishing event with this `detail` (the world's own result) has been recorded."""
+        with self._lock:
+            return self._final_seen.wait_for(lambda: any(e.detail == detail for e in self.finals), timeout_s)
+
+    def record(self, key: str, message: Message) -> None:
+        """Write one message of the orchestrator's own (e.g. a `robot_killed` event) to the log."""
+        self._write(key, encode(message), time.time_ns())
+
+    def _write(self, key: str, payload: bytes, now: int) -> None:
+        if self.write is None or self.failure is not None:
+            return
+        try:
+            self.write(key, payload, now)
+        except (OSError, RuntimeError) as exc:
+            self._fail(f"the log cannot be written: {exc}")
+
+    def _fail(self, reason: str) -> None:
+        with self._lock:
+            if self.failure is None:
+                self.failure = reason
+                _LOG.error("%s", reason)
+                self.failed.set()
+
+    def on_sample(self, key: str, payload: bytes) -> None:
+        """One payload from the bus (called on a bus thread)."""
+        now = time.time_ns()
+        self._write(key, payload, now)
+        parsed = keys.parse(key)
+        if parsed is None or parsed.kind not in (keys.Kind.TICK, keys.Kind.WORLD_EVENT, keys.Kind.FEEDBACK):
+            return
+        try:
+            msg = decode(payload)
+        except DecodeError:
+            return
+        if self.mirror is not None and self.failure is None:
+            try:
+                self.mirror(msg, now)
+            except (OSError, RuntimeError) as exc:
+                self._fail(f"the log cannot be written: {exc}")
+        if isinstance(msg, Tick) and parsed.kind is keys.Kind.TICK:
+            self.tick = msg
+            if self.follower is not None:
+                self.follower.on_tick(msg)
+            if self.on_tick is not None:
+                self.on_tick(msg)
+        elif isinstance(msg, Event) and parsed.kind is keys.Kind.WORLD_EVENT:
+            if msg.name in ("run_finished", "run_failed"):
+                with self._lock:
+                    self.finals.append(msg)
+                    self._final_seen.notify_all()
+            if self.follower is not None:
+                self.follower.on_event(msg)

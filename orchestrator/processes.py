@@ -1,0 +1,174 @@
+"""Process supervision for a distributed run: the world and agent processes, their output, their end.
+
+`Children` starts each child in a session of its own with its output going to
+the run's `.log` file (through this process for the world, so its stdout
+result line and its last error lines are kept; straight to the file for agents,
+which tag their own lines), kills on purpose, waits, and leaves none behind.
+`ProcessLauncher` is the fault injector's hands on real processes.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from typing import IO
+
+EXIT_GRACE_S = 10.0
+"""How long children get to exit by themselves before SIGTERM, then SIGKILL."""
+KEPT_LINES = 20
+"""Last stderr lines kept per piped child (to say why it died)."""
+
+
+class Children:
+    """Child processes of one run; `close()` leaves none behind."""
+
+    def __init__(self, log_file: IO[str]) -> None:
+        self.procs: dict[str, subprocess.Popen[str]] = {}
+        self.log_file = log_file
+        self.outputs: dict[str, list[str]] = {}
+        """Every stdout line of each piped child."""
+        self.errors: dict[str, collections.deque[str]] = {}
+        """The last stderr lines of each piped child."""
+        self._threads: list[threading.Thread] = []
+        self._pumps: dict[str, list[threading.Thread]] = {}
+        self._lock = threading.Lock()
+
+    def start(self, name: str, argv: Sequence[str], pipe: bool = True) -> subprocess.Popen[str]:
+        """Start `argv` as child `name`; its output lines go to the run's log file.
+
+        With `pipe`, its output passes through this process (stdout lines kept in
+        `outputs`, the last stderr lines in `errors`, each written prefixed with
+        `name`); without, the child writes to the log file itself, which spares two
+        threads per child when there are hundreds of them.
+        """
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        out: int | IO[str] = subprocess.PIPE if pipe else self.log_file
+        with self._lock:
+            self.log_file.flush()
+        proc = subprocess.Popen(
+            list(argv), stdin=subprocess.DEVNULL, stdout=out, stderr=out, text=True, env=env, start_new_session=True
+        )
+        self.procs[name] = proc
+        if pipe:
+            self.outputs[name] = []
+            self.errors[name] = collections.deque(maxlen=KEPT_LINES)
+            for stream, keep in ((proc.stdout, self.outputs[name].append), (proc.stderr, self.errors[name].append)):
+                t = threading.Thread(target=self._pump, args=(name, stream, keep), daemon=True, name=f"pump-{name}")
+                t.start()
+                self._threads.append(t)
+                self._pumps.setdefault(name, []).append(t)
+        return proc
+
+    def _pump(self, name: str, stream: IO[str] | None, keep: Callable[[str], None]) -> None:
+        if stream is None:
+            return
+        for line in stream:
+            keep(line.rstrip("\n"))
+            with self._lock, contextlib.suppress(ValueError, OSError):
+                self.log_file.write(f"{name}: {line}" if line.endswith("\n") else f"{name}: {line}\n")
+
+    def drain(self, name: str, timeout_s: float = 2.0) -> None:
+        """Wait until every line an exited piped child wrote has been read."""
+        for t in self._pumps.get(name, ()):
+            t.join(timeout_s)
+
+    def kill(self, name: str, wait_s: float = 2.0) -> None:
+        """SIGKILL child `name` and reap it (fault injection)."""
+        proc = self.procs.get(name)
+        if proc is not None and proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                proc.send_signal(signal.SIGKILL)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(wait_s)
+
+    def wait_all(self, names: Sequence[str], timeout_s: float) -> bool:
+        """Wait up to `timeout_s` for the named children to exit; True if all did."""
+        deadline = time.monotonic() + timeout_s
+        for n in names:
+            try:
+                self.procs[n].wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                return False
+        return True
+
+    def close(self, grace_s: float = EXIT_GRACE_S) -> None:
+        """SIGTERM every child still running, SIGKILL after `grace_s`; reap all."""
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for proc in self.procs.values():
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    proc.kill()
+                proc.wait()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        for proc in self.procs.values():
+            for stream in (proc.stdout, proc.stderr):
+                if stream is not None:
+                    stream.close()
+
+
+class ProcessLauncher:
+    """Starts and kills a run's agent and world processes (see `faults.Launcher`).
+
+    Args:
+        children: The run's children (the world is child "world").
+        argv: The command line of robot `r`'s agent.
+    """
+
+    def __init__(self, children: Children, argv: Callable[[int], list[str]]) -> None:
+        self.children = children
+        self.argv = argv
+        self.current: dict[int, str] = {}
+        self._generation: dict[int, int] = {}
+
+    def start_agent(self, robot: int) -> None:
+        """Start (or restart) robot `robot`'s process."""
+        gen = self._generation.get(robot, -1) + 1
+        self._generation[robot] = gen
+        name = f"agent{robot}" if gen == 0 else f"agent{robot}.{gen}"
+        self.current[robot] = name
+        self.children.start(name, self.argv(robot), pipe=False)
+
+    def kill_agent(self, robot: int) -> bool:
+        """SIGKILL robot `robot`'s process and reap it (so a replacement never overlaps it)."""
+        name = self.current.pop(robot, None)
+        if name is None:
+            return False  # not one of ours (an agent on a board)
+        self.children.kill(name)
+        return True
+
+    def kill_world(self) -> None:
+        """SIGKILL the world process."""
+        self.children.kill("world")
+
+
+@contextmanager
+def stop_on_signals(stop: list[str]) -> Iterator[None]:
+    """While inside, SIGINT and SIGTERM append their name to `stop` instead of raising (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        del frame
+        stop.append(signal.Signals(signum).name)
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)

@@ -1,0 +1,183 @@
+"""Callback queues and timers: run one at a time, in order, in real or in virtual time.
+
+A scheduler holds a FIFO of jobs and a heap of timers. `ThreadedScheduler`
+runs them on a worker thread of its own on the monotonic clock (the real-time
+in-memory network, and every `ZenohBus`'s timers); `VirtualScheduler` runs
+them on the thread that calls `run`, and when no job is left its clock jumps to
+the next timer. A timer is a `Timer`: cancelling it before it runs means it
+never does.
+"""
+
+from __future__ import annotations
+
+import collections
+import heapq
+import itertools
+import threading
+import time
+from collections.abc import Callable, Iterable
+
+from pvfh_swarm.protocol.handles import Gate, Handle, HandleSet
+
+Job = Callable[[], None]
+
+
+class Timer:
+    """One scheduled call; `cancel()` keeps it from running (waiting for it if it is running)."""
+
+    __slots__ = ("fn", "gate")
+
+    def __init__(self, fn: Callable[[], None]) -> None:
+        self.fn = fn
+        self.gate = Gate()
+
+    def cancel(self) -> None:
+        """Cancel: once this returns, the call has run or never will."""
+        self.gate.shut()
+
+    def fire(self) -> None:
+        """Run the call (once, unless cancelled)."""
+        self.gate.call("timer", self.fn)
+        self.gate.shut()
+
+
+class VirtualScheduler:
+    """Jobs and timers run by `run()` on the caller's thread, on a virtual clock that starts at 0."""
+
+    def __init__(self) -> None:
+        self.jobs: collections.deque[Job] = collections.deque()
+        self.timers: list[tuple[float, int, Timer]] = []
+        self.seq = itertools.count()
+        self.clock_s = 0.0
+
+    def now(self) -> float:
+        """The clock, in seconds."""
+        return self.clock_s
+
+    def enqueue(self, jobs: Iterable[Job]) -> None:
+        """Queue jobs, in order, behind those already queued."""
+        self.jobs.extend(jobs)
+
+    def schedule(self, delay_s: float, timer: Timer) -> None:
+        """Run `timer` once `delay_s` has passed on the clock."""
+        heapq.heappush(self.timers, (self.now() + max(0.0, delay_s), next(self.seq), timer))
+
+    def _next_timer(self) -> tuple[float, Timer] | None:
+        while self.timers and not self.timers[0][2].gate.open:
+            heapq.heappop(self.timers)  # cancelled
+        return (self.timers[0][0], self.timers[0][2]) if self.timers else None
+
+    def run(self, until: Callable[[], bool] | None = None, max_s: float = float("inf")) -> bool:
+        """Run jobs, then timers, until `until()` holds, nothing is left, or the next timer is past `max_s`.
+
+        Returns:
+            Whether `until()` holds at the end.
+        """
+        jobs = self.jobs
+        end = self.clock_s + max_s
+        while True:
+            if until is not None and until():
+                return True
+            if jobs:
+                jobs.popleft()()
+                continue
+            nxt = self._next_timer()
+            if nxt is None or nxt[0] > end:
+                return until is not None and until()
+            heapq.heappop(self.timers)
+            self.clock_s = max(self.clock_s, nxt[0])
+            nxt[1].fire()
+
+    def start(self) -> None:
+        """Nothing to start: the caller runs it."""
+
+    def stop(self) -> None:
+        """Nothing to stop."""
+
+
+class ThreadedScheduler(VirtualScheduler):
+    """Jobs and timers run on a worker thread of its own, on the monotonic clock."""
+
+    def __init__(self, name: str = "bus-scheduler") -> None:
+        super().__init__()
+        self.name = name
+        self.cond = threading.Condition()
+        self.worker: threading.Thread | None = None
+        self.stopping = False
+
+    def now(self) -> float:
+        """The monotonic clock, in seconds."""
+        return time.monotonic()
+
+    def enqueue(self, jobs: Iterable[Job]) -> None:
+        """Queue jobs and wake the worker."""
+        with self.cond:
+            self.jobs.extend(jobs)
+            self.cond.notify()
+
+    def schedule(self, delay_s: float, timer: Timer) -> None:
+        """Run `timer` once `delay_s` has passed, and wake the worker."""
+        with self.cond:
+            super().schedule(delay_s, timer)
+            self.cond.notify()
+        self.start()
+
+    def start(self) -> None:
+        """Start the worker thread (if it is not running)."""
+        with self.cond:
+            if self.worker is None:
+                self.stopping = False
+                self.worker = threading.Thread(target=self._work, name=self.name, daemon=True)
+                self.worker.start()
+
+    def stop(self) -> None:
+        """Stop the worker once the jobs already queued have run (timers not yet due are dropped)."""
+        with self.cond:
+            self.stopping = True
+            self.worker = None
+            self.cond.notify()
+
+    def on_worker(self) -> bool:
+        """Whether the calling thread is the worker."""
+        return threading.current_thread() is self.worker
+
+    def _work(self) -> None:
+        while True:
+            with self.cond:
+                job = self._take()
+            if job is None:
+                return
+            job()
+
+    def _take(self) -> Job | None:
+        while True:
+            if self.jobs:
+                return self.jobs.popleft()
+            if self.stopping:
+                return None
+            nxt = self._next_timer()
+            wait_s = None if nxt is None else nxt[0] - time.monotonic()
+            if nxt is not None and wait_s is not None and wait_s <= 0:
+                heapq.heappop(self.timers)
+                return nxt[1].fire
+            self.cond.wait(wait_s)
+
+    def run(self, until: Callable[[], bool] | None = None, max_s: float = float("inf")) -> bool:
+        """Not for a threaded scheduler: its worker runs it."""
+        raise RuntimeError("run() drives a virtual-time scheduler; this one has its own worker thread")
+
+
+def schedule_timer(handles: HandleSet, schedule: Callable[[Timer], None], fn: Callable[[], None]) -> Handle:
+    """A timer for `fn`, tracked in `handles` until it has run or is cancelled; `schedule` queues it."""
+    box: list[Handle] = []
+
+    def fire() -> None:
+        try:
+            fn()
+        finally:
+            box[0].close()  # fired: no longer one of the bus's live declarations
+
+    timer = Timer(fire)
+    box.append(handles.track(timer.cancel))
+    schedule(timer)
+    return box[0]
