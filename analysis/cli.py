@@ -1,10 +1,14 @@
-"""`pvfh-analyze PATH... [--out DIR]`: run logs to tables, tests and figures.
+"""`pvfh-analyze PATH... [--out DIR] [--parquet]`: run logs to tables, tests and figures.
 
 Thin: find the logs, call `analyze`, print the Markdown table. Every MCAP file
 under the paths is read (truncated ones salvaged and flagged); a corrupt file
 inside a folder is reported and skipped. A path that does not exist, a folder
 without any MCAP file, or a named file that is not an MCAP log is a usage
-error (exit code 2), as is ending up with no readable log at all.
+error (exit code 2), as is ending up with no readable log at all, or a missing
+``[analysis]`` extra (``pip install 'pvfh-swarm[analysis]'``).
+
+Runs the world did not finish (killed, never started, interrupted, no result)
+are marked failed, counted per group and left out of success rates and steps.
 """
 
 from __future__ import annotations
@@ -17,27 +21,26 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from pvfh_swarm.analysis.logread import MAGIC, iter_logs
-from pvfh_swarm.analysis.table import (
-    Dataset,
-    PairwiseRow,
-    SummaryRow,
-    load_dataset,
+from pvfh_swarm.analysis.errors import FIGURES, PARQUET, STATISTICS, UsageError, require_analysis_extra
+from pvfh_swarm.analysis.export import (
     markdown_pairwise,
     markdown_runs,
     markdown_table,
-    pairwise,
     runs_csv,
-    summarize,
     summary_csv,
     to_json,
 )
+from pvfh_swarm.analysis.logread import MAGIC, iter_logs
+from pvfh_swarm.analysis.reading import load_dataset
+from pvfh_swarm.analysis.summary import PairwiseRow, SummaryRow, pairwise, summarize
+from pvfh_swarm.analysis.tables import Dataset
+
+# analysis.stats imports scipy on first use; analysis.plots (matplotlib) and analysis.parquet
+# (pyarrow) are imported inside `analyze`, after `require_analysis_extra` has checked for them.
+
+__all__ = ["Analysis", "UsageError", "analyze", "find_logs", "main"]
 
 app = typer.Typer(add_completion=False, help=__doc__)
-
-
-class UsageError(ValueError):
-    """The paths given cannot be analysed; the message names the path."""
 
 
 @dataclass(frozen=True)
@@ -82,71 +85,93 @@ def find_logs(paths: Sequence[Path]) -> list[Path]:
     return sorted(set(found))
 
 
-def analyze(paths: Sequence[Path], out: Path, figures: bool = True, console: Console | None = None) -> Analysis:
+def analyze(
+    paths: Sequence[Path],
+    out: Path,
+    figures: bool = True,
+    parquet: bool = False,
+    console: Console | None = None,
+) -> Analysis:
     """Read the logs under `paths`, write tables, tests and figures into `out`.
 
     Writes ``table.md`` (summary, pairwise tests, per-run table), ``table.csv``,
-    ``table.json``, ``pairwise.md``, ``pairwise.json``, ``runs.md``, ``runs.csv`` and
-    the figures (``fig_*.png`` / ``.svg``).
+    ``table.json``, ``pairwise.md``, ``pairwise.json``, ``runs.md``, ``runs.csv``, the
+    figures (``fig_*.png`` / ``.svg``) and, with `parquet`, ``runs.parquet`` and
+    ``steps.parquet`` (`analysis.parquet`).
 
     Args:
         paths: Files and folders of logs (several folders are merged).
         out: Output folder (created).
         figures: Whether to draw the figures.
-        console: Where progress and skipped files are reported (stderr by default).
+        parquet: Whether to write the Parquet tables.
+        console: Where progress, failed and skipped runs are reported (stderr by default).
 
     Returns:
         The analysis.
 
     Raises:
-        UsageError: See `find_logs`; also when no log could be read.
+        UsageError: See `find_logs`; also when no log could be read, or a module of the
+            ``[analysis]`` extra is missing (`MissingExtra`).
     """
+    require_analysis_extra([STATISTICS] + [FIGURES] * figures + [PARQUET] * parquet)
     console = console or Console(stderr=True, soft_wrap=True)
     logs = find_logs(paths)
 
-    def skipped(path: str, reason: str) -> None:
-        console.print(f"skipped {path}: {reason}", markup=False, highlight=False)
+    def say(text: str) -> None:
+        console.print(text, markup=False, highlight=False)
 
-    dataset = load_dataset(logs, on_skip=skipped)
+    dataset = load_dataset(logs, on_skip=lambda path, reason: say(f"skipped {path}: {reason}"))
     if not dataset.runs:
         raise UsageError("no readable run log among: " + ", ".join(str(p) for p in paths))
-    truncated = [r for r in dataset.runs if r.truncated]
-    for r in truncated:
-        console.print(f"truncated (salvaged, result {r.result_source}): {r.path}", markup=False, highlight=False)
+    for r in dataset.runs:
+        if r.truncated:
+            say(f"truncated (salvaged, result {r.result_source}): {r.path}")
+        if r.failed:
+            say(f"failed ({r.failure}): {r.path}")
     summary = summarize(dataset.runs)
     tests = pairwise(summary)
-    out.mkdir(parents=True, exist_ok=True)
-    files: list[Path] = []
+    files = write_tables(dataset, summary, tests, out)
+    if parquet:
+        from pvfh_swarm.analysis.parquet import write_parquet
 
-    def write(name: str, text: str) -> None:
-        path = out / name
-        path.write_text(text, encoding="utf-8")
-        files.append(path)
-
-    table_md = markdown_table(summary)
-    pair_md = markdown_pairwise(tests)
-    runs_md = markdown_runs(dataset.runs)
-    write(
-        "table.md",
-        "# Summary (steps over successful runs; std with ddof = 1; 95% percentile bootstrap CI)\n\n"
-        + table_md
-        + "\n## Pairwise tests (two-sided Mann-Whitney U on steps; Fisher exact on successes)\n\n"
-        + pair_md
-        + "\n## Runs\n\n"
-        + runs_md
-        + _skipped_md(dataset),
-    )
-    write("table.csv", summary_csv(summary))
-    write("table.json", to_json(summary))
-    write("pairwise.md", pair_md)
-    write("pairwise.json", to_json(tests))
-    write("runs.md", runs_md)
-    write("runs.csv", runs_csv(dataset.runs))
+        files += write_parquet(dataset.runs, dataset.steps, out)
     if figures:
         from pvfh_swarm.analysis.plots import write_figures
 
         files += write_figures(dataset, summary, out)
     return Analysis(dataset, summary, tests, files)
+
+
+def write_tables(
+    dataset: Dataset, summary: Sequence[SummaryRow], tests: Sequence[PairwiseRow], out: Path
+) -> list[Path]:
+    """Write the Markdown, CSV and JSON tables into `out` (created); return the files."""
+    out.mkdir(parents=True, exist_ok=True)
+    pair_md, runs_md = markdown_pairwise(tests), markdown_runs(dataset.runs)
+    texts = {
+        "table.md": (
+            "# Summary (steps over successful runs; std with ddof = 1; 95% percentile bootstrap CI; "
+            "failed runs counted, not in the rates)\n\n"
+            + markdown_table(summary)
+            + "\n## Pairwise tests (two-sided Mann-Whitney U on steps; Fisher exact on successes)\n\n"
+            + pair_md
+            + "\n## Runs\n\n"
+            + runs_md
+            + _skipped_md(dataset)
+        ),
+        "table.csv": summary_csv(summary),
+        "table.json": to_json(summary),
+        "pairwise.md": pair_md,
+        "pairwise.json": to_json(tests),
+        "runs.md": runs_md,
+        "runs.csv": runs_csv(dataset.runs),
+    }
+    files = []
+    for name, text in texts.items():
+        path = out / name
+        path.write_text(text, encoding="utf-8")
+        files.append(path)
+    return files
 
 
 def _skipped_md(dataset: Dataset) -> str:
@@ -160,17 +185,21 @@ def main_command(
     paths: Annotated[list[Path], typer.Argument(help="MCAP files and folders of them (searched recursively).")],
     out: Annotated[Path, typer.Option(help="Folder for tables and figures.")] = Path("analysis-out"),
     figures: Annotated[bool, typer.Option(help="Draw the figures.")] = True,
+    parquet: Annotated[
+        bool, typer.Option("--parquet", help="Also write runs.parquet (one row per run) and steps.parquet.")
+    ] = False,
 ) -> None:
     """Summarise run logs: the paper's Table I numbers, pairwise tests and figures."""
     console = Console(stderr=True, soft_wrap=True)
     try:
-        result = analyze(paths, out, figures=figures, console=console)
+        result = analyze(paths, out, figures=figures, parquet=parquet, console=console)
     except UsageError as exc:
         console.print(f"error: {exc}", markup=False, highlight=False)
         raise typer.Exit(2) from None
     print(markdown_table(result.summary), end="")
+    failed = sum(r.failed for r in result.dataset.runs)
     console.print(
-        f"{len(result.dataset.runs)} runs, {len(result.dataset.skipped)} skipped; "
+        f"{len(result.dataset.runs)} runs ({failed} failed), {len(result.dataset.skipped)} skipped; "
         f"{len(result.files)} files written to {out}",
         markup=False,
         highlight=False,

@@ -27,15 +27,9 @@ from matplotlib.patches import Circle as CirclePatch
 from matplotlib.patches import Polygon as PolygonPatch
 from matplotlib.patches import Rectangle
 
-from pvfh_swarm.analysis.table import (
-    CoverageCurves,
-    CoverageMap,
-    Dataset,
-    LongTable,
-    SummaryRow,
-    coverage_curves,
-    coverage_map,
-)
+from pvfh_swarm.analysis.coverage import CoverageCurves, CoverageMap, coverage_curves, coverage_map
+from pvfh_swarm.analysis.summary import SummaryRow
+from pvfh_swarm.analysis.tables import Dataset, LongTable
 from pvfh_swarm.config.scenario import Circle, Scenario
 
 FORMATS = ("png", "svg")
@@ -221,7 +215,7 @@ def plot_steps(summary: Sequence[SummaryRow], stem: Path, title: str = "") -> li
         ax.set_xlim(0.4, len(rows) + 0.6)
         for p, s in zip(positions, rows, strict=True):
             ax.annotate(
-                f"{s.successes}/{s.runs}", (p, 1.0), xycoords=("data", "axes fraction"), ha="center", va="bottom"
+                f"{s.successes}/{s.finished}", (p, 1.0), xycoords=("data", "axes fraction"), ha="center", va="bottom"
             )
         ax.set_ylabel("steps (successful runs)")
         ax.set_title(scen, pad=16)
@@ -234,7 +228,8 @@ def write_figures(dataset: Dataset, summary: Sequence[SummaryRow], out: Path) ->
     """Every figure for `dataset`, into `out`; per scenario only its base runs (variant "") go into the maps.
 
     Per scenario: trajectories (the lowest-seed run of each policy), coverage maps and
-    coverage curves; over all scenarios: the steps distribution (variants included).
+    coverage curves, of the runs that did not fail; over all scenarios: the steps
+    distribution (variants included).
 
     Args:
         dataset: The runs and the long table.
@@ -252,7 +247,7 @@ def write_figures(dataset: Dataset, summary: Sequence[SummaryRow], out: Path) ->
     chosen = {scen: "" if "" in c else c.most_common(1)[0][0] for scen, c in variants.items()}
     by_scenario: dict[str, dict[str, list[int]]] = {}
     for r in sorted(dataset.runs, key=lambda r: (r.seed, r.run_id)):
-        if r.variant == chosen[r.scenario] and r.run in dataset.scenarios:
+        if r.variant == chosen[r.scenario] and r.run in dataset.scenarios and not r.failed:
             by_scenario.setdefault(r.scenario, {}).setdefault(r.policy, []).append(r.run)
     order = {s.key: i for i, s in enumerate(summary)}
     for scen, policies in sorted(by_scenario.items()):

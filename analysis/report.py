@@ -16,7 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pvfh_swarm.analysis.cli import Analysis
-from pvfh_swarm.analysis.table import SummaryRow, mann_whitney_u, markdown_pairwise, markdown_table
+from pvfh_swarm.analysis.export import markdown_pairwise, markdown_table
+from pvfh_swarm.analysis.stats import mann_whitney_u
+from pvfh_swarm.analysis.summary import SummaryRow
 
 PAPER_TABLE: Mapping[tuple[str, str], str] = {
     ("sec3", "stress"): "5/7 (13, 15, 20, 34, 34)",
@@ -85,10 +87,18 @@ def _fmt(x: float | None, digits: int = 1) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
 
 
+def _rate(s: SummaryRow) -> str:
+    return "-" if s.success_rate is None else f"{100 * s.success_rate:.0f}%"
+
+
+def _failed(s: SummaryRow) -> str:
+    return f", {s.failed_runs} failed" if s.failed_runs else ""
+
+
 def _ours(s: SummaryRow) -> str:
     if s.measure == "goal" and s.robots > 1:
         best = max(s.reached_per_run, key=lambda t: int(t.split("/")[0])) if s.reached_per_run else "-"
-        return f"{s.robots_reached}/{s.robots_total} robots over {s.runs} runs; best run {best}"
+        return f"{s.robots_reached}/{s.robots_total} robots over {s.finished} runs{_failed(s)}; best run {best}"
     if s.steps_mean is None:
         ms = "no success"
     elif s.steps_std is None:
@@ -96,7 +106,7 @@ def _ours(s: SummaryRow) -> str:
     else:
         ms = f"{_fmt(s.steps_mean, 2)} ± {_fmt(s.steps_std, 2)}"
     ci = f" [CI {_fmt(s.steps_ci95[0])}, {_fmt(s.steps_ci95[1])}]" if s.steps_ci95 else ""
-    return f"{ms}{ci}, {100 * s.success_rate:.0f}% ({s.successes}/{s.runs})"
+    return f"{ms}{ci}, {_rate(s)} ({s.successes}/{s.finished}{_failed(s)})"
 
 
 def _p(a: SummaryRow, b: SummaryRow) -> str:
@@ -139,14 +149,14 @@ def findings(summary: Sequence[SummaryRow]) -> list[Finding]:
     out: list[Finding] = []
 
     claim = "p-VFH has the highest sim1 success rate (Table I: 100% against 60/50/60%)"
-    if "pvfh" in sim1 and len(sim1) > 1:
-        rates = {p: s.success_rate for p, s in sim1.items()}
+    rates = {p: s.success_rate for p, s in sim1.items() if s.success_rate is not None}
+    if "pvfh" in rates and len(rates) > 1:
         top = rates["pvfh"]
         ok = all(top > r for p, r in rates.items() if p != "pvfh")
-        ev = ", ".join(f"{p} {100 * r:.0f}% ({sim1[p].successes}/{sim1[p].runs})" for p, r in rates.items())
+        ev = ", ".join(f"{p} {100 * r:.0f}% ({sim1[p].successes}/{sim1[p].finished})" for p, r in rates.items())
         out.append(Finding(claim, "confirmed" if ok else "not confirmed", "ours: " + ev))
     else:
-        out.append(Finding(claim, "not testable", "no sim1 runs of p-VFH and another policy"))
+        out.append(Finding(claim, "not testable", "no finished sim1 runs of p-VFH and another policy"))
 
     four = ("backstep", "stress", "vfh", "pvfh")
     out.append(_extreme(sim1, "vfh", four, True, "VFH needs the fewest steps in sim1 (Table I: 67.83)"))
@@ -195,7 +205,7 @@ def ablation_md(summary: Sequence[SummaryRow]) -> str:
             if default is not None and s is not default and s.steps and default.steps:
                 p = f"{mann_whitney_u(s.steps, default.steps).p_value:.3g}"
             lines.append(
-                f"| {scen} | {scope} | {kernel} | {s.runs} | {100 * s.success_rate:.0f}% | "
+                f"| {scen} | {scope} | {kernel} | {s.runs} | {_rate(s)} | "
                 f"{_fmt(s.steps_mean, 2)} ± {_fmt(s.steps_std, 2)} | {ci} | {p} |"
             )
     return "\n".join(lines) + "\n"
@@ -230,10 +240,36 @@ def sweep_md(summary: Sequence[SummaryRow], calibrated: Mapping[str, float]) -> 
             mark = " (calibrated)" if s.variant == "" else ""
             reached = f"{s.robots_reached}/{s.robots_total}" if s.robots > 1 else "-"
             lines.append(
-                f"| {scen} | {policy} | {sig:g}{mark} | {s.runs} | {100 * s.success_rate:.0f}% | {reached} | "
-                f"{_fmt(s.steps_mean)} |"
+                f"| {scen} | {policy} | {sig:g}{mark} | {s.runs} | {_rate(s)} | {reached} | {_fmt(s.steps_mean)} |"
             )
     return "\n".join(lines) + "\n"
+
+
+def _table_i(summary: Sequence[SummaryRow]) -> list[str]:
+    by_key = {(s.scenario, s.policy): s for s in summary if s.variant == ""}
+    lines = ["| scenario | policy | paper | ours |", "| --- | --- | --- | --- |"]
+    for (scen, pol), paper in PAPER_TABLE.items():
+        s = by_key.get((scen, pol))
+        lines.append(f"| {scen} | {pol} | {paper} | {_ours(s) if s else 'not run'} |")
+    return lines
+
+
+def _header(analysis: Analysis, ctx: ReportContext) -> list[str]:
+    runs = analysis.dataset.runs
+    transports = sorted({r.transport for r in runs})
+    return [
+        "# p-VFH reproduction: results",
+        "",
+        f"{len(runs)} run logs analysed ({', '.join(transports)}); {ctx.runs} runs per cell, seeds 1..{ctx.runs}. "
+        f"This invocation (shard {ctx.shard}, {ctx.transport}) ran {ctx.ran} jobs in {ctx.seconds:.0f} s, "
+        f"skipped {ctx.skipped} already complete, {ctx.failed} failed. "
+        f"Truncated logs: {sum(r.truncated for r in runs)}; results recomputed from messages: "
+        f"{sum(r.result_source == 'recomputed' for r in runs)}; files skipped: {len(analysis.dataset.skipped)}.",
+        "",
+        "Steps are over successful runs (as the paper counts them), mean ± sample std (ddof = 1), "
+        "with a 95% percentile-bootstrap CI of the mean (10 000 resamples, seeded).",
+        "",
+    ]
 
 
 def write_report(analysis: Analysis, out: Path, ctx: ReportContext) -> Path:
@@ -250,33 +286,10 @@ def write_report(analysis: Analysis, out: Path, ctx: ReportContext) -> Path:
     from pvfh_swarm.config.run import load_run_scenario
 
     summary = analysis.summary
-    by_key = {(s.scenario, s.policy): s for s in summary if s.variant == ""}
     calibrated = {name: load_run_scenario(name).walk.sigma_r_m for name in ("sim1", "sec3")}
-    runs = analysis.dataset.runs
-    transports = sorted({r.transport for r in runs})
-    lines = [
-        "# p-VFH reproduction: results",
-        "",
-        f"{len(runs)} run logs analysed ({', '.join(transports)}); {ctx.runs} runs per cell, seeds 1..{ctx.runs}. "
-        f"This invocation (shard {ctx.shard}, {ctx.transport}) ran {ctx.ran} jobs in {ctx.seconds:.0f} s, "
-        f"skipped {ctx.skipped} already complete, {ctx.failed} failed. "
-        f"Truncated logs: {sum(r.truncated for r in runs)}; results recomputed from messages: "
-        f"{sum(r.result_source == 'recomputed' for r in runs)}; files skipped: {len(analysis.dataset.skipped)}.",
-        "",
-        "Steps are over successful runs (as the paper counts them), mean ± sample std (ddof = 1), "
-        "with a 95% percentile-bootstrap CI of the mean (10 000 resamples, seeded).",
-        "",
-        "## Table I: the paper beside our runs",
-        "",
-        "| scenario | policy | paper | ours |",
-        "| --- | --- | --- | --- |",
-    ]
-    for (scen, pol), paper in PAPER_TABLE.items():
-        s = by_key.get((scen, pol))
-        lines.append(f"| {scen} | {pol} | {paper} | {_ours(s) if s else 'not run'} |")
+    lines = [*_header(analysis, ctx), "## Table I: the paper beside our runs", "", *_table_i(summary)]
     lines += ["", "## The paper's findings, checked", ""]
-    for f in findings(summary):
-        lines.append(f"- **{f.claim}**: {f.verdict}. {f.evidence}.")
+    lines += [f"- **{f.claim}**: {f.verdict}. {f.evidence}." for f in findings(summary)]
     lines += ["", f"Note: {ABSTRACT_NOTE}", ""]
     lines += [
         "## Ablation: the two readings SPEC section 3 keeps open (p-VFH)",
@@ -299,8 +312,7 @@ def write_report(analysis: Analysis, out: Path, ctx: ReportContext) -> Path:
     ]
     for fig in sorted(p for p in analysis.files if p.suffix == ".png"):
         rel = fig.relative_to(out) if fig.is_relative_to(out) else fig
-        lines.append(f"![{fig.stem}]({rel})")
-        lines.append("")
+        lines += [f"![{fig.stem}]({rel})", ""]
     path = out / "REPORT.md"
     path.write_text("\n".join(lines), encoding="utf-8")
     return path

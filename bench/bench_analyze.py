@@ -4,7 +4,7 @@ Times, as medians over `--repeats` alternating repetitions in the same process:
 
 - `mcap_iter_s`: `mcap.reader.make_reader(f).iter_messages()` over every file, touching
   each message and doing nothing else (the floor a reader of these files pays);
-- `analyze_s`: `analysis.table.load_dataset` (read, decode and validate every feedback,
+- `analyze_s`: `analysis.reading.load_dataset` (read, decode and validate every feedback,
   tick and event, build the long table) plus `summarize` and `pairwise`: everything
   `pvfh-analyze` computes except writing files and drawing figures;
 - `ratio`: analyze_s / mcap_iter_s (target <= 1.5);
@@ -31,7 +31,8 @@ from pathlib import Path
 from mcap.reader import make_reader
 
 from pvfh_swarm.analysis.logread import iter_logs
-from pvfh_swarm.analysis.table import load_dataset, pairwise, summarize
+from pvfh_swarm.analysis.reading import load_dataset
+from pvfh_swarm.analysis.summary import pairwise, summarize
 from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.inproc import run_logged
 from pvfh_swarm.orchestrator.runspec import RunSpec

@@ -1,0 +1,353 @@
+"""Logs into tables: one MCAP log -> its `RunRow` and its slice of the `LongTable`.
+
+The log format belongs to `orchestrator.logformat`: the run's parameters are its
+`RunMetadata` record, the result its result record, the scenario its attachment;
+messages are matched to their exact keys (`protocol.keys`, from the run id).
+
+Where a run's result comes from (`RunRow.result_source`): the result record; else
+the world's final event (`run_finished` / `run_failed`, e.g. the orchestrator died
+before writing the record); else, for a log without either, recomputed from its
+messages (what can be, no more).
+
+A run is *failed* (`RunRow.failure` says why) when its world did not finish it:
+
+* its result has `failed` set (the world or the orchestrator said so, e.g. interrupted);
+* the orchestrator killed the world (`world_killed` event);
+* the world published `run_failed`;
+* the run never started (no `run_started` event);
+* the log holds no result at all: neither a result record nor a final event (the
+  run was interrupted, the world died, or the log was cut before the end).
+
+Failed runs stay in the tables (counted per group) but are left out of success
+rates and step statistics (`analysis.summary`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pvfh_swarm.analysis.errors import AnalysisError
+from pvfh_swarm.analysis.logread import Log, LogError, read_log
+from pvfh_swarm.analysis.tables import SOURCE_EVENT, SOURCE_METADATA, SOURCE_RECOMPUTED, Dataset, LongTable, RunRow
+from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.loader import parse_scenario, with_robots
+from pvfh_swarm.config.scenario import Scenario
+from pvfh_swarm.orchestrator.logformat import (
+    RESULT_METADATA,
+    RUN_METADATA,
+    SCENARIO_ATTACHMENT,
+    LogFormatError,
+    RunMetadata,
+    result_from_record,
+)
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.codec import DecodeError, decode
+from pvfh_swarm.protocol.messages import Event, Feedback, Tick
+from pvfh_swarm.world.result import RunResult, result_from_json
+
+_FEEDBACK, _TICK, _WORLD_EVENT, _ORCHESTRATOR_EVENT = range(4)
+
+
+@dataclass
+class _Scan:
+    """What one pass over a log's messages found."""
+
+    step: list[int] = field(default_factory=list)
+    robot: list[int] = field(default_factory=list)
+    x: list[float] = field(default_factory=list)
+    y: list[float] = field(default_factory=list)
+    heading: list[float] = field(default_factory=list)
+    executed: list[bool] = field(default_factory=list)
+    contact: list[bool] = field(default_factory=list)
+    cx: list[float] = field(default_factory=list)
+    cy: list[float] = field(default_factory=list)
+    d_star: list[float] = field(default_factory=list)
+    coverage_at: dict[int, float] = field(default_factory=dict)
+    started: bool = False
+    final: Event | None = None
+    final_result: RunResult | None = None
+    world_killed: Event | None = None
+    lost: set[int] = field(default_factory=set)
+    bad: int = 0
+
+    def add_feedback(self, fb: Feedback) -> None:
+        self.step.append(fb.step)
+        self.robot.append(fb.robot)
+        self.x.append(fb.x)
+        self.y.append(fb.y)
+        self.heading.append(fb.heading)
+        self.executed.append(fb.executed)
+        c = fb.contact
+        self.contact.append(c is not None)
+        self.cx.append(math.nan if c is None else c.x)
+        self.cy.append(math.nan if c is None else c.y)
+        self.d_star.append(math.nan if c is None else c.d_star)
+
+    def add_event(self, ev: Event) -> None:
+        if ev.name == "run_started":
+            self.started = True
+        elif ev.name in ("run_finished", "run_failed"):
+            try:
+                result = result_from_json(ev.detail)
+            except (ValueError, TypeError, KeyError):
+                return  # not a result (a stray event): the run's end is not known from it
+            self.final, self.final_result = ev, result
+        elif ev.name == "robot_lost":
+            self.lost.add(ev.robot)
+
+
+def _topics(meta: RunMetadata) -> dict[str, int]:
+    """Each key the analysis reads, spelled by `protocol.keys`, to what it carries."""
+    run = meta.run_id
+    topics = {keys.contact(run, r): _FEEDBACK for r in range(meta.robots)}
+    topics[keys.tick(run)] = _TICK
+    topics[keys.world_event(run)] = _WORLD_EVENT
+    topics[keys.orchestrator_event(run)] = _ORCHESTRATOR_EVENT
+    return topics
+
+
+def _scan(log: Log, meta: RunMetadata) -> _Scan:
+    """One pass over the messages; poses and commands are skipped (the feedback holds what we need)."""
+    scan = _Scan()
+    kinds = _topics(meta)
+    for rec in log.messages:
+        kind = kinds.get(rec.topic)
+        if kind is None:
+            continue
+        try:
+            msg = decode(rec.payload)
+        except DecodeError:
+            scan.bad += 1
+            continue
+        if kind == _FEEDBACK and type(msg) is Feedback:
+            scan.add_feedback(msg)
+        elif kind == _TICK and type(msg) is Tick:
+            scan.coverage_at[msg.step] = msg.coverage
+        elif kind == _WORLD_EVENT and type(msg) is Event:
+            scan.add_event(msg)
+        elif kind == _ORCHESTRATOR_EVENT and type(msg) is Event and msg.name == "world_killed":
+            scan.world_killed = msg
+    return scan
+
+
+def _long_table(run: int, scan: _Scan) -> LongTable:
+    step = np.asarray(scan.step, dtype=np.int64)
+    robot = np.asarray(scan.robot, dtype=np.int64)
+    coverage_at = scan.coverage_at
+    if coverage_at:
+        top = max(max(coverage_at), int(step.max()) if step.size else 0)
+        lookup = np.full(top + 1, np.nan)
+        lookup[list(coverage_at)] = list(coverage_at.values())
+        coverage = lookup[step]
+    else:
+        coverage = np.full(step.shape, np.nan)
+    order = np.lexsort((robot, step))
+    t = LongTable(
+        run=np.full(step.shape, run, dtype=np.int64),
+        step=step,
+        robot=robot,
+        x_m=np.asarray(scan.x, dtype=np.float64),
+        y_m=np.asarray(scan.y, dtype=np.float64),
+        heading_rad=np.asarray(scan.heading, dtype=np.float64),
+        executed=np.asarray(scan.executed, dtype=np.bool_),
+        contact=np.asarray(scan.contact, dtype=np.bool_),
+        contact_x_m=np.asarray(scan.cx, dtype=np.float64),
+        contact_y_m=np.asarray(scan.cy, dtype=np.float64),
+        d_star_m=np.asarray(scan.d_star, dtype=np.float64),
+        coverage=coverage,
+    )
+    if np.all(order[:-1] < order[1:]):
+        return t
+    return LongTable(**{name: col[order] for name, col in t.columns().items()})
+
+
+def _metadata(log: Log) -> RunMetadata:
+    record = log.metadata.get(RUN_METADATA)
+    if record is None:
+        raise AnalysisError(f"{log.path}: MCAP file without a {RUN_METADATA!r} metadata record (not a pvfh run log)")
+    try:
+        meta = RunMetadata.from_record(record)
+        keys.check_run_id(meta.run_id)
+    except (LogFormatError, keys.InvalidKey) as exc:
+        raise AnalysisError(f"{log.path}: run metadata is incomplete or malformed: {exc}") from None
+    return meta
+
+
+def _scenarios(log: Log, meta: RunMetadata) -> tuple[Scenario | None, Scenario | None]:
+    """The file's scenario with the run's overrides, and that sized to the run (None if not rebuildable)."""
+    blob = log.attachments.get(SCENARIO_ATTACHMENT)
+    if blob is None:
+        return None, None
+    try:
+        base = parse_scenario(blob.decode("utf-8"), meta.scenario_source, meta.overrides)
+    except (ConfigError, UnicodeDecodeError):
+        return None, None
+    try:
+        sized = with_robots(base, meta.robots) if meta.robots != base.robots else base
+        return base, dataclasses.replace(sized, max_steps=meta.max_steps)
+    except ConfigError:
+        return base, None
+
+
+def _variant(meta: RunMetadata, scenario: Scenario | None) -> str:
+    parts = list(meta.overrides)
+    if scenario is not None:
+        if meta.robots != scenario.robots:
+            parts.append(f"robots={meta.robots}")
+        if meta.max_steps != scenario.max_steps:
+            parts.append(f"max_steps={meta.max_steps}")
+    return ",".join(parts)
+
+
+def _logged_result(log: Log, scan: _Scan) -> tuple[RunResult | None, str]:
+    """The run's result as logged (record, else final event) and where it came from."""
+    record = log.metadata.get(RESULT_METADATA)
+    if record is not None:
+        try:
+            return result_from_record(record), SOURCE_METADATA
+        except LogFormatError:
+            pass  # a damaged record: fall back to the world's own event
+    if scan.final_result is not None:
+        return scan.final_result, SOURCE_EVENT
+    return None, SOURCE_RECOMPUTED
+
+
+def _failure(log: Log, result: RunResult | None, scan: _Scan) -> str | None:
+    """Why the world did not finish the run (see the module docstring), or None if it did."""
+    if result is not None and result.failed is not None:
+        return result.failed
+    if scan.world_killed is not None:
+        ev = scan.world_killed
+        return f"world killed at step {ev.step}" + (f" ({ev.detail})" if ev.detail else "")
+    if scan.final is not None and scan.final.name == "run_failed":
+        return f"the world published run_failed at step {scan.final.step}"
+    if not scan.started:
+        return "the run never started (no run_started event)"
+    if result is None:
+        if log.truncated:
+            return "log cut off before the run's end (no result, no run_finished)"
+        return "no result and no run_finished event (interrupted, or the world died)"
+    return None
+
+
+def _recompute(
+    table: LongTable, scan: _Scan, scenario: Scenario | None, meta: RunMetadata
+) -> tuple[int | None, dict[int, int], float, int]:
+    """A result-less log's (steps, robot_steps, final coverage, last step) from its messages.
+
+    Goal: the first step >= 1 at which each robot's pose is in the goal area (needs the
+    scenario); steps is the last robot's when every robot not lost got there. Coverage:
+    the first tick whose coverage reaches the target ratio.
+    """
+    coverage_at = scan.coverage_at
+    last_step = int(table.step.max()) if len(table) else (max(coverage_at) if coverage_at else 0)
+    final_cov = coverage_at[max(coverage_at)] if coverage_at else 0.0
+    robot_steps: dict[int, int] = {}
+    steps: int | None = None
+    if meta.measure == "coverage":
+        hits = sorted(s for s, c in coverage_at.items() if c >= meta.target_ratio)
+        steps = hits[0] if hits else None
+    elif scenario is not None:
+        goal = scenario.goal
+        for s, r, x, y in zip(table.step, table.robot, table.x_m, table.y_m, strict=True):
+            if s >= 1 and int(r) not in robot_steps and goal.contains(float(x), float(y)):
+                robot_steps[int(r)] = int(s)
+        expected = meta.robots - len(scan.lost)
+        if expected > 0 and len(robot_steps) >= expected:
+            steps = max(robot_steps.values())
+    return steps, dict(sorted(robot_steps.items())), float(final_cov), last_step
+
+
+def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenario | None]:
+    """Read one log into its run row and its slice of the long table.
+
+    Args:
+        path: The MCAP log (finished or truncated).
+        run: The run index to give it.
+
+    Returns:
+        The run row, its long-table rows and its scenario (None if not rebuildable).
+
+    Raises:
+        AnalysisError: The file is not an MCAP log or holds no (valid) run metadata.
+        OSError: The file cannot be read.
+    """
+    try:
+        log = read_log(path)
+    except LogError as exc:
+        raise AnalysisError(str(exc)) from None
+    meta = _metadata(log)
+    base, scenario = _scenarios(log, meta)
+    scan = _scan(log, meta)
+    table = _long_table(run, scan)
+    result, source = _logged_result(log, scan)
+    failure = _failure(log, result, scan)
+    if result is not None:
+        steps, robot_steps = result.steps, dict(result.robot_steps)
+        final_cov, steps_run, lost = float(result.final_coverage), int(result.steps_run), len(result.robots_lost)
+        success = bool(result.success)
+    else:
+        steps, robot_steps, final_cov, steps_run = _recompute(table, scan, scenario, meta)
+        lost, success = len(scan.lost), False
+    row = RunRow(
+        run=run,
+        run_id=meta.run_id,
+        path=str(path),
+        scenario=meta.scenario,
+        policy=meta.policy,
+        variant=_variant(meta, base),
+        overrides=meta.overrides,
+        seed=meta.seed,
+        robots=meta.robots,
+        max_steps=meta.max_steps,
+        measure=meta.measure,
+        target_ratio=meta.target_ratio,
+        transport=meta.transport,
+        success=success and failure is None,
+        steps=steps,
+        robot_steps=robot_steps,
+        final_coverage=final_cov,
+        steps_run=steps_run,
+        robots_lost=lost,
+        failure=failure,
+        result_source=source,
+        truncated=log.truncated,
+        bad_payloads=scan.bad,
+        error=log.error,
+    )
+    return row, table, scenario
+
+
+def load_dataset(paths: Iterable[str | Path], on_skip: Callable[[str, str], None] | None = None) -> Dataset:
+    """Read every log in `paths` into one dataset; unreadable files are skipped, not fatal.
+
+    Args:
+        paths: MCAP files (e.g. from `analysis.logread.iter_logs`).
+        on_skip: Called with (path, reason) for each file skipped.
+
+    Returns:
+        The dataset (runs in the order of `paths`).
+    """
+    rows: list[RunRow] = []
+    parts: list[LongTable] = []
+    scenarios: dict[int, Scenario] = {}
+    skipped: list[tuple[str, str]] = []
+    for p in paths:
+        try:
+            row, part, scen = read_run(p, len(rows))
+        except (AnalysisError, OSError) as exc:
+            skipped.append((str(p), str(exc)))
+            if on_skip is not None:
+                on_skip(str(p), str(exc))
+            continue
+        rows.append(row)
+        parts.append(part)
+        if scen is not None:
+            scenarios[row.run] = scen
+    return Dataset(tuple(rows), LongTable.concat(parts), scenarios, tuple(skipped))

@@ -1,0 +1,99 @@
+"""Hand-made run logs for the analysis tests: real MCAP files, written by the real recorder.
+
+`write_goal_log` writes what a one-robot goal run would leave behind, with every way a
+run can end (or not) under the caller's control, so each table value can be computed
+by hand.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.orchestrator.logformat import RESULT_METADATA, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, result_record
+from pvfh_swarm.orchestrator.recorder import McapRecorder
+from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.codec import encode
+from pvfh_swarm.protocol.messages import Event, Feedback, Tick
+from pvfh_swarm.world.result import RunResult, result_json
+
+
+def spec(
+    scenario: str, policy: str, seed: int, max_steps: int | None = None, overrides: tuple[str, ...] = ()
+) -> RunSpec:
+    """An in-process run spec of a shipped scenario."""
+    s = load_run_scenario(scenario, overrides, None, max_steps)
+    return RunSpec(f"{scenario}-{policy}-s{seed}-hand", s, policy, seed, s.max_steps, "inproc", overrides)
+
+
+def write_goal_log(
+    path: Path,
+    run: RunSpec,
+    goal_step: int | None,
+    steps_run: int,
+    result: str = "metadata",
+    hostile: int = 0,
+    started: bool = True,
+    failed: str | None = None,
+    world_killed_at: int | None = None,
+) -> None:
+    """A one-robot goal run: the robot sits at the start until `goal_step`, then in the goal area.
+
+    Args:
+        path: The log to write.
+        run: The run (its metadata and scenario attachment are logged).
+        goal_step: The step the robot reaches the goal area, None for never.
+        steps_run: The last step logged.
+        result: "metadata" (result record and final event), "event" (only the event) or
+            "none" (neither: the analysis must recompute it).
+        hostile: Pairs of undecodable payloads to add.
+        started: Whether the world's `run_started` event is logged.
+        failed: The result's `failed` reason; the final event is then `run_failed`, as the world sends it.
+        world_killed_at: Log the orchestrator's `world_killed` event at this step.
+    """
+    scen = run.scenario
+    sx, sy = scen.start.place(scen.robots)[0]
+    gx, gy = scen.goal.x_m, scen.goal.y_m
+    attachments = [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, scen.text.encode())]
+    rid = run.run_id
+    with McapRecorder(path, run.metadata().to_record(), attachments) as rec:
+        t = 1
+
+        def put(key: str, payload: bytes) -> None:
+            nonlocal t
+            rec.write(key, payload, t)
+            t += 1
+
+        if started:
+            put(keys.world_event(rid), encode(Event(step=0, name="run_started", detail=run.policy)))
+        for step in range(steps_run + 1):
+            inside = goal_step is not None and step >= goal_step
+            x, y = (gx, gy) if inside else (sx, sy)
+            put(keys.contact(rid, 0), encode(Feedback(0, step, x, y, 0.0, gx, gy, True, None)))
+            put(keys.tick(rid), encode(Tick(step, 0.01 * step, (0,), gx, gy)))
+            if world_killed_at == step:
+                why = f"--kill at step {step}"
+                put(keys.orchestrator_event(rid), encode(Event(step=step, name="world_killed", detail=why)))
+        for _ in range(hostile):
+            put(keys.contact(rid, 0), b"\x81\xa1v\xcd\xff\xff")  # wrong version
+            put(keys.tick(rid), b"\xc1\xc1\xc1")  # not msgpack at all
+        res = RunResult(
+            run_id=rid,
+            scenario=scen.name,
+            policy=run.policy,
+            seed=run.seed,
+            measure=scen.measure,
+            success=goal_step is not None and failed is None,
+            steps=goal_step,
+            robot_steps={0: goal_step} if goal_step is not None else {},
+            final_coverage=0.01 * steps_run,
+            steps_run=steps_run,
+            robots=1,
+            failed=failed,
+        )
+        if result in ("metadata", "event"):
+            name = "run_finished" if failed is None else "run_failed"
+            put(keys.world_event(rid), encode(Event(step=steps_run, name=name, detail=result_json(res))))
+        if result == "metadata":
+            rec.add_metadata(RESULT_METADATA, result_record(res))
