@@ -102,7 +102,7 @@ def test_every_way_a_run_can_fail_is_marked_and_left_out_of_the_rates(case: str,
     kwargs, reason = FAILURES[case]
     steps_run = int(kwargs.pop("steps_run", 10))
     write_goal_log(tmp_path / "ok.mcap", spec("sim1", "pvfh", 1, 30), 8, 8)
-    write_goal_log(tmp_path / "bad.mcap", spec("sim1", "pvfh", 2, 30), None, steps_run, **kwargs)  # type: ignore[arg-type]
+    write_goal_log(tmp_path / "bad.mcap", spec("sim1", "pvfh", 2, 30), None, steps_run, **kwargs)
     ds = load_dataset([tmp_path / "ok.mcap", tmp_path / "bad.mcap"])
     ok, bad = ds.runs
     assert ok.failure is None and ok.success
