@@ -40,7 +40,7 @@ def markdown_table(summary: Sequence[SummaryRow]) -> str:
     for s in summary:
         ci = f"[{_fmt(s.steps_ci95[0], 1)}, {_fmt(s.steps_ci95[1], 1)}]" if s.steps_ci95 else "-"
         ms = f"{_fmt(s.steps_mean)} ± {_fmt(s.steps_std)}" if s.steps_mean is not None else "-"
-        reached = f"{s.robots_reached}/{s.robots_total}" if s.measure == "goal" else "-"
+        reached = f"{s.robots_reached}/{s.robots_total}" if s.measure == "goal" and s.finished else "-"
         trunc = str(s.truncated_logs) + (f" ({s.recomputed} recomputed)" if s.recomputed else "")
         lines.append(
             f"| {s.scenario} | {s.policy} | {s.variant or '-'} | {s.runs} | {s.failed_runs} | {s.successes} | "
