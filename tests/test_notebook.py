@@ -32,7 +32,6 @@ def test_the_notebook_redraws_the_success_rates_of_a_small_sweep(
     figure = tmp_path / "success.png"
     monkeypatch.setenv("PVFH_RUNS_PARQUET", str(tmp_path / "out" / "runs.parquet"))
     monkeypatch.setenv("PVFH_FIGURE", str(figure))
-    monkeypatch.setenv("JUPYTER_PLATFORM_DIRS", "1")  # jupyter_core's own paths, without its migration warning
 
     nb = nbformat.read(NOTEBOOK, as_version=4)
     NotebookClient(nb, timeout=120, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
