@@ -8,7 +8,7 @@ carries its range as `Annotated[..., Range(...)]`, which the loader
 `pvfh_swarm.config.fields`. The format is documented field by field in
 `docs/SCENARIOS.md`.
 
-Pure standard library: world and robot processes alike load this.
+Standard library plus the wire's limits: world and robot processes alike load this.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
 from pvfh_swarm.config.fields import Range
+from pvfh_swarm.protocol.messages import MAX_ITEMS
 
 MAX_LENGTH_M = 100_000.0
 """Largest length any field takes (field sides, step lengths, radii): 100 km."""
@@ -27,8 +28,8 @@ MAX_COORD_M = 1_000_000.0
 """Largest absolute coordinate of a vertex or a point (1000 km): far from overflow."""
 MAX_GRID_CELLS = 4_000_000
 """Most coverage cells a field may hold (the grid costs ~20 bytes per cell)."""
-MAX_ROBOTS = 4096
-"""Most robots a run may have (what a RunInfo's robot list carries)."""
+MAX_ROBOTS = MAX_ITEMS
+"""Most robots a run may have (what a RunInfo's robot list carries: the protocol's array limit)."""
 MAX_STEPS = 2**31 - 1
 """Largest step cap (steps travel as integers below 2**31)."""
 MAX_OBSTACLES = 1024

@@ -1,774 +1,439 @@
-"""Wire codec: message dataclasses to msgpack bytes and back, validated strictly.
+"""Wire codec: messages to msgpack bytes and back, validated by msgspec against their types.
 
-A payload is a msgpack map `{"v": PROTOCOL_VERSION, "k": <KIND>, <field>: <value>, ...}`
-holding every field of the message, the envelope keys "v" and "k" first (so a
-decoder knows the schema before it reads any field). A nested message
-(`Feedback.contact`) is a map of its fields without "v"/"k", or nil. Tuples
-travel as arrays.
+A payload is a msgpack map `{"k": <KIND>, <field>: <value>, ..., "v": PROTOCOL_VERSION}`
+holding every field of the message, defaulted ones included. A nested `Contact`
+(`Feedback.contact`) is a map of its fields without "k"/"v", or nil. Tuples
+travel as arrays. Any msgpack reader can read a payload; `msgspec` reads it
+straight into the message Struct, and the field constraints of
+`protocol.messages` are the validation.
 
-The codec is table-driven: `schema(cls)` compiles a message class's fields and
-type hints, plus the per-field limits in `LIMITS`, into a tree of `Node`s that
-both encodes and decodes. Adding a message kind needs no change here unless a
-field needs a limit tighter than the defaults.
+On top of what msgspec checks, the top-level map must hold each key exactly
+once (msgspec would fill in a missing defaulted field, and lets a repeated key
+win over the first): the map's length, in its header byte, must be the kind's
+field count. So `v` and every defaulted field are required on the wire.
 
 Conversion at the boundary (STYLE principle 3): `encode` accepts numpy scalars
-(np.float32, np.int64, np.bool_, ...) and lists for tuple fields; `decode`
-returns plain Python values (tuples, floats even when the wire carries an int).
-Both check the same limits, so a message that encodes also decodes, and a bad
-message fails at the sender with `EncodeError` rather than at the receiver.
+and arrays (anything with `.tolist()`, so numpy itself is never imported) and
+lists for tuple fields; decoding returns plain Python values (tuples, floats
+even where the wire carries an int). `encode` decodes what it wrote with the
+kind's typed decoder, so a message that encodes also decodes, and a bad message
+fails at the sender with `EncodeError` rather than at the receiver.
 
-`decode` never raises anything but `DecodeError`, whose message names what was
-wrong. It reads the payload in one pass guided by the schema, with msgpack's
-streaming `Unpacker`: a container is only opened where the schema expects one,
-its length is checked before its items are read, and strings are capped by
-`MAX_PAYLOAD_BYTES`. So a hostile payload costs at most what a valid message
-of the same kind could (no million-item nests, no deep recursion).
+Decoding never raises anything but `DecodeError`, whose message names the field
+(`"feedback.contact.d_star: expected a finite float"`). The payload's size is
+checked before it is read; msgspec checks an array's length before its items
+and never builds what the type does not expect, so a hostile payload costs no
+more than a valid one of the same size.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import math
-import numbers
 import re
-import types
-import typing
-from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any, ClassVar, Final, TypeGuard, Union
+from collections.abc import Callable
+from typing import Any, Final, Generic, TypeVar
 
-import msgpack
-import numpy as np
+import msgspec
 
-from pvfh_swarm.protocol import keys
-from pvfh_swarm.protocol.messages import EVENT_NAMES, KINDS, NO_ROBOT, PROTOCOL_VERSION, Message
-
-MAX_PAYLOAD_BYTES: Final = 1 << 20
-"""Largest payload `decode` accepts (1 MiB)."""
-MAX_STR_CHARS: Final = 4096
-"""Default length limit of a string field."""
-MAX_SCENARIO_CHARS: Final = 512 * 1024
-"""Length limit of `RunInfo.scenario_toml`."""
-MAX_ITEMS: Final = 4096
-"""Default length limit of a tuple field."""
-MAX_MAP_ITEMS: Final = 64
-"""Largest msgpack map `decode` opens (a message's fields plus its envelope)."""
-ID_LIMIT: Final = 2**31
-"""Robot ids and step numbers lie in [0, ID_LIMIT)."""
+from pvfh_swarm.protocol.messages import (
+    EVENT_NAME_PATTERN,
+    FLOAT_MAX,
+    KINDS,
+    MAX_ITEMS,
+    MAX_PAYLOAD_BYTES,
+    MAX_SCENARIO_CHARS,
+    MAX_STR_CHARS,
+    MESSAGE_TYPES,
+    PROTOCOL_VERSION,
+    RUN_ID_FIELD_PATTERN,
+    Command,
+    Event,
+    Feedback,
+    Message,
+    Pose,
+    RunInfo,
+    Tick,
+)
 
 VERSION_KEY: Final = "v"
 KIND_KEY: Final = "k"
 
-_INT_MIN: Final = -(2**63)
-_INT_END: Final = 2**64  # msgpack carries integers in [-2**63, 2**64)
+M = TypeVar("M", Pose, Command, Feedback, Tick, Event, RunInfo)
+Payload = bytes | bytearray | memoryview
 
 
 class DecodeError(ValueError):
-    """A payload that is not a valid message; the message says what is wrong."""
+    """A payload that is not a valid message; the message names the field or says what is wrong."""
 
 
 class EncodeError(ValueError):
-    """A message that cannot be encoded; the message says which field is wrong."""
+    """A message that cannot be encoded (or would not decode); the message names the field."""
 
 
-class _Invalid(Exception):
-    """Raised by nodes; turned into DecodeError or EncodeError naming the field.
+# --------------------------------------------------------------------------- encode
 
-    The field path is collected while the exception unwinds (`within`), so the
-    common, valid case never builds path strings.
+
+def _to_builtin(obj: Any) -> Any:
+    """msgspec's hook for what it cannot encode: numpy scalars and arrays, duck-typed."""
+    to_python = getattr(obj, "tolist", None)  # numpy: scalar.tolist() is .item(); array.tolist() a list
+    if callable(to_python):
+        return to_python()
+    raise TypeError(f"cannot encode a {type(obj).__name__}")
+
+
+_ENCODER: Final = msgspec.msgpack.Encoder(enc_hook=_to_builtin)
+
+
+def _unencodable(value: Any, where: str) -> str:
+    """Name the first field of `value` msgspec cannot encode (called once encoding failed)."""
+    if isinstance(value, msgspec.Struct):
+        for name in value.__struct_fields__:
+            found = _unencodable(getattr(value, name), f"{where}.{name}")
+            if found:
+                return found
+        return ""
+    if isinstance(value, list | tuple):
+        for i, item in enumerate(value):
+            found = _unencodable(item, f"{where}[{i}]")
+            if found:
+                return found
+        return ""
+    try:
+        _ENCODER.encode(value)
+    except (msgspec.MsgspecError, TypeError, ValueError, OverflowError, RecursionError) as exc:
+        return f"{where}: {exc}"
+    return ""
+
+
+def encode(msg: Message) -> bytes:
+    """Encode a message as a msgpack map: its kind, every field, its version.
+
+    Raises:
+        EncodeError: `msg` is not a message, or a field is invalid (wrong type,
+            non-finite, out of range, too long) or cannot be encoded; the error
+            names the field.
     """
-
-    def __init__(self, problem: str) -> None:
-        super().__init__(problem)
-        self.problem = problem
-        self.path: list[str] = []
-
-    def within(self, part: str) -> _Invalid:
-        """Prefix the path with `part` (a field name, or "[i]" for an item) and return self."""
-        self.path.append(part)
-        return self
-
-    def render(self, root: str) -> str:
-        """The message: "<root>.<field>[<i>]...: <problem>"."""
-        path = "".join(p if p.startswith("[") else f".{p}" for p in reversed(self.path))
-        return f"{root}{path}: {self.problem}"
-
-
-# --------------------------------------------------------------------------- limits
+    check = _DECODERS.get(type(msg))
+    if check is None:
+        raise EncodeError(f"not a protocol message: {_type_name(msg)}")
+    try:
+        data = _ENCODER.encode(msg)
+    except (msgspec.MsgspecError, TypeError, ValueError, OverflowError, RecursionError) as exc:
+        raise EncodeError(_unencodable(msg, msg.KIND) or f"{msg.KIND}: {exc}") from None
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise EncodeError(f"{msg.KIND}: encoded size {len(data)} bytes, over the limit of {MAX_PAYLOAD_BYTES}")
+    try:
+        check.decode(data)
+    except DecodeError as exc:
+        raise EncodeError(str(exc)) from None
+    return data
 
 
-@dataclass(frozen=True, slots=True)
-class Limits:
-    """Constraints on one field, on top of what its type implies.
-
-    Attributes:
-        lo: Smallest allowed number (inclusive).
-        hi: For ints, the exclusive upper bound; for floats, the inclusive one.
-        also: Extra allowed int values outside [lo, hi) (e.g. `NO_ROBOT`).
-        max_len: Longest allowed string (characters) or tuple (items).
-        choices: The only allowed strings.
-        pattern: A regular expression a string must match in full.
-        item: Limits of each item of a `tuple[X, ...]` field.
-    """
-
-    lo: float | None = None
-    hi: float | None = None
-    also: frozenset[int] = frozenset()
-    max_len: int | None = None
-    choices: frozenset[str] | None = None
-    pattern: re.Pattern[str] | None = None
-    item: Limits | None = None
-
-
-_ROBOT_ID = Limits(lo=0, hi=ID_LIMIT)
-_STEP = Limits(lo=0, hi=ID_LIMIT)
-
-LIMITS: Mapping[str, Limits] = {
-    # By field name, for every kind; "kind.field" overrides for one kind.
-    "robot": _ROBOT_ID,
-    "step": _STEP,
-    "max_steps": _STEP,
-    "seed": Limits(lo=0, hi=_INT_END),
-    "distance": Limits(lo=0.0),
-    "live": Limits(max_len=MAX_ITEMS, item=_ROBOT_ID),
-    "robots": Limits(max_len=MAX_ITEMS, item=_ROBOT_ID),
-    "run_id": Limits(pattern=keys.RUN_ID_PATTERN),
-    "scenario_toml": Limits(max_len=MAX_SCENARIO_CHARS),
-    "event.robot": Limits(lo=0, hi=ID_LIMIT, also=frozenset({NO_ROBOT})),
-    "event.name": Limits(choices=EVENT_NAMES),
-}
-"""Per-field limits used by `schema`; fields not listed get the type's defaults."""
-
-
-# --------------------------------------------------------------------------- reader
-
-_CONTAINER_NAMES: Final[dict[int, str]] = {
-    **{byte: "map" for byte in (*range(0x80, 0x90), 0xDE, 0xDF)},  # fixmap, map 16, map 32
-    **{byte: "array" for byte in (*range(0x90, 0xA0), 0xDC, 0xDD)},  # fixarray, array 16, array 32
-}
-"""msgpack's container type bytes: everything else is one self-contained scalar."""
-_NIL: Final = 0xC0
-
-
-class _Reader:
-    """A payload being read by the schema: peek at the next type byte, read a header or a scalar."""
-
-    __slots__ = ("data", "unpacker")
-
-    def __init__(self, data: bytes) -> None:
-        self.data = data
-        # Containers are opened by the schema, never by `unpack`; the container
-        # limits below are a second line of defence.
-        self.unpacker = msgpack.Unpacker(
-            raw=False,
-            strict_map_key=True,
-            max_buffer_size=MAX_PAYLOAD_BYTES,
-            max_str_len=MAX_PAYLOAD_BYTES,
-            max_bin_len=MAX_PAYLOAD_BYTES,
-            max_array_len=MAX_ITEMS,
-            max_map_len=MAX_MAP_ITEMS,
-            max_ext_len=0,
-        )
-        self.unpacker.feed(data)
-
-    def peek(self) -> int:
-        """The type byte of the next object."""
-        at: int = self.unpacker.tell()
-        if at >= len(self.data):
-            raise msgpack.OutOfData
-        return self.data[at]
-
-    def scalar(self, expected: str) -> Any:
-        """The next object, which must not be a container (`expected` names what should be here)."""
-        container = _CONTAINER_NAMES.get(self.peek())
-        if container is not None:
-            raise _Invalid(f"expected {expected}, got {container}")
-        return self.unpacker.unpack()
-
-    def header(self, container: str, expected: str) -> int:
-        """The item count of the next object, which must be a `container` ("array" or "map")."""
-        found = _CONTAINER_NAMES.get(self.peek())
-        if found != container:
-            got = found or _type_name(self.unpacker.unpack())
-            raise _Invalid(f"expected {expected}, got {got}")
-        count: int = self.unpacker.read_array_header() if container == "array" else self.unpacker.read_map_header()
-        return count
-
-    def at_end(self) -> bool:
-        """Whether every byte has been read."""
-        at: int = self.unpacker.tell()
-        return at == len(self.data)
-
-
-# --------------------------------------------------------------------------- nodes
+# --------------------------------------------------------------------------- decode
 
 
 def _type_name(value: object) -> str:
     return "nil" if value is None else type(value).__name__
 
 
-def _is_array(value: object) -> TypeGuard[list[Any] | tuple[Any, ...]]:
-    return isinstance(value, list | tuple)
+def _field_count(cls: type[Message]) -> int:
+    """Keys of the kind's map: the tag and every field (the version included)."""
+    return 1 + len(cls.__struct_fields__)
 
 
-class Node:
-    """One type of the schema tree: converts a value to its wire form, and reads it back.
-
-    Both methods raise `_Invalid`; the codec turns that into `EncodeError` or
-    `DecodeError` with the field path.
-    """
-
-    expected: ClassVar[str] = "a value"
-    """What the node wants, for error messages ("a number", "an array", ...)."""
-    scalar: ClassVar[bool] = True
-    """Whether the node reads one msgpack scalar (and so implements `from_wire`)."""
-
-    def to_wire(self, value: Any) -> Any:
-        """The msgpack-ready form of the Python `value`."""
-        raise NotImplementedError
-
-    def read(self, reader: _Reader) -> Any:
-        """Read and check the next object of a payload; return its Python value."""
-        return self.from_wire(reader.scalar(self.expected))
-
-    def from_wire(self, value: Any) -> Any:
-        """Check an unpacked scalar; return its Python value."""
-        raise NotImplementedError
-
-    def from_value(self, value: Any) -> Any:
-        """Check a value unpacked whole by the fast path (maps as pair lists, arrays as tuples)."""
-        return self.from_wire(value)
+def _too_large(size: int) -> DecodeError:
+    return DecodeError(f"payload of {size} bytes, over the limit of {MAX_PAYLOAD_BYTES}")
 
 
-@dataclass(frozen=True, slots=True)
-class IntNode(Node):
-    """An `int` in [lo, hi) or in `also`; bools are not ints."""
-
-    expected: ClassVar[str] = "an int"
-    lo: int = _INT_MIN
-    hi: int = _INT_END
-    also: frozenset[int] = frozenset()
-
-    def _check(self, value: int) -> int:
-        if not self.lo <= value < self.hi and value not in self.also:
-            extra = f" or one of {sorted(self.also)}" if self.also else ""
-            raise _Invalid(f"{value} out of range [{self.lo}, {self.hi}){extra}")
-        return value
-
-    def to_wire(self, value: Any) -> Any:
-        """See `Node.to_wire`; accepts numpy integers."""
-        if type(value) is not int:
-            if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Integral):
-                raise _Invalid(f"expected an int, got {_type_name(value)}")
-            value = int(value)
-        return self._check(value)
-
-    def from_wire(self, value: Any) -> Any:
-        """See `Node.from_wire`."""
-        if type(value) is not int:
-            raise _Invalid(f"expected an int, got {_type_name(value)}")
-        return self._check(value)
+def _as_bytes(payload: object) -> bytes:
+    """A bytes-like payload other than `bytes` as bytes (its size checked before it is copied)."""
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise DecodeError(f"payload must be bytes, got {_type_name(payload)}")
+    size = memoryview(payload).nbytes
+    if size > MAX_PAYLOAD_BYTES:
+        raise _too_large(size)
+    return bytes(payload)
 
 
-@dataclass(frozen=True, slots=True)
-class FloatNode(Node):
-    """A finite `float` in [lo, hi]; ints are accepted and converted, bools are not."""
+class TypedDecoder(Generic[M]):
+    """Decodes payloads of one message kind only (what arrives on that kind's key).
 
-    expected: ClassVar[str] = "a number"
-    lo: float | None = None
-    hi: float | None = None
-
-    def _check(self, value: Any) -> float:
-        if type(value) is not float:
-            if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
-                raise _Invalid(f"expected a number, got {_type_name(value)}")
-            value = float(value)
-        if not math.isfinite(value):
-            raise _Invalid(f"non-finite float {value}")
-        if self.lo is not None and value < self.lo:
-            raise _Invalid(f"{value} below the minimum {self.lo}")
-        if self.hi is not None and value > self.hi:
-            raise _Invalid(f"{value} above the maximum {self.hi}")
-        return value  # type: ignore[no-any-return]
-
-    def to_wire(self, value: Any) -> Any:
-        """See `Node.to_wire`; accepts numpy floats and ints."""
-        return self._check(value)
-
-    def from_wire(self, value: Any) -> Any:
-        """See `Node.from_wire`; an int becomes a float."""
-        if type(value) is not float and type(value) is not int:
-            raise _Invalid(f"expected a number, got {_type_name(value)}")
-        return self._check(value)
-
-
-@dataclass(frozen=True, slots=True)
-class BoolNode(Node):
-    """A `bool` (np.bool_ accepted when encoding); ints are not bools."""
-
-    expected: ClassVar[str] = "a bool"
-
-    def to_wire(self, value: Any) -> Any:
-        """See `Node.to_wire`."""
-        if type(value) is not bool:
-            if not isinstance(value, np.bool_):
-                raise _Invalid(f"expected a bool, got {_type_name(value)}")
-            value = bool(value)
-        return value
-
-    def from_wire(self, value: Any) -> Any:
-        """See `Node.from_wire`."""
-        if type(value) is not bool:
-            raise _Invalid(f"expected a bool, got {_type_name(value)}")
-        return value
-
-
-@dataclass(frozen=True, slots=True)
-class StrNode(Node):
-    """A `str` of at most `max_len` characters, optionally from `choices` or matching `pattern`."""
-
-    expected: ClassVar[str] = "a str"
-    max_len: int = MAX_STR_CHARS
-    choices: frozenset[str] | None = None
-    pattern: re.Pattern[str] | None = None
-
-    def _check(self, value: Any) -> str:
-        if type(value) is not str:
-            if not isinstance(value, str):
-                raise _Invalid(f"expected a str, got {_type_name(value)}")
-            value = str.__str__(value)  # a str subclass (an enum) travels as its plain value
-        if len(value) > self.max_len:
-            raise _Invalid(f"string of {len(value)} characters, over the limit of {self.max_len}")
-        if self.choices is not None and value not in self.choices:
-            raise _Invalid(f"{value!r} is not one of {sorted(self.choices)}")
-        if self.pattern is not None and not self.pattern.fullmatch(value):
-            raise _Invalid(f"{value!r} does not match {self.pattern.pattern!r}")
-        return value  # type: ignore[no-any-return]
-
-    def to_wire(self, value: Any) -> Any:
-        """See `Node.to_wire`."""
-        return self._check(value)
-
-    def from_wire(self, value: Any) -> Any:
-        """See `Node.from_wire`."""
-        return self._check(value)
-
-
-@dataclass(frozen=True, slots=True)
-class BytesNode(Node):
-    """A `bytes` of at most `max_len` bytes (bytearray/memoryview accepted when encoding)."""
-
-    expected: ClassVar[str] = "bytes"
-    max_len: int = MAX_PAYLOAD_BYTES
-
-    def _check(self, value: bytes) -> bytes:
-        if len(value) > self.max_len:
-            raise _Invalid(f"{len(value)} bytes, over the limit of {self.max_len}")
-        return value
-
-    def to_wire(self, value: Any) -> Any:
-        """See `Node.to_wire`."""
-        if not isinstance(value, bytes | bytearray | memoryview):
-            raise _Invalid(f"expected bytes, got {_type_name(value)}")
-        return self._check(bytes(value))
-
-    def from_wire(self, value: Any) -> Any:
-        """See `Node.from_wire`."""
-        if type(value) is not bytes:
-            raise _Invalid(f"expected bytes, got {_type_name(value)}")
-        return self._check(value)
-
-
-@dataclass(frozen=True, slots=True)
-class SeqNode(Node):
-    """A `tuple[X, ...]` of at most `max_len` items; an array on the wire."""
-
-    expected: ClassVar[str] = "an array"
-    scalar: ClassVar[bool] = False
-    item: Node
-    max_len: int = MAX_ITEMS
-
-    def _check_len(self, count: int) -> None:
-        if count > self.max_len:
-            raise _Invalid(f"{count} items, over the limit of {self.max_len}")
-
-    def to_wire(self, value: Any) -> Any:
-        """See `Node.to_wire`; accepts a tuple or a list."""
-        if not _is_array(value):
-            raise _Invalid(f"expected an array, got {_type_name(value)}")
-        self._check_len(len(value))
-        out = []
-        for i, item in enumerate(value):
-            try:
-                out.append(self.item.to_wire(item))
-            except _Invalid as exc:
-                raise exc.within(f"[{i}]") from None
-        return out
-
-    def from_value(self, value: Any) -> Any:
-        """See `Node.from_value`."""
-        if type(value) is not tuple:
-            raise _Invalid(f"expected {self.expected}")
-        self._check_len(len(value))
-        return tuple(self.item.from_value(v) for v in value)
-
-    def read(self, reader: _Reader) -> Any:
-        """See `Node.read`."""
-        count = reader.header("array", self.expected)
-        self._check_len(count)
-        out = []
-        for i in range(count):
-            try:
-                out.append(self.item.read(reader))
-            except _Invalid as exc:
-                raise exc.within(f"[{i}]") from None
-        return tuple(out)
-
-
-@dataclass(frozen=True, slots=True)
-class TupleNode(Node):
-    """A fixed-length `tuple[X, Y, ...]`; an array on the wire."""
-
-    expected: ClassVar[str] = "an array"
-    scalar: ClassVar[bool] = False
-    items: tuple[Node, ...]
-
-    def _check_len(self, count: int) -> None:
-        if count != len(self.items):
-            raise _Invalid(f"expected {len(self.items)} items, got {count}")
-
-    def to_wire(self, value: Any) -> Any:
-        """See `Node.to_wire`; accepts a tuple or a list."""
-        if not _is_array(value):
-            raise _Invalid(f"expected an array, got {_type_name(value)}")
-        self._check_len(len(value))
-        out = []
-        for i, (node, item) in enumerate(zip(self.items, value, strict=True)):
-            try:
-                out.append(node.to_wire(item))
-            except _Invalid as exc:
-                raise exc.within(f"[{i}]") from None
-        return out
-
-    def from_value(self, value: Any) -> Any:
-        """See `Node.from_value`."""
-        if type(value) is not tuple:
-            raise _Invalid(f"expected {self.expected}")
-        self._check_len(len(value))
-        return tuple(node.from_value(v) for node, v in zip(self.items, value, strict=True))
-
-    def read(self, reader: _Reader) -> Any:
-        """See `Node.read`."""
-        self._check_len(reader.header("array", self.expected))
-        out = []
-        for i, node in enumerate(self.items):
-            try:
-                out.append(node.read(reader))
-            except _Invalid as exc:
-                raise exc.within(f"[{i}]") from None
-        return tuple(out)
-
-
-@dataclass(frozen=True, slots=True)
-class OptionalNode(Node):
-    """`X | None`; nil on the wire."""
-
-    scalar: ClassVar[bool] = False
-    inner: Node
-
-    def to_wire(self, value: Any) -> Any:
-        """See `Node.to_wire`."""
-        return None if value is None else self.inner.to_wire(value)
-
-    def from_value(self, value: Any) -> Any:
-        """See `Node.from_value`."""
-        return None if value is None else self.inner.from_value(value)
-
-    def read(self, reader: _Reader) -> Any:
-        """See `Node.read`."""
-        if reader.peek() == _NIL:
-            return reader.unpacker.unpack()
-        return self.inner.read(reader)
-
-
-@dataclass(frozen=True, slots=True)
-class RecordNode(Node):
-    """A message dataclass: a map of all its fields (version and kind belong to the envelope).
+    Anything else, a valid message of another kind included, is a `DecodeError`
+    naming the kind that was expected.
 
     Attributes:
-        cls: The dataclass.
-        fields: (name, node) of every field, in the dataclass's order.
+        cls: The message class decoded.
     """
 
-    expected: ClassVar[str] = "a map"
-    scalar: ClassVar[bool] = False
-    cls: type[Any]
-    fields: tuple[tuple[str, Node], ...]
-    _nodes: dict[str, Node] = dataclasses.field(init=False, repr=False, compare=False)
+    __slots__ = ("_count", "_decode", "_header", "cls")
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "_nodes", dict(self.fields))
+    def __init__(self, cls: type[M]) -> None:
+        self.cls: type[M] = cls
+        self._decode: Callable[[bytes], M] = msgspec.msgpack.Decoder(cls).decode
+        self._count = _field_count(cls)
+        self._header = 0x80 | self._count  # the fixmap byte `encode` writes (< 16 keys; else `_map_len` decides)
 
-    def to_wire(self, value: Any) -> Any:
-        """See `Node.to_wire`."""
-        if type(value) is not self.cls:
-            raise _Invalid(f"expected a {self.cls.__name__}, got {_type_name(value)}")
-        out = {}
-        for name, node in self.fields:
-            try:
-                out[name] = node.to_wire(getattr(value, name))
-            except _Invalid as exc:
-                raise exc.within(name) from None
-        return out
+    def decode(self, payload: Payload) -> M:
+        """The message in `payload`.
 
-    def from_value(self, value: Any) -> Any:
-        """See `Node.from_value`: a map arrives as a list of (key, value) pairs."""
-        if type(value) is not list:
-            raise _Invalid(f"expected {self.expected}")
-        return self.from_pairs(value)
+        Raises:
+            DecodeError: The payload is not bytes, over `MAX_PAYLOAD_BYTES`, not
+                msgpack, not a map of this kind, or a field is missing, unknown,
+                repeated, of the wrong type or out of its limits. The message
+                names the field.
+        """
+        data = payload if type(payload) is bytes else _as_bytes(payload)
+        if len(data) > MAX_PAYLOAD_BYTES:
+            raise _too_large(len(data))
+        try:
+            msg = self._decode(data)
+        except (msgspec.MsgspecError, RecursionError) as exc:
+            raise DecodeError(_explain(exc, data, self.cls)) from None
+        if data[0] != self._header and _map_len(data) != self._count:
+            raise DecodeError(_miscounted(data, self.cls))
+        return msg
 
-    def from_pairs(self, pairs: list[tuple[Any, Any]]) -> Any:
-        """Build the record from exactly its fields' (name, value) pairs."""
-        nodes = self._nodes
-        values: dict[str, Any] = {}
-        for name, value in pairs:
-            node = nodes.get(name) if type(name) is str else None
-            if node is None or name in values:
-                raise _Invalid(f"unknown or repeated field {name!r}")
-            values[name] = node.from_value(value)
-        if len(values) != len(self.fields):
-            raise _Invalid("missing fields")
-        return self.cls(**values)
-
-    def read(self, reader: _Reader) -> Any:
-        """See `Node.read`."""
-        return self.read_fields(reader, reader.header("map", self.expected))
-
-    def read_fields(self, reader: _Reader, count: int) -> Any:
-        """Read `count` key/value pairs, which must be exactly the record's fields."""
-        # The hot path of `decode`: scalar fields are read inline (same checks as `_Reader.scalar`).
-        data, unpack, tell, nodes = reader.data, reader.unpacker.unpack, reader.unpacker.tell, self._nodes
-        values: dict[str, Any] = {}
-        for _ in range(count):
-            if data[tell()] in _CONTAINER_NAMES:
-                raise _Invalid(f"expected a field name, got {_CONTAINER_NAMES[data[tell()]]}")
-            name = unpack()
-            node = nodes.get(name) if type(name) is str else None
-            if node is None:
-                raise _Invalid(f"unknown field {name!r}")
-            if name in values:
-                raise _Invalid(f"field {name!r} appears twice")
-            try:
-                if node.scalar:
-                    container = _CONTAINER_NAMES.get(data[tell()])
-                    if container is not None:
-                        raise _Invalid(f"expected {node.expected}, got {container}")
-                    values[name] = node.from_wire(unpack())
-                else:
-                    values[name] = node.read(reader)
-            except _Invalid as exc:
-                raise exc.within(name) from None
-        if len(values) != len(self.fields):
-            missing = [repr(name) for name, _ in self.fields if name not in values]
-            raise _Invalid(f"missing field(s) {', '.join(missing)}")
-        return self.cls(**values)
+    def __repr__(self) -> str:
+        return f"TypedDecoder({self.cls.__name__})"
 
 
-# --------------------------------------------------------------------------- schema
+_DECODERS: Final[dict[type[Any], TypedDecoder[Any]]] = {cls: TypedDecoder(cls) for cls in MESSAGE_TYPES}
 
 
-def _node(hint: Any, limits: Limits, where: str) -> Node:
-    origin = typing.get_origin(hint)
-    args = typing.get_args(hint)
-    if origin in (Union, types.UnionType):
-        others = [a for a in args if a is not type(None)]
-        if len(others) != 1 or len(args) != 2:
-            raise TypeError(f"{where}: only `X | None` unions are supported, not {hint}")
-        return OptionalNode(_node(others[0], limits, where))
-    if origin is tuple:
-        if len(args) == 2 and args[1] is Ellipsis:
-            return SeqNode(_node(args[0], limits.item or Limits(), where), limits.max_len or MAX_ITEMS)
-        return TupleNode(tuple(_node(a, Limits(), where) for a in args))
-    if hint is bool:
-        return BoolNode()
-    if hint is int:
-        lo = _INT_MIN if limits.lo is None else int(limits.lo)
-        hi = _INT_END if limits.hi is None else int(limits.hi)
-        return IntNode(lo, hi, limits.also)
-    if hint is float:
-        return FloatNode(limits.lo, limits.hi)
-    if hint is str:
-        return StrNode(limits.max_len or MAX_STR_CHARS, limits.choices, limits.pattern)
-    if hint is bytes:
-        return BytesNode(limits.max_len or MAX_PAYLOAD_BYTES)
-    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
-        return schema(hint)
-    raise TypeError(f"{where}: the codec has no wire form for {hint!r}")
-
-
-_SCHEMAS: dict[type[Any], RecordNode] = {}
-
-
-def schema(cls: type[Any]) -> RecordNode:
-    """The compiled schema of a message dataclass, from its fields, type hints and `LIMITS`."""
-    cached = _SCHEMAS.get(cls)
-    if cached is not None:
-        return cached
-    hints = typing.get_type_hints(cls)
-    kind = getattr(cls, "KIND", cls.__name__)
-    if len(dataclasses.fields(cls)) + 2 > MAX_MAP_ITEMS:
-        raise TypeError(f"{cls.__name__}: more than {MAX_MAP_ITEMS - 2} fields")
-    fields = []
-    for f in dataclasses.fields(cls):
-        if f.name in (VERSION_KEY, KIND_KEY):
-            raise TypeError(f"{cls.__name__}.{f.name}: field names {VERSION_KEY!r}, {KIND_KEY!r} are reserved")
-        limits = LIMITS.get(f"{kind}.{f.name}") or LIMITS.get(f.name) or Limits()
-        fields.append((f.name, _node(hints[f.name], limits, f"{cls.__name__}.{f.name}")))
-    node = _SCHEMAS[cls] = RecordNode(cls, tuple(fields))
-    return node
-
-
-_RECORDS: Final[dict[str, RecordNode]] = {kind: schema(cls) for kind, cls in KINDS.items()}
-
-
-# --------------------------------------------------------------------------- encode / decode
-
-
-def encode(msg: Message) -> bytes:
-    """Encode a message as a versioned msgpack map.
+def decoder(cls: type[M]) -> TypedDecoder[M]:
+    """The typed decoder of message kind `cls` (one per kind, shared).
 
     Raises:
-        EncodeError: `msg` is not a message, or a field is invalid (wrong type,
-            non-finite, out of range, too long); the error names the field.
+        TypeError: `cls` is not a message kind.
     """
-    kind = getattr(type(msg), "KIND", None)
-    record = _RECORDS.get(kind) if isinstance(kind, str) else None
-    if record is None or type(msg) is not record.cls:
-        raise EncodeError(f"not a protocol message: {_type_name(msg)}")
-    try:
-        fields = record.to_wire(msg)
-    except _Invalid as exc:
-        raise EncodeError(exc.render(record.cls.KIND)) from None
-    packed: bytes = msgpack.packb({VERSION_KEY: PROTOCOL_VERSION, KIND_KEY: kind, **fields}, use_bin_type=True)
-    if len(packed) > MAX_PAYLOAD_BYTES:
-        raise EncodeError(f"{kind}: encoded size {len(packed)} bytes, over the limit of {MAX_PAYLOAD_BYTES}")
-    return packed
+    found = _DECODERS.get(cls)
+    if found is None:
+        raise TypeError(f"not a message kind: {cls!r}")
+    return found
 
 
-FAST_PATH_BYTES: Final = 4096
-"""Payloads up to this size are first unpacked whole by msgpack's C unpacker and then
-checked (a payload this small cannot cost much memory or time, whatever it holds);
-anything the fast path does not accept outright goes through the one-pass schema
-reader, which accepts exactly the same payloads and names the problem."""
+POSE: Final = decoder(Pose)
+COMMAND: Final = decoder(Command)
+FEEDBACK: Final = decoder(Feedback)
+TICK: Final = decoder(Tick)
+EVENT: Final = decoder(Event)
+RUN_INFO: Final = decoder(RunInfo)
+
+_ANY: Final = msgspec.msgpack.Decoder(Message).decode
+_HEADERS: Final[dict[type[Any], int]] = {cls: 0x80 | _field_count(cls) for cls in MESSAGE_TYPES}
 
 
-def _fast_decode(data: bytes) -> Message | None:
-    """The message in a small, valid payload, or None (then the schema reader decides)."""
-    try:
-        obj = msgpack.unpackb(
-            data,
-            raw=False,
-            use_list=False,
-            object_pairs_hook=list,
-            strict_map_key=True,
-            max_str_len=FAST_PATH_BYTES,
-            max_bin_len=FAST_PATH_BYTES,
-            max_array_len=MAX_ITEMS,
-            max_map_len=MAX_MAP_ITEMS,
-            max_ext_len=0,
-        )
-        if type(obj) is not list or len(obj) < 2:
-            return None
-        (k0, v0), (k1, v1) = obj[0], obj[1]
-        if k0 == VERSION_KEY and k1 == KIND_KEY:
-            version, kind = v0, v1
-        elif k0 == KIND_KEY and k1 == VERSION_KEY:
-            version, kind = v1, v0
-        else:
-            return None
-        if type(version) is not int or version != PROTOCOL_VERSION or type(kind) is not str:
-            return None
-        record = _RECORDS.get(kind)
-        if record is None:
-            return None
-        msg: Message = record.from_pairs(list(obj[2:]))
-        return msg
-    except Exception:  # anything odd: the schema reader gives the precise verdict
-        return None
-
-
-def _decode(data: bytes) -> Message:
-    reader = _Reader(data)
-    count = reader.header("map", "a msgpack map")
-    envelope: dict[str, Any] = {}
-    while len(envelope) < 2 and len(envelope) < count:
-        key = reader.scalar("a key")
-        if key not in (VERSION_KEY, KIND_KEY) or key in envelope:
-            break  # a field before the envelope is complete, or a repeated key
-        envelope[key] = reader.scalar(f"the {'version' if key == VERSION_KEY else 'kind'}")
-    if VERSION_KEY not in envelope:
-        raise DecodeError(f"missing protocol version {VERSION_KEY!r} (the first two keys must be 'v' and 'k')")
-    version = envelope[VERSION_KEY]
-    if type(version) is not int or version != PROTOCOL_VERSION:
-        raise DecodeError(f"unsupported protocol version {version!r} (expected {PROTOCOL_VERSION})")
-    if KIND_KEY not in envelope:
-        raise DecodeError(f"missing kind {KIND_KEY!r} (the first two keys must be 'v' and 'k')")
-    kind = envelope[KIND_KEY]
-    record = _RECORDS.get(kind) if type(kind) is str else None
-    if record is None:
-        raise DecodeError(f"unknown kind {kind!r}")
-    try:
-        msg: Message = record.read_fields(reader, count - 2)
-    except _Invalid as exc:
-        raise DecodeError(exc.render(kind)) from None
-    if not reader.at_end():
-        raise DecodeError("not valid msgpack: trailing bytes after the message")
-    return msg
-
-
-def decode(data: bytes | bytearray | memoryview) -> Message:
-    """Decode and validate a payload made by `encode`.
+def decode(payload: Payload) -> Message:
+    """Decode and validate a payload of any message kind.
 
     Raises:
         DecodeError: The payload is not bytes, too large, not msgpack, not a
             message map, of another version or an unknown kind, or a field is
             missing, unknown, repeated, of the wrong type or out of its limits.
-            The error message says which.
+            The message names the field.
     """
-    if not isinstance(data, bytes | bytearray | memoryview):
-        raise DecodeError(f"payload must be bytes, got {_type_name(data)}")
-    size = memoryview(data).nbytes
-    if size > MAX_PAYLOAD_BYTES:
-        raise DecodeError(f"payload of {size} bytes, over the limit of {MAX_PAYLOAD_BYTES}")
-    raw = bytes(data)
-    if size <= FAST_PATH_BYTES:
-        fast = _fast_decode(raw)
-        if fast is not None:
-            return fast
+    data = payload if type(payload) is bytes else _as_bytes(payload)
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise _too_large(len(data))
     try:
-        return _decode(raw)
-    except DecodeError:
-        raise
-    except _Invalid as exc:
-        raise DecodeError(exc.render("payload")) from None
-    except (msgpack.OutOfData, IndexError):  # IndexError: the reader peeked past the end
-        raise DecodeError("not valid msgpack: truncated") from None
-    except UnicodeDecodeError:
-        raise DecodeError("not valid msgpack: a string is not valid UTF-8") from None
-    except Exception as exc:  # msgpack's exceptions are not fully documented: none may escape
-        raise DecodeError(f"not valid msgpack: {exc or type(exc).__name__}") from None
+        msg = _ANY(data)
+    except (msgspec.MsgspecError, RecursionError) as exc:
+        raise DecodeError(_explain(exc, data, None)) from None
+    cls = type(msg)
+    if data[0] != _HEADERS[cls] and _map_len(data) != _field_count(cls):
+        raise DecodeError(_miscounted(data, cls))
+    return msg
+
+
+# --------------------------------------------------------------------------- error messages
+# Everything below runs only for a payload that is already rejected (or miscounted).
+
+
+class _Envelope(msgspec.Struct):
+    """The kind and version of a payload, whatever else it holds (to name a rejected one)."""
+
+    k: msgspec.Raw = msgspec.Raw()
+    v: msgspec.Raw = msgspec.Raw()
+
+
+_PEEK: Final = msgspec.msgpack.Decoder(_Envelope)
+_UNTYPED: Final = msgspec.msgpack.Decoder()
+_AT = re.compile(r" - at (`key` in )?`\$([^`]*)`$")
+_REWRITES: Final = (
+    (f"`float` >= {-FLOAT_MAX!r}", "a finite float"),
+    (f"`float` <= {FLOAT_MAX!r}", "a finite float"),
+    (f"`str` matching regex {EVENT_NAME_PATTERN!r}", "an event name (one of EVENT_NAMES)"),
+    (f"`str` matching regex {RUN_ID_FIELD_PATTERN!r}", "a run id (1-64 of A-Z a-z 0-9 _ -)"),
+    ("`object | null`", "a map or nil"),
+    ("`object`", "a map"),
+    ("`null`", "nil"),
+    ("`None`", "nil"),
+)
+"""msgspec's wording -> ours (msgspec speaks JSON: an object is a map)."""
+
+
+def _peek(raw: msgspec.Raw) -> Any:
+    try:
+        return _UNTYPED.decode(raw) if len(raw) else None
+    except (msgspec.MsgspecError, RecursionError):
+        return None
+
+
+def _envelope(data: bytes) -> tuple[Any, Any]:
+    """The payload's "k" and "v" values, or None for each that cannot be read."""
+    try:
+        env = _PEEK.decode(data)
+    except (msgspec.MsgspecError, RecursionError):
+        return None, None
+    return _peek(env.k), _peek(env.v)
+
+
+def _brief(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _explain(exc: Exception, data: bytes, expected: type[Message] | None) -> str:
+    """A readable DecodeError message from msgspec's, rooted at the kind: "feedback.step: expected int >= 0"."""
+    if isinstance(exc, RecursionError):
+        return "not valid msgpack: nested too deeply"
+    text = str(exc)
+    if not isinstance(exc, msgspec.ValidationError):
+        text = text.removeprefix("MessagePack data is malformed: ").replace("Input data was truncated", "truncated")
+        return f"not valid msgpack: {text[:1].lower()}{text[1:]}"
+    kind, version = _envelope(data)
+    known = kind if isinstance(kind, str) and kind in KINDS else "payload"
+    root = expected.KIND if expected is not None else known
+    at = _AT.search(text)
+    problem, path, in_key = (text[: at.start()], at.group(2), at.group(1)) if at else (text, "", None)
+    if path == "." + KIND_KEY and problem.startswith("Invalid value"):
+        if expected:
+            return f"{root}: expected kind {expected.KIND!r}, got {_brief(kind)}"
+        return f"payload: unknown kind {_brief(kind)}"
+    if path == "." + VERSION_KEY:
+        return f"{root}: unsupported protocol version {_brief(version)} (expected {PROTOCOL_VERSION})"
+    missing = re.fullmatch(r"Object missing required field `(.*)`", problem)
+    if missing and missing.group(1) == KIND_KEY:
+        return f"{root}: missing kind {KIND_KEY!r}"
+    if missing and not path and root in KINDS:
+        return _miscounted(data, KINDS[root])  # list every missing field, not just the first
+    if missing:
+        return f"{root}{path}: missing field(s) {missing.group(1)!r}"
+    unknown = re.fullmatch(r"Object contains unknown field `(.*)`", problem)
+    if unknown:
+        return f"{root}{path}: unknown field {unknown.group(1)!r}"
+    for theirs, ours in _REWRITES:
+        problem = problem.replace(theirs, ours)
+    problem = problem.replace("`", "")
+    return f"{root}{path}{' (a key)' if in_key else ''}: {problem[:1].lower()}{problem[1:]}"
+
+
+def _miscounted(data: bytes, cls: type[Message]) -> str:
+    """Why the map in `data` does not hold each of `cls`'s keys exactly once."""
+    try:
+        keys = _top_level_keys(data)
+    except (IndexError, KeyError, ValueError, msgspec.MsgspecError):
+        return f"{cls.KIND}: the map does not hold each field exactly once"
+    seen: set[Any] = set()
+    repeated = []
+    for key in keys:
+        if key in seen and key not in repeated:
+            repeated.append(key)
+        seen.add(key)
+    if repeated:
+        return f"{cls.KIND}: field {', '.join(map(repr, repeated))} appears twice"
+    missing = [name for name in (KIND_KEY, *cls.__struct_fields__) if name not in seen]
+    if not missing:
+        return f"{cls.KIND}: the map does not hold each field exactly once"
+    if missing == [VERSION_KEY]:
+        return f"{cls.KIND}: missing protocol version {VERSION_KEY!r}"
+    if missing == [KIND_KEY]:
+        return f"{cls.KIND}: missing kind {KIND_KEY!r}"
+    return f"{cls.KIND}: missing field(s) {', '.join(map(repr, missing))}"
+
+
+# msgspec has parsed the whole payload before these run, so it is well-formed msgpack.
+_SIZED: Final[dict[int, tuple[int, int]]] = {
+    # type byte: (bytes of the length that follows, bytes after the length before the data)
+    0xC4: (1, 0), 0xC5: (2, 0), 0xC6: (4, 0),  # bin 8/16/32
+    0xC7: (1, 1), 0xC8: (2, 1), 0xC9: (4, 1),  # ext 8/16/32 (one type byte)
+    0xD9: (1, 0), 0xDA: (2, 0), 0xDB: (4, 0),  # str 8/16/32
+}  # fmt: skip
+_FIXED: Final[dict[int, int]] = {
+    0xC0: 1, 0xC2: 1, 0xC3: 1,  # nil, false, true
+    0xCA: 5, 0xCB: 9,  # float 32/64
+    0xCC: 2, 0xCD: 3, 0xCE: 5, 0xCF: 9, 0xD0: 2, 0xD1: 3, 0xD2: 5, 0xD3: 9,  # (u)int 8..64
+    0xD4: 3, 0xD5: 4, 0xD6: 6, 0xD7: 10, 0xD8: 18,  # fixext 1..16
+}  # fmt: skip
+_CONTAINERS: Final[dict[int, tuple[int, int]]] = {
+    # type byte: (bytes of the item count, objects per item)
+    0xDC: (2, 1), 0xDD: (4, 1), 0xDE: (2, 2), 0xDF: (4, 2),  # array 16/32, map 16/32
+}  # fmt: skip
+
+
+def _map_len(data: bytes) -> int:
+    """The pair count in the header of the msgpack map `data`."""
+    first = data[0]
+    if 0x80 <= first <= 0x8F:
+        return first & 0x0F
+    width = 2 if first == 0xDE else 4
+    return int.from_bytes(data[1 : 1 + width], "big")
+
+
+def _skip(data: bytes, pos: int) -> int:
+    """The offset just past the msgpack object that starts at `pos` (iterative: no recursion)."""
+    pending = 1
+    while pending:
+        pending -= 1
+        first = data[pos]
+        if first <= 0x7F or first >= 0xE0:  # positive / negative fixint
+            pos += 1
+        elif first <= 0x8F:  # fixmap
+            pending += 2 * (first & 0x0F)
+            pos += 1
+        elif first <= 0x9F:  # fixarray
+            pending += first & 0x0F
+            pos += 1
+        elif first <= 0xBF:  # fixstr
+            pos += 1 + (first & 0x1F)
+        elif first in _FIXED:
+            pos += _FIXED[first]
+        elif first in _SIZED:
+            width, extra = _SIZED[first]
+            pos += 1 + width + extra + int.from_bytes(data[pos + 1 : pos + 1 + width], "big")
+        else:
+            width, per_item = _CONTAINERS[first]  # KeyError: 0xC1, never valid
+            pending += per_item * int.from_bytes(data[pos + 1 : pos + 1 + width], "big")
+            pos += 1 + width
+    return pos
+
+
+def _top_level_keys(data: bytes) -> list[Any]:
+    """The keys of the msgpack map `data`, in order, repeats kept."""
+    first = data[0]
+    pos = 1 if first <= 0x8F else 3 if first == 0xDE else 5
+    keys = []
+    for _ in range(_map_len(data)):
+        end = _skip(data, pos)
+        keys.append(_UNTYPED.decode(data[pos:end]))
+        pos = _skip(data, end)
+    return keys
 
 
 __all__ = [
+    "COMMAND",
+    "EVENT",
+    "FEEDBACK",
     "MAX_ITEMS",
     "MAX_PAYLOAD_BYTES",
     "MAX_SCENARIO_CHARS",
     "MAX_STR_CHARS",
+    "POSE",
+    "RUN_INFO",
+    "TICK",
     "DecodeError",
     "EncodeError",
-    "Limits",
-    "Node",
+    "TypedDecoder",
     "decode",
+    "decoder",
     "encode",
-    "schema",
 ]

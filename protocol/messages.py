@@ -1,8 +1,16 @@
-"""Message dataclasses: every payload that crosses the bus, one class per kind.
+"""Messages: every payload that crosses the bus, one msgspec Struct per kind.
 
-These classes are pure data. They import nothing from the rest of the project
-and nothing from zenoh, msgpack or mcap, so the world core and the policies can
-use them as their own value types. `protocol.codec` turns them into bytes.
+These classes are pure data: frozen Structs whose field types carry the wire's
+limits as constraints (`Annotated[..., Meta(...)]`), so that decoding a payload
+into them is the whole validation. They import nothing from the rest of the
+project but `protocol.keys`, and nothing from zenoh or mcap, so the world core
+and the policies can use them as their own value types. `protocol.codec` turns
+them into bytes.
+
+Each message kind is tagged: its msgpack map carries `"k": <KIND>` first, then
+its fields, then `"v": PROTOCOL_VERSION` (a field every message has, keyword
+only, defaulted). `Contact` is the one nested record: a map of its fields, with
+no `k` or `v`.
 
 Units: positions and distances in metres, angles in radians, all in the world
 frame (origin at the field's lower-left corner, x right, y up, angles
@@ -11,21 +19,84 @@ the pose key (`x`, `y`, `heading`); `docs/PROTOCOL.md` lists every field with
 its unit.
 """
 
-from __future__ import annotations
+import sys
+from typing import Annotated, ClassVar, Final
 
-from dataclasses import dataclass, field
-from typing import ClassVar
+from msgspec import Meta, Struct
 
-PROTOCOL_VERSION = 1
+from pvfh_swarm.protocol.keys import RUN_ID_PATTERN
+
+PROTOCOL_VERSION: Final = 2
 """Wire version carried in every payload; a payload of another version is rejected."""
 
-NO_ROBOT = -1
+NO_ROBOT: Final = -1
 """Robot id used by events that concern no single robot."""
 
+# --------------------------------------------------------------------------- limits
 
-@dataclass(frozen=True, slots=True)
-class Contact:
+MAX_PAYLOAD_BYTES: Final = 1 << 20
+"""Largest payload the codec encodes or decodes (1 MiB), checked before decoding."""
+MAX_STR_CHARS: Final = 4096
+"""Length limit of a string field (characters)."""
+MAX_SCENARIO_CHARS: Final = 512 * 1024
+"""Length limit of `RunInfo.scenario_toml` (characters)."""
+MAX_ITEMS: Final = 4096
+"""Length limit of an array field (robot lists, overrides)."""
+ID_LIMIT: Final = 2**31
+"""Robot ids and step numbers lie in [0, ID_LIMIT)."""
+SEED_LIMIT: Final = 2**64
+"""Run seeds lie in [0, SEED_LIMIT): what a msgpack unsigned integer carries."""
+FLOAT_MAX: Final = sys.float_info.max
+"""Largest finite float: every float field lies in [-FLOAT_MAX, FLOAT_MAX], which rejects inf and NaN."""
+
+EVENT_NAMES: Final = frozenset(
+    {
+        "run_started",
+        "run_finished",
+        "run_failed",
+        "robot_joined",
+        "robot_lost",
+        "robot_respawned",
+        "robot_killed",
+        "world_killed",
+        "deadline_missed",
+        "message_dropped",
+        "pvfh_reset",
+        "goal_reached",
+        "coverage_reached",
+    }
+)
+"""Every `Event.name` the protocol knows."""
+
+EVENT_NAME_PATTERN: Final = r"\A(?:" + "|".join(sorted(EVENT_NAMES)) + r")\Z"
+"""`EVENT_NAMES` as the regular expression the `Event.name` field is checked with."""
+RUN_ID_FIELD_PATTERN: Final = rf"\A(?:{RUN_ID_PATTERN.pattern})\Z"
+"""`keys.RUN_ID_PATTERN`, anchored: msgspec searches a pattern, the keys match it in full."""
+
+# gc=False (below): a message holds only numbers, strings, tuples of them and a Contact, so it
+# can never be part of a reference cycle; untracked by the garbage collector, it decodes ~10% faster.
+#
+# Field types: the type says what Python holds, the Meta what the wire may carry.
+# A NaN fails every bound (msgspec checks `not x >= lo`), so the finite bounds reject it too.
+Finite = Annotated[float, Meta(ge=-FLOAT_MAX, le=FLOAT_MAX)]
+NonNegative = Annotated[float, Meta(ge=0.0, le=FLOAT_MAX)]
+RobotId = Annotated[int, Meta(ge=0, lt=ID_LIMIT)]
+EventRobotId = Annotated[int, Meta(ge=NO_ROBOT, lt=ID_LIMIT)]  # NO_ROBOT is just below 0
+StepNumber = Annotated[int, Meta(ge=0, lt=ID_LIMIT)]
+Seed = Annotated[int, Meta(ge=0)]  # < SEED_LIMIT is msgpack's own bound (msgspec takes no bound past int64)
+Text = Annotated[str, Meta(max_length=MAX_STR_CHARS)]
+ScenarioText = Annotated[str, Meta(max_length=MAX_SCENARIO_CHARS)]
+EventName = Annotated[str, Meta(pattern=EVENT_NAME_PATTERN)]
+RunId = Annotated[str, Meta(pattern=RUN_ID_FIELD_PATTERN)]
+RobotIds = Annotated[tuple[RobotId, ...], Meta(max_length=MAX_ITEMS)]
+Overrides = Annotated[tuple[tuple[Text, Text], ...], Meta(max_length=MAX_ITEMS)]
+Version = Annotated[int, Meta(ge=PROTOCOL_VERSION, le=PROTOCOL_VERSION)]
+
+
+class Contact(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
     """What a robot senses when its step meets an obstacle or the wall.
+
+    Nested in `Feedback`; on the wire a map of these fields (no kind, no version).
 
     Attributes:
         x: Hit point, world frame (m).
@@ -37,28 +108,38 @@ class Contact:
     """
 
     KIND: ClassVar[str] = "contact"
-    x: float
-    y: float
-    bearing: float
-    d_star: float
-    nx: float
-    ny: float
+    x: Finite
+    y: Finite
+    bearing: Finite
+    d_star: Finite
+    nx: Finite
+    ny: Finite
 
 
-@dataclass(frozen=True, slots=True)
-class Pose:
+class MessageBase(Struct, frozen=True, forbid_unknown_fields=True, tag_field="k", kw_only=True, gc=False):
+    """What every message kind shares: the kind tag `k` and the version field `v`.
+
+    Attributes:
+        v: The protocol version, always `PROTOCOL_VERSION` (keyword only, the
+            default): written into every payload and checked on decode.
+    """
+
+    KIND: ClassVar[str]
+    v: Version = PROTOCOL_VERSION
+
+
+class Pose(MessageBase, tag="pose", frozen=True):
     """A robot's pose after a step: published by the agent (key `pose`)."""
 
     KIND: ClassVar[str] = "pose"
-    robot: int
-    step: int
-    x: float
-    y: float
-    heading: float
+    robot: RobotId
+    step: StepNumber
+    x: Finite
+    y: Finite
+    heading: Finite
 
 
-@dataclass(frozen=True, slots=True)
-class Command:
+class Command(MessageBase, tag="command", frozen=True):
     """A robot's move for a step: heading and distance, agent to world.
 
     Attributes:
@@ -72,15 +153,14 @@ class Command:
     """
 
     KIND: ClassVar[str] = "command"
-    robot: int
-    step: int
-    heading: float
-    distance: float
+    robot: RobotId
+    step: StepNumber
+    heading: Finite
+    distance: NonNegative
     avoid: bool
 
 
-@dataclass(frozen=True, slots=True)
-class Feedback:
+class Feedback(MessageBase, tag="feedback", frozen=True):
     """The world's answer to one robot after a step (key `contact`).
 
     Step 0 carries the start pose. After step k it carries where the robot
@@ -100,31 +180,29 @@ class Feedback:
     """
 
     KIND: ClassVar[str] = "feedback"
-    robot: int
-    step: int
-    x: float
-    y: float
-    heading: float
-    centre_x: float
-    centre_y: float
+    robot: RobotId
+    step: StepNumber
+    x: Finite
+    y: Finite
+    heading: Finite
+    centre_x: Finite
+    centre_y: Finite
     executed: bool
     contact: Contact | None
 
 
-@dataclass(frozen=True, slots=True)
-class Tick:
+class Tick(MessageBase, tag="tick", frozen=True):
     """World state after a step (key `world/step`): progress for observers."""
 
     KIND: ClassVar[str] = "tick"
-    step: int
-    coverage: float
-    live: tuple[int, ...]
-    centre_x: float
-    centre_y: float
+    step: StepNumber
+    coverage: Finite
+    live: RobotIds
+    centre_x: Finite
+    centre_y: Finite
 
 
-@dataclass(frozen=True, slots=True)
-class Event:
+class Event(MessageBase, tag="event", frozen=True):
     """Something worth a line in the log: join, loss, deadline miss, reset, drop.
 
     Attributes:
@@ -138,34 +216,14 @@ class Event:
     """
 
     KIND: ClassVar[str] = "event"
-    step: int
-    name: str
-    robot: int = NO_ROBOT
-    detail: str = ""
-    value: float = 0.0
+    step: StepNumber
+    name: EventName
+    robot: EventRobotId = NO_ROBOT
+    detail: Text = ""
+    value: Finite = 0.0
 
 
-EVENT_NAMES = frozenset(
-    {
-        "run_started",
-        "run_finished",
-        "run_failed",
-        "robot_joined",
-        "robot_lost",
-        "robot_respawned",
-        "robot_killed",
-        "world_killed",
-        "deadline_missed",
-        "message_dropped",
-        "pvfh_reset",
-        "goal_reached",
-        "coverage_reached",
-    }
-)
-
-
-@dataclass(frozen=True, slots=True)
-class RunInfo:
+class RunInfo(MessageBase, tag="run_info", frozen=True):
     """What an agent needs to join a run: served by the world (key `world/run`).
 
     Attributes:
@@ -180,15 +238,19 @@ class RunInfo:
     """
 
     KIND: ClassVar[str] = "run_info"
-    run_id: str
-    seed: int
-    scenario_toml: str
-    max_steps: int
-    robots: tuple[int, ...]
-    policy: str
-    params: tuple[tuple[str, str], ...] = field(default=())
+    run_id: RunId
+    seed: Seed
+    scenario_toml: ScenarioText
+    max_steps: StepNumber
+    robots: RobotIds
+    policy: Text
+    params: Overrides = ()
 
 
-Message = Contact | Pose | Command | Feedback | Tick | Event | RunInfo
-MESSAGE_TYPES: tuple[type[Message], ...] = (Contact, Pose, Command, Feedback, Tick, Event, RunInfo)
-KINDS: dict[str, type[Message]] = {cls.KIND: cls for cls in MESSAGE_TYPES}
+Message = Pose | Command | Feedback | Tick | Event | RunInfo
+MESSAGE_TYPES: Final[tuple[type[Message], ...]] = (Pose, Command, Feedback, Tick, Event, RunInfo)
+KINDS: Final[dict[str, type[Message]]] = {cls.KIND: cls for cls in MESSAGE_TYPES}
+
+for _cls in MESSAGE_TYPES:
+    if _cls.__struct_config__.tag != _cls.KIND:
+        raise TypeError(f"{_cls.__name__}: KIND {_cls.KIND!r} differs from its wire tag {_cls.__struct_config__.tag!r}")

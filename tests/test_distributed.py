@@ -25,7 +25,7 @@ from pvfh_swarm.orchestrator.inproc import run_logged
 from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
-from pvfh_swarm.protocol.messages import Command, Event, Feedback, Message, Pose, Tick
+from pvfh_swarm.protocol.messages import PROTOCOL_VERSION, Command, Event, Feedback, Message, Pose, Tick
 from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(240)]
@@ -97,14 +97,22 @@ def test_malformed_payloads_are_dropped_and_the_run_is_unchanged(tmp_path: Path)
         b"",
         b"\xc1",  # never valid msgpack
         b"\x93\x01\x02",  # truncated array
-        msgpack.packb({"v": 1, "k": "command"}),  # missing fields
+        msgpack.packb({"v": PROTOCOL_VERSION, "k": "command"}),  # missing fields
         msgpack.packb({"v": 99, "k": "command", "robot": 0}),  # unknown version
-        msgpack.packb({"v": 1, "k": "teleport", "robot": 0}),  # unknown kind
+        msgpack.packb({"v": PROTOCOL_VERSION, "k": "teleport", "robot": 0}),  # unknown kind
         encode(Pose(robot=1, step=1, x=1.0, y=1.0, heading=0.0)),  # pose on robot 0's keys
         encode(Command(robot=0, step=10**6, heading=0.0, distance=1.0, avoid=False)),  # far future
         encode(Command(robot=0, step=1, heading=0.0, distance=1e9, avoid=False)),  # too far
         msgpack.packb(
-            {"v": 1, "k": "command", "robot": 0, "step": 1, "heading": float("nan"), "distance": 1.0, "avoid": False}
+            {
+                "v": PROTOCOL_VERSION,
+                "k": "command",
+                "robot": 0,
+                "step": 1,
+                "heading": float("nan"),
+                "distance": 1.0,
+                "avoid": False,
+            }
         ),
         b"\x00" * 2_000_000,  # over the size limit
     ]

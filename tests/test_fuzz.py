@@ -23,7 +23,7 @@ from pvfh_swarm.orchestrator.inproc import run_inproc
 from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
-from pvfh_swarm.protocol.messages import KINDS, Command, Event, Feedback, Pose
+from pvfh_swarm.protocol.messages import KINDS, PROTOCOL_VERSION, Command, Event, Feedback, Pose
 from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(300)]
@@ -46,7 +46,7 @@ field_names = st.sampled_from(
 def mutated(draw: st.DrawFn) -> bytes:
     """A message-shaped map with random kinds, versions and field values."""
     m: dict[object, object] = {
-        "v": draw(st.one_of(st.just(1), wild)),
+        "v": draw(st.one_of(st.just(PROTOCOL_VERSION), wild)),
         "k": draw(st.one_of(st.sampled_from(sorted(KINDS)), st.text(max_size=8))),
     }
     m.update(draw(st.dictionaries(field_names, wild, max_size=9)))
@@ -68,7 +68,7 @@ def bad_valid(draw: st.DrawFn) -> bytes:
         )
     if choice == 2:
         raw = {
-            "v": 1,
+            "v": PROTOCOL_VERSION,
             "k": "command",
             "robot": 0,
             "step": 1,
