@@ -9,8 +9,10 @@ straight into the message Struct, and the field constraints of
 
 On top of what msgspec checks, the top-level map must hold each key exactly
 once (msgspec would fill in a missing defaulted field, and lets a repeated key
-win over the first): the map's length, in its header byte, must be the kind's
-field count. So `v` and every defaulted field are required on the wire.
+win over the first): the map's length, read from its header, must be the kind's
+field count plus one. So `v` and every defaulted field are required on the
+wire, except in the one case docs/PROTOCOL.md names (a repeated key standing in
+for a missing defaulted one).
 
 Conversion at the boundary (STYLE principle 3): `encode` accepts numpy scalars
 and arrays (anything with `.tolist()`, so numpy itself is never imported) and
@@ -80,6 +82,7 @@ def _to_builtin(obj: Any) -> Any:
     raise TypeError(f"cannot encode a {type(obj).__name__}")
 
 
+# One encoder and one decoder per kind, shared by every thread (msgspec's are thread-safe since 0.16).
 _ENCODER: Final = msgspec.msgpack.Encoder(enc_hook=_to_builtin)
 
 

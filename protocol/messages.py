@@ -77,7 +77,7 @@ RUN_ID_FIELD_PATTERN: Final = rf"\A(?:{RUN_ID_PATTERN.pattern})\Z"
 # can never be part of a reference cycle; untracked by the garbage collector, it decodes ~10% faster.
 #
 # Field types: the type says what Python holds, the Meta what the wire may carry.
-# A NaN fails every bound (msgspec checks `not x >= lo`), so the finite bounds reject it too.
+# A NaN fails every msgspec bound (tests/test_codec.py checks it), so the finite bounds reject it too.
 Finite = Annotated[float, Meta(ge=-FLOAT_MAX, le=FLOAT_MAX)]
 NonNegative = Annotated[float, Meta(ge=0.0, le=FLOAT_MAX)]
 RobotId = Annotated[int, Meta(ge=0, lt=ID_LIMIT)]
