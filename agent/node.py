@@ -29,10 +29,10 @@ from enum import Enum
 from pvfh_swarm.agent.brain import RobotBrain
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.run import prepare_scenario
-from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol import codec, keys
 from pvfh_swarm.protocol.bus import Bus, BusClosedError, Handle
-from pvfh_swarm.protocol.codec import DecodeError, decode, encode
-from pvfh_swarm.protocol.messages import Event, Feedback, RunInfo
+from pvfh_swarm.protocol.codec import DecodeError, encode
+from pvfh_swarm.protocol.messages import RunInfo
 
 _LOG = logging.getLogger("pvfh_swarm.agent")
 
@@ -143,14 +143,14 @@ class AgentNode:
             problem = "no world answered"
             if payload is not None:
                 try:
-                    info = decode(payload)
+                    info = codec.RUN_INFO.decode(payload)
                 except DecodeError as exc:
                     info, problem = None, f"bad RunInfo: {exc}"
-                if isinstance(info, RunInfo) and info.run_id == self.run:
+                if info is not None and info.run_id == self.run:
                     self._join(info)
                     return
                 if info is not None:
-                    problem = f"unexpected reply of kind {info.KIND}"
+                    problem = f"RunInfo of another run ({info.run_id!r})"
             if self.bus.now() + RETRY_S >= self._join_deadline_s:
                 why = f"could not join run {self.run!r}: {problem} within {self.join_timeout_s} s"
                 self._stop(why, EXIT_NOT_JOINED)
@@ -186,11 +186,11 @@ class AgentNode:
 
     def _on_feedback(self, key: str, payload: bytes) -> None:
         try:
-            fb = decode(payload)
+            fb = codec.FEEDBACK.decode(payload)
         except DecodeError as exc:
             _LOG.info("dropped message on %s: %s", key, exc)
             return
-        if not isinstance(fb, Feedback) or fb.robot != self.robot:
+        if fb.robot != self.robot:
             _LOG.info("dropped message on %s: not feedback for robot %d", key, self.robot)
             return
         with self._lock:
@@ -217,10 +217,10 @@ class AgentNode:
 
     def _on_world_event(self, key: str, payload: bytes) -> None:
         try:
-            ev = decode(payload)
+            ev = codec.EVENT.decode(payload)
         except DecodeError:
             return
-        if not isinstance(ev, Event) or ev.name not in ("run_finished", "run_failed"):
+        if ev.name not in ("run_finished", "run_failed"):
             return
         with self._lock:
             if ev.step != self._last_step:

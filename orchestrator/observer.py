@@ -21,15 +21,15 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
-from typing import Protocol, Self
+from typing import Any, Protocol, Self
 
 from pvfh_swarm.orchestrator.foxglove import FoxgloveMirror
 from pvfh_swarm.orchestrator.logformat import RESULT_METADATA, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, result_record
 from pvfh_swarm.orchestrator.recorder import McapRecorder
 from pvfh_swarm.orchestrator.runspec import OnTick, RunSpec
-from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol import codec, keys
 from pvfh_swarm.protocol.bus import Bus, Handle
-from pvfh_swarm.protocol.codec import DecodeError, decode, encode
+from pvfh_swarm.protocol.codec import DecodeError, TypedDecoder, encode
 from pvfh_swarm.protocol.messages import Event, Message, Tick
 from pvfh_swarm.world.result import RunResult
 
@@ -47,6 +47,14 @@ class Follower(Protocol):
     def on_tick(self, tick: Tick) -> None: ...
 
     def on_event(self, ev: Event) -> None: ...
+
+
+_FOLLOWED: dict[keys.Kind, TypedDecoder[Any]] = {
+    keys.Kind.TICK: codec.TICK,
+    keys.Kind.FEEDBACK: codec.FEEDBACK,
+    keys.Kind.WORLD_EVENT: codec.EVENT,
+}
+"""The keys the observer decodes, each with its one decoder; everything else is only recorded."""
 
 
 class RunLog:
@@ -154,24 +162,25 @@ class RunObserver:
         now = time.time_ns()
         self._write(key, payload, now)
         parsed = keys.parse(key)
-        if parsed is None or parsed.kind not in (keys.Kind.TICK, keys.Kind.WORLD_EVENT, keys.Kind.FEEDBACK):
+        decoder = _FOLLOWED.get(parsed.kind) if parsed is not None else None
+        if decoder is None:
             return
         try:
-            msg = decode(payload)
+            msg = decoder.decode(payload)
         except DecodeError:
-            return
+            return  # recorded as it came; the world drops it too
         if self.mirror is not None and self.failure is None:
             try:
                 self.mirror(msg, now)
             except (OSError, RuntimeError) as exc:
                 self._fail(f"the log cannot be written: {exc}")
-        if isinstance(msg, Tick) and parsed.kind is keys.Kind.TICK:
+        if isinstance(msg, Tick):
             self.tick = msg
             if self.follower is not None:
                 self.follower.on_tick(msg)
             if self.on_tick is not None:
                 self.on_tick(msg)
-        elif isinstance(msg, Event) and parsed.kind is keys.Kind.WORLD_EVENT:
+        elif isinstance(msg, Event):
             if msg.name in ("run_finished", "run_failed"):
                 with self._lock:
                     self.finals.append(msg)

@@ -78,12 +78,19 @@ class InvalidKeyExpr(ValueError):
     """A key or key expression that the bus does not accept."""
 
 
+_VALID: set[str] = set()
+"""Key expressions already checked (a run uses a few hundred keys, each millions of times)."""
+_VALID_MAX = 65536
+
+
 def check_key_expr(key_expr: str) -> str:
     """Return `key_expr` if it is a valid key expression (wildcards allowed), else raise.
 
     Raises:
         InvalidKeyExpr: Naming what is wrong with it.
     """
+    if isinstance(key_expr, str) and key_expr in _VALID:
+        return key_expr
     if not isinstance(key_expr, str) or not key_expr:
         raise InvalidKeyExpr(f"key expression {key_expr!r} must be a non-empty string")
     chunks = key_expr.split("/")
@@ -99,6 +106,8 @@ def check_key_expr(key_expr: str) -> str:
         if chunk == "**" and i + 1 < len(chunks) and chunks[i + 1] in ("*", "**"):
             # Zenoh only accepts the canonical form of such runs.
             raise InvalidKeyExpr(f"key expression {key_expr!r}: write '*/**' for '**/*' and '**' for '**/**'")
+    if len(_VALID) < _VALID_MAX:
+        _VALID.add(key_expr)
     return key_expr
 
 

@@ -29,17 +29,19 @@ import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import TypeVar
 
 from pvfh_swarm.config.faults import FAULT_DETAIL, NO_FAULTS, FaultPlan
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol import codec, keys
 from pvfh_swarm.protocol.bus import Bus, BusClosedError, Handle
-from pvfh_swarm.protocol.codec import DecodeError, decode, encode
-from pvfh_swarm.protocol.messages import Command, Event, Message, Pose, RunInfo, Tick
+from pvfh_swarm.protocol.codec import DecodeError, TypedDecoder, encode
+from pvfh_swarm.protocol.messages import Command, Event, Pose, RunInfo, Tick
 from pvfh_swarm.world.engine import StepOutcome, WorldEngine
 from pvfh_swarm.world.result import RunResult, result_json, result_of
 
 _LOG = logging.getLogger("pvfh_swarm.world")
+M = TypeVar("M", Command, Pose, Event)
 
 MAX_DROP_EVENTS_PER_STEP = 20
 """Dropped-message events published per step; more are only counted (no amplification)."""
@@ -211,15 +213,12 @@ class WorldNode:
         if self._drops_this_step <= MAX_DROP_EVENTS_PER_STEP:
             self._event(Event(step=self.engine.step, name="message_dropped", detail=f"{key}: {reason}"[:500]))
 
-    def _decode(self, key: str, payload: bytes, kind: type[Message]) -> Message | None:
-        """The message on a robot's key, or None (dropped, logged) if it is not a valid one of `kind` (lock held)."""
+    def _decode(self, key: str, payload: bytes, decoder: TypedDecoder[M]) -> M | None:
+        """The message on a robot's key, or None (dropped, logged) if it is not a valid one of its kind (lock held)."""
         try:
-            msg = decode(payload)
+            msg = decoder.decode(payload)
         except DecodeError as exc:
             self._drop(key, str(exc))
-            return None
-        if not isinstance(msg, kind):
-            self._drop(key, f"expected a {kind.KIND} message, got {msg.KIND}")
             return None
         robot = keys.robot_of(key)
         if robot is None or robot not in self.expected:
@@ -233,8 +232,8 @@ class WorldNode:
 
     def _on_command(self, key: str, payload: bytes) -> None:
         with self._lock:
-            msg = self._decode(key, payload, Command)
-            if not isinstance(msg, Command):
+            msg = self._decode(key, payload, codec.COMMAND)
+            if msg is None:
                 return
             if not (0.0 <= msg.distance <= self.engine.limit_m) or not math.isfinite(msg.heading):
                 self._drop(key, f"distance {msg.distance} outside [0, {self.engine.limit_m:.3f}] m")
@@ -255,11 +254,11 @@ class WorldNode:
 
     def _on_pose(self, key: str, payload: bytes) -> None:
         with self._lock:
-            self._decode(key, payload, Pose)
+            self._decode(key, payload, codec.POSE)
 
     def _on_robot_event(self, key: str, payload: bytes) -> None:
         with self._lock:
-            self._decode(key, payload, Event)
+            self._decode(key, payload, codec.EVENT)
 
     def _on_join(self, key: str) -> None:
         with self._lock:

@@ -29,10 +29,6 @@ class ContactMap:
                 best, best_d = i, d
         return best, best_d
 
-    def is_known(self, x_m: float, y_m: float) -> bool:
-        """Whether (x, y) is within `known_radius_m` of a recorded point."""
-        return self.nearest(x_m, y_m)[1] <= self.known_radius_m
-
     def record(self, x_m: float, y_m: float) -> bool:
         """Record a contact point; True if it was new (unknown), False if known."""
         i, d = self.nearest(x_m, y_m)
