@@ -3,20 +3,22 @@
 from __future__ import annotations
 
 import ast
+import itertools
 import math
+import random
 from pathlib import Path
 
-import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy import stats
 
 from pvfh_swarm.agent.policies import POLICY_NAMES, REGISTRY, make_policy
 from pvfh_swarm.agent.policies.backstep import BackStep
 from pvfh_swarm.agent.policies.pvfh import ProbabilisticVFH
 from pvfh_swarm.agent.policies.stress import StressBased
 from pvfh_swarm.agent.policies.vfh import ConventionalVFH
-from pvfh_swarm.agent.rng import RandomStream
+from pvfh_swarm.agent.rng import RandomStream, robot_seed
 from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState, wrap_angle
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.policies import PvfhConfig, StressConfig, VfhConfig, policy_config
@@ -27,20 +29,19 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 class _Scripted:
-    """A stand-in numpy Generator whose `random` hands out scripted uniforms."""
+    """A stand-in uniform source that hands out scripted uniforms, one per call."""
 
     def __init__(self, values: list[float]) -> None:
         self.values = list(values)
 
-    def random(self, n: int) -> np.ndarray:
-        out, self.values = self.values[:n], self.values[n:]
-        if not out:
+    def __call__(self) -> float:
+        if not self.values:
             raise AssertionError("the test's scripted uniforms ran out")
-        return np.array(out)
+        return self.values.pop(0)
 
 
 def scripted(*values: float) -> RandomStream:
-    return RandomStream(_Scripted(list(values)))  # type: ignore[arg-type]
+    return RandomStream(_Scripted(list(values)))
 
 
 def u_for_rayleigh(d: float, sigma: float = 1.0) -> float:
@@ -118,6 +119,58 @@ def test_streams_are_deterministic_and_differ_by_robot() -> None:
     assert [s0.uniform() for _ in range(5)] != [s1.uniform() for _ in range(5)]
     other_seed = RandomStream.for_robot(8, 3)
     assert other_seed.uniform() != a[0]
+
+
+def test_stream_is_the_documented_derivation() -> None:
+    # MODEL.md: robot i of a run seeded s draws random.Random(b"pvfh-swarm/rng/v1 s i").random().
+    assert robot_seed(7, 3) == b"pvfh-swarm/rng/v1 7 3"
+    reference = random.Random(b"pvfh-swarm/rng/v1 7 3")
+    stream = RandomStream.for_robot(7, 3)
+    assert [stream.uniform() for _ in range(100)] == [reference.random() for _ in range(100)]
+    assert stream.drawn == 100
+    stream.rayleigh(1.0)  # a derived variate uses exactly one uniform
+    assert stream.drawn == 101
+
+
+STAT_SEEDS = (0, 1, 7, 12345, 2**31 - 2)
+"""Fixed seeds: the statistical checks below are deterministic and cannot flake."""
+STAT_DRAWS = 4000
+
+
+def _draws(seed: int, robot: int, n: int = STAT_DRAWS) -> list[float]:
+    stream = RandomStream.for_robot(seed, robot)
+    return [stream.uniform() for _ in range(n)]
+
+
+@pytest.mark.parametrize("seed", STAT_SEEDS)
+def test_streams_are_uniform(seed: int) -> None:
+    for robot in (0, 1, 499):
+        u = _draws(seed, robot)
+        assert all(0.0 <= x < 1.0 for x in u)
+        assert stats.kstest(u, "uniform").pvalue > 1e-3, (seed, robot)
+
+
+@pytest.mark.parametrize("seed", STAT_SEEDS)
+def test_streams_of_neighbouring_robots_and_seeds_are_uncorrelated(seed: int) -> None:
+    # Under independence r ~ N(0, 1/n): 5 sigma is a loose bound that a shared or
+    # shifted stream (r near 1, or a lag) would fail at once.
+    bound = 5.0 / math.sqrt(STAT_DRAWS)
+    streams = {(s, i): _draws(s, i) for s in (seed, seed + 1) for i in (0, 1)}
+    for (ka, a), (kb, b) in itertools.combinations(streams.items(), 2):
+        assert abs(stats.pearsonr(a, b).statistic) < bound, (ka, kb)
+        for lag in (1, 2):  # one stream is not the other shifted by a draw or two
+            assert abs(stats.pearsonr(a[lag:], b[:-lag]).statistic) < bound, (ka, kb, lag)
+            assert abs(stats.pearsonr(a[:-lag], b[lag:]).statistic) < bound, (ka, kb, lag)
+
+
+def test_first_draws_across_robots_and_seeds_are_uniform() -> None:
+    # What a swarm uses at step 1: robot i's first uniform, over the robots of one
+    # seed and over neighbouring seeds of one robot. Neither may follow the id.
+    over_robots = [RandomStream.for_robot(3, i).uniform() for i in range(2000)]
+    over_seeds = [RandomStream.for_robot(s, 0).uniform() for s in range(2000)]
+    for first in (over_robots, over_seeds):
+        assert stats.kstest(first, "uniform").pvalue > 1e-3
+        assert abs(stats.spearmanr(range(len(first)), first).statistic) < 5.0 / math.sqrt(len(first))
 
 
 # ------------------------------------------------------------------ back step
