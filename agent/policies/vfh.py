@@ -17,8 +17,6 @@ import math
 from collections.abc import Sequence
 from typing import ClassVar
 
-import numpy as np
-
 from pvfh_swarm.agent.policies.base import PolicyBase
 from pvfh_swarm.agent.policies.localmap import ContactMap
 from pvfh_swarm.agent.rng import RandomStream
@@ -46,13 +44,13 @@ class ConventionalVFH(PolicyBase):
         self.config = config or VfhConfig()
         self.map = ContactMap(self.config.known_radius_m)
         lw = self.config.smoothing_l
-        self._weights = np.array([lw - abs(j) for j in range(-(lw - 1), lw)], dtype=float)
+        self._weights = [float(lw - abs(j)) for j in range(-(lw - 1), lw)]
 
-    def density(self, x_m: float, y_m: float) -> np.ndarray:
+    def density(self, x_m: float, y_m: float) -> list[float]:
         """The raw polar obstacle density h_k around (x, y)."""
         n, w = self.config.sectors, self.config.window_m
         a, b = 1.0, 1.0 / w
-        h = np.zeros(n)
+        h = [0.0] * n
         for px, py, c in zip(self.map.xs, self.map.ys, self.map.counts, strict=True):
             d = math.hypot(px - x_m, py - y_m)
             if d > w:
@@ -62,24 +60,52 @@ class ConventionalVFH(PolicyBase):
             h[k] += c * c * (a - b * d)
         return h
 
-    def smooth(self, h: Sequence[float] | np.ndarray) -> np.ndarray:
-        """h'_k = sum_{|j|<l} (l - |j|) h_{k+j} / (2l + 1), circular."""
-        arr = np.asarray(h, dtype=float)
-        pad = self._weights.size // 2
-        wrapped = np.concatenate([arr[len(arr) - pad :], arr, arr[:pad]]) if pad else arr
-        out: np.ndarray = np.convolve(wrapped, self._weights, mode="valid") / (2 * self.config.smoothing_l + 1)
-        return out
+    def smooth(self, h: Sequence[float]) -> list[float]:
+        """h'_k = sum_{|j|<l} (l - |j|) h_{k+j} / (2l + 1), circular.
 
-    def choose_sector(self, smoothed: Sequence[float] | np.ndarray, goal_bearing_rad: float) -> int:
-        """Minimum-density sector nearest to `goal_bearing_rad`; ties to the lowest index."""
-        sm = np.asarray(smoothed, dtype=float)
-        n = len(sm)
-        centres = (np.arange(n) + 0.5) * (TWO_PI / n)
-        diff = np.abs(centres - wrap_angle(goal_bearing_rad))
-        dist = np.minimum(diff, TWO_PI - diff)
-        dist[sm > sm.min() + TIE_TOLERANCE] = np.inf
-        # the first index within the tolerance of the nearest: ties go to the lowest index
-        return int(np.flatnonzero(dist <= dist.min() + TIE_TOLERANCE)[0])
+        Each h'_k is summed over j in ascending order, then divided; sectors
+        with h = 0 add nothing, so only the occupied ones are visited.
+        """
+        n, pad = len(h), len(self._weights) // 2
+        occupied = [(k, v) for k, v in enumerate(h) if v != 0.0]
+        acc = [0.0] * n
+        for i, wj in enumerate(self._weights):
+            j = i - pad
+            for k, v in occupied:  # h_k feeds h'_{k-j}
+                acc[(k - j) % n] += wj * v
+        div = float(2 * self.config.smoothing_l + 1)
+        return [t / div for t in acc]
+
+    def choose_sector(self, smoothed: Sequence[float], goal_bearing_rad: float) -> int:
+        """Minimum-density sector nearest to `goal_bearing_rad`; ties to the lowest index.
+
+        A sector is free if its density is within `TIE_TOLERANCE` of the
+        minimum; of the free sectors whose centre is within `TIE_TOLERANCE` of
+        the nearest one's distance to the goal, the lowest index wins.
+        """
+        n = len(smoothed)
+        width = TWO_PI / n
+        goal = wrap_angle(goal_bearing_rad)
+        threshold = min(smoothed) + TIE_TOLERANCE
+        g = min(int(goal / width), n - 1)
+        # A sector r steps from the goal's sector g has its centre at least (r - 0.5)
+        # widths from the goal, and the first free one found r0 steps away at most
+        # r0 + 0.5: nothing beyond r0 + 1 steps can tie, so the search stops there.
+        free: set[int] = set()
+        r, last = 0, n // 2
+        while r <= last:
+            for k in ((g - r) % n, (g + r) % n):
+                if smoothed[k] <= threshold:
+                    free.add(k)
+            if free and last > r + 1:
+                last = r + 1
+            r += 1
+        dist: list[tuple[int, float]] = []
+        for k in sorted(free):
+            diff = abs((k + 0.5) * width - goal)
+            dist.append((k, min(diff, TWO_PI - diff)))
+        nearest = min(d for _, d in dist) + TIE_TOLERANCE
+        return next(k for k, d in dist if d <= nearest)
 
     def decide(self, state: RobotState, contact: Contact | None, rng: RandomStream) -> Move:
         """Steer by the smoothed histogram after a contact, else explore."""
