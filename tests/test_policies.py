@@ -285,6 +285,47 @@ def test_vfh_heads_for_the_free_sector_nearest_the_centre() -> None:
     assert pol2.decide(state(5.0, 5.0, cx=5.0, cy=15.0), c, scripted(u_for_rayleigh(1.0))) == move
 
 
+def _nearest_free_by_brute_force(smoothed: list[float], goal: float) -> int:
+    """The rule of `choose_sector`, written out over every sector."""
+    n = len(smoothed)
+    free = [k for k, v in enumerate(smoothed) if v <= min(smoothed) + 1e-12]
+    dist = {
+        k: min(abs((k + 0.5) * TWO_PI / n - wrap_angle(goal)), TWO_PI - abs((k + 0.5) * TWO_PI / n - wrap_angle(goal)))
+        for k in free
+    }
+    return min(k for k in free if dist[k] <= min(dist.values()) + 1e-12)
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    smoothed=st.lists(st.sampled_from([0.0, 0.0, 0.5, 1.0]), min_size=1, max_size=80),
+    goal=st.one_of(st.floats(-10.0, 10.0), st.integers(-400, 400)),
+)
+def test_vfh_sector_search_matches_the_rule_over_every_sector(smoothed: list[float], goal: float | int) -> None:
+    # Many ties (few distinct densities); an int goal is that many half sectors:
+    # goals on the sectors' edges and centres, where neighbours tie on distance.
+    goal_rad = goal * math.pi / len(smoothed) if isinstance(goal, int) else goal
+    pol = ConventionalVFH(WALK, VfhConfig(sectors=len(smoothed)))
+    assert pol.choose_sector(smoothed, goal_rad) == _nearest_free_by_brute_force(smoothed, goal_rad)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    h=st.lists(st.one_of(st.just(0.0), st.floats(0.0, 9.0)), min_size=1, max_size=80),
+    lw=st.integers(1, 12),
+)
+def test_vfh_smoothing_is_the_circular_sum(h: list[float], lw: int) -> None:
+    pol = ConventionalVFH(WALK, VfhConfig(sectors=len(h), smoothing_l=lw))
+    n = len(h)
+    expected = []
+    for k in range(n):
+        acc = 0.0
+        for j in range(-(lw - 1), lw):
+            acc += (lw - abs(j)) * h[(k + j) % n]
+        expected.append(acc / (2 * lw + 1))
+    assert pol.smooth(h) == expected  # bit for bit: the same sum in the same order
+
+
 # ------------------------------------------------------------------ p-VFH (Eqs. 4-5)
 
 
