@@ -2,93 +2,158 @@
 
 Exit 0 when the run finished, 1 when the world disappeared or the run failed,
 2 when it could not join (bad flags, no world, unusable RunInfo).
+
+A robot's own entry point: argparse, not the desktop commands' typer, and
+zenoh imported only once the flags are good, so that a board starts in tens
+of milliseconds and `--help` or a bad flag costs no transport at all.
 """
 
 from __future__ import annotations
 
+import argparse
+import math
 import signal
 import sys
-from typing import Annotated
-
-import typer
+from collections.abc import Callable, Sequence
+from typing import Any, NoReturn
 
 from pvfh_swarm.agent.node import DEFAULT_JOIN_TIMEOUT_S, AgentNode, JoinError, stderr_log
 from pvfh_swarm.config.policies import check_policy_name
 from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.messages import PROTOCOL_VERSION
 
-app = typer.Typer(add_completion=False, help=__doc__)
+EXIT_FINISHED, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+"""0: the run finished; 1: the world disappeared or the run failed; 2: bad flags or could not join."""
+
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
-@app.command()
-def agent(
-    id: Annotated[int, typer.Option("--id", help="This robot's id (0..N-1).", min=0)],
-    policy: Annotated[str | None, typer.Option(help="Policy (default: the run's).")] = None,
-    connect: Annotated[list[str] | None, typer.Option(help="World router endpoint.")] = None,
-    run_id: Annotated[str, typer.Option(help="Run id to join.")] = "run",
-    config: Annotated[str | None, typer.Option(help="Zenoh JSON5 config file (overrides defaults).")] = None,
-    join_timeout: Annotated[float, typer.Option(help="Seconds to keep asking for the world.", min=0.1)] = (
-        DEFAULT_JOIN_TIMEOUT_S
-    ),
-    lease_ms: Annotated[int | None, typer.Option(help="Zenoh transport lease (ms).")] = None,
-    user: Annotated[str | None, typer.Option(help="Zenoh user name (a --secure world), e.g. robot3.")] = None,
-    password_file: Annotated[str | None, typer.Option(help="File holding the user's password (mode 0600).")] = None,
-) -> None:
-    """Run one robot."""
+class _Parser(argparse.ArgumentParser):
+    """argparse, with every usage error on one line (naming the flag) and exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"error: {message} (see {self.prog} --help)\n")
+
+
+class _Version(argparse.Action):
+    """`--version`, looked up only when asked (importlib.metadata is not free)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: object) -> NoReturn:
+        from importlib import metadata
+
+        try:
+            version = metadata.version("pvfh-swarm")
+        except metadata.PackageNotFoundError:
+            version = "0+unknown"
+        parser.exit(0, f"{parser.prog} {version} (protocol {PROTOCOL_VERSION})\n")
+
+
+def _number(kind: Callable[[str], float], what: str, low: float) -> Callable[[str], Any]:
+    """An argparse type: `kind(text)`, finite or +inf, and >= `low`."""
+
+    def parse(text: str) -> float:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+        if math.isnan(value) or value < low:
+            raise argparse.ArgumentTypeError(f"{text!r} must be >= {low}")
+        return value
+
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The flags of `pvfh-agent`."""
+    doc = (__doc__ or "").split("\n\n")
+    ap = _Parser(
+        prog="pvfh-agent",
+        description=doc[0],
+        epilog=doc[1],
+        allow_abbrev=False,
+    )
+    ap.add_argument("--id", type=_number(int, "an integer", 0), required=True, help="This robot's id (0..N-1).")
+    ap.add_argument("--policy", help="Policy (default: the run's).")
+    ap.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"World router endpoint; repeat for several (default: {DEFAULT_CONNECT}).",
+    )
+    ap.add_argument("--run-id", default="run", help="Run id to join (default: %(default)s).")
+    ap.add_argument("--config", metavar="FILE", help="Zenoh JSON5 config file (overrides defaults).")
+    ap.add_argument(
+        "--join-timeout",
+        type=_number(float, "a number", 0.1),
+        default=DEFAULT_JOIN_TIMEOUT_S,
+        metavar="SECONDS",
+        help="Seconds to keep asking for the world (default: %(default)s).",
+    )
+    ap.add_argument("--lease-ms", type=_number(int, "an integer", 1), metavar="MS", help="Zenoh transport lease (ms).")
+    ap.add_argument("--user", help="Zenoh user name (a --secure world), e.g. robot3.")
+    ap.add_argument("--password-file", metavar="FILE", help="File holding the user's password (mode 0600).")
+    ap.add_argument("--version", action=_Version, help="Print the version and the protocol version, then exit.")
+    return ap
+
+
+def run(args: argparse.Namespace) -> int:
+    """Join the run with the parsed flags, answer every feedback until it ends; the exit code."""
+    try:
+        keys.check_run_id(args.run_id)
+        if args.policy is not None:
+            check_policy_name(args.policy)
+    except ValueError as exc:  # InvalidKey and ConfigError are ValueErrors; both name the flag or id
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     from pvfh_swarm.protocol.security import CredentialError, client_security_config
     from pvfh_swarm.protocol.zenoh_bus import ZenohBus, zenoh_config
 
-    log = stderr_log(id)
+    endpoints = list(args.connect or [DEFAULT_CONNECT])
     try:
-        keys.check_run_id(run_id)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        raise typer.Exit(2) from None
-    try:
-        if policy is not None:
-            check_policy_name(policy)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        raise typer.Exit(2) from None
-    endpoints = list(connect or ["tcp/127.0.0.1:7447"])
-    try:
-        if (user is None) != (password_file is None):
+        if (args.user is None) != (args.password_file is None):
             raise CredentialError("--user and --password-file go together")
-        extra = client_security_config(user, password_file) if user and password_file else {}
-        conf = zenoh_config("client", connect=endpoints, lease_ms=lease_ms, config_file=config, extra_json5=extra)
+        extra = client_security_config(args.user, args.password_file) if args.user and args.password_file else {}
+        conf = zenoh_config(
+            "client", connect=endpoints, lease_ms=args.lease_ms, config_file=args.config, extra_json5=extra
+        )
     except (OSError, ValueError) as exc:  # bad credentials or config file (CredentialError is a ValueError)
         print(f"error: {exc}", file=sys.stderr)
-        raise typer.Exit(2) from None
+        return EXIT_USAGE
     try:
         bus = ZenohBus(conf)
     except Exception as exc:  # zenoh's own error type: no router reachable, bad endpoint
         print(f"error: cannot connect to the world at {endpoints}: {exc}", file=sys.stderr)
-        raise typer.Exit(2) from None
-    node = AgentNode(bus, run_id, id, policy, log)
+        return EXIT_USAGE
+    log = stderr_log(args.id)
+    node = AgentNode(bus, args.run_id, args.id, args.policy, log)
 
     def on_signal(signum: int, frame: object) -> None:
         del frame
-        node.stop(f"signal {signal.Signals(signum).name}", 0)
+        node.stop(f"signal {signal.Signals(signum).name}", EXIT_FINISHED)
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     try:
         try:
-            node.join(join_timeout)
+            node.join(args.join_timeout)
         except JoinError as exc:
             print(f"error: {exc}", file=sys.stderr)
-            raise typer.Exit(2) from None
+            return EXIT_USAGE
         code = node.wait()
         log(f"exiting: {node.reason}")
     finally:
         node.close()
         bus.close()
-    raise typer.Exit(code)
+    return code
 
 
-def main() -> None:
-    """Console-script entry point."""
-    app(prog_name="pvfh-agent")
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console-script entry point: parse the flags and run one robot."""
+    return run(build_parser().parse_args(argv))
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
