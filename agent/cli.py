@@ -48,7 +48,8 @@ class _Version(argparse.Action):
             version = metadata.version("pvfh-swarm")
         except metadata.PackageNotFoundError:
             version = "0+unknown"
-        parser.exit(0, f"{parser.prog} {version} (protocol {PROTOCOL_VERSION})\n")
+        print(f"{parser.prog} {version} (protocol {PROTOCOL_VERSION})")
+        parser.exit(0)
 
 
 def _number(kind: Callable[[str], float], what: str, low: float) -> Callable[[str], Any]:

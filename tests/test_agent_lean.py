@@ -1,0 +1,152 @@
+"""A robot process stays light: what `pvfh-agent` imports, and its command line.
+
+Every check that imports runs in a fresh interpreter (a subprocess), since this
+test process has long since loaded numpy, typer and the rest.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+HEAVY = ("numpy", "typer", "click", "rich", "matplotlib", "mcap")
+"""What no robot process may load: not needed to decide a step, and tens of ms and MB each."""
+
+PROBE = textwrap.dedent(
+    """
+    import importlib.abc, json, sys
+
+    HEAVY = set(sys.argv[1].split(","))
+    importers = {}
+
+    class Spy(importlib.abc.MetaPathFinder):
+        # Records which pvfh_swarm module first pulled each heavy package in.
+        def find_spec(self, name, path=None, target=None):
+            if name in HEAVY:
+                frame, who = sys._getframe(1), "<outside pvfh_swarm>"
+                while frame is not None:
+                    mod = frame.f_globals.get("__name__", "")
+                    if mod.startswith("pvfh_swarm"):
+                        who = mod
+                        break
+                    frame = frame.f_back
+                importers.setdefault(name, set()).add(who)
+            return None
+
+    sys.meta_path.insert(0, Spy())
+
+    import pvfh_swarm.agent.cli  # the entry module, and everything it imports
+    from pvfh_swarm.agent.brain import RobotBrain
+    from pvfh_swarm.agent.policies import POLICY_NAMES
+    from pvfh_swarm.config.run import load_run_scenario
+    from pvfh_swarm.protocol.messages import Contact, Feedback
+
+    scenario = load_run_scenario("sim2", robots=2)
+    hit = Contact(x=1.0, y=1.1, bearing=1.5, d_star=0.02, nx=0.0, ny=-1.0)
+    for policy in POLICY_NAMES:  # build every built-in brain and step it, with and without a contact
+        brain = RobotBrain(1, policy, scenario, 7)
+        for step, contact in enumerate((None, hit, hit, None)):
+            brain.on_feedback(Feedback(1, step, 1.0, 1.0, 0.0, 5.0, 5.0, True, contact))
+    print(json.dumps({
+        "loaded": sorted(m for m in HEAVY if m in sys.modules),
+        "importers": {k: sorted(v) for k, v in importers.items()},
+        "zenoh": "zenoh" in sys.modules,
+    }))
+    """
+)
+
+
+@pytest.fixture(scope="module")
+def probe() -> dict[str, object]:
+    """What a fresh interpreter loads for the agent entry module and every built-in brain."""
+    done = subprocess.run(
+        [sys.executable, "-c", PROBE, ",".join(HEAVY)], capture_output=True, text=True, timeout=120, check=False
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    result: dict[str, object] = json.loads(done.stdout)
+    return result
+
+
+def test_the_agent_itself_pulls_in_no_heavy_module(probe: dict[str, object]) -> None:
+    """Guaranteed today: the CLI, node, brain, policies, walk and random streams import
+    none of HEAVY; the only heavy import left is the wire codec's numpy (protocol/codec.py)."""
+    importers = dict(probe["importers"])  # type: ignore[call-overload]
+    codec_numpy = importers.pop("numpy", None)
+    assert codec_numpy in (None, ["pvfh_swarm.protocol.codec"]), f"numpy pulled in by {codec_numpy}"
+    assert importers == {}, f"heavy modules and who imported them: {importers}"
+    assert set(probe["loaded"]) <= {"numpy"}  # type: ignore[arg-type]
+
+
+@pytest.mark.xfail(strict=True, reason="protocol.codec imports numpy until the msgspec codec lands")
+def test_agent_process_loads_no_heavy_module(probe: dict[str, object]) -> None:
+    """The goal (issue 9): with the built-in policies, none of HEAVY is in sys.modules."""
+    assert probe["loaded"] == [], f"loaded: {probe['loaded']}, imported by: {probe['importers']}"
+
+
+def test_importing_the_entry_module_leaves_zenoh_for_later(probe: dict[str, object]) -> None:
+    """zenoh is imported once the flags are good, so --help and bad flags cost no transport."""
+    assert probe["zenoh"] is False
+
+
+# ------------------------------------------------------------------ the command line
+
+
+def agent(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "pvfh_swarm.agent.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        check=False,
+    )
+
+
+def test_version() -> None:
+    done = agent("--version")
+    assert done.returncode == 0
+    assert done.stdout.startswith("pvfh-agent ") and "(protocol " in done.stdout
+
+
+def test_help_names_every_flag_and_the_exit_codes() -> None:
+    done = agent("--help")
+    assert done.returncode == 0
+    for flag in ("--id", "--policy", "--connect", "--run-id", "--config", "--join-timeout", "--lease-ms", "--user"):
+        assert flag in done.stdout
+    assert "--password-file" in done.stdout and "--version" in done.stdout
+    assert "Exit 0 when the run finished" in done.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        ((), "--id"),
+        (("--id", "-1"), "--id"),
+        (("--id", "three"), "--id"),
+        (("--id", "1", "--join-timeout", "0"), "--join-timeout"),
+        (("--id", "1", "--join-timeout", "nan"), "--join-timeout"),
+        (("--id", "1", "--lease-ms", "0"), "--lease-ms"),
+        (("--id", "1", "--bogus"), "--bogus"),
+        (("--id", "1", "--policy", "astar"), "--policy"),
+        (("--id", "1", "--run-id", "a/b"), "run id"),
+        (("--id", "1", "--user", "robot1"), "--password-file"),
+        (("--id", "1", "--config", "/nonexistent/board.json5"), "/nonexistent/board.json5"),
+    ],
+)
+def test_bad_flags_exit_2_with_one_line_naming_the_flag(args: tuple[str, ...], named: str) -> None:
+    done = agent(*args)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and named in lines[0], done.stderr
+    assert done.stdout == ""
+
+
+def test_no_world_to_join_exits_2() -> None:
+    from pvfh_swarm.protocol.zenoh_bus import free_tcp_port
+
+    done = agent("--id", "0", "--connect", f"tcp/127.0.0.1:{free_tcp_port()}", "--join-timeout", "0.5")
+    assert done.returncode == 2
+    assert "cannot connect to the world" in done.stderr or "could not join" in done.stderr, done.stderr
