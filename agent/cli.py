@@ -109,14 +109,19 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:  # InvalidKey and ConfigError are ValueErrors; both name the flag or id
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    from pvfh_swarm.protocol.security import CredentialError, client_security_config
+    if (args.user is None) != (args.password_file is None):
+        print("error: --user and --password-file go together", file=sys.stderr)
+        return EXIT_USAGE
     from pvfh_swarm.protocol.zenoh_bus import ZenohBus, zenoh_config
 
     endpoints = list(args.connect or [DEFAULT_CONNECT])
     try:
-        if (args.user is None) != (args.password_file is None):
-            raise CredentialError("--user and --password-file go together")
-        extra = client_security_config(args.user, args.password_file) if args.user and args.password_file else {}
+        extra: dict[str, str] = {}
+        if args.user and args.password_file:
+            # only a --secure world's robots load the credential code (hmac: OpenSSL, ~3 MB)
+            from pvfh_swarm.protocol.security import client_security_config
+
+            extra = client_security_config(args.user, args.password_file)
         conf = zenoh_config(
             "client", connect=endpoints, lease_ms=args.lease_ms, config_file=args.config, extra_json5=extra
         )
