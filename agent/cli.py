@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
-from pvfh_swarm import logs
+from pvfh_swarm import logs, package_version
 from pvfh_swarm.agent.node import DEFAULT_JOIN_TIMEOUT_S, EXIT_NOT_JOINED, AgentNode
 from pvfh_swarm.config.policies import check_policy_name
 from pvfh_swarm.protocol import keys
@@ -43,13 +44,7 @@ class _Version(argparse.Action):
         super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
 
     def __call__(self, parser: argparse.ArgumentParser, *args: object) -> NoReturn:
-        from importlib import metadata
-
-        try:
-            version = metadata.version("pvfh-swarm")
-        except metadata.PackageNotFoundError:
-            version = "0+unknown"
-        print(f"{parser.prog} {version} (protocol {PROTOCOL_VERSION})")
+        print(f"{parser.prog} {package_version()} (protocol {PROTOCOL_VERSION})")
         parser.exit(0)
 
 
@@ -83,9 +78,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--connect",
         action="append",
         metavar="ENDPOINT",
-        help=f"World router endpoint; repeat for several (default: {DEFAULT_CONNECT}).",
+        help=f"World router endpoint, repeatable (default: $PVFH_CONNECT, comma-separated, or {DEFAULT_CONNECT}).",
     )
-    ap.add_argument("--run-id", default="run", help="Run id to join (default: %(default)s).")
+    ap.add_argument(
+        "--run-id", default=os.environ.get("PVFH_RUN_ID", "run"), help="Run id to join (default: $PVFH_RUN_ID or run)."
+    )
     ap.add_argument("--config", metavar="FILE", help="Zenoh JSON5 config file (overrides defaults).")
     ap.add_argument(
         "--join-timeout",
@@ -97,7 +94,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--lease-ms", type=_number(int, "an integer", 1), metavar="MS", help="Zenoh transport lease (ms).")
     ap.add_argument("--user", help="Zenoh user name (a --secure world), e.g. robot3.")
     ap.add_argument("--password-file", metavar="FILE", help="File holding the user's password (mode 0600).")
-    ap.add_argument("--log-level", choices=logs.LEVELS, default="info", help="Least severe log lines to write.")
+    ap.add_argument(
+        "--log-level",
+        choices=logs.LEVELS,
+        default=os.environ.get("PVFH_LOG_LEVEL", "info"),
+        help="Least severe log lines to write (default: $PVFH_LOG_LEVEL or info).",
+    )
     ap.add_argument("--version", action=_Version, help="Print the version and the protocol version, then exit.")
     return ap
 
@@ -117,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     from pvfh_swarm.protocol.zenoh_bus import ZenohBus, zenoh_config
 
-    endpoints = list(args.connect or [DEFAULT_CONNECT])
+    from_env = [e.strip() for e in os.environ.get("PVFH_CONNECT", "").split(",") if e.strip()]
+    endpoints = list(args.connect or from_env or [DEFAULT_CONNECT])
     try:
         extra: dict[str, str] = {}
         if args.user and args.password_file:

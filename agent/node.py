@@ -12,8 +12,11 @@ repeating the last command (the world's at-least-once delivery). Feedback for
 any other step is dropped, unless the very same payload comes twice: that is
 the world repeating a step this robot missed (e.g. after a burst of forged
 feedback moved it on), and the robot resynchronises to it. A `run_finished` or
-`run_failed` event stops the robot only if it is for the step the robot is at;
-the world's token going away always does.
+`run_failed` event for the step the robot is at is noted; the robot stops when
+the world's token then goes away (the world withdraws it once it has published
+its result), with the exit code the event says. A finishing event followed by
+feedback for a later step was forged and is forgotten. The world's token going
+away without one stops the robot as failed.
 
 No blocking, no clock of its own: timers are the bus's, so the same node runs
 over Zenoh in real time and in memory in virtual time.
@@ -97,6 +100,7 @@ class AgentNode:
         self._last_step = -1
         self._last_command: bytes | None = None
         self._stray: tuple[int, bytes] | None = None
+        self._finishing: tuple[str, int] | None = None
         self._pose_key = keys.pose(self.run, robot)
         self._command_key = keys.command(self.run, robot)
         self._event_key = keys.robot_event(self.run, robot)
@@ -206,6 +210,9 @@ class AgentNode:
                     return
                 _LOG.info("resynchronised to the world's repeated feedback for step %d", fb.step)
             self._stray = None
+            if self._finishing is not None and fb.step > self._finishing[1]:
+                _LOG.info("ignored the %s at step %d: the world goes on (it was forged)", *self._finishing)
+                self._finishing = None
             self._last_step = fb.step
             reply = self.brain.on_feedback(fb)
             publish = self.bus.publish
@@ -226,15 +233,19 @@ class AgentNode:
             if ev.step != self._last_step:
                 _LOG.info("ignored %s for step %d: this robot is at step %d", ev.name, ev.step, self._last_step)
                 return
-            code = EXIT_FINISHED if ev.name == "run_finished" else EXIT_FAILED
-            self._stop(f"the world says {ev.name} at step {ev.step}", code)
+            self._finishing = (ev.name, ev.step)  # stop once the world's token goes too
 
     def _on_world_join(self, key: str) -> None:
         with self._lock:
             self._world_seen = True
 
     def _on_world_leave(self, key: str) -> None:
-        self.stop("the world disappeared (its liveliness token is gone)", EXIT_FAILED)
+        with self._lock:
+            if self._finishing is not None:
+                name, step = self._finishing
+                self._stop(f"the world says {name} at step {step}", EXIT_FINISHED if name == "run_finished" else 1)
+            else:
+                self._stop("the world disappeared (its liveliness token is gone)", EXIT_FAILED)
 
     def _on_world_timeout(self) -> None:
         with self._lock:

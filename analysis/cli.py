@@ -21,6 +21,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
+from pvfh_swarm import commands, logs
 from pvfh_swarm.analysis.errors import FIGURES, PARQUET, STATISTICS, UsageError, require_analysis_extra
 from pvfh_swarm.analysis.export import (
     markdown_pairwise,
@@ -188,12 +189,15 @@ def main_command(
     parquet: Annotated[
         bool, typer.Option("--parquet", help="Also write runs.parquet (one row per run) and steps.parquet.")
     ] = False,
+    log_level: commands.LogLevelOption = "warning",
+    version: commands.VersionOption = False,
 ) -> None:
     """Summarise run logs: the paper's Table I numbers, pairwise tests and figures."""
     console = Console(stderr=True, soft_wrap=True)
     try:
+        logs.configure("analyze", commands.check_log_level(log_level))
         result = analyze(paths, out, figures=figures, parquet=parquet, console=console)
-    except UsageError as exc:
+    except (UsageError, ValueError) as exc:
         console.print(f"error: {exc}", markup=False, highlight=False)
         raise typer.Exit(2) from None
     print(markdown_table(result.summary), end="")
@@ -208,7 +212,7 @@ def main_command(
 
 def main() -> None:
     """Console-script entry point."""
-    app(prog_name="pvfh-analyze")
+    commands.run(app, "pvfh-analyze")
 
 
 if __name__ == "__main__":

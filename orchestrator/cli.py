@@ -7,7 +7,7 @@ summary. The work is in `orchestrator.inproc` and `orchestrator.distributed`.
 from __future__ import annotations
 
 import json
-import math
+import sys
 import time
 from pathlib import Path
 from typing import Annotated
@@ -16,22 +16,14 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
-from pvfh_swarm.config.faults import FaultPlan, KillPlan
-from pvfh_swarm.config.policies import BUILTIN_POLICIES, check_policy_name
-from pvfh_swarm.config.run import load_run_scenario
-from pvfh_swarm.orchestrator.distributed import Transport
+from pvfh_swarm import commands, logs
+from pvfh_swarm.config.policies import BUILTIN_POLICIES
+from pvfh_swarm.orchestrator.plan import Flags, prepare
 from pvfh_swarm.orchestrator.runspec import DEFAULT_STEP_DEADLINE_S, OnTick, RunSpec, make_run_id
-from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.messages import Tick
 from pvfh_swarm.world.result import format_result
 
 app = typer.Typer(add_completion=False, no_args_is_help=False, help=__doc__)
-
-
-MAX_STEP_DEADLINE_S = 3600.0
-"""Longest step deadline (an hour: a robot that silent is lost anyway)."""
-MAX_LEASE_MS = 3_600_000
-"""Longest Zenoh lease (an hour)."""
 
 
 def _stamp() -> str:
@@ -76,50 +68,56 @@ def orchestrate(
     ] = None,
     lease_ms: Annotated[int | None, typer.Option(help="Zenoh lease (ms) for world and agents.", min=100)] = None,
     secure: Annotated[
-        bool, typer.Option(help="Zenoh user/password authentication and per-robot access control (docs/SECURITY.md).")
+        bool,
+        typer.Option(
+            help="Zenoh user/password authentication and per-robot access control (docs/SECURITY.md); "
+            "on by default when --listen is not loopback."
+        ),
+    ] = False,
+    insecure: Annotated[
+        bool, typer.Option(help="Run without authentication although the world listens off loopback.")
     ] = False,
     credentials_dir: Annotated[
         Path | None,
         typer.Option(help="With --secure: where credentials are generated (default OUT/<run>.credentials)."),
     ] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace the logs of a --run-id already in --out.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON lines.")] = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    log_level: commands.LogLevelOption = "warning",
+    version: commands.VersionOption = False,
 ) -> None:
     """Run a scenario: the world and one process per robot (or --inproc), logged to MCAP."""
     console = Console(stderr=True)
-    overrides = tuple(param or ())
+    flags = Flags(
+        scenario, robots, policy, seed, runs, max_steps, out, inproc, tuple(param or ()), step_deadline, listen,
+        tuple(kill or ()), chaos, respawn, external_agents, run_id, lease_ms, secure, insecure, credentials_dir,
+        overwrite,
+    )  # fmt: skip
     try:
-        check_policy_name(policy)
-        scen = load_run_scenario(scenario, overrides, robots, max_steps)
-        faults = FaultPlan(tuple(KillPlan.parse(k) for k in kill or ()), chaos, respawn)
-        faults.check_robots(scen.robots)
-        _check_flags(scen.robots, faults, step_deadline, external_agents, inproc, secure, lease_ms, credentials_dir)
-        if run_id is not None:
-            keys.check_run_id(run_id if runs == 1 else f"{run_id}-{runs - 1}")
+        logs.configure("orchestrator", commands.check_log_level(log_level))
+        plan = prepare(flags)
     except ValueError as exc:  # ConfigError, InvalidKey
-        console.print(f"[red]error:[/red] {exc}")
+        print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(2) from None
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        console.print(f"[red]error:[/red] --out {out}: {exc}")
+        print(f"error: --out {out}: {exc.strerror or exc}", file=sys.stderr)
         raise typer.Exit(2) from None
+    for note in plan.notes:
+        print(f"note: {note}", file=sys.stderr)
     failed = False
-    for k in range(runs):
-        run_seed = seed + k
-        if run_id is None:
-            this_id = make_run_id(scen.name, policy, run_seed, _stamp())
-        else:
-            this_id = run_id if runs == 1 else f"{run_id}-{k}"
+    for k, rid in enumerate(plan.run_ids):
         spec = RunSpec(
-            run_id=this_id,
-            scenario=scen,
+            run_id=rid or make_run_id(plan.scenario.name, policy, seed + k, _stamp()),
+            scenario=plan.scenario,
             policy=policy,
-            seed=run_seed,
-            max_steps=scen.max_steps,
+            seed=seed + k,
+            max_steps=plan.scenario.max_steps,
             transport="inproc" if inproc else "zenoh",
-            overrides=overrides,
-            faults=faults,
+            overrides=flags.overrides,
+            faults=plan.faults,
             step_deadline_s=step_deadline,
         )
         path = out / f"{spec.run_id}.mcap"
@@ -131,49 +129,14 @@ def orchestrate(
             else:
                 from pvfh_swarm.orchestrator.distributed import run_distributed
 
-                result = run_distributed(
-                    spec,
-                    path,
-                    listen=listen,
-                    on_tick=on_tick,
-                    external_agents=external_agents,
-                    transport=Transport(lease_ms=lease_ms, secure=secure, credentials_dir=credentials_dir),
-                )
+                result = run_distributed(spec, path, None, on_tick, external_agents, plan.transport)
         failed = failed or result.failed is not None
         if json_out:
             print(json.dumps({**result.as_dict(), "log": str(path)}), flush=True)
         else:
-            print(format_result(result, scen.coverage.target_ratio) + f"  [log {path}]", flush=True)
+            print(format_result(result, plan.scenario.coverage.target_ratio) + f"  [log {path}]", flush=True)
     if failed:
         raise typer.Exit(1)
-
-
-def _check_flags(
-    robots: int,
-    faults: FaultPlan,
-    step_deadline_s: float,
-    external_agents: int,
-    inproc: bool,
-    secure: bool,
-    lease_ms: int | None,
-    credentials_dir: Path | None,
-) -> None:
-    """Refuse flag combinations the runtime cannot serve (ValueError naming the flag)."""
-    if not (math.isfinite(step_deadline_s) and 0.01 <= step_deadline_s <= MAX_STEP_DEADLINE_S):
-        raise ValueError(f"--step-deadline {step_deadline_s}: expected seconds in [0.01, {MAX_STEP_DEADLINE_S:g}]")
-    if not 0 <= external_agents <= robots:
-        raise ValueError(f"--external-agents {external_agents}: expected 0..{robots} (the robot count)")
-    if external_agents and faults.chaos_rate:
-        raise ValueError("--chaos needs every agent started here (not with --external-agents)")
-    for plan in faults.kills:
-        if plan.robot >= robots - external_agents:
-            raise ValueError(f"--kill {plan.flag()}: robot {plan.robot}'s agent runs elsewhere (--external-agents)")
-    if inproc and (external_agents or secure or lease_ms):
-        raise ValueError("--external-agents, --secure and --lease-ms need the distributed runtime (not --inproc)")
-    if lease_ms is not None and not 100 <= lease_ms <= MAX_LEASE_MS:
-        raise ValueError(f"--lease-ms {lease_ms}: expected milliseconds in [100, {MAX_LEASE_MS}]")
-    if credentials_dir is not None and not secure:
-        raise ValueError("--credentials-dir is only used with --secure")
 
 
 class _progress:
@@ -211,7 +174,7 @@ class _progress:
 
 def main() -> None:
     """Console-script entry point."""
-    app(prog_name="pvfh-orchestrate")
+    commands.run(app, "pvfh-orchestrate")
 
 
 if __name__ == "__main__":

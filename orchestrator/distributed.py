@@ -163,7 +163,8 @@ def run_distributed(
                 return _not_started(spec, children, stop)
             observer = RunObserver(spec.run_id, runlog.write, mirror or runlog.mirror.on_message)
             launcher = ProcessLauncher(children, lambda r: agent_argv(spec, r, endpoint, transport, creds))
-            observer.follow(FaultInjector(spec, launcher, observer.record), on_tick)
+            injector = FaultInjector(spec, launcher, observer.record)
+            observer.follow(injector, on_tick)
             observer.attach(bus)
             for robot in range(spec.robots - external_agents):
                 launcher.start_agent(robot)
@@ -183,8 +184,8 @@ def run_distributed(
                 children.drain("world")
                 result = world_result(children.outputs["world"])
             if result is None:
-                why = _last_error(children)
-                return spec.failed(f"the world exited (code {world.poll()}) without a result{why}", observer.tick)
+                why = injector.world_killed or f"the world exited (code {world.poll()}) without a result"
+                return spec.failed(why + _last_error(children), observer.tick)
             # Its own finishing event on the bus comes after every message the recorder must have.
             observer.wait_final(result_json(result), FINAL_WAIT_S)
             _check_bus_result(observer, result, log_file)

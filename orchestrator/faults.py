@@ -52,6 +52,8 @@ class FaultInjector:
         self.launcher = launcher
         self.record = record
         self._world_step = spec.faults.world_kill_step()
+        self.world_killed: str | None = None
+        """Why the world was killed on purpose, once it was."""
         self._killed: set[tuple[int, int]] = set()
         self._lock = threading.Lock()
 
@@ -60,6 +62,7 @@ class FaultInjector:
         with self._lock:
             if self._world_step is not None and tick.step >= self._world_step:
                 planned, self._world_step = self._world_step, None
+                self.world_killed = f"the world was killed at step {tick.step} (--kill world@{planned})"
                 self.launcher.kill_world()
                 self.record(self._key, Event(step=tick.step, name="world_killed", detail=f"--kill world@{planned}"))
 

@@ -109,7 +109,8 @@ def run_inproc(
     if observer.failure is not None:
         return spec.failed(observer.failure, observer.tick)
     if world.result is None:
-        return spec.failed(f"the world stopped without a result at step {observer.step}", observer.tick)
+        why = injector.world_killed or f"the world stopped without a result at step {observer.step}"
+        return spec.failed(why, observer.tick)
     return world.result
 
 

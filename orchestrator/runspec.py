@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from importlib import metadata as importlib_metadata
 
+from pvfh_swarm import package_version
 from pvfh_swarm.config.faults import NO_FAULTS, FaultPlan
 from pvfh_swarm.config.run import run_info
 from pvfh_swarm.config.scenario import Scenario
@@ -18,14 +18,6 @@ OnTick = Callable[[Tick], None]
 """Called with every tick the recorder sees (progress display)."""
 DEFAULT_STEP_DEADLINE_S = 2.0
 """Long enough that a loaded 2-core machine never misses it."""
-
-
-def package_version() -> str:
-    """The installed pvfh-swarm version."""
-    try:
-        return importlib_metadata.version("pvfh-swarm")
-    except importlib_metadata.PackageNotFoundError:
-        return "0+unknown"
 
 
 @dataclass(frozen=True, slots=True)

@@ -33,7 +33,8 @@ Semantics shared by every implementation:
   None once `timeout_s` has passed without one (or at once, with no replier).
 - Timers (`call_later`) run on a bus thread, like callbacks, at or after their
   time on the bus's clock (`now()`, seconds, monotonic); closing the handle
-  cancels a timer that has not started.
+  cancels a timer that has not started, and never waits for one that is running
+  (it may be waiting for a lock the closer holds).
 - Using a closed bus raises `BusClosedError`; `close()` is idempotent.
 """
 

@@ -23,7 +23,13 @@ Job = Callable[[], None]
 
 
 class Timer:
-    """One scheduled call; `cancel()` keeps it from running (waiting for it if it is running)."""
+    """One scheduled call; `cancel()` keeps it from starting.
+
+    Unlike closing a subscription, cancelling never waits for a call that is
+    already running: a node cancels its timers while holding its own lock, which
+    the running call may be waiting for. Code whose timer may be cancelled while it
+    runs checks, under its lock, that the timer is still the one it wants.
+    """
 
     __slots__ = ("fn", "gate")
 
@@ -32,8 +38,8 @@ class Timer:
         self.gate = Gate()
 
     def cancel(self) -> None:
-        """Cancel: once this returns, the call has run or never will."""
-        self.gate.shut()
+        """Cancel: once this returns, the call will not start (one already running goes on)."""
+        self.gate.open = False
 
     def fire(self) -> None:
         """Run the call (once, unless cancelled)."""

@@ -10,3 +10,13 @@ The parts live in the repository's top-level folders and import as
 - `pvfh_swarm.orchestrator`: runs, recorder, fault injection;
 - `pvfh_swarm.analysis`: logs into tables, statistics, figures, experiments.
 """
+
+
+def package_version() -> str:
+    """The installed pvfh-swarm version ("0+unknown" when run from a tree that is not installed)."""
+    from importlib import metadata  # here, not at the top: robot processes import this package
+
+    try:
+        return metadata.version("pvfh-swarm")
+    except metadata.PackageNotFoundError:
+        return "0+unknown"

@@ -128,7 +128,7 @@ def test_world_death_fails_the_run_and_agents_exit(tmp_path: Path) -> None:
     t0 = time.monotonic()
     s = spec("wdeath", 3, 100_000, ("coverage.target_ratio=1.0",), FaultPlan(kills=(KillPlan(WORLD, 10),)))
     r = run_distributed(s, tmp_path / "w.mcap")
-    assert r.failed is not None and "world exited" in r.failed
+    assert r.failed is not None and r.failed.startswith("the world was killed at step 10")
     assert time.monotonic() - t0 < 60
     log = read_log(tmp_path / "w.mcap")
     assert not log.truncated and log.messages

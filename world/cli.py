@@ -18,7 +18,7 @@ from typing import Annotated
 
 import typer
 
-from pvfh_swarm import logs
+from pvfh_swarm import commands, logs
 from pvfh_swarm.config.faults import FaultPlan, KillPlan
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.policies import check_policy_name
@@ -36,7 +36,7 @@ LINGER_S = 5.0
 
 @app.command()
 def world(
-    run_id: Annotated[str, typer.Option(help="Run id (part of every key).")] = "run",
+    run_id: Annotated[str, typer.Option(help="Run id (part of every key).", envvar="PVFH_RUN_ID")] = "run",
     scenario: Annotated[str, typer.Option(help="Shipped scenario name or TOML path.")] = "sim2",
     param: Annotated[list[str] | None, typer.Option("--set", help="Scenario override section.key=value.")] = None,
     robots: Annotated[int | None, typer.Option(help="Number of robots (ids 0..N-1).", min=1)] = None,
@@ -67,14 +67,16 @@ def world(
     respawn: Annotated[
         bool, typer.Option(help="Wait at the next step for a replacement of each planned loss.")
     ] = False,
+    log_level: commands.LogLevelOption = "info",
+    version: commands.VersionOption = False,
 ) -> None:
     """Run the world authority for one run."""
     from pvfh_swarm.protocol.security import CredentialError, load_credentials, router_security_config
     from pvfh_swarm.protocol.zenoh_bus import Mode, ZenohBus, zenoh_config
 
-    logs.configure("world")
     log = logging.getLogger("pvfh_swarm.world").info
     try:
+        logs.configure("world", commands.check_log_level(log_level))
         keys.check_run_id(run_id)
         check_policy_name(policy)
         faults = FaultPlan(tuple(KillPlan.parse(k) for k in kill or ()), chaos, respawn)
@@ -152,7 +154,7 @@ def linger(node: WorldNode) -> None:
 
 def main() -> None:
     """Console-script entry point."""
-    app(prog_name="pvfh-world")
+    commands.run(app, "pvfh-world")
 
 
 if __name__ == "__main__":

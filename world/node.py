@@ -114,6 +114,7 @@ class WorldNode:
         """Set once the result is published."""
         self._lock = threading.Lock()
         self._handles: list[Handle] = []
+        self._token: Handle | None = None
         self._timer: Handle | None = None
         self._joined: set[int] = set()
         self._present: set[str] = set()
@@ -141,7 +142,8 @@ class WorldNode:
         ]
         for extra in sorted(self.wait_for):
             self._handles.append(bus.watch_tokens(extra, self._on_join, self._on_leave))
-        self._handles.append(bus.declare_token(keys.alive_world(run)))
+        self._token = bus.declare_token(keys.alive_world(run))
+        self._handles.append(self._token)
         with self._lock:
             self._set_timer(self.join_timeout_s, self._on_join_timeout)
 
@@ -170,12 +172,22 @@ class WorldNode:
     # -- timers ------------------------------------------------------------------
 
     def _set_timer(self, delay_s: float, fn: Callable[[], None]) -> None:
+        """The one timer of the node: a new one replaces (cancels) the last (lock held)."""
         self._cancel_timer()
-        self._timer = self.bus.call_later(delay_s, lambda: self._locked(fn))
+        handle: list[Handle] = []
+
+        def fire() -> None:
+            with self._lock:
+                if self._timer is handle[0]:  # not replaced while it waited for the lock
+                    self._timer = None
+                    fn()
+
+        handle.append(self.bus.call_later(delay_s, fire))
+        self._timer = handle[0]
 
     def _cancel_timer(self) -> None:
         if self._timer is not None:
-            self._timer.close()
+            self._timer.close()  # never waits: a firing timer may be waiting for our lock
             self._timer = None
 
     def _on_join_timeout(self) -> None:
@@ -411,4 +423,6 @@ class WorldNode:
         name = "run_finished" if failed is None else "run_failed"
         self._event(Event(step=engine.step, name=name, detail=result_json(result)))
         _LOG.info("%s at step %d%s", name, engine.step, f": {failed}" if failed else "")
+        if self._token is not None:
+            self._token.close()  # the agents stop once the world's token is gone (a bus event alone can be forged)
         self.done.set()

@@ -1,0 +1,212 @@
+"""From `pvfh-orchestrate`'s flags to the runs it will do: everything checked before anything starts.
+
+`prepare` refuses (ValueError naming the flag, file or field) every input the
+runtime cannot serve: the scenario and its parameters (the config layer checks
+types, ranges and sizes against what the protocol and memory can carry), the
+policy, the fault plan, flag combinations, run ids, an `--out` that cannot be
+written or already holds a run of the same id (unless `--overwrite`), and a
+`--listen` endpoint already taken. It creates nothing: a refused command
+leaves no folder and no file behind.
+
+Off loopback the bus is authenticated by default: a world listening on
+anything but a loopback address runs `--secure` unless `--insecure` is given.
+"""
+
+from __future__ import annotations
+
+import errno
+import ipaddress
+import math
+import os
+import socket
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pvfh_swarm.config.faults import FaultPlan, KillPlan
+from pvfh_swarm.config.policies import check_policy_name
+from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.scenario import Scenario
+from pvfh_swarm.orchestrator.distributed import Transport
+from pvfh_swarm.orchestrator.runspec import DEFAULT_STEP_DEADLINE_S
+from pvfh_swarm.protocol import keys
+
+MAX_STEP_DEADLINE_S = 3600.0
+"""Longest step deadline (an hour: a robot that silent is lost anyway)."""
+MAX_LEASE_MS = 3_600_000
+"""Longest Zenoh lease (an hour)."""
+MAX_RUNS = 100_000
+"""Most runs one command does."""
+
+
+@dataclass(frozen=True)
+class Flags:
+    """`pvfh-orchestrate`'s flags, as parsed."""
+
+    scenario: str = "sim2"
+    robots: int | None = None
+    policy: str = "pvfh"
+    seed: int = 1
+    runs: int = 1
+    max_steps: int | None = None
+    out: Path = Path("runs")
+    inproc: bool = False
+    overrides: tuple[str, ...] = ()
+    step_deadline_s: float = DEFAULT_STEP_DEADLINE_S
+    listen: str | None = None
+    kills: tuple[str, ...] = ()
+    chaos: float = 0.0
+    respawn: bool = False
+    external_agents: int = 0
+    run_id: str | None = None
+    lease_ms: int | None = None
+    secure: bool = False
+    insecure: bool = False
+    credentials_dir: Path | None = None
+    overwrite: bool = False
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What `pvfh-orchestrate` will do, every part of it checked."""
+
+    scenario: Scenario
+    faults: FaultPlan
+    transport: Transport
+    run_ids: tuple[str | None, ...]
+    """Each run's id, None where it is made when the run starts (scenario-policy-s<seed>-<time>)."""
+    notes: list[str] = field(default_factory=list)
+    """Lines to tell the user before starting (e.g. that --secure was turned on)."""
+
+
+def prepare(flags: Flags) -> Plan:
+    """Check every flag against the scenario and the machine; the runs to do.
+
+    Raises:
+        ValueError: naming the flag, file or field that is wrong (ConfigError and InvalidKey are ValueErrors).
+    """
+    check_policy_name(flags.policy)
+    if not 1 <= flags.runs <= MAX_RUNS:
+        raise ValueError(f"--runs {flags.runs}: expected 1..{MAX_RUNS}")
+    scen = load_run_scenario(flags.scenario, flags.overrides, flags.robots, flags.max_steps)
+    faults = FaultPlan(tuple(KillPlan.parse(k) for k in flags.kills), flags.chaos, flags.respawn)
+    faults.check_robots(scen.robots)
+    _check_runtime(flags, scen.robots, faults)
+    notes: list[str] = []
+    secure = _secure(flags, notes)
+    run_ids: tuple[str | None, ...]
+    if flags.run_id is None:
+        run_ids = (None,) * flags.runs
+    else:
+        run_ids = tuple(flags.run_id if flags.runs == 1 else f"{flags.run_id}-{k}" for k in range(flags.runs))
+        for rid in run_ids:
+            keys.check_run_id(rid)  # type: ignore[arg-type]
+    check_out(flags.out, [r for r in run_ids if r is not None], flags.overwrite)
+    if flags.listen is not None and not flags.inproc:
+        check_listen(flags.listen)
+    transport = Transport(flags.listen, flags.lease_ms, secure, flags.credentials_dir)
+    return Plan(scen, faults, transport, run_ids, notes)
+
+
+def _check_runtime(flags: Flags, robots: int, faults: FaultPlan) -> None:
+    """Refuse flag values and combinations the runtime cannot serve."""
+    if not (math.isfinite(flags.step_deadline_s) and 0.01 <= flags.step_deadline_s <= MAX_STEP_DEADLINE_S):
+        raise ValueError(
+            f"--step-deadline {flags.step_deadline_s}: expected seconds in [0.01, {MAX_STEP_DEADLINE_S:g}]"
+        )
+    if not 0 <= flags.external_agents <= robots:
+        raise ValueError(f"--external-agents {flags.external_agents}: expected 0..{robots} (the robot count)")
+    if flags.external_agents and faults.chaos_rate:
+        raise ValueError("--chaos needs every agent started here (not with --external-agents)")
+    for plan in faults.kills:
+        if plan.robot >= robots - flags.external_agents:
+            raise ValueError(f"--kill {plan.flag()}: robot {plan.robot}'s agent runs elsewhere (--external-agents)")
+    remote_only = {
+        "--external-agents": bool(flags.external_agents),
+        "--secure": flags.secure,
+        "--insecure": flags.insecure,
+        "--lease-ms": flags.lease_ms is not None,
+        "--listen": flags.listen is not None,
+        "--credentials-dir": flags.credentials_dir is not None,
+    }
+    given = [name for name, on in remote_only.items() if on]
+    if flags.inproc and given:
+        raise ValueError(f"{', '.join(given)}: need the distributed runtime (not --inproc)")
+    if flags.lease_ms is not None and not 100 <= flags.lease_ms <= MAX_LEASE_MS:
+        raise ValueError(f"--lease-ms {flags.lease_ms}: expected milliseconds in [100, {MAX_LEASE_MS}]")
+    if flags.secure and flags.insecure:
+        raise ValueError("--secure and --insecure: choose one")
+    if flags.credentials_dir is not None and not flags.secure:
+        raise ValueError("--credentials-dir is only used with --secure")
+
+
+def _secure(flags: Flags, notes: list[str]) -> bool:
+    """Whether the run is secure: asked for, or on by default when the world listens off loopback."""
+    if flags.secure or flags.inproc or flags.listen is None:
+        return flags.secure
+    if endpoint_is_loopback(flags.listen) or flags.insecure:
+        return False
+    notes.append(f"--listen {flags.listen} is not loopback: --secure is on (give --insecure to turn it off)")
+    return True
+
+
+def endpoint_is_loopback(endpoint: str) -> bool:
+    """Whether a Zenoh endpoint (tcp/HOST:PORT, udp/..., ...) listens on a loopback address only."""
+    host = _host_port(endpoint)[0]
+    if host in ("localhost",):
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False  # a name, or 0.0.0.0-like wildcards are not loopback
+
+
+def _host_port(endpoint: str) -> tuple[str, int | None]:
+    locator = endpoint.split("#", 1)[0]
+    _, sep, address = locator.partition("/")
+    if not sep:
+        raise ValueError(f"--listen {endpoint!r}: expected PROTOCOL/HOST:PORT, e.g. tcp/127.0.0.1:7447")
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"--listen {endpoint!r}: expected PROTOCOL/HOST:PORT with a port in 1..65535")
+    return host, int(port)
+
+
+def check_listen(endpoint: str) -> None:
+    """Refuse a tcp `--listen` endpoint that another process already holds.
+
+    Raises:
+        ValueError: naming the endpoint.
+    """
+    host, port = _host_port(endpoint)
+    if not endpoint.startswith("tcp/"):
+        return
+    family = socket.AF_INET6 if host.startswith("[") else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the router does: TIME_WAIT is no reason
+        try:
+            sock.bind((host.strip("[]"), port))
+        except OSError as exc:
+            why = "in use by another process" if exc.errno == errno.EADDRINUSE else exc.strerror
+            raise ValueError(f"--listen {endpoint}: cannot listen there ({why})") from None
+
+
+def check_out(out: Path, run_ids: list[str], overwrite: bool) -> None:
+    """`--out` must be (or be creatable as) a writable folder; a run id already logged there needs `--overwrite`.
+
+    Raises:
+        ValueError: naming the folder or the log.
+    """
+    probe = out
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise ValueError(f"--out {out}: {probe} is not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {out}: {probe} is not writable")
+    for rid in run_ids:
+        for suffix in (".mcap", ".log"):
+            existing = out / f"{rid}{suffix}"
+            if existing.exists() and not overwrite:
+                raise ValueError(f"--run-id {rid}: {existing} exists (give --overwrite to replace it)")

@@ -1,0 +1,60 @@
+"""What every desktop command (typer) shares: one-line usage errors, `--version`, `--log-level`.
+
+`run(app, prog)` runs a typer app so that a usage error (an unknown flag, a
+value out of range, a missing option) prints one line, `error: ...` naming the
+flag, and exits 2, as every other bad input does; typer's own boxed message is
+for humans at a terminal, not for scripts reading stderr. `version_option` and
+`log_level_option` are the options every command takes.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Annotated, Any, NoReturn
+
+import typer
+
+from pvfh_swarm import logs, package_version
+
+
+def run(app: typer.Typer, prog: str, argv: list[str] | None = None) -> NoReturn:
+    """Run `app` as `prog`; usage errors become one line and exit 2."""
+    try:
+        code: Any = app(argv, prog_name=prog, standalone_mode=False)
+    except typer.Abort:
+        print("error: aborted", file=sys.stderr)
+        sys.exit(130)
+    except Exception as exc:
+        message = getattr(exc, "format_message", None)
+        if type(exc).__module__.startswith("typer") and callable(message):  # the click layer's usage errors
+            print(f"error: {message()} (see {prog} --help)", file=sys.stderr)
+            sys.exit(2)
+        raise
+    sys.exit(code if isinstance(code, int) else 0)
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from pvfh_swarm.protocol.messages import PROTOCOL_VERSION
+
+        print(f"pvfh-swarm {package_version()} (protocol {PROTOCOL_VERSION})")
+        raise typer.Exit(0)
+
+
+VersionOption = Annotated[
+    bool,
+    typer.Option("--version", callback=_print_version, is_eager=True, help="Print the version and exit."),
+]
+"""`--version`: prints the package and protocol versions."""
+LogLevelOption = Annotated[
+    str,
+    typer.Option(help=f"Least severe log lines to write: {', '.join(logs.LEVELS)}.", envvar="PVFH_LOG_LEVEL"),
+]
+"""`--log-level` (or PVFH_LOG_LEVEL)."""
+
+
+def check_log_level(level: str) -> str:
+    """`level` if it is one of `logs.LEVELS`, else ValueError naming the flag."""
+    if level not in logs.LEVELS:
+        raise ValueError(f"--log-level {level!r}: expected one of {', '.join(logs.LEVELS)}")
+    return level

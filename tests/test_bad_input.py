@@ -1,0 +1,149 @@
+"""Every input the runtime cannot serve is refused before anything starts: exit 2, one line, nothing created.
+
+The cases of issue 11 (4 and 9) that used to pass validation and end as exit 1,
+exit 0 or a traceback; each is refused by `pvfh-orchestrate` itself, in process
+(`commands.run`), with the flag, field or file named.
+"""
+
+from __future__ import annotations
+
+import socket
+from pathlib import Path
+
+import pytest
+
+from pvfh_swarm import commands
+from pvfh_swarm.orchestrator.cli import app
+
+SELF_CROSSING = """
+name = "bowtie"
+robots = 1
+max_steps = 5
+measure = "coverage"
+[start]
+positions = [[2.0, 2.0]]
+[[obstacles]]
+kind = "polygon"
+points = [[10.0, 10.0], [16.0, 14.0], [16.0, 10.0], [10.0, 13.0]]
+"""
+
+HUGE_VERTICES = SELF_CROSSING.replace(
+    "[[10.0, 10.0], [16.0, 14.0], [16.0, 10.0], [10.0, 13.0]]", "[[-1e308, -1e308], [1e308, -1e308], [0.0, 1e308]]"
+)
+
+
+def orchestrate(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
+    """Exit code and stderr of `pvfh-orchestrate argv` (stdout kept in `orchestrate.out`)."""
+    with pytest.raises(SystemExit) as info:
+        commands.run(app, "pvfh-orchestrate", argv)
+    captured = capsys.readouterr()
+    orchestrate.out = captured.out  # type: ignore[attr-defined]
+    code = info.value.code
+    return (code if isinstance(code, int) else 1), captured.err
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["--set", "pvfh.sectors=-5"], "pvfh.sectors"),
+        (["--set", "walk.step_max_m=1e308", "--set", "walk.step_sigma_m=1e308"], "walk.step"),
+        (["--set", "field.width_m=1e9"], "field.width_m"),
+        (["--set", "coverage.cell_m=1e-6"], "coverage.cell_m"),
+        (["--set", "stress.p_min=0.9"], "stress.p_min"),
+        (["--robots", "100000", "--inproc"], "--robots"),
+        (["--robots", "100000"], "--robots"),
+        (["--step-deadline", "nan"], "--step-deadline"),
+        (["--step-deadline", "inf"], "--step-deadline"),
+        (["--lease-ms", "99999999999"], "--lease-ms"),
+        (["--chaos", "1.5"], "--chaos"),
+        (["--chaos", "nan"], "--chaos"),
+        (["--kill", "99@3"], "--kill"),
+        (["--kill", "3@0"], "--kill"),
+        (["--kill", "x@3"], "--kill"),
+        (["--policy", "astar"], "--policy"),
+        (["--run-id", "bad id"], "run id"),
+        (["--inproc", "--secure"], "--secure"),
+        (["--secure", "--insecure"], "--insecure"),
+        (["--listen", "tcp/127.0.0.1"], "--listen"),
+        (["--external-agents", "2", "--chaos", "0.1"], "--chaos"),
+        (["--robots", "0"], "--robots"),
+        (["--bogus"], "--bogus"),
+    ],
+)
+def test_bad_flags_exit_2_naming_the_flag_and_create_nothing(
+    args: list[str], named: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "runs"
+    code, err = orchestrate(["--out", str(out), "--max-steps", "3", *args], capsys)
+    assert code == 2, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:") and named in lines[0], err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("text", "named"), [(SELF_CROSSING, "edges 0 and 2"), (HUGE_VERTICES, "points[0][0]")])
+def test_bad_scenario_files_exit_2_naming_field_and_line(
+    text: str, named: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    scenario = tmp_path / "mine.toml"
+    scenario.write_text(text)
+    code, err = orchestrate(["--scenario", str(scenario), "--out", str(tmp_path / "runs"), "--inproc"], capsys)
+    assert code == 2 and "mine.toml, line 10" in err and named in err, err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_scenario_too_large_for_the_run_info_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    scenario = tmp_path / "big.toml"
+    scenario.write_text(SELF_CROSSING + "#" + "x" * (600 * 1024) + "\n")
+    code, err = orchestrate(["--scenario", str(scenario), "--out", str(tmp_path / "runs")], capsys)
+    assert code == 2 and "512 KiB" in err, err
+
+
+def test_an_out_that_cannot_be_a_folder_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    code, err = orchestrate(["--out", str(blocker / "runs"), "--inproc", "--max-steps", "2"], capsys)
+    assert code == 2 and "is not a folder" in err, err
+    code, err = orchestrate(["--out", "/proc/pvfh-runs", "--inproc", "--max-steps", "2"], capsys)
+    assert code == 2 and "--out /proc/pvfh-runs" in err, err
+
+
+def test_a_run_id_already_in_out_is_refused_unless_overwrite(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["--out", str(tmp_path), "--inproc", "--max-steps", "3", "--run-id", "again", "--no-progress"]
+    assert orchestrate(argv, capsys)[0] == 0
+    first = (tmp_path / "again.mcap").stat().st_mtime_ns
+    code, err = orchestrate(argv, capsys)
+    assert code == 2 and "again.mcap exists" in err and "--overwrite" in err, err
+    assert (tmp_path / "again.mcap").stat().st_mtime_ns == first
+    assert orchestrate([*argv, "--overwrite"], capsys)[0] == 0
+
+
+def test_a_taken_listen_port_is_refused_naming_it(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        code, err = orchestrate(["--out", str(tmp_path / "r"), "--listen", f"tcp/127.0.0.1:{port}"], capsys)
+    assert code == 2 and f"--listen tcp/127.0.0.1:{port}" in err and "in use" in err, err
+    assert not (tmp_path / "r").exists()
+
+
+def test_the_result_line_names_the_real_coverage_target(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["--out", str(tmp_path), "--inproc", "--set", "coverage.target_ratio=0.3", "--no-progress"]
+    code, _ = orchestrate(argv, capsys)
+    assert code == 0
+    assert "30% coverage at step" in orchestrate.out  # type: ignore[attr-defined]
+
+
+def test_listening_off_loopback_turns_security_on_unless_insecure() -> None:
+    from pvfh_swarm.orchestrator.plan import Flags, prepare
+    from pvfh_swarm.protocol.zenoh_bus import free_tcp_port
+
+    port = free_tcp_port()
+    plan = prepare(Flags(listen=f"tcp/0.0.0.0:{port}", max_steps=2))
+    assert plan.transport.secure and "--insecure" in plan.notes[0]
+    assert not prepare(Flags(listen=f"tcp/0.0.0.0:{port}", insecure=True, max_steps=2)).transport.secure
+    assert not prepare(Flags(listen=f"tcp/127.0.0.1:{port}", max_steps=2)).transport.secure
+    assert not prepare(Flags(listen=f"tcp/localhost:{port}", max_steps=2)).transport.secure

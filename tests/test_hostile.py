@@ -1,0 +1,260 @@
+"""Issue 11's defects, each reproduced by a test: forged messages, dead worlds, failing logs, orphans, signals.
+
+Real processes and real Zenoh on loopback where the defect lived between
+processes (the forged `run_finished`, the forged feedback burst, the killed
+orchestrator); in process where the same code decides (the log that cannot be
+written, the killed world in memory).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from pvfh_swarm.analysis.logread import read_log
+from pvfh_swarm.analysis.reading import read_run
+from pvfh_swarm.config.faults import WORLD, FaultPlan, KillPlan
+from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.orchestrator.distributed import run_distributed
+from pvfh_swarm.orchestrator.inproc import run_logged
+from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.codec import DecodeError, decode, encode
+from pvfh_swarm.protocol.messages import Event, Feedback, Tick
+from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.world.result import result_json
+
+pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(240)]
+
+NEVER = ("coverage.target_ratio=1.0",)
+
+
+def spec(run_id: str, robots: int, max_steps: int, transport: str = "zenoh", **kw: object) -> RunSpec:
+    s = load_run_scenario("sim2", NEVER, robots, max_steps)
+    return RunSpec(run_id, s, "pvfh", 3, max_steps, transport, NEVER, **kw)  # type: ignore[arg-type]
+
+
+def events(path: Path) -> list[Event]:
+    out = []
+    for rec in read_log(path).messages:
+        try:
+            msg = decode(rec.payload)
+        except DecodeError:
+            continue
+        if isinstance(msg, Event):
+            out.append(msg)
+    return out
+
+
+def attacker(endpoint: str, run: str, act: Callable[[ZenohBus, Tick], bool]) -> threading.Thread:
+    """A client on the bus that calls `act(bus, tick)` for each tick until it returns True."""
+
+    def main() -> None:
+        with ZenohBus(zenoh_config("client", connect=[endpoint], connect_timeout_ms=30_000)) as bus:
+            done = threading.Event()
+
+            def on_tick(_key: str, payload: bytes) -> None:
+                if not done.is_set() and act(bus, decode(payload)):  # type: ignore[arg-type]
+                    done.set()
+
+            bus.subscribe(keys.tick(run), on_tick)
+            done.wait(120)
+
+    t = threading.Thread(target=main, daemon=True)
+    t.start()
+    return t
+
+
+def test_a_forged_run_finished_is_not_the_result(tmp_path: Path) -> None:
+    """1: a valid-looking run_finished on the bus (success at step 5) neither ends the run nor becomes its result."""
+    endpoint, run = f"tcp/127.0.0.1:{free_tcp_port()}", "forged-end"
+    s = spec(run, 4, 40)
+    fake = dataclasses.replace(s.failed("x"), success=True, steps=5, steps_run=5, failed=None)
+
+    def forge(bus: ZenohBus, tick: Tick) -> bool:
+        if tick.step < 5:
+            return False
+        bus.publish(keys.world_event(run), encode(Event(step=tick.step, name="run_finished", detail=result_json(fake))))
+        return True
+
+    t = attacker(endpoint, run, forge)
+    result = run_distributed(s, tmp_path / "f.mcap", listen=endpoint)
+    t.join(30)
+    assert result.failed is None and result.steps_run == 40 and not result.success
+    assert "ignored a forged run_finished" in (tmp_path / "f.log").read_text()
+    row = read_run(tmp_path / "f.mcap")[0]
+    assert row.steps_run == 40 and not row.success and row.failure is None
+    assert result.robots_lost == ()  # no agent took the forged event for the end
+
+
+def test_a_burst_of_forged_feedback_keeps_a_robot_out_for_at_most_a_deadline(tmp_path: Path) -> None:
+    """6: feedback for every future step, sent to robot 3 at once; it resynchronises to the world's repeat."""
+    endpoint, run = f"tcp/127.0.0.1:{free_tcp_port()}", "forged-fb"
+    s = dataclasses.replace(spec(run, 4, 30), step_deadline_s=1.0)
+
+    def burst(bus: ZenohBus, tick: Tick) -> bool:
+        if tick.step < 3:
+            return False
+        for step in range(tick.step + 1, tick.step + 400):
+            fb = Feedback(
+                robot=3, step=step, x=1.0, y=1.0, heading=0.0, centre_x=10.0, centre_y=10.0, executed=True, contact=None
+            )
+            bus.publish(keys.contact(run, 3), encode(fb))
+        return True
+
+    t = attacker(endpoint, run, burst)
+    start = time.monotonic()
+    result = run_distributed(s, tmp_path / "b.mcap", listen=endpoint)
+    took = time.monotonic() - start
+    t.join(30)
+    assert result.failed is None and result.steps_run == 30 and result.robots_lost == ()
+    assert result.missed_deadlines <= 2, result  # locked out for one step at most, and counted
+    missed = [e for e in events(tmp_path / "b.mcap") if e.name == "deadline_missed"]
+    assert len(missed) == result.missed_deadlines
+    assert took < 60, f"{took:.1f} s: the robot was kept out of step"
+    assert "resynchronised" in (tmp_path / "b.log").read_text()
+
+
+def test_a_world_that_dies_at_start_fails_the_run_with_its_own_message(tmp_path: Path) -> None:
+    """2: the world cannot listen (the port is taken): exit at start, its own error line, no traceback here."""
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        endpoint = f"tcp/127.0.0.1:{holder.getsockname()[1]}"
+        t0 = time.monotonic()
+        result = run_distributed(spec("dead-start", 2, 5), tmp_path / "d.mcap", listen=endpoint)
+    assert result.failed is not None and "exited at start (code 2)" in result.failed, result.failed
+    assert "cannot open the Zenoh session" in result.failed
+    assert time.monotonic() - t0 < 30
+    assert read_run(tmp_path / "d.mcap")[0].failure is not None
+
+
+def _full_disk_at(path: Path, step: int) -> Callable[[Tick], None]:
+    """An on_tick hook that, at `step`, points the log's file descriptor at /dev/full (the disk is full)."""
+
+    def on_tick(tick: Tick) -> None:
+        if tick.step != step:
+            return
+        for fd in os.listdir("/proc/self/fd"):
+            try:
+                target = os.readlink(f"/proc/self/fd/{fd}")
+            except OSError:
+                continue
+            if target == str(path):
+                full = os.open("/dev/full", os.O_WRONLY)
+                os.dup2(full, int(fd))
+                os.close(full)
+
+    return on_tick
+
+
+@pytest.mark.parametrize("mode", ["inproc", "zenoh"])
+def test_a_log_that_cannot_be_written_ends_the_run_at_once(tmp_path: Path, mode: str) -> None:
+    """7: the disk fills mid-run: the run fails with the cause, every node stops, what was written stays readable."""
+    path = tmp_path / "full.mcap"
+    s = spec("full", 3, 100_000, mode)
+    hook = _full_disk_at(path, 20)
+    t0 = time.monotonic()
+    result = run_logged(s, path, hook) if mode == "inproc" else run_distributed(s, path, on_tick=hook)
+    assert result.failed is not None and "cannot be written" in result.failed and "No space left" in result.failed
+    assert 20 <= result.steps_run < 1000 and time.monotonic() - t0 < 60
+    log = read_log(path)
+    assert log.truncated and log.messages  # the complete chunks before the failure
+
+
+def test_sigkill_of_the_orchestrator_leaves_no_orphans(tmp_path: Path) -> None:
+    """8: the world ends the run when the recorder's token goes; the agents follow the world."""
+    run = "orphans"
+    argv = [sys.executable, "-m", "pvfh_swarm.orchestrator.cli", "--robots", "3", "--max-steps", "100000"]
+    argv += ["--set", NEVER[0], "--out", str(tmp_path), "--run-id", run, "--no-progress"]
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = tmp_path / f"{run}.log"
+    deadline = time.monotonic() + 60
+    while not (log.exists() and "run started" in log.read_text()) and time.monotonic() < deadline:
+        time.sleep(0.05)  # polling the run's log for its start, bounded
+    assert log.exists() and "run started" in log.read_text(), "the run never started"
+    ours = [pid for pid in _run_processes(run) if pid != proc.pid]
+    assert len(ours) == 4, ours  # the world and three agents
+    proc.kill()
+    proc.wait()
+    deadline = time.monotonic() + 30  # the world's step deadline and linger, then the agents' notice
+    while _run_processes(run) and time.monotonic() < deadline:
+        time.sleep(0.1)  # polling /proc, bounded
+    left = _run_processes(run)
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"orphans: {left}"
+
+
+def _run_processes(run: str) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmd = (entry / "cmdline").read_bytes().split(b"\0")
+                state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
+            except OSError:
+                continue
+            if run.encode() in cmd and b"--run-id" in cmd and state != "Z" and int(entry.name) != os.getpid():
+                out.append(int(entry.name))
+    return out
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_inproc_on_a_signal_exits_1_with_a_failed_line(tmp_path: Path, sig: signal.Signals) -> None:
+    """9: --inproc stops like the distributed runtime does: exit 1, a FAILED line, a readable log."""
+    argv = [sys.executable, "-m", "pvfh_swarm.orchestrator.cli", "--inproc", "--max-steps", "1000000"]
+    argv += ["--set", NEVER[0], "--out", str(tmp_path), "--run-id", "sig", "--no-progress"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        mcap = tmp_path / "sig.mcap"
+        while not (mcap.exists() and mcap.stat().st_size > 64 * 1024) and time.monotonic() < deadline:
+            time.sleep(0.05)  # polling the log's growth (the run is under way), bounded
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 1, err
+    assert f"FAILED (interrupted by {sig.name})" in out
+    assert read_log(tmp_path / "sig.mcap").messages
+
+
+def test_chaos_is_reproducible_and_the_same_in_both_modes(tmp_path: Path) -> None:
+    """5: chaos kills are drawn from the seed by step: same seed, same losses, same result, in memory and over Zenoh."""
+    plan = FaultPlan(chaos_rate=0.02)
+    a = spec("chaos-a", 6, 60, "inproc", faults=plan)
+    first = run_logged(a, tmp_path / "a1.mcap")
+    again = run_logged(a, tmp_path / "a2.mcap")
+    over_zenoh = run_distributed(dataclasses.replace(a, run_id="chaos-b", transport="zenoh"), tmp_path / "b.mcap")
+    assert first.robots_lost, "the seed was meant to lose robots"
+    for other in (again, over_zenoh):
+        assert (other.robots_lost, other.final_coverage, other.steps_run) == (
+            first.robots_lost,
+            first.final_coverage,
+            first.steps_run,
+        )
+    lost = [[(e.step, e.robot) for e in events(p) if e.name == "robot_lost"] for p in tmp_path.glob("*.mcap")]
+    assert lost[0] == lost[1] == lost[2]
+
+
+def test_a_killed_world_is_a_failed_run_for_the_analyser(tmp_path: Path) -> None:
+    """3: --kill world@5, in memory: the run fails, and pvfh-analyze counts it as failed, not as a 0% run."""
+    s = spec("wk", 3, 50, "inproc", faults=FaultPlan(kills=(KillPlan(WORLD, 5),)))
+    result = run_logged(s, tmp_path / "wk.mcap")
+    assert result.failed == "the world was killed at step 5 (--kill world@5)"
+    row = read_run(tmp_path / "wk.mcap")[0]
+    assert row.failed and row.failure == result.failed
+    assert [e.name for e in events(tmp_path / "wk.mcap")].count("world_killed") == 1
