@@ -132,7 +132,9 @@ def orchestrate(
                 result = run_distributed(spec, path, None, on_tick, external_agents, plan.transport)
         failed = failed or result.failed is not None
         if json_out:
-            print(json.dumps({**result.as_dict(), "log": str(path)}), flush=True)
+            row = result.as_dict()
+            row.update(row.pop("timings"))  # join_s, stepping_s, wall_s at the top level
+            print(json.dumps({**row, "log": str(path)}), flush=True)
         else:
             print(format_result(result, plan.scenario.coverage.target_ratio) + f"  [log {path}]", flush=True)
     if failed:

@@ -16,7 +16,9 @@ child is reaped in a `finally`, whatever happened.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import os
 import signal
 import sys
 import threading
@@ -49,6 +51,8 @@ START_TIMEOUT_S = 60.0
 """Bound on the world coming up."""
 FINAL_WAIT_S = 5.0
 """How long the observer waits for the world's finishing event after the world printed its result."""
+START_WINDOW = max(4, 4 * (os.cpu_count() or 1))
+"""Agents started but not yet joined at any moment (see `start_agents`)."""
 CONNECT_ATTEMPT_MS = 250
 """How long one attempt to reach the world's router lasts (the world is watched between attempts)."""
 
@@ -131,72 +135,145 @@ def run_distributed(
         mirror: Also gets every decoded tick, feedback and world event (a live view).
 
     Returns:
-        The world's result; `failed` says why if the run did not finish.
+        The world's result (with the run's timings); `failed` says why if the run did not finish.
     """
     from pvfh_swarm.protocol.zenoh_bus import free_tcp_port
 
     if not 0 <= external_agents <= spec.robots:
         raise ValueError(f"external agents {external_agents} must be in [0, {spec.robots}]")
+    started_at = time.perf_counter()
     listen = listen or transport.listen or f"tcp/127.0.0.1:{free_tcp_port()}"
-    endpoint = connect_endpoint(listen)
     stop: list[str] = []
     with (
         open(path.with_suffix(".log"), "w", encoding="utf-8", buffering=1) as log_file,
         RunLog(spec, path) as runlog,
         stop_on_signals(stop),
     ):
-        children = Children(log_file)
-        bus: ZenohBus | None = None
+        run = _Run(spec, path, listen, transport, runlog, Children(log_file), stop)
         try:
-            creds, security = None, {}
-            if transport.secure:
-                where = transport.credentials_dir or path.with_name(f"{spec.run_id}.credentials")
-                creds = generate_credentials(where, range(spec.robots))
-                security = client_security_config(RECORDER_USER, creds.password_file(RECORDER_USER))
-            world = children.start("world", world_argv(spec, listen, transport, creds))
-            bus = _connect(endpoint, security, lambda: world.poll() is not None or bool(stop))
-            ready = threading.Event()
-            if bus is not None:
-                bus.watch_tokens(keys.alive_world(spec.run_id), lambda _k: ready.set(), lambda _k: None)
-                _wait(ready, START_TIMEOUT_S, lambda: world.poll() is not None or bool(stop))
-            if bus is None or not ready.is_set():
-                return _not_started(spec, children, stop)
-            observer = RunObserver(spec.run_id, runlog.write, mirror or runlog.mirror.on_message)
-            launcher = ProcessLauncher(children, lambda r: agent_argv(spec, r, endpoint, transport, creds))
-            injector = FaultInjector(spec, launcher, observer.record)
-            observer.follow(injector, on_tick)
-            observer.attach(bus)
-            for robot in range(spec.robots - external_agents):
-                launcher.start_agent(robot)
-            result = None
-            while not stop and not observer.failed.is_set():
-                result = world_result(children.outputs["world"])
-                if result is not None or world.poll() is not None:
-                    break
-                observer.failed.wait(0.05)
-            if stop or observer.failed.is_set():
-                world.send_signal(signal.SIGTERM)
-                children.wait_all(["world"], EXIT_GRACE_S)
-                reason = f"interrupted by {stop[0]}" if stop else str(observer.failure)
-                return spec.failed(reason, observer.tick)
-            if result is None:
-                children.wait_all(["world"], EXIT_GRACE_S)
-                children.drain("world")
-                result = world_result(children.outputs["world"])
-            if result is None:
-                why = injector.world_killed or f"the world exited (code {world.poll()}) without a result"
-                return spec.failed(why + _last_error(children), observer.tick)
-            # Its own finishing event on the bus comes after every message the recorder must have.
-            observer.wait_final(result_json(result), FINAL_WAIT_S)
-            _check_bus_result(observer, result, log_file)
-            bus.close()  # the recorder's token leaves: the world stops lingering
-            children.wait_all(list(children.procs), EXIT_GRACE_S)
-            runlog.finish(result)
-            return result
+            result = run.execute(spec.robots - external_agents, on_tick, mirror)
         finally:
-            if bus is not None:
-                bus.close()  # the recorder's token leaves: the world stops lingering
-            children.close(grace_s=0.0 if stop else EXIT_GRACE_S)
+            run.close()
+        result = dataclasses.replace(result, timings=run.timings(started_at))
+        runlog.finish(result)
+    return result
+
+
+class _Run:
+    """One distributed run's moving parts, in the order they are needed."""
+
+    def __init__(
+        self,
+        spec: RunSpec,
+        path: Path,
+        listen: str,
+        transport: Transport,
+        runlog: RunLog,
+        children: Children,
+        stop: list[str],
+    ) -> None:
+        self.spec, self.path, self.listen, self.transport = spec, path, listen, transport
+        self.endpoint = connect_endpoint(listen)
+        self.runlog, self.children, self.stop = runlog, children, stop
+        self.bus: ZenohBus | None = None
+        self.observer: RunObserver | None = None
+
+    def gave_up(self) -> bool:
+        """Whether the world has exited or a signal came."""
+        return self.children.procs["world"].poll() is not None or bool(self.stop)
+
+    def execute(self, started: int, on_tick: OnTick | None, mirror: Mirror | None) -> RunResult:
+        """Start the world, connect, start `started` agents, wait for the end; the result."""
+        spec, children = self.spec, self.children
+        creds, security = None, {}
+        if self.transport.secure:
+            where = self.transport.credentials_dir or self.path.with_name(f"{spec.run_id}.credentials")
+            creds = generate_credentials(where, range(spec.robots))
+            security = client_security_config(RECORDER_USER, creds.password_file(RECORDER_USER))
+        world = children.start("world", world_argv(spec, self.listen, self.transport, creds))
+        self.bus = _connect(self.endpoint, security, self.gave_up)
+        ready = threading.Event()
+        if self.bus is not None:
+            self.bus.watch_tokens(keys.alive_world(spec.run_id), lambda _k: ready.set(), lambda _k: None)
+            _wait(ready, START_TIMEOUT_S, self.gave_up)
+        if self.bus is None or not ready.is_set():
+            return _not_started(spec, children, self.stop)
+        observer = self.observer = RunObserver(spec.run_id, self.runlog.write, mirror or self.runlog.mirror.on_message)
+        launcher = ProcessLauncher(children, lambda r: agent_argv(spec, r, self.endpoint, self.transport, creds))
+        injector = FaultInjector(spec, launcher, observer.record)
+        observer.follow(injector, on_tick)
+        observer.attach(self.bus)
+        start_agents(launcher, self.bus, spec.run_id, range(started), self.gave_up)
+        result = None
+        while not self.stop and not observer.failed.is_set():
+            result = world_result(children.outputs["world"])
+            if result is not None or world.poll() is not None:
+                break
+            observer.failed.wait(0.05)
+        if self.stop or observer.failed.is_set():
+            world.send_signal(signal.SIGTERM)
+            children.wait_all(["world"], EXIT_GRACE_S)
+            return spec.failed(f"interrupted by {self.stop[0]}" if self.stop else str(observer.failure), observer.tick)
+        if result is None:
+            children.wait_all(["world"], EXIT_GRACE_S)
+            children.drain("world")
+            result = world_result(children.outputs["world"])
+        if result is None:
+            why = injector.world_killed or f"the world exited (code {world.poll()}) without a result"
+            return spec.failed(why + _last_error(children), observer.tick)
+        # Its own finishing event on the bus comes after every message the recorder must have.
+        observer.wait_final(result_json(result), FINAL_WAIT_S)
+        _check_bus_result(observer, result, children.log_file)
+        self.bus.close()  # the recorder's token leaves: the world stops lingering
+        children.wait_all(list(children.procs), EXIT_GRACE_S)
+        return result
+
+    def timings(self, started_at: float) -> dict[str, float]:
+        """The run's join, stepping and wall seconds."""
+        if self.observer is None:
+            return {"join_s": 0.0, "stepping_s": 0.0, "wall_s": time.perf_counter() - started_at}
+        return self.observer.timings(started_at)
+
+    def close(self) -> None:
+        """Disconnect (the recorder's token leaves: the world stops lingering) and reap every child."""
+        if self.bus is not None:
+            self.bus.close()
+        if not self.stop:  # the agents follow the world by themselves; a signal means now
+            self.children.wait_all(list(self.children.procs), EXIT_GRACE_S)
+        self.children.close(grace_s=0.0 if self.stop else EXIT_GRACE_S)
+
+
+def start_agents(
+    launcher: ProcessLauncher, bus: ZenohBus, run: str, robots: range, gave_up: Callable[[], bool]
+) -> None:
+    """Start the agents a window at a time: at most `START_WINDOW` started but not yet joined.
+
+    Started all at once, hundreds of interpreters contend for the cores and each takes far
+    longer to come up (and to open its session) than it needs; within a window, the join
+    time of a swarm is bounded by how fast this machine starts interpreters.
+    """
+    cond = threading.Condition()
+    joined: set[int] = set()
+
+    def on_join(key: str) -> None:
+        robot = keys.robot_of(key)
+        with cond:
+            if robot is not None:
+                joined.add(robot)
+            cond.notify_all()
+
+    handle = bus.watch_tokens(keys.alive_robots(run), on_join, lambda _k: None)
+    try:
+        for count, robot in enumerate(robots):
+            deadline = time.monotonic() + START_TIMEOUT_S
+            with cond:
+                while count - len(joined) >= START_WINDOW and time.monotonic() < deadline and not gave_up():
+                    cond.wait(0.05)
+            if gave_up():
+                return
+            launcher.start_agent(robot)
+    finally:
+        handle.close()
 
 
 def _connect(endpoint: str, security: dict[str, str], gave_up: Callable[[], bool]) -> ZenohBus | None:

@@ -11,6 +11,8 @@ fails, or a signal stops the run).
 
 from __future__ import annotations
 
+import dataclasses
+import time
 from pathlib import Path
 
 from pvfh_swarm.agent.node import AgentNode
@@ -77,6 +79,7 @@ def run_inproc(
     Returns:
         The world's result; `failed` says why if the run did not finish.
     """
+    started_at = time.perf_counter()
     net = InMemoryNetwork(virtual_time=True)
     world_bus = net.bus()
     world = WorldNode(
@@ -105,13 +108,15 @@ def run_inproc(
         observer_bus.close()
         world_bus.close()
     if stop:
-        return spec.failed(f"interrupted by {stop[0]}", observer.tick)
-    if observer.failure is not None:
-        return spec.failed(observer.failure, observer.tick)
-    if world.result is None:
+        result = spec.failed(f"interrupted by {stop[0]}", observer.tick)
+    elif observer.failure is not None:
+        result = spec.failed(observer.failure, observer.tick)
+    elif world.result is None:
         why = injector.world_killed or f"the world stopped without a result at step {observer.step}"
-        return spec.failed(why, observer.tick)
-    return world.result
+        result = spec.failed(why, observer.tick)
+    else:
+        result = world.result
+    return dataclasses.replace(result, timings=observer.timings(started_at))
 
 
 def run_logged(spec: RunSpec, path: Path, on_tick: OnTick | None = None) -> RunResult:

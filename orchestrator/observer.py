@@ -109,6 +109,10 @@ class RunObserver:
         self.follower: Follower | None = None
         self.on_tick: OnTick | None = None
         self.tick: Tick | None = None
+        self.first_tick_at: float | None = None
+        """time.perf_counter() when the first tick arrived."""
+        self.last_tick_at: float | None = None
+        """time.perf_counter() when the last tick arrived."""
         self.finals: list[Event] = []
         """Every run_finished/run_failed seen on the bus (checked against the world's own result)."""
         self.failure: str | None = None
@@ -132,6 +136,13 @@ class RunObserver:
     def step(self) -> int:
         """The last step the world announced."""
         return self.tick.step if self.tick is not None else 0
+
+    def timings(self, started_at: float) -> dict[str, float]:
+        """`join_s`, `stepping_s` and `wall_s` of a run that started at `started_at` (perf_counter) and ends now."""
+        now = time.perf_counter()
+        first = self.first_tick_at if self.first_tick_at is not None else now
+        last = self.last_tick_at if self.last_tick_at is not None else now
+        return {"join_s": first - started_at, "stepping_s": last - first, "wall_s": now - started_at}
 
     def wait_final(self, detail: str, timeout_s: float) -> bool:
         """Wait until a finishing event with this `detail` (the world's own result) has been recorded."""
@@ -176,6 +187,9 @@ class RunObserver:
                 self._fail(f"the log cannot be written: {exc}")
         if isinstance(msg, Tick):
             self.tick = msg
+            self.last_tick_at = time.perf_counter()
+            if self.first_tick_at is None:
+                self.first_tick_at = self.last_tick_at
             if self.follower is not None:
                 self.follower.on_tick(msg)
             if self.on_tick is not None:

@@ -59,6 +59,23 @@ Mode = Literal["router", "peer", "client"]
 CONNECT_RETRY_JSON5 = "{period_init_ms: 50, period_max_ms: 500, period_increase_factor: 2}"
 """How often a session retries its connect endpoints while `connect_timeout_ms` lasts."""
 
+SWARM_PROFILE: Mapping[Mode, Mapping[str, object]] = {
+    # Hundreds of agents open their sessions to the world's router within a second or two:
+    # Zenoh's defaults (100 handshakes pending at once, 1000 sessions, 10 s to open or
+    # accept a link) refuse or time out part of such a storm on a busy 2-core machine.
+    # The values follow rmw_zenoh's router profile for large ROS 2 systems, sized to
+    # the protocol's robot limit (4096) plus observers.
+    "router": {
+        "transport/unicast/accept_pending": 8192,
+        "transport/unicast/max_sessions": 8192,
+        "transport/unicast/accept_timeout": 60000,
+        "transport/unicast/open_timeout": 60000,
+    },
+    "peer": {"transport/unicast/open_timeout": 60000, "transport/unicast/accept_timeout": 60000},
+    "client": {"transport/unicast/open_timeout": 60000},
+}
+"""The large-swarm settings every session starts from (a config file's own values win)."""
+
 
 @dataclass(frozen=True, slots=True)
 class PublisherQos:
@@ -144,6 +161,8 @@ def zenoh_config(
     put("listen/endpoints", list(listen))
     put("connect/endpoints", list(connect))
     put("scouting/multicast/enabled", multicast_scouting)
+    for path, value in SWARM_PROFILE[mode].items():
+        put(path, value)
     if conf.get_json("scouting/multicast/enabled") == "false":
         put("scouting/delay", 0)  # nothing to wait for
     if lease_ms is not None:

@@ -46,7 +46,10 @@ class RunResult:
     robots_lost: tuple[int, ...] = ()
     missed_deadlines: int = 0
     failed: str | None = None
-    extra: Mapping[str, Any] = field(default_factory=dict)
+    timings: Mapping[str, float] = field(default_factory=dict, compare=False)
+    """Wall-clock seconds of the run, filled in by the orchestrator: `join_s` (start to the first
+    tick), `stepping_s` (first tick to the last), `wall_s` (the whole run). Not part of equality:
+    two runs with the same seeds are the same run however long they took."""
 
     def as_dict(self) -> dict[str, Any]:
         """A JSON-able dict."""
@@ -103,7 +106,9 @@ def format_result(r: RunResult, target_ratio: float = 0.8) -> str:
     lost = f", {len(r.robots_lost)} robots lost" if r.robots_lost else ""
     miss = f", {r.missed_deadlines} missed deadlines" if r.missed_deadlines else ""
     ok = "success" if r.success else "no success"
-    return f"{r.run_id}: {ok}; {what}; {cov}; {r.steps_run} steps{lost}{miss}"
+    stepping = r.timings.get("stepping_s", 0.0)
+    rate = f"; {r.robots * r.steps_run / stepping:,.0f} robot-steps/s" if stepping > 0 else ""
+    return f"{r.run_id}: {ok}; {what}; {cov}; {r.steps_run} steps{lost}{miss}{rate}"
 
 
 def result_json(result: RunResult) -> str:
@@ -116,4 +121,5 @@ def result_from_json(text: str) -> RunResult:
     d = json.loads(text)
     d["robot_steps"] = {int(k): v for k, v in d["robot_steps"].items()}
     d["robots_lost"] = tuple(d["robots_lost"])
+    d.pop("extra", None)  # logs written before timings existed
     return RunResult(**d)
