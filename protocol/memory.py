@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import collections
 import itertools
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -41,6 +42,8 @@ from pvfh_swarm.protocol.bus import (
 from pvfh_swarm.protocol.handles import Gate, Handle, HandleSet, call_logged
 from pvfh_swarm.protocol.scheduler import Job, ThreadedScheduler, Timer, VirtualScheduler, schedule_timer
 
+_LOG = logging.getLogger("pvfh_swarm.protocol.bus")
+
 
 @dataclass(eq=False, slots=True)
 class _Entry:
@@ -49,10 +52,22 @@ class _Entry:
     key: str
     callbacks: tuple[Callable[..., object], ...] = ()
     gate: Gate = field(default_factory=Gate)
+    single_threaded: bool = False
+    """On a virtual-time network nothing runs concurrently: `deliver` skips the gate's lock."""
 
     def job(self, what: str, index: int, *args: object) -> Job:
         """A job that calls `callbacks[index](*args)` through the gate."""
         return lambda: self.gate.call(what, self.callbacks[index], *args)
+
+    def deliver(self, key: str, payload: bytes) -> None:
+        """Give a sample to the subscriber (exceptions logged), unless it was closed meanwhile."""
+        if not self.single_threaded:
+            self.gate.call(self.key, self.callbacks[0], key, payload)
+        elif self.gate.open:
+            try:
+                self.callbacks[0](key, payload)
+            except Exception:
+                _LOG.exception("subscriber %r raised", self.key)
 
 
 class InMemoryNetwork:
@@ -142,7 +157,7 @@ class InMemoryNetwork:
             if targets is None:
                 targets = self._matches[key] = tuple(e for e in self._subscribers.values() if key_matches(e.key, key))
             if targets:
-                self._sched.enqueue(e.job(e.key, 0, key, payload) for e in targets)
+                self._sched.enqueue_calls((e.deliver, key, payload) for e in targets)
 
     def _add(self, table: dict[int, _Entry], entry: _Entry) -> int:
         with self._lock:
@@ -248,7 +263,7 @@ class InMemoryBus(Bus):
         check_key_expr(key_expr)
         self._handles.check_open()
         net = self.network
-        entry_id = net._add(net._subscribers, _Entry(key_expr, (callback,)))
+        entry_id = net._add(net._subscribers, _Entry(key_expr, (callback,), single_threaded=net.virtual_time))
         return self._handles.track(lambda: net._remove(net._subscribers, entry_id))
 
     def declare_token(self, key: str) -> Handle:

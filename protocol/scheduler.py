@@ -16,10 +16,17 @@ import itertools
 import threading
 import time
 from collections.abc import Callable, Iterable
+from typing import Any
 
 from pvfh_swarm.protocol.handles import Gate, Handle, HandleSet
 
 Job = Callable[[], None]
+Call = tuple[Callable[[Any, Any], None], Any, Any]
+"""A queued call `fn(a, b)`: a sample delivery (a bound `deliver`, key, payload) or a plain job."""
+
+
+def _job(job: Job, _: None) -> None:
+    job()
 
 
 class Timer:
@@ -51,7 +58,7 @@ class VirtualScheduler:
     """Jobs and timers run by `run()` on the caller's thread, on a virtual clock that starts at 0."""
 
     def __init__(self) -> None:
-        self.jobs: collections.deque[Job] = collections.deque()
+        self.jobs: collections.deque[Call] = collections.deque()
         self.timers: list[tuple[float, int, Timer]] = []
         self.seq = itertools.count()
         self.clock_s = 0.0
@@ -62,7 +69,11 @@ class VirtualScheduler:
 
     def enqueue(self, jobs: Iterable[Job]) -> None:
         """Queue jobs, in order, behind those already queued."""
-        self.jobs.extend(jobs)
+        self.jobs.extend((_job, job, None) for job in jobs)
+
+    def enqueue_calls(self, calls: Iterable[Call]) -> None:
+        """Queue calls `fn(a, b)` (the cheap form for sample deliveries), in order."""
+        self.jobs.extend(calls)
 
     def schedule(self, delay_s: float, timer: Timer) -> None:
         """Run `timer` once `delay_s` has passed on the clock."""
@@ -85,7 +96,8 @@ class VirtualScheduler:
             if until is not None and until():
                 return True
             if jobs:
-                jobs.popleft()()
+                fn, a, b = jobs.popleft()
+                fn(a, b)
                 continue
             nxt = self._next_timer()
             if nxt is None or nxt[0] > end:
@@ -118,7 +130,13 @@ class ThreadedScheduler(VirtualScheduler):
     def enqueue(self, jobs: Iterable[Job]) -> None:
         """Queue jobs and wake the worker."""
         with self.cond:
-            self.jobs.extend(jobs)
+            self.jobs.extend((_job, job, None) for job in jobs)
+            self.cond.notify()
+
+    def enqueue_calls(self, calls: Iterable[Call]) -> None:
+        """Queue calls `fn(a, b)` and wake the worker."""
+        with self.cond:
+            self.jobs.extend(calls)
             self.cond.notify()
 
     def schedule(self, delay_s: float, timer: Timer) -> None:
@@ -150,12 +168,13 @@ class ThreadedScheduler(VirtualScheduler):
     def _work(self) -> None:
         while True:
             with self.cond:
-                job = self._take()
-            if job is None:
+                call = self._take()
+            if call is None:
                 return
-            job()
+            fn, a, b = call
+            fn(a, b)
 
-    def _take(self) -> Job | None:
+    def _take(self) -> Call | None:
         while True:
             if self.jobs:
                 return self.jobs.popleft()
@@ -165,7 +184,7 @@ class ThreadedScheduler(VirtualScheduler):
             wait_s = None if nxt is None else nxt[0] - time.monotonic()
             if nxt is not None and wait_s is not None and wait_s <= 0:
                 heapq.heappop(self.timers)
-                return nxt[1].fire
+                return (_job, nxt[1].fire, None)
             self.cond.wait(wait_s)
 
     def run(self, until: Callable[[], bool] | None = None, max_s: float = float("inf")) -> bool:

@@ -232,7 +232,8 @@ class WorldNode:
         except DecodeError as exc:
             self._drop(key, str(exc))
             return None
-        robot = keys.robot_of(key)
+        parsed = keys.parse(key)  # cached: a run has few keys
+        robot = parsed.robot if parsed is not None else None
         if robot is None or robot not in self.expected:
             self._drop(key, f"robot id in key {robot!r} is not one of this run's robots")
             return None
