@@ -228,7 +228,7 @@ class RunInfo(MessageBase, tag="run_info", frozen=True):
 
     Attributes:
         run_id: The run's id (also part of every key).
-        seed: The run seed; robot i draws from SeedSequence(seed, spawn_key=(i,)).
+        seed: The run seed; robot i draws from its own stream seeded by (seed, i) (docs/MODEL.md).
         scenario_toml: The full scenario file, so agents on boards need no copy.
         max_steps: Step cap for this run.
         robots: Ids of the robots the world expects.
