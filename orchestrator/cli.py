@@ -7,29 +7,38 @@ summary. The work is in `orchestrator.inproc` and `orchestrator.distributed`.
 from __future__ import annotations
 
 import json
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.policies import BUILTIN_POLICIES, check_policy_name
 from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.distributed import Faults, KillPlan, Transport
 from pvfh_swarm.orchestrator.runspec import RunSpec, make_run_id
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.world.engine import StepOutcome
 from pvfh_swarm.world.result import RunResult, format_result
 
+if TYPE_CHECKING:
+    from pvfh_swarm.orchestrator.view import LiveView
+
 app = typer.Typer(add_completion=False, no_args_is_help=False, help=__doc__)
 
 
 DEFAULT_STEP_DEADLINE_S = 2.0
 """Long enough that a loaded 2-core machine never misses it."""
+
+VIEW_PORT = 8765
+"""The Foxglove WebSocket port of a bare `--view` (as `orchestrator.view.DEFAULT_PORT`)."""
 
 
 def _stamp() -> str:
@@ -80,6 +89,17 @@ def orchestrate(
         Path | None,
         typer.Option(help="With --secure: where credentials are generated (default OUT/<run>.credentials)."),
     ] = None,
+    view: Annotated[
+        int | None,
+        typer.Option(
+            "--view",
+            metavar="[PORT]",
+            help=f"Serve the run live to Foxglove on this port (bare --view: {VIEW_PORT}; 0: any free one); "
+            "needs the 'view' extra, see docs/FOXGLOVE.md.",
+            min=0,
+            max=65535,
+        ),
+    ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON lines.")] = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
@@ -118,6 +138,7 @@ def orchestrate(
     except ValueError as exc:
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
+    live = _start_view(console, scen, view)
     results: list[RunResult] = []
     failed = False
     for k in range(runs):
@@ -136,11 +157,13 @@ def orchestrate(
             overrides=overrides,
         )
         path = out / f"{spec.run_id}.mcap"
+        if live is not None:
+            live.begin_run()
         with _progress(console, progress, spec) as on_step:
             if inproc:
                 from pvfh_swarm.orchestrator.inproc import run_logged
 
-                result = run_logged(spec, path, on_step=on_step)
+                result = run_logged(spec, path, on_step=on_step, view=live)
             else:
                 from pvfh_swarm.orchestrator.distributed import run_distributed
 
@@ -153,6 +176,7 @@ def orchestrate(
                     faults=faults,
                     external_agents=external_agents,
                     transport=Transport(lease_ms=lease_ms, secure=secure, credentials_dir=credentials_dir),
+                    view=live,
                 )
         results.append(result)
         failed = failed or result.failed is not None
@@ -160,8 +184,38 @@ def orchestrate(
             print(json.dumps({**result.as_dict(), "log": str(path)}), flush=True)
         else:
             print(format_result(result) + f"  [log {path}]", flush=True)
+    if live is not None:
+        live.close()
     if failed:
         raise typer.Exit(1)
+
+
+def _start_view(console: Console, scenario: Scenario, port: int | None) -> LiveView | None:
+    """The live view on `port` (None: no view); exit 2 naming the extra if foxglove-sdk is missing."""
+    if port is None:
+        return None
+    from pvfh_swarm.orchestrator.scene import layout_path
+    from pvfh_swarm.orchestrator.view import LiveView, ViewUnavailable
+
+    try:
+        live = LiveView(scenario, port)
+    except ViewUnavailable as exc:
+        console.print(f"[red]error:[/red] --view: {escape(str(exc))}", highlight=False, soft_wrap=True)
+        raise typer.Exit(2) from None
+    console.print(f"Foxglove live view: {live.url}", highlight=False, soft_wrap=True)
+    console.print(f"  (WebSocket {live.ws_url}; layout {layout_path()})", highlight=False, soft_wrap=True)
+    return live
+
+
+def optional_port(args: Sequence[str], flag: str = "--view", default: int = VIEW_PORT) -> list[str]:
+    """`args` with a bare `flag` (not followed by a port number) given `default` (typer has no optional values)."""
+    out = list(args)
+    for i, arg in enumerate(out):
+        if arg == "--":
+            break
+        if arg == flag and (i + 1 == len(out) or not out[i + 1].isdigit()):
+            out[i] = f"{flag}={default}"
+    return out
 
 
 class _progress:
@@ -197,9 +251,9 @@ class _progress:
             self.bar.stop()
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> None:
     """Console-script entry point."""
-    app(prog_name="pvfh-orchestrate")
+    app(args=optional_port(sys.argv[1:] if argv is None else argv), prog_name="pvfh-orchestrate")
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ from typing import IO
 
 import numpy as np
 
-from pvfh_swarm.orchestrator.foxglove import FoxgloveMirror
+from pvfh_swarm.orchestrator.foxglove import FoxgloveMirror, MessageObserver, fan_out
 from pvfh_swarm.orchestrator.inproc import result_metadata
 from pvfh_swarm.orchestrator.recorder import (
     RESULT_METADATA_NAME,
@@ -288,6 +288,7 @@ def run_distributed(
     faults: Faults = Faults(),
     external_agents: int = 0,
     transport: Transport = Transport(),
+    view: MessageObserver | None = None,
 ) -> RunResult:
     """Run `spec` with one process per robot over Zenoh, recording to `path`.
 
@@ -300,6 +301,7 @@ def run_distributed(
         faults: Fault injection: kills at given steps, chaos, respawn.
         external_agents: Robots (the highest ids) whose agents this does not start.
         transport: Endpoints, lease and security of the run's sessions.
+        view: Also shown every decoded message, like the Foxglove mirror (the live view).
 
     Returns:
         The world's result; `failed` says why if the run did not finish.
@@ -344,7 +346,7 @@ def run_distributed(
             clock = time.time_ns
             injector = _Injector(spec, faults, children, rec, lambda r: agent_argv(spec, r, endpoint, transport, creds))
 
-            mirror = FoxgloveMirror(rec, spec.scenario)
+            mirror = fan_out(FoxgloveMirror(rec, spec.scenario), view)
 
             def on_sample(key: str, payload: bytes) -> None:
                 now = clock()
@@ -461,7 +463,7 @@ def _observe(
     watch: _Watch,
     on_step: Callable[[StepOutcome], None] | None,
     injector: _Injector,
-    mirror: FoxgloveMirror,
+    mirror: MessageObserver,
 ) -> None:
     try:
         msg = decode(payload)

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from pvfh_swarm.agent.brain import RobotBrain
-from pvfh_swarm.orchestrator.foxglove import FoxgloveMirror
+from pvfh_swarm.orchestrator.foxglove import FoxgloveMirror, MessageObserver, fan_out
 from pvfh_swarm.orchestrator.recorder import (
     RESULT_METADATA_NAME,
     SCENARIO_ATTACHMENT,
@@ -96,13 +96,18 @@ def result_metadata(result: RunResult) -> dict[str, str]:
     return {k: json.dumps(v) for k, v in result.as_dict().items()}
 
 
-def run_logged(spec: RunSpec, path: Path, on_step: Callable[[StepOutcome], None] | None = None) -> RunResult:
-    """`run_inproc` with every message recorded to the MCAP file `path`."""
+def run_logged(
+    spec: RunSpec,
+    path: Path,
+    on_step: Callable[[StepOutcome], None] | None = None,
+    view: MessageObserver | None = None,
+) -> RunResult:
+    """`run_inproc` with every message recorded to the MCAP file `path` (and shown by `view`, if given)."""
     attachments = [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, spec.scenario.text.encode("utf-8"))]
     with McapRecorder(path, spec.metadata(), attachments) as rec:
         write = rec.write
         clock = time.time_ns
-        mirror = FoxgloveMirror(rec, spec.scenario)
+        mirror = fan_out(FoxgloveMirror(rec, spec.scenario), view)
 
         def sink(key: str, msg: Message) -> None:
             now = clock()

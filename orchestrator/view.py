@@ -1,0 +1,392 @@
+"""The live view: a Foxglove WebSocket server (foxglove-sdk) showing a run as it goes.
+
+`LiveView` has the shape of the recorder's other observer (`on_message(msg,
+log_time_ns)`, in bus order), plus `on_payload` for raw bus payloads (the
+`pvfh-view --connect` subscriber), `begin_run` and `close`. It logs the frames
+of `orchestrator.scene` (the same bytes the log file gets) on a server of its
+own (`foxglove.Context`), stamped with the step time.
+
+Never slowing the run: `on_message` and `on_payload` only append to a queue
+and return (no lock, no I/O, no decoding); a worker thread decodes, updates the
+scene (every message, so the rebuilt coverage has no holes) and logs. When the
+worker finds more than `lag_steps` steps waiting, it shows only the newest of
+them and counts the rest in `steps_dropped`: the viewer drops, the robots do
+not wait. Past the worker, foxglove-sdk keeps a bounded queue per client
+(`message_backlog_size`) and drops a slow client's oldest messages. With no
+client subscribed, the worker keeps the state and renders nothing.
+
+A client that subscribes late gets the map (field, obstacles, goal) again; the
+rest comes with the next step. Only this module and `orchestrator.replay`
+import foxglove-sdk (the `view` extra); `load_sdk` names the extra when it is
+missing.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from types import ModuleType
+from typing import Any
+
+from pvfh_swarm.config.scenario import Scenario
+from pvfh_swarm.orchestrator.scene import (
+    CHANNELS,
+    FINAL_EVENTS,
+    JSON_ENCODING,
+    MAP_TOPIC,
+    SCHEMA_ENCODING,
+    Frame,
+    SceneBuilder,
+)
+from pvfh_swarm.protocol.codec import DecodeError, decode
+from pvfh_swarm.protocol.messages import Event, Message, Tick
+
+VIEW_EXTRA = "view"
+"""The package extra that brings foxglove-sdk."""
+DEFAULT_PORT = 8765
+"""Foxglove's usual WebSocket port."""
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_LAG_STEPS = 10
+"""A worker this many steps behind shows only the newest step it has."""
+DEFAULT_LINGER_S = 1.0
+"""How long `close` waits for subscribed clients to receive the last frames and leave."""
+QUEUE_MAX = 1 << 18
+"""Most messages waiting for the worker; past this, new ones are dropped (counted)."""
+SERVER_NAME = "pvfh-swarm"
+
+
+class ViewUnavailable(RuntimeError):
+    """The live view cannot run: foxglove-sdk is missing, or the port cannot be had."""
+
+
+def load_sdk() -> ModuleType:
+    """Import foxglove-sdk, or raise ViewUnavailable naming the extra that installs it."""
+    try:
+        import foxglove
+        import foxglove.websocket  # the server half (absent on some platforms)
+    except ImportError:
+        raise ViewUnavailable(
+            f"the Foxglove view needs foxglove-sdk, which is not installed: pip install 'pvfh-swarm[{VIEW_EXTRA}]'"
+        ) from None
+    return foxglove
+
+
+def app_url(ws_url: str) -> str:
+    """The Foxglove web app's address that opens `ws_url` as its data source."""
+    return f"https://app.foxglove.dev/?ds=foxglove-websocket&ds.url={ws_url}"
+
+
+class FoxgloveServer:
+    """A foxglove-sdk WebSocket server with the scene's channels, in a context of its own.
+
+    Args:
+        host: Address to listen on.
+        port: TCP port (0: any free one).
+        name: Server name shown by Foxglove.
+        listener: The server listener (subscriptions, playback control requests).
+        capabilities: Names of `foxglove.websocket.Capability` members.
+        playback_time_range: (start, end) in ns for a replay (implies playback control).
+        backlog: Messages kept per client before its oldest are dropped (SDK default 1024).
+
+    Raises:
+        ViewUnavailable: foxglove-sdk is missing, or the server cannot listen there.
+    """
+
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        *,
+        name: str,
+        listener: object,
+        capabilities: tuple[str, ...] = (),
+        playback_time_range: tuple[int, int] | None = None,
+        backlog: int | None = None,
+    ) -> None:
+        fox = load_sdk()
+        from foxglove.websocket import Capability
+
+        self.host = host
+        self._context = fox.Context()
+        try:
+            self._server = fox.start_server(
+                name=name,
+                host=host,
+                port=port,
+                context=self._context,
+                server_listener=listener,
+                capabilities=[getattr(Capability, c) for c in capabilities],
+                playback_time_range=playback_time_range,
+                message_backlog_size=backlog,
+            )
+        except (RuntimeError, OSError, ValueError, TypeError) as exc:
+            raise ViewUnavailable(f"cannot serve the Foxglove view on {host}:{port}: {exc}") from None
+        self._channels = {
+            spec.topic: fox.Channel(
+                spec.topic,
+                schema=fox.Schema(name=spec.schema_name, encoding=SCHEMA_ENCODING, data=spec.schema),
+                message_encoding=JSON_ENCODING,
+                context=self._context,
+            )
+            for spec in CHANNELS
+        }
+        self.sdk = fox
+
+    @property
+    def port(self) -> int:
+        """The port the server listens on."""
+        port: int = self._server.port
+        return port
+
+    @property
+    def ws_url(self) -> str:
+        """The WebSocket address to connect to."""
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
+        return f"ws://{host}:{self.port}"
+
+    @property
+    def url(self) -> str:
+        """The Foxglove web app's address that opens this server."""
+        return app_url(self.ws_url)
+
+    @property
+    def server(self) -> Any:
+        """The foxglove-sdk `WebSocketServer`."""
+        return self._server
+
+    def watched(self) -> bool:
+        """Whether any client is subscribed to any channel."""
+        return any(ch.has_sinks() for ch in self._channels.values())
+
+    def send(self, frames: list[Frame]) -> None:
+        """Log `frames` on their channels (never blocks: the SDK drops for slow clients)."""
+        for frame in frames:
+            self._channels[frame.topic].log(frame.payload(), log_time=frame.log_time_ns)
+
+    def stop(self) -> None:
+        """Stop the server (idempotent)."""
+        self._server.stop()
+
+
+class Subscriptions:
+    """Counts the clients' channel subscriptions; a server listener (duck-typed `ServerListener`)."""
+
+    def __init__(self, on_change: Any = None) -> None:
+        self.count = 0
+        self.topics: dict[str, int] = {}
+        self._cond = threading.Condition()
+        self._on_change = on_change
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        """A client subscribed to a channel (SDK thread)."""
+        with self._cond:
+            self.count += 1
+            self.topics[channel.topic] = self.topics.get(channel.topic, 0) + 1
+            self._cond.notify_all()
+        if self._on_change is not None:
+            self._on_change(channel.topic, True)
+
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+        """A client unsubscribed from a channel or left (SDK thread)."""
+        with self._cond:
+            self.count -= 1
+            self.topics[channel.topic] = self.topics.get(channel.topic, 1) - 1
+            self._cond.notify_all()
+        if self._on_change is not None:
+            self._on_change(channel.topic, False)
+
+    def wait(self, predicate: Any, timeout_s: float) -> bool:
+        """Wait up to `timeout_s` until `predicate(self)` holds; return whether it does."""
+        with self._cond:
+            return bool(self._cond.wait_for(lambda: predicate(self), timeout_s))
+
+
+@dataclass(frozen=True, slots=True)
+class _NewRun:
+    scenario: Scenario | None
+
+
+_STOP = object()
+
+
+class LiveView:
+    """A Foxglove WebSocket server that shows a run live; see the module docstring.
+
+    Args:
+        scenario: The run's scenario.
+        port: TCP port (0: any free one).
+        host: Address to listen on (127.0.0.1: this machine only).
+        lag_steps: Steps the worker may have waiting before it skips to the newest.
+        backlog: Messages foxglove-sdk keeps per client (None: its default, 1024).
+
+    Raises:
+        ViewUnavailable: foxglove-sdk is missing, or the port cannot be had.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        port: int = DEFAULT_PORT,
+        host: str = DEFAULT_HOST,
+        *,
+        lag_steps: int = DEFAULT_LAG_STEPS,
+        backlog: int | None = None,
+    ) -> None:
+        if lag_steps < 1:
+            raise ValueError(f"lag_steps must be >= 1, got {lag_steps}")
+        self.scenario = scenario
+        self.lag_steps = lag_steps
+        self.subscriptions = Subscriptions(self._on_subscription)
+        self._server = FoxgloveServer(host, port, name=SERVER_NAME, listener=self.subscriptions, backlog=backlog)
+        self._queue: deque[tuple[object, int]] = deque()
+        self._wake = threading.Event()
+        self._resend_map = False
+        self._builder = SceneBuilder(scenario)
+        self.run_over = threading.Event()
+        """Set when the worker has handled a run's final event (run_finished or run_failed)."""
+        self.steps_seen = 0
+        """Ticks the worker has handled."""
+        self.steps_rendered = 0
+        """Ticks whose frames it logged."""
+        self.steps_dropped = 0
+        """Ticks it skipped because it was more than `lag_steps` behind."""
+        self.messages_dropped = 0
+        """Messages refused because the queue held `QUEUE_MAX`."""
+        self._closed = False
+        self._thread = threading.Thread(target=self._work, name="pvfh-live-view", daemon=True)
+        self._thread.start()
+
+    # -- the caller's side: O(1), never blocks --
+
+    def on_message(self, msg: Message, log_time_ns: int) -> None:
+        """Take one decoded message of the run (bus order); returns at once."""
+        self._put(msg, log_time_ns)
+
+    def on_payload(self, payload: bytes, log_time_ns: int) -> None:
+        """Take one raw bus payload (decoded by the worker; undecodable ones are skipped)."""
+        self._put(payload, log_time_ns)
+
+    def begin_run(self, scenario: Scenario | None = None) -> None:
+        """A new run starts (`--runs N`): forget the last one and tell clients to reset."""
+        self._put(_NewRun(scenario), 0)
+
+    def _put(self, item: object, log_time_ns: int) -> None:
+        if len(self._queue) >= QUEUE_MAX:
+            self.messages_dropped += 1
+            return
+        self._queue.append((item, log_time_ns))
+        self._wake.set()
+
+    # -- facts --
+
+    @property
+    def port(self) -> int:
+        """The port the server listens on."""
+        return self._server.port
+
+    @property
+    def ws_url(self) -> str:
+        """The WebSocket address, e.g. ws://127.0.0.1:8765."""
+        return self._server.ws_url
+
+    @property
+    def url(self) -> str:
+        """The Foxglove web app's address that opens the view."""
+        return self._server.url
+
+    @property
+    def coverage_ratio(self) -> float:
+        """The rebuilt coverage grid's ratio (covered free cells / free cells)."""
+        return self._builder.coverage_ratio
+
+    def close(self, linger_s: float = DEFAULT_LINGER_S) -> None:
+        """Show what is still queued, give subscribed clients `linger_s` to leave, stop the server.
+
+        Idempotent.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        self._queue.append((_STOP, 0))
+        self._wake.set()
+        self._thread.join()
+        self.subscriptions.wait(lambda s: s.count <= 0, linger_s)
+        self._server.stop()
+
+    def __enter__(self) -> LiveView:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- the worker --
+
+    def _on_subscription(self, topic: str, subscribed: bool) -> None:
+        if subscribed and topic == MAP_TOPIC:
+            self._resend_map = True
+            self._wake.set()
+
+    def _work(self) -> None:
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            batch: list[tuple[object, int]] = []
+            try:
+                while True:
+                    batch.append(self._queue.popleft())
+            except IndexError:
+                pass
+            stop = self._handle(batch)
+            if self._resend_map:
+                self._resend_map = False
+                b = self._builder
+                self._server.send([b.map_frame(b.tick_time_ns or time.time_ns())])
+            if stop:
+                return
+
+    def _handle(self, batch: list[tuple[object, int]]) -> bool:
+        items: list[tuple[object, int]] = []
+        for item, t in batch:
+            if isinstance(item, bytes):
+                try:
+                    items.append((decode(item), t))
+                except DecodeError:
+                    continue
+            else:
+                items.append((item, t))
+        ticks = [i for i, (m, _) in enumerate(items) if isinstance(m, Tick)]
+        skip = set(ticks[:-1]) if len(ticks) > self.lag_steps else set()
+        watched = self._server.watched()
+        stop = False
+        for i, (item, t) in enumerate(items):
+            if item is _STOP:
+                stop = True
+                continue
+            if isinstance(item, _NewRun):
+                self._new_run(item.scenario)
+                continue
+            msg: Message = item  # type: ignore[assignment]
+            render = watched and i not in skip
+            frames = self._builder.on_message(msg, t, render=render)
+            if isinstance(msg, Tick):
+                self.steps_seen += 1
+                self.steps_dropped += i in skip
+                self.steps_rendered += render
+            if frames:
+                self._server.send(frames)
+            if isinstance(msg, Event) and msg.name in FINAL_EVENTS:
+                self.run_over.set()
+        return stop
+
+    def _new_run(self, scenario: Scenario | None) -> None:
+        b = self._builder
+        if scenario is not None:
+            self.scenario = scenario
+        if b.tick is None and not b.latest and scenario is None:
+            return  # nothing shown yet: nothing to reset
+        self._builder = SceneBuilder(self.scenario)
+        self.run_over.clear()
+        self._server.server.clear_session()
+        self._resend_map = True

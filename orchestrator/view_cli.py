@@ -1,0 +1,226 @@
+"""`pvfh-view`: watch a run in Foxglove, live from the bus or replayed from its log.
+
+    pvfh-view LOG.mcap [--port P]                       replay, with Foxglove's playback controls
+    pvfh-view --connect ENDPOINT --run-id RUN [--port P] join a run already going
+
+Live: one more Zenoh client on the run's bus, listening like the recorder
+(for a --secure run, with the recorder's read-only credentials: --user
+recorder --password-file <credentials>/recorder.password). It asks the world
+for the run's RunInfo (the scenario), then serves what it hears until the run
+finishes or the world leaves. A viewer that joins late shows the coverage of
+what it saw (the tick's ratio is the world's). Replay: until interrupted.
+
+Exit codes: 0 done (or interrupted), 1 the run could not be reached, 2 bad
+input (flags, file, credentials) or the `view` extra missing.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.run import prepare_scenario
+from pvfh_swarm.config.scenario import Scenario
+from pvfh_swarm.orchestrator.scene import layout_path
+from pvfh_swarm.orchestrator.view import DEFAULT_HOST, DEFAULT_PORT, ViewUnavailable, load_sdk
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.bus import Bus
+from pvfh_swarm.protocol.codec import DecodeError, decode
+from pvfh_swarm.protocol.messages import RunInfo
+
+app = typer.Typer(add_completion=False, help=__doc__)
+
+VIEWED_SUFFIXES = ("/contact", "/world/step", "/event")
+"""Keys the live view needs: feedback (poses, contacts), ticks, events."""
+DEFAULT_TIMEOUT_S = 30.0
+
+
+def _fail(code: int, text: str) -> typer.Exit:
+    print(f"error: {text}", file=sys.stderr)
+    return typer.Exit(code)
+
+
+def _announce(what: str, url: str, ws_url: str) -> None:
+    print(f"Foxglove {what}: {url}", file=sys.stderr)
+    print(f"  (WebSocket {ws_url}; layout {layout_path()})", file=sys.stderr, flush=True)
+
+
+def _stop_on_signals(stop: threading.Event) -> None:
+    def handler(signum: int, frame: object) -> None:
+        del signum, frame
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
+
+
+@app.command()
+def view(
+    log: Annotated[Path | None, typer.Argument(help="A finished run's MCAP log to replay.")] = None,
+    connect: Annotated[str | None, typer.Option(help="Router endpoint of a run going on, e.g. tcp/10.0.0.5:7447.")] = (
+        None
+    ),
+    run_id: Annotated[str | None, typer.Option(help="With --connect: the run id.")] = None,
+    port: Annotated[int, typer.Option(help="Foxglove WebSocket port (0: any free one).", min=0, max=65535)] = (
+        DEFAULT_PORT
+    ),
+    host: Annotated[str, typer.Option(help="Address the Foxglove server listens on.")] = DEFAULT_HOST,
+    config: Annotated[str | None, typer.Option(help="With --connect: Zenoh JSON5 config file.")] = None,
+    user: Annotated[str | None, typer.Option(help="With --connect to a --secure run: user, e.g. recorder.")] = None,
+    password_file: Annotated[str | None, typer.Option(help="The user's password file (mode 0600).")] = None,
+    timeout: Annotated[float, typer.Option(help="Seconds to keep trying to reach the world.", min=0.1)] = (
+        DEFAULT_TIMEOUT_S
+    ),
+) -> None:
+    """Serve a run to Foxglove: replay LOG, or --connect to a run going on."""
+    if (log is None) == (connect is None):
+        raise _fail(2, "give either a LOG.mcap to replay or --connect ENDPOINT --run-id RUN")
+    if log is not None and (run_id or config or user or password_file):
+        raise _fail(2, "--run-id, --config, --user and --password-file go with --connect")
+    try:
+        load_sdk()
+    except ViewUnavailable as exc:
+        raise _fail(2, str(exc)) from None
+    if log is not None:
+        _replay(log, port, host)
+    else:
+        assert connect is not None
+        if run_id is None:
+            raise _fail(2, "--connect needs --run-id")
+        _live(connect, run_id, port, host, config, user, password_file, timeout)
+
+
+def _replay(path: Path, port: int, host: str) -> None:
+    from pvfh_swarm.orchestrator.replay import ReplayError, ReplayLog, ReplayServer
+
+    try:
+        log = ReplayLog.load(path)
+    except (ReplayError, OSError) as exc:
+        raise _fail(2, f"{path}: {exc}" if str(path) not in str(exc) else str(exc)) from None
+    try:
+        server = ReplayServer(log, port, host)
+    except ViewUnavailable as exc:
+        raise _fail(2, f"--port {port}: {exc}") from None
+    note = " (truncated log, salvaged)" if log.truncated else ""
+    print(f"replaying run {log.run_id}: {len(log.steps)} steps{note}", file=sys.stderr)
+    _announce("replay", server.url, server.ws_url)
+    stop = threading.Event()
+    _stop_on_signals(stop)
+    try:
+        stop.wait()
+    finally:
+        server.close()
+
+
+def fetch_run_info(bus: Bus, run: str, timeout_s: float, stop: threading.Event) -> RunInfo | None:
+    """Ask the world's queryable for RunInfo until it answers, `timeout_s` passes or `stop` is set."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not stop.is_set():
+        reply = bus.query(keys.run_info(run), timeout_s=min(1.0, max(0.05, deadline - time.monotonic())))
+        if reply is None:
+            stop.wait(0.05)  # a poll interval between queries
+            continue
+        try:
+            msg = decode(reply)
+        except DecodeError:
+            continue
+        if isinstance(msg, RunInfo) and msg.run_id == run:
+            return msg
+    return None
+
+
+def scenario_of(info: RunInfo) -> Scenario:
+    """The run's scenario, built as its agents build it."""
+    params = [f"{k}={v}" for k, v in info.params]
+    return prepare_scenario(info.scenario_toml, "<run info>", params, len(info.robots), info.max_steps)
+
+
+def _live(
+    endpoint: str,
+    run: str,
+    port: int,
+    host: str,
+    config: str | None,
+    user: str | None,
+    password_file: str | None,
+    timeout_s: float,
+) -> None:
+    from pvfh_swarm.orchestrator.view import LiveView
+    from pvfh_swarm.protocol.security import client_security_config
+    from pvfh_swarm.protocol.zenoh_bus import ZenohBus, zenoh_config
+
+    try:
+        keys.check_run_id(run)
+        if password_file is not None and user is None:
+            raise ValueError("--password-file needs --user (the recorder's: --user recorder)")
+        if user is not None and password_file is None:
+            raise ValueError("--user needs --password-file")
+        extra = client_security_config(user, password_file) if user and password_file else {}
+        conf = zenoh_config(
+            "client",
+            connect=[endpoint],
+            connect_timeout_ms=round(timeout_s * 1000),  # the world may still be starting
+            config_file=config,
+            extra_json5=extra,
+        )
+    except (OSError, ValueError) as exc:  # bad run id, credentials or config file
+        raise _fail(2, str(exc)) from None
+    stop = threading.Event()
+    _stop_on_signals(stop)
+    try:
+        bus = ZenohBus(conf)
+    except Exception as exc:  # zenoh's own error type: no router reachable, bad endpoint
+        raise _fail(1, f"cannot connect to {endpoint}: {exc}") from None
+    view = None
+    try:
+        info = fetch_run_info(bus, run, timeout_s, stop)
+        if info is None:
+            if stop.is_set():
+                return
+            raise _fail(1, f"no world answered for run {run!r} at {endpoint} within {timeout_s} s")
+        try:
+            scenario = scenario_of(info)
+        except (ConfigError, ValueError) as exc:
+            raise _fail(1, f"run {run!r}: unusable RunInfo: {exc}") from None
+        try:
+            view = LiveView(scenario, port, host)
+        except ViewUnavailable as exc:
+            raise _fail(2, f"--port {port}: {exc}") from None
+        on_payload, clock = view.on_payload, time.time_ns
+
+        def on_sample(key: str, payload: bytes) -> None:
+            # Zenoh's thread: hand over and return; the view's worker decodes.
+            if key.endswith(VIEWED_SUFFIXES):
+                on_payload(payload, clock())
+
+        world_gone = threading.Event()
+        bus.subscribe(keys.everything(run), on_sample)
+        bus.watch_tokens(keys.alive_world(run), lambda key: None, lambda key: world_gone.set())
+        print(f"watching run {run} ({scenario.name}, {len(info.robots)} robots) at {endpoint}", file=sys.stderr)
+        _announce("live view", view.url, view.ws_url)
+        while not (stop.is_set() or world_gone.is_set() or view.run_over.is_set()):
+            stop.wait(0.1)
+        print(
+            "run finished" if view.run_over.is_set() else "world left" if world_gone.is_set() else "stopped",
+            file=sys.stderr,
+        )
+    finally:
+        bus.close()
+        if view is not None:
+            view.close()
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app(prog_name="pvfh-view")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,395 @@
+"""The live view and the replay, watched by a real WebSocket client speaking the Foxglove protocol.
+
+Live: a real distributed run (world and agent processes over Zenoh on
+loopback, `--secure`), served by `pvfh-orchestrate --view` and, as one more
+subscriber on the bus with the recorder's read-only credentials, by
+`pvfh-view --connect`. The last robot is started by the test once both
+clients have subscribed, so each must see every step. Replay: `pvfh-view
+LOG.mcap` with play, pause, speed and seek.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.orchestrator.cli import optional_port
+from pvfh_swarm.orchestrator.inproc import run_inproc, run_logged
+from pvfh_swarm.orchestrator.replay import REPLAY_STEP_S, ReplayLog
+from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.orchestrator.scene import (
+    CHANNELS,
+    COVERAGE_TOPIC,
+    LOG_TOPIC,
+    MAP_TOPIC,
+    ROBOTS_TOPIC,
+    SCENE_TOPIC,
+    TICK_TOPIC,
+    SceneBuilder,
+    decode_grid,
+    layout_path,
+)
+from pvfh_swarm.protocol.messages import Message, Tick
+from pvfh_swarm.protocol.zenoh_bus import free_tcp_port
+
+pytest.importorskip("foxglove", reason="the view tests need the 'view' extra")
+
+from pvfh_swarm.orchestrator.view import LiveView  # noqa: E402
+from tests._foxglove_client import ENDED, PAUSE, PAUSED, PLAY, SUBPROTOCOL, FoxgloveClient  # noqa: E402
+
+SCHEMAS = {c.topic: c.schema_name for c in CHANNELS}
+STEP_TOPICS = (ROBOTS_TOPIC, SCENE_TOPIC, COVERAGE_TOPIC, TICK_TOPIC)
+# The map last: it is sent back on subscription, so receiving it proves the whole subscribe was handled.
+SUBSCRIBE_ORDER = (ROBOTS_TOPIC, SCENE_TOPIC, COVERAGE_TOPIC, TICK_TOPIC, LOG_TOPIC, MAP_TOPIC)
+URL_LINE = re.compile(r"\(WebSocket (ws://[0-9.]+:\d+);")
+
+
+class Proc:
+    """A child process whose stderr is read by a thread; `url()` waits for the announced WebSocket address."""
+
+    def __init__(self, argv: list[str]) -> None:
+        self.proc = subprocess.Popen(
+            argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+        )
+        self.lines: list[str] = []
+        self._found = threading.Event()
+        self._url = ""
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self.lines.append(line)
+            m = URL_LINE.search(line)
+            if m:
+                self._url = m.group(1)
+                self._found.set()
+
+    def url(self, timeout_s: float = 60.0) -> str:
+        deadline = time.monotonic() + timeout_s
+        while not self._found.wait(0.1):
+            assert self.proc.poll() is None, "".join(self.lines)
+            assert time.monotonic() < deadline, "no WebSocket address announced:\n" + "".join(self.lines)
+        return self._url
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            code = self.proc.wait(30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            code = self.proc.wait()
+        self._thread.join(5)
+        for stream in (self.proc.stdout, self.proc.stderr):
+            if stream is not None:
+                stream.close()
+        return code
+
+
+def check_channels(client: FoxgloveClient) -> None:
+    """The server speaks the SDK subprotocol and advertises every channel, JSON with our schema names."""
+    assert client.subprotocol == SUBPROTOCOL
+    advertised = {ch["topic"]: ch for ch in client.channels.values()}
+    for topic, name in SCHEMAS.items():
+        ch = advertised[topic]
+        assert (ch["encoding"], ch["schemaName"], ch["schemaEncoding"]) == ("json", name, "jsonschema")
+        assert json.loads(ch["schema"])["title"] == name
+
+
+def connect_and_subscribe(url: str) -> FoxgloveClient:
+    client = FoxgloveClient.open(url)
+    assert client.wait_for(lambda: len(client.channels) == len(CHANNELS), 20), client.channels
+    check_channels(client)
+    client.subscribe(SUBSCRIBE_ORDER)
+    assert client.wait_for(lambda: bool(client.on(MAP_TOPIC)), 20), "the map was not sent on subscription"
+    return client
+
+
+def steps_of(client: FoxgloveClient) -> list[int]:
+    return [m.json()["step"] for m in client.on(TICK_TOPIC)]
+
+
+def run_finished(client: FoxgloveClient) -> bool:
+    return any("run_finished" in m.json()["message"] for m in client.on(LOG_TOPIC))
+
+
+def check_every_step(client: FoxgloveClient, steps: int, robots: int) -> None:
+    """Frames for every step 0..steps, each step's frames stamped with one time, and they parse."""
+    assert steps_of(client) == list(range(steps + 1))
+    ticks = client.on(TICK_TOPIC)
+    stamp = {m.log_time_ns: m.json()["step"] for m in ticks}
+    for topic in (ROBOTS_TOPIC, SCENE_TOPIC, COVERAGE_TOPIC):
+        frames = client.on(topic)
+        assert sorted(stamp[m.log_time_ns] for m in frames) == list(range(steps + 1)), topic
+    for m in client.on(ROBOTS_TOPIC):
+        poses = m.json()["poses"]
+        assert len(poses) == robots
+        ns = m.log_time_ns
+        assert m.json()["timestamp"] == {"sec": ns // 10**9, "nsec": ns % 10**9}
+    grid = decode_grid(client.on(COVERAGE_TOPIC)[-1].json())
+    assert grid.shape == (80, 80) and grid.max() == 255  # 20 m / 0.25 m cells, some covered
+    map_ids = {e["id"] for e in client.on(MAP_TOPIC)[0].json()["entities"]}
+    assert "field" in map_ids and any(i.startswith("obstacle") for i in map_ids)
+
+
+@pytest.mark.usefixtures("no_leftover_processes")
+@pytest.mark.timeout(180)
+def test_live_view_of_a_secure_distributed_run(tmp_path: Path) -> None:
+    run, robots, steps = "viewrun", 2, 12
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    creds = tmp_path / "creds"
+    orchestrator = Proc(
+        [sys.executable, "-c", "from pvfh_swarm.orchestrator.cli import main; main()"]
+        + ["--scenario", "sim2", "--robots", str(robots), "--policy", "vfh", "--max-steps", str(steps)]
+        + ["--run-id", run, "--out", str(tmp_path), "--listen", endpoint, "--external-agents", "1"]
+        + ["--secure", "--credentials-dir", str(creds), "--no-progress", "--json", "--view", "0"]
+    )
+    viewer: Proc | None = None
+    agent: subprocess.Popen[bytes] | None = None
+    clients: list[FoxgloveClient] = []
+    try:
+        live = connect_and_subscribe(orchestrator.url())
+        clients.append(live)
+        viewer = Proc(
+            [sys.executable, "-m", "pvfh_swarm.orchestrator.view_cli", "--connect", endpoint, "--run-id", run]
+            + ["--port", "0", "--user", "recorder", "--password-file", str(creds / "recorder.password")]
+        )
+        remote = connect_and_subscribe(viewer.url())
+        clients.append(remote)
+        # Both viewers are subscribed: now the last robot may join and the run start.
+        agent = subprocess.Popen(
+            [sys.executable, "-m", "pvfh_swarm.agent.cli", "--id", str(robots - 1), "--connect", endpoint]
+            + ["--run-id", run, "--user", f"robot{robots - 1}", "--password-file", str(creds / "robot1.password")],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        for client in clients:
+            assert client.wait_for(lambda c=client: run_finished(c), 120), steps_of(client)  # type: ignore[misc]
+        assert orchestrator.proc.wait(60) == 0, "".join(orchestrator.lines)
+        assert orchestrator.proc.stdout is not None
+        result = json.loads(orchestrator.proc.stdout.read())
+        assert agent.wait(30) == 0
+        assert viewer.proc.wait(30) == 0, "".join(viewer.lines)
+    finally:
+        for client in clients:
+            client.close()
+        if agent is not None and agent.poll() is None:
+            agent.kill()
+            agent.wait()
+        if viewer is not None:
+            viewer.stop()
+        orchestrator.stop()
+    steps_run = result["steps_run"]
+    assert result["failed"] is None and steps_run == steps
+    for client in clients:
+        check_every_step(client, steps_run, robots)
+    # One builder for both, so the two viewers show the same poses (only the stamps differ).
+    assert [m.json()["poses"] for m in live.on(ROBOTS_TOPIC)] == [m.json()["poses"] for m in remote.on(ROBOTS_TOPIC)]
+    # ... and the log's Foxglove channels carry the live view's frames byte for byte.
+    assert file_frames(tmp_path / f"{run}.mcap", ROBOTS_TOPIC) == [m.payload for m in live.on(ROBOTS_TOPIC)]
+    assert file_frames(tmp_path / f"{run}.mcap", TICK_TOPIC) == [m.payload for m in live.on(TICK_TOPIC)]
+
+
+def file_frames(path: Path, topic: str) -> list[bytes]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [m.data for _, _, m in make_reader(f).iter_messages(topics=[topic])]
+
+
+@pytest.fixture
+def small_log(tmp_path: Path) -> Path:
+    s = load_run_scenario("sim2", robots=3, max_steps=12)
+    path = tmp_path / "small.mcap"
+    run_logged(RunSpec("small", s, "pvfh", 2, 12, "inproc"), path)
+    return path
+
+
+@pytest.mark.usefixtures("no_leftover_processes")
+@pytest.mark.timeout(120)
+def test_replay_plays_pauses_and_seeks_by_step(small_log: Path) -> None:
+    log = ReplayLog.load(small_log)
+    assert len(log.steps) == 13
+    replay = Proc([sys.executable, "-m", "pvfh_swarm.orchestrator.view_cli", str(small_log), "--port", "0"])
+    client: FoxgloveClient | None = None
+    try:
+        client = FoxgloveClient.open(replay.url())
+        assert client.wait_for(lambda: len(client.channels) == len(CHANNELS), 20)
+        check_channels(client)
+        info = client.server_info
+        assert {"playbackControl", "time"} <= set(info["capabilities"])
+        start = info["dataStartTime"]["sec"] * 10**9 + info["dataStartTime"]["nsec"]
+        end = info["dataEndTime"]["sec"] * 10**9 + info["dataEndTime"]["nsec"]
+        assert (start, end) == (log.time_of(0), log.time_of(12))
+        client.subscribe(SUBSCRIBE_ORDER)
+        # Paused at step 0, which a new subscriber is sent.
+        assert client.wait_for(lambda: steps_of(client) == [0], 20)
+        client.playback(PLAY, speed=20.0, request_id="go")
+        # Data and control messages travel in separate queues: wait for both the state and the last step.
+        ended = lambda: any(s.status == ENDED for s in client.states) and 12 in steps_of(client)  # noqa: E731
+        assert client.wait_for(ended, 30), (client.states, steps_of(client))
+        assert client.states[0].request_id == "go"
+        check_every_step(client, 12, 3)
+        ticks = client.on(TICK_TOPIC)
+        assert [m.log_time_ns for m in ticks] == [log.time_of(k) for k in range(13)]  # one step per 0.1 s
+        assert client.times == sorted(client.times) and client.times[-1] == log.time_of(12)
+        # Seek back to step 5, paused: the state says so, and step 5 is shown again (the map with it).
+        n_ticks, n_maps = len(ticks), len(client.on(MAP_TOPIC))
+        client.playback(PAUSE, speed=1.0, seek_ns=log.time_of(5) + int(REPLAY_STEP_S * 1e9 / 2), request_id="seek")
+        assert client.wait_for(lambda: len(client.on(TICK_TOPIC)) > n_ticks, 20)
+        state = client.states[-1]
+        assert (state.request_id, state.did_seek, state.status) == ("seek", True, PAUSED)
+        assert state.current_time_ns == log.time_of(5)
+        assert steps_of(client)[n_ticks:] == [5] and len(client.on(MAP_TOPIC)) == n_maps + 1
+        # The rebuilt step-5 coverage is the one the run had at step 5.
+        assert client.on(TICK_TOPIC)[-1].json()["coverage"] == client.on(TICK_TOPIC)[5].json()["coverage"]
+        grid_at_5 = decode_grid(client.on(COVERAGE_TOPIC)[5].json())
+        assert (decode_grid(client.on(COVERAGE_TOPIC)[-1].json()) == grid_at_5).all()
+    finally:
+        if client is not None:
+            client.close()
+        code = replay.stop()
+    assert code == 0, "".join(replay.lines)
+
+
+def inproc_messages(robots: int | None = None) -> list[Message]:
+    s = load_run_scenario("sim2", robots=robots, max_steps=None)
+    out: list[Message] = []
+    run_inproc(RunSpec("msgs", s, "pvfh", 1, s.max_steps, "inproc"), lambda key, msg: out.append(msg))
+    return out
+
+
+@pytest.mark.timeout(120)
+def test_a_slow_viewer_drops_steps_and_never_holds_the_caller() -> None:
+    """Messages handed over faster than the view can render them: it skips steps, the caller never waits."""
+    s = load_run_scenario("sim2", robots=None, max_steps=None)
+    msgs = inproc_messages()
+    ticks = [m for m in msgs if isinstance(m, Tick)]
+    # What rendering every step costs (the work a blocking view would put on the caller).
+    builder = SceneBuilder(s)
+    t0 = time.perf_counter()
+    for m in msgs:
+        for frame in builder.on_message(m, 1):
+            frame.payload()
+    render_all_s = time.perf_counter() - t0
+    with LiveView(s, 0, lag_steps=2) as view:
+        watcher = FoxgloveClient.open(view.ws_url)
+        stalled = FoxgloveClient.open(view.ws_url)  # subscribes, then never reads
+        try:
+            for c in (watcher, stalled):
+                assert c.wait_for(lambda c=c: len(c.channels) == len(CHANNELS), 20)  # type: ignore[misc]
+                c.subscribe(SUBSCRIBE_ORDER)
+            assert watcher.wait_for(lambda: bool(watcher.on(MAP_TOPIC)), 20)
+            assert view.subscriptions.wait(lambda sub: sub.count == 2 * len(CHANNELS), 20)
+            worst = 0.0
+            t0 = time.perf_counter()
+            for m in msgs:
+                t = time.perf_counter()
+                view.on_message(m, time.time_ns())
+                worst = max(worst, time.perf_counter() - t)
+            feed_s = time.perf_counter() - t0
+            final = ticks[-1].step
+            assert watcher.wait_for(lambda: final in steps_of(watcher), 30)
+            assert view.steps_seen == len(ticks)
+            assert view.steps_dropped > 0 and view.steps_rendered + view.steps_dropped == len(ticks)
+            assert len(watcher.on(TICK_TOPIC)) == view.steps_rendered
+            # No holes: the rebuilt coverage is the world's, dropped steps included.
+            assert view.coverage_ratio == ticks[-1].coverage
+            assert feed_s < render_all_s / 2, (feed_s, render_all_s)
+            assert worst < 0.05, worst
+        finally:
+            watcher.close()
+            stalled.close()
+
+
+def test_rebuilt_coverage_is_the_worlds_at_every_step() -> None:
+    s = load_run_scenario("sim2", robots=None, max_steps=None)
+    builder = SceneBuilder(s)
+    seen = 0
+    for m in inproc_messages():
+        builder.on_message(m, 1)
+        if isinstance(m, Tick):
+            assert builder.coverage_ratio == m.coverage, m.step
+            seen += 1
+    assert seen > 100
+
+
+def test_optional_port() -> None:
+    assert optional_port(["--view"]) == ["--view=8765"]
+    assert optional_port(["--view", "--json"]) == ["--view=8765", "--json"]
+    assert optional_port(["--view", "9000", "--json"]) == ["--view", "9000", "--json"]
+    assert optional_port(["--robots", "3"]) == ["--robots", "3"]
+
+
+NO_SDK = "import sys; sys.modules['foxglove'] = None; "
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        "from pvfh_swarm.orchestrator.cli import main; main(['--inproc', '--max-steps', '2', '--out', OUT, '--view'])",
+        "from pvfh_swarm.orchestrator.view_cli import main; sys.argv = ['pvfh-view', LOG]; main()",
+    ],
+)
+def test_without_the_extra_view_exits_2_naming_it(tmp_path: Path, call: str) -> None:
+    code = NO_SDK + f"OUT, LOG = {str(tmp_path)!r}, {str(tmp_path / 'x.mcap')!r}; " + call
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert "pip install 'pvfh-swarm[view]'" in proc.stderr.replace("\n", "")
+    assert not list(tmp_path.glob("*.mcap"))  # refused before any run
+
+
+def test_only_the_view_imports_foxglove_sdk() -> None:
+    code = (
+        "import sys\n"
+        "import pvfh_swarm.agent.cli, pvfh_swarm.agent.node, pvfh_swarm.world.cli\n"
+        "import pvfh_swarm.orchestrator.cli, pvfh_swarm.orchestrator.inproc, pvfh_swarm.orchestrator.distributed\n"
+        "import pvfh_swarm.orchestrator.foxglove, pvfh_swarm.orchestrator.scene, pvfh_swarm.analysis.cli\n"
+        "print(sorted(m for m in sys.modules if m == 'foxglove' or m.startswith('foxglove.')))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_bad_replay_input_exits_2(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap")
+    for argv in ([str(bad)], [str(tmp_path / "missing.mcap")], [], [str(bad), "--connect", "tcp/127.0.0.1:1"]):
+        proc = subprocess.run(
+            [sys.executable, "-m", "pvfh_swarm.orchestrator.view_cli", *argv], capture_output=True, text=True, timeout=60
+        )
+        assert proc.returncode == 2, (argv, proc.stderr)
+        assert proc.stderr.startswith("error:") and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+def test_the_layout_shows_the_scene_topics() -> None:
+    layout = json.loads(layout_path().read_text())
+    panels = layout["configById"]
+    three_d = next(v for k, v in panels.items() if k.startswith("3D!"))
+    assert three_d["followTf"] == "world"
+    assert set(three_d["topics"]) == {MAP_TOPIC, ROBOTS_TOPIC, SCENE_TOPIC, COVERAGE_TOPIC}
+    assert three_d["topics"][COVERAGE_TOPIC]["colorField"] == "covered"
+    text = json.dumps(layout)
+    assert f"{TICK_TOPIC}.coverage" in text
+    used = set(re.findall(r'"(/[a-z]+/[a-z]+)', text))
+    assert used <= set(SCHEMAS), used - set(SCHEMAS)
+    ids: Iterator[str] = iter(re.findall(r'"([A-Za-z0-9]+![a-z0-9]+)"', json.dumps(layout["layout"])))
+    assert set(ids) == set(panels)
+
+
+def test_layout_is_package_data() -> None:
+    assert layout_path().is_file()
+    assert os.path.basename(layout_path()) == "pvfh-swarm.json"
