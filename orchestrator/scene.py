@@ -4,9 +4,9 @@ One builder for every view of a run: the recorder writes its output into the
 MCAP file (`orchestrator.foxglove`), the live view (`orchestrator.view`) and
 the replay (`orchestrator.replay`) log it on a Foxglove WebSocket server. Each
 output is a `Frame`: a topic, a log time and a plain dict in the JSON form of a
-Foxglove well-known schema, serialised once (`Frame.payload`) to the same bytes
-for the file and the server. Why JSON and not the SDK's protobuf-typed
-channels: the file side must work without foxglove-sdk (it is an extra), and one
+Foxglove well-known schema, serialised by `Frame.payload` to the same bytes for
+the file and the server. Why JSON and not the SDK's protobuf-typed channels:
+the file side must work without foxglove-sdk (it is an extra), and one
 encoding means one code path and byte-identical messages live and on disk.
 
 Topics (frame `world`, 1 unit = 1 m, the field in the z = 0 plane):

@@ -8,12 +8,13 @@ own (`foxglove.Context`), stamped with the step time.
 
 Never slowing the run: `on_message` and `on_payload` only append to a queue
 and return (no lock, no I/O, no decoding); a worker thread decodes, updates the
-scene (every message, so the rebuilt coverage has no holes) and logs. When the
-worker finds more than `lag_steps` steps waiting, it shows only the newest of
-them and counts the rest in `steps_dropped`: the viewer drops, the robots do
-not wait. Past the worker, foxglove-sdk keeps a bounded queue per client
-(`message_backlog_size`) and drops a slow client's oldest messages. With no
-client subscribed, the worker keeps the state and renders nothing.
+scene (every message, so the rebuilt coverage has no holes) and logs, taking
+what has queued at most `FRAME_PERIOD_S` apart. Steps that wait longer than
+`lag_s` (step time) behind the newest waiting one are not rendered, only
+counted in `steps_dropped`: the viewer drops, the robots do not wait. Past the
+worker, foxglove-sdk keeps a bounded queue per client (`message_backlog_size`)
+and drops a slow client's oldest messages. With no client subscribed, the
+worker keeps the state and renders nothing.
 
 A client that subscribes late gets the map (field, obstacles, goal) again; the
 rest comes with the next step. Only this module and `orchestrator.replay`
@@ -41,15 +42,18 @@ from pvfh_swarm.orchestrator.scene import (
     SceneBuilder,
 )
 from pvfh_swarm.protocol.codec import DecodeError, decode
-from pvfh_swarm.protocol.messages import Event, Message, Tick
+from pvfh_swarm.protocol.messages import Event, Feedback, Message, Tick
 
 VIEW_EXTRA = "view"
 """The package extra that brings foxglove-sdk."""
 DEFAULT_PORT = 8765
 """Foxglove's usual WebSocket port."""
 DEFAULT_HOST = "127.0.0.1"
-DEFAULT_LAG_STEPS = 10
-"""A worker this many steps behind shows only the newest step it has."""
+DEFAULT_LAG_S = 0.5
+"""A worker that finds steps older than this behind the newest waiting skips them."""
+FRAME_PERIOD_S = 1 / 60
+"""The worker takes what has queued at most this often: a run's thread is not made to hand
+over the interpreter lock at every step (Foxglove redraws at about this rate anyway)."""
 DEFAULT_LINGER_S = 1.0
 """How long `close` waits for subscribed clients to receive the last frames and leave."""
 QUEUE_MAX = 1 << 18
@@ -218,7 +222,8 @@ class LiveView:
         scenario: The run's scenario.
         port: TCP port (0: any free one).
         host: Address to listen on (127.0.0.1: this machine only).
-        lag_steps: Steps the worker may have waiting before it skips to the newest.
+        lag_s: How far (in step time) behind the newest waiting step the worker may
+            render; older waiting steps are skipped (0: only ever the newest).
         backlog: Messages foxglove-sdk keeps per client (None: its default, 1024).
 
     Raises:
@@ -231,13 +236,13 @@ class LiveView:
         port: int = DEFAULT_PORT,
         host: str = DEFAULT_HOST,
         *,
-        lag_steps: int = DEFAULT_LAG_STEPS,
+        lag_s: float = DEFAULT_LAG_S,
         backlog: int | None = None,
     ) -> None:
-        if lag_steps < 1:
-            raise ValueError(f"lag_steps must be >= 1, got {lag_steps}")
+        if not lag_s >= 0:
+            raise ValueError(f"lag_s must be >= 0, got {lag_s}")
         self.scenario = scenario
-        self.lag_steps = lag_steps
+        self.lag_ns = round(lag_s * 1e9)
         self.subscriptions = Subscriptions(self._on_subscription)
         self._server = FoxgloveServer(host, port, name=SERVER_NAME, listener=self.subscriptions, backlog=backlog)
         self._queue: deque[tuple[object, int]] = deque()
@@ -251,10 +256,11 @@ class LiveView:
         self.steps_rendered = 0
         """Ticks whose frames it logged."""
         self.steps_dropped = 0
-        """Ticks it skipped because it was more than `lag_steps` behind."""
+        """Ticks it did not render, while watched, because it was more than `lag_s` behind."""
         self.messages_dropped = 0
         """Messages refused because the queue held `QUEUE_MAX`."""
         self._closed = False
+        self._closing = threading.Event()
         self._thread = threading.Thread(target=self._work, name="pvfh-live-view", daemon=True)
         self._thread.start()
 
@@ -262,22 +268,32 @@ class LiveView:
 
     def on_message(self, msg: Message, log_time_ns: int) -> None:
         """Take one decoded message of the run (bus order); returns at once."""
-        self._put(msg, log_time_ns)
+        # A feedback only waits for its step's tick: waking the worker for each would
+        # cost the caller a thread switch per robot.
+        self._put(msg, log_time_ns, wake=not isinstance(msg, Feedback))
 
-    def on_payload(self, payload: bytes, log_time_ns: int) -> None:
-        """Take one raw bus payload (decoded by the worker; undecodable ones are skipped)."""
-        self._put(payload, log_time_ns)
+    def on_payload(self, payload: bytes, log_time_ns: int, *, wake: bool = True) -> None:
+        """Take one raw bus payload (decoded by the worker; undecodable ones are skipped).
+
+        Args:
+            payload: The payload as it crossed the bus.
+            log_time_ns: When it was received.
+            wake: False for a payload that completes nothing (a feedback): the worker
+                takes it with the next one that wakes it.
+        """
+        self._put(payload, log_time_ns, wake=wake)
 
     def begin_run(self, scenario: Scenario | None = None) -> None:
         """A new run starts (`--runs N`): forget the last one and tell clients to reset."""
         self._put(_NewRun(scenario), 0)
 
-    def _put(self, item: object, log_time_ns: int) -> None:
+    def _put(self, item: object, log_time_ns: int, *, wake: bool = True) -> None:
         if len(self._queue) >= QUEUE_MAX:
             self.messages_dropped += 1
             return
         self._queue.append((item, log_time_ns))
-        self._wake.set()
+        if wake:
+            self._wake.set()
 
     # -- facts --
 
@@ -310,6 +326,7 @@ class LiveView:
             return
         self._closed = True
         self._queue.append((_STOP, 0))
+        self._closing.set()
         self._wake.set()
         self._thread.join()
         self.subscriptions.wait(lambda s: s.count <= 0, linger_s)
@@ -332,6 +349,7 @@ class LiveView:
         while True:
             self._wake.wait()
             self._wake.clear()
+            started = time.monotonic()
             batch: list[tuple[object, int]] = []
             try:
                 while True:
@@ -345,6 +363,7 @@ class LiveView:
                 self._server.send([b.map_frame(b.tick_time_ns or time.time_ns())])
             if stop:
                 return
+            self._closing.wait(FRAME_PERIOD_S - (time.monotonic() - started))  # pacing, cut short by close
 
     def _handle(self, batch: list[tuple[object, int]]) -> bool:
         items: list[tuple[object, int]] = []
@@ -356,8 +375,9 @@ class LiveView:
                     continue
             else:
                 items.append((item, t))
-        ticks = [i for i, (m, _) in enumerate(items) if isinstance(m, Tick)]
-        skip = set(ticks[:-1]) if len(ticks) > self.lag_steps else set()
+        ticks = [(i, t) for i, (m, t) in enumerate(items) if isinstance(m, Tick)]
+        newest = ticks[-1][1] if ticks else 0
+        skip = {i for i, t in ticks[:-1] if t < newest - self.lag_ns}
         watched = self._server.watched()
         stop = False
         for i, (item, t) in enumerate(items):
@@ -372,7 +392,7 @@ class LiveView:
             frames = self._builder.on_message(msg, t, render=render)
             if isinstance(msg, Tick):
                 self.steps_seen += 1
-                self.steps_dropped += i in skip
+                self.steps_dropped += watched and i in skip
                 self.steps_rendered += render
             if frames:
                 self._server.send(frames)

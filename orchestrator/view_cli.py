@@ -79,7 +79,11 @@ def view(
         DEFAULT_TIMEOUT_S
     ),
 ) -> None:
-    """Serve a run to Foxglove: replay LOG, or --connect to a run going on."""
+    """Serve a run to Foxglove: replay LOG (play, pause, seek by step), or --connect to a run going on.
+
+    Prints the URL to open in Foxglove and the path of the shipped layout (docs/FOXGLOVE.md).
+    Exit 0 when done or interrupted, 1 when the run cannot be reached, 2 on bad input.
+    """
     if (log is None) == (connect is None):
         raise _fail(2, "give either a LOG.mcap to replay or --connect ENDPOINT --run-id RUN")
     if log is not None and (run_id or config or user or password_file):
@@ -103,7 +107,7 @@ def _replay(path: Path, port: int, host: str) -> None:
     try:
         log = ReplayLog.load(path)
     except (ReplayError, OSError) as exc:
-        raise _fail(2, f"{path}: {exc}" if str(path) not in str(exc) else str(exc)) from None
+        raise _fail(2, str(exc)) from None  # both name the file
     try:
         server = ReplayServer(log, port, host)
     except ViewUnavailable as exc:
@@ -198,7 +202,7 @@ def _live(
         def on_sample(key: str, payload: bytes) -> None:
             # Zenoh's thread: hand over and return; the view's worker decodes.
             if key.endswith(VIEWED_SUFFIXES):
-                on_payload(payload, clock())
+                on_payload(payload, clock(), wake=not key.endswith("/contact"))
 
         world_gone = threading.Event()
         bus.subscribe(keys.everything(run), on_sample)

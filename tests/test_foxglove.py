@@ -1,58 +1,134 @@
-"""The log carries Foxglove's well-known JSON channels: poses of the swarm and the obstacle scene."""
+"""Every log carries the Foxglove channels of `orchestrator.scene`, with or without foxglove-sdk."""
 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
 from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.distributed import run_distributed
-from pvfh_swarm.orchestrator.foxglove import ROBOTS_TOPIC, SCENE_TOPIC
+from pvfh_swarm.orchestrator.foxglove import FILE_COVERAGE_EVERY
 from pvfh_swarm.orchestrator.inproc import run_logged
 from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.orchestrator.scene import (
+    CHANNELS,
+    COVERAGE_TOPIC,
+    LOG_TOPIC,
+    MAP_TOPIC,
+    ROBOTS_TOPIC,
+    SCENE_TOPIC,
+    TICK_TOPIC,
+    decode_grid,
+    grid_cells,
+)
+from pvfh_swarm.world.coverage import CoverageGrid
+
+Frames = dict[str, list[tuple[int, Any]]]
 
 
-def foxglove_view(path: Path) -> tuple[dict[str, tuple[str, str, str]], dict[str, list[dict[str, object]]]]:
+def foxglove_view(path: Path) -> tuple[dict[str, tuple[str, str, str]], Frames]:
+    """The log's Foxglove channels (encoding, schema name, schema encoding) and their messages."""
     channels: dict[str, tuple[str, str, str]] = {}
-    messages: dict[str, list[dict[str, object]]] = {ROBOTS_TOPIC: [], SCENE_TOPIC: []}
+    frames: Frames = defaultdict(list)
+    topics = [c.topic for c in CHANNELS]
     with open(path, "rb") as f:
-        for schema, channel, message in make_reader(f).iter_messages(topics=[ROBOTS_TOPIC, SCENE_TOPIC]):
+        for schema, channel, message in make_reader(f).iter_messages(topics=topics):
             assert schema is not None
             channels[channel.topic] = (channel.message_encoding, schema.name, schema.encoding)
-            json.loads(schema.data)  # the schema is valid JSON
-            messages[channel.topic].append(json.loads(message.data))
-    return channels, messages
+            assert json.loads(schema.data)["title"] == schema.name
+            frames[channel.topic].append((message.log_time, json.loads(message.data)))
+    return channels, frames
 
 
-def check(path: Path, robots: int, steps: int, obstacles: int) -> None:
-    channels, messages = foxglove_view(path)
-    assert channels[ROBOTS_TOPIC] == ("json", "foxglove.PosesInFrame", "jsonschema")
-    assert channels[SCENE_TOPIC] == ("json", "foxglove.SceneUpdate", "jsonschema")
-    poses = messages[ROBOTS_TOPIC]
-    assert len(poses) == steps + 1  # step 0 and every step
-    for frame in poses:
-        assert frame["frame_id"] == "world" and len(frame["poses"]) == robots  # type: ignore[arg-type]
-        for p in frame["poses"]:  # type: ignore[attr-defined]
+def check(path: Path, robots: int, steps: int, obstacles: int, final_coverage: float) -> Frames:
+    channels, frames = foxglove_view(path)
+    assert channels == {c.topic: ("json", c.schema_name, "jsonschema") for c in CHANNELS}
+    ticks = frames[TICK_TOPIC]
+    assert [t["step"] for _, t in ticks] == list(range(steps + 1))
+    stamps = {ns: t["step"] for ns, t in ticks}
+    # Every step's frames, stamped with the step's tick time.
+    for topic in (ROBOTS_TOPIC, SCENE_TOPIC):
+        assert [stamps[ns] for ns, _ in frames[topic]] == list(range(steps + 1)), topic
+    for _, frame in frames[ROBOTS_TOPIC]:
+        assert frame["frame_id"] == "world" and len(frame["poses"]) == robots
+        for p in frame["poses"]:
             q = p["orientation"]
             assert abs(q["z"] ** 2 + q["w"] ** 2 - 1.0) < 1e-9
             assert 0.0 <= p["position"]["x"] <= 20.0 and 0.0 <= p["position"]["y"] <= 20.0
-    static = messages[SCENE_TOPIC][0]["entities"]
-    ids = [e["id"] for e in static]  # type: ignore[attr-defined]
+    # The map once, before the first step's other frames.
+    (map_frame,) = frames[MAP_TOPIC]
+    ids = [e["id"] for e in map_frame[1]["entities"]]
     assert "field" in ids and sum(i.startswith("obstacle") for i in ids) == obstacles
+    assert map_frame[0] == ticks[0][0]
+    # The grid every FILE_COVERAGE_EVERY steps, and once more after the run's final event.
+    grids = frames[COVERAGE_TOPIC]
+    periodic = [stamps[ns] for ns, _ in grids if ns in stamps]
+    assert periodic == list(range(0, steps + 1, FILE_COVERAGE_EVERY))
+    final_grid = decode_grid(grids[-1][1])
+    assert grids[-1][0] not in stamps or steps % FILE_COVERAGE_EVERY == 0
+    assert np.count_nonzero(final_grid == 255) / free_cells() == pytest.approx(final_coverage, abs=0)
+    assert any("run_finished" in m["message"] for _, m in frames[LOG_TOPIC])
+    return frames
+
+
+def free_cells() -> int:
+    s = load_run_scenario("sim2", robots=None, max_steps=None)
+    return CoverageGrid(s.field, s.coverage, s.obstacles).free_count
 
 
 def test_inproc_log_has_foxglove_channels(tmp_path: Path) -> None:
-    s = load_run_scenario("sim2", robots=None, max_steps=12)
-    run_logged(RunSpec("fox", s, "pvfh", 1, 12, "inproc"), tmp_path / "f.mcap")
-    check(tmp_path / "f.mcap", 10, 12, len(s.obstacles))
+    s = load_run_scenario("sim2", robots=None, max_steps=25)
+    r = run_logged(RunSpec("fox", s, "pvfh", 1, 25, "inproc"), tmp_path / "f.mcap")
+    frames = check(tmp_path / "f.mcap", 10, r.steps_run, len(s.obstacles), r.final_coverage)
+    contacts = [e for _, m in frames[SCENE_TOPIC] for e in m["entities"] if e["id"] == "contacts"]
+    assert len(contacts) == r.steps_run + 1 and any(e["spheres"] for e in contacts)  # sim2 has obstacles to hit
+    assert all(len(e["spheres"]) == len(e["arrows"]) for e in contacts)
 
 
 @pytest.mark.usefixtures("no_leftover_processes")
 @pytest.mark.timeout(120)
 def test_distributed_log_has_foxglove_channels(tmp_path: Path) -> None:
-    s = load_run_scenario("sim1", robots=None, max_steps=10)
-    run_distributed(RunSpec("foxd", s, "vfh", 1, 10, "zenoh"), tmp_path / "f.mcap")
-    check(tmp_path / "f.mcap", 1, 10, len(s.obstacles))
+    s = load_run_scenario("sim2", robots=3, max_steps=10)
+    r = run_distributed(RunSpec("foxd", s, "vfh", 1, 10, "zenoh"), tmp_path / "f.mcap")
+    assert r.failed is None
+    check(tmp_path / "f.mcap", 3, 10, len(s.obstacles), r.final_coverage)
+
+
+def test_the_file_side_needs_no_foxglove_sdk(tmp_path: Path) -> None:
+    code = (
+        "import sys; sys.modules['foxglove'] = None\n"
+        "from pathlib import Path\n"
+        "from pvfh_swarm.config.run import load_run_scenario\n"
+        "from pvfh_swarm.orchestrator.inproc import run_logged\n"
+        "from pvfh_swarm.orchestrator.runspec import RunSpec\n"
+        "s = load_run_scenario('sim2', robots=2, max_steps=5)\n"
+        f"run_logged(RunSpec('nosdk', s, 'pvfh', 1, 5, 'inproc'), Path({str(tmp_path / 'n.mcap')!r}))\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+    channels, frames = foxglove_view(tmp_path / "n.mcap")
+    assert set(channels) == {c.topic for c in CHANNELS}
+    assert len(frames[TICK_TOPIC]) == 6
+
+
+def test_the_grid_schema_marks_its_data_base64() -> None:
+    grid = next(c for c in CHANNELS if c.topic == COVERAGE_TOPIC)
+    assert json.loads(grid.schema)["properties"]["data"]["contentEncoding"] == "base64"
+
+
+def test_a_fine_grid_is_shown_pooled() -> None:
+    covered = np.zeros((600, 300), dtype=bool)
+    covered[:3, :3] = True  # one shown cell, fully covered
+    covered[3, 0] = True  # one of the nine cells of the shown cell above it
+    cells, factor = grid_cells(covered, max_side=200)
+    assert factor == 3 and cells.shape == (200, 100)
+    assert cells[0, 0] == 255 and cells[1, 0] == round(255 / 9) and cells.sum() == 255 + round(255 / 9)
+    small, factor = grid_cells(covered[:100, :100], max_side=200)
+    assert factor == 1 and (small == covered[:100, :100] * 255).all()

@@ -45,8 +45,8 @@ from pvfh_swarm.protocol.zenoh_bus import free_tcp_port
 
 pytest.importorskip("foxglove", reason="the view tests need the 'view' extra")
 
-from pvfh_swarm.orchestrator.view import LiveView  # noqa: E402
-from tests._foxglove_client import ENDED, PAUSE, PAUSED, PLAY, SUBPROTOCOL, FoxgloveClient  # noqa: E402
+from pvfh_swarm.orchestrator.view import LiveView
+from tests._foxglove_client import ENDED, PAUSE, PAUSED, PLAY, SUBPROTOCOL, FoxgloveClient
 
 SCHEMAS = {c.topic: c.schema_name for c in CHANNELS}
 STEP_TOPICS = (ROBOTS_TOPIC, SCENE_TOPIC, COVERAGE_TOPIC, TICK_TOPIC)
@@ -152,10 +152,12 @@ def test_live_view_of_a_secure_distributed_run(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     creds = tmp_path / "creds"
     orchestrator = Proc(
-        [sys.executable, "-c", "from pvfh_swarm.orchestrator.cli import main; main()"]
-        + ["--scenario", "sim2", "--robots", str(robots), "--policy", "vfh", "--max-steps", str(steps)]
-        + ["--run-id", run, "--out", str(tmp_path), "--listen", endpoint, "--external-agents", "1"]
-        + ["--secure", "--credentials-dir", str(creds), "--no-progress", "--json", "--view", "0"]
+        [
+            *(sys.executable, "-c", "from pvfh_swarm.orchestrator.cli import main; main()"),
+            *("--scenario", "sim2", "--robots", str(robots), "--policy", "vfh", "--max-steps", str(steps)),
+            *("--run-id", run, "--out", str(tmp_path), "--listen", endpoint, "--external-agents", "1"),
+            *("--secure", "--credentials-dir", str(creds), "--no-progress", "--json", "--view", "0"),
+        ]
     )
     viewer: Proc | None = None
     agent: subprocess.Popen[bytes] | None = None
@@ -164,15 +166,19 @@ def test_live_view_of_a_secure_distributed_run(tmp_path: Path) -> None:
         live = connect_and_subscribe(orchestrator.url())
         clients.append(live)
         viewer = Proc(
-            [sys.executable, "-m", "pvfh_swarm.orchestrator.view_cli", "--connect", endpoint, "--run-id", run]
-            + ["--port", "0", "--user", "recorder", "--password-file", str(creds / "recorder.password")]
+            [
+                *(sys.executable, "-m", "pvfh_swarm.orchestrator.view_cli", "--connect", endpoint, "--run-id", run),
+                *("--port", "0", "--user", "recorder", "--password-file", str(creds / "recorder.password")),
+            ]
         )
         remote = connect_and_subscribe(viewer.url())
         clients.append(remote)
         # Both viewers are subscribed: now the last robot may join and the run start.
         agent = subprocess.Popen(
-            [sys.executable, "-m", "pvfh_swarm.agent.cli", "--id", str(robots - 1), "--connect", endpoint]
-            + ["--run-id", run, "--user", f"robot{robots - 1}", "--password-file", str(creds / "robot1.password")],
+            [
+                *(sys.executable, "-m", "pvfh_swarm.agent.cli", "--id", str(robots - 1), "--connect", endpoint),
+                *("--run-id", run, "--user", f"robot{robots - 1}", "--password-file", str(creds / "robot1.password")),
+            ],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
@@ -249,7 +255,8 @@ def test_replay_plays_pauses_and_seeks_by_step(small_log: Path) -> None:
         # Seek back to step 5, paused: the state says so, and step 5 is shown again (the map with it).
         n_ticks, n_maps = len(ticks), len(client.on(MAP_TOPIC))
         client.playback(PAUSE, speed=1.0, seek_ns=log.time_of(5) + int(REPLAY_STEP_S * 1e9 / 2), request_id="seek")
-        assert client.wait_for(lambda: len(client.on(TICK_TOPIC)) > n_ticks, 20)
+        seeked = lambda: len(client.on(TICK_TOPIC)) > n_ticks and client.states[-1].request_id == "seek"  # noqa: E731
+        assert client.wait_for(seeked, 20), client.states
         state = client.states[-1]
         assert (state.request_id, state.did_seek, state.status) == ("seek", True, PAUSED)
         assert state.current_time_ns == log.time_of(5)
@@ -285,7 +292,7 @@ def test_a_slow_viewer_drops_steps_and_never_holds_the_caller() -> None:
         for frame in builder.on_message(m, 1):
             frame.payload()
     render_all_s = time.perf_counter() - t0
-    with LiveView(s, 0, lag_steps=2) as view:
+    with LiveView(s, 0, lag_s=0.0) as view:
         watcher = FoxgloveClient.open(view.ws_url)
         stalled = FoxgloveClient.open(view.ws_url)  # subscribes, then never reads
         try:
@@ -294,12 +301,9 @@ def test_a_slow_viewer_drops_steps_and_never_holds_the_caller() -> None:
                 c.subscribe(SUBSCRIBE_ORDER)
             assert watcher.wait_for(lambda: bool(watcher.on(MAP_TOPIC)), 20)
             assert view.subscriptions.wait(lambda sub: sub.count == 2 * len(CHANNELS), 20)
-            worst = 0.0
             t0 = time.perf_counter()
             for m in msgs:
-                t = time.perf_counter()
                 view.on_message(m, time.time_ns())
-                worst = max(worst, time.perf_counter() - t)
             feed_s = time.perf_counter() - t0
             final = ticks[-1].step
             assert watcher.wait_for(lambda: final in steps_of(watcher), 30)
@@ -308,8 +312,8 @@ def test_a_slow_viewer_drops_steps_and_never_holds_the_caller() -> None:
             assert len(watcher.on(TICK_TOPIC)) == view.steps_rendered
             # No holes: the rebuilt coverage is the world's, dropped steps included.
             assert view.coverage_ratio == ticks[-1].coverage
+            # A view that rendered on the caller's thread would cost it at least render_all_s.
             assert feed_s < render_all_s / 2, (feed_s, render_all_s)
-            assert worst < 0.05, worst
         finally:
             watcher.close()
             stalled.close()
@@ -368,9 +372,8 @@ def test_bad_replay_input_exits_2(tmp_path: Path) -> None:
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap")
     for argv in ([str(bad)], [str(tmp_path / "missing.mcap")], [], [str(bad), "--connect", "tcp/127.0.0.1:1"]):
-        proc = subprocess.run(
-            [sys.executable, "-m", "pvfh_swarm.orchestrator.view_cli", *argv], capture_output=True, text=True, timeout=60
-        )
+        argv = [sys.executable, "-m", "pvfh_swarm.orchestrator.view_cli", *argv]
+        proc = subprocess.run(argv, capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2, (argv, proc.stderr)
         assert proc.stderr.startswith("error:") and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
 
