@@ -9,7 +9,7 @@ with a client reading everything; `--view` with that client plus a stalled
 one (subscribed to every channel, never reads, a 4 KiB receive buffer);
 then the same run in one process (`--inproc`) without a view, with one nobody
 watches and with one a client reads. The step time is the median gap between
-consecutive ticks in the log (in process: the run's time over its steps). Prints
+consecutive ticks in the log. Prints
 the median over runs of it (and the least and greatest) as `name: value unit`
 lines (or one JSON object with --json), and the live view's own counters
 (steps rendered and dropped) of the last run.
@@ -25,7 +25,6 @@ import statistics
 import sys
 import tempfile
 import threading
-import time
 from pathlib import Path
 
 from websockets.sync.client import ClientConnection, connect
@@ -78,9 +77,8 @@ def one(mode: str, spec: RunSpec, path: Path) -> tuple[float, dict[str, int]]:
         run_distributed(spec, path)
         return step_ms(path), {}
     if mode == "inproc_no_view":
-        t0 = time.perf_counter()
         run_logged(spec, path)
-        return (time.perf_counter() - t0) * 1e3 / spec.max_steps, {}
+        return step_ms(path), {}
     view = LiveView(spec.scenario, 0)
     clients: list[ClientConnection] = []
     got = [0]
@@ -92,19 +90,16 @@ def one(mode: str, spec: RunSpec, path: Path) -> tuple[float, dict[str, int]]:
         if mode == "view_stalled":
             clients.append(_client(view.ws_url, 4096))
         view.subscriptions.wait(lambda s: s.count == 6 * len(clients), 10)
-        t0 = time.perf_counter()
         if mode.startswith("inproc"):
             run_logged(spec, path, view=view)
-            ms = (time.perf_counter() - t0) * 1e3 / spec.max_steps
         else:
             run_distributed(spec, path, view=view)
-            ms = step_ms(path)
     finally:
         view.close(linger_s=0.0)
         for ws in clients:
             ws.__exit__(None, None, None)
     counters = {"rendered": view.steps_rendered, "dropped": view.steps_dropped, "reader_frames": got[0]}
-    return ms, counters
+    return step_ms(path), counters
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -45,8 +45,9 @@ from pvfh_swarm.protocol.zenoh_bus import free_tcp_port
 
 pytest.importorskip("foxglove", reason="the view tests need the 'view' extra")
 
+from _foxglove_client import ENDED, PAUSE, PAUSED, PLAY, SUBPROTOCOL, FoxgloveClient
+
 from pvfh_swarm.orchestrator.view import LiveView
-from tests._foxglove_client import ENDED, PAUSE, PAUSED, PLAY, SUBPROTOCOL, FoxgloveClient
 
 SCHEMAS = {c.topic: c.schema_name for c in CHANNELS}
 STEP_TOPICS = (ROBOTS_TOPIC, SCENE_TOPIC, COVERAGE_TOPIC, TICK_TOPIC)
@@ -338,21 +339,23 @@ def test_optional_port() -> None:
     assert optional_port(["--robots", "3"]) == ["--robots", "3"]
 
 
-NO_SDK = "import sys; sys.modules['foxglove'] = None; "
+def test_without_the_extra_view_exits_2_naming_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from pvfh_swarm.orchestrator import cli, view_cli
 
-
-@pytest.mark.parametrize(
-    "call",
-    [
-        "from pvfh_swarm.orchestrator.cli import main; main(['--inproc', '--max-steps', '2', '--out', OUT, '--view'])",
-        "from pvfh_swarm.orchestrator.view_cli import main; sys.argv = ['pvfh-view', LOG]; main()",
-    ],
-)
-def test_without_the_extra_view_exits_2_naming_it(tmp_path: Path, call: str) -> None:
-    code = NO_SDK + f"OUT, LOG = {str(tmp_path)!r}, {str(tmp_path / 'x.mcap')!r}; " + call
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2, proc.stderr
-    assert "pip install 'pvfh-swarm[view]'" in proc.stderr.replace("\n", "")
+    monkeypatch.setitem(sys.modules, "foxglove", None)  # what `import foxglove` meets without the extra
+    log = tmp_path / "x.mcap"
+    for main in (
+        lambda: cli.main(["--inproc", "--max-steps", "2", "--out", str(tmp_path), "--view"]),
+        lambda: view_cli.app([str(log)], prog_name="pvfh-view"),
+        lambda: view_cli.app(["--connect", "tcp/127.0.0.1:1", "--run-id", "r"], prog_name="pvfh-view"),
+    ):
+        with pytest.raises(SystemExit) as exit_:
+            main()
+        assert exit_.value.code == 2
+        err = capsys.readouterr().err
+        assert "pip install 'pvfh-swarm[view]'" in err and len(err.strip().splitlines()) == 1, err
     assert not list(tmp_path.glob("*.mcap"))  # refused before any run
 
 
@@ -368,14 +371,25 @@ def test_only_the_view_imports_foxglove_sdk() -> None:
     assert out.stdout.strip() == "[]"
 
 
-def test_bad_replay_input_exits_2(tmp_path: Path) -> None:
+def test_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from pvfh_swarm.orchestrator.view_cli import app
+
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap")
-    for argv in ([str(bad)], [str(tmp_path / "missing.mcap")], [], [str(bad), "--connect", "tcp/127.0.0.1:1"]):
-        argv = [sys.executable, "-m", "pvfh_swarm.orchestrator.view_cli", *argv]
-        proc = subprocess.run(argv, capture_output=True, text=True, timeout=60)
-        assert proc.returncode == 2, (argv, proc.stderr)
-        assert proc.stderr.startswith("error:") and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    for argv in (
+        [str(bad)],
+        [str(tmp_path / "missing.mcap")],
+        [],
+        [str(bad), "--connect", "tcp/127.0.0.1:1"],
+        ["--connect", "tcp/127.0.0.1:1"],
+        ["--connect", "tcp/127.0.0.1:1", "--run-id", "bad id"],
+        ["--connect", "tcp/127.0.0.1:1", "--run-id", "r", "--user", "recorder"],
+    ):
+        result = CliRunner().invoke(app, argv)
+        assert result.exit_code == 2, (argv, result.output)
+        assert result.stderr.startswith("error:") and len(result.stderr.strip().splitlines()) == 1, result.stderr
 
 
 def test_the_layout_shows_the_scene_topics() -> None:
@@ -396,3 +410,18 @@ def test_the_layout_shows_the_scene_topics() -> None:
 def test_layout_is_package_data() -> None:
     assert layout_path().is_file()
     assert os.path.basename(layout_path()) == "pvfh-swarm.json"
+
+
+def test_the_server_speaks_the_sdk_subprotocol_only() -> None:
+    """foxglove-sdk 0.30 picks `foxglove.sdk.v1` when offered both, and refuses `foxglove.websocket.v1` alone."""
+    from websockets.exceptions import InvalidStatus
+
+    s = load_run_scenario("sim1", robots=None, max_steps=None)
+    with LiveView(s, 0) as view:
+        both = FoxgloveClient.open(view.ws_url, ("foxglove.websocket.v1", SUBPROTOCOL))
+        try:
+            assert both.subprotocol == SUBPROTOCOL
+        finally:
+            both.close()
+        with pytest.raises(InvalidStatus):
+            FoxgloveClient.open(view.ws_url, ("foxglove.websocket.v1",))
