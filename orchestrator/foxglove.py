@@ -9,13 +9,13 @@ foxglove-sdk here: every log has these channels, with or without the `view`
 extra. How to open a log: `docs/FOXGLOVE.md`.
 
 One difference from the live view: the file holds the coverage grid every
-`FILE_COVERAGE_EVERY` steps (and after the final event), not every step, so it
-costs a log about a tenth of its size rather than doubling it.
+`FILE_COVERAGE_EVERY` steps and at the last step (`finish`), not every step:
+every step, it would weigh as much as the rest of the channels.
 """
 
 from __future__ import annotations
 
-from typing import Protocol
+from collections.abc import Callable
 
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.recorder import ChannelSchema, McapRecorder
@@ -26,6 +26,7 @@ from pvfh_swarm.orchestrator.scene import (
     ROBOTS_TOPIC,
     SCENE_TOPIC,
     SCHEMA_ENCODING,
+    Frame,
     SceneBuilder,
 )
 from pvfh_swarm.protocol.messages import Message
@@ -36,19 +37,11 @@ __all__ = [
     "ROBOTS_TOPIC",
     "SCENE_TOPIC",
     "FoxgloveMirror",
-    "MessageObserver",
     "fan_out",
 ]
 
 FILE_COVERAGE_EVERY = 10
 """The log holds the coverage grid at every step that is a multiple of this."""
-
-
-class MessageObserver(Protocol):
-    """Anything that follows a run's decoded messages in bus order (the mirror, the live view)."""
-
-    def on_message(self, msg: Message, log_time_ns: int) -> None:
-        """Take one message of the run."""
 
 
 class FoxgloveMirror:
@@ -68,20 +61,25 @@ class FoxgloveMirror:
 
     def on_message(self, msg: Message, log_time_ns: int) -> None:
         """Take one message of the run."""
-        for frame in self.builder.on_message(msg, log_time_ns):
+        self._write(self.builder.on_message(msg, log_time_ns))
+
+    def finish(self) -> None:
+        """The run is over: write the last step's coverage grid if the file lacks it."""
+        self._write(self.builder.final_frames())
+
+    def _write(self, frames: list[Frame]) -> None:
+        for frame in frames:
             self.rec.write(frame.topic, frame.payload(), frame.log_time_ns)
 
 
-class _FanOut:
-    def __init__(self, observers: tuple[MessageObserver, ...]) -> None:
-        self.observers = observers
+def fan_out(*mirrors: Callable[[Message, int], None] | None) -> Callable[[Message, int], None]:
+    """One callable that hands each (message, log time) to every one of `mirrors` in turn (None ones left out)."""
+    present = tuple(m for m in mirrors if m is not None)
+    if len(present) == 1:
+        return present[0]
 
-    def on_message(self, msg: Message, log_time_ns: int) -> None:
-        for observer in self.observers:
-            observer.on_message(msg, log_time_ns)
+    def each(msg: Message, log_time_ns: int) -> None:
+        for mirror in present:
+            mirror(msg, log_time_ns)
 
-
-def fan_out(*observers: MessageObserver | None) -> MessageObserver:
-    """One observer that hands every message to each of `observers` in turn (None ones left out)."""
-    present = tuple(o for o in observers if o is not None)
-    return present[0] if len(present) == 1 else _FanOut(present)
+    return each

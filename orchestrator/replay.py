@@ -19,7 +19,6 @@ the steps between).
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from dataclasses import dataclass, field
@@ -30,7 +29,8 @@ from pvfh_swarm.analysis.logread import read_log
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.run import prepare_scenario
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.orchestrator.recorder import MESSAGE_ENCODING, METADATA_NAME, SCENARIO_ATTACHMENT
+from pvfh_swarm.orchestrator.logformat import RUN_METADATA, SCENARIO_ATTACHMENT, LogFormatError, RunMetadata
+from pvfh_swarm.orchestrator.recorder import MESSAGE_ENCODING
 from pvfh_swarm.orchestrator.scene import MAP_TOPIC, Frame, SceneBuilder
 from pvfh_swarm.orchestrator.view import DEFAULT_HOST, DEFAULT_PORT, FoxgloveServer, Subscriptions, load_sdk
 from pvfh_swarm.protocol.codec import DecodeError, decode
@@ -80,20 +80,18 @@ class ReplayLog:
             log = read_log(path)
         except ValueError as exc:  # LogError
             raise ReplayError(str(exc)) from None
-        meta = log.metadata.get(METADATA_NAME, {})
+        record = log.metadata.get(RUN_METADATA)
         blob = log.attachments.get(SCENARIO_ATTACHMENT)
-        if blob is None:
-            raise ReplayError(f"{path}: no {SCENARIO_ATTACHMENT} attachment: not a pvfh-swarm log")
+        if record is None or blob is None:
+            raise ReplayError(f"{path}: no {RUN_METADATA} record or {SCENARIO_ATTACHMENT} attachment: not a run log")
         try:
-            overrides = json.loads(meta.get("overrides", "[]"))
-            robots = int(meta["robots"]) if "robots" in meta else None
-            max_steps = int(meta["max_steps"]) if "max_steps" in meta else None
+            meta = RunMetadata.from_record(record)
             scenario = prepare_scenario(
-                blob.decode("utf-8"), meta.get("scenario_source", SCENARIO_ATTACHMENT), overrides, robots, max_steps
+                blob.decode("utf-8"), meta.scenario_source, meta.overrides, meta.robots, meta.max_steps
             )
-        except (ConfigError, ValueError, TypeError, UnicodeDecodeError) as exc:
+        except (LogFormatError, ConfigError, UnicodeDecodeError) as exc:
             raise ReplayError(f"{path}: the run's scenario cannot be rebuilt: {exc}") from None
-        out = cls(path, meta.get("run_id", path.stem), scenario, truncated=log.truncated)
+        out = cls(path, meta.run_id, scenario, truncated=log.truncated)
         pending: list[tuple[int, Message]] = []
         for rec in log.messages:
             if rec.encoding != MESSAGE_ENCODING or not rec.topic.endswith(("/contact", "/world/step", "/event")):

@@ -245,10 +245,23 @@ def _time(ns: int) -> dict[str, int]:
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
+POSITION_DIGITS = 4
+"""Decimals kept of a position shown (0.1 mm): the bus messages in the log keep every digit."""
+ORIENTATION_DIGITS = 6
+"""Decimals kept of a quaternion component shown."""
+
+
 def _pose(x: float, y: float, heading: float = 0.0, z: float = 0.0) -> dict[str, Any]:
+    # Rounded: 17-digit floats would make up half of every frame, for nothing Foxglove can show.
+    p, q = POSITION_DIGITS, ORIENTATION_DIGITS
     return {
-        "position": {"x": x, "y": y, "z": z},
-        "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(heading / 2.0), "w": math.cos(heading / 2.0)},
+        "position": {"x": round(x, p), "y": round(y, p), "z": round(z, p)},
+        "orientation": {
+            "x": 0.0,
+            "y": 0.0,
+            "z": round(math.sin(heading / 2.0), q),
+            "w": round(math.cos(heading / 2.0), q),
+        },
     }
 
 
@@ -381,7 +394,8 @@ class SceneBuilder:
     Args:
         scenario: The run's scenario (field, obstacles, goal, coverage grid).
         coverage_every: Send the coverage grid at every step that is a
-            multiple of this (and after the run's final event); 1: every step.
+            multiple of this, after the run's final event, and in
+            `final_frames`; 1: every step.
         max_grid_side: Most cells a side of the grid shown.
     """
 
@@ -403,6 +417,8 @@ class SceneBuilder:
         self._step_contacts: list[Feedback] = []
         self._segments: list[tuple[float, float, float, float]] = []
         self._grid_sent_step: int | None = None
+        self.last_time_ns = 0
+        """The latest log time of any message seen."""
 
     @property
     def coverage_ratio(self) -> float:
@@ -418,6 +434,7 @@ class SceneBuilder:
             render: Whether a tick yields its step's frames (False: only the
                 state is updated, as when a viewer that fell behind skips a step).
         """
+        self.last_time_ns = max(self.last_time_ns, log_time_ns)
         if isinstance(msg, Feedback):
             prev = self.latest.get(msg.robot)
             x0, y0 = (msg.x, msg.y) if prev is None else (prev.x, prev.y)
@@ -482,6 +499,12 @@ class SceneBuilder:
         }
         frames.append(Frame(TICK_TOPIC, ns, tick_msg))
         return frames
+
+    def final_frames(self) -> list[Frame]:
+        """What the run's end adds: the last step's coverage grid, if it was not sent (`coverage_every` > 1)."""
+        if self.tick is None or self._grid_sent_step == self.tick.step:
+            return []
+        return [self._grid_frame(self.last_time_ns)]
 
     def _grid_frame(self, ns: int) -> Frame:
         cells, factor = grid_cells(self.grid.covered, self.max_grid_side)

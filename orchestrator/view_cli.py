@@ -31,7 +31,7 @@ from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.scene import layout_path
 from pvfh_swarm.orchestrator.view import DEFAULT_HOST, DEFAULT_PORT, ViewUnavailable, load_sdk
 from pvfh_swarm.protocol import keys
-from pvfh_swarm.protocol.bus import Bus
+from pvfh_swarm.protocol.bus import Bus, query_wait
 from pvfh_swarm.protocol.codec import DecodeError, decode
 from pvfh_swarm.protocol.messages import RunInfo
 
@@ -127,7 +127,7 @@ def fetch_run_info(bus: Bus, run: str, timeout_s: float, stop: threading.Event) 
     """Ask the world's queryable for RunInfo until it answers, `timeout_s` passes or `stop` is set."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and not stop.is_set():
-        reply = bus.query(keys.run_info(run), timeout_s=min(1.0, max(0.05, deadline - time.monotonic())))
+        reply = query_wait(bus, keys.run_info(run), min(1.0, max(0.05, deadline - time.monotonic())))
         if reply is None:
             stop.wait(0.05)  # a poll interval between queries
             continue

@@ -77,7 +77,9 @@ class FoxgloveClient:
 
     @classmethod
     def open(cls, url: str, subprotocols: Iterable[str] = (SUBPROTOCOL, LEGACY_SUBPROTOCOL)) -> FoxgloveClient:
-        ws = connect(url, subprotocols=[Subprotocol(p) for p in subprotocols], open_timeout=20, max_size=None)
+        ws = connect(
+            url, subprotocols=[Subprotocol(p) for p in subprotocols], open_timeout=20, close_timeout=1, max_size=None
+        )
         return cls(ws.__enter__())  # websockets >= 17.1 wants its context entered
 
     @property

@@ -61,21 +61,21 @@ def check(path: Path, robots: int, steps: int, obstacles: int, final_coverage: f
         assert frame["frame_id"] == "world" and len(frame["poses"]) == robots
         for p in frame["poses"]:
             q = p["orientation"]
-            assert abs(q["z"] ** 2 + q["w"] ** 2 - 1.0) < 1e-9
+            assert abs(q["z"] ** 2 + q["w"] ** 2 - 1.0) < 1e-5  # components rounded to 6 decimals
             assert 0.0 <= p["position"]["x"] <= 20.0 and 0.0 <= p["position"]["y"] <= 20.0
     # The map once, before the first step's other frames.
     (map_frame,) = frames[MAP_TOPIC]
     ids = [e["id"] for e in map_frame[1]["entities"]]
     assert "field" in ids and sum(i.startswith("obstacle") for i in ids) == obstacles
     assert map_frame[0] == ticks[0][0]
-    # The grid every FILE_COVERAGE_EVERY steps, and once more after the run's final event.
+    # The grid every FILE_COVERAGE_EVERY steps, and once at the end for the last step.
     grids = frames[COVERAGE_TOPIC]
     periodic = [stamps[ns] for ns, _ in grids if ns in stamps]
     assert periodic == list(range(0, steps + 1, FILE_COVERAGE_EVERY))
+    assert len(grids) == len(periodic) + (steps % FILE_COVERAGE_EVERY != 0)
     final_grid = decode_grid(grids[-1][1])
-    assert grids[-1][0] not in stamps or steps % FILE_COVERAGE_EVERY == 0
-    assert np.count_nonzero(final_grid == 255) / free_cells() == pytest.approx(final_coverage, abs=0)
-    assert any("run_finished" in m["message"] for _, m in frames[LOG_TOPIC])
+    assert np.count_nonzero(final_grid == 255) / free_cells() == final_coverage
+    assert any("run_started" in m["message"] for _, m in frames[LOG_TOPIC])
     return frames
 
 

@@ -3,20 +3,22 @@
 from __future__ import annotations
 
 import ast
+import itertools
 import math
+import random
 from pathlib import Path
 
-import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy import stats
 
 from pvfh_swarm.agent.policies import POLICY_NAMES, REGISTRY, make_policy
 from pvfh_swarm.agent.policies.backstep import BackStep
 from pvfh_swarm.agent.policies.pvfh import ProbabilisticVFH
 from pvfh_swarm.agent.policies.stress import StressBased
 from pvfh_swarm.agent.policies.vfh import ConventionalVFH
-from pvfh_swarm.agent.rng import RandomStream
+from pvfh_swarm.agent.rng import RandomStream, robot_seed
 from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState, wrap_angle
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.policies import PvfhConfig, StressConfig, VfhConfig, policy_config
@@ -27,20 +29,19 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 class _Scripted:
-    """A stand-in numpy Generator whose `random` hands out scripted uniforms."""
+    """A stand-in uniform source that hands out scripted uniforms, one per call."""
 
     def __init__(self, values: list[float]) -> None:
         self.values = list(values)
 
-    def random(self, n: int) -> np.ndarray:
-        out, self.values = self.values[:n], self.values[n:]
-        if not out:
+    def __call__(self) -> float:
+        if not self.values:
             raise AssertionError("the test's scripted uniforms ran out")
-        return np.array(out)
+        return self.values.pop(0)
 
 
 def scripted(*values: float) -> RandomStream:
-    return RandomStream(_Scripted(list(values)))  # type: ignore[arg-type]
+    return RandomStream(_Scripted(list(values)))
 
 
 def u_for_rayleigh(d: float, sigma: float = 1.0) -> float:
@@ -118,6 +119,58 @@ def test_streams_are_deterministic_and_differ_by_robot() -> None:
     assert [s0.uniform() for _ in range(5)] != [s1.uniform() for _ in range(5)]
     other_seed = RandomStream.for_robot(8, 3)
     assert other_seed.uniform() != a[0]
+
+
+def test_stream_is_the_documented_derivation() -> None:
+    # MODEL.md: robot i of a run seeded s draws random.Random(b"pvfh-swarm/rng/v1 s i").random().
+    assert robot_seed(7, 3) == b"pvfh-swarm/rng/v1 7 3"
+    reference = random.Random(b"pvfh-swarm/rng/v1 7 3")
+    stream = RandomStream.for_robot(7, 3)
+    assert [stream.uniform() for _ in range(100)] == [reference.random() for _ in range(100)]
+    assert stream.drawn == 100
+    stream.rayleigh(1.0)  # a derived variate uses exactly one uniform
+    assert stream.drawn == 101
+
+
+STAT_SEEDS = (0, 1, 7, 12345, 2**31 - 2)
+"""Fixed seeds: the statistical checks below are deterministic and cannot flake."""
+STAT_DRAWS = 4000
+
+
+def _draws(seed: int, robot: int, n: int = STAT_DRAWS) -> list[float]:
+    stream = RandomStream.for_robot(seed, robot)
+    return [stream.uniform() for _ in range(n)]
+
+
+@pytest.mark.parametrize("seed", STAT_SEEDS)
+def test_streams_are_uniform(seed: int) -> None:
+    for robot in (0, 1, 499):
+        u = _draws(seed, robot)
+        assert all(0.0 <= x < 1.0 for x in u)
+        assert stats.kstest(u, "uniform").pvalue > 1e-3, (seed, robot)
+
+
+@pytest.mark.parametrize("seed", STAT_SEEDS)
+def test_streams_of_neighbouring_robots_and_seeds_are_uncorrelated(seed: int) -> None:
+    # Under independence r ~ N(0, 1/n): 5 sigma is a loose bound that a shared or
+    # shifted stream (r near 1, or a lag) would fail at once.
+    bound = 5.0 / math.sqrt(STAT_DRAWS)
+    streams = {(s, i): _draws(s, i) for s in (seed, seed + 1) for i in (0, 1)}
+    for (ka, a), (kb, b) in itertools.combinations(streams.items(), 2):
+        assert abs(stats.pearsonr(a, b).statistic) < bound, (ka, kb)
+        for lag in (1, 2):  # one stream is not the other shifted by a draw or two
+            assert abs(stats.pearsonr(a[lag:], b[:-lag]).statistic) < bound, (ka, kb, lag)
+            assert abs(stats.pearsonr(a[:-lag], b[lag:]).statistic) < bound, (ka, kb, lag)
+
+
+def test_first_draws_across_robots_and_seeds_are_uniform() -> None:
+    # What a swarm uses at step 1: robot i's first uniform, over the robots of one
+    # seed and over neighbouring seeds of one robot. Neither may follow the id.
+    over_robots = [RandomStream.for_robot(3, i).uniform() for i in range(2000)]
+    over_seeds = [RandomStream.for_robot(s, 0).uniform() for s in range(2000)]
+    for first in (over_robots, over_seeds):
+        assert stats.kstest(first, "uniform").pvalue > 1e-3
+        assert abs(stats.spearmanr(range(len(first)), first).statistic) < 5.0 / math.sqrt(len(first))
 
 
 # ------------------------------------------------------------------ back step
@@ -230,6 +283,47 @@ def test_vfh_heads_for_the_free_sector_nearest_the_centre() -> None:
     # Deterministic: the same inputs give the same move.
     pol2 = ConventionalVFH(WALK)
     assert pol2.decide(state(5.0, 5.0, cx=5.0, cy=15.0), c, scripted(u_for_rayleigh(1.0))) == move
+
+
+def _nearest_free_by_brute_force(smoothed: list[float], goal: float) -> int:
+    """The rule of `choose_sector`, written out over every sector."""
+    n = len(smoothed)
+    free = [k for k, v in enumerate(smoothed) if v <= min(smoothed) + 1e-12]
+    dist = {
+        k: min(abs((k + 0.5) * TWO_PI / n - wrap_angle(goal)), TWO_PI - abs((k + 0.5) * TWO_PI / n - wrap_angle(goal)))
+        for k in free
+    }
+    return min(k for k in free if dist[k] <= min(dist.values()) + 1e-12)
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    smoothed=st.lists(st.sampled_from([0.0, 0.0, 0.5, 1.0]), min_size=1, max_size=80),
+    goal=st.one_of(st.floats(-10.0, 10.0), st.integers(-400, 400)),
+)
+def test_vfh_sector_search_matches_the_rule_over_every_sector(smoothed: list[float], goal: float | int) -> None:
+    # Many ties (few distinct densities); an int goal is that many half sectors:
+    # goals on the sectors' edges and centres, where neighbours tie on distance.
+    goal_rad = goal * math.pi / len(smoothed) if isinstance(goal, int) else goal
+    pol = ConventionalVFH(WALK, VfhConfig(sectors=len(smoothed)))
+    assert pol.choose_sector(smoothed, goal_rad) == _nearest_free_by_brute_force(smoothed, goal_rad)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    h=st.lists(st.one_of(st.just(0.0), st.floats(0.0, 9.0)), min_size=1, max_size=80),
+    lw=st.integers(1, 12),
+)
+def test_vfh_smoothing_is_the_circular_sum(h: list[float], lw: int) -> None:
+    pol = ConventionalVFH(WALK, VfhConfig(sectors=len(h), smoothing_l=lw))
+    n = len(h)
+    expected = []
+    for k in range(n):
+        acc = 0.0
+        for j in range(-(lw - 1), lw):
+            acc += (lw - abs(j)) * h[(k + j) % n]
+        expected.append(acc / (2 * lw + 1))
+    assert pol.smooth(h) == expected  # bit for bit: the same sum in the same order
 
 
 # ------------------------------------------------------------------ p-VFH (Eqs. 4-5)

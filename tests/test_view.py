@@ -10,6 +10,7 @@ LOG.mcap` with play, pause, speed and seek.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import re
@@ -24,6 +25,7 @@ from pathlib import Path
 import pytest
 
 from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.cli import optional_port
 from pvfh_swarm.orchestrator.inproc import run_inproc, run_logged
 from pvfh_swarm.orchestrator.replay import REPLAY_STEP_S, ReplayLog
@@ -276,7 +278,7 @@ def test_replay_plays_pauses_and_seeks_by_step(small_log: Path) -> None:
 def inproc_messages(robots: int | None = None) -> list[Message]:
     s = load_run_scenario("sim2", robots=robots, max_steps=None)
     out: list[Message] = []
-    run_inproc(RunSpec("msgs", s, "pvfh", 1, s.max_steps, "inproc"), lambda key, msg: out.append(msg))
+    run_inproc(RunSpec("msgs", s, "pvfh", 1, s.max_steps, "inproc"), mirror=lambda msg, t: out.append(msg))
     return out
 
 
@@ -286,6 +288,16 @@ def test_a_slow_viewer_drops_steps_and_never_holds_the_caller() -> None:
     s = load_run_scenario("sim2", robots=None, max_steps=None)
     msgs = inproc_messages()
     ticks = [m for m in msgs if isinstance(m, Tick)]
+    # The test session's own heap out of the collector's way: its pauses would be timed too.
+    gc.collect()
+    gc.freeze()
+    try:
+        check_slow_viewer(s, msgs, ticks)
+    finally:
+        gc.unfreeze()
+
+
+def check_slow_viewer(s: Scenario, msgs: list[Message], ticks: list[Tick]) -> None:
     # What rendering every step costs (the work a blocking view would put on the caller).
     builder = SceneBuilder(s)
     t0 = time.perf_counter()
