@@ -25,6 +25,7 @@ from typing import Annotated
 
 import typer
 
+from pvfh_swarm import commands, logs
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.run import prepare_scenario
 from pvfh_swarm.config.scenario import Scenario
@@ -78,12 +79,18 @@ def view(
     timeout: Annotated[float, typer.Option(help="Seconds to keep trying to reach the world.", min=0.1)] = (
         DEFAULT_TIMEOUT_S
     ),
+    log_level: commands.LogLevelOption = "warning",
+    version: commands.VersionOption = False,
 ) -> None:
     """Serve a run to Foxglove: replay LOG (play, pause, seek by step), or --connect to a run going on.
 
     Prints the URL to open in Foxglove and the path of the shipped layout (docs/FOXGLOVE.md).
     Exit 0 when done or interrupted, 1 when the run cannot be reached, 2 on bad input.
     """
+    try:
+        logs.configure("view", commands.check_log_level(log_level))
+    except ValueError as exc:
+        raise _fail(2, str(exc)) from None
     if (log is None) == (connect is None):
         raise _fail(2, "give either a LOG.mcap to replay or --connect ENDPOINT --run-id RUN")
     if log is not None and (run_id or config or user or password_file):
@@ -223,7 +230,7 @@ def _live(
 
 def main() -> None:
     """Console-script entry point."""
-    app(prog_name="pvfh-view")
+    commands.run(app, "pvfh-view")
 
 
 if __name__ == "__main__":
