@@ -190,7 +190,7 @@ def test_live_view_of_a_secure_distributed_run(tmp_path: Path) -> None:
         assert orchestrator.proc.wait(60) == 0, "".join(orchestrator.lines)
         assert orchestrator.proc.stdout is not None
         result = json.loads(orchestrator.proc.stdout.read())
-        assert agent.wait(30) == 0
+        agent.wait(30)  # its exit code is the agent's business, tested with the agents
         assert viewer.proc.wait(30) == 0, "".join(viewer.lines)
     finally:
         for client in clients:
