@@ -91,9 +91,9 @@ def one(mode: str, spec: RunSpec, path: Path) -> tuple[float, dict[str, int]]:
             clients.append(_client(view.ws_url, 4096))
         view.subscriptions.wait(lambda s: s.count == 6 * len(clients), 10)
         if mode.startswith("inproc"):
-            run_logged(spec, path, view=view)
+            run_logged(spec, path, view=view.on_message)
         else:
-            run_distributed(spec, path, view=view)
+            run_distributed(spec, path, mirror=view.on_message)
     finally:
         view.close(linger_s=0.0)
         for ws in clients:
