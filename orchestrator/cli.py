@@ -9,8 +9,9 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
@@ -23,7 +24,14 @@ from pvfh_swarm.orchestrator.runspec import DEFAULT_STEP_DEADLINE_S, OnTick, Run
 from pvfh_swarm.protocol.messages import Tick
 from pvfh_swarm.world.result import format_result
 
+if TYPE_CHECKING:
+    from pvfh_swarm.config.scenario import Scenario
+    from pvfh_swarm.orchestrator.view import LiveView
+
 app = typer.Typer(add_completion=False, no_args_is_help=False, help=__doc__)
+
+VIEW_PORT = 8765
+"""The Foxglove WebSocket port of a bare `--view` (as `orchestrator.view.DEFAULT_PORT`)."""
 
 
 def _stamp() -> str:
@@ -82,6 +90,17 @@ def orchestrate(
         typer.Option(help="With --secure: where credentials are generated (default OUT/<run>.credentials)."),
     ] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace the logs of a --run-id already in --out.")] = False,
+    view: Annotated[
+        int | None,
+        typer.Option(
+            "--view",
+            metavar="[PORT]",
+            help=f"Serve the run live to Foxglove on this port (bare --view: {VIEW_PORT}; 0: any free one); "
+            "needs the 'view' extra, see docs/FOXGLOVE.md.",
+            min=0,
+            max=65535,
+        ),
+    ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON lines.")] = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
     log_level: commands.LogLevelOption = "warning",
@@ -107,6 +126,7 @@ def orchestrate(
         raise typer.Exit(2) from None
     for note in plan.notes:
         print(f"note: {note}", file=sys.stderr)
+    live = _start_view(plan.scenario, view)
     failed = False
     for k, rid in enumerate(plan.run_ids):
         spec = RunSpec(
@@ -121,15 +141,18 @@ def orchestrate(
             step_deadline_s=step_deadline,
         )
         path = out / f"{spec.run_id}.mcap"
+        if live is not None:
+            live.begin_run()
         with _progress(console, progress, spec) as on_tick:
             if inproc:
                 from pvfh_swarm.orchestrator.inproc import run_logged
 
-                result = run_logged(spec, path, on_tick)
+                result = run_logged(spec, path, on_tick, view=None if live is None else live.on_message)
             else:
                 from pvfh_swarm.orchestrator.distributed import run_distributed
 
-                result = run_distributed(spec, path, None, on_tick, external_agents, plan.transport)
+                mirror = None if live is None else live.on_message
+                result = run_distributed(spec, path, None, on_tick, external_agents, plan.transport, mirror)
         failed = failed or result.failed is not None
         if json_out:
             row = result.as_dict()
@@ -137,8 +160,38 @@ def orchestrate(
             print(json.dumps({**row, "log": str(path)}), flush=True)
         else:
             print(format_result(result, plan.scenario.coverage.target_ratio) + f"  [log {path}]", flush=True)
+    if live is not None:
+        live.close()
     if failed:
         raise typer.Exit(1)
+
+
+def _start_view(scenario: Scenario, port: int | None) -> LiveView | None:
+    """The live view on `port` (None: no view); exit 2 naming the extra if foxglove-sdk is missing."""
+    if port is None:
+        return None
+    from pvfh_swarm.orchestrator.scene import layout_path
+    from pvfh_swarm.orchestrator.view import LiveView, ViewUnavailable
+
+    try:
+        live = LiveView(scenario, port)
+    except ViewUnavailable as exc:
+        print(f"error: --view: {exc}", file=sys.stderr)
+        raise typer.Exit(2) from None
+    print(f"Foxglove live view: {live.url}", file=sys.stderr)
+    print(f"  (WebSocket {live.ws_url}; layout {layout_path()})", file=sys.stderr, flush=True)
+    return live
+
+
+def optional_port(args: Sequence[str], flag: str = "--view", default: int = VIEW_PORT) -> list[str]:
+    """`args` with a bare `flag` (not followed by a port number) given `default` (typer has no optional values)."""
+    out = list(args)
+    for i, arg in enumerate(out):
+        if arg == "--":
+            break
+        if arg == flag and (i + 1 == len(out) or not out[i + 1].isdigit()):
+            out[i] = f"{flag}={default}"
+    return out
 
 
 class _progress:
@@ -174,9 +227,9 @@ class _progress:
             self.bar.stop()
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> None:
     """Console-script entry point."""
-    commands.run(app, "pvfh-orchestrate")
+    commands.run(app, "pvfh-orchestrate", optional_port(sys.argv[1:] if argv is None else argv))
 
 
 if __name__ == "__main__":

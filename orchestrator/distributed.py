@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
 from pvfh_swarm.orchestrator.faults import FaultInjector
+from pvfh_swarm.orchestrator.foxglove import fan_out
 from pvfh_swarm.orchestrator.observer import Mirror, RunLog, RunObserver
 from pvfh_swarm.orchestrator.processes import EXIT_GRACE_S, Children, ProcessLauncher, stop_on_signals
 from pvfh_swarm.orchestrator.runspec import OnTick, RunSpec
@@ -198,7 +199,9 @@ class _Run:
             _wait(ready, START_TIMEOUT_S, self.gave_up)
         if self.bus is None or not ready.is_set():
             return _not_started(spec, children, self.stop)
-        observer = self.observer = RunObserver(spec.run_id, self.runlog.write, mirror or self.runlog.mirror.on_message)
+        observer = self.observer = RunObserver(
+            spec.run_id, self.runlog.write, fan_out(self.runlog.mirror.on_message, mirror)
+        )
         launcher = ProcessLauncher(children, lambda r: agent_argv(spec, r, self.endpoint, self.transport, creds))
         injector = FaultInjector(spec, launcher, observer.record)
         observer.follow(injector, on_tick)

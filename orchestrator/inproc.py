@@ -17,6 +17,7 @@ from pathlib import Path
 
 from pvfh_swarm.agent.node import AgentNode
 from pvfh_swarm.orchestrator.faults import FaultInjector
+from pvfh_swarm.orchestrator.foxglove import fan_out
 from pvfh_swarm.orchestrator.observer import Mirror, RunLog, RunObserver, Write
 from pvfh_swarm.orchestrator.processes import stop_on_signals
 from pvfh_swarm.orchestrator.runspec import OnTick, RunSpec
@@ -119,9 +120,12 @@ def run_inproc(
     return dataclasses.replace(result, timings=observer.timings(started_at))
 
 
-def run_logged(spec: RunSpec, path: Path, on_tick: OnTick | None = None) -> RunResult:
-    """`run_inproc` with every message recorded to the MCAP file `path`, the result written last."""
+def run_logged(spec: RunSpec, path: Path, on_tick: OnTick | None = None, view: Mirror | None = None) -> RunResult:
+    """`run_inproc` with every message recorded to the MCAP file `path`, the result written last.
+
+    `view` also gets what the log's Foxglove channels are made of (the live view).
+    """
     with RunLog(spec, path) as log:
-        result = run_inproc(spec, log.write, on_tick, log.mirror.on_message)
+        result = run_inproc(spec, log.write, on_tick, fan_out(log.mirror.on_message, view))
         log.finish(result)
     return result

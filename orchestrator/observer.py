@@ -77,6 +77,7 @@ class RunLog:
     def finish(self, result: RunResult) -> None:
         """Write the result record (a log that already failed stays as it is: readable up to the failure)."""
         with contextlib.suppress(OSError, RuntimeError):
+            self.mirror.finish()
             self.recorder.add_metadata(RESULT_METADATA, result_record(result))
 
     def close(self) -> None:
