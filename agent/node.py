@@ -47,6 +47,9 @@ QUERY_TIMEOUT_S = 1.0
 """How long one RunInfo query waits for an answer."""
 RETRY_S = 0.05
 """Pause between RunInfo queries that got no answer."""
+END_GRACE_S = 2.0
+"""After the world's token goes, how long to wait for its finishing event (they come on different
+Zenoh threads, so the token's end may be seen first) before stopping as failed."""
 
 EXIT_FINISHED, EXIT_FAILED, EXIT_NOT_JOINED = 0, 1, 2
 """Exit codes: the run finished; the world disappeared or the run failed; could not join."""
@@ -101,6 +104,7 @@ class AgentNode:
         self._last_command: bytes | None = None
         self._stray: tuple[int, bytes] | None = None
         self._finishing: tuple[str, int] | None = None
+        self._world_gone = False
         self._pose_key = keys.pose(self.run, robot)
         self._command_key = keys.command(self.run, robot)
         self._event_key = keys.robot_event(self.run, robot)
@@ -234,6 +238,8 @@ class AgentNode:
                 _LOG.info("ignored %s for step %d: this robot is at step %d", ev.name, ev.step, self._last_step)
                 return
             self._finishing = (ev.name, ev.step)  # stop once the world's token goes too
+            if self._world_gone:
+                self._stop_finished()
 
     def _on_world_join(self, key: str) -> None:
         with self._lock:
@@ -241,10 +247,22 @@ class AgentNode:
 
     def _on_world_leave(self, key: str) -> None:
         with self._lock:
+            self._world_gone = True
             if self._finishing is not None:
-                name, step = self._finishing
-                self._stop(f"the world says {name} at step {step}", EXIT_FINISHED if name == "run_finished" else 1)
-            else:
+                self._stop_finished()
+                return
+        with contextlib.suppress(BusClosedError):
+            self.bus.call_later(END_GRACE_S, self._on_world_gone)
+
+    def _stop_finished(self) -> None:
+        """The world's end after its finishing event: stop with the exit code it says (lock held)."""
+        assert self._finishing is not None
+        name, step = self._finishing
+        self._stop(f"the world says {name} at step {step}", EXIT_FINISHED if name == "run_finished" else EXIT_FAILED)
+
+    def _on_world_gone(self) -> None:
+        with self._lock:
+            if self._finishing is None:
                 self._stop("the world disappeared (its liveliness token is gone)", EXIT_FAILED)
 
     def _on_world_timeout(self) -> None:

@@ -78,7 +78,7 @@ def attacker(endpoint: str, run: str, act: Callable[[ZenohBus, Tick], bool]) -> 
 def test_a_forged_run_finished_is_not_the_result(tmp_path: Path) -> None:
     """1: a valid-looking run_finished on the bus (success at step 5) neither ends the run nor becomes its result."""
     endpoint, run = f"tcp/127.0.0.1:{free_tcp_port()}", "forged-end"
-    s = spec(run, 4, 40)
+    s = spec(run, 4, 300)  # long enough that the forged event lands mid-run
     fake = dataclasses.replace(s.failed("x"), success=True, steps=5, steps_run=5, failed=None)
 
     def forge(bus: ZenohBus, tick: Tick) -> bool:
@@ -90,17 +90,17 @@ def test_a_forged_run_finished_is_not_the_result(tmp_path: Path) -> None:
     t = attacker(endpoint, run, forge)
     result = run_distributed(s, tmp_path / "f.mcap", listen=endpoint)
     t.join(30)
-    assert result.failed is None and result.steps_run == 40 and not result.success
+    assert result.failed is None and result.steps_run == 300 and not result.success
     assert "ignored a forged run_finished" in (tmp_path / "f.log").read_text()
     row = read_run(tmp_path / "f.mcap")[0]
-    assert row.steps_run == 40 and not row.success and row.failure is None
+    assert row.steps_run == 300 and not row.success and row.failure is None
     assert result.robots_lost == ()  # no agent took the forged event for the end
 
 
 def test_a_burst_of_forged_feedback_keeps_a_robot_out_for_at_most_a_deadline(tmp_path: Path) -> None:
     """6: feedback for every future step, sent to robot 3 at once; it resynchronises to the world's repeat."""
     endpoint, run = f"tcp/127.0.0.1:{free_tcp_port()}", "forged-fb"
-    s = dataclasses.replace(spec(run, 4, 30), step_deadline_s=1.0)
+    s = dataclasses.replace(spec(run, 4, 300), step_deadline_s=1.0)  # long enough that the burst lands mid-run
 
     def burst(bus: ZenohBus, tick: Tick) -> bool:
         if tick.step < 3:
@@ -117,7 +117,7 @@ def test_a_burst_of_forged_feedback_keeps_a_robot_out_for_at_most_a_deadline(tmp
     result = run_distributed(s, tmp_path / "b.mcap", listen=endpoint)
     took = time.monotonic() - start
     t.join(30)
-    assert result.failed is None and result.steps_run == 30 and result.robots_lost == ()
+    assert result.failed is None and result.steps_run == 300 and result.robots_lost == ()
     assert result.missed_deadlines <= 2, result  # locked out for one step at most, and counted
     missed = [e for e in events(tmp_path / "b.mcap") if e.name == "deadline_missed"]
     assert len(missed) == result.missed_deadlines
