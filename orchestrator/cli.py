@@ -101,6 +101,14 @@ def orchestrate(
             max=65535,
         ),
     ] = None,
+    view_wait: Annotated[
+        float,
+        typer.Option(help="With --view: seconds to wait for a Foxglove client before the run starts (0: none)."),
+    ] = 60.0,
+    step_period: Annotated[
+        float | None,
+        typer.Option(help="Least seconds between two steps (default 0; with --view 0.1: a watchable pace)."),
+    ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON lines.")] = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
     log_level: commands.LogLevelOption = "warning",
@@ -109,9 +117,11 @@ def orchestrate(
     """Run a scenario: the world and one process per robot (or --inproc), logged to MCAP."""
     console = Console(stderr=True)
     flags = Flags(
-        scenario, robots, policy, seed, runs, max_steps, out, inproc, tuple(param or ()), step_deadline, listen,
-        tuple(kill or ()), chaos, respawn, external_agents, run_id, lease_ms, secure, insecure, credentials_dir,
-        overwrite,
+        scenario=scenario, robots=robots, policy=policy, seed=seed, runs=runs, max_steps=max_steps, out=out,
+        inproc=inproc, overrides=tuple(param or ()), step_deadline_s=step_deadline, step_period_s=step_period,
+        view=view, listen=listen, kills=tuple(kill or ()), chaos=chaos, respawn=respawn,
+        external_agents=external_agents, run_id=run_id, lease_ms=lease_ms, secure=secure, insecure=insecure,
+        credentials_dir=credentials_dir, overwrite=overwrite,
     )  # fmt: skip
     try:
         logs.configure("orchestrator", commands.check_log_level(log_level))
@@ -127,6 +137,9 @@ def orchestrate(
     for note in plan.notes:
         print(f"note: {note}", file=sys.stderr)
     live = _start_view(plan.scenario, view)
+    if live is not None and view_wait > 0:
+        print(f"waiting up to {view_wait:g} s for a Foxglove client (--view-wait)", file=sys.stderr)
+        live.subscriptions.wait(lambda subs: subs.count > 0, view_wait)
     failed = False
     for k, rid in enumerate(plan.run_ids):
         spec = RunSpec(
@@ -139,6 +152,7 @@ def orchestrate(
             overrides=flags.overrides,
             faults=plan.faults,
             step_deadline_s=step_deadline,
+            step_period_s=plan.step_period_s,
         )
         path = out / f"{spec.run_id}.mcap"
         if live is not None:

@@ -78,6 +78,8 @@ def world_argv(spec: RunSpec, listen: str, transport: Transport, creds: Credenti
     argv += ["--scenario", spec.scenario.source, "--robots", str(spec.robots), "--seed", str(spec.seed)]
     argv += ["--max-steps", str(spec.max_steps), "--policy", spec.policy, "--listen", listen]
     argv += ["--step-deadline", repr(spec.step_deadline_s), "--wait-recorder", *spec.faults.argv()]
+    if spec.step_period_s > 0:
+        argv += ["--step-period", repr(spec.step_period_s)]
     for item in spec.overrides:
         argv += ["--set", item]
     if transport.lease_ms is not None:

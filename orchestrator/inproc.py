@@ -12,6 +12,7 @@ fails, or a signal stops the run).
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from pvfh_swarm.orchestrator.processes import stop_on_signals
 from pvfh_swarm.orchestrator.runspec import OnTick, RunSpec
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.memory import InMemoryBus, InMemoryNetwork
+from pvfh_swarm.protocol.messages import Tick
 from pvfh_swarm.world.node import WorldNode
 from pvfh_swarm.world.result import RunResult
 
@@ -94,7 +96,7 @@ def run_inproc(
     launcher = MemoryLauncher(net, spec, world_bus)
     observer = RunObserver(spec.run_id, write, mirror)
     injector = FaultInjector(spec, launcher, observer.record)
-    observer.follow(injector, on_tick)
+    observer.follow(injector, _paced(spec.step_period_s, on_tick) if spec.step_period_s > 0 else on_tick)
     observer_bus = net.bus()
     stop: list[str] = []
     try:
@@ -129,3 +131,18 @@ def run_logged(spec: RunSpec, path: Path, on_tick: OnTick | None = None, view: M
         result = run_inproc(spec, log.write, on_tick, fan_out(log.mirror.on_message, view))
         log.finish(result)
     return result
+
+
+def _paced(period_s: float, on_tick: OnTick | None) -> OnTick:
+    """An on_tick that holds the (virtual-time) run so that steps come at most every `period_s` of wall time."""
+    last = [-math.inf]
+
+    def paced(tick: Tick) -> None:
+        wait_s = last[0] + period_s - time.perf_counter()
+        if wait_s > 0:
+            time.sleep(wait_s)  # the in-process run has no clock of its own to wait on: it is this thread
+        last[0] = time.perf_counter()
+        if on_tick is not None:
+            on_tick(tick)
+
+    return paced

@@ -36,6 +36,10 @@ MAX_LEASE_MS = 3_600_000
 """Longest Zenoh lease (an hour)."""
 MAX_RUNS = 100_000
 """Most runs one command does."""
+MAX_STEP_PERIOD_S = 60.0
+"""Longest pause between steps."""
+VIEW_STEP_PERIOD_S = 0.1
+"""With `--view` and no `--step-period`: 10 steps a second, a pace a person can follow."""
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,8 @@ class Flags:
     inproc: bool = False
     overrides: tuple[str, ...] = ()
     step_deadline_s: float = DEFAULT_STEP_DEADLINE_S
+    step_period_s: float | None = None
+    view: int | None = None
     listen: str | None = None
     kills: tuple[str, ...] = ()
     chaos: float = 0.0
@@ -72,6 +78,8 @@ class Plan:
     scenario: Scenario
     faults: FaultPlan
     transport: Transport
+    step_period_s: float
+    """The least wall time between steps (a live view's default: `VIEW_STEP_PERIOD_S`)."""
     run_ids: tuple[str | None, ...]
     """Each run's id, None where it is made when the run starts (scenario-policy-s<seed>-<time>)."""
     notes: list[str] = field(default_factory=list)
@@ -104,7 +112,10 @@ def prepare(flags: Flags) -> Plan:
     if flags.listen is not None and not flags.inproc:
         check_listen(flags.listen)
     transport = Transport(flags.listen, flags.lease_ms, secure, flags.credentials_dir)
-    return Plan(scen, faults, transport, run_ids, notes)
+    period = flags.step_period_s
+    if period is None:
+        period = VIEW_STEP_PERIOD_S if flags.view is not None else 0.0
+    return Plan(scen, faults, transport, period, run_ids, notes)
 
 
 def _check_runtime(flags: Flags, robots: int, faults: FaultPlan) -> None:
@@ -113,6 +124,9 @@ def _check_runtime(flags: Flags, robots: int, faults: FaultPlan) -> None:
         raise ValueError(
             f"--step-deadline {flags.step_deadline_s}: expected seconds in [0.01, {MAX_STEP_DEADLINE_S:g}]"
         )
+    period = flags.step_period_s
+    if period is not None and not (math.isfinite(period) and 0.0 <= period <= MAX_STEP_PERIOD_S):
+        raise ValueError(f"--step-period {period}: expected seconds in [0, {MAX_STEP_PERIOD_S:g}]")
     if not 0 <= flags.external_agents <= robots:
         raise ValueError(f"--external-agents {flags.external_agents}: expected 0..{robots} (the robot count)")
     if flags.external_agents and faults.chaos_rate:

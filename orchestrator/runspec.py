@@ -34,6 +34,7 @@ class RunSpec:
         overrides: The "section.key=value" overrides the scenario was built with.
         faults: Robots lost on purpose.
         step_deadline_s: How long the world waits for every live agent each step.
+        step_period_s: The least wall time between two steps (0: as fast as possible; a live view sets it).
     """
 
     run_id: str
@@ -45,6 +46,7 @@ class RunSpec:
     overrides: tuple[str, ...] = ()
     faults: FaultPlan = NO_FAULTS
     step_deadline_s: float = DEFAULT_STEP_DEADLINE_S
+    step_period_s: float = 0.0
 
     @property
     def robots(self) -> int:

@@ -47,6 +47,9 @@ def world(
     connect: Annotated[list[str] | None, typer.Option(help="Router endpoint to connect to instead.")] = None,
     config: Annotated[str | None, typer.Option(help="Zenoh JSON5 config file (overrides defaults).")] = None,
     step_deadline: Annotated[float, typer.Option(help="Seconds to wait for every command each step.", min=0.01)] = 2.0,
+    step_period: Annotated[
+        float, typer.Option(help="Least seconds between two steps (0: as fast as the robots answer).", min=0.0)
+    ] = 0.0,
     join_timeout: Annotated[float, typer.Option(help="Seconds to wait for every robot to join.", min=0.1)] = (
         DEFAULT_JOIN_TIMEOUT_S
     ),
@@ -117,7 +120,14 @@ def world(
         raise typer.Exit(2) from None
     wait_for = [keys.alive_recorder(run_id)] if wait_recorder else []
     node = WorldNode(
-        bus, info, scen, step_deadline_s=step_deadline, join_timeout_s=join_timeout, wait_for=wait_for, faults=faults
+        bus,
+        info,
+        scen,
+        step_deadline_s=step_deadline,
+        join_timeout_s=join_timeout,
+        wait_for=wait_for,
+        faults=faults,
+        step_period_s=step_period,
     )
 
     def on_signal(signum: int, frame: object) -> None:

@@ -82,6 +82,8 @@ class WorldNode:
             the run fails if one leaves while it runs.
         resend_after_s: Repeat a step's feedback to robots that have not answered after this.
         faults: Robots lost on purpose (`--kill`, `--chaos`, `--respawn`).
+        step_period_s: The least wall time between two steps' feedback (0: as fast as the robots
+            answer); paces a run for someone watching it live.
     """
 
     def __init__(
@@ -94,6 +96,7 @@ class WorldNode:
         wait_for: Iterable[str] = (),
         resend_after_s: float = DEFAULT_RESEND_AFTER_S,
         faults: FaultPlan = NO_FAULTS,
+        step_period_s: float = 0.0,
     ) -> None:
         self.bus = bus
         self.info = run_info
@@ -104,6 +107,8 @@ class WorldNode:
         self.join_timeout_s = join_timeout_s
         self.resend_after_s = resend_after_s
         self.faults = faults
+        self.step_period_s = step_period_s
+        self._last_publish_s = -math.inf
         self.wait_for = frozenset(wait_for)
         self.phase = Phase.JOINING
         self.missed = 0
@@ -386,6 +391,10 @@ class WorldNode:
                 if self.faults.respawn:
                     self._respawn.update(lost)
                     self._respawn_deadline_s = self.bus.now() + self.join_timeout_s
+        wait_s = self._last_publish_s + self.step_period_s - self.bus.now()
+        if wait_s > 0:  # paced: the next feedback goes out when the period is over
+            self._set_timer(wait_s, lambda: self._publish(outcome))
+            return
         self._publish(outcome)
 
     def _publish(self, outcome: StepOutcome) -> None:
@@ -400,7 +409,7 @@ class WorldNode:
             self._event(ev)
         publish(keys.tick(self.run), encode(outcome.tick))
         self._final = self.engine.done
-        now = self.bus.now()
+        now = self._last_publish_s = self.bus.now()
         p = self._pending
         p.deadline_s = now + self.step_deadline_s
         p.resend_s = now + self.resend_after_s
