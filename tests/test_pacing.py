@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import time
 from pathlib import Path
 
@@ -30,7 +31,7 @@ def test_steps_come_no_faster_than_the_period(tmp_path: Path, transport: str) ->
     runner = run_logged if transport == "inproc" else run_distributed
     result = runner(spec, tmp_path / "p.mcap", on_tick=on_tick)  # type: ignore[operator]
     assert result.failed is None and [step for step, _ in seen] == list(range(9))
-    gaps = [b - a for (_, a), (_, b) in zip(seen, seen[1:], strict=False)]
+    gaps = [b - a for (_, a), (_, b) in itertools.pairwise(seen)]
     assert min(gaps) >= PERIOD_S * 0.9, gaps  # a lower bound: pacing, not speed
     unpaced = run_logged(
         dataclasses.replace(spec, run_id="free", transport="inproc", step_period_s=0.0), tmp_path / "f.mcap"
