@@ -5,7 +5,7 @@ path; `parse_scenario` reads TOML text, with "section.key=value" overrides
 applied on top. Everything is checked once, here: types and ranges (the
 schema's `Range` annotations), obstacles (simple polygons, bounded sizes),
 the coverage grid's size, start positions in free space, the centre inside
-the field, and every policy table (`pvfh_swarm.config.policies`).
+the field, and every policy table, plugins' included (`pvfh_swarm.config.policies`).
 """
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ def parse_scenario(text: str, source: str = "<string>", overrides: Sequence[str]
     Raises:
         ConfigError: naming the source, field, line and what was expected.
     """
-    from pvfh_swarm.config.policies import policy_sections, validate_policy_tables
+    from pvfh_swarm.config.policies import plugin_sections, policy_sections, validate_policy_tables
 
     if len(text.encode("utf-8")) > MAX_SCENARIO_BYTES:
         raise ConfigError(f"{source}: a scenario file of at most {MAX_SCENARIO_BYTES // 1024} KiB expected")
@@ -151,9 +151,11 @@ def parse_scenario(text: str, source: str = "<string>", overrides: Sequence[str]
         apply_override(data, item)
     where = Where(source, text)
     known = {*TOP_KEYS, *SECTIONS, *policy_sections()}
-    unknown = sorted(set(data) - known)
+    plugins = plugin_sections(set(data) - known)  # tables named after installed policy plugins
+    unknown = sorted(set(data) - known - set(plugins))
     if unknown:
-        raise where.child(unknown[0]).error("one of the known keys " + ", ".join(sorted(known)))
+        known_s = ", ".join(sorted(known))
+        raise where.child(unknown[0]).error(f"one of the known keys {known_s}, or an installed policy plugin's name")
     for key in ("name", "robots", "max_steps", "measure"):
         if key not in data:
             raise where.child(key).error("this key to be present")
@@ -191,7 +193,7 @@ def parse_scenario(text: str, source: str = "<string>", overrides: Sequence[str]
         start=_section(StartConfig, data, "start", where),
         walk=_section(WalkConfig, data, "walk", where),
         obstacles=tuple(_obstacle(t, where.child("obstacles").child(i)) for i, t in enumerate(raw_obstacles)),
-        policy_params=validate_policy_tables(data, where),
+        policy_params=validate_policy_tables(data, where, plugins),
         source=source,
         text=text,
     )
