@@ -78,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
         allow_abbrev=False,
     )
     ap.add_argument("--id", type=_number(int, "an integer", 0), required=True, help="This robot's id (0..N-1).")
-    ap.add_argument("--policy", help="Policy (default: the run's).")
+    ap.add_argument("--policy", help="Policy, a built-in or an installed plugin (default: the run's).")
     ap.add_argument(
         "--connect",
         action="append",
@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         keys.check_run_id(args.run_id)
         if args.policy is not None:
-            check_policy_name(args.policy)
+            check_policy_name(args.policy, scan=False)  # a built-in name reads no entry points
     except ValueError as exc:  # InvalidKey and ConfigError are ValueErrors; both name the flag or id
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE

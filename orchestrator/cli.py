@@ -41,7 +41,10 @@ def _stamp() -> str:
 @app.command()
 def orchestrate(
     robots: Annotated[int | None, typer.Option(help="Number of robots (default: the scenario's).", min=1)] = None,
-    policy: Annotated[str, typer.Option(help=f"Obstacle-avoidance policy: {', '.join(BUILTIN_POLICIES)}.")] = "pvfh",
+    policy: Annotated[
+        str,
+        typer.Option(help=f"Obstacle-avoidance policy: {', '.join(BUILTIN_POLICIES)}, or an installed plugin's name."),
+    ] = "pvfh",
     scenario: Annotated[str, typer.Option(help="Shipped scenario name (sec3, sim1, sim2) or a TOML path.")] = "sim2",
     seed: Annotated[int, typer.Option(help="Run seed; run k of --runs uses seed + k.", min=0)] = 1,
     runs: Annotated[int, typer.Option(help="Number of runs.", min=1)] = 1,
