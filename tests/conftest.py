@@ -1,13 +1,54 @@
-"""Shared fixtures: no test may leave a process behind."""
+"""Shared fixtures: no test may leave a process behind; the example policy plugin is installed."""
 
 from __future__ import annotations
 
 import contextlib
+import importlib
+import json
 import os
+import subprocess
+import sys
 from collections.abc import Iterator
+from importlib import metadata
 from pathlib import Path
 
 import pytest
+
+EXAMPLE_PLUGIN = Path(__file__).resolve().parents[1] / "examples" / "policy-plugin"
+"""The example policy plugin (`wallfollow`), which the tests run like any policy."""
+EXAMPLE_DIST = "pvfh-wallfollow"
+
+
+def _example_installed() -> bool:
+    """Whether this environment has the example plugin installed, editable, from this checkout."""
+    try:
+        direct_url = metadata.distribution(EXAMPLE_DIST).read_text("direct_url.json")
+    except metadata.PackageNotFoundError:
+        return False
+    info = json.loads(direct_url or "{}")
+    return bool(info.get("dir_info", {}).get("editable")) and info.get("url") == EXAMPLE_PLUGIN.as_uri()
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Install examples/policy-plugin into the test environment, editable, unless it is there already.
+
+    Before collection, so that the policy contract tests parametrise over it. Offline: no
+    dependencies and no build isolation (setuptools comes with the test extra).
+    """
+    del config
+    if _example_installed():
+        return
+    argv = [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "-e"]
+    subprocess.run([*argv, str(EXAMPLE_PLUGIN)], check=True, capture_output=True, timeout=300)
+    # This interpreter read its .pth files when it started: put the new one's paths on
+    # sys.path the way `site` would have (later processes read it themselves).
+    for file in metadata.distribution(EXAMPLE_DIST).files or ():
+        if file.suffix == ".pth":
+            for line in Path(str(file.locate())).read_text().splitlines():
+                if line.strip() and not line.startswith(("#", "import")) and line not in sys.path:
+                    sys.path.append(line.strip())
+    importlib.invalidate_caches()
+    assert _example_installed(), f"could not install {EXAMPLE_PLUGIN}"
 
 
 def child_pids() -> set[int]:
