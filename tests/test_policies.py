@@ -1,8 +1,14 @@
-"""The paper's equations (1)-(5), the walk and the policy contract, by hand-computed values."""
+"""The paper's equations (1)-(5), the walk and the policy contract, by hand-computed values.
+
+The contract checks (valid moves, determinism under a seed, no world access)
+run over every policy: the built-ins and every installed plugin (the test
+environment has examples/policy-plugin, see conftest.py).
+"""
 
 from __future__ import annotations
 
 import ast
+import importlib.util
 import itertools
 import math
 import random
@@ -21,11 +27,15 @@ from pvfh_swarm.agent.policies.vfh import ConventionalVFH
 from pvfh_swarm.agent.rng import RandomStream, robot_seed
 from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState, wrap_angle
 from pvfh_swarm.config.fields import ConfigError
-from pvfh_swarm.config.policies import PvfhConfig, StressConfig, VfhConfig, policy_config
+from pvfh_swarm.config.policies import PvfhConfig, StressConfig, VfhConfig, installed_plugins, policy_config
 from pvfh_swarm.config.scenario import WalkConfig
 from pvfh_swarm.protocol.messages import Contact
 
 ROOT = Path(__file__).resolve().parents[1]
+PLUGINS = installed_plugins()
+"""The installed policy plugins (entry points, not loaded), read once at collection."""
+ALL_POLICIES = (*POLICY_NAMES, *(e.name for e in PLUGINS))
+"""Every policy the contract checks cover: the built-ins, then the plugins."""
 
 
 class _Scripted:
@@ -414,26 +424,36 @@ def test_every_policy_module_is_registered() -> None:
     assert set(POLICY_NAMES) == {"none", "backstep", "stress", "vfh", "pvfh"}
 
 
-def test_policies_never_import_the_world_or_the_transport() -> None:
-    forbidden = (
-        "pvfh_swarm.world.engine",
-        "pvfh_swarm.world.geometry",
-        "pvfh_swarm.world.coverage",
-        "zenoh",
-        "msgpack",
-        "mcap",
-        "time",
-    )
-    for path in (ROOT / "agent" / "policies").glob("*.py"):
-        tree = ast.parse(path.read_text())
-        for node in ast.walk(tree):
-            names = []
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                names = [node.module]
-            for n in names:
-                assert not any(n == f or n.startswith(f + ".") for f in forbidden), f"{path.name} imports {n}"
+FORBIDDEN_IN_POLICIES = ("pvfh_swarm.world", "pvfh_swarm.orchestrator", "zenoh", "msgpack", "mcap", "time")
+"""What no policy module may import: the world, the transport, the log, a clock."""
+
+
+def _plugin_sources(module: str) -> list[Path]:
+    """The source files of a plugin's module (every .py of its package), found without importing it."""
+    spec = importlib.util.find_spec(module.split(".", 1)[0])
+    assert spec is not None and spec.origin is not None, f"cannot find plugin module {module}"
+    origin = Path(spec.origin)
+    return sorted(origin.parent.rglob("*.py")) if origin.name == "__init__.py" else [origin]
+
+
+POLICY_SOURCES = [
+    *((p.name, p) for p in sorted((ROOT / "agent" / "policies").glob("*.py"))),
+    *((f"{e.name}:{p.name}", p) for e in PLUGINS for p in _plugin_sources(e.value.split(":", 1)[0])),
+]
+"""(label, file) of every policy module, built-in and plugin."""
+
+
+@pytest.mark.parametrize(("label", "path"), POLICY_SOURCES, ids=[label for label, _ in POLICY_SOURCES])
+def test_policies_never_import_the_world_or_the_transport(label: str, path: Path) -> None:
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        names = []
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names = [node.module]
+        for n in names:
+            assert not any(n == f or n.startswith(f + ".") for f in FORBIDDEN_IN_POLICIES), f"{label} imports {n}"
 
 
 def test_policy_tables_are_validated_naming_the_field() -> None:
@@ -459,7 +479,7 @@ contacts = st.one_of(
 )
 
 
-@pytest.mark.parametrize("name", POLICY_NAMES)
+@pytest.mark.parametrize("name", ALL_POLICIES)
 @settings(max_examples=60, deadline=None)
 @given(
     seq=st.lists(st.tuples(st.floats(0.1, 19.9), st.floats(0.1, 19.9), contacts), min_size=1, max_size=12),
