@@ -277,17 +277,20 @@ def test_a_board_runs_the_plugin_by_name_beside_builtin_robots(tmp_path: Path) -
         result = run_distributed(spec, tmp_path / "b.mcap", listen=endpoint, external_agents=1)
         starter.join(30)
         assert boards, "the board's agent was never started"
-        _, err = boards[0].communicate(timeout=60)
+        _, err = boards[0].communicate(timeout=60)  # it ends with the run (its exit code: test_distributed)
     finally:
         for board in boards:
             if board.poll() is None:
                 board.kill()
                 board.communicate()
-    assert result.failed is None and result.steps_run == 15
-    assert boards[0].returncode == 0, err[-2000:]
-    assert "joined run board with policy wallfollow" in err
+    # all three answered every step in time, the board included
+    assert result.failed is None and result.steps_run == 15 and result.robots_lost == ()
+    assert result.missed_deadlines == 0
+    assert "joined run board with policy wallfollow" in err, err[-2000:]
     joined = [e.robot for e in events(tmp_path / "b.mcap") if e.name == "robot_joined"]
     assert sorted(joined) == [0, 1, 2]
+    board_commands = {m.step for m in trajectories(tmp_path / "b.mcap")["robot/2/cmd"] if isinstance(m, Command)}
+    assert board_commands >= set(range(1, 16)), sorted(board_commands)
 
 
 @pytest.mark.usefixtures("no_leftover_processes")
