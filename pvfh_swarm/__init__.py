@@ -9,4 +9,5 @@ The parts live in the repository's top-level folders and import as
 - `pvfh_swarm.agent`: one robot (walk, policies, brain, node);
 - `pvfh_swarm.orchestrator`: runs, recorder, fault injection;
 - `pvfh_swarm.analysis`: logs into tables, statistics, figures, experiments.
+- `pvfh_swarm.policy`: the API for policy plugins (docs/PLUGINS.md).
 """

@@ -39,7 +39,9 @@ def pytest_configure(config: pytest.Config) -> None:
     if _example_installed():
         return
     argv = [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "-e"]
-    subprocess.run([*argv, str(EXAMPLE_PLUGIN)], check=True, capture_output=True, timeout=300)
+    done = subprocess.run([*argv, str(EXAMPLE_PLUGIN)], capture_output=True, text=True, timeout=300, check=False)
+    if done.returncode != 0:
+        raise pytest.UsageError(f"cannot install {EXAMPLE_PLUGIN} into the test environment:\n{done.stderr[-3000:]}")
     # This interpreter read its .pth files when it started: put the new one's paths on
     # sys.path the way `site` would have (later processes read it themselves).
     for file in metadata.distribution(EXAMPLE_DIST).files or ():
