@@ -11,8 +11,9 @@ plugins: entry points of the group `pvfh_swarm.policies` (entry-point name =
 policy name, value = the class, docs/PLUGINS.md). A plugin's `Config` is read
 from the scenario table named after it, validated like a built-in's. The
 entry points are read only for a name or a table no built-in knows (reading
-them costs a robot process about 30 ms, most of it importing
-importlib.metadata), and a plugin is loaded only when it is named.
+them and loading a plugin costs a robot process about 17 ms on a quiet 2-core
+machine, most of it importing importlib.metadata), and a plugin is imported
+only when it is named.
 """
 
 from __future__ import annotations
