@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import threading
+from collections.abc import Callable
 from enum import Enum
 
 from pvfh_swarm.agent.brain import RobotBrain
@@ -73,6 +74,7 @@ class AgentNode:
         policy: Policy name, or None to use the run's.
         join_timeout_s: How long to keep asking for RunInfo.
         world_timeout_s: After joining, stop if the world's token is not seen within this.
+        on_stop: Called once the node has stopped (in process: close its bus, as a process's exit would).
     """
 
     def __init__(
@@ -83,6 +85,7 @@ class AgentNode:
         policy: str | None = None,
         join_timeout_s: float = DEFAULT_JOIN_TIMEOUT_S,
         world_timeout_s: float = DEFAULT_WORLD_TIMEOUT_S,
+        on_stop: Callable[[], None] | None = None,
     ) -> None:
         self.bus = bus
         self.run = keys.check_run_id(run)
@@ -90,6 +93,7 @@ class AgentNode:
         self.policy = policy
         self.join_timeout_s = join_timeout_s
         self.world_timeout_s = world_timeout_s
+        self.on_stop = on_stop
         self.phase = Phase.JOINING
         self.info: RunInfo | None = None
         self.brain: RobotBrain | None = None
@@ -134,6 +138,8 @@ class AgentNode:
         self.reason, self.exit_code = reason, code
         _LOG.info("stopping: %s", reason)
         self.stopped.set()
+        if self.on_stop is not None:
+            self.on_stop()
 
     # -- joining -------------------------------------------------------------------
 
@@ -218,7 +224,12 @@ class AgentNode:
                 _LOG.info("ignored the %s at step %d: the world goes on (it was forged)", *self._finishing)
                 self._finishing = None
             self._last_step = fb.step
-            reply = self.brain.on_feedback(fb)
+            try:
+                reply = self.brain.on_feedback(fb)
+            except Exception:  # a plugin's decide() may raise: the robot stops, loudly, and the world loses it
+                _LOG.exception("policy %s raised on the feedback for step %d", self.brain.policy_name, fb.step)
+                self._stop(f"policy {self.brain.policy_name} raised at step {fb.step}", EXIT_FAILED)
+                return
             publish = self.bus.publish
             publish(self._pose_key, encode(reply.pose))
             for ev in reply.events:

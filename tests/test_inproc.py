@@ -90,3 +90,22 @@ def test_results_count_as_the_paper_does() -> None:
     if r2.success:
         assert r2.steps == r2.steps_run
         assert r2.final_coverage >= 0.8
+
+
+def test_a_policy_that_raises_stops_its_robot_and_the_world_loses_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A decide() that raises (a buggy plugin): the robot stops loudly, as its process would exit."""
+    from pvfh_swarm.agent.policies.pvfh import ProbabilisticVFH
+
+    calls = {"n": 0}
+    real = ProbabilisticVFH.decide
+
+    def flaky(self: ProbabilisticVFH, state, contact, rng):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if state.robot == 1 and state.step == 5:
+            raise RuntimeError("a bug in a policy (expected by the test)")
+        return real(self, state, contact, rng)
+
+    monkeypatch.setattr(ProbabilisticVFH, "decide", flaky)
+    result = run_inproc(spec_for("sim2", "pvfh", max_steps=20, overrides=("coverage.target_ratio=1.0",)))
+    assert result.failed is None and result.steps_run == 20
+    assert result.robots_lost == (1,)
