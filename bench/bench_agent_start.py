@@ -110,7 +110,7 @@ def joined_agents(agents: int, policy: str, env: dict[str, str], timeout_s: floa
     from pvfh_swarm.config.loader import read_scenario_text
     from pvfh_swarm.protocol import keys
     from pvfh_swarm.protocol.codec import encode
-    from pvfh_swarm.protocol.messages import NO_ROBOT, Event, RunInfo
+    from pvfh_swarm.protocol.messages import NO_ROBOT, Event, Feedback, RunInfo
     from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
     run = "bench-agent-start"
@@ -126,10 +126,21 @@ def joined_agents(agents: int, policy: str, env: dict[str, str], timeout_s: floa
         if robot in joined:
             joined[robot].set()
 
+    answered: set[int] = set()
+    all_answered = threading.Event()
+
+    def on_command(key: str, payload: bytes) -> None:
+        robot = keys.robot_of(key)
+        if robot is not None:
+            answered.add(robot)
+            if len(answered) == agents:
+                all_answered.set()
+
     with ZenohBus(zenoh_config("router", listen=[endpoint])) as world:
         world.serve(keys.run_info(run), lambda: info)
-        world.declare_token(keys.alive_world(run))
+        token = world.declare_token(keys.alive_world(run))
         world.watch_tokens(keys.alive_robots(run), on_join, lambda _key: None)
+        world.subscribe(keys.all_commands(run), on_command)
         try:
             for robot in range(agents):
                 argv = [sys.executable, "-m", "pvfh_swarm.agent.cli", "--id", str(robot)]
@@ -143,7 +154,15 @@ def joined_agents(agents: int, policy: str, env: dict[str, str], timeout_s: floa
                 cpu_ms = proc_cpu_ms(proc.pid)
                 rss, pss = proc_memory_mb(proc.pid)
                 figures.append({"rss": rss, "pss": pss, "cpu_ms": cpu_ms, "wall_ms": wall_ms})
+            # End the run as a world does: a step, its answers, run_finished for it, the world's token withdrawn.
+            for robot in range(agents):
+                fb = Feedback(robot, 0, 10.0, 10.0, 0.0, 10.0, 10.0, True, None)
+                world.publish(keys.contact(run, robot), encode(fb))
+            if not all_answered.wait(timeout_s):
+                raise RuntimeError(f"agents {sorted(set(range(agents)) - answered)} did not answer step 0")
             world.publish(keys.world_event(run), encode(Event(0, "run_finished", NO_ROBOT, "bench done")))
+            time.sleep(0.2)  # the event ahead of the token's end (the agents also wait for it a while)
+            token.close()
             for proc in procs:
                 code = proc.wait(timeout_s)
                 if code != 0:
