@@ -192,6 +192,9 @@ def from_table(cls: type[T], table: object, where: Where) -> T:
     unknown = sorted(set(table) - set(names))
     if unknown:
         raise where.child(unknown[0]).error("one of the known keys " + ", ".join(names))
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        if f.name not in table and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise where.child(f.name).error("this key to be present")
     kwargs = {k: convert(v, hints[k], where.child(k)) for k, v in table.items()}
     return cls(**kwargs)
 

@@ -34,6 +34,7 @@ from pvfh_swarm.config.scenario import (
     Polygon,
     Scenario,
     StartConfig,
+    UShape,
     WalkConfig,
     Waypoint,
     point_in_obstacle,
@@ -91,9 +92,18 @@ CONVERTERS[tuple[Waypoint, ...]] = _waypoints
 # ---------------------------------------------------------------- obstacles
 
 
+def _u_shape(rest: dict[str, Any], where: Where) -> Polygon:
+    u = from_table(UShape, rest, where)
+    if not u.width_m > 2.0 * u.thickness_m:
+        raise where.child("width_m").error(f"more than twice thickness_m ({u.thickness_m:g} m)", u.width_m)
+    if not u.depth_m > u.thickness_m:
+        raise where.child("depth_m").error(f"more than thickness_m ({u.thickness_m:g} m)", u.depth_m)
+    return u.polygon()
+
+
 def _obstacle(table: object, where: Where) -> Obstacle:
     if not isinstance(table, dict):
-        raise where.error('a table with kind = "polygon" or "circle"', table)
+        raise where.error('a table with kind = "polygon", "circle" or "u"', table)
     kind = table.get("kind")
     rest = {k: v for k, v in table.items() if k not in ("kind", "label")}
     if "label" in table and not isinstance(table["label"], str):
@@ -111,7 +121,9 @@ def _obstacle(table: object, where: Where) -> Obstacle:
             i, j = crossing
             raise where.child("points").error(f"a simple polygon; its edges {i} and {j} touch or cross")
         return p
-    raise where.child("kind").error('"polygon" or "circle"', kind)
+    if kind == "u":
+        return _u_shape(rest, where)
+    raise where.child("kind").error('"polygon", "circle" or "u"', kind)
 
 
 # ---------------------------------------------------------------- the whole file
@@ -241,11 +253,24 @@ def check_placement(s: Scenario, robots: int, where: Where) -> None:
             raise where.child("centre").error(f"a centre inside the field, got {wp}")
 
 
+def _index(item: str, name: str, items: list[Any], part: str) -> int:
+    """`part` as an index into the array `items` (named `name`), or an error naming the override."""
+    if not part.isdigit() or int(part) >= len(items):
+        raise ConfigError(
+            f"override {item!r}: '{name}' is an array of {len(items)} entries; expected an index below {len(items)}"
+        )
+    return int(part)
+
+
 def apply_override(data: dict[str, Any], item: str) -> None:
     """Apply one "section.key=value" override to parsed TOML `data` in place.
 
+    A part of the path that meets an array is an index into it:
+    ``obstacles.0.depth_m=7.0`` sets `depth_m` of the first ``[[obstacles]]`` table.
+
     Raises:
-        ConfigError: not of the form section.key=value, or a path through a non-table.
+        ConfigError: not of the form section.key=value, a path through a non-table, or
+            an index that is not one of the array's.
     """
     if "=" not in item:
         raise ConfigError(f"override {item!r}: expected section.key=value")
@@ -257,13 +282,17 @@ def apply_override(data: dict[str, Any], item: str) -> None:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()
-    node = data
+    node: dict[str, Any] | list[Any] = data
+    name = "<top level>"
     for p in parts[:-1]:
-        child = node.setdefault(p, {})
-        if not isinstance(child, dict):
+        child = node[_index(item, name, node, p)] if isinstance(node, list) else node.setdefault(p, {})
+        if not isinstance(child, dict | list):
             raise ConfigError(f"override {item!r}: '{p}' is not a table")
-        node = child
-    node[parts[-1]] = value
+        node, name = child, p
+    if isinstance(node, list):
+        node[_index(item, name, node, parts[-1])] = value
+    else:
+        node[parts[-1]] = value
 
 
 def shipped_path(name: str) -> Path:

@@ -171,6 +171,69 @@ class Polygon:
     points: tuple[tuple[float, float], ...]
 
 
+_QUARTER_TURNS = {0.0: (1.0, 0.0), 90.0: (0.0, 1.0), 180.0: (-1.0, 0.0), 270.0: (0.0, -1.0)}
+"""Exact unit vectors of the axis directions, so that an axis-aligned U has exactly the vertices written out."""
+
+
+@dataclass(frozen=True, slots=True)
+class UShape:
+    """A U-shaped obstacle (TOML ``kind = "u"``): two arms and a closed end, one wall thickness.
+
+    The loader expands it into the `Polygon` the world handles (`polygon`); it is
+    never part of a `Scenario` itself. Looking into the U through its opening,
+    the arms run `depth_m` from the opening to the back of the closed end, and
+    the U is `width_m` wide across the outer faces of its arms.
+
+    Attributes:
+        x_m: The anchor point, world frame (see `anchor`).
+        y_m: The anchor point, world frame.
+        width_m: Outer width across both arms.
+        depth_m: Outer depth, from the opening to the back of the closed end.
+        thickness_m: Wall thickness of the arms and the closed end.
+        opening_deg: The direction the opening faces, degrees counter-clockwise
+            from +x (270: open toward -y). Multiples of 90 are exact.
+        anchor: ``"opening"``: (x_m, y_m) is the middle of the opening (the line
+            across the arms' ends); ``"centre"``: the centre of the U's outer rectangle.
+    """
+
+    x_m: Coord
+    y_m: Coord
+    width_m: Length
+    depth_m: Length
+    thickness_m: Length
+    opening_deg: Annotated[float, Range(ge=0.0, lt=360.0)] = 270.0
+    anchor: Literal["opening", "centre"] = "opening"
+
+    def polygon(self) -> Polygon:
+        """The U as a simple polygon of 8 vertices.
+
+        The order: the outer then the inner end of the left arm (left as seen
+        looking in through the opening), the inner corners of the closed end,
+        the inner then the outer end of the right arm, the outer corners of the
+        closed end. Needs ``width_m > 2 * thickness_m`` and ``depth_m > thickness_m``
+        (the loader checks it).
+        """
+        fx, fy = _QUARTER_TURNS.get(self.opening_deg) or (
+            math.cos(math.radians(self.opening_deg)),
+            math.sin(math.radians(self.opening_deg)),
+        )
+        lx, ly = -fy, fx  # across the opening, left to right looking in
+        nx, ny = -fx, -fy  # into the U, from the opening to the closed end
+        half, t, d = self.width_m / 2.0, self.thickness_m, self.depth_m
+        v0 = -d / 2.0 if self.anchor == "centre" else 0.0
+        local = (
+            (-half, v0),
+            (-half + t, v0),
+            (-half + t, v0 + d - t),
+            (half - t, v0 + d - t),
+            (half - t, v0),
+            (half, v0),
+            (half, v0 + d),
+            (-half, v0 + d),
+        )
+        return Polygon(tuple((self.x_m + u * lx + v * nx, self.y_m + u * ly + v * ny) for u, v in local))
+
+
 Obstacle = Circle | Polygon
 
 
