@@ -8,8 +8,6 @@ from pathlib import Path
 ANALYSIS = Path(__file__).resolve().parents[1] / "analysis"
 MAX_MODULE_LINES = 450
 MAX_FUNCTION_LINES = 60
-PENDING = {"experiment.py:run_jobs": 65}
-"""Known excess, to go when experiment.py is reworked for sweep specs (a size here may only shrink)."""
 
 
 def sizes() -> tuple[dict[str, int], dict[str, int]]:
@@ -30,8 +28,7 @@ def test_no_module_over_450_lines_and_no_function_over_60() -> None:
     modules, functions = sizes()
     assert "reading.py" in modules and functions
     assert {m: n for m, n in modules.items() if n > MAX_MODULE_LINES} == {}
-    over = {f: n for f, n in functions.items() if n > MAX_FUNCTION_LINES}
-    assert {f: n for f, n in over.items() if n > PENDING.get(f, MAX_FUNCTION_LINES)} == {}
+    assert {f: n for f, n in functions.items() if n > MAX_FUNCTION_LINES} == {}
 
 
 if __name__ == "__main__":

@@ -1,0 +1,324 @@
+"""Where a sweep's jobs run: here, a local process pool, or a Dask cluster.
+
+Every executor runs `run_job` (or, on a Dask worker, `run_job_remote`) and
+yields one `Outcome` per job, in the order the jobs finish. A log is written
+beside its final name and renamed into place only once its run is over, so a
+``*.mcap`` in the logs folder is always a whole log, and a job cut off (a
+killed process, a lost worker) leaves nothing that counts: it is run again.
+
+* `SerialExecutor`: one job after another in this process.
+* `LocalExecutor`: a process pool over this machine's cores (fresh interpreters,
+  never a fork of a process holding threads). A pool broken by a dying worker
+  is replaced and its unfinished jobs are run again.
+* `DaskExecutor`: each job a task on a Dask distributed cluster
+  (``--scheduler tcp://HOST:PORT``). The worker writes the log in a temporary
+  folder of its own and sends it back, and this process writes it into the
+  logs folder; with ``shared=True`` (a folder every worker sees, e.g. on a
+  cluster's shared filesystem) the worker writes it there itself. A worker lost
+  mid-job is noticed by the scheduler, which gives the job to another worker;
+  the job's log is written once, from the run that finished.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import socket
+import tempfile
+import time
+import zlib
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, Protocol
+
+from pvfh_swarm.analysis.jobs import Job, build_scenario, log_complete
+from pvfh_swarm.world.result import RunResult, format_result
+
+MAX_POOL_RESTARTS = 3
+"""How often a broken local pool is replaced before the jobs it held count as failed."""
+CLUSTER_EXTRA_HINT = "pip install 'pvfh-swarm[cluster]'"
+"""What installs Dask distributed (`--executor dask`)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Outcome:
+    """How one job went.
+
+    Attributes:
+        job: The job.
+        result: Its run's result (None if the job raised).
+        error: What the job raised, or None.
+        seconds: Wall time from submission to completion.
+    """
+
+    job: Job
+    result: RunResult | None
+    error: str | None
+    seconds: float
+
+    @property
+    def failed(self) -> bool:
+        """The job raised, or its run did not finish."""
+        return self.result is None or self.result.failed is not None
+
+
+@dataclass(frozen=True, slots=True)
+class RunOptions:
+    """How every job of a sweep runs.
+
+    Attributes:
+        inproc: In one process (True) or one process per robot over Zenoh.
+        step_deadline_s: The distributed world's step deadline.
+    """
+
+    inproc: bool = True
+    step_deadline_s: float = 2.0
+
+
+class Executor(Protocol):
+    """Runs jobs, writing each log into `logs`; yields an `Outcome` per job as it finishes."""
+
+    def run(self, jobs: Sequence[Job], logs: Path, options: RunOptions) -> Iterator[Outcome]:
+        """Run `jobs`; each job's log ends up at ``job.log(logs)``."""
+        ...
+
+
+def run_job(job: Job, logs: Path, options: RunOptions = RunOptions()) -> RunResult:
+    """Run one job, its log ending up at ``job.log(logs)`` once the run is over."""
+    from pvfh_swarm.orchestrator.runspec import RunSpec, make_run_id
+
+    scen = build_scenario(job.scenario, job.overrides, job.robots, job.max_steps)
+    spec = RunSpec(
+        run_id=make_run_id(scen.name, job.policy, job.seed, f"{zlib.crc32(job.name.encode()):08x}"),
+        scenario=scen,
+        policy=job.policy,
+        seed=job.seed,
+        max_steps=scen.max_steps,
+        transport="inproc" if options.inproc else "zenoh",
+        overrides=job.overrides,
+        step_deadline_s=options.step_deadline_s,
+    )
+    logs.mkdir(parents=True, exist_ok=True)
+    final = job.log(logs)
+    partial = final.with_name(f".{final.name}.partial")
+    try:
+        if options.inproc:
+            from pvfh_swarm.orchestrator.inproc import run_logged
+
+            result = run_logged(spec, partial)
+        else:
+            from pvfh_swarm.orchestrator.distributed import run_distributed
+
+            result = run_distributed(spec, partial)
+            if partial.with_suffix(".log").exists():
+                os.replace(partial.with_suffix(".log"), final.with_suffix(".log"))
+        os.replace(partial, final)
+    finally:
+        partial.unlink(missing_ok=True)
+    return result
+
+
+def _timed(job: Job, logs: Path, options: RunOptions) -> Outcome:
+    t0 = time.monotonic()
+    try:
+        return Outcome(job, run_job(job, logs, options), None, time.monotonic() - t0)
+    except Exception as exc:  # one bad job must not stop the sweep
+        return Outcome(job, None, repr(exc), time.monotonic() - t0)
+
+
+class SerialExecutor:
+    """One job after another, in this process."""
+
+    def run(self, jobs: Sequence[Job], logs: Path, options: RunOptions) -> Iterator[Outcome]:
+        """Run `jobs` in order."""
+        for job in jobs:
+            yield _timed(job, logs, options)
+
+
+@dataclass(frozen=True)
+class LocalExecutor:
+    """A pool of `workers` processes on this machine."""
+
+    workers: int
+
+    def run(self, jobs: Sequence[Job], logs: Path, options: RunOptions) -> Iterator[Outcome]:
+        """Run `jobs`, at most `workers` at once (a few more queued, so no worker waits)."""
+        queue = list(reversed(jobs))
+        restarts = 0
+        while queue:
+            pending: dict[Future[Outcome], Job] = {}
+            try:
+                with ProcessPoolExecutor(self.workers, mp_context=get_context("spawn")) as pool:
+                    while queue or pending:
+                        while queue and len(pending) < 2 * self.workers:
+                            job = queue.pop()
+                            pending[pool.submit(_timed, job, logs, options)] = job
+                        done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                        for fut in done:
+                            outcome = fut.result()  # raises BrokenProcessPool if a worker died
+                            del pending[fut]
+                            yield outcome
+            except BrokenProcessPool as exc:
+                restarts += 1
+                lost = list(pending.values())
+                if restarts > MAX_POOL_RESTARTS:
+                    yield from (Outcome(j, None, f"the process pool broke: {exc!r}", 0.0) for j in lost)
+                    lost = []
+                queue += reversed(lost)
+
+
+@dataclass(frozen=True)
+class DaskExecutor:
+    """The jobs as tasks on the Dask distributed cluster whose scheduler is `address`.
+
+    Attributes:
+        address: The scheduler, e.g. ``tcp://127.0.0.1:8786``.
+        shared: The logs folder is on a filesystem every worker sees (workers write
+            into it); otherwise each log comes back to this process.
+        timeout_s: How long connecting to the scheduler may take.
+    """
+
+    address: str
+    shared: bool = False
+    timeout_s: float = 30.0
+
+    def connect(self) -> Any:
+        """A client of the scheduler (a `distributed.Client`; close it).
+
+        Raises:
+            OSError: The scheduler cannot be reached within `timeout_s`.
+        """
+        from distributed import Client
+
+        _probe(self.address, self.timeout_s)
+        try:
+            return Client(self.address, timeout=self.timeout_s, set_as_default=False)  # type: ignore[no-untyped-call]
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise OSError(f"--scheduler {self.address}: cannot connect: {exc}") from None
+
+    def run(self, jobs: Sequence[Job], logs: Path, options: RunOptions) -> Iterator[Outcome]:
+        """Submit every job, then yield outcomes as the cluster finishes them."""
+        from distributed import as_completed
+
+        target = str(logs.resolve()) if self.shared else None
+        with self.connect() as client:
+            started = time.monotonic()
+            futures = {
+                client.submit(run_job_remote, job, options, target, key=f"pvfh-{job.name}", pure=False): job
+                for job in jobs
+            }
+            for fut in as_completed(list(futures), loop=client.loop):  # type: ignore[no-untyped-call]
+                job = futures[fut]
+                try:
+                    result, files = fut.result()
+                except Exception as exc:  # the job raised on its worker, or killed too many workers
+                    yield Outcome(job, None, repr(exc), time.monotonic() - started)
+                    continue
+                for name, data in files.items():
+                    write_atomically(logs / name, data)
+                yield Outcome(job, result, None, time.monotonic() - started)
+
+
+def _probe(address: str, timeout_s: float) -> None:
+    """A refused ``tcp://HOST:PORT`` fails at once (Dask itself would retry until its timeout)."""
+    m = re.fullmatch(r"tcp://\[?([^\]]+?)\]?:(\d+)", address)
+    if m is None:
+        return
+    try:
+        socket.create_connection((m.group(1), int(m.group(2))), timeout=timeout_s).close()
+    except OSError as exc:
+        raise OSError(f"--scheduler {address}: cannot connect: {exc}") from None
+
+
+def run_job_remote(job: Job, options: RunOptions, shared_logs: str | None) -> tuple[RunResult, dict[str, bytes]]:
+    """`run_job` on a Dask worker: into `shared_logs`, or into a temporary folder whose files are returned."""
+    if shared_logs is not None:
+        return run_job(job, Path(shared_logs), options), {}
+    with tempfile.TemporaryDirectory(prefix="pvfh-job-") as tmp:
+        folder = Path(tmp)
+        result = run_job(job, folder, options)
+        return result, {p.name: p.read_bytes() for p in folder.iterdir() if not p.name.startswith(".")}
+
+
+def write_atomically(path: Path, data: bytes) -> None:
+    """Write `data` beside `path` and rename it into place (no reader sees half a file)."""
+    partial = path.with_name(f".{path.name}.partial")
+    partial.write_bytes(data)
+    os.replace(partial, path)
+
+
+def check_cluster_extra() -> None:
+    """Import Dask distributed, or raise naming the extra that installs it.
+
+    Raises:
+        ImportError: naming `CLUSTER_EXTRA_HINT`.
+    """
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise ImportError(
+            f"--executor dask needs the [cluster] extra (Dask distributed): {CLUSTER_EXTRA_HINT}"
+        ) from None
+
+
+@dataclass(frozen=True, slots=True)
+class SweepStats:
+    """What running the jobs took.
+
+    Attributes:
+        ran: Jobs run now.
+        skipped: Jobs whose log was already complete.
+        failed: Jobs whose run failed (no result, or a failed one).
+        seconds: Wall time of the runs.
+    """
+
+    ran: int
+    skipped: int
+    failed: int
+    seconds: float
+
+
+def run_jobs(
+    jobs: Sequence[Job],
+    logs: Path,
+    executor: Executor,
+    options: RunOptions = RunOptions(),
+    say: Callable[[str], None] = print,
+) -> SweepStats:
+    """Run every job whose log is not complete yet, printing a progress line per job.
+
+    Args:
+        jobs: The jobs.
+        logs: Folder of the logs (created).
+        executor: Where they run.
+        options: How each runs.
+        say: Where progress lines go.
+
+    Returns:
+        Counts and wall time.
+    """
+    logs.mkdir(parents=True, exist_ok=True)
+    todo = [j for j in jobs if not log_complete(j.log(logs))]
+    skipped = len(jobs) - len(todo)
+    if skipped:
+        say(f"skipping {skipped} of {len(jobs)} jobs: their logs are complete in {logs}")
+    start = time.monotonic()
+    failed = 0
+    for i, out in enumerate(executor.run(todo, logs, options), 1):
+        failed += out.failed
+        what = format_result(out.result) if out.result is not None else f"ERROR {out.error}"
+        say(f"[{i}/{len(todo)}] {out.job.part} {out.job.name} ({out.seconds:.1f} s): {what}")
+    return SweepStats(len(todo), skipped, failed, time.monotonic() - start)
+
+
+def describe(executor: Any) -> str:
+    """A few words on where the jobs ran (for REPORT.md)."""
+    if isinstance(executor, LocalExecutor):
+        return f"local process pool of {executor.workers}"
+    if isinstance(executor, DaskExecutor):
+        return f"Dask cluster at {executor.address}" + (" (shared logs folder)" if executor.shared else "")
+    return "this process"

@@ -1,0 +1,253 @@
+"""A spec's job list: one `Job` per (cell, seed), in a fixed order, checked against the scenarios.
+
+The order (so that ``--shard K/M`` slices it the same way on every machine):
+parts in the spec's order; inside a part, for each scenario, robot count, grid
+point and policy, seeds 1..runs. Each job writes ``DIR/logs/<job.name>.mcap``; a
+job whose log is complete (footer and result record present) is skipped, so a
+cut sweep resumes, and shards run on several machines merge by copying their
+``logs`` folders together.
+"""
+
+from __future__ import annotations
+
+import copy
+import re
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from mcap.reader import make_reader
+
+from pvfh_swarm.analysis.spec import GridPoint, SpecError, SweepSpec, Value, override_text
+from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.loader import SHIPPED, apply_override, read_scenario_text
+from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.scenario import Scenario
+from pvfh_swarm.orchestrator.logformat import RESULT_METADATA
+
+
+@dataclass(frozen=True, slots=True)
+class Job:
+    """One run of a sweep.
+
+    Attributes:
+        part: The spec part it belongs to.
+        scenario: Shipped scenario name or absolute path of a scenario file.
+        policy: Policy name.
+        seed: Run seed.
+        overrides: Scenario overrides ("section.key=value"), the grid point's.
+        max_steps: Step cap (None: the scenario's).
+        robots: Robot count (None: the scenario's).
+    """
+
+    part: str
+    scenario: str
+    policy: str
+    seed: int
+    overrides: tuple[str, ...] = ()
+    max_steps: int | None = None
+    robots: int | None = None
+
+    @property
+    def name(self) -> str:
+        """File name stem of the job's log: unique per job, stable across machines."""
+        variant = "-".join(re.sub(r"[^A-Za-z0-9.]+", "_", o) for o in self.overrides) or "base"
+        scen = self.scenario if self.scenario in SHIPPED else re.sub(r"[^A-Za-z0-9.]+", "_", Path(self.scenario).stem)
+        robots = f"-r{self.robots}" if self.robots is not None else ""
+        cap = f"-cap{self.max_steps}" if self.max_steps is not None else ""
+        return f"{scen}-{self.policy}-{variant}{robots}{cap}-s{self.seed}"
+
+    def log(self, logs: Path) -> Path:
+        """Where the job's log goes in the folder `logs`."""
+        return logs / f"{self.name}.mcap"
+
+
+def spec_jobs(
+    spec: SweepSpec,
+    runs: int | None = None,
+    parts: Sequence[str] | None = None,
+    max_steps: int | None = None,
+) -> list[Job]:
+    """Every job of `spec`, in the fixed order (see the module docstring).
+
+    Args:
+        spec: The spec.
+        runs: Seeds 1..runs per cell (None: the spec's).
+        parts: Only the parts of these names (None: all).
+        max_steps: Step cap of every run, over the spec's (quick tests).
+
+    Returns:
+        The jobs.
+    """
+    n = spec.runs if runs is None else runs
+    out: list[Job] = []
+    for part in spec.parts:
+        if parts is not None and part.name not in parts:
+            continue
+        cap = max_steps if max_steps is not None else part.max_steps
+        for scenario in part.scenarios:
+            for robots in part.robots:
+                for point in part.points:
+                    overrides = tuple(override_text(k, v) for k, v in point)
+                    for policy in part.policies:
+                        out += [Job(part.name, scenario, policy, s, overrides, cap, robots) for s in range(1, n + 1)]
+    return out
+
+
+def check_jobs(spec: SweepSpec, jobs: Sequence[Job]) -> None:
+    """Check, before anything runs, that every job's scenario can be built and no two jobs share a log.
+
+    Each grid key is first tried alone on each scenario of its part, so that a key
+    that is not a parameter of a scenario is named as such; then every distinct
+    cell (scenario, overrides, robots, cap) is built once.
+
+    Raises:
+        SpecError: naming the grid key (or the scenario) and the scenario's own error.
+    """
+    for part in spec.parts:
+        for scenario in part.scenarios:
+            for point in part.points:
+                for key, value in point:
+                    _check_key(spec, scenario, key, value)
+    for scenario, overrides, robots, cap in dict.fromkeys(
+        (j.scenario, j.overrides, j.robots, j.max_steps) for j in jobs
+    ):
+        try:
+            build_scenario(scenario, overrides, robots, cap)
+        except ConfigError as exc:
+            what = f"grid point {', '.join(overrides)}" if overrides else "its own parameters"
+            raise SpecError(f"spec {spec.source}: scenario {scenario!r} with {what}: {exc}") from None
+    seen: dict[str, Job] = {}
+    for job in jobs:
+        other = seen.setdefault(job.name, job)
+        if other is not job:
+            raise SpecError(f"spec {spec.source}: parts {other.part!r} and {job.part!r} both make job {job.name}")
+
+
+def _check_key(spec: SweepSpec, scenario: str, key: str, value: Value) -> None:
+    try:
+        build_scenario(scenario, (override_text(key, value),), None, None)
+    except ConfigError as exc:
+        raise SpecError(
+            f"spec {spec.source}: grid key {key!r} = {value!r} is not a valid parameter of scenario {scenario!r}: {exc}"
+        ) from None
+
+
+@lru_cache(maxsize=4096)
+def build_scenario(scenario: str, overrides: tuple[str, ...], robots: int | None, max_steps: int | None) -> Scenario:
+    """The scenario of a cell (cached: a sweep builds each cell once per process).
+
+    Raises:
+        ConfigError: naming the field that is wrong.
+    """
+    return load_run_scenario(scenario, overrides, robots=robots, max_steps=max_steps)
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"K/M"`` -> (K, M) with 1 <= K <= M.
+
+    Raises:
+        ValueError: naming what is wrong.
+    """
+    m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
+    if m is None:
+        raise ValueError(f"--shard {text!r}: expected K/M, e.g. 1/4")
+    k, n = int(m.group(1)), int(m.group(2))
+    if not 1 <= k <= n:
+        raise ValueError(f"--shard {text!r}: need 1 <= K <= M")
+    return k, n
+
+
+def shard(jobs: Sequence[Job], k: int, m: int) -> list[Job]:
+    """The K-th of M round-robin slices of `jobs` (1-based): jobs k-1, k-1+m, k-1+2m, ..."""
+    return list(jobs[k - 1 :: m])
+
+
+def log_complete(path: Path) -> bool:
+    """Whether `path` is a finished run log holding its result record.
+
+    Reads only the MCAP summary at the file's end (a log cut short has none), so
+    that resuming a sweep of many thousand runs checks them in a moment.
+    """
+    if not path.is_file():
+        return False
+    try:
+        with path.open("rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:  # a damaged file of any kind is not complete
+        return False
+    return summary is not None and any(m.name == RESULT_METADATA for m in summary.metadata_indexes)
+
+
+@lru_cache(maxsize=256)
+def _file_data(scenario: str) -> dict[str, Any]:
+    text, _ = read_scenario_text(scenario)
+    return tomllib.loads(text)
+
+
+def _lookup(data: Any, key: str) -> Any:
+    node = data
+    for part in key.split("."):
+        if isinstance(node, list) and part.isdigit() and int(part) < len(node):
+            node = node[int(part)]
+        elif isinstance(node, dict) and part in node:
+            node = node[part]
+        else:
+            return None
+    return node
+
+
+def grid_values(job: Job, keys: Sequence[str]) -> dict[str, Any]:
+    """The value each of `keys` has in `job`'s scenario: the grid point's, else the file's (None if unset).
+
+    A key the job's grid point does not set keeps the scenario file's own value,
+    so that e.g. the paper's base runs show their calibrated ``walk.sigma_r_m``.
+    """
+    data = _file_data(job.scenario)
+    if job.overrides:
+        data = copy.deepcopy(data)
+        for item in job.overrides:
+            apply_override(data, item)
+    out = {}
+    for key in keys:
+        value = _lookup(data, key)
+        out[key] = value if isinstance(value, str | int | float | bool) else None
+    return out
+
+
+def grid_columns(jobs: Sequence[Job], keys: Sequence[str]) -> dict[str, list[Any]]:
+    """One column per grid key over `jobs` (numbers as floats when a column mixes ints and floats)."""
+    rows = [grid_values(j, keys) for j in jobs]
+    columns: dict[str, list[Any]] = {}
+    for key in keys:
+        values = [r[key] for r in rows]
+        present = [v for v in values if v is not None]
+        numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in present)
+        if numeric and any(isinstance(v, float) for v in present):
+            values = [None if v is None else float(v) for v in values]
+        elif not numeric and len({type(v) for v in present}) > 1:
+            values = [None if v is None else str(v) for v in values]
+        columns[key] = values
+    return columns
+
+
+def point_of(job: Job) -> Mapping[str, str]:
+    """The job's grid point as key -> value text (as written in its overrides)."""
+    return dict(item.split("=", 1) for item in job.overrides)
+
+
+__all__ = [
+    "GridPoint",
+    "Job",
+    "check_jobs",
+    "grid_columns",
+    "grid_values",
+    "log_complete",
+    "parse_shard",
+    "point_of",
+    "shard",
+    "spec_jobs",
+]

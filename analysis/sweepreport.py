@@ -1,0 +1,178 @@
+"""REPORT.md of a sweep: how it ran, success and steps against each grid key, the phase map, every group.
+
+Every number is computed here from the run rows (`analysis.sweeptables`); the
+phase map and the reference tests come from `analysis.phase`. Nothing in the
+sections after the first depends on how or how fast the runs were made, so two
+runs of the same spec write the same sections.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from pvfh_swarm.analysis.export import markdown_table
+from pvfh_swarm.analysis.phase import phase_map, plot_phase_map, rates_md, reference_tests, verdict_md
+from pvfh_swarm.analysis.spec import SweepSpec
+from pvfh_swarm.analysis.summary import SummaryRow
+from pvfh_swarm.analysis.sweeptables import (
+    SweepRun,
+    fmt_interval,
+    fmt_rate,
+    fmt_value,
+    group,
+    policy_order,
+    value_order,
+)
+from pvfh_swarm.analysis.tables import RunRow
+
+
+@dataclass(frozen=True, slots=True)
+class ReportRun:
+    """How this invocation ran (the report's first paragraph).
+
+    Attributes:
+        runs: Seeds per cell.
+        transport: In-process or distributed.
+        shard: "K/M".
+        executor: Where the jobs ran.
+        ran: Jobs run now.
+        skipped: Jobs whose log was already complete.
+        failed: Jobs that failed.
+        seconds: Wall time of the runs made now.
+    """
+
+    runs: int
+    transport: str
+    shard: str
+    executor: str
+    ran: int
+    skipped: int
+    failed: int
+    seconds: float
+
+
+def file_stem(key: str) -> str:
+    """A grid key as part of a file name: ``obstacles.0.depth_m`` -> ``obstacles_0_depth_m``."""
+    return re.sub(r"[^A-Za-z0-9]+", "_", key).strip("_")
+
+
+def key_section(runs: Sequence[SweepRun], key: str, out: Path, figures: bool) -> tuple[list[str], list[Path]]:
+    """Success rate and steps against `key`, pooled over the other grid keys: a table and a figure."""
+    cells = group(runs, lambda r: None if r.values.get(key) is None else (r.scenario, r.policy, r.values[key]))
+    values = sorted({k[2] for k in cells}, key=value_order)
+    lines = [
+        f"### `{key}`",
+        "",
+        f"| scenario | policy | {key} | runs | failed | success rate | 95% CI (Wilson) | steps mean "
+        "| 95% CI (bootstrap) |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    panels: dict[str, dict[str, dict[object, tuple[object, object, object]]]] = {}
+    for scen, policy in sorted({(k[0], k[1]) for k in cells}, key=policy_order):
+        for v in values:
+            cell = cells.get((scen, policy, v))
+            if cell is None:
+                continue
+            rate_ci, steps_ci = cell.rate_ci(), cell.steps_ci((scen, policy, key, repr(v)))
+            panels.setdefault(scen, {}).setdefault(policy, {})[v] = (cell, rate_ci, steps_ci)
+            mean = cell.steps_mean()
+            lines.append(
+                f"| {scen} | {policy} | {fmt_value(v)} | {cell.finished + cell.failed} | {cell.failed} | "
+                f"{fmt_rate(cell)} | {fmt_interval(rate_ci, 100)} | {'-' if mean is None else f'{mean:.1f}'} | "
+                f"{fmt_interval(steps_ci, digits=1)} |"
+            )
+    files: list[Path] = []
+    if figures and panels:
+        from pvfh_swarm.analysis.sweepplots import key_lines
+
+        files = key_lines(key, panels, values, out / f"fig_sweep_{file_stem(key)}")  # type: ignore[arg-type]
+        lines += ["", f"![fig_sweep_{file_stem(key)}](fig_sweep_{file_stem(key)}.png)"]
+    return [*lines, ""], files
+
+
+def phase_section(spec: SweepSpec, runs: Sequence[SweepRun], out: Path, figures: bool) -> tuple[list[str], list[Path]]:
+    """The phase map over the spec's two keys and, with a reference policy, where it beats every other."""
+    if spec.report.phase_map is None:
+        return [], []
+    x_key, y_key = spec.report.phase_map
+    pm = phase_map(runs, x_key, y_key)
+    reference = spec.report.reference
+    tests = reference_tests(pm, reference) if reference else []
+    lines = [f"## Phase map: success rate over `{y_key}` x `{x_key}`", ""]
+    files: list[Path] = []
+    if figures:
+        files = plot_phase_map(pm, tests, out / "fig_phase_map")
+        lines += ["![fig_phase_map](fig_phase_map.png)", ""]
+    lines += ["Success rate (successes / finished runs) of every policy setting at every point:", "", rates_md(pm)]
+    if reference:
+        lines += [f"## Where {reference} beats every other policy", "", verdict_md(pm, tests, reference)]
+    return lines, files
+
+
+def header(spec: SweepSpec, run: ReportRun, n_logs: int, failed_runs: int) -> list[str]:
+    """The title and how the runs were made."""
+    parts = ", ".join(dict.fromkeys(p.name for p in spec.parts))
+    return [
+        f"# Sweep `{spec.name}`",
+        "",
+        *([spec.description, ""] if spec.description else []),
+        f"Spec `{spec.source}` (parts: {parts}); grid keys: {', '.join(f'`{k}`' for k in spec.keys) or 'none'}. "
+        f"{n_logs} run logs analysed ({failed_runs} failed runs, left out of the rates); seeds 1..{run.runs} per cell. "
+        f"This invocation (shard {run.shard}, {run.transport}, {run.executor}) ran {run.ran} jobs in "
+        f"{run.seconds:.0f} s, skipped {run.skipped} already complete, {run.failed} failed.",
+        "",
+        "Rates are over finished runs, steps over successful runs; runs of the other grid keys are pooled "
+        "in the per-key tables. Per-run rows: `runs.parquet` (one column per grid key), `steps.parquet`.",
+        "",
+    ]
+
+
+def write_sweep_report(
+    spec: SweepSpec,
+    runs: Sequence[SweepRun],
+    summary: Sequence[SummaryRow],
+    out: Path,
+    run: ReportRun,
+    figures: bool = True,
+) -> tuple[Path, list[Path]]:
+    """Write ``out/REPORT.md`` (and its figures) for a sweep.
+
+    Args:
+        spec: The spec.
+        runs: Every run of the spec found in the logs.
+        summary: The summary table grouped by (scenario, policy, grid point).
+        out: The folder.
+        run: How this invocation ran.
+        figures: Draw the figures.
+
+    Returns:
+        The report's path and the figures written.
+    """
+    lines = header(spec, run, len(runs), sum(r.failed for r in runs))
+    files: list[Path] = []
+    phase_lines, phase_files = phase_section(spec, runs, out, figures)
+    lines += phase_lines
+    files += phase_files
+    if spec.keys:
+        lines += ["## Success and steps against each grid key", ""]
+    for key in spec.keys:
+        section, drawn = key_section(runs, key, out, figures)
+        lines += section
+        files += drawn
+    lines += ["## Every group (scenario, policy, grid point)", "", markdown_table(summary)]
+    path = out / "REPORT.md"
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return path, files
+
+
+def sweep_runs(
+    rows: Sequence[RunRow], points: Sequence[Mapping[str, str]], values: Mapping[str, Sequence[object]]
+) -> list[SweepRun]:
+    """`SweepRun`s from run rows, each row's grid point and the grid columns (one value per row)."""
+    return [
+        SweepRun(r.scenario, r.policy, point, {k: col[i] for k, col in values.items()}, r.success, r.failed, r.steps)
+        for i, (r, point) in enumerate(zip(rows, points, strict=True))
+    ]

@@ -1,0 +1,200 @@
+"""Sweep specs: the format, its errors (exit 2 naming the key, before any folder exists), grid values."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from pvfh_swarm.analysis.experiment import app
+from pvfh_swarm.analysis.jobs import Job, check_jobs, grid_columns, grid_values, spec_jobs
+from pvfh_swarm.analysis.spec import SpecError, load_spec, override_text, parse_spec
+from pvfh_swarm.config.loader import apply_override
+
+ISSUE_EXAMPLE = """
+name = "trap-depth"
+runs = 2
+scenarios = ["sim1", "maps/my_map.toml"]
+policies = ["backstep", "pvfh"]
+robots = [1]
+max_steps = 30
+inproc = true
+[grid]
+"obstacles.0.depth_m" = [3.0, 5.0]
+"pvfh.spread_deg" = [0.0, 45.0]
+"""
+
+
+def test_the_issue_example_parses_into_its_cells_in_order(tmp_path: Path) -> None:
+    spec = parse_spec(ISSUE_EXAMPLE, "s.toml", tmp_path)
+    (part,) = spec.parts
+    assert part.name == "trap-depth" and part.robots == (1,) and part.max_steps == 30
+    assert part.scenarios == ("sim1", str((tmp_path / "maps" / "my_map.toml").resolve()))
+    assert part.points == (
+        (("obstacles.0.depth_m", 3.0), ("pvfh.spread_deg", 0.0)),
+        (("obstacles.0.depth_m", 3.0), ("pvfh.spread_deg", 45.0)),
+        (("obstacles.0.depth_m", 5.0), ("pvfh.spread_deg", 0.0)),
+        (("obstacles.0.depth_m", 5.0), ("pvfh.spread_deg", 45.0)),
+    )
+    jobs = spec_jobs(spec)
+    assert len(jobs) == 2 * 4 * 2 * 2
+    first = jobs[0]
+    assert first == Job("trap-depth", "sim1", "backstep", 1, ("obstacles.0.depth_m=3.0", "pvfh.spread_deg=0.0"), 30, 1)
+    assert first.name == "sim1-backstep-obstacles.0.depth_m_3.0-pvfh.spread_deg_0.0-r1-cap30-s1"
+    assert [j.policy for j in jobs[:4]] == ["backstep", "backstep", "pvfh", "pvfh"]
+    assert jobs[16].name.startswith("my_map-backstep-")
+
+
+@pytest.mark.parametrize(
+    ("edit", "named"),
+    [
+        (("runs = 2", "runs = 2\nseeds = 3"), "seeds: unknown key"),
+        (("runs = 2", "runs = 0"), "runs: expected an integer >= 1"),
+        (('policies = ["backstep", "pvfh"]', "policies = []"), "policies: expected a non-empty list"),
+        (('policies = ["backstep", "pvfh"]', 'policies = ["pvfh", "pvfh"]'), "policies: 'pvfh' is listed twice"),
+        (('policies = ["backstep", "pvfh"]', 'policies = ["pvfh", "greedy"]'), "policies[1]: "),
+        (("[3.0, 5.0]", "[]"), "grid.'obstacles.0.depth_m': expected a non-empty list"),
+        (('"pvfh.spread_deg"', '"spread"'), "'spread' is not a scenario parameter"),
+        (("robots = [1]", "robots = [0]"), "robots[0]: expected an integer >= 1"),
+        (("inproc = true", "inproc = 1"), "inproc: expected true or false"),
+        (("[grid]", 'points = [{ "pvfh.scope" = "always" }]\n[grid]'), "points: give either grid or points"),
+        (('name = "trap-depth"', 'name = "a b"'), "name: expected a name"),
+    ],
+)
+def test_a_bad_spec_is_refused_naming_the_key(edit: tuple[str, str], named: str) -> None:
+    text = ISSUE_EXAMPLE.replace(*edit)
+    assert text != ISSUE_EXAMPLE
+    with pytest.raises(SpecError) as err:
+        parse_spec(text, "s.toml")
+    assert named in str(err.value) and str(err.value).startswith("spec s.toml: ")
+
+
+def test_parts_take_the_top_level_keys_as_defaults() -> None:
+    spec = parse_spec(
+        """
+        name = "p"
+        runs = 1
+        scenarios = ["sim1"]
+        policies = ["stress"]
+        grid = { "walk.sigma_r_m" = [4.0] }
+        [[parts]]
+        name = "a"
+        [[parts]]
+        name = "b"
+        policies = ["pvfh"]
+        points = [{ "pvfh.scope" = "on_contact" }, { "pvfh.kernel" = "decay", "pvfh.scope" = "always" }]
+        [report]
+        phase_map = ["walk.sigma_r_m", "pvfh.scope"]
+        reference = "pvfh"
+        """
+    )
+    a, b = spec.parts
+    assert (a.name, a.policies, a.points) == ("a", ("stress",), ((("walk.sigma_r_m", 4.0),),))
+    assert b.points == ((("pvfh.scope", "on_contact"),), (("pvfh.kernel", "decay"), ("pvfh.scope", "always")))
+    assert spec.keys == ("walk.sigma_r_m", "pvfh.scope", "pvfh.kernel")
+    with pytest.raises(SpecError, match=r"report.phase_map: 'walk.mu_m' is not a grid key"):
+        parse_spec(ISSUE_EXAMPLE + '[report]\nphase_map = ["walk.mu_m", "pvfh.spread_deg"]\n')
+    with pytest.raises(SpecError, match=r"report.reference: 'vfh' is not a policy of this spec"):
+        parse_spec(ISSUE_EXAMPLE + '[report]\nreference = "vfh"\n')
+
+
+@pytest.mark.parametrize(
+    ("value", "text"),
+    [
+        (4.0, "4.0"),
+        (5, "5"),
+        (1e-05, "1e-05"),
+        (True, "true"),
+        ("on_contact", "on_contact"),
+        ("true", '"true"'),
+        ("a b", '"a b"'),
+        ('say "hi"', '"say \\"hi\\""'),
+        ((1.0, "x"), '[1.0, "x"]'),
+    ],
+)
+def test_a_grid_value_becomes_an_override_that_reads_back_as_itself(value: object, text: str) -> None:
+    item = override_text("walk.k", value)  # type: ignore[arg-type]
+    assert item == f"walk.k={text}"
+    data: dict[str, object] = {}
+    apply_override(data, item)
+    expected = list(value) if isinstance(value, tuple) else value
+    assert data == {"walk": {"k": expected}}
+
+
+def test_a_grid_key_that_is_not_a_parameter_of_every_scenario_is_named() -> None:
+    spec = parse_spec(ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ', "sim2"'), "s.toml")
+    with pytest.raises(SpecError) as err:
+        check_jobs(spec, spec_jobs(spec))
+    message = str(err.value)
+    assert "grid key 'obstacles.0.depth_m' = 3.0 is not a valid parameter of scenario 'sim2'" in message
+    assert "obstacles[0].depth_m" in message and "\n" not in message
+    typo = parse_spec(ISSUE_EXAMPLE.replace('"pvfh.spread_deg"', '"pvfh.spread"'), "s.toml")
+    with pytest.raises(SpecError, match=r"grid key 'pvfh.spread' = 0.0 is not a valid parameter of scenario 'sim1'"):
+        check_jobs(typo, spec_jobs(typo))
+    missing = parse_spec(ISSUE_EXAMPLE, "s.toml")
+    with pytest.raises(SpecError, match=r"my_map\.toml"):
+        check_jobs(missing, spec_jobs(missing))
+
+
+def test_a_grid_point_that_breaks_the_scenario_is_named() -> None:
+    spec = parse_spec(ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', "").replace("[3.0, 5.0]", "[3.0, 0.4]"), "s.toml")
+    with pytest.raises(SpecError, match=r"grid key 'obstacles.0.depth_m' = 0.4 .*more than thickness_m"):
+        check_jobs(spec, spec_jobs(spec))
+
+
+def test_grid_columns_hold_the_grid_value_or_the_scenario_files() -> None:
+    base = Job("p", "sim1", "pvfh", 1)
+    deep = Job("p", "sim1", "pvfh", 1, ("obstacles.0.depth_m=7.0", "pvfh.scope=on_contact"))
+    keys = ("obstacles.0.depth_m", "walk.sigma_r_m", "pvfh.scope")
+    assert grid_values(base, keys) == {"obstacles.0.depth_m": 5.5, "walk.sigma_r_m": 5.0, "pvfh.scope": None}
+    assert grid_columns([base, deep], keys) == {
+        "obstacles.0.depth_m": [5.5, 7.0],
+        "walk.sigma_r_m": [5.0, 5.0],
+        "pvfh.scope": [None, "on_contact"],
+    }
+
+
+@pytest.mark.parametrize(
+    ("spec_text", "args", "named"),
+    [
+        (ISSUE_EXAMPLE.replace("runs = 2", "runs = 2\nseedz = 1"), [], "seedz: unknown key"),
+        (ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ', "sim2"'), [], "grid key 'obstacles.0.depth_m'"),
+        (ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ""), ["--shard", "3/2"], "--shard '3/2'"),
+        (ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ""), ["--executor", "ray"], "--executor 'ray'"),
+        (ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ""), ["--executor", "dask"], "needs --scheduler"),
+        (ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ""), ["--scheduler", "tcp://x:1"], "is for --executor dask"),
+    ],
+)
+def test_the_sweep_command_exits_2_before_making_any_folder(
+    tmp_path: Path, spec_text: str, args: list[str], named: str
+) -> None:
+    spec = tmp_path / "s.toml"
+    spec.write_text(spec_text)
+    out = tmp_path / "out"
+    done = CliRunner().invoke(app, ["sweep", str(spec), "--out", str(out), *args])
+    assert done.exit_code == 2, done.output
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and named in lines[0], done.stderr
+    assert not out.exists()
+
+
+def test_a_missing_spec_and_an_unreachable_scheduler_exit_2(tmp_path: Path) -> None:
+    runner = CliRunner()
+    done = runner.invoke(app, ["sweep", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")])
+    assert done.exit_code == 2 and "cannot read" in done.stderr
+    spec = tmp_path / "s.toml"
+    spec.write_text(ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ""))
+    args = ["sweep", str(spec), "--out", str(tmp_path / "o"), "--executor", "dask", "--scheduler", "tcp://127.0.0.1:9"]
+    unreachable = runner.invoke(app, args)
+    assert unreachable.exit_code == 2 and "--scheduler tcp://127.0.0.1:9: cannot connect" in unreachable.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_shipped_specs_load_and_check() -> None:
+    for name in ("paper", "trap"):
+        spec = load_spec(name)
+        check_jobs(spec, spec_jobs(spec))
+    trap = load_spec("trap")
+    assert trap.inproc and trap.runs >= 30 and trap.report.reference == "pvfh"
+    assert set(trap.keys) == {"obstacles.0.depth_m", "obstacles.0.width_m", "pvfh.spread_deg", "pvfh.scope"}
