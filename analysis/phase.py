@@ -125,6 +125,11 @@ class Test:
         """Higher and significant after the correction."""
         return self.higher and self.p_holm < ALPHA
 
+    @property
+    def significant_alone(self) -> bool:
+        """Higher and significant as a test on its own (no correction)."""
+        return self.higher and self.p_value < ALPHA
+
 
 def reference_tests(pm: PhaseMap, reference: str) -> list[Test]:
     """Every reference series against every series of another policy, at every point both have."""
@@ -145,15 +150,21 @@ def reference_tests(pm: PhaseMap, reference: str) -> list[Test]:
     return [Test(pt, r, o, p, q, hi) for (pt, r, o, p, hi), q in zip(raw, adjusted, strict=True)]
 
 
-def winners(pm: PhaseMap, tests: Sequence[Test]) -> dict[tuple[str, Point], list[Series]]:
-    """Per (scenario, point), the reference series that beat every other series there."""
+def winners(pm: PhaseMap, tests: Sequence[Test], corrected: bool = True) -> dict[tuple[str, Point], list[Series]]:
+    """Per (scenario, point), the reference series that beat every other series there.
+
+    Args:
+        pm: The map.
+        tests: Its `reference_tests`.
+        corrected: Each difference significant after Holm's correction (True), or on its own.
+    """
     by: dict[tuple[Series, Point], list[Test]] = {}
     for t in tests:
         by.setdefault((t.reference, t.point), []).append(t)
     out: dict[tuple[str, Point], list[Series]] = {}
     for (ref, point), ts in by.items():
         others = {s for s in pm.series if s.policy != ref.policy and s.scenario == ref.scenario}
-        if {t.other for t in ts} == others and all(t.significant for t in ts):
+        if {t.other for t in ts} == others and all(t.significant if corrected else t.significant_alone for t in ts):
             out.setdefault((ref.scenario, point), []).append(ref)
     return out
 
@@ -176,9 +187,21 @@ def rates_md(pm: PhaseMap) -> str:
 
 def verdict_md(pm: PhaseMap, tests: Sequence[Test], reference: str) -> str:
     """The plain statement and the per-point table of the reference tests."""
-    won = winners(pm, tests)
-    points = [(s, (x, y)) for s in dict.fromkeys(t.scenario for t in pm.series) for y in pm.ys for x in pm.xs]
-    where = [f"{pm.y_key} = {fmt_value(p[1])}, {pm.x_key} = {fmt_value(p[0])}" for (s, p) in points if (s, p) in won]
+    won, alone = winners(pm, tests), winners(pm, tests, corrected=False)
+    points = [
+        (scen, (x, y))
+        for scen in dict.fromkeys(t.scenario for t in pm.series)
+        for y in pm.ys
+        for x in pm.xs
+        if any((x, y) in pm.cells[s] for s in pm.series if s.scenario == scen)
+    ]
+
+    def name(p: Point) -> str:
+        return f"{pm.y_key} = {fmt_value(p[1])}, {pm.x_key} = {fmt_value(p[0])}"
+
+    where = [name(p) for (s, p) in points if (s, p) in won]
+    uncorrected = [name(p) for (s, p) in points if (s, p) in alone]
+    top = sum(1 for s, p in points if _leader(pm, s, p) == reference)
     family = (
         f"Fisher's exact test on successes (two-sided), {len(tests)} comparisons "
         f"(each {reference} setting against each other policy at each point), Holm-corrected together, "
@@ -194,8 +217,23 @@ def verdict_md(pm: PhaseMap, tests: Sequence[Test], reference: str) -> str:
         head = (
             f"**Nowhere: at none of the {len(points)} points does {reference} beat every other policy significantly.**"
         )
-    lines = [head, "", f"Test: {family}.", "", _points_table(pm, tests, reference, points, won)]
+    plain = (
+        f"Without the correction (each comparison at alpha = {ALPHA} on its own) it would be "
+        + (f"{len(uncorrected)} point(s): " + "; ".join(uncorrected) if uncorrected else "none")
+        + f". A {reference} setting has the highest success rate of all at {top} of {len(points)} points."
+    )
+    lines = [head, "", f"Test: {family}. {plain}", "", _points_table(pm, tests, reference, points, won)]
     return "\n".join(lines)
+
+
+def _leader(pm: PhaseMap, scenario: str, point: Point) -> str | None:
+    """The policy of the series with the highest success rate at `point` (None on a tie between policies)."""
+    rates = [
+        (pm.cells[s][point].rate or 0.0, s.policy) for s in pm.series if s.scenario == scenario and point in pm.cells[s]
+    ]
+    best = max(r for r, _ in rates)
+    policies = {p for r, p in rates if r == best}
+    return policies.pop() if len(policies) == 1 else None
 
 
 def _points_table(

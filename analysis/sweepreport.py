@@ -112,6 +112,43 @@ def phase_section(spec: SweepSpec, runs: Sequence[SweepRun], out: Path, figures:
     return lines, files
 
 
+def study_sections(
+    spec: SweepSpec, runs: Sequence[SweepRun], out: Path, figures: bool = True
+) -> tuple[list[str], list[Path]]:
+    """The report's body, from the runs alone: the phase map and its tests, then each grid key.
+
+    The same runs give the same text (docs/RESULTS.md's trap study is this text for
+    experiments/trap.toml, and a test rebuilds it from the committed runs.parquet).
+    """
+    lines, files = phase_section(spec, runs, out, figures)
+    if spec.keys:
+        lines += ["## Success and steps against each grid key", ""]
+    for key in spec.keys:
+        section, drawn = key_section(runs, key, out, figures)
+        lines += section
+        files += drawn
+    return lines, files
+
+
+def runs_from_parquet(path: Path, keys: Sequence[str]) -> list[SweepRun]:
+    """The `SweepRun`s of a sweep's ``runs.parquet`` (grid points from its overrides column)."""
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(path).to_pylist()
+    return [
+        SweepRun(
+            scenario=r["scenario"],
+            policy=r["policy"],
+            point=dict(item.split("=", 1) for item in r["overrides"]),
+            values={k: r[k] for k in keys},
+            success=r["success"],
+            failed=r["failed"],
+            steps=r["steps"],
+        )
+        for r in sorted(rows, key=lambda r: r["run"])
+    ]
+
+
 def header(spec: SweepSpec, run: ReportRun, n_logs: int, failed_runs: int) -> list[str]:
     """The title and how the runs were made."""
     parts = ", ".join(dict.fromkeys(p.name for p in spec.parts))
@@ -152,17 +189,8 @@ def write_sweep_report(
         The report's path and the figures written.
     """
     lines = header(spec, run, len(runs), sum(r.failed for r in runs))
-    files: list[Path] = []
-    phase_lines, phase_files = phase_section(spec, runs, out, figures)
-    lines += phase_lines
-    files += phase_files
-    if spec.keys:
-        lines += ["## Success and steps against each grid key", ""]
-    for key in spec.keys:
-        section, drawn = key_section(runs, key, out, figures)
-        lines += section
-        files += drawn
-    lines += ["## Every group (scenario, policy, grid point)", "", markdown_table(summary)]
+    study, files = study_sections(spec, runs, out, figures)
+    lines += [*study, "## Every group (scenario, policy, grid point)", "", markdown_table(summary)]
     path = out / "REPORT.md"
     path.write_text("\n".join(lines), encoding="utf-8")
     return path, files

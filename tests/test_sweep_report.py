@@ -1,0 +1,126 @@
+"""A sweep's outputs: runs.parquet and steps.parquet, the summary by grid point, REPORT.md, the phase tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from pvfh_swarm.analysis.experiment import app
+from pvfh_swarm.analysis.phase import holm, phase_map, reference_tests, verdict_md, winners
+from pvfh_swarm.analysis.stats import fisher_exact
+from pvfh_swarm.analysis.sweeptables import SweepRun, pool, series_name
+
+pl = pytest.importorskip("polars")
+pd = pytest.importorskip("pandas")
+
+SPEC = """
+name = "small"
+description = "two depths, two widths, two policies"
+runs = 2
+inproc = true
+scenarios = ["sim1"]
+max_steps = 40
+
+[report]
+phase_map = ["obstacles.0.width_m", "obstacles.0.depth_m"]
+reference = "pvfh"
+
+[[parts]]
+name = "others"
+policies = ["backstep"]
+grid = { "obstacles.0.depth_m" = [3.0, 5.5], "obstacles.0.width_m" = [6.0, 8.0] }
+
+[[parts]]
+name = "pvfh"
+policies = ["pvfh"]
+[parts.grid]
+"obstacles.0.depth_m" = [3.0, 5.5]
+"obstacles.0.width_m" = [6.0, 8.0]
+"pvfh.scope" = ["always", "on_contact"]
+"""
+
+
+def test_holm_adjusts_step_down_in_the_order_given() -> None:
+    assert holm([0.01, 0.04, 0.03, 0.005]) == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    assert holm([0.5, 0.9]) == pytest.approx([1.0, 1.0])
+    assert holm([]) == []
+
+
+def _runs(policy: str, point: dict[str, str], successes: int, n: int = 30) -> list[SweepRun]:
+    values = {"x": float(point["x"]), "y": float(point["y"])}
+    won = [i < successes for i in range(n)]
+    return [SweepRun("sim1", policy, point, values, w, False, 50 if w else None) for w in won]
+
+
+def test_the_reference_beats_every_other_policy_only_where_every_difference_survives_holm() -> None:
+    runs: list[SweepRun] = []
+    for x, y, ref, others in (("1", "1", 30, (0, 2)), ("2", "1", 30, (0, 28)), ("1", "2", 10, (10, 10))):
+        runs += _runs("pvfh", {"x": x, "y": y}, ref)
+        runs += _runs("stress", {"x": x, "y": y}, others[0])
+        runs += _runs("vfh", {"x": x, "y": y}, others[1])
+    pm = phase_map(runs, "x", "y")
+    assert pm.xs == (1.0, 2.0) and pm.ys == (1.0, 2.0)
+    tests = reference_tests(pm, "pvfh")
+    assert len(tests) == 2 * 3
+    strong = next(t for t in tests if t.point == (1.0, 1.0) and t.other.policy == "vfh")
+    assert strong.p_value == pytest.approx(fisher_exact(30, 0, 2, 28))
+    assert strong.p_holm == pytest.approx(min(1.0, strong.p_value * 6))  # the smallest p of 6 tests
+    won = winners(pm, tests)
+    assert list(won) == [("sim1", (1.0, 1.0))]
+    text = verdict_md(pm, tests, "pvfh")
+    assert text.startswith("**pvfh beats every other policy significantly at 1 of 3 points**: y = 1, x = 1.")
+    assert "6 comparisons" in text and "Holm-corrected" in text
+    none = verdict_md(pm, [t for t in tests if t.point != (1.0, 1.0)], "pvfh")
+    assert none.startswith("**Nowhere: at none of the 3 points")
+
+
+def test_cells_pool_runs_and_series_name_the_rest_of_the_point() -> None:
+    runs = _runs("pvfh", {"x": "1", "y": "1"}, 3, n=5)
+    failed = SweepRun("sim1", "pvfh", {}, {}, False, True, None)
+    cell = pool([*runs, failed])
+    assert (cell.successes, cell.finished, cell.failed, cell.rate) == (3, 5, 1, 0.6)
+    low, high = cell.rate_ci() or (0.0, 0.0)
+    assert 0.2 < low < 0.6 < high < 0.95
+    point = {"obstacles.0.depth_m": "3.0", "pvfh.scope": "always"}
+    assert series_name("pvfh", point, ("obstacles.0.depth_m",)) == "pvfh[scope=always]"
+    assert series_name("stress", {"obstacles.0.depth_m": "3.0"}, ("obstacles.0.depth_m",)) == "stress"
+
+
+@pytest.mark.timeout(240)
+def test_a_sweep_writes_its_parquet_tables_and_report(tmp_path: Path) -> None:
+    spec = tmp_path / "small.toml"
+    spec.write_text(SPEC)
+    out = tmp_path / "out"
+    done = CliRunner().invoke(app, ["sweep", str(spec), "--out", str(out), "--jobs", "1"])
+    assert done.exit_code == 0, done.output
+    runs = pl.read_parquet(out / "runs.parquet")
+    assert runs.height == 2 * 4 * 3
+    for column in ("spec", "part", "scenario", "policy", "robots", "seed", "success", "steps", "final_coverage"):
+        assert column in runs.columns
+    for column in ("robots_reached", "robots_lost", "failed", "truncated", "path"):
+        assert column in runs.columns
+    assert set(runs["spec"]) == {"small"} and set(runs["part"]) == {"others", "pvfh"}
+    assert sorted(set(runs["obstacles.0.depth_m"])) == [3.0, 5.5]
+    assert runs.filter(pl.col("policy") == "backstep")["pvfh.scope"].null_count() == 8
+    assert sorted(set(runs.filter(pl.col("policy") == "pvfh")["pvfh.scope"])) == ["always", "on_contact"]
+    assert pd.read_parquet(out / "runs.parquet").shape == runs.shape
+    steps = pl.read_parquet(out / "steps.parquet")
+    assert set(steps["run"]) == set(runs["run"]) and {"x_m", "y_m", "heading_rad", "contact", "coverage"} <= set(
+        steps.columns
+    )
+    groups = runs.group_by(["scenario", "policy", "variant"]).len()
+    assert groups.height == 4 + 8 and set(groups["len"]) == {2}
+    report = (out / "REPORT.md").read_text()
+    for key in ("obstacles.0.depth_m", "obstacles.0.width_m", "pvfh.scope"):
+        assert f"### `{key}`" in report
+        assert (out / f"fig_sweep_{key.replace('.', '_')}.png").is_file()
+    assert "## Phase map" in report and (out / "fig_phase_map.png").is_file()
+    assert "## Where pvfh beats every other policy" in report and "8 comparisons" in report
+    assert "| sim1 | backstep | 3 | 4 | 0 |" in report  # pooled over the widths: 2 x 2 runs
+    rerun = CliRunner().invoke(app, ["sweep", str(spec), "--out", str(out), "--jobs", "1"])
+    assert rerun.exit_code == 0 and "skipping 24 of 24 jobs" in rerun.stdout
+    tail = report.split("## Phase map", 1)[1]
+    assert (out / "REPORT.md").read_text().split("## Phase map", 1)[1] == tail  # same logs, same sections
+    assert pl.read_parquet(out / "runs.parquet").equals(runs)
