@@ -110,8 +110,8 @@ def choose_executor(opts: SweepOptions, inproc: bool) -> Executor:
         except OSError as exc:
             raise UsageError(str(exc)) from None
         return dask
-    if opts.scheduler:
-        raise UsageError("--scheduler is for --executor dask")
+    if opts.scheduler or opts.shared_logs:
+        raise UsageError(f"{'--scheduler' if opts.scheduler else '--shared-logs'} is for --executor dask")
     workers = opts.jobs if opts.jobs is not None else (cores() if inproc else 1)
     return LocalExecutor(workers) if workers > 1 else SerialExecutor()
 
