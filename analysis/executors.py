@@ -7,9 +7,9 @@ beside its final name and renamed into place only once its run is over, so a
 killed process, a lost worker) leaves nothing that counts: it is run again.
 
 * `SerialExecutor`: one job after another in this process.
-* `LocalExecutor`: a process pool over this machine's cores (fresh interpreters,
-  never a fork of a process holding threads). A pool broken by a dying worker
-  is replaced and its unfinished jobs are run again.
+* `LocalExecutor`: a pool of worker processes over this machine's cores (fresh
+  interpreters, never a fork of a process holding threads), one job at a time
+  each over a pipe. A worker that dies is replaced and its job run again.
 * `DaskExecutor`: each job a task on a Dask distributed cluster
   (``--scheduler tcp://HOST:PORT``). The worker writes the log in a temporary
   folder of its own and sends it back, and this process writes it into the
@@ -21,25 +21,29 @@ killed process, a lost worker) leaves nothing that counts: it is run again.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import socket
 import tempfile
 import time
 import zlib
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from multiprocessing import get_context
+from multiprocessing.connection import Connection, wait
+from multiprocessing.context import SpawnContext
 from pathlib import Path
 from typing import Any, Protocol
 
 from pvfh_swarm.analysis.jobs import Job, build_scenario, log_complete
 from pvfh_swarm.world.result import RunResult, format_result
 
-MAX_POOL_RESTARTS = 3
-"""How often a broken local pool is replaced before the jobs it held count as failed."""
+MAX_JOB_RETRIES = 3
+"""How often a job whose local worker process died is run again before it counts as failed."""
+WORKER_STOP_S = 5.0
+"""How long a local worker may take to stop when asked, before it is killed."""
 CLUSTER_EXTRA_HINT = "pip install 'pvfh-swarm[cluster]'"
 """What installs Dask distributed (`--executor dask`)."""
 
@@ -139,36 +143,94 @@ class SerialExecutor:
             yield _timed(job, logs, options)
 
 
+def _serve(conn: Connection) -> None:
+    """A local worker process: run each job it is sent, send its outcome back; stop on None."""
+    while (task := conn.recv()) is not None:
+        job, logs, options = task
+        conn.send(_timed(job, logs, options))
+
+
+class _Worker:
+    """One spawned worker process and this side of its pipe, with the job it holds (if any)."""
+
+    def __init__(self, ctx: SpawnContext) -> None:
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_serve, args=(child,), daemon=True, name="pvfh-sweep-worker")
+        self.proc.start()
+        child.close()
+        self.job: Job | None = None
+
+    def give(self, job: Job, logs: Path, options: RunOptions) -> bool:
+        """Send `job`; False if the worker is gone."""
+        self.job = job
+        try:
+            self.conn.send((job, logs, options))
+        except OSError:
+            return False
+        return True
+
+    def close(self) -> None:
+        """Stop the worker: asked first, killed if it does not go within `WORKER_STOP_S`."""
+        with contextlib.suppress(OSError):
+            self.conn.send(None)
+        self.proc.join(WORKER_STOP_S)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join()
+        self.conn.close()
+
+
 @dataclass(frozen=True)
 class LocalExecutor:
-    """A pool of `workers` processes on this machine."""
+    """A pool of `workers` processes on this machine (fresh interpreters), each fed one job at a time.
+
+    A worker that dies (killed, out of memory) is replaced and its job given to the
+    next free worker, up to `MAX_JOB_RETRIES` times per job; the job's outcome is
+    yielded once, from the run that finished.
+    """
 
     workers: int
 
     def run(self, jobs: Sequence[Job], logs: Path, options: RunOptions) -> Iterator[Outcome]:
-        """Run `jobs`, at most `workers` at once (a few more queued, so no worker waits)."""
-        queue = list(reversed(jobs))
-        restarts = 0
-        while queue:
-            pending: dict[Future[Outcome], Job] = {}
-            try:
-                with ProcessPoolExecutor(self.workers, mp_context=get_context("spawn")) as pool:
-                    while queue or pending:
-                        while queue and len(pending) < 2 * self.workers:
-                            job = queue.pop()
-                            pending[pool.submit(_timed, job, logs, options)] = job
-                        done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                        for fut in done:
-                            outcome = fut.result()  # raises BrokenProcessPool if a worker died
-                            del pending[fut]
-                            yield outcome
-            except BrokenProcessPool as exc:
-                restarts += 1
-                lost = list(pending.values())
-                if restarts > MAX_POOL_RESTARTS:
-                    yield from (Outcome(j, None, f"the process pool broke: {exc!r}", 0.0) for j in lost)
-                    lost = []
-                queue += reversed(lost)
+        """Run `jobs` in order, at most `workers` at once."""
+        ctx = get_context("spawn")
+        queue = deque(jobs)
+        lost: dict[str, int] = {}
+        pool = [_Worker(ctx) for _ in range(min(self.workers, len(queue)))]
+        try:
+            while queue or any(w.job is not None for w in pool):
+                for i, w in enumerate(pool):
+                    if w.job is None and queue and not w.give(queue.popleft(), logs, options):
+                        yield from _replace(pool, i, ctx, queue, lost)
+                busy = [w.conn for w in pool if w.job is not None]
+                for conn in wait(busy) if busy else ():
+                    i = next(i for i, w in enumerate(pool) if w.conn is conn)
+                    try:
+                        outcome: Outcome = pool[i].conn.recv()
+                    except (EOFError, OSError):  # the worker died holding its job
+                        yield from _replace(pool, i, ctx, queue, lost)
+                        continue
+                    pool[i].job = None
+                    yield outcome
+        finally:
+            for w in pool:
+                w.close()
+
+
+def _replace(
+    pool: list[_Worker], i: int, ctx: SpawnContext, queue: deque[Job], lost: dict[str, int]
+) -> Iterator[Outcome]:
+    """Replace the dead worker `pool[i]`; its job goes back to the front of `queue`, or fails after retries."""
+    job = pool[i].job
+    pool[i].close()
+    pool[i] = _Worker(ctx)
+    if job is None:
+        return
+    lost[job.name] = lost.get(job.name, 0) + 1
+    if lost[job.name] > MAX_JOB_RETRIES:
+        yield Outcome(job, None, f"its worker process died {lost[job.name]} times", 0.0)
+    else:
+        queue.appendleft(job)
 
 
 @dataclass(frozen=True)

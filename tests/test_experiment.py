@@ -104,19 +104,21 @@ def _results(outcomes: list[Outcome]) -> dict[str, tuple[bool, int | None, float
 
 
 @pytest.mark.timeout(180)
-def test_the_process_pool_gives_the_serial_results_even_when_a_worker_is_killed(tmp_path: Path) -> None:
+def test_the_process_pool_gives_the_serial_results_even_when_its_workers_are_killed(tmp_path: Path) -> None:
     jobs = [Job("t", "sim1", p, s, ("obstacles.0.depth_m=3.0",), 40) for p in ("stress", "pvfh") for s in range(1, 7)]
     serial = _results(list(SerialExecutor().run(jobs, tmp_path / "serial", RunOptions())))
     outcomes: list[Outcome] = []
     killed: list[int] = []
     for out in LocalExecutor(2).run(jobs, tmp_path / "pool", RunOptions()):
         outcomes.append(out)
-        if not killed:  # kill a worker of the pool once the first job is back: the pool breaks
-            child = multiprocessing.active_children()[0]
-            assert child.pid is not None
-            os.kill(child.pid, signal.SIGKILL)
-            killed.append(child.pid)
-    assert killed and sorted(o.job.name for o in outcomes) == sorted(j.name for j in jobs)
+        if not killed:  # once the first job is back, kill every worker: the others are mid-job
+            for child in multiprocessing.active_children():
+                assert child.pid is not None
+                os.kill(child.pid, signal.SIGKILL)
+                killed.append(child.pid)
+    assert len(killed) == 2 and sorted(o.job.name for o in outcomes) == sorted(j.name for j in jobs)
     assert _results(outcomes) == serial
     assert all(log_complete(j.log(tmp_path / "pool")) for j in jobs)
+    # Every worker is gone (the spawn start method's resource tracker stays until this process exits).
+    assert multiprocessing.active_children() == []
     assert not [p for p in (tmp_path / "pool").iterdir() if p.name.startswith(".")]
