@@ -44,7 +44,11 @@ def bytecode_env() -> dict[str, str]:
 def skeleton(n: int, steps: int, env: dict[str, str], path: Path) -> dict[str, float]:
     """One skeleton run: its robot-steps/s and join time."""
     done = subprocess.run(
-        [sys.executable, str(path), str(n), str(steps), "--record"], env=env, capture_output=True, text=True, timeout=900
+        [sys.executable, str(path), str(n), str(steps), "--record"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
     )
     if done.returncode != 0:
         raise RuntimeError(f"skeleton failed:\n{done.stderr[-2000:]}")
