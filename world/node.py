@@ -8,8 +8,10 @@ arrived, or the step deadline passes (a robot that misses it stays still for
 that step, logged as `deadline_missed`), the engine resolves the step.
 Feedback not answered within `resend_after_s` is sent again (at least once).
 A robot whose token goes away is lost (`robot_lost`); one that comes back
-rejoins at its last pose. Planned losses (`FaultPlan`) are applied at their
-step, and with `respawn` the world waits at the next step for the replacement.
+rejoins at its last pose. The world listens to commands only: poses and a
+robot's own events are for observers (the recorder logs them as they came).
+Planned losses (`FaultPlan`) are applied at their step, and with `respawn`
+the world waits at the next step for the replacement.
 If an awaited observer (the recorder of the orchestrator that started the run)
 leaves, the run fails: no run goes on without anyone to record it.
 
@@ -36,12 +38,12 @@ from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.protocol import codec, keys
 from pvfh_swarm.protocol.bus import Bus, BusClosedError, Handle
 from pvfh_swarm.protocol.codec import DecodeError, TypedDecoder, encode
-from pvfh_swarm.protocol.messages import Command, Event, Pose, RunInfo, Tick
+from pvfh_swarm.protocol.messages import Command, Event, RunInfo, Tick
 from pvfh_swarm.world.engine import StepOutcome, WorldEngine
 from pvfh_swarm.world.result import RunResult, result_json, result_of
 
 _LOG = logging.getLogger("pvfh_swarm.world")
-M = TypeVar("M", Command, Pose, Event)
+M = TypeVar("M", Command, Event)
 
 MAX_DROP_EVENTS_PER_STEP = 20
 """Dropped-message events published per step; more are only counted (no amplification)."""
@@ -141,8 +143,6 @@ class WorldNode:
         self._handles += [
             bus.serve(keys.run_info(run), lambda: info),
             bus.subscribe(keys.all_commands(run), self._on_command),
-            bus.subscribe(keys.all_poses(run), self._on_pose),
-            bus.subscribe(keys.all_robot_events(run), self._on_robot_event),
             bus.watch_tokens(keys.alive_robots(run), self._on_join, self._on_leave),
         ]
         for extra in sorted(self.wait_for):
@@ -269,14 +269,6 @@ class WorldNode:
                 return  # a late repeat for the step just resolved
             why = "stale" if msg.step < pending else "from the future"
             self._drop(key, f"command for step {msg.step} is {why} (waiting for step {pending})")
-
-    def _on_pose(self, key: str, payload: bytes) -> None:
-        with self._lock:
-            self._decode(key, payload, codec.POSE)
-
-    def _on_robot_event(self, key: str, payload: bytes) -> None:
-        with self._lock:
-            self._decode(key, payload, codec.EVENT)
 
     def _on_join(self, key: str) -> None:
         with self._lock:
