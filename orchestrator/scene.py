@@ -43,6 +43,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from pvfh_swarm.config.scenario import Circle, Scenario
@@ -225,6 +226,9 @@ FINAL_EVENTS = frozenset({"run_finished", "run_failed"})
 """Events after which a run sends nothing more."""
 
 
+_JSON = msgspec.json.Encoder().encode
+
+
 @dataclass(frozen=True, slots=True)
 class Frame:
     """One Foxglove message to log: topic, log time (ns since the epoch) and the message."""
@@ -234,8 +238,8 @@ class Frame:
     message: dict[str, Any]
 
     def payload(self) -> bytes:
-        """The message as compact JSON bytes (what the file and the server carry)."""
-        return json.dumps(self.message, separators=(",", ":")).encode()
+        """The message as compact JSON bytes (what the file and the server carry; msgspec: 7x json's speed)."""
+        return _JSON(self.message)
 
 
 # -- message pieces ---------------------------------------------------------------
