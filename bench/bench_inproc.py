@@ -1,12 +1,20 @@
-"""In-process speed on sim2: robot-steps per second of the one-process runner.
+"""In-process speed on sim2: the bare loop, and the logged loop against the bare MCAP writer.
 
-    python bench/bench_inproc.py [--repeats 5] [--steps 400] [--robots 10] [--json]
+    python bench/bench_inproc.py [--repeats 5] [--steps 400] [--robots 10] [--policies ...] [--json]
 
-Runs sim2 with its 80% stop disabled (target coverage 1.0), so every run is
-the full step count, for each policy: the bare loop (no log) and the loop with
-every message encoded and written to MCAP, side by side in one run. Prints
-medians as `name: value unit` lines (or one JSON object with --json).
-Target (issue 2): >= 50,000 robot-steps/s on one core for the bare loop.
+sim2 with its 80% stop disabled (target coverage 1.0), so every run is the
+full step count. Three figures, measured side by side in one process, medians
+of `--repeats` runs each, alternating:
+
+- `robot_steps_per_s_inproc`: the in-process runner (the real world and agent
+  nodes on the in-memory bus in virtual time) without a log, per policy and
+  the median over policies (target: >= 50,000);
+- `robot_steps_per_s_inproc_logged`: the same run logged to MCAP as
+  `pvfh-orchestrate --inproc` does it (every bus payload and the Foxglove
+  channels);
+- `inproc_log_ratio`: the logged run's time over the time the bare
+  `mcap.writer.Writer` (same chunk size, no compression) takes to write the very
+  messages that run's log holds (target: <= 3).
 """
 
 from __future__ import annotations
@@ -19,10 +27,37 @@ import tempfile
 import time
 from pathlib import Path
 
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
 from pvfh_swarm.config.policies import BUILTIN_POLICIES as POLICY_NAMES
 from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.inproc import run_inproc, run_logged
+from pvfh_swarm.orchestrator.recorder import DEFAULT_CHUNK_SIZE
 from pvfh_swarm.orchestrator.runspec import RunSpec
+
+
+def messages_of(path: Path) -> list[tuple[str, str, bytes]]:
+    """(topic, encoding, payload) of every message of a log, in order."""
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        return [(ch.topic, ch.message_encoding, m.data) for _, ch, m in reader.iter_messages(log_time_order=False)]
+
+
+def bare_writer_s(messages: list[tuple[str, str, bytes]], path: Path) -> float:
+    """Seconds the bare mcap Writer takes to write `messages` (one channel per topic) to `path`."""
+    t = time.perf_counter()
+    with path.open("wb") as f:
+        w = Writer(f, chunk_size=DEFAULT_CHUNK_SIZE, compression=CompressionType.NONE)
+        w.start(profile="bench")
+        channels: dict[str, int] = {}
+        for i, (topic, encoding, data) in enumerate(messages):
+            cid = channels.get(topic)
+            if cid is None:
+                cid = channels[topic] = w.register_channel(topic=topic, message_encoding=encoding, schema_id=0)
+            w.add_message(cid, log_time=i, data=data, publish_time=i)
+        w.finish()  # type: ignore[no-untyped-call]
+    return time.perf_counter() - t
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,27 +68,38 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--policies", default=",".join(POLICY_NAMES))
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    scen = load_run_scenario("sim2", ["coverage.target_ratio=1.0"], args.robots, args.steps)
+    never = ("coverage.target_ratio=1.0",)
+    scen = load_run_scenario("sim2", never, args.robots, args.steps)
+    robot_steps = args.robots * args.steps
     out: dict[str, float] = {}
+    bare_rates, ratios, logged_rates = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for policy in args.policies.split(","):
-            bare, logged = [], []
+            bare, logged, writer = [], [], []
             for k in range(args.repeats):
-                spec = RunSpec(f"bench-{policy}-{k}", scen, policy, k + 1, args.steps, "inproc")
+                spec = RunSpec(f"bench-{policy}-{k}", scen, policy, k + 1, args.steps, "inproc", never)
                 t = time.perf_counter()
-                r = run_inproc(spec)
-                bare.append(r.steps_run * args.robots / (time.perf_counter() - t))
+                run_inproc(spec)
+                bare.append(time.perf_counter() - t)
+                log = Path(tmp) / f"{spec.run_id}.mcap"
                 t = time.perf_counter()
-                r = run_logged(spec, Path(tmp) / f"{policy}-{k}.mcap")
-                logged.append(r.steps_run * args.robots / (time.perf_counter() - t))
-            out[f"robot_steps_per_s_{policy}"] = statistics.median(bare)
-            out[f"robot_steps_per_s_{policy}_logged"] = statistics.median(logged)
-    out["robot_steps_per_s_inproc"] = statistics.median(out[f"robot_steps_per_s_{p}"] for p in args.policies.split(","))
+                run_logged(spec, log)
+                logged.append(time.perf_counter() - t)
+                writer.append(bare_writer_s(messages_of(log), Path(tmp) / "bare.mcap"))
+            out[f"robot_steps_per_s_inproc_{policy}"] = robot_steps / statistics.median(bare)
+            out[f"robot_steps_per_s_inproc_logged_{policy}"] = robot_steps / statistics.median(logged)
+            out[f"inproc_log_ratio_{policy}"] = statistics.median(lg / w for lg, w in zip(logged, writer, strict=True))
+            bare_rates.append(out[f"robot_steps_per_s_inproc_{policy}"])
+            logged_rates.append(out[f"robot_steps_per_s_inproc_logged_{policy}"])
+            ratios.append(out[f"inproc_log_ratio_{policy}"])
+    out["robot_steps_per_s_inproc"] = statistics.median(bare_rates)
+    out["robot_steps_per_s_inproc_logged"] = statistics.median(logged_rates)
+    out["inproc_log_ratio"] = statistics.median(ratios)
     if args.json:
         print(json.dumps(out))
     else:
         for k, v in out.items():
-            print(f"{k}: {v:.0f} robot-steps/s")
+            print(f"{k}: {v:.2f}" + ("" if "ratio" in k else " robot-steps/s"))
     return 0
 
 

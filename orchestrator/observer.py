@@ -127,11 +127,16 @@ class RunObserver:
         self.follower, self.on_tick = follower, on_tick
 
     def attach(self, bus: Bus) -> list[Handle]:
-        """Subscribe to every key of the run and declare the recorder's token."""
-        return [
-            bus.subscribe(keys.everything(self.run), self.on_sample),
-            bus.declare_token(keys.alive_recorder(self.run)),
-        ]
+        """Subscribe to the run's keys (all of them if it records or mirrors) and declare the recorder's token."""
+        run = self.run
+        if self.write is not None or self.mirror is not None:
+            handles = [bus.subscribe(keys.everything(run), self.on_sample)]
+        else:  # only what progress and fault injection follow
+            handles = [
+                bus.subscribe(keys.tick(run), self.on_sample),
+                bus.subscribe(keys.world_event(run), self.on_sample),
+            ]
+        return [*handles, bus.declare_token(keys.alive_recorder(run))]
 
     @property
     def step(self) -> int:

@@ -21,6 +21,8 @@ from typing import Any
 from pvfh_swarm.protocol.handles import Gate, Handle, HandleSet
 
 Job = Callable[[], None]
+UNTIL_EVERY = 64
+"""How many queued calls a virtual-time `run` makes between two looks at its condition."""
 Call = tuple[Callable[[Any, Any], None], Any, Any]
 """A queued call `fn(a, b)`: a sample delivery (a bound `deliver`, key, payload) or a plain job."""
 
@@ -95,9 +97,13 @@ class VirtualScheduler:
         while True:
             if until is not None and until():
                 return True
-            if jobs:
+            # `until` is looked at every UNTIL_EVERY calls, not before each: a few calls more once it holds.
+            for _ in range(UNTIL_EVERY):
+                if not jobs:
+                    break
                 fn, a, b = jobs.popleft()
                 fn(a, b)
+            if jobs:
                 continue
             nxt = self._next_timer()
             if nxt is None or nxt[0] > end:

@@ -348,8 +348,9 @@ class WorldNode:
             for robot in sorted(self._respawn):
                 _LOG.info("robot %d was not respawned within %s s", robot, self.join_timeout_s)
             self._respawn.clear()
-        p = self._pending
-        return now >= p.deadline_s or all(r in p.commands for r in self.engine.live)
+        p, live = self._pending, self.engine.live
+        # commands only ever hold live robots' (see _on_command); a loss may leave one of a lost robot's
+        return now >= p.deadline_s or (len(p.commands) >= len(live) and all(r in p.commands for r in live))
 
     def _advance(self) -> None:
         """Close the pending step: resolve it and publish, or finish the run."""
