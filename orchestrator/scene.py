@@ -427,6 +427,7 @@ class SceneBuilder:
     @property
     def coverage_ratio(self) -> float:
         """The rebuilt grid's covered free cells / free cells."""
+        self._mark()
         return self.grid.ratio
 
     def on_message(self, msg: Message, log_time_ns: int, *, render: bool = True) -> list[Frame]:
@@ -448,7 +449,7 @@ class SceneBuilder:
                 self._contacts.append(msg)
             return []
         if isinstance(msg, Tick):
-            self._mark()
+            # the segments are marked when the grid is read (one call for many steps: numpy's cost is per call)
             self.tick, self.tick_time_ns = msg, log_time_ns
             self._step_contacts = [fb for fb in self._contacts if fb.step == msg.step]
             self._contacts = []
@@ -511,6 +512,7 @@ class SceneBuilder:
         return [self._grid_frame(self.last_time_ns)]
 
     def _grid_frame(self, ns: int) -> Frame:
+        self._mark()
         cells, factor = grid_cells(self.grid.covered, self.max_grid_side)
         cols = cells.shape[1]
         size = self.grid.cell_m * factor
