@@ -188,7 +188,7 @@ class AgentNode:
         run, bus = self.run, self.bus
         self._handles += [
             bus.subscribe(keys.contact(run, self.robot), self._on_feedback),
-            bus.subscribe(keys.world_event(run), self._on_world_event),
+            bus.subscribe(keys.world_end(run), self._on_world_event),  # not every join and loss of the swarm
             bus.watch_tokens(keys.alive_world(run), self._on_world_join, self._on_world_leave),
             bus.call_later(self.world_timeout_s, self._on_world_timeout),
         ]

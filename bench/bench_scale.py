@@ -9,13 +9,19 @@ agent joined); `rss_mb_per_agent_N` the median resident memory of the agent
 processes, read from /proc while the run goes; `robot_steps_per_s_N` the
 robots times steps over the stepping time (first tick to last). Targets
 (issue 6): 100 agents joined within 15 s, >= 10,000 robot-steps/s at 100
-robots, <= 60 MB per agent.
+robots, <= 60 MB per agent; issue 9: 500 agents complete a 30-step run with no
+missed deadline (`--robots 500 --steps 30`).
+
+Runs with bytecode caching on (PYTHONDONTWRITEBYTECODE unset for the agents,
+the project compiled once beforehand), as on a user's machine.
 """
 
 from __future__ import annotations
 
 import argparse
+import compileall
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -87,6 +93,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    os.environ.pop("PYTHONDONTWRITEBYTECODE", None)  # the agents inherit it
+    root = Path(__file__).resolve().parent.parent
+    for part in ("pvfh_swarm", "protocol", "config", "world", "agent", "orchestrator"):
+        compileall.compile_dir(str(root / part), quiet=1)
     out: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in args.robots.split(",")):

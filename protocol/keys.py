@@ -7,7 +7,8 @@ Layout (`<run>` is the run id, `<id>` a robot id, 0..N-1):
     pvfh/<run>/robot/<id>/contact   world -> agent   Feedback (pose, contact) after a step
     pvfh/<run>/robot/<id>/event     agent -> all     Event (e.g. pvfh_reset)
     pvfh/<run>/world/step           world -> all     Tick after every step
-    pvfh/<run>/world/event          world -> all     Event (joins, losses, misses, drops)
+    pvfh/<run>/world/event          world -> all     Event (joins, losses, misses, drops, the end)
+    pvfh/<run>/world/end            world -> agents  Event: run_finished / run_failed only (also on world/event)
     pvfh/<run>/world/run            world queryable  RunInfo for joining agents
     pvfh/<run>/orchestrator/event   orchestrator     Event (robot_killed, world_killed), log only
     pvfh/<run>/alive/robot/<id>     agent token      liveliness: the robot is up
@@ -89,6 +90,11 @@ def world_event(run: str) -> str:
     return f"{ROOT}/{check_run_id(run)}/world/event"
 
 
+def world_end(run: str) -> str:
+    """Key of the world's finishing event alone (what agents listen to: not every join and loss)."""
+    return f"{ROOT}/{check_run_id(run)}/world/end"
+
+
 def orchestrator_event(run: str) -> str:
     """Key of the orchestrator's own Events (fault injection), written to the log."""
     return f"{ROOT}/{check_run_id(run)}/orchestrator/event"
@@ -149,6 +155,7 @@ class Kind(Enum):
     ROBOT_EVENT = "robot_event"
     TICK = "step"
     WORLD_EVENT = "world_event"
+    WORLD_END = "world_end"
     RUN_INFO = "run"
     ORCHESTRATOR_EVENT = "orchestrator_event"
     ALIVE = "alive"
@@ -165,7 +172,7 @@ class Parsed:
 
 
 _ROBOT_LEAVES = {"pose": Kind.POSE, "cmd": Kind.COMMAND, "contact": Kind.FEEDBACK, "event": Kind.ROBOT_EVENT}
-_WORLD_LEAVES = {"step": Kind.TICK, "event": Kind.WORLD_EVENT, "run": Kind.RUN_INFO}
+_WORLD_LEAVES = {"step": Kind.TICK, "event": Kind.WORLD_EVENT, "end": Kind.WORLD_END, "run": Kind.RUN_INFO}
 
 
 @functools.lru_cache(maxsize=8192)

@@ -232,14 +232,19 @@ def robot_rules(run: str, robot: int) -> list[JsonObject]:
             [keys.pose(run, robot), keys.command(run, robot), keys.robot_event(run, robot)],
         ),
         _rule(f"{rid}-token", "ingress", ["liveliness_token"], [keys.alive_robot(run, robot)]),
-        _rule(f"{rid}-sub", "ingress", ["declare_subscriber"], [keys.contact(run, robot), keys.world_event(run)]),
+        _rule(
+            f"{rid}-sub",
+            "ingress",
+            ["declare_subscriber"],
+            [keys.contact(run, robot), keys.world_event(run), keys.world_end(run)],
+        ),
         _rule(f"{rid}-watch", "ingress", ["declare_liveliness_subscriber"], [keys.alive_world(run)]),
         _rule(f"{rid}-query", "ingress", ["query"], [keys.run_info(run)]),
         # Writer-side filtering: a client publisher sends only while it knows of a matching
         # subscriber, so the run's subscriptions (the world's `robot/*/cmd`, the recorder's
         # `**`, ...) must be declared to the robot. It learns that they exist, nothing more.
         _rule(f"{rid}-see-subs", "egress", ["declare_subscriber"], [keys.everything(run)]),
-        _rule(f"{rid}-recv", "egress", ["put"], [keys.contact(run, robot), keys.world_event(run)]),
+        _rule(f"{rid}-recv", "egress", ["put"], [keys.contact(run, robot), keys.world_event(run), keys.world_end(run)]),
         _rule(f"{rid}-recv-token", "egress", ["liveliness_token"], [keys.alive_world(run)]),
         _rule(f"{rid}-recv-reply", "egress", ["reply"], [keys.run_info(run)]),
     ]

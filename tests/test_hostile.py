@@ -84,7 +84,9 @@ def test_a_forged_run_finished_is_not_the_result(tmp_path: Path) -> None:
     def forge(bus: ZenohBus, tick: Tick) -> bool:
         if tick.step < 5:
             return False
-        bus.publish(keys.world_event(run), encode(Event(step=tick.step, name="run_finished", detail=result_json(fake))))
+        forged = encode(Event(step=tick.step, name="run_finished", detail=result_json(fake)))
+        bus.publish(keys.world_event(run), forged)  # what observers and the orchestrator follow
+        bus.publish(keys.world_end(run), forged)  # what the agents follow
         return True
 
     t = attacker(endpoint, run, forge)

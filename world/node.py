@@ -424,7 +424,9 @@ class WorldNode:
         result = result_of(self.run, self.info.policy, self.info.seed, engine, self.missed, failed)
         self.result = result
         name = "run_finished" if failed is None else "run_failed"
-        self._event(Event(step=engine.step, name=name, detail=result_json(result)))
+        end = encode(Event(step=engine.step, name=name, detail=result_json(result)))
+        self.bus.publish(keys.world_event(self.run), end)  # the log's, and every observer's
+        self.bus.publish(keys.world_end(self.run), end)  # the agents': they listen to nothing else of the world's
         _LOG.info("%s at step %d%s", name, engine.step, f": {failed}" if failed else "")
         if self._token is not None:
             self._token.close()  # the agents stop once the world's token is gone (a bus event alone can be forged)
