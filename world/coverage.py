@@ -81,24 +81,32 @@ class CoverageGrid:
         # as the widest window (which never needs more than n_max + 2 cells).
         n_max = max(self.nx, self.ny)
         self._n_max = n_max
-        self._side = 2 * n_max + 2
-        self._centre_m: FloatArray = (np.arange(self._side, dtype=np.float64) + 0.5) * self.cell_m
+        side = 2 * n_max + 2
+        self._side = side
+        self._centre_m: FloatArray = (np.arange(side, dtype=np.float64) + 0.5) * self.cell_m
         self.centre_x_m: FloatArray = self._centre_m[: self.nx].copy()
         """(nx,) x of each column's cell centres."""
         self.centre_y_m: FloatArray = self._centre_m[: self.ny].copy()
         """(ny,) y of each row's cell centres."""
+        # The centre of every cell of the square array by flat index (row * side
+        # + column), so the exact test gathers its centres in the x-y frame
+        # whichever axis a segment's window runs along.
+        flat = np.arange(side * side)
+        self._flat_centre_m: FloatArray = np.stack([self._centre_m[flat % side], self._centre_m[flat // side]])
         gx, gy = np.meshgrid(self.centre_x_m, self.centre_y_m)
         blocked = np.zeros((self.ny, self.nx), dtype=np.bool_)
         for ob in obstacles:
             blocked |= point_in_obstacle(gx, gy, ob)
-        free = np.zeros((self._side, self._side), dtype=np.bool_)
+        free = np.zeros((side, side), dtype=np.bool_)
         free[: self.ny, : self.nx] = ~blocked
-        self._free_flat = free.ravel()
         self._free = free[: self.ny, : self.nx]
         self._free.flags.writeable = False
         self._free_count = int(np.count_nonzero(free))
-        self._covered_all = np.zeros((self._side, self._side), dtype=np.bool_)
-        self._covered_flat = self._covered_all.ravel()
+        # Free cells not yet covered; covered = free and not open.
+        self._open = free.copy()
+        self._open_flat = self._open.ravel()
+        self._covered_count = 0
+        self._stamp = np.zeros(side * side, dtype=np.intp)
         self._r2 = self.radius_m * self.radius_m
         # Half-width, across the major axis, of the band that holds every cell
         # within r of a segment whose slope against that axis is at most 1.
@@ -110,6 +118,9 @@ class CoverageGrid:
         self._major_offset = self.radius_m / self.cell_m + 0.5
         self._minor_range = np.arange(self._minor_width)
         self._major_range = np.arange(n_max + 2)
+        # Flat-index steps across the minor axis: up a column (+side) when x is
+        # the major axis, along a row (+1) when y is.
+        self._minor_steps = np.stack([self._minor_range * side, self._minor_range])[:, None, :]
 
     @property
     def free(self) -> BoolArray:
@@ -119,7 +130,7 @@ class CoverageGrid:
     @property
     def covered(self) -> BoolArray:
         """(ny, nx) copy: True where a free cell has been covered (never a blocked cell)."""
-        return self._covered_all[: self.ny, : self.nx].copy()
+        return self._free & ~self._open[: self.ny, : self.nx]
 
     @property
     def free_count(self) -> int:
@@ -129,7 +140,7 @@ class CoverageGrid:
     @property
     def covered_count(self) -> int:
         """Number of covered (free) cells."""
-        return int(np.count_nonzero(self._covered_flat))
+        return self._covered_count
 
     @property
     def ratio(self) -> float:
@@ -150,50 +161,72 @@ class CoverageGrid:
             x1_m: Segment end x, shape (N,); equal to the start for a point.
             y1_m: Segment end y, shape (N,).
         """
-        x0 = np.asarray(x0_m, dtype=np.float64)
-        y0 = np.asarray(y0_m, dtype=np.float64)
-        if x0.shape[0] == 0:
+        n = np.shape(x0_m)[0]
+        if n == 0:
             return
-        sx = np.asarray(x1_m, dtype=np.float64) - x0
-        sy = np.asarray(y1_m, dtype=np.float64) - y0
-        # Work in (major a, minor b) axes per segment; the distance below is
-        # symmetric in x and y, so swapping them changes no bit of it.
-        swap = np.abs(sy) > np.abs(sx)
-        a0 = np.where(swap, y0, x0)[:, None]
-        b0 = np.where(swap, x0, y0)[:, None]
-        sa = np.where(swap, sy, sx)[:, None]
-        sb = np.where(swap, sx, sy)[:, None]
-        side = self._side
-        stride_a = np.where(swap, side, 1)[:, None]
-        len2 = sa * sa + sb * sb
+        # [start, end] x [x, y], then the step (sx, sy) of each segment.
+        points = np.concatenate((x0_m, y0_m, x1_m, y1_m), dtype=np.float64).reshape(2, 2, n)
+        start = points[0]
+        step = points[1] - start
+        # The window runs along each segment's major axis a (x if it runs at
+        # least as much along x as along y, else y); b is the minor axis.
+        size = np.abs(step)
+        swap = size[1] > size[0]
+        a0, b0 = np.where(swap, start[::-1], start)
+        sa, sb = np.where(swap, step[::-1], step)
         inv_cell = 1.0 / self.cell_m
         top = float(self._n_max - 1)
 
         # Major window: cells whose centres are within r of [lo_a, hi_a].
+        # (Clamping before the cast to int floors as floor-then-clamp would.)
         a1 = a0 + sa
-        lo_a = np.minimum(a0, a1)
-        hi_a = np.maximum(a0, a1)
-        first_a = np.minimum(np.maximum(np.floor(lo_a * inv_cell - self._major_offset), 0.0), top)
-        span = float(np.abs(sa).max()) + 2.0 * self.radius_m
+        lo_a = np.minimum(a0, a1)[:, None]
+        hi_a = np.maximum(a0, a1)[:, None]
+        first_a = np.maximum(lo_a * inv_cell - self._major_offset, 0.0)
+        span = float(size.max()) + 2.0 * self.radius_m
         width_a = min(math.ceil(span * inv_cell) + 2, self._n_max + 2)  # as for the minor width
-        ia = first_a.astype(np.intp) + self._major_range[:width_a]
-        ca = self._centre_m[ia]
+        ia = np.minimum(first_a, top, out=first_a).astype(np.intp) + self._major_range[:width_a]
+        ca = self._centre_m.take(ia)
         # Minor window: around the segment's line at the clamped column centre.
-        slope = sb / np.where(sa != 0.0, sa, 1.0)
-        line_b = b0 + (np.minimum(np.maximum(ca, lo_a), hi_a) - a0) * slope
-        first_b = np.minimum(np.maximum(np.floor(line_b * inv_cell - self._minor_offset), 0.0), top)
-        first_ib = first_b.astype(np.intp)
-        ib = first_ib[:, :, None] + self._minor_range
+        slope = (sb / np.where(sa != 0.0, sa, 1.0))[:, None]
+        line_b = b0[:, None] + (np.minimum(np.maximum(ca, lo_a), hi_a) - a0[:, None]) * slope
+        first_b = np.maximum(line_b * inv_cell - self._minor_offset, 0.0, out=line_b)
+        first_ib = np.minimum(first_b, top, out=first_b).astype(np.intp)
+        # Flat index (row * side + column) of every window cell: (n, width_a, minor width).
+        stride_a = np.where(swap, self._side, 1)[:, None]
+        stride_b = self._side + 1 - stride_a
+        corner = ia * stride_a
+        corner += first_ib * stride_b
+        window = corner[:, :, None] + self._minor_range * stride_b[:, :, None]
 
-        # Exact distance, operation for operation as in the module docstring.
-        da = (ca - a0)[:, :, None]
-        db = self._centre_m[ib] - b0[:, :, None]
-        dot = (da * sa[:, :, None]) + db * sb[:, :, None]
-        t = np.minimum(np.maximum(dot / np.where(len2 > 0.0, len2, 1.0)[:, :, None], 0.0), 1.0)
-        ea = da - t * sa[:, :, None]
-        eb = db - t * sb[:, :, None]
-        near = ea * ea + eb * eb <= self._r2
-        stride_b = side + 1 - stride_a
-        flat = (ia * stride_a + first_ib * stride_b)[:, :, None] + self._minor_range * stride_b[:, :, None]
-        cells = flat[near]
-        self._covered_flat[cells[self._free_flat[cells]]] = True
+        # Only cells still open (free, not yet covered) can change: test those.
+        candidate = np.flatnonzero(self._open_flat.take(window))
+        if candidate.shape[0] == 0:
+            return
+        cells = window.take(candidate)
+        seg = candidate // window[0].size
+        # Exact distance in the x-y frame, operation for operation as in the
+        # module docstring (the a-b frame would change no bit: each sum is of
+        # the same two terms), one column per candidate cell.
+        len2 = step * step
+        len2 = len2[0] + len2[1]
+        per_seg = np.concatenate((start, step, np.where(len2 > 0.0, len2, 1.0)[None])).take(seg, axis=1)
+        d = self._flat_centre_m.take(cells, axis=1)
+        d -= per_seg[0:2]
+        s_seg = per_seg[2:4]
+        ds = d * s_seg
+        t = ds[0] + ds[1]
+        t /= per_seg[4]
+        np.maximum(t, 0.0, out=t)
+        np.minimum(t, 1.0, out=t)
+        d -= t * s_seg
+        d *= d
+        near = cells[d[0] + d[1] <= self._r2]
+        if near.shape[0] == 0:
+            return
+        self._open_flat[near] = False
+        # Windows of different segments overlap: count each new cell once
+        # (of the positions that stamp a cell, exactly one reads its own back).
+        order = np.arange(near.shape[0])
+        self._stamp[near] = order
+        self._covered_count += int(np.count_nonzero(self._stamp[near] == order))
