@@ -318,29 +318,36 @@ class Geometry:
         np.multiply(feat[1:3, None], feat[None, 3:5], out=feat[5:].reshape(2, 2, n))
         forms = (self._coef @ feat).reshape(_N_BLOCKS, self._n_surfaces, n)
 
-        candidate = forms[:4].min(axis=0) > 0.0
-        touching = forms[8:13].min(axis=0) > 0.0
         ne = self._n_edges
-        disc = forms[4, ne:] * forms[5, ne:]
-        np.subtract(forms[6, ne:], np.sqrt(np.maximum(disc, 0.0)), out=forms[4, ne:])
-        # inf / den stays +inf (no warning), so non-candidates never win; the
-        # floor keeps a wall met at a grazing angle from overflowing.
-        s_all = np.where(candidate, forms[4], np.inf) / np.maximum(np.abs(forms[7]), _DEN_FLOOR)
-        s_all[touching] = 0.0
-        s_min = s_all.min(axis=0)
+        if ne < self._n_surfaces:
+            disc = forms[4, ne:] * forms[5, ne:]
+            np.maximum(disc, 0.0, out=disc)
+            np.subtract(forms[6, ne:], np.sqrt(disc, out=disc), out=forms[4, ne:])
+        # The floor keeps a wall met at a grazing angle from overflowing.
+        s_all = np.abs(forms[7])
+        np.maximum(s_all, _DEN_FLOOR, out=s_all)
+        np.divide(forms[4], s_all, out=s_all)
+        # Non-candidates never win; a robot touching a surface stays put.
+        s_all[np.minimum.reduce(forms[:4]) <= 0.0] = np.inf
+        s_all[np.minimum.reduce(forms[8:13]) > 0.0] = 0.0
+        s_min = np.minimum.reduce(s_all)
         # Ties (a corner, a vertex) go to the first surface within _TIE_M of the
         # nearest, so the reported normal does not hang on the last bit of s.
         first = (s_all <= s_min + _TIE_M).argmax(axis=0)
-        s_hit = np.maximum(s_min, 0.0)
+        s_hit = np.maximum(s_min, 0.0, out=s_min)
         hit = s_hit < dist * _END_SLACK
-        s_hit = np.where(hit, np.minimum(s_hit, dist), np.nan)
-        travel = np.fmin(np.maximum(s_hit - self.stop_margin_m, 0.0), dist)  # fmin: NaN -> dist
+        s_hit = np.where(hit, np.minimum(s_hit, dist, out=s_hit), np.nan)
+        travel = np.maximum(s_hit - self.stop_margin_m, 0.0)
+        np.fmin(travel, dist, out=travel)  # fmin: NaN -> dist
 
         start, u = feat[1:3], feat[3:5]
-        end = start + travel * u
-        at = start + s_hit * u  # NaN columns where no hit
-        table = self._normal_table[:, first]
-        normal = at * table[2] + table[0:2]
+        end = travel * u
+        end += start
+        at = s_hit * u  # NaN columns where no hit
+        at += start
+        table = self._normal_table.take(first, axis=1)
+        normal = at * table[2]
+        normal += table[0:2]
         return Cast(
             end_x_m=end[0],
             end_y_m=end[1],
