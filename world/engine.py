@@ -56,6 +56,8 @@ class WorldEngine:
         self.goal_step: dict[int, int] = {}
         self.coverage_step: int | None = None
         self.limit_m = command_limit_m(scenario)
+        self._centre_step = -1
+        self._centre_xy = scenario.centre.at(0)
 
     # -- membership -----------------------------------------------------------
 
@@ -104,14 +106,14 @@ class WorldEngine:
                     events.append(Event(step=self.step, name="goal_reached", robot=r))
         elif self.coverage_step is None and self.coverage.ratio >= self.scenario.coverage.target_ratio:
             self.coverage_step = self.step
-            events.append(Event(step=self.step, name="coverage_reached", value=float(self.coverage.ratio)))
+            events.append(Event(step=self.step, name="coverage_reached", value=self.coverage.ratio))
         return events
 
     # -- the step -------------------------------------------------------------
 
     def feedback_for(self, robot: int, executed: bool, contact: Contact | None = None) -> Feedback:
         """Robot `robot`'s feedback for the step just resolved."""
-        cx, cy = self.scenario.centre.at(self.step + 1)
+        cx, cy = self._centre()
         return Feedback(
             robot=robot,
             step=self.step,
@@ -124,11 +126,18 @@ class WorldEngine:
             contact=contact,
         )
 
+    def _centre(self) -> tuple[float, float]:
+        """The swarm centre for the next step (looked up once per step)."""
+        if self._centre_step != self.step:
+            self._centre_step = self.step
+            self._centre_xy = self.scenario.centre.at(self.step + 1)
+        return self._centre_xy
+
     def _tick(self) -> Tick:
-        cx, cy = self.scenario.centre.at(self.step + 1)
+        cx, cy = self._centre()
         return Tick(
             step=self.step,
-            coverage=float(self.coverage.ratio),
+            coverage=self.coverage.ratio,
             live=tuple(self.live),
             centre_x=cx,
             centre_y=cy,
@@ -157,42 +166,52 @@ class WorldEngine:
             Feedback for every live robot, the tick, and measure events.
         """
         self.step += 1
+        step = self.step
         live = self.live
-        n = len(live)
-        x0 = np.empty(n)
-        y0 = np.empty(n)
-        head = np.zeros(n)
-        dist = np.zeros(n)
-        executed = [False] * n
-        for j, r in enumerate(live):
-            x0[j] = self.x[r]
-            y0[j] = self.y[r]
-            cmd = commands.get(r)
-            if cmd is not None and cmd.step == self.step:
-                head[j] = cmd.heading
-                dist[j] = cmd.distance
-                executed[j] = True
+        x, y, heading = self.x, self.y, self.heading
+        # A robot without a command for this step stays: heading 0, distance 0.
+        moves = [commands.get(r) for r in live]
+        moves = [c if c is not None and c.step == step else None for c in moves]
+        head = np.array([0.0 if c is None else c.heading for c in moves])
+        dist = np.array([0.0 if c is None else c.distance for c in moves])
+        x0 = np.array([x[r] for r in live])
+        y0 = np.array([y[r] for r in live])
         cast = self.geometry.cast(x0, y0, head, dist)
         self.coverage.mark_segments(x0, y0, cast.end_x_m, cast.end_y_m)
+        # A robot that stays ends exactly where it started (a zero-length move).
         ex = cast.end_x_m.tolist()
         ey = cast.end_y_m.tolist()
-        hit = cast.hit.tolist()
+        x.update(zip(live, ex))
+        y.update(zip(live, ey))
+        contacts: list[Contact | None] = [None] * len(live)
+        for j in np.flatnonzero(cast.hit).tolist():
+            cmd = moves[j]
+            assert cmd is not None  # a robot that stays never hits
+            contacts[j] = Contact(
+                x=float(cast.hit_x_m[j]),
+                y=float(cast.hit_y_m[j]),
+                bearing=float(cmd.heading),
+                d_star=float(cast.d_star_m[j]),
+                nx=float(cast.normal_x[j]),
+                ny=float(cast.normal_y[j]),
+            )
+        cx, cy = self._centre()
         feedbacks = []
-        for j, r in enumerate(live):
-            contact = None
-            if executed[j]:
-                self.x[r], self.y[r] = ex[j], ey[j]
-                if dist[j] > 0.0:
-                    self.heading[r] = float(head[j])
-                if hit[j]:
-                    contact = Contact(
-                        x=float(cast.hit_x_m[j]),
-                        y=float(cast.hit_y_m[j]),
-                        bearing=float(head[j]),
-                        d_star=float(cast.d_star_m[j]),
-                        nx=float(cast.normal_x[j]),
-                        ny=float(cast.normal_y[j]),
-                    )
-            feedbacks.append(self.feedback_for(r, executed[j], contact))
+        for r, cmd, px, py, contact in zip(live, moves, ex, ey, contacts, strict=True):
+            if cmd is not None and cmd.distance > 0.0:
+                heading[r] = float(cmd.heading)
+            feedbacks.append(
+                Feedback(
+                    robot=r,
+                    step=step,
+                    x=px,
+                    y=py,
+                    heading=heading[r],
+                    centre_x=cx,
+                    centre_y=cy,
+                    executed=cmd is not None,
+                    contact=contact,
+                )
+            )
         events = self._check_measure(live)
         return StepOutcome(tuple(feedbacks), self._tick(), tuple(events))
