@@ -7,6 +7,8 @@ it times, as medians (and minima) over many repetitions:
   points, headings uniform, distances Rayleigh(1 m) capped at 3 m (the walk's
   candidate steps);
 - `coverage_10_us`: `mark_segments` on those 10 robots' travelled segments;
+  every coverage figure marks an empty grid (cleared, untimed, before each
+  call: only open cells are tested, so a grid already covered there is cheaper);
 - `coverage_10x3m_us`, `coverage_100x3m_us`: ten / a hundred 3 m segments (the
   longest walk step), `coverage_10x15m_us`: ten 15 m ones (a long policy move);
 - `numpy_add_10_us`: one `a + b` on 10 floats, the cost of a single numpy call
@@ -38,16 +40,34 @@ from pvfh_swarm.world.geometry import Geometry
 FloatArray = NDArray[np.float64]
 
 
-def timing_us(call: Callable[[], object], samples: int, inner: int) -> tuple[float, float]:
-    """Median and minimum over `samples` of the mean time of `inner` back-to-back calls, in us."""
+def timing_us(
+    call: Callable[[], object], samples: int, inner: int, setup: Callable[[], object] | None = None
+) -> tuple[float, float]:
+    """Median and minimum over `samples` of the mean time of `inner` calls, in us.
+
+    Without `setup` the calls run back to back; with it, `setup` runs (untimed)
+    before each call and only the call itself is timed.
+    """
+    clock = time.perf_counter_ns
     for _ in range(inner):
+        if setup is not None:
+            setup()
         call()
     times = []
     for _ in range(samples):
-        start = time.perf_counter_ns()
-        for _ in range(inner):
-            call()
-        times.append((time.perf_counter_ns() - start) / inner / 1000.0)
+        if setup is None:
+            start = clock()
+            for _ in range(inner):
+                call()
+            elapsed = clock() - start
+        else:
+            elapsed = 0
+            for _ in range(inner):
+                setup()
+                start = clock()
+                call()
+                elapsed += clock() - start
+        times.append(elapsed / inner / 1000.0)
     return statistics.median(times), min(times)
 
 
@@ -96,10 +116,10 @@ def run(scenario_name: str, samples: int, inner: int, seed: int) -> dict[str, tu
     x, y, heading, distance = walk_steps[10]
     step = geo.cast(x, y, heading, distance)
     travelled = partial(grid.mark_segments, x, y, step.end_x_m, step.end_y_m)
-    out["coverage_10_us"] = timing_us(travelled, samples, inner)
+    out["coverage_10_us"] = timing_us(travelled, samples, inner, grid.clear)
     for name, n, length in (("10x3m", 10, 3.0), ("100x3m", 100, 3.0), ("10x15m", 10, 15.0)):
         out[f"coverage_{name}_us"] = timing_us(
-            partial(grid.mark_segments, *segments(geo, n, length, rng)), samples, inner
+            partial(grid.mark_segments, *segments(geo, n, length, rng)), samples, inner, grid.clear
         )
     return out
 

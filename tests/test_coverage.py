@@ -293,3 +293,25 @@ def test_coverage_never_decreases_and_never_exceeds_one(
         assert ratio <= g.ratio <= 1.0
         assert g.covered_count == int(now.sum()) <= g.free_count
         before, ratio = now, g.ratio
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(_sim2_segments(), min_size=1, max_size=6))
+def test_marking_call_by_call_equals_one_call_and_clear_starts_over(
+    calls: list[list[tuple[float, float, float, float]]],
+) -> None:
+    """Later calls test only the cells still open: the grid and the count stay those of one call."""
+    every = [seg for segments in calls for seg in segments]
+    g = CoverageGrid(SIM2.field, SIM2.coverage, SIM2.obstacles)
+    for segments in calls:
+        mark(g, *segments)
+        mark(g, *segments[:1])  # the same segment again changes nothing
+    expected = brute_force_numpy(g, every)
+    assert np.array_equal(g.covered, expected)
+    assert g.covered_count == int(expected.sum())
+    assert g.ratio == int(expected.sum()) / g.free_count
+    g.clear()
+    assert g.covered_count == 0 and not g.covered.any()
+    mark(g, *every)
+    assert np.array_equal(g.covered, expected)
+    assert g.covered_count == int(expected.sum())

@@ -99,6 +99,7 @@ class CoverageGrid:
             blocked |= point_in_obstacle(gx, gy, ob)
         free = np.zeros((side, side), dtype=np.bool_)
         free[: self.ny, : self.nx] = ~blocked
+        self._free_all = free
         self._free = free[: self.ny, : self.nx]
         self._free.flags.writeable = False
         self._free_count = int(np.count_nonzero(free))
@@ -148,6 +149,11 @@ class CoverageGrid:
         if self._free_count == 0:
             return 0.0
         return self.covered_count / self._free_count
+
+    def clear(self) -> None:
+        """Uncover every cell (the grid as built)."""
+        np.copyto(self._open, self._free_all)
+        self._covered_count = 0
 
     def mark_segments(self, x0_m: FloatArray, y0_m: FloatArray, x1_m: FloatArray, y1_m: FloatArray) -> None:
         """Cover every free cell whose centre is within the radius of any segment.
