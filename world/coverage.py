@@ -39,6 +39,7 @@ from pvfh_swarm.config.scenario import CoverageConfig, FieldConfig, Obstacle, po
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.intp]
 
 
 def cells_across(length_m: float, cell_m: float) -> int:
@@ -106,8 +107,8 @@ class CoverageGrid:
         # Free cells not yet covered; covered = free and not open.
         self._open = free.copy()
         self._open_flat = self._open.ravel()
-        self._covered_count = 0
-        self._stamp = np.zeros(side * side, dtype=np.intp)
+        self._open_count = self._free_count
+        self._counted = True
         self._r2 = self.radius_m * self.radius_m
         # Half-width, across the major axis, of the band that holds every cell
         # within r of a segment whose slope against that axis is at most 1.
@@ -119,6 +120,12 @@ class CoverageGrid:
         self._major_offset = self.radius_m / self.cell_m + 0.5
         self._minor_range = np.arange(self._minor_width)
         self._major_range = np.arange(n_max + 2)
+        # Offset of cell (row j, column i) of a box window from its corner.
+        self._box_offsets = (self._major_range[:, None] * side + self._major_range).copy()
+        # Up to this many window cells in a call, a segment's window is its
+        # bounding box (a few numpy calls); beyond, the band along its major
+        # axis (more calls, fewer cells: long segments, many robots).
+        self._box_cells_max = 4096
         # Flat-index steps across the minor axis: up a column (+side) when x is
         # the major axis, along a row (+1) when y is.
         self._minor_steps = np.stack([self._minor_range * side, self._minor_range])[:, None, :]
@@ -141,7 +148,10 @@ class CoverageGrid:
     @property
     def covered_count(self) -> int:
         """Number of covered (free) cells."""
-        return self._covered_count
+        if not self._counted:
+            self._open_count = int(np.count_nonzero(self._open_flat))
+            self._counted = True
+        return self._free_count - self._open_count
 
     @property
     def ratio(self) -> float:
@@ -153,7 +163,8 @@ class CoverageGrid:
     def clear(self) -> None:
         """Uncover every cell (the grid as built)."""
         np.copyto(self._open, self._free_all)
-        self._covered_count = 0
+        self._open_count = self._free_count
+        self._counted = True
 
     def mark_segments(self, x0_m: FloatArray, y0_m: FloatArray, x1_m: FloatArray, y1_m: FloatArray) -> None:
         """Cover every free cell whose centre is within the radius of any segment.
@@ -174,13 +185,44 @@ class CoverageGrid:
         points = np.concatenate((x0_m, y0_m, x1_m, y1_m), dtype=np.float64).reshape(2, 2, n)
         start = points[0]
         step = points[1] - start
+        size = np.abs(step)
+        # Cells across each axis that hold every centre within r of the
+        # segments' extents: ceil(extent / cell) + 1, plus one for rounding
+        # in where a window starts (as for the minor width).
+        inv_cell = 1.0 / self.cell_m
+        wx, wy = (
+            min(math.ceil((extent + 2.0 * self.radius_m) * inv_cell) + 2, self._n_max + 2)
+            for extent in np.maximum.reduce(size, axis=1).tolist()
+        )
+        if n * wx * wy <= self._box_cells_max:
+            window = self._box_window(points, inv_cell, wx, wy)
+        else:
+            window = self._band_window(start, step, size, inv_cell, max(wx, wy))
+        self._cover(window, start, step)
+
+    def _box_window(self, points: FloatArray, inv_cell: float, wx: int, wy: int) -> IntArray:
+        """Flat indices of the cells within r of each segment's bounding box: (n, wy, wx)."""
+        # (Clamping before the cast to int floors as floor-then-clamp would.)
+        first = np.minimum(points[0], points[1])
+        first *= inv_cell
+        first -= self._major_offset
+        np.maximum(first, 0.0, out=first)
+        np.minimum(first, float(self._n_max - 1), out=first)
+        ix, iy = first.astype(np.intp)
+        corner = iy * self._side
+        corner += ix
+        window: IntArray = corner[:, None, None] + self._box_offsets[:wy, :wx]
+        return window
+
+    def _band_window(
+        self, start: FloatArray, step: FloatArray, size: FloatArray, inv_cell: float, width_a: int
+    ) -> IntArray:
+        """Flat indices of the cells in each segment's band along its major axis: (n, width_a, minor width)."""
         # The window runs along each segment's major axis a (x if it runs at
         # least as much along x as along y, else y); b is the minor axis.
-        size = np.abs(step)
         swap = size[1] > size[0]
         a0, b0 = np.where(swap, start[::-1], start)
         sa, sb = np.where(swap, step[::-1], step)
-        inv_cell = 1.0 / self.cell_m
         top = float(self._n_max - 1)
 
         # Major window: cells whose centres are within r of [lo_a, hi_a].
@@ -189,8 +231,6 @@ class CoverageGrid:
         lo_a = np.minimum(a0, a1)[:, None]
         hi_a = np.maximum(a0, a1)[:, None]
         first_a = np.maximum(lo_a * inv_cell - self._major_offset, 0.0)
-        span = float(size.max()) + 2.0 * self.radius_m
-        width_a = min(math.ceil(span * inv_cell) + 2, self._n_max + 2)  # as for the minor width
         ia = np.minimum(first_a, top, out=first_a).astype(np.intp) + self._major_range[:width_a]
         ca = self._centre_m.take(ia)
         # Minor window: around the segment's line at the clamped column centre.
@@ -198,15 +238,18 @@ class CoverageGrid:
         line_b = b0[:, None] + (np.minimum(np.maximum(ca, lo_a), hi_a) - a0[:, None]) * slope
         first_b = np.maximum(line_b * inv_cell - self._minor_offset, 0.0, out=line_b)
         first_ib = np.minimum(first_b, top, out=first_b).astype(np.intp)
-        # Flat index (row * side + column) of every window cell: (n, width_a, minor width).
+        # Flat index (row * side + column) of every window cell.
         stride_a = np.where(swap, self._side, 1)[:, None]
         stride_b = self._side + 1 - stride_a
         corner = ia * stride_a
         corner += first_ib * stride_b
-        window = corner[:, :, None] + self._minor_range * stride_b[:, :, None]
+        window: IntArray = corner[:, :, None] + self._minor_range * stride_b[:, :, None]
+        return window
 
+    def _cover(self, window: IntArray, start: FloatArray, step: FloatArray) -> None:
+        """Run the exact test on the open cells of each segment's window and cover those within r."""
         # Only cells still open (free, not yet covered) can change: test those.
-        candidate = np.flatnonzero(self._open_flat.take(window))
+        candidate = self._open_flat.take(window.reshape(-1)).nonzero()[0]
         if candidate.shape[0] == 0:
             return
         cells = window.take(candidate)
@@ -231,8 +274,4 @@ class CoverageGrid:
         if near.shape[0] == 0:
             return
         self._open_flat[near] = False
-        # Windows of different segments overlap: count each new cell once
-        # (of the positions that stamp a cell, exactly one reads its own back).
-        order = np.arange(near.shape[0])
-        self._stamp[near] = order
-        self._covered_count += int(np.count_nonzero(self._stamp[near] == order))
+        self._counted = False  # counted when read: windows overlap, a cell may be here twice

@@ -168,50 +168,44 @@ class WorldEngine:
         self.step += 1
         step = self.step
         live = self.live
+        n = len(live)
         x, y, heading = self.x, self.y, self.heading
         # A robot without a command for this step stays: heading 0, distance 0.
         moves = [commands.get(r) for r in live]
         moves = [c if c is not None and c.step == step else None for c in moves]
-        head = np.array([0.0 if c is None else c.heading for c in moves])
-        dist = np.array([0.0 if c is None else c.distance for c in moves])
-        x0 = np.array([x[r] for r in live])
-        y0 = np.array([y[r] for r in live])
-        cast = self.geometry.cast(x0, y0, head, dist)
-        self.coverage.mark_segments(x0, y0, cast.end_x_m, cast.end_y_m)
+        head = np.fromiter((0.0 if c is None else c.heading for c in moves), np.float64, n)
+        dist = np.fromiter((0.0 if c is None else c.distance for c in moves), np.float64, n)
+        x0 = np.fromiter(map(x.__getitem__, live), np.float64, n)
+        y0 = np.fromiter(map(y.__getitem__, live), np.float64, n)
+        stops = self.geometry.move(x0, y0, head, dist)
+        end = stops.end_m
+        self.coverage.mark_segments(x0, y0, end[0], end[1])
         # A robot that stays ends exactly where it started (a zero-length move).
-        ex = cast.end_x_m.tolist()
-        ey = cast.end_y_m.tolist()
-        x.update(zip(live, ex))
-        y.update(zip(live, ey))
-        contacts: list[Contact | None] = [None] * len(live)
-        for j in np.flatnonzero(cast.hit).tolist():
+        ex, ey = end.tolist()
+        x.update(zip(live, ex, strict=True))
+        y.update(zip(live, ey, strict=True))
+        contacts: list[Contact | None] = [None] * n
+        for j, (hx, hy, d_star, nx, ny) in zip(stops.hit_index.tolist(), stops.contact.T.tolist(), strict=True):
             cmd = moves[j]
             assert cmd is not None  # a robot that stays never hits
-            contacts[j] = Contact(
-                x=float(cast.hit_x_m[j]),
-                y=float(cast.hit_y_m[j]),
-                bearing=float(cmd.heading),
-                d_star=float(cast.d_star_m[j]),
-                nx=float(cast.normal_x[j]),
-                ny=float(cast.normal_y[j]),
-            )
-        cx, cy = self._centre()
-        feedbacks = []
-        for r, cmd, px, py, contact in zip(live, moves, ex, ey, contacts, strict=True):
+            contacts[j] = Contact(x=hx, y=hy, bearing=float(cmd.heading), d_star=d_star, nx=nx, ny=ny)
+        for r, cmd in zip(live, moves, strict=True):
             if cmd is not None and cmd.distance > 0.0:
                 heading[r] = float(cmd.heading)
-            feedbacks.append(
-                Feedback(
-                    robot=r,
-                    step=step,
-                    x=px,
-                    y=py,
-                    heading=heading[r],
-                    centre_x=cx,
-                    centre_y=cy,
-                    executed=cmd is not None,
-                    contact=contact,
-                )
+        cx, cy = self._centre()
+        feedbacks = tuple(
+            Feedback(
+                robot=r,
+                step=step,
+                x=px,
+                y=py,
+                heading=heading[r],
+                centre_x=cx,
+                centre_y=cy,
+                executed=cmd is not None,
+                contact=contact,
             )
+            for r, cmd, px, py, contact in zip(live, moves, ex, ey, contacts, strict=True)
+        )
         events = self._check_measure(live)
-        return StepOutcome(tuple(feedbacks), self._tick(), tuple(events))
+        return StepOutcome(feedbacks, self._tick(), tuple(events))

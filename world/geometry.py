@@ -39,6 +39,7 @@ Pure core: numpy, the standard library and `pvfh_swarm.config` only.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,6 +48,7 @@ from pvfh_swarm.config.scenario import FieldConfig, Obstacle, Polygon, point_in_
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.intp]
 
 HIT_TOLERANCE_M = 1e-9
 """Widening of every closed contact test, in metres (see the module docstring)."""
@@ -99,6 +101,36 @@ class Cast:
     normal_x: FloatArray
     """Unit surface normal at the hit point, pointing out of the solid toward the robot."""
     normal_y: FloatArray
+
+
+@dataclass(frozen=True, slots=True)
+class Moves:
+    """The stop points of N robots and the contacts of those that hit (`Geometry.move`).
+
+    The same numbers as `Cast`, without the NaN columns: what the world step needs.
+    """
+
+    end_m: FloatArray
+    """(2, N) where each robot stops: x row, y row (world frame)."""
+    hit_index: IntArray
+    """(K,) the robots whose segment touched a wall or an obstacle, ascending."""
+    contact: FloatArray
+    """(5, K) their contacts: hit x, hit y, d_star, normal x, normal y (as in `Cast`)."""
+
+
+class _Paths(NamedTuple):
+    """`Geometry._paths`: each (2, N) or (N,), index i for the i-th robot."""
+
+    start: FloatArray
+    u: FloatArray
+    """Unit heading (cos, sin)."""
+    end: FloatArray
+    hit: BoolArray
+    s_hit: FloatArray
+    """Path length to the first hit, capped at the distance; NaN where no hit."""
+    s_all: FloatArray
+    """(surfaces, N) path length to each surface (inf: cannot be hit)."""
+    s_min: FloatArray
 
 
 def _ccw(points: tuple[tuple[float, float], ...]) -> list[tuple[float, float]]:
@@ -304,6 +336,53 @@ class Geometry:
         Returns:
             The stop points and the contacts (NaN contact fields where no hit).
         """
+        heading = np.asarray(heading_rad, dtype=np.float64)
+        paths = self._paths(x_m, y_m, heading, distance_m)
+        end, hit = paths.end, paths.hit
+        if not np.count_nonzero(hit):
+            nan = np.full((6, hit.shape[0]), np.nan)
+            return Cast(end[0], end[1], hit, nan[0], nan[1], nan[2], nan[3], nan[4], nan[5])
+        at, d_star, normal = self._contacts(paths)
+        return Cast(
+            end_x_m=end[0],
+            end_y_m=end[1],
+            hit=hit,
+            hit_x_m=at[0],
+            hit_y_m=at[1],
+            d_star_m=d_star,
+            bearing_rad=np.where(hit, heading, np.nan),
+            normal_x=normal[0],
+            normal_y=normal[1],
+        )
+
+    def move(
+        self,
+        x_m: FloatArray,
+        y_m: FloatArray,
+        heading_rad: FloatArray,
+        distance_m: FloatArray,
+    ) -> Moves:
+        """`cast`, with the contacts of only the robots that hit (the world step's form).
+
+        Args:
+            x_m: Start x of each robot, shape (N,).
+            y_m: Start y of each robot, shape (N,).
+            heading_rad: Commanded heading, world frame, shape (N,).
+            distance_m: Commanded distance, shape (N,).
+
+        Returns:
+            The stop points, and the index and contact of every robot that hit:
+            bit for bit the numbers `cast` returns for them.
+        """
+        paths = self._paths(x_m, y_m, heading_rad, distance_m)
+        hits = paths.hit.nonzero()[0]
+        if not hits.shape[0]:
+            return Moves(paths.end, hits, np.empty((5, 0)))
+        at, d_star, normal = self._contacts(paths)
+        return Moves(paths.end, hits, np.concatenate((at, d_star[None], normal)).take(hits, axis=1))
+
+    def _paths(self, x_m: FloatArray, y_m: FloatArray, heading_rad: FloatArray, distance_m: FloatArray) -> _Paths:
+        """Where each robot stops and whether it hit: the part of `cast` every robot needs."""
         x = np.asarray(x_m, dtype=np.float64)
         y = np.asarray(y_m, dtype=np.float64)
         heading = np.asarray(heading_rad, dtype=np.float64)
@@ -328,34 +407,28 @@ class Geometry:
         np.maximum(s_all, _DEN_FLOOR, out=s_all)
         np.divide(forms[4], s_all, out=s_all)
         # Non-candidates never win; a robot touching a surface stays put.
-        s_all[np.minimum.reduce(forms[:4]) <= 0.0] = np.inf
-        s_all[np.minimum.reduce(forms[8:13]) > 0.0] = 0.0
+        np.putmask(s_all, np.minimum.reduce(forms[:4]) <= 0.0, np.inf)
+        np.putmask(s_all, np.minimum.reduce(forms[8:13]) > 0.0, 0.0)
         s_min = np.minimum.reduce(s_all)
-        # Ties (a corner, a vertex) go to the first surface within _TIE_M of the
-        # nearest, so the reported normal does not hang on the last bit of s.
-        first = (s_all <= s_min + _TIE_M).argmax(axis=0)
-        s_hit = np.maximum(s_min, 0.0, out=s_min)
+        s_hit = np.maximum(s_min, 0.0)
         hit = s_hit < dist * _END_SLACK
         s_hit = np.where(hit, np.minimum(s_hit, dist, out=s_hit), np.nan)
         travel = np.maximum(s_hit - self.stop_margin_m, 0.0)
         np.fmin(travel, dist, out=travel)  # fmin: NaN -> dist
-
         start, u = feat[1:3], feat[3:5]
         end = travel * u
         end += start
-        at = s_hit * u  # NaN columns where no hit
-        at += start
+        return _Paths(start, u, end, hit, s_hit, s_all, s_min)
+
+    def _contacts(self, paths: _Paths) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Hit points (2, N), d_star (N,) and normals (2, N); NaN where no hit."""
+        s_hit = paths.s_hit
+        at = s_hit * paths.u
+        at += paths.start
+        # Ties (a corner, a vertex) go to the first surface within _TIE_M of the
+        # nearest, so the reported normal does not hang on the last bit of s.
+        first = (paths.s_all <= paths.s_min + _TIE_M).argmax(axis=0)
         table = self._normal_table.take(first, axis=1)
         normal = at * table[2]
         normal += table[0:2]
-        return Cast(
-            end_x_m=end[0],
-            end_y_m=end[1],
-            hit=hit,
-            hit_x_m=at[0],
-            hit_y_m=at[1],
-            d_star_m=np.minimum(s_hit, self.stop_margin_m),
-            bearing_rad=np.where(hit, heading, np.nan),
-            normal_x=normal[0],
-            normal_y=normal[1],
-        )
+        return at, np.minimum(s_hit, self.stop_margin_m), normal
