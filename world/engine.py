@@ -46,6 +46,7 @@ class WorldEngine:
         self.geometry = Geometry(scenario.field, scenario.obstacles)
         self.coverage = CoverageGrid(scenario.field, scenario.coverage, scenario.obstacles)
         self.x: dict[int, float] = {i: starts[i][0] for i in ids}
+        """Each robot's position (read it: it changes through `resolve` and `add`)."""
         self.y: dict[int, float] = {i: starts[i][1] for i in ids}
         self.heading: dict[int, float] = dict.fromkeys(ids, 0.0)
         self.live: list[int] = list(ids)
@@ -58,6 +59,10 @@ class WorldEngine:
         self.limit_m = command_limit_m(scenario)
         self._centre_step = -1
         self._centre_xy = scenario.centre.at(0)
+        # The live robots' positions as arrays (x row, y row) for the next step,
+        # and the live list they are for: rebuilt from x and y when it changed.
+        self._xy = np.empty((2, 0))
+        self._xy_live: list[int] | None = None
 
     # -- membership -----------------------------------------------------------
 
@@ -79,6 +84,7 @@ class WorldEngine:
         if not self.geometry.is_free(x_m, y_m):
             raise ValueError(f"robot {robot} cannot join at ({x_m}, {y_m}): not free space")
         self.x[robot], self.y[robot] = x_m, y_m
+        self._xy_live = None
         self.heading.setdefault(robot, 0.0)
         self.live.append(robot)
         self.live.sort()
@@ -171,16 +177,17 @@ class WorldEngine:
         n = len(live)
         x, y, heading = self.x, self.y, self.heading
         # A robot without a command for this step stays: heading 0, distance 0.
-        moves = [commands.get(r) for r in live]
-        moves = [c if c is not None and c.step == step else None for c in moves]
+        moves = [c if (c := commands.get(r)) is not None and c.step == step else None for r in live]
         head = np.fromiter((0.0 if c is None else c.heading for c in moves), np.float64, n)
         dist = np.fromiter((0.0 if c is None else c.distance for c in moves), np.float64, n)
-        x0 = np.fromiter(map(x.__getitem__, live), np.float64, n)
-        y0 = np.fromiter(map(y.__getitem__, live), np.float64, n)
+        if self._xy_live != live:
+            self._xy = np.array([[x[r] for r in live], [y[r] for r in live]], dtype=np.float64).reshape(2, n)
+        x0, y0 = self._xy
         stops = self.geometry.move(x0, y0, head, dist)
         end = stops.end_m
         self.coverage.mark_segments(x0, y0, end[0], end[1])
         # A robot that stays ends exactly where it started (a zero-length move).
+        self._xy, self._xy_live = end, live.copy()
         ex, ey = end.tolist()
         x.update(zip(live, ex, strict=True))
         y.update(zip(live, ey, strict=True))
