@@ -31,6 +31,7 @@ Pure core: numpy, the standard library and `pvfh_swarm.config`.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -120,8 +121,9 @@ class CoverageGrid:
         self._major_offset = self.radius_m / self.cell_m + 0.5
         self._minor_range = np.arange(self._minor_width)
         self._major_range = np.arange(n_max + 2)
-        # Offset of cell (row j, column i) of a box window from its corner.
-        self._box_offsets = (self._major_range[:, None] * side + self._major_range).copy()
+        # Offset of cell (row j, column i) of a box window from its corner,
+        # by window width.
+        self._box_offsets: dict[int, IntArray] = {}
         # Up to this many window cells in a call, a segment's window is its
         # bounding box (a few numpy calls); beyond, the band along its major
         # axis (more calls, fewer cells: long segments, many robots).
@@ -181,10 +183,13 @@ class CoverageGrid:
         n = np.shape(x0_m)[0]
         if n == 0:
             return
-        # [start, end] x [x, y], then the step (sx, sy) of each segment.
-        points = np.concatenate((x0_m, y0_m, x1_m, y1_m), dtype=np.float64).reshape(2, 2, n)
-        start = points[0]
-        step = points[1] - start
+        # One row each: start x, start y, then end x, end y (replaced by the
+        # step sx, sy), then len2 for the exact test.
+        rows = np.empty((5, n))
+        np.concatenate((x0_m, y0_m, x1_m, y1_m), out=rows[:4].reshape(-1))
+        start, step = rows[0:2], rows[2:4]
+        low = np.minimum(start, step)
+        np.subtract(step, start, out=step)
         size = np.abs(step)
         # Cells across each axis that hold every centre within r of the
         # segments' extents: ceil(extent / cell) + 1, plus one for rounding
@@ -195,23 +200,37 @@ class CoverageGrid:
             for extent in np.maximum.reduce(size, axis=1).tolist()
         )
         if n * wx * wy <= self._box_cells_max:
-            window = self._box_window(points, inv_cell, wx, wy)
+            window = self._box_window(low, inv_cell, wx, wy)
         else:
             window = self._band_window(start, step, size, inv_cell, max(wx, wy))
-        self._cover(window, start, step)
 
-    def _box_window(self, points: FloatArray, inv_cell: float, wx: int, wy: int) -> IntArray:
-        """Flat indices of the cells within r of each segment's bounding box: (n, wy, wx)."""
+        def per_segment() -> FloatArray:
+            len2 = step * step
+            np.add(len2[0], len2[1], out=rows[4])
+            np.putmask(rows[4], rows[4] == 0.0, 1.0)  # a point: t = 0 / 1
+            return rows
+
+        self._cover(window, per_segment)
+
+    def _box_window(self, low: FloatArray, inv_cell: float, wx: int, wy: int) -> IntArray:
+        """Flat indices of the cells within r of each segment's bounding box: (n, wy, wx).
+
+        Args:
+            low: (2, n) the lower left corner of each segment's bounding box.
+        """
         # (Clamping before the cast to int floors as floor-then-clamp would.)
-        first = np.minimum(points[0], points[1])
-        first *= inv_cell
+        first = low * inv_cell
         first -= self._major_offset
         np.maximum(first, 0.0, out=first)
         np.minimum(first, float(self._n_max - 1), out=first)
         ix, iy = first.astype(np.intp)
         corner = iy * self._side
         corner += ix
-        window: IntArray = corner[:, None, None] + self._box_offsets[:wy, :wx]
+        offsets = self._box_offsets.get(wx)
+        if offsets is None:
+            # Contiguous, so the sum below runs as one loop per segment.
+            offsets = self._box_offsets[wx] = (self._major_range[:, None] * self._side + self._major_range[:wx]).copy()
+        window: IntArray = corner[:, None, None] + offsets[:wy]
         return window
 
     def _band_window(
@@ -246,8 +265,14 @@ class CoverageGrid:
         window: IntArray = corner[:, :, None] + self._minor_range * stride_b[:, :, None]
         return window
 
-    def _cover(self, window: IntArray, start: FloatArray, step: FloatArray) -> None:
-        """Run the exact test on the open cells of each segment's window and cover those within r."""
+    def _cover(self, window: IntArray, per_segment: Callable[[], FloatArray]) -> None:
+        """Run the exact test on the open cells of each segment's window and cover those within r.
+
+        Args:
+            window: (n, ...) flat indices of every segment's window cells.
+            per_segment: Gives the (5, n) start x, start y, sx, sy and
+                len2 (1 for a point) of the segments, if any cell is open.
+        """
         # Only cells still open (free, not yet covered) can change: test those.
         candidate = self._open_flat.take(window.reshape(-1)).nonzero()[0]
         if candidate.shape[0] == 0:
@@ -257,9 +282,7 @@ class CoverageGrid:
         # Exact distance in the x-y frame, operation for operation as in the
         # module docstring (the a-b frame would change no bit: each sum is of
         # the same two terms), one column per candidate cell.
-        len2 = step * step
-        len2 = len2[0] + len2[1]
-        per_seg = np.concatenate((start, step, np.where(len2 > 0.0, len2, 1.0)[None])).take(seg, axis=1)
+        per_seg = per_segment().take(seg, axis=1)
         d = self._flat_centre_m.take(cells, axis=1)
         d -= per_seg[0:2]
         s_seg = per_seg[2:4]

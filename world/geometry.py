@@ -280,6 +280,9 @@ class Geometry:
         table[0:2, n_edges:] = -(c / r[:, None]).T
         table[2, n_edges:] = 1.0 / r
         self._normal_table = table
+        # The features of the last call's robots (row 0 stays 1), reused while
+        # their number does not change.
+        self._feat = np.ones((_N_FEATURES, 0))
 
     def is_free(self, x_m: float, y_m: float) -> bool:
         """Whether a point is free space: strictly inside the field, inside no obstacle.
@@ -388,8 +391,9 @@ class Geometry:
         heading = np.asarray(heading_rad, dtype=np.float64)
         dist = np.asarray(distance_m, dtype=np.float64)
         n = x.shape[0]
-        feat = np.empty((_N_FEATURES, n))
-        feat[0] = 1.0
+        feat = self._feat
+        if feat.shape[1] != n:
+            feat = self._feat = np.ones((_N_FEATURES, n))
         feat[1] = x
         feat[2] = y
         np.cos(heading, out=feat[3])
