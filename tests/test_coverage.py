@@ -315,3 +315,23 @@ def test_marking_call_by_call_equals_one_call_and_clear_starts_over(
     mark(g, *every)
     assert np.array_equal(g.covered, expected)
     assert g.covered_count == int(expected.sum())
+
+
+@pytest.mark.parametrize("box_cells_max", [0, 10**9], ids=["band windows", "box windows"])
+@settings(max_examples=100, deadline=None)
+@given(segments=_sim2_segments(), other=st.data())
+def test_either_window_shape_covers_the_same_cells(
+    box_cells_max: int, segments: list[tuple[float, float, float, float]], other: st.DataObject
+) -> None:
+    """A call's windows are bounding boxes or bands along the major axis, by size: both hold every cell."""
+    g = CoverageGrid(SIM2.field, SIM2.coverage, SIM2.obstacles)
+    g._box_cells_max = box_cells_max
+    mark(g, *segments)
+    assert np.array_equal(g.covered, brute_force_numpy(g, segments))
+    field = FieldConfig(width_m=8.0, height_m=6.0)
+    cell, radius = other.draw(st.sampled_from([(0.25, 1.7), (0.1, 0.35), (0.5, 0.2), (0.3, 0.9)]))
+    small = CoverageGrid(field, CoverageConfig(cell_m=cell, radius_m=radius), ())
+    small._box_cells_max = box_cells_max
+    more = other.draw(_segments(8.0, 6.0, max_size=6))
+    mark(small, *more)
+    assert np.array_equal(small.covered, brute_force_numpy(small, more))

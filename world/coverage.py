@@ -127,7 +127,7 @@ class CoverageGrid:
         # Up to this many window cells in a call, a segment's window is its
         # bounding box (a few numpy calls); beyond, the band along its major
         # axis (more calls, fewer cells: long segments, many robots).
-        self._box_cells_max = 4096
+        self._box_cells_max = 32768
         # Flat-index steps across the minor axis: up a column (+side) when x is
         # the major axis, along a row (+1) when y is.
         self._minor_steps = np.stack([self._minor_range * side, self._minor_range])[:, None, :]
