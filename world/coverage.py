@@ -236,7 +236,7 @@ class CoverageGrid:
     def _band_window(
         self, start: FloatArray, step: FloatArray, size: FloatArray, inv_cell: float, width_a: int
     ) -> IntArray:
-        """Flat indices of the cells in each segment's band along its major axis: (n, width_a, minor width)."""
+        """Flat indices of the cells in each segment's band along its major axis: (n, minor width, width_a)."""
         # The window runs along each segment's major axis a (x if it runs at
         # least as much along x as along y, else y); b is the minor axis.
         swap = size[1] > size[0]
@@ -262,7 +262,8 @@ class CoverageGrid:
         stride_b = self._side + 1 - stride_a
         corner = ia * stride_a
         corner += first_ib * stride_b
-        window: IntArray = corner[:, :, None] + self._minor_range * stride_b[:, :, None]
+        # (n, minor width, width_a): the long axis last, for numpy's inner loop.
+        window: IntArray = corner[:, None, :] + (stride_b * self._minor_range)[:, :, None]
         return window
 
     def _cover(self, window: IntArray, per_segment: Callable[[], FloatArray]) -> None:
