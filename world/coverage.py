@@ -15,15 +15,21 @@ narrower than a cell along the right edge is not part of the grid), ny likewise
 for the height. A width that is a multiple of the cell up to 1e-9 relative
 rounding counts as exact.
 
-`mark_segments` looks only at cells near each segment. Along the segment's
-major axis (x if it runs at least as much along x as along y, else y) it takes
-the cells whose centres lie within the radius of the segment's extent; in each
-such column (or row) it takes the cells within r * sqrt(2), across, of the
-segment's line at that column's centre (clamped to the segment's extent), which
-holds every cell within r of the segment. The windows of one call are padded to
-a common size and tested at once, each candidate with the exact test, so a
-window only has to hold every cell that can be covered; the work grows with a
-segment's length, not its bounding box.
+`mark_segments` looks only at cells near each segment, and among those only at
+the cells still open (free and not yet covered: no other cell can change). A
+segment's window is one of two shapes, chosen per call by size. Its bounding
+box grown by the radius: few numpy calls, used while a call's windows hold at
+most 32768 cells (walk steps of up to about a hundred robots). Otherwise a band
+along the segment's major axis (x if it runs at least as much along x as along
+y, else y): the cells whose centres lie within the radius of the segment's
+extent along that axis and, in each such column (or row), the cells within
+r * sqrt(2), across, of the segment's line at that column's centre (clamped to
+the segment's extent); its work grows with a segment's length, not its
+bounding box. Either holds every cell within r of the segment, with a cell to
+spare for rounding in where it starts. The windows of one call are padded to a
+common size, their open cells gathered and each tested with the exact test (in
+the x-y frame whatever the window), so a window only has to hold every cell
+that can be covered.
 
 Pure core: numpy, the standard library and `pvfh_swarm.config`.
 """
@@ -126,11 +132,9 @@ class CoverageGrid:
         self._box_offsets: dict[int, IntArray] = {}
         # Up to this many window cells in a call, a segment's window is its
         # bounding box (a few numpy calls); beyond, the band along its major
-        # axis (more calls, fewer cells: long segments, many robots).
+        # axis (more calls, fewer cells: long segments, many robots). Counted
+        # in instructions on recorded pvfh steps, boxes win up to ~150 robots.
         self._box_cells_max = 32768
-        # Flat-index steps across the minor axis: up a column (+side) when x is
-        # the major axis, along a row (+1) when y is.
-        self._minor_steps = np.stack([self._minor_range * side, self._minor_range])[:, None, :]
 
     @property
     def free(self) -> BoolArray:
@@ -151,7 +155,7 @@ class CoverageGrid:
     def covered_count(self) -> int:
         """Number of covered (free) cells."""
         if not self._counted:
-            self._open_count = int(np.count_nonzero(self._open_flat))
+            self._open_count = int(np.count_nonzero(self._open_flat[: self.ny * self._side]))  # the grid's rows
             self._counted = True
         return self._free_count - self._open_count
 
@@ -187,9 +191,9 @@ class CoverageGrid:
         # step sx, sy), then len2 for the exact test.
         rows = np.empty((5, n))
         np.concatenate((x0_m, y0_m, x1_m, y1_m), out=rows[:4].reshape(-1))
-        start, step = rows[0:2], rows[2:4]
-        low = np.minimum(start, step)
-        np.subtract(step, start, out=step)
+        start, end = rows[0:2], rows[2:4]
+        low = np.minimum(start, end)
+        step = np.subtract(end, start, out=end)
         size = np.abs(step)
         # Cells across each axis that hold every centre within r of the
         # segments' extents: ceil(extent / cell) + 1, plus one for rounding
