@@ -5,7 +5,8 @@ it times, as medians (and minima) over many repetitions:
 
 - `cast_10_us`, `cast_100_us`: one `cast` for 10 / 100 robots at free start
   points, headings uniform, distances Rayleigh(1 m) capped at 3 m (the walk's
-  candidate steps);
+  candidate steps); `move_10_us`, `move_100_us`: the same through `move`, the
+  form the world step uses;
 - `coverage_10_us`: `mark_segments` on those 10 robots' travelled segments;
   every coverage figure marks an empty grid (cleared, untimed, before each
   call: only open cells are tested, so a grid already covered there is cheaper);
@@ -112,6 +113,7 @@ def run(scenario_name: str, samples: int, inner: int, seed: int) -> dict[str, tu
         distance = np.minimum(rng.rayleigh(1.0, n), 3.0)
         walk_steps[n] = (x, y, heading, distance)
         out[f"cast_{n}_us"] = timing_us(partial(geo.cast, x, y, heading, distance), samples, inner)
+        out[f"move_{n}_us"] = timing_us(partial(geo.move, x, y, heading, distance), samples, inner)
 
     x, y, heading, distance = walk_steps[10]
     step = geo.cast(x, y, heading, distance)

@@ -19,7 +19,7 @@ rounding counts as exact.
 the cells still open (free and not yet covered: no other cell can change). A
 segment's window is one of two shapes, chosen per call by size. Its bounding
 box grown by the radius: few numpy calls, used while a call's windows hold at
-most 32768 cells (walk steps of up to about a hundred robots). Otherwise a band
+most 4096 cells (walk steps of up to some fifteen robots). Otherwise a band
 along the segment's major axis (x if it runs at least as much along x as along
 y, else y): the cells whose centres lie within the radius of the segment's
 extent along that axis and, in each such column (or row), the cells within
@@ -132,9 +132,10 @@ class CoverageGrid:
         self._box_offsets: dict[int, IntArray] = {}
         # Up to this many window cells in a call, a segment's window is its
         # bounding box (a few numpy calls); beyond, the band along its major
-        # axis (more calls, fewer cells: long segments, many robots). Counted
-        # in instructions on recorded pvfh steps, boxes win up to ~150 robots.
-        self._box_cells_max = 32768
+        # axis (more calls, fewer cells: long segments, many robots). A box
+        # holds about twice the cells of a band, which costs more than the
+        # calls it saves once a call's windows are large and mostly open.
+        self._box_cells_max = 4096
 
     @property
     def free(self) -> BoolArray:

@@ -2,8 +2,9 @@
 
 The world moves each robot along the segment it commanded and stops it
 `stop_margin_m` short of the first surface on that segment. `Geometry.cast`
-does this for every robot at once with a fixed number of numpy calls: no Python
-loop over robots or obstacles.
+(and `Geometry.move`, the same numbers in the world step's form) does this for
+every robot at once with a fixed number of numpy calls: no Python loop over
+robots or obstacles.
 
 How the first hit is found. Every straight surface is an oriented edge a -> b
 whose right-hand normal points away from the solid side: polygon edges run
