@@ -487,22 +487,26 @@ def test_properties_over_maps(obstacles: tuple[Obstacle, ...], robots: list[tupl
         _same_up_to_rounding(_row(single, 0), _row(batch, i), (x, y), h, d)
 
 
+@pytest.mark.parametrize("few_hits", [0, 10**9], ids=["numpy contacts", "python contacts"])
 @settings(max_examples=200, deadline=None)
-@given(_MAPS, st.lists(st.tuples(_COORD, _COORD, _HEADINGS, _DISTANCES), min_size=1, max_size=8))
+@given(obstacles=_MAPS, robots=st.lists(st.tuples(_COORD, _COORD, _HEADINGS, _DISTANCES), min_size=1, max_size=8))
 def test_move_is_cast_without_the_nan_columns(
-    obstacles: tuple[Obstacle, ...], robots: list[tuple[float, float, float, float]]
+    few_hits: int, obstacles: tuple[Obstacle, ...], robots: list[tuple[float, float, float, float]]
 ) -> None:
+    """Bit for bit, whichever way `move` works out the contacts."""
     geo = Geometry(FIELD, obstacles)
+    geo._few_hits = few_hits
     robots = [rb for rb in robots if geo.is_free(rb[0], rb[1])]
     assume(robots)
     xs, ys, hs, ds = (np.array(col, dtype=np.float64) for col in zip(*robots, strict=True))
     cast = geo.cast(xs, ys, hs, ds)
     moves = geo.move(xs, ys, hs, ds)
     assert moves.end_m.tobytes() == np.stack([cast.end_x_m, cast.end_y_m]).tobytes()
-    assert moves.hit_index.tolist() == np.flatnonzero(cast.hit).tolist()
+    assert moves.hits == np.flatnonzero(cast.hit).tolist()
     fields = np.stack([cast.hit_x_m, cast.hit_y_m, cast.d_star_m, cast.normal_x, cast.normal_y])
-    assert moves.contact.shape == (5, len(moves.hit_index))
-    assert moves.contact.tobytes() == fields[:, cast.hit].tobytes()
+    assert len(moves.contacts) == len(moves.hits)
+    got = np.array(moves.contacts, dtype=np.float64).reshape(-1, 5).T
+    assert got.tobytes() == np.ascontiguousarray(fields[:, cast.hit]).tobytes()
 
 
 @settings(max_examples=300, deadline=None)

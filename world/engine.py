@@ -192,7 +192,7 @@ class WorldEngine:
         x.update(zip(live, ex, strict=True))
         y.update(zip(live, ey, strict=True))
         contacts: list[Contact | None] = [None] * n
-        for j, (hx, hy, d_star, nx, ny) in zip(stops.hit_index.tolist(), stops.contact.T.tolist(), strict=True):
+        for j, (hx, hy, d_star, nx, ny) in zip(stops.hits, stops.contacts, strict=True):
             cmd = moves[j]
             assert cmd is not None  # a robot that stays never hits
             contacts[j] = Contact(x=hx, y=hy, bearing=float(cmd.heading), d_star=d_star, nx=nx, ny=ny)

@@ -113,10 +113,10 @@ class Moves:
 
     end_m: FloatArray
     """(2, N) where each robot stops: x row, y row (world frame)."""
-    hit_index: IntArray
-    """(K,) the robots whose segment touched a wall or an obstacle, ascending."""
-    contact: FloatArray
-    """(5, K) their contacts: hit x, hit y, d_star, normal x, normal y (as in `Cast`)."""
+    hits: list[int]
+    """The robots (indices into the call's arrays) whose segment touched a wall or an obstacle, ascending."""
+    contacts: list[tuple[float, float, float, float, float]]
+    """Their contacts, in the same order: hit x, hit y, d_star, normal x, normal y (as in `Cast`)."""
 
 
 class _Paths(NamedTuple):
@@ -128,7 +128,7 @@ class _Paths(NamedTuple):
     end: FloatArray
     hit: BoolArray
     s_hit: FloatArray
-    """Path length to the first hit, capped at the distance; NaN where no hit."""
+    """Path length to the first hit, capped at the distance (only where `hit`)."""
     s_all: FloatArray
     """(surfaces, N) path length to each surface (inf: cannot be hit)."""
     s_min: FloatArray
@@ -281,6 +281,10 @@ class Geometry:
         table[0:2, n_edges:] = -(c / r[:, None]).T
         table[2, n_edges:] = 1.0 / r
         self._normal_table = table
+        self._normal_rows: list[tuple[float, float, float]] = [(k, nx, ny) for nx, ny, k in table.T.tolist()]
+        # Up to this many robots hit in a call, `move` works out their contacts
+        # in plain Python: cheaper than a dozen numpy calls on every robot.
+        self._few_hits = 4
         # The features of the last call's robots (row 0 stays 1), reused while
         # their number does not change.
         self._feat = np.ones((_N_FEATURES, 0))
@@ -346,7 +350,7 @@ class Geometry:
         if not np.count_nonzero(hit):
             nan = np.full((6, hit.shape[0]), np.nan)
             return Cast(end[0], end[1], hit, nan[0], nan[1], nan[2], nan[3], nan[4], nan[5])
-        at, d_star, normal = self._contacts(paths)
+        at, d_star, normal = self._contacts(paths, np.where(hit, paths.s_hit, np.nan))
         return Cast(
             end_x_m=end[0],
             end_y_m=end[1],
@@ -381,9 +385,12 @@ class Geometry:
         paths = self._paths(x_m, y_m, heading_rad, distance_m)
         hits = paths.hit.nonzero()[0]
         if not hits.shape[0]:
-            return Moves(paths.end, hits, np.empty((5, 0)))
-        at, d_star, normal = self._contacts(paths)
-        return Moves(paths.end, hits, np.concatenate((at, d_star[None], normal)).take(hits, axis=1))
+            return Moves(paths.end, [], [])
+        if hits.shape[0] <= self._few_hits:
+            return Moves(paths.end, hits.tolist(), self._few_contacts(paths, hits))
+        at, d_star, normal = self._contacts(paths, paths.s_hit)
+        contacts = np.concatenate((at, d_star[None], normal)).take(hits, axis=1).T.tolist()
+        return Moves(paths.end, hits.tolist(), [tuple(c) for c in contacts])
 
     def _paths(self, x_m: FloatArray, y_m: FloatArray, heading_rad: FloatArray, distance_m: FloatArray) -> _Paths:
         """Where each robot stops and whether it hit: the part of `cast` every robot needs."""
@@ -417,17 +424,17 @@ class Geometry:
         s_min = np.minimum.reduce(s_all)
         s_hit = np.maximum(s_min, 0.0)
         hit = s_hit < dist * _END_SLACK
-        s_hit = np.where(hit, np.minimum(s_hit, dist, out=s_hit), np.nan)
-        travel = np.maximum(s_hit - self.stop_margin_m, 0.0)
-        np.fmin(travel, dist, out=travel)  # fmin: NaN -> dist
+        np.minimum(s_hit, dist, out=s_hit)
+        travel = s_hit - self.stop_margin_m
+        np.maximum(travel, 0.0, out=travel)
+        travel = np.where(hit, travel, dist)
         start, u = feat[1:3], feat[3:5]
         end = travel * u
         end += start
         return _Paths(start, u, end, hit, s_hit, s_all, s_min)
 
-    def _contacts(self, paths: _Paths) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Hit points (2, N), d_star (N,) and normals (2, N); NaN where no hit."""
-        s_hit = paths.s_hit
+    def _contacts(self, paths: _Paths, s_hit: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Hit points (2, N), d_star (N,) and normals (2, N) for the path lengths `s_hit`."""
         at = s_hit * paths.u
         at += paths.start
         # Ties (a corner, a vertex) go to the first surface within _TIE_M of the
@@ -437,3 +444,19 @@ class Geometry:
         normal = at * table[2]
         normal += table[0:2]
         return at, np.minimum(s_hit, self.stop_margin_m), normal
+
+    def _few_contacts(self, paths: _Paths, hits: IntArray) -> list[tuple[float, float, float, float, float]]:
+        """`_contacts` of a few robots in plain Python: the same operations on the same doubles."""
+        columns = paths.s_all.take(hits, axis=1).T.tolist()
+        rows = np.concatenate((paths.start, paths.u, paths.s_hit[None], paths.s_min[None])).take(hits, axis=1)
+        table = self._normal_rows
+        margin = self.stop_margin_m
+        out = []
+        for (x, y, ux, uy, s, s_min), s_all in zip(rows.T.tolist(), columns, strict=True):
+            tie = s_min + _TIE_M
+            first = next(i for i, v in enumerate(s_all) if v <= tie)
+            scale, offset_x, offset_y = table[first]
+            at_x = s * ux + x
+            at_y = s * uy + y
+            out.append((at_x, at_y, min(s, margin), at_x * scale + offset_x, at_y * scale + offset_y))
+        return out
