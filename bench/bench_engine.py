@@ -137,17 +137,24 @@ def figures(robots: int, steps: int, seeds: int, baseline: type[WorldEngine] | N
     return out
 
 
+def _default_steps(robots: int) -> int:
+    return 400 if robots <= 10 else 200 if robots <= 100 else 60
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0] if __doc__ else None)
     ap.add_argument("--robots", default="10,100,500", help="comma-separated robot counts (default 10,100,500)")
-    ap.add_argument("--steps", default="400,200,60", help="steps per run, one per robot count (default 400,200,60)")
+    ap.add_argument(
+        "--steps",
+        help="steps per run, one value or one per robot count (default 400 up to 10 robots, 200 up to 100, else 60)",
+    )
     ap.add_argument("--seeds", type=int, default=3, help="runs (seeds 1..N) per robot count (default 3)")
     ap.add_argument("--baseline", metavar="REV", help="also time the engine of this git revision, side by side")
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of lines")
     args = ap.parse_args(argv)
     try:
         counts = [int(n) for n in args.robots.split(",")]
-        steps = [int(n) for n in args.steps.split(",")]
+        steps = [int(n) for n in args.steps.split(",")] if args.steps else [_default_steps(n) for n in counts]
     except ValueError:
         print("--robots and --steps take comma-separated integers", file=sys.stderr)
         return 2
