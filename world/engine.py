@@ -46,6 +46,7 @@ class WorldEngine:
         self.geometry = Geometry(scenario.field, scenario.obstacles)
         self.coverage = CoverageGrid(scenario.field, scenario.coverage, scenario.obstacles)
         self.x: dict[int, float] = {i: starts[i][0] for i in ids}
+        """Each robot's position (read it: it changes through `resolve` and `add`)."""
         self.y: dict[int, float] = {i: starts[i][1] for i in ids}
         self.heading: dict[int, float] = dict.fromkeys(ids, 0.0)
         self.live: list[int] = list(ids)
@@ -56,6 +57,12 @@ class WorldEngine:
         self.goal_step: dict[int, int] = {}
         self.coverage_step: int | None = None
         self.limit_m = command_limit_m(scenario)
+        self._centre_step = -1
+        self._centre_xy = scenario.centre.at(0)
+        # The live robots' positions as arrays (x row, y row) for the next step,
+        # and the live list they are for: rebuilt from x and y when it changed.
+        self._xy = np.empty((2, 0))
+        self._xy_live: list[int] | None = None
 
     # -- membership -----------------------------------------------------------
 
@@ -77,6 +84,7 @@ class WorldEngine:
         if not self.geometry.is_free(x_m, y_m):
             raise ValueError(f"robot {robot} cannot join at ({x_m}, {y_m}): not free space")
         self.x[robot], self.y[robot] = x_m, y_m
+        self._xy_live = None
         self.heading.setdefault(robot, 0.0)
         self.live.append(robot)
         self.live.sort()
@@ -104,14 +112,14 @@ class WorldEngine:
                     events.append(Event(step=self.step, name="goal_reached", robot=r))
         elif self.coverage_step is None and self.coverage.ratio >= self.scenario.coverage.target_ratio:
             self.coverage_step = self.step
-            events.append(Event(step=self.step, name="coverage_reached", value=float(self.coverage.ratio)))
+            events.append(Event(step=self.step, name="coverage_reached", value=self.coverage.ratio))
         return events
 
     # -- the step -------------------------------------------------------------
 
     def feedback_for(self, robot: int, executed: bool, contact: Contact | None = None) -> Feedback:
         """Robot `robot`'s feedback for the step just resolved."""
-        cx, cy = self.scenario.centre.at(self.step + 1)
+        cx, cy = self._centre()
         return Feedback(
             robot=robot,
             step=self.step,
@@ -124,11 +132,18 @@ class WorldEngine:
             contact=contact,
         )
 
+    def _centre(self) -> tuple[float, float]:
+        """The swarm centre for the next step (looked up once per step)."""
+        if self._centre_step != self.step:
+            self._centre_step = self.step
+            self._centre_xy = self.scenario.centre.at(self.step + 1)
+        return self._centre_xy
+
     def _tick(self) -> Tick:
-        cx, cy = self.scenario.centre.at(self.step + 1)
+        cx, cy = self._centre()
         return Tick(
             step=self.step,
-            coverage=float(self.coverage.ratio),
+            coverage=self.coverage.ratio,
             live=tuple(self.live),
             centre_x=cx,
             centre_y=cy,
@@ -157,42 +172,47 @@ class WorldEngine:
             Feedback for every live robot, the tick, and measure events.
         """
         self.step += 1
+        step = self.step
         live = self.live
         n = len(live)
-        x0 = np.empty(n)
-        y0 = np.empty(n)
-        head = np.zeros(n)
-        dist = np.zeros(n)
-        executed = [False] * n
-        for j, r in enumerate(live):
-            x0[j] = self.x[r]
-            y0[j] = self.y[r]
-            cmd = commands.get(r)
-            if cmd is not None and cmd.step == self.step:
-                head[j] = cmd.heading
-                dist[j] = cmd.distance
-                executed[j] = True
-        cast = self.geometry.cast(x0, y0, head, dist)
-        self.coverage.mark_segments(x0, y0, cast.end_x_m, cast.end_y_m)
-        ex = cast.end_x_m.tolist()
-        ey = cast.end_y_m.tolist()
-        hit = cast.hit.tolist()
-        feedbacks = []
-        for j, r in enumerate(live):
-            contact = None
-            if executed[j]:
-                self.x[r], self.y[r] = ex[j], ey[j]
-                if dist[j] > 0.0:
-                    self.heading[r] = float(head[j])
-                if hit[j]:
-                    contact = Contact(
-                        x=float(cast.hit_x_m[j]),
-                        y=float(cast.hit_y_m[j]),
-                        bearing=float(head[j]),
-                        d_star=float(cast.d_star_m[j]),
-                        nx=float(cast.normal_x[j]),
-                        ny=float(cast.normal_y[j]),
-                    )
-            feedbacks.append(self.feedback_for(r, executed[j], contact))
+        x, y, heading = self.x, self.y, self.heading
+        # A robot without a command for this step stays: heading 0, distance 0.
+        moves = [c if (c := commands.get(r)) is not None and c.step == step else None for r in live]
+        head = np.fromiter((0.0 if c is None else c.heading for c in moves), np.float64, n)
+        dist = np.fromiter((0.0 if c is None else c.distance for c in moves), np.float64, n)
+        if self._xy_live != live:
+            self._xy = np.array([[x[r] for r in live], [y[r] for r in live]], dtype=np.float64).reshape(2, n)
+        x0, y0 = self._xy
+        stops = self.geometry.move(x0, y0, head, dist)
+        end = stops.end_m
+        self.coverage.mark_segments(x0, y0, end[0], end[1])
+        # A robot that stays ends exactly where it started (a zero-length move).
+        self._xy, self._xy_live = end, live.copy()
+        ex, ey = end.tolist()
+        x.update(zip(live, ex, strict=True))
+        y.update(zip(live, ey, strict=True))
+        contacts: list[Contact | None] = [None] * n
+        for j, (hx, hy, d_star, nx, ny) in zip(stops.hits, stops.contacts, strict=True):
+            cmd = moves[j]
+            assert cmd is not None  # a robot that stays never hits
+            contacts[j] = Contact(x=hx, y=hy, bearing=float(cmd.heading), d_star=d_star, nx=nx, ny=ny)
+        for r, cmd in zip(live, moves, strict=True):
+            if cmd is not None and cmd.distance > 0.0:
+                heading[r] = float(cmd.heading)
+        cx, cy = self._centre()
+        feedbacks = tuple(
+            Feedback(
+                robot=r,
+                step=step,
+                x=px,
+                y=py,
+                heading=heading[r],
+                centre_x=cx,
+                centre_y=cy,
+                executed=cmd is not None,
+                contact=contact,
+            )
+            for r, cmd, px, py, contact in zip(live, moves, ex, ey, contacts, strict=True)
+        )
         events = self._check_measure(live)
-        return StepOutcome(tuple(feedbacks), self._tick(), tuple(events))
+        return StepOutcome(feedbacks, self._tick(), tuple(events))

@@ -2,8 +2,9 @@
 
 The world moves each robot along the segment it commanded and stops it
 `stop_margin_m` short of the first surface on that segment. `Geometry.cast`
-does this for every robot at once with a fixed number of numpy calls: no Python
-loop over robots or obstacles.
+(and `Geometry.move`, the same numbers in the world step's form) does this for
+every robot at once with a fixed number of numpy calls: no Python loop over
+robots or obstacles.
 
 How the first hit is found. Every straight surface is an oriented edge a -> b
 whose right-hand normal points away from the solid side: polygon edges run
@@ -39,6 +40,7 @@ Pure core: numpy, the standard library and `pvfh_swarm.config` only.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,6 +49,7 @@ from pvfh_swarm.config.scenario import FieldConfig, Obstacle, Polygon, point_in_
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.intp]
 
 HIT_TOLERANCE_M = 1e-9
 """Widening of every closed contact test, in metres (see the module docstring)."""
@@ -99,6 +102,36 @@ class Cast:
     normal_x: FloatArray
     """Unit surface normal at the hit point, pointing out of the solid toward the robot."""
     normal_y: FloatArray
+
+
+@dataclass(frozen=True, slots=True)
+class Moves:
+    """The stop points of N robots and the contacts of those that hit (`Geometry.move`).
+
+    The same numbers as `Cast`, without the NaN columns: what the world step needs.
+    """
+
+    end_m: FloatArray
+    """(2, N) where each robot stops: x row, y row (world frame)."""
+    hits: list[int]
+    """The robots (indices into the call's arrays) whose segment touched a wall or an obstacle, ascending."""
+    contacts: list[tuple[float, float, float, float, float]]
+    """Their contacts, in the same order: hit x, hit y, d_star, normal x, normal y (as in `Cast`)."""
+
+
+class _Paths(NamedTuple):
+    """`Geometry._paths`: each (2, N) or (N,), index i for the i-th robot."""
+
+    start: FloatArray
+    u: FloatArray
+    """Unit heading (cos, sin)."""
+    end: FloatArray
+    hit: BoolArray
+    s_hit: FloatArray
+    """Path length to the first hit, capped at the distance (only where `hit`)."""
+    s_all: FloatArray
+    """(surfaces, N) path length to each surface (inf: cannot be hit)."""
+    s_min: FloatArray
 
 
 def _ccw(points: tuple[tuple[float, float], ...]) -> list[tuple[float, float]]:
@@ -248,6 +281,13 @@ class Geometry:
         table[0:2, n_edges:] = -(c / r[:, None]).T
         table[2, n_edges:] = 1.0 / r
         self._normal_table = table
+        self._normal_rows: list[tuple[float, float, float]] = [(k, nx, ny) for nx, ny, k in table.T.tolist()]
+        # Up to this many robots hit in a call, `move` works out their contacts
+        # in plain Python: cheaper than a dozen numpy calls on every robot.
+        self._few_hits = 4
+        # The features of the last call's robots (row 0 stays 1), reused while
+        # their number does not change.
+        self._feat = np.ones((_N_FEATURES, 0))
 
     def is_free(self, x_m: float, y_m: float) -> bool:
         """Whether a point is free space: strictly inside the field, inside no obstacle.
@@ -304,13 +344,64 @@ class Geometry:
         Returns:
             The stop points and the contacts (NaN contact fields where no hit).
         """
+        heading = np.asarray(heading_rad, dtype=np.float64)
+        paths = self._paths(x_m, y_m, heading, distance_m)
+        end, hit = paths.end, paths.hit
+        if not np.count_nonzero(hit):
+            nan = np.full((6, hit.shape[0]), np.nan)
+            return Cast(end[0], end[1], hit, nan[0], nan[1], nan[2], nan[3], nan[4], nan[5])
+        at, d_star, normal = self._contacts(paths, np.where(hit, paths.s_hit, np.nan))
+        return Cast(
+            end_x_m=end[0],
+            end_y_m=end[1],
+            hit=hit,
+            hit_x_m=at[0],
+            hit_y_m=at[1],
+            d_star_m=d_star,
+            bearing_rad=np.where(hit, heading, np.nan),
+            normal_x=normal[0],
+            normal_y=normal[1],
+        )
+
+    def move(
+        self,
+        x_m: FloatArray,
+        y_m: FloatArray,
+        heading_rad: FloatArray,
+        distance_m: FloatArray,
+    ) -> Moves:
+        """`cast`, with the contacts of only the robots that hit (the world step's form).
+
+        Args:
+            x_m: Start x of each robot, shape (N,).
+            y_m: Start y of each robot, shape (N,).
+            heading_rad: Commanded heading, world frame, shape (N,).
+            distance_m: Commanded distance, shape (N,).
+
+        Returns:
+            The stop points, and the index and contact of every robot that hit:
+            bit for bit the numbers `cast` returns for them.
+        """
+        paths = self._paths(x_m, y_m, heading_rad, distance_m)
+        hits = paths.hit.nonzero()[0]
+        if not hits.shape[0]:
+            return Moves(paths.end, [], [])
+        if hits.shape[0] <= self._few_hits:
+            return Moves(paths.end, hits.tolist(), self._few_contacts(paths, hits))
+        at, d_star, normal = self._contacts(paths, paths.s_hit)
+        contacts = np.concatenate((at, d_star[None], normal)).take(hits, axis=1).T.tolist()
+        return Moves(paths.end, hits.tolist(), [tuple(c) for c in contacts])
+
+    def _paths(self, x_m: FloatArray, y_m: FloatArray, heading_rad: FloatArray, distance_m: FloatArray) -> _Paths:
+        """Where each robot stops and whether it hit: the part of `cast` every robot needs."""
         x = np.asarray(x_m, dtype=np.float64)
         y = np.asarray(y_m, dtype=np.float64)
         heading = np.asarray(heading_rad, dtype=np.float64)
         dist = np.asarray(distance_m, dtype=np.float64)
         n = x.shape[0]
-        feat = np.empty((_N_FEATURES, n))
-        feat[0] = 1.0
+        feat = self._feat
+        if feat.shape[1] != n:
+            feat = self._feat = np.ones((_N_FEATURES, n))
         feat[1] = x
         feat[2] = y
         np.cos(heading, out=feat[3])
@@ -318,37 +409,54 @@ class Geometry:
         np.multiply(feat[1:3, None], feat[None, 3:5], out=feat[5:].reshape(2, 2, n))
         forms = (self._coef @ feat).reshape(_N_BLOCKS, self._n_surfaces, n)
 
-        candidate = forms[:4].min(axis=0) > 0.0
-        touching = forms[8:13].min(axis=0) > 0.0
         ne = self._n_edges
-        disc = forms[4, ne:] * forms[5, ne:]
-        np.subtract(forms[6, ne:], np.sqrt(np.maximum(disc, 0.0)), out=forms[4, ne:])
-        # inf / den stays +inf (no warning), so non-candidates never win; the
-        # floor keeps a wall met at a grazing angle from overflowing.
-        s_all = np.where(candidate, forms[4], np.inf) / np.maximum(np.abs(forms[7]), _DEN_FLOOR)
-        s_all[touching] = 0.0
-        s_min = s_all.min(axis=0)
-        # Ties (a corner, a vertex) go to the first surface within _TIE_M of the
-        # nearest, so the reported normal does not hang on the last bit of s.
-        first = (s_all <= s_min + _TIE_M).argmax(axis=0)
+        if ne < self._n_surfaces:
+            disc = forms[4, ne:] * forms[5, ne:]
+            np.maximum(disc, 0.0, out=disc)
+            np.subtract(forms[6, ne:], np.sqrt(disc, out=disc), out=forms[4, ne:])
+        # The floor keeps a wall met at a grazing angle from overflowing.
+        s_all = np.abs(forms[7])
+        np.maximum(s_all, _DEN_FLOOR, out=s_all)
+        np.divide(forms[4], s_all, out=s_all)
+        # Non-candidates never win; a robot touching a surface stays put.
+        np.putmask(s_all, np.minimum.reduce(forms[:4]) <= 0.0, np.inf)
+        np.putmask(s_all, np.minimum.reduce(forms[8:13]) > 0.0, 0.0)
+        s_min = np.minimum.reduce(s_all)
         s_hit = np.maximum(s_min, 0.0)
         hit = s_hit < dist * _END_SLACK
-        s_hit = np.where(hit, np.minimum(s_hit, dist), np.nan)
-        travel = np.fmin(np.maximum(s_hit - self.stop_margin_m, 0.0), dist)  # fmin: NaN -> dist
-
+        np.minimum(s_hit, dist, out=s_hit)
+        travel = s_hit - self.stop_margin_m
+        np.maximum(travel, 0.0, out=travel)
+        travel = np.where(hit, travel, dist)
         start, u = feat[1:3], feat[3:5]
-        end = start + travel * u
-        at = start + s_hit * u  # NaN columns where no hit
-        table = self._normal_table[:, first]
-        normal = at * table[2] + table[0:2]
-        return Cast(
-            end_x_m=end[0],
-            end_y_m=end[1],
-            hit=hit,
-            hit_x_m=at[0],
-            hit_y_m=at[1],
-            d_star_m=np.minimum(s_hit, self.stop_margin_m),
-            bearing_rad=np.where(hit, heading, np.nan),
-            normal_x=normal[0],
-            normal_y=normal[1],
-        )
+        end = travel * u
+        end += start
+        return _Paths(start, u, end, hit, s_hit, s_all, s_min)
+
+    def _contacts(self, paths: _Paths, s_hit: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Hit points (2, N), d_star (N,) and normals (2, N) for the path lengths `s_hit`."""
+        at = s_hit * paths.u
+        at += paths.start
+        # Ties (a corner, a vertex) go to the first surface within _TIE_M of the
+        # nearest, so the reported normal does not hang on the last bit of s.
+        first = (paths.s_all <= paths.s_min + _TIE_M).argmax(axis=0)
+        table = self._normal_table.take(first, axis=1)
+        normal = at * table[2]
+        normal += table[0:2]
+        return at, np.minimum(s_hit, self.stop_margin_m), normal
+
+    def _few_contacts(self, paths: _Paths, hits: IntArray) -> list[tuple[float, float, float, float, float]]:
+        """`_contacts` of a few robots in plain Python: the same operations on the same doubles."""
+        columns = paths.s_all.take(hits, axis=1).T.tolist()
+        rows = np.concatenate((paths.start, paths.u, paths.s_hit[None], paths.s_min[None])).take(hits, axis=1)
+        table = self._normal_rows
+        margin = self.stop_margin_m
+        out = []
+        for (x, y, ux, uy, s, s_min), s_all in zip(rows.T.tolist(), columns, strict=True):
+            tie = s_min + _TIE_M
+            first = next(i for i, v in enumerate(s_all) if v <= tie)
+            scale, offset_x, offset_y = table[first]
+            at_x = s * ux + x
+            at_y = s * uy + y
+            out.append((at_x, at_y, min(s, margin), at_x * scale + offset_x, at_y * scale + offset_y))
+        return out
