@@ -41,6 +41,7 @@ from pvfh_swarm.protocol.security import (
     generate_credentials,
     robot_user,
 )
+from pvfh_swarm.world.node import DEFAULT_JOIN_TIMEOUT_S
 from pvfh_swarm.world.result import RunResult, result_from_json, result_json
 
 if TYPE_CHECKING:
@@ -48,6 +49,8 @@ if TYPE_CHECKING:
 
 _LOG = logging.getLogger("pvfh_swarm.orchestrator")
 
+JOIN_S_PER_ROBOT = 0.25
+"""Join time allowed per robot, for swarms too big for the world's default minute."""
 START_TIMEOUT_S = 60.0
 """Bound on the world coming up."""
 FINAL_WAIT_S = 5.0
@@ -78,6 +81,7 @@ def world_argv(spec: RunSpec, listen: str, transport: Transport, creds: Credenti
     argv += ["--scenario", spec.scenario.source, "--robots", str(spec.robots), "--seed", str(spec.seed)]
     argv += ["--max-steps", str(spec.max_steps), "--policy", spec.policy, "--listen", listen]
     argv += ["--step-deadline", repr(spec.step_deadline_s), "--wait-recorder", *spec.faults.argv()]
+    argv += ["--join-timeout", repr(join_timeout_s(spec.robots))]
     if spec.step_period_s > 0:
         argv += ["--step-period", repr(spec.step_period_s)]
     for item in spec.overrides:
@@ -87,6 +91,15 @@ def world_argv(spec: RunSpec, listen: str, transport: Transport, creds: Credenti
     if creds is not None:
         argv += ["--secure", "--credentials-dir", str(creds.directory)]
     return argv
+
+
+def join_timeout_s(robots: int) -> float:
+    """How long the world waits for a swarm to join: a minute, or 0.25 s a robot for big swarms.
+
+    An agent's start costs about 0.1 s of CPU (interpreter, imports, session); 500
+    of them on 2 cores need some 25 s, and more on a slower or busier machine.
+    """
+    return max(DEFAULT_JOIN_TIMEOUT_S, JOIN_S_PER_ROBOT * robots)
 
 
 def agent_argv(spec: RunSpec, robot: int, endpoint: str, transport: Transport, creds: Credentials | None) -> list[str]:
