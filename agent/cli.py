@@ -129,7 +129,13 @@ def run(args: argparse.Namespace) -> int:
 
             extra = client_security_config(args.user, args.password_file)
         conf = zenoh_config(
-            "client", connect=endpoints, lease_ms=args.lease_ms, config_file=args.config, extra_json5=extra
+            "client",
+            connect=endpoints,
+            lease_ms=args.lease_ms,
+            # a busy router (hundreds of boards starting at once), or a world not up yet: keep trying a while
+            connect_timeout_ms=round(args.join_timeout * 1000),
+            config_file=args.config,
+            extra_json5=extra,
         )
     except (OSError, ValueError) as exc:  # bad credentials or config file (CredentialError is a ValueError)
         print(f"error: {exc}", file=sys.stderr)

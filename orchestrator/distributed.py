@@ -285,7 +285,11 @@ def start_agents(
         for count, robot in enumerate(robots):
             deadline = time.monotonic() + START_TIMEOUT_S
             with cond:
-                while count - len(joined) >= START_WINDOW and time.monotonic() < deadline and not gave_up():
+                while (
+                    count - len(joined) - launcher.exited() >= START_WINDOW
+                    and time.monotonic() < deadline
+                    and not gave_up()
+                ):
                     cond.wait(0.05)
             if gave_up():
                 return

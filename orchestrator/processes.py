@@ -142,6 +142,10 @@ class ProcessLauncher:
         self.current[robot] = name
         self.children.start(name, self.argv(robot), pipe=False)
 
+    def exited(self) -> int:
+        """How many agent processes started here have ended (those no longer count as starting)."""
+        return sum(1 for name, p in self.children.procs.items() if name.startswith("agent") and p.poll() is not None)
+
     def kill_agent(self, robot: int) -> bool:
         """SIGKILL robot `robot`'s process and reap it (so a replacement never overlaps it)."""
         name = self.current.pop(robot, None)

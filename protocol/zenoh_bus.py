@@ -66,13 +66,21 @@ SWARM_PROFILE: Mapping[Mode, Mapping[str, object]] = {
     # The values follow rmw_zenoh's router profile for large ROS 2 systems, sized to
     # the protocol's robot limit (4096) plus observers.
     "router": {
+        # Shared memory is on by default in Zenoh 1.x, and each session that negotiates it takes one of
+        # a few hundred counters of a segment: the 352nd client of a router is refused ("No available
+        # SHM counters"). Payloads here are small msgpack maps; nothing uses shared memory.
+        "transport/shared_memory/enabled": False,
         "transport/unicast/accept_pending": 8192,
         "transport/unicast/max_sessions": 8192,
         "transport/unicast/accept_timeout": 60000,
         "transport/unicast/open_timeout": 60000,
     },
-    "peer": {"transport/unicast/open_timeout": 60000, "transport/unicast/accept_timeout": 60000},
-    "client": {"transport/unicast/open_timeout": 60000},
+    "peer": {
+        "transport/shared_memory/enabled": False,
+        "transport/unicast/open_timeout": 60000,
+        "transport/unicast/accept_timeout": 60000,
+    },
+    "client": {"transport/shared_memory/enabled": False, "transport/unicast/open_timeout": 60000},
 }
 """The large-swarm settings every session starts from (a config file's own values win)."""
 
