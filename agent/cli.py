@@ -28,6 +28,8 @@ EXIT_FINISHED, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 """0: the run finished; 1: the world disappeared or the run failed; 2: bad flags or could not join."""
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+DEFAULT_CONNECT_TIMEOUT_S = 5.0
+"""How long an agent keeps trying to open its session (a router busy with a swarm's start, or not up yet)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -91,6 +93,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="SECONDS",
         help="Seconds to keep asking for the world (default: %(default)s).",
     )
+    ap.add_argument(
+        "--connect-timeout",
+        type=_number(float, "a number", 0.0),
+        default=DEFAULT_CONNECT_TIMEOUT_S,
+        metavar="SECONDS",
+        help="Seconds to keep trying to reach the world's router (default: %(default)s).",
+    )
     ap.add_argument("--lease-ms", type=_number(int, "an integer", 1), metavar="MS", help="Zenoh transport lease (ms).")
     ap.add_argument("--user", help="Zenoh user name (a --secure world), e.g. robot3.")
     ap.add_argument("--password-file", metavar="FILE", help="File holding the user's password (mode 0600).")
@@ -133,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
             connect=endpoints,
             lease_ms=args.lease_ms,
             # a busy router (hundreds of boards starting at once), or a world not up yet: keep trying a while
-            connect_timeout_ms=round(args.join_timeout * 1000),
+            connect_timeout_ms=round(args.connect_timeout * 1000),
             config_file=args.config,
             extra_json5=extra,
         )
