@@ -1,13 +1,19 @@
-"""Run every benchmark and print one JSON object (or name: value lines).
+"""Run every benchmark and print one JSON object (or name: value lines): the figures of docs/PERFORMANCE.md.
 
     python bench/run_all.py [--json] [--quick]
 
-Each script measures against its own baseline in the same run: the step time
-against the raw Zenoh round trip, the distributed throughput against the
-in-process one. `--quick` shrinks every run (well under a minute on 2 cores;
-its figures are indicative only). Keys: rtt_us, step_us_<N>, step_ratio_<N>,
-join_s_<N>, rss_mb_per_agent, robot_steps_per_s_<N>, robot_steps_per_s_inproc,
-kill_detect_ms, and more.
+Each script measures against its own baseline in the same run: distributed
+throughput and join against `../shared/bench/skeleton.py` (the floor of the
+architecture, runs alternating), the logged in-process run against the bare
+mcap Writer, the engine against its own step count. `--quick` shrinks every
+run (its figures are indicative only). Keys (issue 9's targets in brackets):
+
+- robot_steps_per_s_N, skeleton_robot_steps_per_s_N, floor_ratio_N for N = 10, 100 [floor_ratio >= 0.8]
+- join_s_100, skeleton_join_s_100, join_ratio_100 [join_ratio <= 1.5]
+- join_s_500, missed_deadlines_500 [a 30-step run of 500 agents, no missed deadline]
+- agent_import_ms [<= 60], rss_mb_per_agent [<= 32]
+- robot_steps_per_s_inproc [>= 50,000], inproc_log_ratio [<= 3]
+- engine_step_us_10 [<= 50], kill_detect_ms [<= 50], the codec's decode and encode times
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ HERE = Path(__file__).resolve().parent
 def run(script: str, *args: str) -> dict[str, float]:
     """Run bench/<script> with --json and return its figures."""
     done = subprocess.run(
-        [sys.executable, str(HERE / script), "--json", *args], capture_output=True, text=True, timeout=3000
+        [sys.executable, str(HERE / script), "--json", *args], capture_output=True, text=True, timeout=3600
     )
     if done.returncode != 0:
         raise RuntimeError(f"{script} failed:\n{done.stderr[-2000:]}")
@@ -39,18 +45,21 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     out: dict[str, float] = {}
     if args.quick:
-        out |= run("bench_step.py", "--robots", "1,10", "--steps", "100", "--rtt-count", "500")
-        out |= run("bench_scale.py", "--robots", "10", "--steps", "100")
+        out |= run("bench_floor.py", "--robots", "10", "--steps", "200", "--repeats", "1")
+        out |= run("bench_scale.py", "--robots", "100", "--steps", "30")
         out |= run("bench_inproc.py", "--repeats", "1", "--steps", "200", "--policies", "pvfh")
+        out |= run("bench_agent_start.py", "--runs", "3", "--agents", "2")
+        out |= run("bench_engine.py", "--robots", "10", "--seeds", "1")
         out |= run("bench_faults.py", "--robots", "4", "--kills", "2")
+        out |= run("bench_codec.py", "--samples", "5", "--inner", "500")
     else:
-        out |= run("bench_step.py", "--robots", "1,10,50,100")
-        out |= run("bench_scale.py", "--robots", "10,50,100")
+        out |= run("bench_floor.py", "--robots", "10,100", "--steps", "300", "--repeats", "3")
+        out |= run("bench_scale.py", "--robots", "500", "--steps", "30")
         out |= run("bench_inproc.py")
+        out |= run("bench_agent_start.py")
+        out |= run("bench_engine.py")
         out |= run("bench_faults.py")
-    rss = [v for k, v in out.items() if k.startswith("rss_mb_per_agent_")]
-    if rss:
-        out["rss_mb_per_agent"] = max(rss)
+        out |= run("bench_codec.py")
     if args.json:
         print(json.dumps(out))
     else:
