@@ -45,19 +45,13 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from pvfh_swarm.config.scenario import FieldConfig, Obstacle, Polygon, point_in_obstacle
+from pvfh_swarm.config.scenario import FieldConfig, Obstacle, point_in_obstacle
+from pvfh_swarm.world.surfaces import N_BLOCKS, N_FEATURES, build_surfaces
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.intp]
 
-HIT_TOLERANCE_M = 1e-9
-"""Widening of every closed contact test, in metres (see the module docstring)."""
-
-_PARALLEL_M = HIT_TOLERANCE_M / 2.0
-"""An edge is skipped when |e| sin(angle to the path) is at most this. Below
-HIT_TOLERANCE_M, so a skipped edge that the path crosses has both vertices within
-tolerance of the path's line, and a neighbouring edge reports the hit."""
 
 _DEN_FLOOR = 1e-290
 """Smallest denominator used: a numerator of a field below 1e9 m cannot overflow over it."""
@@ -68,14 +62,8 @@ _TIE_M = 1e-12
 _END_SLACK = 1.0 + 1e-9
 """A hit at path length s counts when s < distance * _END_SLACK."""
 
-_N_FEATURES = 9
-"""Per-robot features: 1, x, y, ux, uy, x*ux, x*uy, y*ux, y*uy."""
-
-_N_WALLS = 4
-"""The first four edges are the field's walls."""
-
-_N_BLOCKS = 13
-"""Rows of linear forms per surface evaluated by the one matrix product in `cast`."""
+_N_FEATURES = N_FEATURES
+_N_BLOCKS = N_BLOCKS
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,34 +122,6 @@ class _Paths(NamedTuple):
     s_min: FloatArray
 
 
-def _ccw(points: tuple[tuple[float, float], ...]) -> list[tuple[float, float]]:
-    """The polygon's vertices counter-clockwise, repeated consecutive vertices dropped."""
-    pts = [p for i, p in enumerate(points) if p != points[i - 1]] or list(points)
-    area2 = sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(pts, pts[1:] + pts[:1], strict=True))
-    return pts if area2 > 0 else pts[::-1]
-
-
-def _cross_u(vx: FloatArray, vy: FloatArray) -> FloatArray:
-    """Coefficients of u x (v - p) = vy ux - vx uy - y ux + x uy, one row per point v."""
-    out = np.zeros((vx.shape[0], _N_FEATURES))
-    out[:, 3], out[:, 4], out[:, 6], out[:, 7] = vy, -vx, 1.0, -1.0
-    return out
-
-
-def _dot_u(vx: FloatArray, vy: FloatArray) -> FloatArray:
-    """Coefficients of u . (v - p) = vx ux + vy uy - x ux - y uy, one row per point v."""
-    out = np.zeros((vx.shape[0], _N_FEATURES))
-    out[:, 3], out[:, 4], out[:, 5], out[:, 8] = vx, vy, -1.0, -1.0
-    return out
-
-
-def _constant(value: FloatArray | float, rows: int) -> FloatArray:
-    """Coefficients of a constant, one row per surface."""
-    out = np.zeros((rows, _N_FEATURES))
-    out[:, 0] = value
-    return out
-
-
 class Geometry:
     """The field's walls and obstacles, precomputed as arrays for `cast`.
 
@@ -174,113 +134,21 @@ class Geometry:
         self.field = field
         self.obstacles = obstacles
         self.stop_margin_m = float(field.stop_margin_m)
-        w, h = float(field.width_m), float(field.height_m)
-        # Walls clockwise around the field, so their right-hand normals point inward.
-        corners = [(0.0, 0.0), (0.0, h), (w, h), (w, 0.0)]
-        starts, ends = list(corners), corners[1:] + corners[:1]
-        circles: list[tuple[float, float, float]] = []
-        for ob in obstacles:
-            if isinstance(ob, Polygon):
-                pts = _ccw(ob.points)
-                starts.extend(pts)
-                ends.extend(pts[1:] + pts[:1])
-            else:
-                circles.append((ob.x_m, ob.y_m, ob.radius_m))
-        a = np.array(starts, dtype=np.float64)
-        b = np.array(ends, dtype=np.float64)
-        e = b - a
-        length = np.hypot(e[:, 0], e[:, 1])
-        cir = np.array(circles, dtype=np.float64).reshape(-1, 3)
-        c, r = cir[:, :2], cir[:, 2]
-
-        self.edge_start_m: FloatArray = a
+        s = build_surfaces(field, obstacles)
+        self.edge_start_m: FloatArray = s.edge_start_m
         """(E, 2) edge start points; the first four edges are the walls."""
-        self.edge_end_m: FloatArray = b
+        self.edge_end_m: FloatArray = s.edge_end_m
         """(E, 2) edge end points."""
-        self.edge_normal: FloatArray = np.stack([e[:, 1] / length, -e[:, 0] / length], axis=1)
+        self.edge_normal: FloatArray = s.edge_normal
         """(E, 2) unit normals pointing away from the solid side (into the field for walls)."""
-        self.circle_centre_m: FloatArray = c.copy()
+        self.circle_centre_m: FloatArray = s.circle_centre_m
         """(C, 2) circle centres."""
-        self.circle_radius_m: FloatArray = r.copy()
+        self.circle_radius_m: FloatArray = s.circle_radius_m
         """(C,) circle radii."""
-
-        n_edges, n_circles = a.shape[0], c.shape[0]
-        self._n_edges = n_edges
-        self._n_surfaces = n_edges + n_circles
-        # Linear forms per edge: g_a = u x (a - p), g_b = u x (b - p),
-        # q = u x (a - b) = |e| sin(angle) (> 0: front-facing), S = e x (a - p) = s * q.
-        g_a = _cross_u(a[:, 0], a[:, 1])
-        g_b = _cross_u(b[:, 0], b[:, 1])
-        q = np.zeros((n_edges, _N_FEATURES))
-        q[:, 3], q[:, 4] = -e[:, 1], e[:, 0]
-        s_q = np.zeros((n_edges, _N_FEATURES))
-        s_q[:, 0] = e[:, 0] * a[:, 1] - e[:, 1] * a[:, 0]
-        s_q[:, 1], s_q[:, 2] = e[:, 1], -e[:, 0]
-        tol_e = _constant(HIT_TOLERANCE_M, n_edges)
-        # S >= -tolerance * q means s >= -tolerance. S sums terms up to
-        # |e| (|a| + |p|) in size, so it also gets a few dozen ulps of those:
-        # a robot lying on the edge (S = 0 up to rounding) must still count.
-        s_slack = _constant(64.0 * np.finfo(np.float64).eps * length * (np.abs(a).sum(axis=1) + w + h), n_edges)
-        edge_blocks = [
-            g_a + tol_e,
-            tol_e - g_b,
-            s_q + HIT_TOLERANCE_M * q + s_slack,
-            q - _constant(_PARALLEL_M, n_edges),
-        ]
-        # A robot is inside the field, so it leaves through the first wall
-        # line it meets going outward: walls need neither the vertex tests nor
-        # the parallel skip (which would let a robot within tolerance of a wall
-        # slip through it).
-        edge_blocks[0][:_N_WALLS] = edge_blocks[1][:_N_WALLS] = _constant(1.0, _N_WALLS)
-        edge_blocks[3][:_N_WALLS] = q[:_N_WALLS]
-        # ... and per circle: n_b = u . (c - p) (> 0: moving toward it), g = u x (c - p).
-        n_b = _dot_u(c[:, 0], c[:, 1])
-        g_c = _cross_u(c[:, 0], c[:, 1])
-        one_c = _constant(1.0, n_circles)
-        r_c = _constant(r, n_circles)
-        tol_c = _constant(HIT_TOLERANCE_M, n_circles)
-        # n_b > tolerance, not > 0: a robot on a circle moving along its tangent
-        # leaves it, whatever the last bit of n_b says.
-        circle_blocks = [n_b - tol_c, r_c - g_c + tol_c, r_c + g_c + tol_c, one_c]
-        # A robot already touching an edge or a wall (within tolerance of it)
-        # and not clearly leaving it (q > -_PARALLEL_M: heading into the solid,
-        # or along the edge) does not move, whatever the angle: the tests above
-        # skip a (nearly) parallel edge, s = S / q is only rounding over
-        # rounding there, and an end point rounded onto the surface would no
-        # longer be free. proj = (p - a) . e; never for circles.
-        proj = np.zeros((n_edges, _N_FEATURES))
-        proj[:, 0] = -(a[:, 0] * e[:, 0] + a[:, 1] * e[:, 1])
-        proj[:, 1], proj[:, 2] = e[:, 0], e[:, 1]
-        near_e = _constant(HIT_TOLERANCE_M * length, n_edges) + s_slack
-        contact_blocks = [
-            proj + near_e,
-            _constant(length * length, n_edges) + near_e - proj,
-            near_e - s_q,
-            near_e + s_q,
-            q + _constant(_PARALLEL_M, n_edges),
-        ]
-        never_c = _constant(-1.0, n_circles)
-        blocks = [
-            # 0-3: a surface is a candidate iff all four are > 0.
-            *zip(edge_blocks, circle_blocks, strict=True),
-            # 4: numerator of s; a circle's, n_b - sqrt((r - g)(r + g)), is
-            # finished in `cast` from 4 (r - g), 5 (r + g) and 6 (n_b).
-            (s_q, r_c - g_c),
-            (np.zeros((n_edges, _N_FEATURES)), r_c + g_c),
-            (np.zeros((n_edges, _N_FEATURES)), n_b),
-            # 7: denominator of s (q for edges, 1 for circles).
-            (q, one_c),
-            # 8-12: touching at the start iff all five are > 0.
-            (contact_blocks[0], never_c),
-            *((blk, one_c) for blk in contact_blocks[1:]),
-        ]
-        self._coef = np.concatenate([np.concatenate(pair) for pair in blocks])
-        # Normal at hit point h: n = h * scale + offset (edges: scale 0; circles: (h - c) / r).
-        table = np.zeros((3, self._n_surfaces))
-        table[0:2, :n_edges] = self.edge_normal.T
-        table[0:2, n_edges:] = -(c / r[:, None]).T
-        table[2, n_edges:] = 1.0 / r
-        self._normal_table = table
+        self._n_edges = s.edge_start_m.shape[0]
+        self._n_surfaces = self._n_edges + s.circle_centre_m.shape[0]
+        self._coef = s.coef
+        self._normal_table = table = s.normal_table
         self._normal_rows: list[tuple[float, float, float]] = [(k, nx, ny) for nx, ny, k in table.T.tolist()]
         # Up to this many robots hit in a call, `move` works out their contacts
         # in plain Python: cheaper than a dozen numpy calls on every robot.
