@@ -160,7 +160,7 @@ def joined_agents(agents: int, policy: str, env: dict[str, str], timeout_s: floa
                 world.publish(keys.contact(run, robot), encode(fb))
             if not all_answered.wait(timeout_s):
                 raise RuntimeError(f"agents {sorted(set(range(agents)) - answered)} did not answer step 0")
-            world.publish(keys.world_event(run), encode(Event(0, "run_finished", NO_ROBOT, "bench done")))
+            world.publish(keys.world_end(run), encode(Event(0, "run_finished", NO_ROBOT, "bench done")))
             time.sleep(0.2)  # the event ahead of the token's end (the agents also wait for it a while)
             token.close()
             for proc in procs:

@@ -35,6 +35,7 @@ def run(script: str, *args: str) -> dict[str, float]:
     if done.returncode != 0:
         raise RuntimeError(f"{script} failed:\n{done.stderr[-2000:]}")
     data: dict[str, float] = json.loads(done.stdout.strip().splitlines()[-1])
+    print(f"# {script}: {json.dumps(data)}", file=sys.stderr, flush=True)  # a later failure loses nothing
     return data
 
 
