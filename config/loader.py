@@ -151,32 +151,13 @@ def parse_scenario(text: str, source: str = "<string>", overrides: Sequence[str]
     Raises:
         ConfigError: naming the source, field, line and what was expected.
     """
-    from pvfh_swarm.config.policies import plugin_sections, policy_sections, validate_policy_tables
+    from pvfh_swarm.config.policies import validate_policy_tables
 
-    if len(text.encode("utf-8")) > MAX_SCENARIO_BYTES:
-        raise ConfigError(f"{source}: a scenario file of at most {MAX_SCENARIO_BYTES // 1024} KiB expected")
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    for item in overrides:
-        apply_override(data, item)
+    data = _read_toml(text, source, overrides)
     where = Where(source, text)
-    known = {*TOP_KEYS, *SECTIONS, *policy_sections()}
-    plugins = plugin_sections(set(data) - known)  # tables named after installed policy plugins
-    unknown = sorted(set(data) - known - set(plugins))
-    if unknown:
-        known_s = ", ".join(sorted(known))
-        raise where.child(unknown[0]).error(f"one of the known keys {known_s}, or an installed policy plugin's name")
-    for key in ("name", "robots", "max_steps", "measure"):
-        if key not in data:
-            raise where.child(key).error("this key to be present")
-    robots = int(convert(data["robots"], int, where.child("robots")))
-    if not 1 <= robots <= MAX_ROBOTS:
-        raise where.child("robots").error(f"an integer in [1, {MAX_ROBOTS}]", robots)
-    max_steps = int(convert(data["max_steps"], int, where.child("max_steps")))
-    if not 1 <= max_steps <= MAX_STEPS:
-        raise where.child("max_steps").error(f"an integer in [1, {MAX_STEPS}]", max_steps)
+    plugins = _check_top_keys(data, where)
+    robots = _bounded_int(data, "robots", MAX_ROBOTS, where)
+    max_steps = _bounded_int(data, "max_steps", MAX_STEPS, where)
     fld = _section(FieldConfig, data, "field", where)
     if fld.robot_radius_m != 0.0:
         raise (
@@ -212,6 +193,43 @@ def parse_scenario(text: str, source: str = "<string>", overrides: Sequence[str]
     _check_grid(scenario, where)
     check_placement(scenario, scenario.robots, where)
     return scenario
+
+
+def _read_toml(text: str, source: str, overrides: Sequence[str]) -> dict[str, Any]:
+    """The TOML table of `text` (at most MAX_SCENARIO_BYTES) with the overrides applied."""
+    if len(text.encode("utf-8")) > MAX_SCENARIO_BYTES:
+        raise ConfigError(f"{source}: a scenario file of at most {MAX_SCENARIO_BYTES // 1024} KiB expected")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    for item in overrides:
+        apply_override(data, item)
+    return data
+
+
+def _check_top_keys(data: dict[str, Any], where: Where) -> tuple[str, ...]:
+    """Refuse unknown top-level keys and missing required ones; the tables of installed policy plugins."""
+    from pvfh_swarm.config.policies import plugin_sections, policy_sections
+
+    known = {*TOP_KEYS, *SECTIONS, *policy_sections()}
+    plugins = plugin_sections(set(data) - known)  # tables named after installed policy plugins
+    unknown = sorted(set(data) - known - set(plugins))
+    if unknown:
+        known_s = ", ".join(sorted(known))
+        raise where.child(unknown[0]).error(f"one of the known keys {known_s}, or an installed policy plugin's name")
+    for key in ("name", "robots", "max_steps", "measure"):
+        if key not in data:
+            raise where.child(key).error("this key to be present")
+    return plugins
+
+
+def _bounded_int(data: dict[str, Any], key: str, most: int, where: Where) -> int:
+    """data[key] as an integer in [1, most]."""
+    value = int(convert(data[key], int, where.child(key)))
+    if not 1 <= value <= most:
+        raise where.child(key).error(f"an integer in [1, {most}]", value)
+    return value
 
 
 def _check_grid(s: Scenario, where: Where) -> None:

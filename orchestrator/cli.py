@@ -19,7 +19,7 @@ from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedCo
 
 from pvfh_swarm import commands, logs
 from pvfh_swarm.config.policies import BUILTIN_POLICIES
-from pvfh_swarm.orchestrator.plan import Flags, prepare
+from pvfh_swarm.orchestrator.plan import Flags, Plan, prepare
 from pvfh_swarm.orchestrator.runspec import DEFAULT_STEP_DEADLINE_S, OnTick, RunSpec, make_run_id
 from pvfh_swarm.protocol.messages import Tick
 from pvfh_swarm.world.result import format_result
@@ -27,6 +27,7 @@ from pvfh_swarm.world.result import format_result
 if TYPE_CHECKING:
     from pvfh_swarm.config.scenario import Scenario
     from pvfh_swarm.orchestrator.view import LiveView
+    from pvfh_swarm.world.result import RunResult
 
 app = typer.Typer(add_completion=False, no_args_is_help=False, help=__doc__)
 
@@ -38,82 +39,109 @@ def _stamp() -> str:
     return time.strftime("%Y%m%dT%H%M%S", time.gmtime()) + f"{time.time_ns() % 1_000_000_000 // 1_000_000:03d}"
 
 
+# The command's options, one alias each, so that its signature reads as a list of names.
+_Robots = Annotated[int | None, typer.Option(help="Number of robots (default: the scenario's).", min=1)]
+_Policy = Annotated[
+    str,
+    typer.Option(help=f"Obstacle-avoidance policy: {', '.join(BUILTIN_POLICIES)}, or an installed plugin's name."),
+]
+_Scenario = Annotated[str, typer.Option(help="Shipped scenario name (sec3, sim1, sim2) or a TOML path.")]
+_Seed = Annotated[int, typer.Option(help="Run seed; run k of --runs uses seed + k.", min=0)]
+_Runs = Annotated[int, typer.Option(help="Number of runs.", min=1)]
+_MaxSteps = Annotated[int | None, typer.Option(help="Step cap (default: the scenario's).", min=1)]
+_Out = Annotated[Path, typer.Option(help="Folder for the MCAP logs (one per run).")]
+_Inproc = Annotated[bool, typer.Option("--inproc", help="Run everything in this process (no Zenoh).")]
+_Param = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="Scenario override section.key=value (TOML value), repeatable."),
+]
+_StepDeadline = Annotated[
+    float, typer.Option(help="Seconds the world waits for every live agent's command each step.", min=0.01)
+]
+_Listen = Annotated[
+    str | None,
+    typer.Option(help="Endpoint the world's embedded router listens on (default: a free loopback port)."),
+]
+_Kill = Annotated[
+    list[str] | None,
+    typer.Option(help="Fault injection: SIGKILL robot ROBOT (or 'world') at step STEP, as ROBOT@STEP; repeatable."),
+]
+_Chaos = Annotated[
+    float, typer.Option(help="Fault injection: each step, kill each live agent with this probability (seeded).")
+]
+_Respawn = Annotated[bool, typer.Option(help="Start a replacement process for every killed robot.")]
+_ExternalAgents = Annotated[
+    int, typer.Option(help="Wait for this many agents (the highest ids) started elsewhere, e.g. on boards.", min=0)
+]
+_RunId = Annotated[
+    str | None,
+    typer.Option(help="Run id (keys and log name); default scenario-policy-s<seed>-<time>; -<k> added per run."),
+]
+_LeaseMs = Annotated[int | None, typer.Option(help="Zenoh lease (ms) for world and agents.", min=100)]
+_Secure = Annotated[
+    bool,
+    typer.Option(
+        help="Zenoh user/password authentication and per-robot access control (docs/SECURITY.md); "
+        "on by default when --listen is not loopback."
+    ),
+]
+_Insecure = Annotated[bool, typer.Option(help="Run without authentication although the world listens off loopback.")]
+_CredentialsDir = Annotated[
+    Path | None,
+    typer.Option(help="With --secure: where credentials are generated (default OUT/<run>.credentials)."),
+]
+_Overwrite = Annotated[bool, typer.Option(help="Replace the logs of a --run-id already in --out.")]
+_View = Annotated[
+    int | None,
+    typer.Option(
+        "--view",
+        metavar="[PORT]",
+        help=f"Serve the run live to Foxglove on this port (bare --view: {VIEW_PORT}; 0: any free one); "
+        "needs the 'view' extra, see docs/FOXGLOVE.md.",
+        min=0,
+        max=65535,
+    ),
+]
+_ViewWait = Annotated[
+    float,
+    typer.Option(help="With --view: seconds to wait for a Foxglove client before the run starts (0: none)."),
+]
+_StepPeriod = Annotated[
+    float | None,
+    typer.Option(help="Least seconds between two steps (default 0; with --view 0.1: a watchable pace)."),
+]
+_JsonOut = Annotated[bool, typer.Option("--json", help="Print the results as JSON lines.")]
+_Progress = Annotated[bool, typer.Option(help="Show a progress bar.")]
+
+
 @app.command()
 def orchestrate(
-    robots: Annotated[int | None, typer.Option(help="Number of robots (default: the scenario's).", min=1)] = None,
-    policy: Annotated[
-        str,
-        typer.Option(help=f"Obstacle-avoidance policy: {', '.join(BUILTIN_POLICIES)}, or an installed plugin's name."),
-    ] = "pvfh",
-    scenario: Annotated[str, typer.Option(help="Shipped scenario name (sec3, sim1, sim2) or a TOML path.")] = "sim2",
-    seed: Annotated[int, typer.Option(help="Run seed; run k of --runs uses seed + k.", min=0)] = 1,
-    runs: Annotated[int, typer.Option(help="Number of runs.", min=1)] = 1,
-    max_steps: Annotated[int | None, typer.Option(help="Step cap (default: the scenario's).", min=1)] = None,
-    out: Annotated[Path, typer.Option(help="Folder for the MCAP logs (one per run).")] = Path("runs"),
-    inproc: Annotated[bool, typer.Option("--inproc", help="Run everything in this process (no Zenoh).")] = False,
-    param: Annotated[
-        list[str] | None,
-        typer.Option("--set", help="Scenario override section.key=value (TOML value), repeatable."),
-    ] = None,
-    step_deadline: Annotated[
-        float, typer.Option(help="Seconds the world waits for every live agent's command each step.", min=0.01)
-    ] = DEFAULT_STEP_DEADLINE_S,
-    listen: Annotated[
-        str | None,
-        typer.Option(help="Endpoint the world's embedded router listens on (default: a free loopback port)."),
-    ] = None,
-    kill: Annotated[
-        list[str] | None,
-        typer.Option(help="Fault injection: SIGKILL robot ROBOT (or 'world') at step STEP, as ROBOT@STEP; repeatable."),
-    ] = None,
-    chaos: Annotated[
-        float, typer.Option(help="Fault injection: each step, kill each live agent with this probability (seeded).")
-    ] = 0.0,
-    respawn: Annotated[bool, typer.Option(help="Start a replacement process for every killed robot.")] = False,
-    external_agents: Annotated[
-        int, typer.Option(help="Wait for this many agents (the highest ids) started elsewhere, e.g. on boards.", min=0)
-    ] = 0,
-    run_id: Annotated[
-        str | None,
-        typer.Option(help="Run id (keys and log name); default scenario-policy-s<seed>-<time>; -<k> added per run."),
-    ] = None,
-    lease_ms: Annotated[int | None, typer.Option(help="Zenoh lease (ms) for world and agents.", min=100)] = None,
-    secure: Annotated[
-        bool,
-        typer.Option(
-            help="Zenoh user/password authentication and per-robot access control (docs/SECURITY.md); "
-            "on by default when --listen is not loopback."
-        ),
-    ] = False,
-    insecure: Annotated[
-        bool, typer.Option(help="Run without authentication although the world listens off loopback.")
-    ] = False,
-    credentials_dir: Annotated[
-        Path | None,
-        typer.Option(help="With --secure: where credentials are generated (default OUT/<run>.credentials)."),
-    ] = None,
-    overwrite: Annotated[bool, typer.Option(help="Replace the logs of a --run-id already in --out.")] = False,
-    view: Annotated[
-        int | None,
-        typer.Option(
-            "--view",
-            metavar="[PORT]",
-            help=f"Serve the run live to Foxglove on this port (bare --view: {VIEW_PORT}; 0: any free one); "
-            "needs the 'view' extra, see docs/FOXGLOVE.md.",
-            min=0,
-            max=65535,
-        ),
-    ] = None,
-    view_wait: Annotated[
-        float,
-        typer.Option(help="With --view: seconds to wait for a Foxglove client before the run starts (0: none)."),
-    ] = 60.0,
-    step_period: Annotated[
-        float | None,
-        typer.Option(help="Least seconds between two steps (default 0; with --view 0.1: a watchable pace)."),
-    ] = None,
-    json_out: Annotated[bool, typer.Option("--json", help="Print the results as JSON lines.")] = False,
-    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    robots: _Robots = None,
+    policy: _Policy = "pvfh",
+    scenario: _Scenario = "sim2",
+    seed: _Seed = 1,
+    runs: _Runs = 1,
+    max_steps: _MaxSteps = None,
+    out: _Out = Path("runs"),
+    inproc: _Inproc = False,
+    param: _Param = None,
+    step_deadline: _StepDeadline = DEFAULT_STEP_DEADLINE_S,
+    listen: _Listen = None,
+    kill: _Kill = None,
+    chaos: _Chaos = 0.0,
+    respawn: _Respawn = False,
+    external_agents: _ExternalAgents = 0,
+    run_id: _RunId = None,
+    lease_ms: _LeaseMs = None,
+    secure: _Secure = False,
+    insecure: _Insecure = False,
+    credentials_dir: _CredentialsDir = None,
+    overwrite: _Overwrite = False,
+    view: _View = None,
+    view_wait: _ViewWait = 60.0,
+    step_period: _StepPeriod = None,
+    json_out: _JsonOut = False,
+    progress: _Progress = True,
     log_level: commands.LogLevelOption = "warning",
     version: commands.VersionOption = False,
 ) -> None:
@@ -126,50 +154,13 @@ def orchestrate(
         external_agents=external_agents, run_id=run_id, lease_ms=lease_ms, secure=secure, insecure=insecure,
         credentials_dir=credentials_dir, overwrite=overwrite,
     )  # fmt: skip
-    try:
-        logs.configure("orchestrator", commands.check_log_level(log_level))
-        plan = prepare(flags)
-    except ValueError as exc:  # ConfigError, InvalidKey
-        print(f"error: {exc}", file=sys.stderr)
-        raise typer.Exit(2) from None
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        print(f"error: --out {out}: {exc.strerror or exc}", file=sys.stderr)
-        raise typer.Exit(2) from None
-    for note in plan.notes:
-        print(f"note: {note}", file=sys.stderr)
-    live = _start_view(plan.scenario, view)
-    if live is not None and view_wait > 0:
-        print(f"waiting up to {view_wait:g} s for a Foxglove client (--view-wait)", file=sys.stderr)
-        live.subscriptions.wait(lambda subs: subs.count > 0, view_wait)
+    plan = _plan_or_exit(flags, log_level)
+    live = _start_view(plan.scenario, view, view_wait)
     failed = False
     for k, rid in enumerate(plan.run_ids):
-        spec = RunSpec(
-            run_id=rid or make_run_id(plan.scenario.name, policy, seed + k, _stamp()),
-            scenario=plan.scenario,
-            policy=policy,
-            seed=seed + k,
-            max_steps=plan.scenario.max_steps,
-            transport="inproc" if inproc else "zenoh",
-            overrides=flags.overrides,
-            faults=plan.faults,
-            step_deadline_s=step_deadline,
-            step_period_s=plan.step_period_s,
-        )
+        spec = _run_spec(flags, plan, k, rid)
         path = out / f"{spec.run_id}.mcap"
-        if live is not None:
-            live.begin_run()
-        with _progress(console, progress, spec) as on_tick:
-            if inproc:
-                from pvfh_swarm.orchestrator.inproc import run_logged
-
-                result = run_logged(spec, path, on_tick, view=None if live is None else live.on_message)
-            else:
-                from pvfh_swarm.orchestrator.distributed import run_distributed
-
-                mirror = None if live is None else live.on_message
-                result = run_distributed(spec, path, None, on_tick, external_agents, plan.transport, mirror)
+        result = _one_run(spec, path, flags, plan, live, progress=_progress(console, progress, spec))
         failed = failed or result.failed is not None
         if json_out:
             row = result.as_dict()
@@ -183,11 +174,64 @@ def orchestrate(
         raise typer.Exit(1)
 
 
-def _start_view(scenario: Scenario, port: int | None) -> LiveView | None:
-    """The live view on `port` (None: no view); exit 2 naming the extra if foxglove-sdk is missing."""
+def _plan_or_exit(flags: Flags, log_level: str) -> Plan:
+    """Every flag checked and the --out folder made, or exit 2 with one line naming what was wrong."""
+    try:
+        logs.configure("orchestrator", commands.check_log_level(log_level))
+        plan = prepare(flags)
+    except ValueError as exc:  # ConfigError, InvalidKey
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(2) from None
+    try:
+        flags.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"error: --out {flags.out}: {exc.strerror or exc}", file=sys.stderr)
+        raise typer.Exit(2) from None
+    for note in plan.notes:
+        print(f"note: {note}", file=sys.stderr)
+    return plan
+
+
+def _run_spec(flags: Flags, plan: Plan, k: int, run_id: str | None) -> RunSpec:
+    """Run `k` of the plan: seed + k, its run id (made from the scenario, policy, seed and time if not given)."""
+    seed = flags.seed + k
+    return RunSpec(
+        run_id=run_id or make_run_id(plan.scenario.name, flags.policy, seed, _stamp()),
+        scenario=plan.scenario,
+        policy=flags.policy,
+        seed=seed,
+        max_steps=plan.scenario.max_steps,
+        transport="inproc" if flags.inproc else "zenoh",
+        overrides=flags.overrides,
+        faults=plan.faults,
+        step_deadline_s=flags.step_deadline_s,
+        step_period_s=plan.step_period_s,
+    )
+
+
+def _one_run(
+    spec: RunSpec, path: Path, flags: Flags, plan: Plan, live: LiveView | None, progress: _progress
+) -> RunResult:
+    """One run, in this process or distributed, logged to `path`, mirrored to the live view if there is one."""
+    mirror = None if live is None else live.on_message
+    if live is not None:
+        live.begin_run()
+    with progress as on_tick:
+        if flags.inproc:
+            from pvfh_swarm.orchestrator.inproc import run_logged
+
+            return run_logged(spec, path, on_tick, view=mirror)
+        from pvfh_swarm.orchestrator.distributed import run_distributed
+
+        return run_distributed(spec, path, None, on_tick, flags.external_agents, plan.transport, mirror)
+
+
+def _start_view(scenario: Scenario, port: int | None, wait_s: float) -> LiveView | None:
+    """The live view on `port` (None: no view), having waited up to `wait_s` for a client; exit 2 naming
+    the extra if foxglove-sdk is missing."""
     if port is None:
         return None
-    from pvfh_swarm.orchestrator.scene import layout_path
+    from pvfh_swarm.orchestrator.channels import layout_path
     from pvfh_swarm.orchestrator.view import LiveView, ViewUnavailable
 
     try:
@@ -197,6 +241,9 @@ def _start_view(scenario: Scenario, port: int | None) -> LiveView | None:
         raise typer.Exit(2) from None
     print(f"Foxglove live view: {live.url}", file=sys.stderr)
     print(f"  (WebSocket {live.ws_url}; layout {layout_path()})", file=sys.stderr, flush=True)
+    if wait_s > 0:
+        print(f"waiting up to {wait_s:g} s for a Foxglove client (--view-wait)", file=sys.stderr)
+        live.subscriptions.wait(lambda subs: subs.count > 0, wait_s)
     return live
 
 

@@ -29,9 +29,10 @@ from pvfh_swarm.analysis.logread import read_log
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.run import prepare_scenario
 from pvfh_swarm.config.scenario import Scenario
+from pvfh_swarm.orchestrator.channels import MAP_TOPIC
 from pvfh_swarm.orchestrator.logformat import RUN_METADATA, SCENARIO_ATTACHMENT, LogFormatError, RunMetadata
 from pvfh_swarm.orchestrator.recorder import MESSAGE_ENCODING
-from pvfh_swarm.orchestrator.scene import MAP_TOPIC, Frame, SceneBuilder
+from pvfh_swarm.orchestrator.scene import Frame, SceneBuilder
 from pvfh_swarm.orchestrator.view import DEFAULT_HOST, DEFAULT_PORT, FoxgloveServer, Subscriptions, load_sdk
 from pvfh_swarm.protocol.codec import DecodeError, decode
 from pvfh_swarm.protocol.messages import Event, Feedback, Message, Tick

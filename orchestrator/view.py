@@ -32,15 +32,8 @@ from types import ModuleType
 from typing import Any
 
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.orchestrator.scene import (
-    CHANNELS,
-    FINAL_EVENTS,
-    JSON_ENCODING,
-    MAP_TOPIC,
-    SCHEMA_ENCODING,
-    Frame,
-    SceneBuilder,
-)
+from pvfh_swarm.orchestrator.channels import CHANNELS, FINAL_EVENTS, JSON_ENCODING, MAP_TOPIC, SCHEMA_ENCODING
+from pvfh_swarm.orchestrator.scene import Frame, SceneBuilder
 from pvfh_swarm.protocol.codec import DecodeError, decode
 from pvfh_swarm.protocol.messages import Event, Feedback, Message, Tick
 

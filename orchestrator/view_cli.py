@@ -20,8 +20,9 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
@@ -29,12 +30,17 @@ from pvfh_swarm import commands, logs
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.run import prepare_scenario
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.orchestrator.scene import layout_path
+from pvfh_swarm.orchestrator.channels import layout_path
 from pvfh_swarm.orchestrator.view import DEFAULT_HOST, DEFAULT_PORT, ViewUnavailable, load_sdk
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.bus import Bus, query_wait
 from pvfh_swarm.protocol.codec import DecodeError, decode
 from pvfh_swarm.protocol.messages import RunInfo
+
+if TYPE_CHECKING:
+    from zenoh import Config as ZenohConfig
+
+    from pvfh_swarm.orchestrator.view import LiveView
 
 app = typer.Typer(add_completion=False, help=__doc__)
 
@@ -164,25 +170,9 @@ def _live(
     timeout_s: float,
 ) -> None:
     from pvfh_swarm.orchestrator.view import LiveView
-    from pvfh_swarm.protocol.security import client_security_config
-    from pvfh_swarm.protocol.zenoh_bus import ZenohBus, zenoh_config
+    from pvfh_swarm.protocol.zenoh_bus import ZenohBus
 
-    try:
-        keys.check_run_id(run)
-        if password_file is not None and user is None:
-            raise ValueError("--password-file needs --user (the recorder's: --user recorder)")
-        if user is not None and password_file is None:
-            raise ValueError("--user needs --password-file")
-        extra = client_security_config(user, password_file) if user and password_file else {}
-        conf = zenoh_config(
-            "client",
-            connect=[endpoint],
-            connect_timeout_ms=round(timeout_s * 1000),  # the world may still be starting
-            config_file=config,
-            extra_json5=extra,
-        )
-    except (OSError, ValueError) as exc:  # bad run id, credentials or config file
-        raise _fail(2, str(exc)) from None
+    conf = _client_config(endpoint, run, config, user, password_file, timeout_s)
     stop = threading.Event()
     _stop_on_signals(stop)
     try:
@@ -204,15 +194,8 @@ def _live(
             view = LiveView(scenario, port, host)
         except ViewUnavailable as exc:
             raise _fail(2, f"--port {port}: {exc}") from None
-        on_payload, clock = view.on_payload, time.time_ns
-
-        def on_sample(key: str, payload: bytes) -> None:
-            # Zenoh's thread: hand over and return; the view's worker decodes.
-            if key.endswith(VIEWED_SUFFIXES):
-                on_payload(payload, clock(), wake=not key.endswith("/contact"))
-
         world_gone = threading.Event()
-        bus.subscribe(keys.everything(run), on_sample)
+        bus.subscribe(keys.everything(run), _forward_to(view))
         bus.watch_tokens(keys.alive_world(run), lambda key: None, lambda key: world_gone.set())
         print(f"watching run {run} ({scenario.name}, {len(info.robots)} robots) at {endpoint}", file=sys.stderr)
         _announce("live view", view.url, view.ws_url)
@@ -226,6 +209,43 @@ def _live(
         bus.close()
         if view is not None:
             view.close()
+
+
+def _client_config(
+    endpoint: str, run: str, config: str | None, user: str | None, password_file: str | None, timeout_s: float
+) -> ZenohConfig:
+    """The viewer's Zenoh client configuration, or exit 2 naming the bad flag or file."""
+    from pvfh_swarm.protocol.security import client_security_config
+    from pvfh_swarm.protocol.zenoh_bus import zenoh_config
+
+    try:
+        keys.check_run_id(run)
+        if password_file is not None and user is None:
+            raise ValueError("--password-file needs --user (the recorder's: --user recorder)")
+        if user is not None and password_file is None:
+            raise ValueError("--user needs --password-file")
+        extra = client_security_config(user, password_file) if user and password_file else {}
+        return zenoh_config(
+            "client",
+            connect=[endpoint],
+            connect_timeout_ms=round(timeout_s * 1000),  # the world may still be starting
+            config_file=config,
+            extra_json5=extra,
+        )
+    except (OSError, ValueError) as exc:  # bad run id, credentials or config file
+        raise _fail(2, str(exc)) from None
+
+
+def _forward_to(view: LiveView) -> Callable[[str, bytes], None]:
+    """A bus callback handing the run's viewed messages to the live view's worker."""
+    on_payload, clock = view.on_payload, time.time_ns
+
+    def on_sample(key: str, payload: bytes) -> None:
+        # Zenoh's thread: hand over and return; the view's worker decodes.
+        if key.endswith(VIEWED_SUFFIXES):
+            on_payload(payload, clock(), wake=not key.endswith("/contact"))
+
+    return on_sample
 
 
 def main() -> None:

@@ -154,17 +154,8 @@ def zenoh_config(
     """
     if mode not in ("router", "peer", "client"):
         raise ValueError(f"mode {mode!r} must be 'router', 'peer' or 'client'")
-    try:
-        conf = zenoh.Config.from_file(os.fspath(config_file)) if config_file is not None else zenoh.Config()
-    except Exception as exc:  # zenoh's own error type: missing file, bad JSON5, unknown key
-        raise ValueError(f"Zenoh config file {str(config_file)!r}: {exc}") from None
-    unset = zenoh.Config()
-
-    def put(path: str, value: object, *, raw: bool = False) -> None:
-        if config_file is not None and conf.get_json(path) != unset.get_json(path):
-            return  # the file set it
-        conf.insert_json5(path, value if raw else json.dumps(value))
-
+    conf = _read_config(config_file)
+    put = _filler(conf, from_file=config_file is not None)
     put("mode", mode)
     put("listen/endpoints", list(listen))
     put("connect/endpoints", list(connect))
@@ -181,6 +172,26 @@ def zenoh_config(
     for path, value in (extra_json5 or {}).items():
         conf.insert_json5(path, value)
     return conf
+
+
+def _read_config(config_file: str | os.PathLike[str] | None) -> zenoh.Config:
+    """The Zenoh config of `config_file` (Zenoh's defaults if None); ValueError naming the file."""
+    try:
+        return zenoh.Config.from_file(os.fspath(config_file)) if config_file is not None else zenoh.Config()
+    except Exception as exc:  # zenoh's own error type: missing file, bad JSON5, unknown key
+        raise ValueError(f"Zenoh config file {str(config_file)!r}: {exc}") from None
+
+
+def _filler(conf: zenoh.Config, *, from_file: bool) -> Callable[..., None]:
+    """put(path, value, raw=False): set `path` in `conf` unless a config file set it (JSON, or JSON5 if raw)."""
+    unset = zenoh.Config()
+
+    def put(path: str, value: object, *, raw: bool = False) -> None:
+        if from_file and conf.get_json(path) != unset.get_json(path):
+            return  # the file set it
+        conf.insert_json5(path, value if raw else json.dumps(value))
+
+    return put
 
 
 class ZenohBus(Bus):

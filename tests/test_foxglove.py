@@ -14,11 +14,7 @@ import pytest
 from mcap.reader import make_reader
 
 from pvfh_swarm.config.run import load_run_scenario
-from pvfh_swarm.orchestrator.distributed import run_distributed
-from pvfh_swarm.orchestrator.foxglove import FILE_COVERAGE_EVERY
-from pvfh_swarm.orchestrator.inproc import run_logged
-from pvfh_swarm.orchestrator.runspec import RunSpec
-from pvfh_swarm.orchestrator.scene import (
+from pvfh_swarm.orchestrator.channels import (
     CHANNELS,
     COVERAGE_TOPIC,
     LOG_TOPIC,
@@ -26,9 +22,12 @@ from pvfh_swarm.orchestrator.scene import (
     ROBOTS_TOPIC,
     SCENE_TOPIC,
     TICK_TOPIC,
-    decode_grid,
-    grid_cells,
 )
+from pvfh_swarm.orchestrator.distributed import run_distributed
+from pvfh_swarm.orchestrator.foxglove import FILE_COVERAGE_EVERY
+from pvfh_swarm.orchestrator.inproc import run_logged
+from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.orchestrator.scene import decode_grid, grid_cells
 from pvfh_swarm.world.coverage import CoverageGrid
 
 Frames = dict[str, list[tuple[int, Any]]]

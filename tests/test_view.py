@@ -26,11 +26,7 @@ import pytest
 
 from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.orchestrator.cli import optional_port
-from pvfh_swarm.orchestrator.inproc import run_inproc, run_logged
-from pvfh_swarm.orchestrator.replay import REPLAY_STEP_S, ReplayLog
-from pvfh_swarm.orchestrator.runspec import RunSpec
-from pvfh_swarm.orchestrator.scene import (
+from pvfh_swarm.orchestrator.channels import (
     CHANNELS,
     COVERAGE_TOPIC,
     LOG_TOPIC,
@@ -38,10 +34,13 @@ from pvfh_swarm.orchestrator.scene import (
     ROBOTS_TOPIC,
     SCENE_TOPIC,
     TICK_TOPIC,
-    SceneBuilder,
-    decode_grid,
     layout_path,
 )
+from pvfh_swarm.orchestrator.cli import optional_port
+from pvfh_swarm.orchestrator.inproc import run_inproc, run_logged
+from pvfh_swarm.orchestrator.replay import REPLAY_STEP_S, ReplayLog
+from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.orchestrator.scene import SceneBuilder, decode_grid
 from pvfh_swarm.protocol.messages import Message, Tick
 from pvfh_swarm.protocol.zenoh_bus import free_tcp_port
 

@@ -63,6 +63,15 @@ def cells_across(length_m: float, cell_m: float) -> int:
     return math.floor(length_m / cell_m * (1.0 + 1e-9))
 
 
+def _free_cells(centre_x_m: FloatArray, centre_y_m: FloatArray, obstacles: tuple[Obstacle, ...]) -> BoolArray:
+    """(ny, nx): True where a cell's centre is in no obstacle."""
+    gx, gy = np.meshgrid(centre_x_m, centre_y_m)
+    blocked = np.zeros(gx.shape, dtype=np.bool_)
+    for ob in obstacles:
+        blocked |= point_in_obstacle(gx, gy, ob)
+    return ~blocked
+
+
 class CoverageGrid:
     """Free and covered cells of the field, marked from path segments.
 
@@ -101,12 +110,8 @@ class CoverageGrid:
         # whichever axis a segment's window runs along.
         flat = np.arange(side * side)
         self._flat_centre_m: FloatArray = np.stack([self._centre_m[flat % side], self._centre_m[flat // side]])
-        gx, gy = np.meshgrid(self.centre_x_m, self.centre_y_m)
-        blocked = np.zeros((self.ny, self.nx), dtype=np.bool_)
-        for ob in obstacles:
-            blocked |= point_in_obstacle(gx, gy, ob)
         free = np.zeros((side, side), dtype=np.bool_)
-        free[: self.ny, : self.nx] = ~blocked
+        free[: self.ny, : self.nx] = _free_cells(self.centre_x_m, self.centre_y_m, obstacles)
         self._free_all = free
         self._free = free[: self.ny, : self.nx]
         self._free.flags.writeable = False
