@@ -33,7 +33,7 @@ from pvfh_swarm.orchestrator.channels import MAP_TOPIC
 from pvfh_swarm.orchestrator.logformat import RUN_METADATA, SCENARIO_ATTACHMENT, LogFormatError, RunMetadata
 from pvfh_swarm.orchestrator.recorder import MESSAGE_ENCODING
 from pvfh_swarm.orchestrator.scene import Frame, SceneBuilder
-from pvfh_swarm.orchestrator.view import DEFAULT_HOST, DEFAULT_PORT, FoxgloveServer, Subscriptions, load_sdk
+from pvfh_swarm.orchestrator.view import DEFAULT_HOST, DEFAULT_PORT, FoxgloveServer, Served, Subscriptions, load_sdk
 from pvfh_swarm.protocol.codec import DecodeError, decode
 from pvfh_swarm.protocol.messages import Event, Feedback, Message, Tick
 
@@ -123,7 +123,7 @@ class ReplayLog:
         return max(0, min(k, len(self.steps) - 1))
 
 
-class ReplayServer:
+class ReplayServer(Served):
     """Serves a `ReplayLog` to Foxglove with playback control; see the module docstring.
 
     Starts paused at step 0. A client that subscribes to the map is sent the
@@ -172,21 +172,6 @@ class ReplayServer:
         )
         self._thread = threading.Thread(target=self._play, name="pvfh-replay", daemon=True)
         self._thread.start()
-
-    @property
-    def port(self) -> int:
-        """The port the server listens on."""
-        return self._server.port
-
-    @property
-    def ws_url(self) -> str:
-        """The WebSocket address."""
-        return self._server.ws_url
-
-    @property
-    def url(self) -> str:
-        """The Foxglove web app's address that opens the replay."""
-        return self._server.url
 
     def close(self) -> None:
         """Stop playing and stop the server."""

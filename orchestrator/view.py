@@ -200,6 +200,27 @@ class Subscriptions:
             return bool(self._cond.wait_for(lambda: predicate(self), timeout_s))
 
 
+class Served:
+    """Where a view or a replay is served: the facts of its `FoxgloveServer`."""
+
+    _server: FoxgloveServer
+
+    @property
+    def port(self) -> int:
+        """The port the server listens on."""
+        return self._server.port
+
+    @property
+    def ws_url(self) -> str:
+        """The WebSocket address, e.g. ws://127.0.0.1:8765."""
+        return self._server.ws_url
+
+    @property
+    def url(self) -> str:
+        """The Foxglove web app's address that opens it."""
+        return self._server.url
+
+
 @dataclass(frozen=True, slots=True)
 class _NewRun:
     scenario: Scenario | None
@@ -208,7 +229,7 @@ class _NewRun:
 _STOP = object()
 
 
-class LiveView:
+class LiveView(Served):
     """A Foxglove WebSocket server that shows a run live; see the module docstring.
 
     Args:
@@ -289,21 +310,6 @@ class LiveView:
             self._wake.set()
 
     # -- facts --
-
-    @property
-    def port(self) -> int:
-        """The port the server listens on."""
-        return self._server.port
-
-    @property
-    def ws_url(self) -> str:
-        """The WebSocket address, e.g. ws://127.0.0.1:8765."""
-        return self._server.ws_url
-
-    @property
-    def url(self) -> str:
-        """The Foxglove web app's address that opens the view."""
-        return self._server.url
 
     @property
     def coverage_ratio(self) -> float:
