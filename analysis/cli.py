@@ -31,10 +31,10 @@ from pvfh_swarm.analysis.export import (
     summary_csv,
     to_json,
 )
-from pvfh_swarm.analysis.logread import MAGIC, iter_logs
 from pvfh_swarm.analysis.reading import load_dataset
 from pvfh_swarm.analysis.summary import PairwiseRow, SummaryRow, pairwise, summarize
 from pvfh_swarm.analysis.tables import Dataset
+from pvfh_swarm.orchestrator.logread import MAGIC, iter_logs
 
 # analysis.stats imports scipy on first use; analysis.plots (matplotlib) and analysis.parquet
 # (pyarrow) are imported inside `analyze`, after `require_analysis_extra` has checked for them.

@@ -33,7 +33,6 @@ from pathlib import Path
 import numpy as np
 
 from pvfh_swarm.analysis.errors import AnalysisError
-from pvfh_swarm.analysis.logread import Log, LogError, read_log
 from pvfh_swarm.analysis.tables import SOURCE_EVENT, SOURCE_METADATA, SOURCE_RECOMPUTED, Dataset, LongTable, RunRow
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.loader import parse_scenario, with_robots
@@ -46,6 +45,7 @@ from pvfh_swarm.orchestrator.logformat import (
     RunMetadata,
     result_from_record,
 )
+from pvfh_swarm.orchestrator.logread import Log, LogError, read_log
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode
 from pvfh_swarm.protocol.messages import Event, Feedback, Tick
@@ -328,7 +328,7 @@ def load_dataset(paths: Iterable[str | Path], on_skip: Callable[[str, str], None
     """Read every log in `paths` into one dataset; unreadable files are skipped, not fatal.
 
     Args:
-        paths: MCAP files (e.g. from `analysis.logread.iter_logs`).
+        paths: MCAP files (e.g. from `orchestrator.logread.iter_logs`).
         on_skip: Called with (path, reason) for each file skipped.
 
     Returns:

@@ -30,11 +30,11 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from pvfh_swarm.analysis.logread import iter_logs
 from pvfh_swarm.analysis.reading import load_dataset
 from pvfh_swarm.analysis.summary import pairwise, summarize
 from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.inproc import run_logged
+from pvfh_swarm.orchestrator.logread import iter_logs
 from pvfh_swarm.orchestrator.runspec import RunSpec
 
 

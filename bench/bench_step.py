@@ -49,9 +49,9 @@ def step_times_us(robots: int, steps: int, out_dir: Path) -> tuple[list[float], 
     """Tick intervals (us), missed deadlines and wall time of one distributed run."""
     import time
 
-    from pvfh_swarm.analysis.logread import read_log
     from pvfh_swarm.config.run import load_run_scenario
     from pvfh_swarm.orchestrator.distributed import run_distributed
+    from pvfh_swarm.orchestrator.logread import read_log
     from pvfh_swarm.orchestrator.runspec import RunSpec
     from pvfh_swarm.protocol.codec import decode
     from pvfh_swarm.protocol.messages import Tick

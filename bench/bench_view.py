@@ -30,10 +30,10 @@ from pathlib import Path
 from websockets.sync.client import ClientConnection, connect
 from websockets.typing import Subprotocol
 
-from pvfh_swarm.analysis.logread import read_log
 from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.distributed import run_distributed
 from pvfh_swarm.orchestrator.inproc import run_logged
+from pvfh_swarm.orchestrator.logread import read_log
 from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.orchestrator.view import LiveView
 

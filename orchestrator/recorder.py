@@ -12,7 +12,7 @@ even a log cut after a few hundred bytes still says what run it was. Messages ar
 grouped in small chunks (`DEFAULT_CHUNK_SIZE`, no compression); the file is opened
 unbuffered, so each chunk reaches the operating system as soon as the mcap writer
 emits it. A SIGKILLed recorder therefore loses at most the chunk in progress;
-`analysis.logread.read_log` salvages the rest. (The data is in the OS page cache, not
+`orchestrator.logread.read_log` salvages the rest. (The data is in the OS page cache, not
 necessarily on the platter: a power cut can lose more; we do not fsync per chunk.)
 """
 
@@ -219,7 +219,7 @@ class McapRecorder:
             RuntimeError: If the recorder is closed or an earlier write failed.
             OSError: If the file cannot be written (e.g. disk full). The recorder then
                 stops: later calls raise RuntimeError, and the file stays a truncated
-                log, which `analysis.logread.read_log` salvages.
+                log, which `orchestrator.logread.read_log` salvages.
         """
         with self._lock:
             self._check_open()

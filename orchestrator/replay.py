@@ -1,7 +1,7 @@
 """Replay a finished log in Foxglove with its playback controls: play, pause, speed, seek by step.
 
 `ReplayLog` reads a log (a truncated one too, salvaged by
-`analysis.logread.read_log`) into its steps: the bus messages up to and
+`orchestrator.logread.read_log`) into its steps: the bus messages up to and
 including each tick, decoded. `ReplayServer` serves them on a Foxglove
 WebSocket server with the `playbackControl` and `time` capabilities
 (foxglove-sdk 0.30): Foxglove's play, pause, speed and seek buttons send
@@ -25,12 +25,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pvfh_swarm.analysis.logread import read_log
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.run import prepare_scenario
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.channels import MAP_TOPIC
 from pvfh_swarm.orchestrator.logformat import RUN_METADATA, SCENARIO_ATTACHMENT, LogFormatError, RunMetadata
+from pvfh_swarm.orchestrator.logread import read_log
 from pvfh_swarm.orchestrator.recorder import MESSAGE_ENCODING
 from pvfh_swarm.orchestrator.scene import Frame, SceneBuilder
 from pvfh_swarm.orchestrator.view import DEFAULT_HOST, DEFAULT_PORT, FoxgloveServer, Served, Subscriptions, load_sdk

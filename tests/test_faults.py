@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from pvfh_swarm.analysis.logread import read_log
 from pvfh_swarm.config.faults import NO_FAULTS, WORLD, FaultPlan, KillPlan
 from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.distributed import run_distributed
+from pvfh_swarm.orchestrator.logread import read_log
 from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol.codec import DecodeError, decode
 from pvfh_swarm.protocol.messages import Event

@@ -21,12 +21,12 @@ from pathlib import Path
 
 import pytest
 
-from pvfh_swarm.analysis.logread import read_log
 from pvfh_swarm.analysis.reading import read_run
 from pvfh_swarm.config.faults import WORLD, FaultPlan, KillPlan
 from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.distributed import run_distributed
 from pvfh_swarm.orchestrator.inproc import run_logged
+from pvfh_swarm.orchestrator.logread import read_log
 from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
