@@ -62,22 +62,23 @@ def scale_run(robots: int, steps: int, out_dir: Path) -> dict[str, float]:
     first: list[float] = []
     last: list[float] = []
     rss: list[float] = []
-    sampled = threading.Event()
+    sampler: list[threading.Thread] = []
 
     def on_tick(tick: Tick) -> None:
         now = time.perf_counter()
         if not first:
             first.append(now)
         last[:] = [now]
-        if tick.step == min(20, steps) and not sampled.is_set():
-            sampled.set()
-            threading.Thread(target=lambda: rss.extend(agent_rss_mb(run_id)), daemon=True).start()
+        if tick.step >= min(20, steps - 1) and not sampler:  # a tick may be skipped under load: >=, not ==
+            sampler.append(threading.Thread(target=lambda: rss.extend(agent_rss_mb(run_id)), daemon=True))
+            sampler[0].start()
 
     t0 = time.perf_counter()
     result = run_distributed(spec, out_dir / f"scale-{robots}.mcap", on_tick=on_tick)
     if result.failed or not first:
         raise RuntimeError(f"{robots} robots: run failed: {result.failed}")
-    time.sleep(0.2)  # let the /proc sampling thread finish (it started during the run)
+    for thread in sampler:
+        thread.join(30.0)  # the /proc sampling started during the run
     stepping = last[0] - first[0]
     return {
         f"join_s_{robots}": first[0] - t0,
