@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import tomllib
 from collections.abc import Sequence
-from importlib import resources
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
@@ -316,8 +315,9 @@ def apply_override(data: dict[str, Any], item: str) -> None:
 
 
 def shipped_path(name: str) -> Path:
-    """Path of a shipped scenario file."""
-    return Path(str(resources.files("pvfh_swarm.config") / "scenarios" / f"{name}.toml"))
+    """Path of a shipped scenario file (package data beside this module; importlib.resources would cost
+    every agent process tempfile, shutil and the compression modules at start)."""
+    return Path(__file__).with_name("scenarios") / f"{name}.toml"
 
 
 def read_scenario_text(name_or_path: str | Path) -> tuple[str, str]:
