@@ -14,6 +14,7 @@ run (its figures are indicative only). Keys (issue 9's targets in brackets):
 - agent_import_ms [<= 60], rss_mb_per_agent [<= 32]
 - robot_steps_per_s_inproc [>= 50,000], inproc_log_ratio [<= 3]
 - engine_step_us_10 [<= 50], kill_detect_ms [<= 50], the codec's decode and encode times
+- CPU per robot-step by process role, ours and the skeleton's, and cpu_ratio_10 (where the cost sits)
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         out |= run("bench_engine.py", "--robots", "10", "--seeds", "1")
         out |= run("bench_faults.py", "--robots", "4", "--kills", "2")
         out |= run("bench_codec.py", "--samples", "5", "--inner", "500")
+        out |= run("bench_cpu.py", "--steps", "400", "--short", "100", "--repeats", "1")
     else:
         out |= run("bench_floor.py", "--robots", "10,100", "--steps", "300", "--repeats", "3")
         out |= run("bench_scale.py", "--robots", "500", "--steps", "30")
@@ -61,8 +63,9 @@ def main(argv: list[str] | None = None) -> int:
         out |= run("bench_engine.py")
         out |= run("bench_faults.py")
         out |= run("bench_codec.py")
-    if args.json:
-        print(json.dumps(out))
+        out |= run("bench_cpu.py")
+    if args.json:  # NaN (a figure that could not be taken) as null: standard JSON
+        print(json.dumps({k: None if v != v else v for k, v in out.items()}))
     else:
         for k, v in sorted(out.items()):
             print(f"{k}: {v:.3f}")
