@@ -20,7 +20,7 @@ from typing import Any, NoReturn
 
 from pvfh_swarm import logs, package_version
 from pvfh_swarm.agent.node import DEFAULT_JOIN_TIMEOUT_S, EXIT_NOT_JOINED, AgentNode
-from pvfh_swarm.config.policies import check_policy_name
+from pvfh_swarm.agent.policies import check_policy
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.messages import PROTOCOL_VERSION
 
@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         keys.check_run_id(args.run_id)
         if args.policy is not None:
-            check_policy_name(args.policy, scan=False)  # a built-in name reads no entry points
+            check_policy(args.policy, scan=False)  # a built-in name reads no entry points
     except ValueError as exc:  # InvalidKey and ConfigError are ValueErrors; both name the flag or id
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE

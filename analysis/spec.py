@@ -26,9 +26,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
+from pvfh_swarm.agent.policies import check_policy
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.loader import SHIPPED
-from pvfh_swarm.config.policies import check_policy_name
 
 Scalar = str | int | float | bool
 """A grid value: what a TOML override value can be (arrays of these too)."""
@@ -249,7 +249,7 @@ def _part(table: Mapping[str, Any], defaults: Mapping[str, Any], source: str, pa
     policies = _strings(merged["policies"], source, path + "policies")
     for i, policy in enumerate(policies):
         try:
-            check_policy_name(policy, "policy")
+            check_policy(policy, "policy")
         except ConfigError as exc:
             raise SpecError(f"{_where(source, f'{path}policies[{i}]')}: {exc}") from None
     robots = merged.get("robots")

@@ -28,6 +28,9 @@ from typing import Annotated, Any, Literal
 from pvfh_swarm.config.fields import ConfigError, Range, Where, check_config, convert
 from pvfh_swarm.config.scenario import MAX_LENGTH_M
 
+POLICY_BASE_MODULE = "pvfh_swarm.agent.policies.base"
+"""Where the agent layer defines `PolicyBase`, every policy's base class (checked by `check_plugin`)."""
+
 Length = Annotated[float, Range(gt=0.0, le=MAX_LENGTH_M)]
 Distance = Annotated[float, Range(ge=0.0, le=MAX_LENGTH_M)]
 Sectors = Annotated[int, Range(ge=1, le=3600)]
@@ -166,7 +169,7 @@ class PluginEntry:
 
 @dataclass(frozen=True, slots=True)
 class Plugin:
-    """A policy plugin, loaded and checked: a `PolicyBase` subclass built as `cls(walk, config)`.
+    """A policy plugin, loaded and checked: a `PolicyBase` subclass, built as `cls(walk, config)`.
 
     Attributes:
         name: The policy name.
@@ -218,8 +221,7 @@ def load_plugin(name: str) -> Plugin:
     Raises:
         ConfigError: no installed plugin of that name (the message lists built-ins and plugins).
         PluginError: the plugin cannot be imported, is not a `PolicyBase` subclass named `name`,
-            has a bad `Config`, cannot be built as `cls(walk, config)`, or an installed plugin
-            has a built-in's name.
+            has a bad `Config`, or an installed plugin has a built-in's name.
     """
     from importlib.metadata import EntryPoint
 
@@ -245,25 +247,32 @@ def load_plugin(name: str) -> Plugin:
 
 
 def check_plugin(name: str, package: str, cls: object) -> Plugin:
-    """`cls`, loaded from plugin `name`'s entry point, checked as a policy class.
+    """`cls`, loaded from plugin `name`'s entry point, checked as far as the config layer can.
+
+    What a scenario needs of a plugin is checked here: its class is a policy class named `name`
+    and its `Config` can be read from a table. That it can be built on a walk is the agent
+    layer's check (`pvfh_swarm.agent.policies.policy_class`), made by every command that runs
+    policies before anything starts.
 
     Raises:
-        PluginError: `cls` is not a `PolicyBase` subclass, its `name` is not `name`, its `Config`
+        PluginError: `cls` is not a `PolicyBase` subclass, its `name` is not `name`, or its `Config`
             is not a frozen dataclass whose every field has a valid default of a type a scenario
-            table can hold, or it cannot be built as `cls(walk, config)` with the default walk
-            and config.
+            table can hold.
     """
-    # The policy classes are the agent layer's; importing the plugin has loaded this already.
-    from pvfh_swarm.agent.policies.base import PolicyBase
-
     what = f"{getattr(cls, '__module__', '?')}.{getattr(cls, '__qualname__', repr(cls))}"
-    if not (isinstance(cls, type) and issubclass(cls, PolicyBase)):
+    if not (isinstance(cls, type) and any(_is_policy_base(c) for c in cls.__mro__)):
         raise PluginError(name, package, f"{what} is not a subclass of pvfh_swarm.policy.PolicyBase")
-    if cls.name != name:
-        raise PluginError(name, package, f"{what} sets name = {cls.name!r}; it must be the entry point's name")
-    plugin = Plugin(name, package, cls, _plugin_config(cls, name, package))
-    _try_build(plugin)
-    return plugin
+    if getattr(cls, "name", None) != name:
+        raise PluginError(
+            name, package, f"{what} sets name = {getattr(cls, 'name', None)!r}; it must be the entry point's name"
+        )
+    return Plugin(name, package, cls, _plugin_config(cls, name, package))
+
+
+def _is_policy_base(c: type) -> bool:
+    """Whether `c` is the agent layer's `PolicyBase`, known by its place: the class hierarchy is the
+    agent's, and this layer reads it without importing the agent (which the plugin has imported)."""
+    return c.__module__ == POLICY_BASE_MODULE and c.__qualname__ == "PolicyBase"
 
 
 def _plugin_config(cls: type[Any], name: str, package: str) -> type[Any]:
@@ -291,20 +300,6 @@ def _plugin_config(cls: type[Any], name: str, package: str) -> type[Any]:
         except ConfigError as exc:
             raise PluginError(name, package, f"bad Config default: {exc}") from None
     return config
-
-
-def _try_build(plugin: Plugin) -> None:
-    """Build the plugin once on the default walk with its default config, so a bad one fails before a run."""
-    from pvfh_swarm.agent.walk import MetropolisWalk
-    from pvfh_swarm.config.scenario import WalkConfig
-
-    try:
-        plugin.cls(MetropolisWalk(WalkConfig()), plugin.config())
-    except Exception as exc:  # the plugin's own constructor: whatever it raises
-        cls = f"{plugin.cls.__module__}.{plugin.cls.__qualname__}"
-        raise PluginError(
-            plugin.name, plugin.package, f"cannot be built as {cls}(walk, config): {type(exc).__name__}: {exc}"
-        ) from None
 
 
 # ---------------------------------------------------------------- names, tables, configs

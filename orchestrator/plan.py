@@ -22,8 +22,8 @@ import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pvfh_swarm.agent.policies import check_policy
 from pvfh_swarm.config.faults import FaultPlan, KillPlan
-from pvfh_swarm.config.policies import check_policy_name
 from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.distributed import Transport
@@ -92,7 +92,7 @@ def prepare(flags: Flags) -> Plan:
     Raises:
         ValueError: naming the flag, file or field that is wrong (ConfigError and InvalidKey are ValueErrors).
     """
-    check_policy_name(flags.policy)
+    check_policy(flags.policy)
     if not 1 <= flags.runs <= MAX_RUNS:
         raise ValueError(f"--runs {flags.runs}: expected 1..{MAX_RUNS}")
     scen = load_run_scenario(flags.scenario, flags.overrides, flags.robots, flags.max_steps)

@@ -24,7 +24,7 @@ from typing import Annotated
 import pytest
 from test_distributed import events, trajectories
 
-from pvfh_swarm.agent.policies import make_policy, policy_class
+from pvfh_swarm.agent.policies import check_builds, make_policy, policy_class
 from pvfh_swarm.agent.walk import MetropolisWalk
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.loader import parse_scenario
@@ -198,13 +198,24 @@ def test_a_good_plugin_class_passes_with_its_config() -> None:
             r"Config field 'speeds' has type list\[float\], which a scenario table",
         ),
         (_policy(config=_OutOfRange), "bad Config default: .*field 'mine.speed_m': expected a number > 0, got 0.0"),
-        (_policy(init=PolicyBase.__init__), r"cannot be built as .*Mine\(walk, config\): TypeError"),
-        (_policy(init=_raises), r"cannot be built as .*Mine\(walk, config\): RuntimeError: needs a lidar"),
     ],
 )
 def test_a_bad_plugin_class_is_refused_naming_the_plugin_and_package(cls: object, problem: str) -> None:
     with pytest.raises(PluginError, match=r"^policy plugin 'mine' \(package my-package\): .*" + problem):
         check_plugin("mine", "my-package", cls)
+
+
+@pytest.mark.parametrize(
+    ("init", "problem"),
+    [
+        (PolicyBase.__init__, r"cannot be built as .*Mine\(walk, config\): TypeError"),
+        (_raises, r"cannot be built as .*Mine\(walk, config\): RuntimeError: needs a lidar"),
+    ],
+)
+def test_a_plugin_that_cannot_be_built_is_refused_by_the_agent_layer(init: object, problem: str) -> None:
+    plugin = check_plugin("mine", "my-package", _policy(init=init))  # the config layer cannot tell
+    with pytest.raises(PluginError, match=r"^policy plugin 'mine' \(package my-package\): " + problem):
+        check_builds(plugin)
 
 
 def test_the_example_in_docs_plugins_is_a_valid_plugin() -> None:

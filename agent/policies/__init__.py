@@ -8,6 +8,7 @@ points of the group `pvfh_swarm.policies`, loaded only when named).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -18,9 +19,27 @@ from pvfh_swarm.agent.policies.pvfh import ProbabilisticVFH
 from pvfh_swarm.agent.policies.stress import StressBased
 from pvfh_swarm.agent.policies.vfh import ConventionalVFH
 from pvfh_swarm.agent.walk import MetropolisWalk
-from pvfh_swarm.config.policies import BUILTIN_CONFIGS, PluginError, load_plugin, policy_config
+from pvfh_swarm.config.policies import (
+    BUILTIN_CONFIGS,
+    Plugin,
+    PluginError,
+    check_policy_name,
+    load_plugin,
+    policy_config,
+)
+from pvfh_swarm.config.scenario import WalkConfig
 
-__all__ = ["POLICY_NAMES", "REGISTRY", "Policy", "PolicyBase", "PolicyEvent", "make_policy", "policy_class"]
+__all__ = [
+    "POLICY_NAMES",
+    "REGISTRY",
+    "Policy",
+    "PolicyBase",
+    "PolicyEvent",
+    "check_builds",
+    "check_policy",
+    "make_policy",
+    "policy_class",
+]
 
 PolicyClass = Callable[[MetropolisWalk, Any], PolicyBase]
 
@@ -38,16 +57,57 @@ assert set(REGISTRY) == set(BUILTIN_CONFIGS), "every policy has a config and eve
 
 
 def policy_class(name: str) -> PolicyClass:
-    """The class of policy `name`: a built-in, else the installed plugin of that name.
+    """The class of policy `name`: a built-in, else the installed plugin of that name, checked.
 
     Raises:
-        ConfigError: an unknown policy; PluginError: a plugin that cannot be used.
+        ConfigError: an unknown policy; PluginError: a plugin that cannot be used (the config
+            layer's checks, `pvfh_swarm.config.policies.check_plugin`, and that it can be built
+            on the default walk with its default config).
     """
     builtin = REGISTRY.get(name)
     if builtin is not None:
         return builtin
-    cls: PolicyClass = load_plugin(name).cls
+    return _plugin_class(name)
+
+
+def check_policy(name: str, flag: str = "--policy", *, scan: bool = True) -> str:
+    """Return `name` if it is a policy that can run: `check_policy_name`'s checks, and for a plugin
+    that it builds (`policy_class`). Every command that runs policies checks with this before it starts.
+
+    Raises:
+        ConfigError: an unknown policy, naming `flag`; PluginError: a plugin that cannot be used.
+    """
+    check_policy_name(name, flag, scan=scan)
+    try:
+        policy_class(name)
+    except PluginError as exc:
+        raise PluginError(exc.plugin, exc.package, exc.problem, flag) from None
+    return name
+
+
+@functools.cache
+def _plugin_class(name: str) -> PolicyClass:
+    """Plugin `name`'s class, checked by `check_builds` once per process (failures are not remembered)."""
+    plugin = load_plugin(name)
+    check_builds(plugin)
+    cls: PolicyClass = plugin.cls
     return cls
+
+
+def check_builds(plugin: Plugin) -> None:
+    """Build the plugin once on the default walk with its default config, so that one that cannot be
+    built fails before a run, not in it.
+
+    Raises:
+        PluginError: its constructor raised (named, with what it raised).
+    """
+    try:
+        plugin.cls(MetropolisWalk(WalkConfig()), plugin.config())
+    except Exception as exc:  # the plugin's own constructor: whatever it raises
+        what = f"{plugin.cls.__module__}.{plugin.cls.__qualname__}"
+        raise PluginError(
+            plugin.name, plugin.package, f"cannot be built as {what}(walk, config): {type(exc).__name__}: {exc}"
+        ) from None
 
 
 def make_policy(name: str, policy_params: Mapping[str, Mapping[str, Any]], walk: MetropolisWalk) -> PolicyBase:
