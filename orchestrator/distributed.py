@@ -230,6 +230,7 @@ class _Run:
             observer.failed.wait(0.05)
         if self.stop or observer.failed.is_set():
             world.send_signal(signal.SIGTERM)
+            self.bus.close()  # the recorder's token leaves too, or the world lingers for it
             children.wait_all(["world"], EXIT_GRACE_S)
             return spec.failed(f"interrupted by {self.stop[0]}" if self.stop else str(observer.failure), observer.tick)
         if result is None:

@@ -351,7 +351,7 @@ def secure_world(tmp: Path, robots: int, *extra: str) -> tuple[list[str], securi
     return [*argv, "--config", str(conf), *extra], creds, endpoint
 
 
-def agent_argv(robot: int, endpoint: str, config: Path) -> list[str]:
+def agent_argv(robot: int, endpoint: str, config: Path, *more: str) -> list[str]:
     return [
         sys.executable,
         "-m",
@@ -366,6 +366,7 @@ def agent_argv(robot: int, endpoint: str, config: Path) -> list[str]:
         str(config),
         "--join-timeout",
         "20",
+        *more,
     ]
 
 
@@ -410,7 +411,7 @@ def test_agent_process_with_wrong_password_cannot_join(tmp_path: Path) -> None:
     procs = [start(argv)]
     try:
         wait_line(procs[0], "waiting for robots")
-        procs.append(start(agent_argv(0, endpoint, bad)))
+        procs.append(start(agent_argv(0, endpoint, bad, "--connect-timeout", "1")))  # refused: no retry helps
         _, err = procs[1].communicate(timeout=30)
         assert procs[1].returncode == 2 and "cannot connect" in err
         assert procs[0].poll() is None  # the world still waits
@@ -420,7 +421,7 @@ def test_agent_process_with_wrong_password_cannot_join(tmp_path: Path) -> None:
 
 def test_agent_process_impersonating_another_robot_never_joins(tmp_path: Path) -> None:
     """Robot 0's credentials with `--id 1`: the world never sees robot 1; robot 0's own agent joins."""
-    argv, creds, endpoint = secure_world(tmp_path, 2, "--join-timeout", "6", "--max-steps", "5")
+    argv, creds, endpoint = secure_world(tmp_path, 2, "--join-timeout", "3", "--max-steps", "5")
     robot0_conf = creds.client_config_file("robot0")
     procs = [start(argv)]
     try:
