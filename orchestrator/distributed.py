@@ -215,7 +215,7 @@ class _Run:
         if self.bus is None or not ready.is_set():
             return _not_started(spec, children, self.stop)
         observer = self.observer = RunObserver(
-            spec.run_id, self.runlog.write, fan_out(self.runlog.mirror.on_message, mirror)
+            spec.run_id, self.runlog.write, fan_out(self.runlog.mirror.on_message, mirror), robots=spec.robots
         )
         launcher = ProcessLauncher(children, lambda r: agent_argv(spec, r, self.endpoint, self.transport, creds))
         injector = FaultInjector(spec, launcher, observer.record)
@@ -240,8 +240,12 @@ class _Run:
         if result is None:
             why = injector.world_killed or f"the world exited (code {world.poll()}) without a result"
             return spec.failed(why + _last_error(children), observer.tick)
-        # Its own finishing event on the bus comes after every message the recorder must have.
-        observer.wait_final(result_json(result), FINAL_WAIT_S)
+        # Its own finishing event on the bus comes after every message the recorder must have
+        # but the answers to the final feedback, which it counts.
+        own = result_json(result)
+        if observer.wait_final(own, FINAL_WAIT_S):
+            final = next(e for e in observer.finals if e.detail == own)
+            observer.wait_answers(final.step + 1, int(final.value), FINAL_WAIT_S)
         _check_bus_result(observer, result, children.log_file)
         self.bus.close()  # the recorder's token leaves: the world stops lingering
         children.wait_all(list(children.procs), EXIT_GRACE_S)

@@ -8,8 +8,9 @@ it listens, and fails the run if it goes). It writes every payload as it came
 and decodes only what it acts on: ticks (progress, fault injection, the
 Foxglove mirror), feedback (the mirror) and the world's events (fault
 injection, and the finishing event, kept to be checked against the world's own
-result). A write that fails ends the run: the observer reports it once, and
-the runner stops everything.
+result); of the commands it keeps each robot's last payload, decoded only at the
+end to wait for the answers the world closed the run on. A write that fails
+ends the run: the observer reports it once, and the runner stops everything.
 """
 
 from __future__ import annotations
@@ -57,6 +58,13 @@ _FOLLOWED: dict[keys.Kind, TypedDecoder[Any]] = {
 """The keys the observer decodes, each with its one decoder; everything else is only recorded."""
 
 
+def _command_step(payload: bytes) -> int | None:
+    try:
+        return codec.COMMAND.decode(payload).step
+    except DecodeError:
+        return None
+
+
 class RunLog:
     """A run's MCAP log: metadata and scenario first, then what `write` gets, the result on `finish`.
 
@@ -101,10 +109,13 @@ class RunObserver:
         run: The run id.
         write: Where payloads go (None: nowhere).
         mirror: Gets every decoded tick, feedback and world event (the Foxglove channels).
+        robots: The run's robot ids are `range(robots)`: each one's last command is
+            kept (undecoded) for `wait_answers`; 0 keeps none.
     """
 
-    def __init__(self, run: str, write: Write | None = None, mirror: Mirror | None = None) -> None:
+    def __init__(self, run: str, write: Write | None = None, mirror: Mirror | None = None, robots: int = 0) -> None:
         self.run = run
+        self.robots = robots
         self.write = write
         self.mirror = mirror
         self.follower: Follower | None = None
@@ -121,6 +132,9 @@ class RunObserver:
         self.failed = threading.Event()
         self._lock = threading.Lock()
         self._final_seen = threading.Condition(self._lock)
+        self._answers: dict[int, bytes] = {}
+        """Each robot's last command payload, as it came."""
+        self._awaiting_answers = False
 
     def follow(self, follower: Follower | None, on_tick: OnTick | None = None) -> None:
         """Hand ticks and world events to `follower`, and ticks to `on_tick` too (progress)."""
@@ -155,6 +169,26 @@ class RunObserver:
         with self._lock:
             return self._final_seen.wait_for(lambda: any(e.detail == detail for e in self.finals), timeout_s)
 
+    def wait_answers(self, step: int, count: int, timeout_s: float) -> bool:
+        """Wait until `count` robots' last recorded commands are for `step`.
+
+        The world closes a run on the answers to its final feedback, and its
+        finishing event can reach this observer before the last of them does:
+        the world's router hands a command to the world's own callback (which
+        publishes the event) before it forwards the same command to this
+        client. The world's event says how many answers it took (its `value`).
+        """
+
+        def arrived() -> bool:
+            return sum(1 for p in list(self._answers.values()) if _command_step(p) == step) >= count
+
+        with self._lock:
+            self._awaiting_answers = True
+            try:
+                return self._final_seen.wait_for(arrived, timeout_s)
+            finally:
+                self._awaiting_answers = False
+
     def record(self, key: str, message: Message) -> None:
         """Write one message of the orchestrator's own (e.g. a `robot_killed` event) to the log."""
         self._write(key, encode(message), time.time_ns())
@@ -179,7 +213,17 @@ class RunObserver:
         now = time.time_ns()
         self._write(key, payload, now)
         parsed = keys.parse(key)
-        decoder = _FOLLOWED.get(parsed.kind) if parsed is not None else None
+        if parsed is None:
+            return
+        if parsed.kind is keys.Kind.COMMAND:
+            robot = parsed.robot
+            if robot is not None and 0 <= robot < self.robots:
+                self._answers[robot] = payload
+                if self._awaiting_answers:
+                    with self._lock:
+                        self._final_seen.notify_all()
+            return
+        decoder = _FOLLOWED.get(parsed.kind)
         if decoder is None:
             return
         try:

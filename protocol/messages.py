@@ -212,7 +212,8 @@ class Event(MessageBase, tag="event", frozen=True):
         detail: Human-readable detail (free text).
         value: A number attached to the event: for `robot_lost`, milliseconds
             from the robot's last message to the world noticing the loss; for
-            `deadline_missed`, the deadline in milliseconds; else 0.
+            `deadline_missed`, the deadline in milliseconds; for `run_finished`,
+            how many answers to the final feedback the world took; else 0.
     """
 
     KIND: ClassVar[str] = "event"

@@ -24,6 +24,7 @@ from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.distributed import run_distributed
 from pvfh_swarm.orchestrator.inproc import run_logged
 from pvfh_swarm.orchestrator.logread import read_log
+from pvfh_swarm.orchestrator.observer import RunObserver
 from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
@@ -206,3 +207,27 @@ def test_late_joiner_is_waited_for(tmp_path: Path) -> None:
     assert rb.failed is None and rb.steps_run >= 1
     joined = [e for e in events(tmp_path / "b.mcap") if e.name == "robot_joined"]
     assert [e.robot for e in joined] == [0]
+
+
+def test_the_observer_waits_for_final_answers_the_finishing_event_overtook() -> None:
+    # the world's router runs the world's callback on the last answer (which
+    # publishes run_finished) before it forwards that answer to the recorder
+    run = "overtaken"
+    got: list[str] = []
+    observer = RunObserver(run, lambda key, _p, _ns: got.append(key), robots=2)
+    end = Event(step=7, name="run_finished", detail="{}", value=2.0)
+    observer.on_sample(keys.command(run, 0), encode(Command(robot=0, step=8, heading=0.0, distance=1.0, avoid=False)))
+    observer.on_sample(keys.world_event(run), encode(end))
+    assert observer.wait_final("{}", 1.0)
+    assert not observer.wait_answers(8, 2, 0.05)  # robot 1's answer is still on its way
+    late = encode(Command(robot=1, step=8, heading=0.0, distance=1.0, avoid=False))
+    timer = threading.Timer(0.1, observer.on_sample, (keys.command(run, 1), late))
+    timer.start()
+    try:
+        assert observer.wait_answers(8, 2, 10.0)
+    finally:
+        timer.join()
+    assert got[-1] == keys.command(run, 1)
+    # a command for a robot outside the run is recorded, never counted
+    observer.on_sample(keys.command(run, 5), encode(Command(robot=5, step=8, heading=0.0, distance=1.0, avoid=False)))
+    assert not observer.wait_answers(8, 3, 0.05)

@@ -9,7 +9,7 @@ from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.inproc import run_inproc
 from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol.codec import decode
-from pvfh_swarm.protocol.messages import Command, Feedback, Message, Pose, Tick
+from pvfh_swarm.protocol.messages import Command, Event, Feedback, Message, Pose, Tick
 from pvfh_swarm.world.geometry import Geometry
 from pvfh_swarm.world.result import RunResult
 
@@ -109,3 +109,11 @@ def test_a_policy_that_raises_stops_its_robot_and_the_world_loses_it(monkeypatch
     result = run_inproc(spec_for("sim2", "pvfh", max_steps=20, overrides=("coverage.target_ratio=1.0",)))
     assert result.failed is None and result.steps_run == 20
     assert result.robots_lost == (1,)
+
+
+def test_run_finished_counts_the_answers_to_the_final_feedback() -> None:
+    msgs, r = collect(spec_for("sim2", "none", max_steps=4, overrides=("coverage.target_ratio=1.0",)))
+    (end,) = [m for k, m in msgs if isinstance(m, Event) and m.name == "run_finished" and k.endswith("world/event")]
+    final = [m for _, m in msgs if isinstance(m, Command) and m.step == end.step + 1]
+    assert end.step == r.steps_run == 4
+    assert end.value == len(final) == 10

@@ -424,7 +424,9 @@ class WorldNode:
         result = result_of(self.run, self.info.policy, self.info.seed, engine, self.missed, failed)
         self.result = result
         name = "run_finished" if failed is None else "run_failed"
-        end = encode(Event(step=engine.step, name=name, detail=result_json(result)))
+        # value: how many answers to the final feedback the world took (a recorder waits for as many)
+        answers = len(self._pending.commands) if self._final and failed is None else 0
+        end = encode(Event(step=engine.step, name=name, detail=result_json(result), value=float(answers)))
         self.bus.publish(keys.world_event(self.run), end)  # the log's, and every observer's
         self.bus.publish(keys.world_end(self.run), end)  # the agents': they listen to nothing else of the world's
         _LOG.info("%s at step %d%s", name, engine.step, f": {failed}" if failed else "")
