@@ -199,13 +199,16 @@ def test_a_raising_callback_does_not_stop_delivery(net: Net) -> None:
 
     def explode(key: str, payload: bytes) -> None:
         inbox.add(key, payload)
-        raise RuntimeError("callback failure (expected by the test)")
+        if payload != b"end":  # the last one returns: the test ends after the others' errors were logged
+            raise RuntimeError("callback failure (expected by the test)")
 
     net.b.subscribe("boom", explode)
     probe(net.a, "boom", inbox)
     net.a.publish("boom", b"1")
     net.a.publish("boom", b"2")
-    assert inbox.wait_contains(("boom", b"2"))
+    net.a.publish("boom", b"end")
+    assert inbox.wait_contains(("boom", b"end"))
+    assert ("boom", b"2") in inbox.snapshot()
 
 
 def test_invalid_keys_are_rejected(net: Net) -> None:
