@@ -185,7 +185,8 @@ def _scenarios(log: Log, meta: RunMetadata) -> tuple[Scenario | None, Scenario |
     if blob is None:
         return None, None
     try:
-        base = parse_scenario(blob.decode("utf-8"), meta.scenario_source, meta.overrides)
+        # a plugin's table is left out if the plugin is not installed here: the maps need the field only
+        base = parse_scenario(blob.decode("utf-8"), meta.scenario_source, meta.overrides, foreign_tables=True)
     except (ConfigError, UnicodeDecodeError):
         return None, None
     try:

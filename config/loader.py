@@ -138,7 +138,9 @@ TOP_KEYS = ("name", "description", "robots", "max_steps", "measure")
 SECTIONS = ("field", "coverage", "centre", "goal", "start", "walk", "obstacles")
 
 
-def parse_scenario(text: str, source: str = "<string>", overrides: Sequence[str] = ()) -> Scenario:
+def parse_scenario(
+    text: str, source: str = "<string>", overrides: Sequence[str] = (), foreign_tables: bool = False
+) -> Scenario:
     """Parse and validate scenario TOML `text`; `source` names it in errors.
 
     Args:
@@ -146,6 +148,9 @@ def parse_scenario(text: str, source: str = "<string>", overrides: Sequence[str]
         source: File name (or other label) used in error messages.
         overrides: "section.key=value" strings applied on top (value in TOML
             syntax; a bare word is taken as a string).
+        foreign_tables: Leave out top-level tables no built-in section and no
+            installed plugin knows, instead of refusing them: the analyser reads
+            a logged scenario whose plugin (and its table) is not installed here.
 
     Raises:
         ConfigError: naming the source, field, line and what was expected.
@@ -154,7 +159,7 @@ def parse_scenario(text: str, source: str = "<string>", overrides: Sequence[str]
 
     data = _read_toml(text, source, overrides)
     where = Where(source, text)
-    plugins = _check_top_keys(data, where)
+    plugins = _check_top_keys(data, where, foreign_tables)
     robots = _bounded_int(data, "robots", MAX_ROBOTS, where)
     max_steps = _bounded_int(data, "max_steps", MAX_STEPS, where)
     fld = _section(FieldConfig, data, "field", where)
@@ -207,13 +212,21 @@ def _read_toml(text: str, source: str, overrides: Sequence[str]) -> dict[str, An
     return data
 
 
-def _check_top_keys(data: dict[str, Any], where: Where) -> tuple[str, ...]:
-    """Refuse unknown top-level keys and missing required ones; the tables of installed policy plugins."""
+def _check_top_keys(data: dict[str, Any], where: Where, foreign_tables: bool = False) -> tuple[str, ...]:
+    """Refuse unknown top-level keys (`foreign_tables`: drop unknown tables) and missing required ones.
+
+    Returns:
+        The tables of installed policy plugins.
+    """
     from pvfh_swarm.config.policies import plugin_sections, policy_sections
 
     known = {*TOP_KEYS, *SECTIONS, *policy_sections()}
     plugins = plugin_sections(set(data) - known)  # tables named after installed policy plugins
     unknown = sorted(set(data) - known - set(plugins))
+    if foreign_tables:
+        for key in [k for k in unknown if isinstance(data[k], dict)]:
+            del data[key]
+            unknown.remove(key)
     if unknown:
         known_s = ", ".join(sorted(known))
         raise where.child(unknown[0]).error(f"one of the known keys {known_s}, or an installed policy plugin's name")

@@ -26,6 +26,7 @@ from test_distributed import events, trajectories
 
 from pvfh_swarm.agent.policies import check_builds, make_policy, policy_class
 from pvfh_swarm.agent.walk import MetropolisWalk
+from pvfh_swarm.analysis.reading import read_run
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.loader import parse_scenario
 from pvfh_swarm.config.policies import (
@@ -97,6 +98,23 @@ def test_a_scenario_table_named_after_a_plugin_is_validated_and_others_still_ref
         parse_scenario(text + "\n[wallfolow]\nstep_m = 1.0\n", "mine.toml")
     with pytest.raises(ConfigError, match=r"field 'wallfollow': expected a table"):
         parse_scenario(text, "mine.toml", ["wallfollow=3"])
+
+
+def test_the_analyser_rebuilds_a_logged_scenario_whose_plugin_is_not_installed_here(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    s = load_run_scenario("sim2", max_steps=5)
+    text = Path(s.source).read_text() + "\n[wallfollow]\nfollow_steps = 2\n"
+    logged = dataclasses.replace(s, text=text)
+    run_logged(RunSpec("gone", logged, "pvfh", 1, 5, "inproc"), tmp_path / "gone.mcap")
+    monkeypatch.setattr("pvfh_swarm.config.policies.installed_plugins", lambda: ())  # read where it is not
+    with pytest.raises(ConfigError, match=r"field 'wallfollow': expected one of the known keys"):
+        parse_scenario(text, "logged.toml")  # where a run starts, still refused
+    with pytest.raises(ConfigError, match=r"field 'gone_key'"):
+        parse_scenario("gone_key = 1\n" + text, "logged.toml", foreign_tables=True)  # only tables are left out
+    row, _, rebuilt = read_run(tmp_path / "gone.mcap")
+    assert row.steps_run == 5 and row.failure is None
+    assert rebuilt is not None and rebuilt.obstacles == s.obstacles and "wallfollow" not in rebuilt.policy_params
 
 
 PROBE = textwrap.dedent(
