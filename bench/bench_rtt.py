@@ -23,7 +23,8 @@ Usage:
 
     python bench/bench_rtt.py                       # 2000 pings, the runtime's QoS
     python bench/bench_rtt.py --count 5000 --json
-    python bench/bench_rtt.py --no-express --priority data --congestion drop   # Zenoh's defaults
+    python bench/bench_rtt.py --express             # each sample sent at once, unbatched
+    python bench/bench_rtt.py --priority data --congestion drop   # with batching: Zenoh's defaults
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from typing import Protocol
 
 import zenoh
 
-from pvfh_swarm.protocol.zenoh_bus import PublisherQos, ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.protocol.zenoh_bus import DEFAULT_QOS, PublisherQos, ZenohBus, free_tcp_port, zenoh_config
 
 PING_KEY = "bench/rtt/ping"
 PONG_KEY = "bench/rtt/pong"
@@ -79,7 +80,7 @@ class Settings:
     """
 
     layer: str = "raw"
-    express: bool = True
+    express: bool = DEFAULT_QOS.express
     priority: str = "real_time"
     congestion: str = "block"
     direct: bool = False

@@ -18,9 +18,13 @@ explicitly (it is a context manager) to make its tokens leave at a time of your
 choosing.
 
 Latency and loss: publishers are declared once per key and cached, with the
-QoS in `LOW_LATENCY`: express (no batching wait), real-time priority lane, and
-congestion control BLOCK. On an idle loopback link the QoS options move the
-round trip by less than the run-to-run noise (`bench/bench_rtt.py`); BLOCK is
+QoS in `DEFAULT_QOS`: batched (not express), real-time priority lane, and
+congestion control BLOCK. Batching lets Zenoh put the samples queued on a link
+while it is busy into one write: a lockstep step is a burst (the world's
+feedback to every robot and the tick; an agent's pose, events and command), and
+on a loaded 2-core machine batched runs step 1.2-1.4x faster than express ones
+(10 and 100 robots, docs/PERFORMANCE.md), while an idle loopback round trip
+moves by less than the run-to-run noise (`bench/bench_rtt.py`). BLOCK is
 chosen because Zenoh's default, DROP, lost samples of 50-200-message bursts
 through the router in our tests, and a dropped command is a missed deadline.
 The price: a publisher whose peer stops reading blocks (Zenoh closes such a
@@ -96,14 +100,14 @@ class PublisherQos:
             DROP (never wait; may drop when a queue is full).
     """
 
-    express: bool = True
+    express: bool = False
     # zenoh's enums are unhashable, which dataclasses take for mutable: hence the factories.
     priority: zenoh.Priority = field(default_factory=lambda: zenoh.Priority.REAL_TIME)
     congestion_control: zenoh.CongestionControl = field(default_factory=lambda: zenoh.CongestionControl.BLOCK)
 
 
-LOW_LATENCY = PublisherQos()
-"""The default publisher QoS (see the module docstring and bench/bench_rtt.py)."""
+DEFAULT_QOS = PublisherQos()
+"""The publisher QoS of the runtime's sessions (see the module docstring and bench/bench_rtt.py)."""
 
 
 def free_tcp_port() -> int:
@@ -205,7 +209,7 @@ class ZenohBus(Bus):
         zenoh.ZError: The session could not be opened (e.g. a client found no router).
     """
 
-    def __init__(self, config: zenoh.Config, *, qos: PublisherQos = LOW_LATENCY) -> None:
+    def __init__(self, config: zenoh.Config, *, qos: PublisherQos = DEFAULT_QOS) -> None:
         self.qos = qos
         self._session = zenoh.open(config)
         self._handles = HandleSet()
