@@ -118,6 +118,34 @@ def free_tcp_port() -> int:
         return port
 
 
+ZENOH_RUNTIME_ENV = "ZENOH_RUNTIME"
+"""The environment variable Zenoh reads its runtime pools' sizes from (RON), once, at its first session."""
+
+ROUTER_RX_WORKERS = 4
+"""Worker threads of the receive pool of a process that routes for a swarm (Zenoh's default: 2).
+
+A session whose link dies silently (a board's cable pulled, its Wi-Fi gone) is
+closed by its receive task when the lease expires, and that close blocks the
+worker thread for up to Zenoh's TCP linger time (10 s, fixed at build time)
+while the unacknowledged bytes wait for a peer that is gone. With the default
+two workers, two such sessions (one board with two robots) stop every other
+link's receive for those 10 s: the healthy robots miss every deadline until
+then (tests/test_netns.py). Each silent loss holds one worker: with four, up
+to three sessions lost at once leave one free. Four did not measurably slow a
+100-robot run (5 runs each, alternating: median ratio 0.99 to two); eight may
+have (median 0.93 over 4 noisy pairs). A base station whose boards each carry
+more robots sets `ZENOH_RUNTIME` itself (docs/DEPLOY.md).
+"""
+
+
+def prepare_router_runtime() -> None:
+    """Size Zenoh's receive pool for a router (`ROUTER_RX_WORKERS`), unless `ZENOH_RUNTIME` is set already.
+
+    Call it before the process opens its first session: Zenoh reads the variable once.
+    """
+    os.environ.setdefault(ZENOH_RUNTIME_ENV, f"(rx: (worker_threads: {ROUTER_RX_WORKERS}))")
+
+
 def zenoh_config(
     mode: Mode,
     listen: Sequence[str] = (),

@@ -188,6 +188,13 @@ def test_cut_board_link_loses_its_robots(topology: nh.Topology, procs: Procs) ->
     assert sorted(result["robots_lost"]) == [0, 1], result  # type: ignore[type-var]
     assert "robot 0 lost at step" in err and "robot 1 lost at step" in err
     assert "robot 2 lost" not in err and "robot 3 lost" not in err
+    # The other board is not held up while the cut board's sessions close (a close blocks a
+    # receive worker of the world's router for Zenoh's 10 s TCP linger: with too few workers
+    # robots 2 and 3 missed every deadline for those 10 s).
+    healthy_missed = [
+        ln for ln in procs.out["observer"].lines if ln in ("event deadline_missed 2", "event deadline_missed 3")
+    ]
+    assert len(healthy_missed) <= 2, healthy_missed
     # Noticed by the lease, not at once (no FIN/RST crossed the cut link) and not much later.
     assert 0.3 * LEASE_MS / 1000 <= lost_after_s <= 3 * LEASE_MS / 1000 + 1.0, lost_after_s
     for robot in (2, 3):

@@ -148,9 +148,11 @@ def _open_bus(
 ) -> ZenohBus:
     """The world's Zenoh session (a router unless it connects to one), or exit 2 naming what was wrong."""
     from pvfh_swarm.protocol.security import CredentialError, load_credentials, router_security_config
-    from pvfh_swarm.protocol.zenoh_bus import ZenohBus, zenoh_config
+    from pvfh_swarm.protocol.zenoh_bus import ZenohBus, prepare_router_runtime, zenoh_config
 
     mode: Mode = "peer" if connect else "router"
+    if mode == "router":
+        prepare_router_runtime()
     try:
         extra = {}
         if secure:
