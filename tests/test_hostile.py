@@ -20,6 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from test_distributed import events
 
 from pvfh_swarm.analysis.reading import read_run
 from pvfh_swarm.config.faults import WORLD, FaultPlan, KillPlan
@@ -29,7 +30,7 @@ from pvfh_swarm.orchestrator.inproc import run_logged
 from pvfh_swarm.orchestrator.logread import read_log
 from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol import keys
-from pvfh_swarm.protocol.codec import DecodeError, decode, encode
+from pvfh_swarm.protocol.codec import decode, encode
 from pvfh_swarm.protocol.messages import Event, Feedback, Tick
 from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 from pvfh_swarm.world.result import result_json
@@ -42,18 +43,6 @@ NEVER = ("coverage.target_ratio=1.0",)
 def spec(run_id: str, robots: int, max_steps: int, transport: str = "zenoh", **kw: object) -> RunSpec:
     s = load_run_scenario("sim2", NEVER, robots, max_steps)
     return RunSpec(run_id, s, "pvfh", 3, max_steps, transport, NEVER, **kw)  # type: ignore[arg-type]
-
-
-def events(path: Path) -> list[Event]:
-    out = []
-    for rec in read_log(path).messages:
-        try:
-            msg = decode(rec.payload)
-        except DecodeError:
-            continue
-        if isinstance(msg, Event):
-            out.append(msg)
-    return out
 
 
 def attacker(endpoint: str, run: str, act: Callable[[ZenohBus, Tick], bool]) -> threading.Thread:
