@@ -32,7 +32,7 @@ from enum import Enum
 
 from pvfh_swarm.agent.brain import RobotBrain
 from pvfh_swarm.config.fields import ConfigError
-from pvfh_swarm.config.run import prepare_scenario
+from pvfh_swarm.config.record import RunConfig, decode_msgpack, scenario_of
 from pvfh_swarm.protocol import codec, keys
 from pvfh_swarm.protocol.bus import Bus, BusClosedError, Handle
 from pvfh_swarm.protocol.codec import DecodeError, encode
@@ -96,6 +96,7 @@ class AgentNode:
         self.on_stop = on_stop
         self.phase = Phase.JOINING
         self.info: RunInfo | None = None
+        self.config: RunConfig | None = None
         self.brain: RobotBrain | None = None
         self.stopped = threading.Event()
         self.reason = ""
@@ -174,17 +175,19 @@ class AgentNode:
 
     def _join(self, info: RunInfo) -> None:
         """Build the brain from RunInfo, subscribe, declare the token (lock held)."""
-        if self.robot not in info.robots:
-            self._stop(f"robot {self.robot} is not one of run {self.run!r}'s robots {list(info.robots)}", 2)
-            return
         try:
-            overrides = [f"{k}={v}" for k, v in info.params]
-            scenario = prepare_scenario(info.scenario_toml, "<run info>", overrides, len(info.robots), info.max_steps)
-            self.brain = RobotBrain(self.robot, self.policy or info.policy, scenario, info.seed)
+            config = decode_msgpack(info.config)
+            if config.run_id != self.run:
+                raise ConfigError(f"its run record is of run {config.run_id!r}")
+            if not 0 <= self.robot < config.robots:
+                why = f"robot {self.robot} is not one of run {self.run!r}'s robots 0..{config.robots - 1}"
+                self._stop(why, EXIT_NOT_JOINED)
+                return
+            self.brain = RobotBrain(self.robot, self.policy or config.policy, scenario_of(config), config.seed)
         except (ConfigError, ValueError) as exc:
             self._stop(f"run {self.run!r}: unusable RunInfo: {exc}", EXIT_NOT_JOINED)
             return
-        self.info = info
+        self.info, self.config = info, config
         run, bus = self.run, self.bus
         self._handles += [
             bus.subscribe(keys.contact(run, self.robot), self._on_feedback),

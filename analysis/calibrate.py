@@ -22,9 +22,8 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
-from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.orchestrator.inproc import run_inproc
-from pvfh_swarm.orchestrator.runspec import RunSpec
 
 GRID_STEP_M = 0.5
 GRID_MAX_M = 20.0
@@ -49,11 +48,12 @@ class Point:
 
 def success_rate(scenario: str, sigma_r_m: float, seeds: range) -> Point:
     """Run the plain walk without obstacles at `sigma_r_m` over `seeds`."""
-    s = load_run_scenario(scenario, [f"walk.sigma_r_m={sigma_r_m}"]).with_obstacles(())
+    base = RunConfig.from_scenario(
+        scenario, run_id=f"cal-{scenario}", policy="none", overrides={"walk.sigma_r_m": sigma_r_m, "obstacles": []}
+    )
     wins = 0
     for seed in seeds:
-        spec = RunSpec(f"cal-{scenario}", s, "none", seed, s.max_steps, "inproc")
-        wins += run_inproc(spec).success
+        wins += run_inproc(base.replace(seed=seed)).success
     return Point(sigma_r_m, wins, len(seeds))
 
 

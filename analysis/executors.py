@@ -37,7 +37,9 @@ from multiprocessing.context import SpawnContext
 from pathlib import Path
 from typing import Any, Protocol
 
-from pvfh_swarm.analysis.jobs import Job, build_scenario, log_complete
+import msgspec
+
+from pvfh_swarm.analysis.jobs import Job, log_complete
 from pvfh_swarm.world.result import RunResult, format_result
 
 MAX_JOB_RETRIES = 3
@@ -92,38 +94,25 @@ class Executor(Protocol):
 
 
 def run_job(job: Job, logs: Path, options: RunOptions = RunOptions()) -> RunResult:
-    """Run one job, its log ending up at ``job.log(logs)`` once the run is over."""
-    from pvfh_swarm.orchestrator.runspec import RunSpec, make_run_id
+    """Run one job through the one runner, its log ending up at ``job.log(logs)`` once the run is over."""
+    from pvfh_swarm.orchestrator.runner import InProc, Zenoh, run
+    from pvfh_swarm.orchestrator.runs import make_run_id
 
-    scen = build_scenario(job.scenario, job.overrides, job.robots, job.max_steps)
-    spec = RunSpec(
-        run_id=make_run_id(scen.name, job.policy, job.seed, f"{zlib.crc32(job.name.encode()):08x}"),
-        scenario=scen,
-        policy=job.policy,
-        seed=job.seed,
-        max_steps=scen.max_steps,
-        transport="inproc" if options.inproc else "zenoh",
-        overrides=job.overrides,
-        step_deadline_s=options.step_deadline_s,
+    base = job.config(step_deadline_s=options.step_deadline_s)
+    config = base.replace(
+        run_id=make_run_id(base.scenario, job.policy, job.seed, f"{zlib.crc32(job.name.encode()):08x}")
     )
     logs.mkdir(parents=True, exist_ok=True)
     final = job.log(logs)
     partial = final.with_name(f".{final.name}.partial")
     try:
-        if options.inproc:
-            from pvfh_swarm.orchestrator.inproc import run_logged
-
-            result = run_logged(spec, partial)
-        else:
-            from pvfh_swarm.orchestrator.distributed import run_distributed
-
-            result = run_distributed(spec, partial)
-            if partial.with_suffix(".log").exists():
-                os.replace(partial.with_suffix(".log"), final.with_suffix(".log"))
+        result = run(config, InProc() if options.inproc else Zenoh(), partial, overwrite=True)
+        if partial.with_suffix(".log").exists():
+            os.replace(partial.with_suffix(".log"), final.with_suffix(".log"))
         os.replace(partial, final)
     finally:
         partial.unlink(missing_ok=True)
-    return result
+    return msgspec.structs.replace(result, log=str(final))
 
 
 def _timed(job: Job, logs: Path, options: RunOptions) -> Outcome:

@@ -18,12 +18,14 @@ into ``DIR`` (tables, ``runs.parquet``, ``steps.parquet``) with ``DIR/REPORT.md`
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
+from pvfh_swarm import commands, logs
 from pvfh_swarm.analysis.errors import UsageError, require_analysis_extra
 from pvfh_swarm.analysis.executors import (
     DaskExecutor,
@@ -31,6 +33,7 @@ from pvfh_swarm.analysis.executors import (
     LocalExecutor,
     RunOptions,
     SerialExecutor,
+    SweepStats,
     check_cluster_extra,
     describe,
     run_jobs,
@@ -134,42 +137,72 @@ def plan(spec: SweepSpec, opts: SweepOptions) -> tuple[list[Job], list[Job], tup
     return all_jobs, shard(all_jobs, k, m), (k, m)
 
 
-def run_spec(spec: SweepSpec, opts: SweepOptions) -> None:
-    """Check everything, run this shard's jobs, analyse every log of the spec; exit 2 on bad input."""
+def run_spec(spec: SweepSpec, opts: SweepOptions, say: Callable[[str], None] = print) -> SweepStats | None:
+    """Check everything, run this shard's jobs, analyse every log of the spec (None for a dry run).
+
+    Raises:
+        UsageError, SpecError: bad input, before anything runs or any folder is made.
+    """
     inproc = opts.inproc or spec.inproc
-    try:
-        all_jobs, mine, (k, m) = plan(spec, opts)
-        if opts.analyze and not opts.dry_run:
-            require_analysis_extra()
-        executor = SerialExecutor() if opts.dry_run else choose_executor(opts, inproc)
-    except (UsageError, SpecError) as exc:
-        raise fail(str(exc)) from None
+    all_jobs, mine, (k, m) = plan(spec, opts)
+    if opts.analyze and not opts.dry_run:
+        require_analysis_extra()
+    executor = SerialExecutor() if opts.dry_run else choose_executor(opts, inproc)
     transport = "in-process" if inproc else "distributed (one process per robot, Zenoh)"
     header = f"{len(mine)} of {len(all_jobs)} jobs (shard {k}/{m}), {transport}"
     if opts.dry_run:
         typer.echo(header, err=True)
         for job in mine:
             print(job.part, job.name)
-        return
+        return None
     logs = opts.out / "logs"
-    print(f"{header}, on {describe(executor)}, logs in {logs}", flush=True)
+    say(f"{header}, on {describe(executor)}, logs in {logs}")
     options = RunOptions(inproc=inproc)
-    stats = run_jobs(mine, logs, executor, options, say=lambda s: print(s, flush=True))
-    print(
-        f"ran {stats.ran} jobs in {stats.seconds:.1f} s ({stats.skipped} already complete, {stats.failed} failed)",
-        flush=True,
-    )
-    if not opts.analyze:
-        return
-    from pvfh_swarm.analysis.sweep import SweepContext, analyze_sweep
+    stats = run_jobs(mine, logs, executor, options, say=say)
+    say(f"ran {stats.ran} jobs in {stats.seconds:.1f} s ({stats.skipped} already complete, {stats.failed} failed)")
+    if opts.analyze:
+        from pvfh_swarm.analysis.sweep import SweepContext, analyze_sweep
 
-    runs = opts.runs if opts.runs is not None else spec.runs
-    ctx = SweepContext(runs, transport, f"{k}/{m}", describe(executor), stats)
-    try:
+        runs = opts.runs if opts.runs is not None else spec.runs
+        ctx = SweepContext(runs, transport, f"{k}/{m}", describe(executor), stats)
         report = analyze_sweep(spec, all_jobs, opts.out, ctx, figures=opts.figures)
-    except UsageError as exc:
+        say(f"wrote {report}")
+    return stats
+
+
+def sweep_table(spec_ref: str | Path, out: str | Path, **options: Any) -> Any:
+    """Run a sweep spec (a file or a shipped name) into `out` and return its runs table.
+
+    `options` are `SweepOptions`' fields (`executor`, `scheduler`, `jobs`, `runs`, `max_steps`,
+    `inproc`, `parts`, `figures`, ...). Resumable as the command is: jobs whose logs are complete
+    in ``out/logs`` are not run again.
+
+    Returns:
+        ``out/runs.parquet`` as a pyarrow Table (``.to_pandas()`` for a DataFrame).
+
+    Raises:
+        UsageError, SpecError: bad input, before anything runs.
+    """
+    import pyarrow.parquet as pq
+
+    spec = load_spec(str(spec_ref))
+    parts = options.pop("parts", None)
+    opts = SweepOptions(out=Path(out), parts=None if parts is None else tuple(parts), **options)
+    run_spec(spec, opts, say=lambda _line: None)
+    return pq.read_table(Path(out) / "runs.parquet")
+
+
+def _run_command(spec_ref: str, opts: SweepOptions, log_level: str) -> None:
+    """The command's body: one line and exit 2 on bad input, exit 1 when any job failed."""
+    try:
+        logs.configure("experiment", commands.check_log_level(log_level))
+        spec = load_spec(spec_ref)
+        stats = run_spec(spec, opts, say=lambda line: print(line, flush=True))
+    except (UsageError, SpecError, ValueError) as exc:
         raise fail(str(exc)) from None
-    print(f"wrote {report}", flush=True)
+    if stats is not None and stats.failed:
+        typer.echo(f"error: {stats.failed} of {stats.ran} jobs failed (their lines above say why)", err=True)
+        raise typer.Exit(1)
 
 
 def _parts(text: str | None) -> tuple[str, ...] | None:
@@ -196,11 +229,18 @@ Analyze = Annotated[bool, typer.Option("--analyze/--no-analyze", help="Analyse a
 Figures = Annotated[bool, typer.Option(help="Draw the figures.")]
 
 
+def _options(opts: dict[str, Any]) -> SweepOptions:
+    """The options both commands share (one set: `sweep` and `paper` take the same)."""
+    names = {f.name for f in fields(SweepOptions)}
+    opts = dict(opts, parts=_parts(opts.get("parts")))
+    return SweepOptions(**{k: v for k, v in opts.items() if k in names})
+
+
 @app.command("sweep")
 def sweep(
     spec_ref: Annotated[str, typer.Argument(metavar="SPEC", help="A spec file, or a shipped spec: paper, trap.")],
     out: Out = Path("sweep"),
-    shard_text: Shard = "1/1",
+    shard: Shard = "1/1",
     dry_run: DryRun = False,
     executor: ExecutorOpt = "local",
     scheduler: Scheduler = None,
@@ -210,76 +250,44 @@ def sweep(
     max_steps: MaxSteps = None,
     inproc: Inproc = False,
     parts: Parts = None,
-    analyze_logs: Analyze = True,
+    analyze: Analyze = True,
     figures: Figures = True,
+    log_level: commands.LogLevelOption = "warning",
+    version: commands.VersionOption = False,
 ) -> None:
     """Run every combination of a sweep spec; write runs.parquet, steps.parquet, the tables and REPORT.md."""
-    try:
-        spec = load_spec(spec_ref)
-    except SpecError as exc:
-        raise fail(str(exc)) from None
-    opts = SweepOptions(
-        out=out,
-        shard=shard_text,
-        dry_run=dry_run,
-        executor=executor,
-        scheduler=scheduler,
-        shared_logs=shared_logs,
-        jobs=jobs,
-        runs=runs,
-        max_steps=max_steps,
-        inproc=inproc,
-        parts=_parts(parts),
-        analyze=analyze_logs,
-        figures=figures,
-    )
-    run_spec(spec, opts)
+    _run_command(spec_ref, _options(locals()), log_level)
 
 
 @app.command("paper")
 def paper(
-    runs: Annotated[int, typer.Option(help="Runs per cell (seeds 1..runs).", min=1)] = 10,
     out: Out = Path("experiment"),
-    shard_text: Shard = "1/1",
+    shard: Shard = "1/1",
     dry_run: DryRun = False,
-    inproc: Inproc = False,
-    parts: Annotated[str | None, typer.Option(help="Comma-separated parts: main, ablation, sweep.")] = None,
-    jobs: Annotated[int, typer.Option(help="Runs at once (separate processes).", min=1)] = 1,
     executor: ExecutorOpt = "local",
     scheduler: Scheduler = None,
+    shared_logs: SharedLogs = False,
+    jobs: Jobs = None,
+    runs: Runs = None,
     max_steps: MaxSteps = None,
-    analyze_logs: Analyze = True,
+    inproc: Inproc = False,
+    parts: Parts = None,
+    analyze: Analyze = True,
     figures: Figures = True,
+    log_level: commands.LogLevelOption = "warning",
+    version: commands.VersionOption = False,
 ) -> None:
     """Run the paper's experiments (sec3, sim1, sim2), the ablation and the sigma_r sweep; write REPORT.md.
 
-    The shipped spec experiments/paper.toml, run as `sweep` runs any spec.
+    The shipped spec experiments/paper.toml (10 runs a cell, parts main, ablation and sweep), run
+    as `sweep paper` runs it: the same options.
     """
-    try:
-        spec = load_spec("paper")
-    except SpecError as exc:  # a broken installation, not bad input
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(1) from None
-    opts = SweepOptions(
-        out=out,
-        shard=shard_text,
-        dry_run=dry_run,
-        executor=executor,
-        scheduler=scheduler,
-        jobs=jobs,
-        runs=runs,
-        max_steps=max_steps,
-        inproc=inproc,
-        parts=_parts(parts),
-        analyze=analyze_logs,
-        figures=figures,
-    )
-    run_spec(spec, opts)
+    _run_command("paper", _options(locals()), log_level)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     """Console-script entry point."""
-    app(prog_name="pvfh-experiment")
+    commands.run(app, "pvfh-experiment", argv)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from mcap.reader import make_reader
 from pvfh_swarm.analysis.spec import GridPoint, SpecError, SweepSpec, Value, override_text
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.loader import SHIPPED, apply_override, read_scenario_text
-from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.logformat import RESULT_METADATA
 
@@ -63,6 +63,23 @@ class Job:
     def log(self, logs: Path) -> Path:
         """Where the job's log goes in the folder `logs`."""
         return logs / f"{self.name}.mcap"
+
+    def config(self, run_id: str = "run", step_deadline_s: float | None = None) -> RunConfig:
+        """The job's run record.
+
+        Raises:
+            ConfigError: naming the field that is wrong.
+        """
+        config = RunConfig.from_scenario(
+            self.scenario,
+            run_id=run_id,
+            robots=self.robots,
+            policy=self.policy,
+            seed=self.seed,
+            max_steps=self.max_steps,
+            overrides=self.overrides,
+        )
+        return config if step_deadline_s is None else config.replace(step_deadline_s=step_deadline_s)
 
 
 def spec_jobs(
@@ -143,7 +160,8 @@ def build_scenario(scenario: str, overrides: tuple[str, ...], robots: int | None
     Raises:
         ConfigError: naming the field that is wrong.
     """
-    return load_run_scenario(scenario, overrides, robots=robots, max_steps=max_steps)
+    config = RunConfig.from_scenario(scenario, robots=robots, max_steps=max_steps, overrides=overrides)
+    return scenario_of(config)
 
 
 def parse_shard(text: str) -> tuple[int, int]:

@@ -5,7 +5,8 @@ The log format belongs to `orchestrator.logformat`: the run's parameters are its
 messages are matched to their exact keys (`protocol.keys`, from the run id).
 
 Where a run's result comes from (`RunRow.result_source`): the result record; else
-the world's final event (`run_finished` / `run_failed`, e.g. the orchestrator died
+the world's result message on the bus (`world/result`; in logs of format 2 the
+detail of its final `run_finished` / `run_failed` event), e.g. the orchestrator died
 before writing the record); else, for a log without either, recomputed from its
 messages (what can be, no more).
 
@@ -24,7 +25,6 @@ rates and step statistics (`analysis.summary`).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -35,23 +35,23 @@ import numpy as np
 from pvfh_swarm.analysis.errors import AnalysisError
 from pvfh_swarm.analysis.tables import SOURCE_EVENT, SOURCE_METADATA, SOURCE_RECOMPUTED, Dataset, LongTable, RunRow
 from pvfh_swarm.config.fields import ConfigError
-from pvfh_swarm.config.loader import parse_scenario, with_robots
+from pvfh_swarm.config.record import scenario_of
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.logformat import (
     RESULT_METADATA,
     RUN_METADATA,
     SCENARIO_ATTACHMENT,
     LogFormatError,
-    RunMetadata,
+    LoggedRun,
+    result_from_format2_json,
     result_from_record,
 )
 from pvfh_swarm.orchestrator.logread import Log, LogError, read_log
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode
-from pvfh_swarm.protocol.messages import Event, Feedback, Tick
-from pvfh_swarm.world.result import RunResult, result_from_json
+from pvfh_swarm.protocol.messages import Event, Feedback, RunResult, Tick
 
-_FEEDBACK, _TICK, _WORLD_EVENT, _ORCHESTRATOR_EVENT = range(4)
+_FEEDBACK, _TICK, _WORLD_EVENT, _ORCHESTRATOR_EVENT, _WORLD_RESULT = range(5)
 
 
 @dataclass
@@ -93,26 +93,28 @@ class _Scan:
         if ev.name == "run_started":
             self.started = True
         elif ev.name in ("run_finished", "run_failed"):
-            try:
-                result = result_from_json(ev.detail)
-            except (ValueError, TypeError, KeyError):
-                return  # not a result (a stray event): the run's end is not known from it
-            self.final, self.final_result = ev, result
+            self.final = ev
+            if ev.detail.startswith("{"):  # a log of format 2: the result was the event's detail
+                try:
+                    self.final_result = result_from_format2_json(ev.detail)
+                except (ValueError, TypeError, KeyError):
+                    return  # not a result (a stray event): the run's end is not known from it
         elif ev.name == "robot_lost":
             self.lost.add(ev.robot)
 
 
-def _topics(meta: RunMetadata) -> dict[str, int]:
+def _topics(meta: LoggedRun) -> dict[str, int]:
     """Each key the analysis reads, spelled by `protocol.keys`, to what it carries."""
     run = meta.run_id
     topics = {keys.contact(run, r): _FEEDBACK for r in range(meta.robots)}
     topics[keys.tick(run)] = _TICK
     topics[keys.world_event(run)] = _WORLD_EVENT
     topics[keys.orchestrator_event(run)] = _ORCHESTRATOR_EVENT
+    topics[keys.world_result(run)] = _WORLD_RESULT
     return topics
 
 
-def _scan(log: Log, meta: RunMetadata) -> _Scan:
+def _scan(log: Log, meta: LoggedRun) -> _Scan:
     """One pass over the messages; poses and commands are skipped (the feedback holds what we need)."""
     scan = _Scan()
     kinds = _topics(meta)
@@ -133,6 +135,8 @@ def _scan(log: Log, meta: RunMetadata) -> _Scan:
             scan.add_event(msg)
         elif kind == _ORCHESTRATOR_EVENT and type(msg) is Event and msg.name == "world_killed":
             scan.world_killed = msg
+        elif kind == _WORLD_RESULT and type(msg) is RunResult:
+            scan.final_result = msg
     return scan
 
 
@@ -167,36 +171,34 @@ def _long_table(run: int, scan: _Scan) -> LongTable:
     return LongTable(**{name: col[order] for name, col in t.columns().items()})
 
 
-def _metadata(log: Log) -> RunMetadata:
+def _metadata(log: Log) -> LoggedRun:
     record = log.metadata.get(RUN_METADATA)
     if record is None:
         raise AnalysisError(f"{log.path}: MCAP file without a {RUN_METADATA!r} metadata record (not a pvfh run log)")
     try:
-        meta = RunMetadata.from_record(record)
+        meta = LoggedRun.from_record(record, log.attachments.get(SCENARIO_ATTACHMENT))
         keys.check_run_id(meta.run_id)
     except (LogFormatError, keys.InvalidKey) as exc:
         raise AnalysisError(f"{log.path}: run metadata is incomplete or malformed: {exc}") from None
     return meta
 
 
-def _scenarios(log: Log, meta: RunMetadata) -> tuple[Scenario | None, Scenario | None]:
+def _scenarios(meta: LoggedRun) -> tuple[Scenario | None, Scenario | None]:
     """The file's scenario with the run's overrides, and that sized to the run (None if not rebuildable)."""
-    blob = log.attachments.get(SCENARIO_ATTACHMENT)
-    if blob is None:
+    if not meta.config.scenario_toml:
         return None, None
     try:
         # a plugin's table is left out if the plugin is not installed here: the maps need the field only
-        base = parse_scenario(blob.decode("utf-8"), meta.scenario_source, meta.overrides, foreign_tables=True)
-    except (ConfigError, UnicodeDecodeError):
+        base = scenario_of(meta.config, foreign_tables=True, sized=False)
+    except ConfigError:
         return None, None
     try:
-        sized = with_robots(base, meta.robots) if meta.robots != base.robots else base
-        return base, dataclasses.replace(sized, max_steps=meta.max_steps)
+        return base, scenario_of(meta.config, foreign_tables=True)
     except ConfigError:
         return base, None
 
 
-def _variant(meta: RunMetadata, scenario: Scenario | None) -> str:
+def _variant(meta: LoggedRun, scenario: Scenario | None) -> str:
     parts = list(meta.overrides)
     if scenario is not None:
         if meta.robots != scenario.robots:
@@ -238,7 +240,7 @@ def _failure(log: Log, result: RunResult | None, scan: _Scan) -> str | None:
 
 
 def _recompute(
-    table: LongTable, scan: _Scan, scenario: Scenario | None, meta: RunMetadata
+    table: LongTable, scan: _Scan, scenario: Scenario | None, meta: LoggedRun
 ) -> tuple[int | None, dict[int, int], float, int]:
     """A result-less log's (steps, robot_steps, final coverage, last step) from its messages.
 
@@ -284,7 +286,7 @@ def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenari
     except LogError as exc:
         raise AnalysisError(str(exc)) from None
     meta = _metadata(log)
-    base, scenario = _scenarios(log, meta)
+    base, scenario = _scenarios(meta)
     scan = _scan(log, meta)
     table = _long_table(run, scan)
     result, source = _logged_result(log, scan)

@@ -283,10 +283,10 @@ def write_report(analysis: Analysis, out: Path, ctx: ReportContext) -> Path:
     Returns:
         The report's path.
     """
-    from pvfh_swarm.config.run import load_run_scenario
+    from pvfh_swarm.config.loader import load_scenario
 
     summary = analysis.summary
-    calibrated = {name: load_run_scenario(name).walk.sigma_r_m for name in ("sim1", "sec3")}
+    calibrated = {name: load_scenario(name).walk.sigma_r_m for name in ("sim1", "sec3")}
     lines = [*_header(analysis, ctx), "## Table I: the paper beside our runs", "", *_table_i(summary)]
     lines += ["", "## The paper's findings, checked", ""]
     lines += [f"- **{f.claim}**: {f.verdict}. {f.evidence}." for f in findings(summary)]

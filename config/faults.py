@@ -16,22 +16,25 @@ from __future__ import annotations
 
 import random
 from collections.abc import Iterable
-from dataclasses import dataclass
+from typing import Annotated
+
+from msgspec import Meta, Struct
 
 from pvfh_swarm.config.fields import ConfigError
 
 WORLD = -1
 """KillPlan target meaning the world process."""
+MAX_KILLS = 4096
+"""Most `--kill` entries one run takes."""
 FAULT_DETAIL = "fault injection"
 """Prefix of the detail of a `robot_lost` event the world applied from the plan."""
 
 
-@dataclass(frozen=True, slots=True)
-class KillPlan:
+class KillPlan(Struct, frozen=True, forbid_unknown_fields=True):
     """Kill robot `robot` (or the world, `WORLD`) once the world has resolved step `step`."""
 
-    robot: int
-    step: int
+    robot: Annotated[int, Meta(ge=WORLD, lt=2**31)]
+    step: Annotated[int, Meta(ge=1, lt=2**31)]
 
     @classmethod
     def parse(cls, text: str) -> KillPlan:
@@ -60,8 +63,7 @@ def chaos_draw(seed: int, step: int, robot: int) -> float:
     return random.Random(f"pvfh-chaos:{seed}:{step}:{robot}").random()
 
 
-@dataclass(frozen=True, slots=True)
-class FaultPlan:
+class FaultPlan(Struct, frozen=True, forbid_unknown_fields=True):
     """What a run loses on purpose.
 
     Attributes:
@@ -70,7 +72,7 @@ class FaultPlan:
         respawn: A replacement process rejoins every robot lost on purpose, at the next step.
     """
 
-    kills: tuple[KillPlan, ...] = ()
+    kills: Annotated[tuple[KillPlan, ...], Meta(max_length=MAX_KILLS)] = ()
     chaos_rate: float = 0.0
     respawn: bool = False
 

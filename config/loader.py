@@ -10,11 +10,12 @@ the field, and every policy table, plugins' included (`pvfh_swarm.config.policie
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from pvfh_swarm.config.fields import CONVERTERS, ConfigError, Where, convert, from_table, number, point
 from pvfh_swarm.config.scenario import (
@@ -40,6 +41,9 @@ from pvfh_swarm.config.scenario import (
     polygon_area2,
     self_intersection,
 )
+
+if TYPE_CHECKING:
+    from pvfh_swarm.config.record import Override
 
 SHIPPED = ("sec3", "sim1", "sim2")
 """The scenarios shipped with the package (`config/scenarios/<name>.toml`)."""
@@ -139,15 +143,15 @@ SECTIONS = ("field", "coverage", "centre", "goal", "start", "walk", "obstacles")
 
 
 def parse_scenario(
-    text: str, source: str = "<string>", overrides: Sequence[str] = (), foreign_tables: bool = False
+    text: str, source: str = "<string>", overrides: Sequence[str | Override] = (), foreign_tables: bool = False
 ) -> Scenario:
     """Parse and validate scenario TOML `text`; `source` names it in errors.
 
     Args:
         text: The TOML document.
         source: File name (or other label) used in error messages.
-        overrides: "section.key=value" strings applied on top (value in TOML
-            syntax; a bare word is taken as a string).
+        overrides: Applied on top, in order: `Override`s (typed once, `config.record`) or
+            "section.key=value" strings (value in TOML syntax; a bare word is a string).
         foreign_tables: Leave out top-level tables no built-in section and no
             installed plugin knows, instead of refusing them: the analyser reads
             a logged scenario whose plugin (and its table) is not installed here.
@@ -199,7 +203,7 @@ def parse_scenario(
     return scenario
 
 
-def _read_toml(text: str, source: str, overrides: Sequence[str]) -> dict[str, Any]:
+def _read_toml(text: str, source: str, overrides: Sequence[str | Override]) -> dict[str, Any]:
     """The TOML table of `text` (at most MAX_SCENARIO_BYTES) with the overrides applied."""
     if len(text.encode("utf-8")) > MAX_SCENARIO_BYTES:
         raise ConfigError(f"{source}: a scenario file of at most {MAX_SCENARIO_BYTES // 1024} KiB expected")
@@ -294,8 +298,8 @@ def _index(item: str, name: str, items: list[Any], part: str) -> int:
     return int(part)
 
 
-def apply_override(data: dict[str, Any], item: str) -> None:
-    """Apply one "section.key=value" override to parsed TOML `data` in place.
+def apply_override(data: dict[str, Any], override: str | Override) -> None:
+    """Apply one override (an `Override`, or its "section.key=value" text) to parsed TOML `data` in place.
 
     A part of the path that meets an array is an index into it:
     ``obstacles.0.depth_m=7.0`` sets `depth_m` of the first ``[[obstacles]]`` table.
@@ -304,16 +308,10 @@ def apply_override(data: dict[str, Any], item: str) -> None:
         ConfigError: not of the form section.key=value, a path through a non-table, or
             an index that is not one of the array's.
     """
-    if "=" not in item:
-        raise ConfigError(f"override {item!r}: expected section.key=value")
-    path, raw = item.split("=", 1)
-    parts = [p.strip() for p in path.strip().split(".")]
-    if not all(parts):
-        raise ConfigError(f"override {item!r}: expected section.key=value")
-    try:
-        value = tomllib.loads(f"v = {raw.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw.strip()
+    from pvfh_swarm.config.record import Override
+
+    parsed = override if isinstance(override, Override) else Override.parse(override)
+    item, parts, value = parsed.text, parsed.path, copy.deepcopy(parsed.value)
     node: dict[str, Any] | list[Any] = data
     name = "<top level>"
     for p in parts[:-1]:

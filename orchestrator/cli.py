@@ -1,7 +1,7 @@
 """`pvfh-orchestrate`: run a scenario with N robots, distributed or in one process.
 
-Thin: parse flags, build the run specs, call one function per run, print the
-summary. The work is in `orchestrator.inproc` and `orchestrator.distributed`.
+Thin: parse flags, build the run records, call the one runner
+(`orchestrator.runner.run`) per run, print the summary.
 """
 
 from __future__ import annotations
@@ -17,17 +17,16 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
-from pvfh_swarm import commands, logs
-from pvfh_swarm.config.policies import BUILTIN_POLICIES
+from pvfh_swarm import commands, logs, runflags
+from pvfh_swarm.config.record import DEFAULT_STEP_DEADLINE_S, RunConfig
 from pvfh_swarm.orchestrator.plan import Flags, Plan, prepare
-from pvfh_swarm.orchestrator.runspec import DEFAULT_STEP_DEADLINE_S, OnTick, RunSpec, make_run_id
+from pvfh_swarm.orchestrator.runs import OnTick, failed_result, make_run_id
 from pvfh_swarm.protocol.messages import Tick
-from pvfh_swarm.world.result import format_result
+from pvfh_swarm.world.result import RunResult, as_dict, format_result
 
 if TYPE_CHECKING:
     from pvfh_swarm.config.scenario import Scenario
     from pvfh_swarm.orchestrator.view import LiveView
-    from pvfh_swarm.world.result import RunResult
 
 app = typer.Typer(add_completion=False, no_args_is_help=False, help=__doc__)
 
@@ -39,37 +38,15 @@ def _stamp() -> str:
     return time.strftime("%Y%m%dT%H%M%S", time.gmtime()) + f"{time.time_ns() % 1_000_000_000 // 1_000_000:03d}"
 
 
-# The command's options, one alias each, so that its signature reads as a list of names.
-_Robots = Annotated[int | None, typer.Option(help="Number of robots (default: the scenario's).", min=1)]
-_Policy = Annotated[
-    str,
-    typer.Option(help=f"Obstacle-avoidance policy: {', '.join(BUILTIN_POLICIES)}, or an installed plugin's name."),
-]
-_Scenario = Annotated[str, typer.Option(help="Shipped scenario name (sec3, sim1, sim2) or a TOML path.")]
-_Seed = Annotated[int, typer.Option(help="Run seed; run k of --runs uses seed + k.", min=0)]
-_Runs = Annotated[int, typer.Option(help="Number of runs.", min=1)]
-_MaxSteps = Annotated[int | None, typer.Option(help="Step cap (default: the scenario's).", min=1)]
+# The command's own options; those that define a run (and secure its router) are declared once in
+# `pvfh_swarm.runflags`, shared with pvfh-world.
+_Runs = Annotated[int, typer.Option(help="Number of runs.")]
 _Out = Annotated[Path, typer.Option(help="Folder for the MCAP logs (one per run).")]
 _Inproc = Annotated[bool, typer.Option("--inproc", help="Run everything in this process (no Zenoh).")]
-_Param = Annotated[
-    list[str] | None,
-    typer.Option("--set", help="Scenario override section.key=value (TOML value), repeatable."),
-]
-_StepDeadline = Annotated[
-    float, typer.Option(help="Seconds the world waits for every live agent's command each step.", min=0.01)
-]
 _Listen = Annotated[
     str | None,
     typer.Option(help="Endpoint the world's embedded router listens on (default: a free loopback port)."),
 ]
-_Kill = Annotated[
-    list[str] | None,
-    typer.Option(help="Fault injection: SIGKILL robot ROBOT (or 'world') at step STEP, as ROBOT@STEP; repeatable."),
-]
-_Chaos = Annotated[
-    float, typer.Option(help="Fault injection: each step, kill each live agent with this probability (seeded).")
-]
-_Respawn = Annotated[bool, typer.Option(help="Start a replacement process for every killed robot.")]
 _ExternalAgents = Annotated[
     int, typer.Option(help="Wait for this many agents (the highest ids) started elsewhere, e.g. on boards.", min=0)
 ]
@@ -77,19 +54,7 @@ _RunId = Annotated[
     str | None,
     typer.Option(help="Run id (keys and log name); default scenario-policy-s<seed>-<time>; -<k> added per run."),
 ]
-_LeaseMs = Annotated[int | None, typer.Option(help="Zenoh lease (ms) for world and agents.", min=100)]
-_Secure = Annotated[
-    bool,
-    typer.Option(
-        help="Zenoh user/password authentication and per-robot access control (docs/SECURITY.md); "
-        "on by default when --listen is not loopback."
-    ),
-]
 _Insecure = Annotated[bool, typer.Option(help="Run without authentication although the world listens off loopback.")]
-_CredentialsDir = Annotated[
-    Path | None,
-    typer.Option(help="With --secure: where credentials are generated (default OUT/<run>.credentials)."),
-]
 _Overwrite = Annotated[bool, typer.Option(help="Replace the logs of a --run-id already in --out.")]
 _View = Annotated[
     int | None,
@@ -106,40 +71,36 @@ _ViewWait = Annotated[
     float,
     typer.Option(help="With --view: seconds to wait for a Foxglove client before the run starts (0: none)."),
 ]
-_StepPeriod = Annotated[
-    float | None,
-    typer.Option(help="Least seconds between two steps (default 0; with --view 0.1: a watchable pace)."),
-]
 _JsonOut = Annotated[bool, typer.Option("--json", help="Print the results as JSON lines.")]
 _Progress = Annotated[bool, typer.Option(help="Show a progress bar.")]
 
 
 @app.command()
 def orchestrate(
-    robots: _Robots = None,
-    policy: _Policy = "pvfh",
-    scenario: _Scenario = "sim2",
-    seed: _Seed = 1,
+    robots: runflags.Robots = None,
+    policy: runflags.Policy = "pvfh",
+    scenario: runflags.Scenario = "sim2",
+    seed: runflags.Seed = 1,
     runs: _Runs = 1,
-    max_steps: _MaxSteps = None,
+    max_steps: runflags.MaxSteps = None,
     out: _Out = Path("runs"),
     inproc: _Inproc = False,
-    param: _Param = None,
-    step_deadline: _StepDeadline = DEFAULT_STEP_DEADLINE_S,
+    param: runflags.Param = None,
+    step_deadline: runflags.StepDeadline = DEFAULT_STEP_DEADLINE_S,
     listen: _Listen = None,
-    kill: _Kill = None,
-    chaos: _Chaos = 0.0,
-    respawn: _Respawn = False,
+    kill: runflags.Kill = None,
+    chaos: runflags.Chaos = 0.0,
+    respawn: runflags.Respawn = False,
     external_agents: _ExternalAgents = 0,
     run_id: _RunId = None,
-    lease_ms: _LeaseMs = None,
-    secure: _Secure = False,
+    lease_ms: runflags.LeaseMs = None,
+    secure: runflags.Secure = False,
     insecure: _Insecure = False,
-    credentials_dir: _CredentialsDir = None,
+    credentials_dir: runflags.CredentialsDir = None,
     overwrite: _Overwrite = False,
     view: _View = None,
     view_wait: _ViewWait = 60.0,
-    step_period: _StepPeriod = None,
+    step_period: runflags.StepPeriod = None,
     json_out: _JsonOut = False,
     progress: _Progress = True,
     log_level: commands.LogLevelOption = "warning",
@@ -147,83 +108,72 @@ def orchestrate(
 ) -> None:
     """Run a scenario: the world and one process per robot (or --inproc), logged to MCAP."""
     console = Console(stderr=True)
-    flags = Flags(
-        scenario=scenario, robots=robots, policy=policy, seed=seed, runs=runs, max_steps=max_steps, out=out,
-        inproc=inproc, overrides=tuple(param or ()), step_deadline_s=step_deadline, step_period_s=step_period,
-        view=view, listen=listen, kills=tuple(kill or ()), chaos=chaos, respawn=respawn,
-        external_agents=external_agents, run_id=run_id, lease_ms=lease_ms, secure=secure, insecure=insecure,
-        credentials_dir=credentials_dir, overwrite=overwrite,
-    )  # fmt: skip
+    flags = Flags.of(locals())
     plan = _plan_or_exit(flags, log_level)
     live = _start_view(plan.scenario, view, view_wait)
+    _make_out(flags.out, live)
     failed = False
-    for k, rid in enumerate(plan.run_ids):
-        spec = _run_spec(flags, plan, k, rid)
-        path = out / f"{spec.run_id}.mcap"
-        result = _one_run(spec, path, flags, plan, live, progress=_progress(console, progress, spec))
-        failed = failed or result.failed is not None
-        if json_out:
-            row = result.as_dict()
-            row.update(row.pop("timings"))  # join_s, stepping_s, wall_s at the top level
-            print(json.dumps({**row, "log": str(path)}), flush=True)
-        else:
-            print(format_result(result, plan.scenario.coverage.target_ratio) + f"  [log {path}]", flush=True)
-    if live is not None:
-        live.close()
+    try:
+        for k, rid in enumerate(plan.run_ids):
+            seed_k = plan.base.seed + k
+            config = plan.config(k, rid or make_run_id(plan.base.scenario, plan.base.policy, seed_k, _stamp()))
+            result = _one_run(config, flags, plan, live, progress=_progress(console, progress, config))
+            failed = failed or result.failed is not None
+            _print_result(result, plan, json_out)
+    finally:
+        if live is not None:
+            live.close()
     if failed:
         raise typer.Exit(1)
 
 
+def _print_result(result: RunResult, plan: Plan, json_out: bool) -> None:
+    if json_out:
+        row = as_dict(result)
+        row.update(row.pop("timings"))  # join_s, stepping_s, wall_s at the top level
+        print(json.dumps(row), flush=True)
+    else:
+        print(format_result(result, plan.scenario.coverage.target_ratio) + f"  [log {result.log}]", flush=True)
+
+
 def _plan_or_exit(flags: Flags, log_level: str) -> Plan:
-    """Every flag checked and the --out folder made, or exit 2 with one line naming what was wrong."""
+    """Every flag checked, or exit 2 with one line naming what was wrong."""
     try:
         logs.configure("orchestrator", commands.check_log_level(log_level))
         plan = prepare(flags)
     except ValueError as exc:  # ConfigError, InvalidKey
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(2) from None
-    try:
-        flags.out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        print(f"error: --out {flags.out}: {exc.strerror or exc}", file=sys.stderr)
-        raise typer.Exit(2) from None
     for note in plan.notes:
         print(f"note: {note}", file=sys.stderr)
     return plan
 
 
-def _run_spec(flags: Flags, plan: Plan, k: int, run_id: str | None) -> RunSpec:
-    """Run `k` of the plan: seed + k, its run id (made from the scenario, policy, seed and time if not given)."""
-    seed = flags.seed + k
-    return RunSpec(
-        run_id=run_id or make_run_id(plan.scenario.name, flags.policy, seed, _stamp()),
-        scenario=plan.scenario,
-        policy=flags.policy,
-        seed=seed,
-        max_steps=plan.scenario.max_steps,
-        transport="inproc" if flags.inproc else "zenoh",
-        overrides=flags.overrides,
-        faults=plan.faults,
-        step_deadline_s=flags.step_deadline_s,
-        step_period_s=plan.step_period_s,
-    )
+def _make_out(out: Path, live: LiveView | None) -> None:
+    """The --out folder, made last (after every check and the view's port), or exit 2."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        if live is not None:
+            live.close()
+        print(f"error: --out {out}: {exc.strerror or exc}", file=sys.stderr)
+        raise typer.Exit(2) from None
 
 
-def _one_run(
-    spec: RunSpec, path: Path, flags: Flags, plan: Plan, live: LiveView | None, progress: _progress
-) -> RunResult:
-    """One run, in this process or distributed, logged to `path`, mirrored to the live view if there is one."""
-    mirror = None if live is None else live.on_message
+def _one_run(config: RunConfig, flags: Flags, plan: Plan, live: LiveView | None, progress: _progress) -> RunResult:
+    """One run through the one runner, logged into --out, mirrored to the live view if there is one."""
+    from pvfh_swarm.orchestrator.runner import LogExists, log_path, run
+
     if live is not None:
         live.begin_run()
     with progress as on_tick:
-        if flags.inproc:
-            from pvfh_swarm.orchestrator.inproc import run_logged
-
-            return run_logged(spec, path, on_tick, view=mirror)
-        from pvfh_swarm.orchestrator.distributed import run_distributed
-
-        return run_distributed(spec, path, None, on_tick, flags.external_agents, plan.transport, mirror)
+        try:
+            return run(config, plan.transport, flags.out, live.on_message if live else None, on_tick, flags.overwrite)
+        except LogExists as exc:  # a run of the same id started since the check
+            return failed_result(config, plan.scenario, f"not started: {exc}")
+        except OSError as exc:  # a full disk, a folder gone: the log cannot be made
+            why = f"the log {log_path(config, flags.out)} cannot be written: {exc.strerror or exc}"
+            return failed_result(config, plan.scenario, why)
 
 
 def _start_view(scenario: Scenario, port: int | None, wait_s: float) -> LiveView | None:
@@ -261,7 +211,7 @@ def optional_port(args: Sequence[str], flag: str = "--view", default: int = VIEW
 class _progress:
     """Context manager giving an on_step callback that drives a rich progress bar."""
 
-    def __init__(self, console: Console, enabled: bool, spec: RunSpec) -> None:
+    def __init__(self, console: Console, enabled: bool, spec: RunConfig) -> None:
         self.enabled = enabled and console.is_terminal
         self.spec = spec
         self.bar = Progress(

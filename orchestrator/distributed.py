@@ -1,7 +1,7 @@
 """The distributed run: a world process, one process per robot, the observer here.
 
-Order of events: start the world (its embedded Zenoh router listens on a
-loopback port, or `--listen`), connect the observer (a Zenoh client) as soon as
+Order of events: start the world with the run record on its standard input
+(its embedded Zenoh router listens on a loopback port, or `--listen`), connect the observer (a Zenoh client) as soon as
 the router answers, and wait for the world's liveliness token: that is the
 world ready (a world that exits first fails the run with its own last error
 line). The observer then subscribes to every key and declares the recorder's
@@ -16,7 +16,6 @@ child is reaped in a `finally`, whatever happened.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import os
 import signal
@@ -24,15 +23,18 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
+import msgspec
+
+from pvfh_swarm.config.record import RunConfig, scenario_of
+from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.faults import FaultInjector
 from pvfh_swarm.orchestrator.foxglove import fan_out
 from pvfh_swarm.orchestrator.observer import Mirror, RunLog, RunObserver
 from pvfh_swarm.orchestrator.processes import EXIT_GRACE_S, Children, ProcessLauncher, stop_on_signals
-from pvfh_swarm.orchestrator.runspec import OnTick, RunSpec
+from pvfh_swarm.orchestrator.runs import LOOPBACK, OnTick, Zenoh, failed_result
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.security import (
     RECORDER_USER,
@@ -42,7 +44,7 @@ from pvfh_swarm.protocol.security import (
     robot_user,
 )
 from pvfh_swarm.world.node import DEFAULT_JOIN_TIMEOUT_S
-from pvfh_swarm.world.result import RunResult, result_from_json, result_json
+from pvfh_swarm.world.result import RunResult, result_from_json
 
 if TYPE_CHECKING:
     from pvfh_swarm.protocol.zenoh_bus import ZenohBus
@@ -61,31 +63,11 @@ CONNECT_ATTEMPT_MS = 250
 """How long one attempt to reach the world's router lasts (the world is watched between attempts)."""
 
 
-@dataclass(frozen=True)
-class Transport:
-    """How the processes of a run reach each other."""
-
-    listen: str | None = None
-    """The world router's listen endpoint (default: a free loopback port)."""
-    lease_ms: int | None = None
-    """Zenoh lease for world and agents (short: a cut link is noticed fast)."""
-    secure: bool = False
-    """User/password authentication and per-robot access control (docs/SECURITY.md)."""
-    credentials_dir: Path | None = None
-    """Where --secure credentials are generated (default: OUT/<run-id>.credentials)."""
-
-
-def world_argv(spec: RunSpec, listen: str, transport: Transport, creds: Credentials | None) -> list[str]:
-    """The world process's command line for `spec`."""
-    argv = [sys.executable, "-m", "pvfh_swarm.world.cli", "--run-id", spec.run_id]
-    argv += ["--scenario", spec.scenario.source, "--robots", str(spec.robots), "--seed", str(spec.seed)]
-    argv += ["--max-steps", str(spec.max_steps), "--policy", spec.policy, "--listen", listen]
-    argv += ["--step-deadline", repr(spec.step_deadline_s), "--wait-recorder", *spec.faults.argv()]
-    argv += ["--join-timeout", repr(join_timeout_s(spec.robots))]
-    if spec.step_period_s > 0:
-        argv += ["--step-period", repr(spec.step_period_s)]
-    for item in spec.overrides:
-        argv += ["--set", item]
+def world_argv(spec: RunConfig, listen: str, transport: Zenoh, creds: Credentials | None) -> list[str]:
+    """The world process's command line for `spec` (the run record itself goes to its standard input)."""
+    argv = [sys.executable, "-m", "pvfh_swarm.world.cli", "--run-config", "-", "--run-id", spec.run_id]
+    argv += ["--listen", listen]
+    argv += ["--wait-recorder", "--join-timeout", repr(join_timeout_s(spec.robots))]
     if transport.lease_ms is not None:
         argv += ["--lease-ms", str(transport.lease_ms)]
     if creds is not None:
@@ -102,10 +84,10 @@ def join_timeout_s(robots: int) -> float:
     return max(DEFAULT_JOIN_TIMEOUT_S, JOIN_S_PER_ROBOT * robots)
 
 
-def agent_argv(spec: RunSpec, robot: int, endpoint: str, transport: Transport, creds: Credentials | None) -> list[str]:
+def agent_argv(spec: RunConfig, robot: int, endpoint: str, transport: Zenoh, creds: Credentials | None) -> list[str]:
     """An agent process's command line."""
-    argv = [sys.executable, "-m", "pvfh_swarm.agent.cli", "--id", str(robot), "--policy", spec.policy]
-    argv += ["--connect", endpoint, "--run-id", spec.run_id]
+    argv = [sys.executable, "-m", "pvfh_swarm.agent.cli", "--id", str(robot), "--connect", endpoint]
+    argv += ["--run-id", spec.run_id]
     if transport.lease_ms is not None:
         argv += ["--lease-ms", str(transport.lease_ms)]
     if creds is not None:
@@ -131,12 +113,10 @@ def world_result(lines: list[str]) -> RunResult | None:
 
 
 def run_distributed(
-    spec: RunSpec,
+    spec: RunConfig,
     path: Path,
-    listen: str | None = None,
+    transport: Zenoh = LOOPBACK,
     on_tick: OnTick | None = None,
-    external_agents: int = 0,
-    transport: Transport = Transport(),
     mirror: Mirror | None = None,
 ) -> RunResult:
     """Run `spec` with one process per robot over Zenoh, recording to `path` (and `path`.log).
@@ -144,10 +124,8 @@ def run_distributed(
     Args:
         spec: The run.
         path: The MCAP log to write.
-        listen: The world router's listen endpoint (default: a free loopback port).
+        transport: Endpoints, lease, security and boards (agents started elsewhere) of the run.
         on_tick: Progress callback.
-        external_agents: Robots (the highest ids) whose agents this does not start (boards).
-        transport: Endpoints, lease and security of the run's sessions.
         mirror: Also gets every decoded tick, feedback and world event (a live view).
 
     Returns:
@@ -155,22 +133,23 @@ def run_distributed(
     """
     from pvfh_swarm.protocol.zenoh_bus import free_tcp_port
 
-    if not 0 <= external_agents <= spec.robots:
-        raise ValueError(f"external agents {external_agents} must be in [0, {spec.robots}]")
+    if not 0 <= transport.boards <= spec.robots:
+        raise ValueError(f"external agents {transport.boards} must be in [0, {spec.robots}]")
     started_at = time.perf_counter()
-    listen = listen or transport.listen or f"tcp/127.0.0.1:{free_tcp_port()}"
+    scenario = scenario_of(spec)
+    listen = transport.listen or f"tcp/127.0.0.1:{free_tcp_port()}"
     stop: list[str] = []
     with (
         open(path.with_suffix(".log"), "w", encoding="utf-8", buffering=1) as log_file,
-        RunLog(spec, path) as runlog,
+        RunLog(spec, scenario, "zenoh", path) as runlog,
         stop_on_signals(stop),
     ):
-        run = _Run(spec, path, listen, transport, runlog, Children(log_file), stop)
+        run = _Run(spec, scenario, path, listen, transport, runlog, Children(log_file), stop)
         try:
-            result = run.execute(spec.robots - external_agents, on_tick, mirror)
+            result = run.execute(spec.robots - transport.boards, on_tick, mirror)
         finally:
             run.close()
-        result = dataclasses.replace(result, timings=run.timings(started_at))
+        result = msgspec.structs.replace(result, timings=run.timings(started_at), log=str(path))
         runlog.finish(result)
     return result
 
@@ -180,15 +159,16 @@ class _Run:
 
     def __init__(
         self,
-        spec: RunSpec,
+        spec: RunConfig,
+        scenario: Scenario,
         path: Path,
         listen: str,
-        transport: Transport,
+        transport: Zenoh,
         runlog: RunLog,
         children: Children,
         stop: list[str],
     ) -> None:
-        self.spec, self.path, self.listen, self.transport = spec, path, listen, transport
+        self.spec, self.scenario, self.path, self.listen, self.transport = spec, scenario, path, listen, transport
         self.endpoint = connect_endpoint(listen)
         self.runlog, self.children, self.stop = runlog, children, stop
         self.bus: ZenohBus | None = None
@@ -206,14 +186,15 @@ class _Run:
             where = self.transport.credentials_dir or self.path.with_name(f"{spec.run_id}.credentials")
             creds = generate_credentials(where, range(spec.robots))
             security = client_security_config(RECORDER_USER, creds.password_file(RECORDER_USER))
-        world = children.start("world", world_argv(spec, self.listen, self.transport, creds))
+        argv = world_argv(spec, self.listen, self.transport, creds)
+        world = children.start("world", argv, stdin=spec.to_json().decode())
         self.bus = _connect(self.endpoint, security, self.gave_up)
         ready = threading.Event()
         if self.bus is not None:
             self.bus.watch_tokens(keys.alive_world(spec.run_id), lambda _k: ready.set(), lambda _k: None)
             _wait(ready, START_TIMEOUT_S, self.gave_up)
         if self.bus is None or not ready.is_set():
-            return _not_started(spec, children, self.stop)
+            return _not_started(spec, self.scenario, children, self.stop)
         observer = self.observer = RunObserver(
             spec.run_id, self.runlog.write, fan_out(self.runlog.mirror.on_message, mirror), robots=spec.robots
         )
@@ -232,19 +213,21 @@ class _Run:
             world.send_signal(signal.SIGTERM)
             self.bus.close()  # the recorder's token leaves too, or the world lingers for it
             children.wait_all(["world"], EXIT_GRACE_S)
-            return spec.failed(f"interrupted by {self.stop[0]}" if self.stop else str(observer.failure), observer.tick)
+            why = f"interrupted by {self.stop[0]}" if self.stop else str(observer.failure)
+            return failed_result(spec, self.scenario, why, observer.tick)
         if result is None:
             children.wait_all(["world"], EXIT_GRACE_S)
             children.drain("world")
             result = world_result(children.outputs["world"])
         if result is None:
-            why = injector.world_killed or f"the world exited (code {world.poll()}) without a result"
-            return spec.failed(why + _last_error(children), observer.tick)
-        # Its own finishing event on the bus comes after every message the recorder must have
-        # but the answers to the final feedback, which it counts.
-        own = result_json(result)
-        if observer.wait_final(own, FINAL_WAIT_S):
-            final = next(e for e in observer.finals if e.detail == own)
+            if injector.world_killed is not None:  # as planned: its last words are not the cause
+                return failed_result(spec, self.scenario, injector.world_killed, observer.tick)
+            why = f"the world exited (code {world.poll()}) without a result{_last_error(children)}"
+            return failed_result(spec, self.scenario, why, observer.tick)
+        # Its own result and finishing event on the bus come after every message the recorder
+        # must have but the answers to the final feedback, which the event counts.
+        final = observer.wait_final(result, FINAL_WAIT_S)
+        if final is not None:
             observer.wait_answers(final.step + 1, int(final.value), FINAL_WAIT_S)
         _check_bus_result(observer, result, children.log_file)
         self.bus.close()  # the recorder's token leaves: the world stops lingering
@@ -331,22 +314,23 @@ def _last_error(children: Children) -> str:
     return f": {lines[-1].removeprefix('[world] ')}" if lines else ""
 
 
-def _not_started(spec: RunSpec, children: Children, stop: list[str]) -> RunResult:
+def _not_started(spec: RunConfig, scenario: Scenario, children: Children, stop: list[str]) -> RunResult:
     if stop:
-        return spec.failed(f"interrupted by {stop[0]} before the world came up")
+        return failed_result(spec, scenario, f"interrupted by {stop[0]} before the world came up")
     world = children.procs["world"]
     children.wait_all(["world"], 2.0)
     code = world.poll()
     if code is None:
-        return spec.failed(f"the world did not come up within {START_TIMEOUT_S} s")
-    return spec.failed(f"the world exited at start (code {code}){_last_error(children)}")
+        return failed_result(spec, scenario, f"the world did not come up within {START_TIMEOUT_S} s")
+    return failed_result(spec, scenario, f"the world exited at start (code {code}){_last_error(children)}")
 
 
 def _check_bus_result(observer: RunObserver, result: RunResult, log_file: IO[str]) -> None:
-    """Log every finishing event on the bus that is not the world's own result."""
-    own = result_json(result)
-    for final in observer.finals:
-        if final.detail != own:
-            line = f"orchestrator: ignored a forged {final.name} on the bus (step {final.step}): not the world's result"
-            _LOG.warning("%s", line)
-            print(line, file=log_file, flush=True)
+    """Log every result and finishing event on the bus that is not the world's own."""
+    name = "run_finished" if result.failed is None else "run_failed"
+    forged = [f"a result ({r.steps_run} steps)" for r in observer.results if r != result]
+    forged += [f"a {e.name} (step {e.step})" for e in observer.finals if (e.name, e.step) != (name, result.steps_run)]
+    for what in forged:
+        line = f"orchestrator: ignored {what} on the bus: not the world's result"
+        _LOG.warning("%s", line)
+        print(line, file=log_file, flush=True)

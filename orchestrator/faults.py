@@ -6,7 +6,9 @@ each planned loss at its step and says so (`robot_lost`, detail starting with
 process, or closing its in-memory bus), logs `robot_killed`, and with
 `respawn` starts a replacement, which the world waits for at the next step.
 A `robot_lost` that the plan does not contain (a forged one) kills nothing.
-`world@STEP` kills the world once a tick of that step is seen. The same
+`world@STEP`: the world, told its own plan, stops dead at that step (no
+feedback after its tick), and the injector kills it on seeing that tick, so the
+log's last tick is exactly STEP. The same
 injector drives processes (`ProcessLauncher`) and in-memory nodes
 (`MemoryLauncher`).
 """
@@ -18,7 +20,7 @@ import threading
 from typing import Protocol
 
 from pvfh_swarm.config.faults import FAULT_DETAIL
-from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.messages import Event, Message, Tick
 
@@ -47,7 +49,7 @@ class Record(Protocol):
 class FaultInjector:
     """Carries out a run's fault plan on its nodes; called from the observer's thread."""
 
-    def __init__(self, spec: RunSpec, launcher: Launcher, record: Record) -> None:
+    def __init__(self, spec: RunConfig, launcher: Launcher, record: Record) -> None:
         self.spec = spec
         self.launcher = launcher
         self.record = record

@@ -11,17 +11,20 @@ fails, or a signal stops the run).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from pathlib import Path
 
+import msgspec
+
 from pvfh_swarm.agent.node import AgentNode
+from pvfh_swarm.config.record import RunConfig, scenario_of
+from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.faults import FaultInjector
 from pvfh_swarm.orchestrator.foxglove import fan_out
 from pvfh_swarm.orchestrator.observer import Mirror, RunLog, RunObserver, Write
 from pvfh_swarm.orchestrator.processes import stop_on_signals
-from pvfh_swarm.orchestrator.runspec import OnTick, RunSpec
+from pvfh_swarm.orchestrator.runs import OnTick, failed_result
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.memory import InMemoryBus, InMemoryNetwork
 from pvfh_swarm.protocol.messages import Tick
@@ -32,7 +35,7 @@ from pvfh_swarm.world.result import RunResult
 class MemoryLauncher:
     """Starts and kills a run's nodes on an in-memory network (see `faults.Launcher`)."""
 
-    def __init__(self, net: InMemoryNetwork, spec: RunSpec, world_bus: InMemoryBus) -> None:
+    def __init__(self, net: InMemoryNetwork, spec: RunConfig, world_bus: InMemoryBus) -> None:
         self.net = net
         self.spec = spec
         self.world_bus = world_bus
@@ -66,10 +69,11 @@ class MemoryLauncher:
 
 
 def run_inproc(
-    spec: RunSpec,
+    spec: RunConfig,
     write: Write | None = None,
     on_tick: OnTick | None = None,
     mirror: Mirror | None = None,
+    scenario: Scenario | None = None,
 ) -> RunResult:
     """Run `spec` to its measure or its step cap in this process.
 
@@ -78,21 +82,16 @@ def run_inproc(
         write: Gets (key, payload, log time) for every payload, in bus order.
         on_tick: Called with each tick (progress display).
         mirror: Gets every decoded tick, feedback and world event (the Foxglove channels).
+        scenario: `scenario_of(spec)`, if the caller has it already.
 
     Returns:
         The world's result; `failed` says why if the run did not finish.
     """
     started_at = time.perf_counter()
+    scen = scenario if scenario is not None else scenario_of(spec)
     net = InMemoryNetwork(virtual_time=True)
     world_bus = net.bus()
-    world = WorldNode(
-        world_bus,
-        spec.run_info(),
-        spec.scenario,
-        step_deadline_s=spec.step_deadline_s,
-        wait_for=[keys.alive_recorder(spec.run_id)],
-        faults=spec.faults,
-    )
+    world = WorldNode(world_bus, spec, wait_for=[keys.alive_recorder(spec.run_id)], scenario=scen)
     launcher = MemoryLauncher(net, spec, world_bus)
     observer = RunObserver(spec.run_id, write, mirror)
     injector = FaultInjector(spec, launcher, observer.record)
@@ -111,24 +110,26 @@ def run_inproc(
         observer_bus.close()
         world_bus.close()
     if stop:
-        result = spec.failed(f"interrupted by {stop[0]}", observer.tick)
+        result = failed_result(spec, scen, f"interrupted by {stop[0]}", observer.tick)
     elif observer.failure is not None:
-        result = spec.failed(observer.failure, observer.tick)
+        result = failed_result(spec, scen, observer.failure, observer.tick)
     elif world.result is None:
         why = injector.world_killed or f"the world stopped without a result at step {observer.step}"
-        result = spec.failed(why, observer.tick)
+        result = failed_result(spec, scen, why, observer.tick)
     else:
         result = world.result
-    return dataclasses.replace(result, timings=observer.timings(started_at))
+    return msgspec.structs.replace(result, timings=observer.timings(started_at))
 
 
-def run_logged(spec: RunSpec, path: Path, on_tick: OnTick | None = None, view: Mirror | None = None) -> RunResult:
+def run_logged(spec: RunConfig, path: Path, on_tick: OnTick | None = None, view: Mirror | None = None) -> RunResult:
     """`run_inproc` with every message recorded to the MCAP file `path`, the result written last.
 
     `view` also gets what the log's Foxglove channels are made of (the live view).
     """
-    with RunLog(spec, path) as log:
-        result = run_inproc(spec, log.write, on_tick, fan_out(log.mirror.on_message, view))
+    scenario = scenario_of(spec)
+    with RunLog(spec, scenario, "inproc", path) as log:
+        result = run_inproc(spec, log.write, on_tick, fan_out(log.mirror.on_message, view), scenario)
+        result = msgspec.structs.replace(result, log=str(path))
         log.finish(result)
     return result
 

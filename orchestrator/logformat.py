@@ -1,37 +1,46 @@
-"""The run log's own records: their names, and the typed run metadata the recorder writes and the analyser reads.
+"""The run log's own records: their names, and the run record and result the recorder writes and the analyser reads.
 
 Beside the bus traffic (one msgpack channel per key), every MCAP log holds:
 
-- metadata record `RUN_METADATA` (`pvfh_run`): the run's parameters, a `RunMetadata`, written first;
-- attachment `SCENARIO_ATTACHMENT` (`scenario.toml`): the scenario file the run was started from;
-- metadata record `RESULT_METADATA` (`pvfh_result`): the run's `RunResult`, written last.
+- metadata record `RUN_METADATA` (`pvfh_run`), written first: the run record
+  (`RunConfig`, as JSON under `config`), how it ran (`transport`), the package and
+  protocol versions, and for readers that cannot rebuild the scenario its measure
+  and target ratio;
+- attachment `SCENARIO_ATTACHMENT` (`scenario.toml`): the scenario text of the run record;
+- metadata record `RESULT_METADATA` (`pvfh_result`), written last: the run's
+  `RunResult` as JSON under `result` (the same JSON the world printed).
 
-MCAP metadata maps str to str. `RunMetadata.to_record` writes every field as text
-by its type (ints and floats in Python's repr, tuples as JSON lists) and
-`RunMetadata.from_record` reads it back by the same types, so the two sides
-cannot drift; a result record holds every `RunResult` field as JSON. Both
-readers raise `LogFormatError` naming the record and field.
+Logs written before the run record existed (format 2: every `RunMetadata` field as
+text, the result field by field as JSON) are read too: `LoggedRun.from_record`
+and `result_from_record` take both. Both readers raise `LogFormatError` naming the
+record and field.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import contextlib
 import json
-import typing
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Self
+from pathlib import Path
 
-from pvfh_swarm.world.result import RunResult, result_from_json
+from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.record import Override, RunConfig, decode_json
+from pvfh_swarm.orchestrator.logread import LogError, LogRecord, read_log
+from pvfh_swarm.protocol.messages import PROTOCOL_VERSION
+from pvfh_swarm.world.result import RunResult, result_from_json, result_json
 
 RUN_METADATA = "pvfh_run"
 """Name of the metadata record holding the run's parameters."""
 RESULT_METADATA = "pvfh_result"
 """Name of the metadata record holding the run's result, written just before the log is closed."""
 SCENARIO_ATTACHMENT = "scenario.toml"
-"""Attachment name of the scenario file the run was started from."""
+"""Attachment name of the scenario text the run was started from."""
 SCENARIO_MEDIA_TYPE = "application/toml"
 """Media type of `SCENARIO_ATTACHMENT`."""
+LOG_FORMAT = "3"
+"""The format of the log's own records (`format` in both): 3 holds the run record whole."""
 
 
 class LogFormatError(ValueError):
@@ -39,94 +48,225 @@ class LogFormatError(ValueError):
 
 
 @dataclass(frozen=True, slots=True)
-class RunMetadata:
-    """A run's parameters, as logged (record `RUN_METADATA`).
+class LoggedRun:
+    """What a log says of its run (record `RUN_METADATA`).
 
     Attributes:
-        run_id: The run id (part of every key).
-        scenario: The scenario's name.
-        scenario_source: Where its file was read from.
-        policy: The run's policy.
-        robots: Number of robots.
-        seed: Run seed.
-        max_steps: Step cap.
+        config: The run record.
+        transport: "inproc" (one process) or "zenoh" (one process per robot).
         measure: "goal" or "coverage".
         target_ratio: Coverage ratio a coverage run aims for.
-        transport: "inproc" (one process) or "zenoh" (one process per robot).
-        overrides: The "section.key=value" overrides applied to the file.
-        package_version: The pvfh-swarm version that ran it.
+        package_version: The pvfh-swarm version that ran it ("" in old logs).
+        format: The log format ("2": before the run record; "3").
     """
 
-    run_id: str
-    scenario: str
-    scenario_source: str
-    policy: str
-    robots: int
-    seed: int
-    max_steps: int
+    config: RunConfig
+    transport: str
     measure: str
     target_ratio: float
-    transport: str
-    overrides: tuple[str, ...] = ()
     package_version: str = ""
+    format: str = LOG_FORMAT
+
+    @property
+    def run_id(self) -> str:
+        """The run id."""
+        return self.config.run_id
+
+    @property
+    def scenario(self) -> str:
+        """The scenario's name."""
+        return self.config.scenario
+
+    @property
+    def scenario_source(self) -> str:
+        """Where the scenario's text was read from."""
+        return self.config.source
+
+    @property
+    def policy(self) -> str:
+        """The run's policy."""
+        return self.config.policy
+
+    @property
+    def robots(self) -> int:
+        """Number of robots."""
+        return self.config.robots
+
+    @property
+    def seed(self) -> int:
+        """The run seed."""
+        return self.config.seed
+
+    @property
+    def max_steps(self) -> int:
+        """The step cap."""
+        return self.config.max_steps
+
+    @property
+    def overrides(self) -> tuple[str, ...]:
+        """The overrides, as the texts they were given as."""
+        return self.config.override_texts
 
     def to_record(self) -> dict[str, str]:
-        """The MCAP metadata record: every field as text."""
-        out = {}
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            out[f.name] = json.dumps(list(value)) if isinstance(value, tuple) else str(value)
-        return out
+        """The MCAP metadata record."""
+        return {
+            "format": LOG_FORMAT,
+            "config": self.config.to_json().decode(),
+            "transport": self.transport,
+            "measure": self.measure,
+            "target_ratio": repr(self.target_ratio),
+            "package_version": self.package_version,
+            "protocol_version": str(PROTOCOL_VERSION),
+        }
 
     @classmethod
-    def from_record(cls, record: Mapping[str, str]) -> Self:
-        """Read a record written by `to_record` (older logs without `package_version` or `overrides` too).
+    def from_record(cls, record: Mapping[str, str], scenario_text: bytes | None = None) -> LoggedRun:
+        """Read a record of this format, or of format 2 (whose scenario text is `scenario_text`, the attachment).
 
         Raises:
             LogFormatError: naming a missing or malformed field.
         """
-        hints = typing.get_type_hints(cls)
-        kwargs: dict[str, Any] = {}
-        for f in dataclasses.fields(cls):
-            if f.name not in record:
-                if f.default is not dataclasses.MISSING:
-                    continue
-                raise LogFormatError(f"{RUN_METADATA}: field {f.name!r} is missing")
-            text = record[f.name]
-            try:
-                kwargs[f.name] = _parse(text, hints[f.name])
-            except (ValueError, TypeError) as exc:
-                raise LogFormatError(f"{RUN_METADATA}: field {f.name!r}: cannot read {text!r}: {exc}") from None
-        return cls(**kwargs)
+        if "config" not in record:
+            return _from_format2(record, scenario_text)
+        try:
+            config = decode_json(record["config"])
+            return cls(
+                config=config,
+                transport=_field(record, "transport"),
+                measure=_field(record, "measure"),
+                target_ratio=float(_field(record, "target_ratio")),
+                package_version=record.get("package_version", ""),
+                format=record.get("format", LOG_FORMAT),
+            )
+        except (ConfigError, ValueError) as exc:
+            raise LogFormatError(f"{RUN_METADATA}: {exc}") from None
 
 
-def _parse(text: str, tp: Any) -> Any:
-    if tp is str:
-        return text
-    if tp is int:
-        return int(text)
-    if tp is float:
-        return float(text)
-    if tp == tuple[str, ...]:
-        items = json.loads(text)
-        if not isinstance(items, list) or not all(isinstance(i, str) for i in items):
+def _field(record: Mapping[str, str], name: str) -> str:
+    if name not in record:
+        raise LogFormatError(f"{RUN_METADATA}: field {name!r} is missing")
+    return record[name]
+
+
+FORMAT2_FIELDS = ("run_id", "scenario", "scenario_source", "policy", "robots", "seed", "max_steps", "measure")
+"""The fields every format-2 run record has."""
+
+
+def _from_format2(record: Mapping[str, str], scenario_text: bytes | None) -> LoggedRun:
+    """A format-2 record (every field as text) as the run record it stood for."""
+    for name in (*FORMAT2_FIELDS, "target_ratio", "transport"):
+        _field(record, name)
+    try:
+        texts = json.loads(record.get("overrides", "[]"))
+        if not isinstance(texts, list) or not all(isinstance(t, str) for t in texts):
             raise ValueError("expected a JSON list of strings")
-        return tuple(items)
-    raise TypeError(f"no reader for {tp!r}")
+        text = (scenario_text or b"").decode("utf-8")
+        config = RunConfig(
+            run_id=record["run_id"],
+            scenario=record["scenario"],
+            source=record["scenario_source"],
+            scenario_toml=text,
+            overrides=tuple(Override.parse(t) for t in texts),
+            policy=record["policy"],
+            seed=int(record["seed"]),
+            robots=int(record["robots"]),
+            max_steps=int(record["max_steps"]),
+        )
+        return LoggedRun(
+            config=config,
+            transport=record["transport"],
+            measure=record["measure"],
+            target_ratio=float(record["target_ratio"]),
+            package_version=record.get("package_version", ""),
+            format="2",
+        )
+    except (ConfigError, ValueError, UnicodeDecodeError) as exc:
+        raise LogFormatError(f"{RUN_METADATA}: {exc}") from None
 
 
 def result_record(result: RunResult) -> dict[str, str]:
-    """The result as an MCAP metadata record: every field as JSON."""
-    return {k: json.dumps(v) for k, v in result.as_dict().items()}
+    """The result as an MCAP metadata record."""
+    return {"format": LOG_FORMAT, "result": result_json(result)}
 
 
 def result_from_record(record: Mapping[str, str]) -> RunResult:
-    """Read a record written by `result_record`.
+    """Read a record written by `result_record`, or a format-2 one (every field as JSON).
 
     Raises:
         LogFormatError: a field missing or not valid JSON of its type.
     """
     try:
-        return result_from_json(json.dumps({k: json.loads(v) for k, v in record.items()}))
+        if "result" in record:
+            return result_from_json(record["result"])
+        return _result_format2(record)
     except (ValueError, TypeError, KeyError) as exc:
-        raise LogFormatError(f"{RESULT_METADATA}: {exc!r}") from None
+        raise LogFormatError(f"{RESULT_METADATA}: {exc}") from None
+
+
+def _result_format2(record: Mapping[str, str]) -> RunResult:
+    return result_from_format2_json(json.dumps({k: json.loads(v) for k, v in record.items()}))
+
+
+def result_from_format2_json(text: str) -> RunResult:
+    """A result as format 2 wrote it in JSON (a `run_finished` event's detail, or a result record's fields).
+
+    Raises:
+        ValueError: not such a result.
+    """
+    d = json.loads(text)
+    if not isinstance(d, dict):
+        raise ValueError("expected a JSON object")
+    d.pop("extra", None)  # logs written before timings existed
+    lost = d.get("robots_lost", [])
+    if isinstance(lost, list):  # one entry per loss then, each robot once now
+        d["losses"] = len(lost)
+        d["robots_lost"] = sorted(set(lost))
+    d["k"], d["v"] = "result", PROTOCOL_VERSION
+    return result_from_json(json.dumps(d))
+
+
+@dataclass(frozen=True)
+class RunLogFile:
+    """One run's MCAP log, read: its run record, its result and its messages.
+
+    Attributes:
+        path: The file.
+        run: What the log says of its run (`config` is the run record).
+        result: The result record, or None (the run did not end, or the log was cut before it).
+        messages: Every recorded message, in log-time order (raw payloads; `protocol.codec.decode`).
+        truncated: The file did not end properly and was salvaged.
+    """
+
+    path: Path
+    run: LoggedRun
+    result: RunResult | None
+    messages: list[LogRecord]
+    truncated: bool
+
+    @property
+    def config(self) -> RunConfig:
+        """The run record."""
+        return self.run.config
+
+
+def read_run_log(path: str | os.PathLike[str]) -> RunLogFile:
+    """Read a run's MCAP log (this format or format 2), salvaging a truncated one.
+
+    Raises:
+        LogFormatError: not a run log, or its run record does not parse (a damaged result
+            record is read as no result).
+        OSError: the file cannot be read.
+    """
+    try:
+        log = read_log(path)
+    except LogError as exc:
+        raise LogFormatError(str(exc)) from None
+    record = log.metadata.get(RUN_METADATA)
+    if record is None:
+        raise LogFormatError(f"{path}: no {RUN_METADATA!r} record: not a pvfh run log")
+    run = LoggedRun.from_record(record, log.attachments.get(SCENARIO_ATTACHMENT))
+    result = None
+    if RESULT_METADATA in log.metadata:
+        with contextlib.suppress(LogFormatError):
+            result = result_from_record(log.metadata[RESULT_METADATA])
+    return RunLogFile(Path(path), run, result, log.messages, log.truncated)

@@ -24,15 +24,23 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Protocol, Self
 
+from pvfh_swarm import package_version
+from pvfh_swarm.config.record import RunConfig
+from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.foxglove import FoxgloveMirror
-from pvfh_swarm.orchestrator.logformat import RESULT_METADATA, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, result_record
+from pvfh_swarm.orchestrator.logformat import (
+    RESULT_METADATA,
+    SCENARIO_ATTACHMENT,
+    SCENARIO_MEDIA_TYPE,
+    LoggedRun,
+    result_record,
+)
 from pvfh_swarm.orchestrator.recorder import McapRecorder
-from pvfh_swarm.orchestrator.runspec import OnTick, RunSpec
+from pvfh_swarm.orchestrator.runs import OnTick
 from pvfh_swarm.protocol import codec, keys
 from pvfh_swarm.protocol.bus import Bus, Handle
 from pvfh_swarm.protocol.codec import DecodeError, TypedDecoder, encode
-from pvfh_swarm.protocol.messages import Event, Message, Tick
-from pvfh_swarm.world.result import RunResult
+from pvfh_swarm.protocol.messages import Event, Message, RunResult, Tick
 
 _LOG = logging.getLogger("pvfh_swarm.orchestrator")
 
@@ -54,6 +62,7 @@ _FOLLOWED: dict[keys.Kind, TypedDecoder[Any]] = {
     keys.Kind.TICK: codec.TICK,
     keys.Kind.FEEDBACK: codec.FEEDBACK,
     keys.Kind.WORLD_EVENT: codec.EVENT,
+    keys.Kind.WORLD_RESULT: codec.RESULT,
 }
 """The keys the observer decodes, each with its one decoder; everything else is only recorded."""
 
@@ -72,11 +81,12 @@ class RunLog:
         OSError: The file cannot be created.
     """
 
-    def __init__(self, spec: RunSpec, path: Path) -> None:
-        attachments = [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, spec.scenario.text.encode("utf-8"))]
+    def __init__(self, config: RunConfig, scenario: Scenario, transport: str, path: Path) -> None:
+        logged = LoggedRun(config, transport, scenario.measure, scenario.coverage.target_ratio, package_version())
+        attachments = [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, config.scenario_toml.encode("utf-8"))]
         self.path = path
-        self.recorder = McapRecorder(path, spec.metadata().to_record(), attachments)
-        self.mirror = FoxgloveMirror(self.recorder, spec.scenario)
+        self.recorder = McapRecorder(path, logged.to_record(), attachments)
+        self.mirror = FoxgloveMirror(self.recorder, scenario)
 
     def write(self, key: str, payload: bytes, log_time_ns: int) -> None:
         """Record one payload (OSError or RuntimeError once the file cannot be written)."""
@@ -126,7 +136,9 @@ class RunObserver:
         self.last_tick_at: float | None = None
         """time.perf_counter() when the last tick arrived."""
         self.finals: list[Event] = []
-        """Every run_finished/run_failed seen on the bus (checked against the world's own result)."""
+        """Every run_finished/run_failed seen on the bus."""
+        self.results: list[RunResult] = []
+        """Every RunResult seen on the bus (checked against the world's own result)."""
         self.failure: str | None = None
         """Why the log could not be written, once it could not."""
         self.failed = threading.Event()
@@ -164,10 +176,18 @@ class RunObserver:
         last = self.last_tick_at if self.last_tick_at is not None else now
         return {"join_s": first - started_at, "stepping_s": last - first, "wall_s": now - started_at}
 
-    def wait_final(self, detail: str, timeout_s: float) -> bool:
-        """Wait until a finishing event with this `detail` (the world's own result) has been recorded."""
+    def wait_final(self, result: RunResult, timeout_s: float) -> Event | None:
+        """Wait until the world's own `result` and then its finishing event have been recorded; that event."""
+
+        def final() -> Event | None:
+            if not any(r == result for r in self.results):
+                return None
+            name = "run_finished" if result.failed is None else "run_failed"
+            return next((e for e in self.finals if e.name == name and e.step == result.steps_run), None)
+
         with self._lock:
-            return self._final_seen.wait_for(lambda: any(e.detail == detail for e in self.finals), timeout_s)
+            self._final_seen.wait_for(lambda: final() is not None, timeout_s)
+            return final()
 
     def wait_answers(self, step: int, count: int, timeout_s: float) -> bool:
         """Wait until `count` robots' last recorded commands are for `step`.
@@ -244,6 +264,10 @@ class RunObserver:
                 self.follower.on_tick(msg)
             if self.on_tick is not None:
                 self.on_tick(msg)
+        elif isinstance(msg, RunResult):
+            with self._lock:
+                self.results.append(msg)
+                self._final_seen.notify_all()
         elif isinstance(msg, Event):
             if msg.name in ("run_finished", "run_failed"):
                 with self._lock:

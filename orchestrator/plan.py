@@ -16,35 +16,28 @@ from __future__ import annotations
 
 import errno
 import ipaddress
-import math
 import os
 import socket
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
+from pvfh_swarm import runflags
 from pvfh_swarm.agent.policies import check_policy
-from pvfh_swarm.config.faults import FaultPlan, KillPlan
-from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.record import DEFAULT_STEP_DEADLINE_S, RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.orchestrator.distributed import Transport
-from pvfh_swarm.orchestrator.runspec import DEFAULT_STEP_DEADLINE_S
+from pvfh_swarm.orchestrator.runs import InProc, Transport, Zenoh
 from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.messages import SEED_LIMIT
 
-MAX_STEP_DEADLINE_S = 3600.0
-"""Longest step deadline (an hour: a robot that silent is lost anyway)."""
-MAX_LEASE_MS = 3_600_000
-"""Longest Zenoh lease (an hour)."""
 MAX_RUNS = 100_000
 """Most runs one command does."""
-MAX_STEP_PERIOD_S = 60.0
-"""Longest pause between steps."""
 VIEW_STEP_PERIOD_S = 0.1
 """With `--view` and no `--step-period`: 10 steps a second, a pace a person can follow."""
 
 
 @dataclass(frozen=True)
 class Flags:
-    """`pvfh-orchestrate`'s flags, as parsed."""
+    """`pvfh-orchestrate`'s flags, as parsed (names as the command's parameters)."""
 
     scenario: str = "sim2"
     robots: int | None = None
@@ -54,12 +47,12 @@ class Flags:
     max_steps: int | None = None
     out: Path = Path("runs")
     inproc: bool = False
-    overrides: tuple[str, ...] = ()
-    step_deadline_s: float = DEFAULT_STEP_DEADLINE_S
-    step_period_s: float | None = None
+    param: list[str] | None = None
+    step_deadline: float = DEFAULT_STEP_DEADLINE_S
+    step_period: float | None = None
     view: int | None = None
     listen: str | None = None
-    kills: tuple[str, ...] = ()
+    kill: list[str] | None = None
     chaos: float = 0.0
     respawn: bool = False
     external_agents: int = 0
@@ -70,20 +63,29 @@ class Flags:
     credentials_dir: Path | None = None
     overwrite: bool = False
 
+    @classmethod
+    def of(cls, options: dict[str, object]) -> Flags:
+        """The flags among a command's parsed `options` (its other parameters are left out)."""
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in options.items() if k in names})  # type: ignore[arg-type]
+
 
 @dataclass(frozen=True)
 class Plan:
     """What `pvfh-orchestrate` will do, every part of it checked."""
 
+    base: RunConfig
+    """Run 0's record (its id stands in until the run starts); run k has seed + k and its own id."""
     scenario: Scenario
-    faults: FaultPlan
     transport: Transport
-    step_period_s: float
-    """The least wall time between steps (a live view's default: `VIEW_STEP_PERIOD_S`)."""
     run_ids: tuple[str | None, ...]
     """Each run's id, None where it is made when the run starts (scenario-policy-s<seed>-<time>)."""
     notes: list[str] = field(default_factory=list)
     """Lines to tell the user before starting (e.g. that --secure was turned on)."""
+
+    def config(self, k: int, run_id: str) -> RunConfig:
+        """Run `k`'s record: seed + k, id `run_id`."""
+        return self.base.replace(run_id=run_id, seed=self.base.seed + k)
 
 
 def prepare(flags: Flags) -> Plan:
@@ -95,10 +97,17 @@ def prepare(flags: Flags) -> Plan:
     check_policy(flags.policy)
     if not 1 <= flags.runs <= MAX_RUNS:
         raise ValueError(f"--runs {flags.runs}: expected 1..{MAX_RUNS}")
-    scen = load_run_scenario(flags.scenario, flags.overrides, flags.robots, flags.max_steps)
-    faults = FaultPlan(tuple(KillPlan.parse(k) for k in flags.kills), flags.chaos, flags.respawn)
-    faults.check_robots(scen.robots)
-    _check_runtime(flags, scen.robots, faults)
+    if not isinstance(flags.seed, int) or not 0 <= flags.seed <= SEED_LIMIT - flags.runs:
+        raise ValueError(f"--seed {flags.seed}: expected an integer in [0, {SEED_LIMIT - flags.runs}] (with --runs)")
+    period = flags.step_period
+    if period is None:
+        period = VIEW_STEP_PERIOD_S if flags.view is not None else 0.0
+    base = runflags.run_config(
+        scenario=flags.scenario, robots=flags.robots, policy=flags.policy, seed=flags.seed, max_steps=flags.max_steps,
+        param=flags.param, kill=flags.kill, chaos=flags.chaos, respawn=flags.respawn,
+        step_deadline=flags.step_deadline, step_period=period,
+    )  # fmt: skip
+    _check_runtime(flags, base)
     notes: list[str] = []
     secure = _secure(flags, notes)
     run_ids: tuple[str | None, ...]
@@ -111,27 +120,20 @@ def prepare(flags: Flags) -> Plan:
     check_out(flags.out, [r for r in run_ids if r is not None], flags.overwrite)
     if flags.listen is not None and not flags.inproc:
         check_listen(flags.listen)
-    transport = Transport(flags.listen, flags.lease_ms, secure, flags.credentials_dir)
-    period = flags.step_period_s
-    if period is None:
-        period = VIEW_STEP_PERIOD_S if flags.view is not None else 0.0
-    return Plan(scen, faults, transport, period, run_ids, notes)
+    transport: Transport = InProc()
+    if not flags.inproc:
+        transport = Zenoh(flags.listen, flags.lease_ms, secure, flags.credentials_dir, flags.external_agents)
+    return Plan(base, scenario_of(base), transport, run_ids, notes)
 
 
-def _check_runtime(flags: Flags, robots: int, faults: FaultPlan) -> None:
+def _check_runtime(flags: Flags, base: RunConfig) -> None:
     """Refuse flag values and combinations the runtime cannot serve."""
-    if not (math.isfinite(flags.step_deadline_s) and 0.01 <= flags.step_deadline_s <= MAX_STEP_DEADLINE_S):
-        raise ValueError(
-            f"--step-deadline {flags.step_deadline_s}: expected seconds in [0.01, {MAX_STEP_DEADLINE_S:g}]"
-        )
-    period = flags.step_period_s
-    if period is not None and not (math.isfinite(period) and 0.0 <= period <= MAX_STEP_PERIOD_S):
-        raise ValueError(f"--step-period {period}: expected seconds in [0, {MAX_STEP_PERIOD_S:g}]")
+    robots = base.robots
     if not 0 <= flags.external_agents <= robots:
         raise ValueError(f"--external-agents {flags.external_agents}: expected 0..{robots} (the robot count)")
-    if flags.external_agents and faults.chaos_rate:
+    if flags.external_agents and base.faults.chaos_rate:
         raise ValueError("--chaos needs every agent started here (not with --external-agents)")
-    for plan in faults.kills:
+    for plan in base.faults.kills:
         if plan.robot >= robots - flags.external_agents:
             raise ValueError(f"--kill {plan.flag()}: robot {plan.robot}'s agent runs elsewhere (--external-agents)")
     remote_only = {
@@ -145,8 +147,7 @@ def _check_runtime(flags: Flags, robots: int, faults: FaultPlan) -> None:
     given = [name for name, on in remote_only.items() if on]
     if flags.inproc and given:
         raise ValueError(f"{', '.join(given)}: need the distributed runtime (not --inproc)")
-    if flags.lease_ms is not None and not 100 <= flags.lease_ms <= MAX_LEASE_MS:
-        raise ValueError(f"--lease-ms {flags.lease_ms}: expected milliseconds in [100, {MAX_LEASE_MS}]")
+    runflags.check_lease_ms(flags.lease_ms)
     if flags.secure and flags.insecure:
         raise ValueError("--secure and --insecure: choose one")
     if flags.credentials_dir is not None and not flags.secure:

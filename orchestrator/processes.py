@@ -40,22 +40,31 @@ class Children:
         self._pumps: dict[str, list[threading.Thread]] = {}
         self._lock = threading.Lock()
 
-    def start(self, name: str, argv: Sequence[str], pipe: bool = True) -> subprocess.Popen[str]:
+    def start(
+        self, name: str, argv: Sequence[str], pipe: bool = True, stdin: str | None = None
+    ) -> subprocess.Popen[str]:
         """Start `argv` as child `name`; its output lines go to the run's log file.
 
         With `pipe`, its output passes through this process (stdout lines kept in
         `outputs`, the last stderr lines in `errors`, each written prefixed with
         `name`); without, the child writes to the log file itself, which spares two
-        threads per child when there are hundreds of them.
+        threads per child when there are hundreds of them. `stdin`, if given, is
+        written to the child's standard input, which is then closed (the world's run record).
         """
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         out: int | IO[str] = subprocess.PIPE if pipe else self.log_file
         with self._lock:
             self.log_file.flush()
+        feed = subprocess.DEVNULL if stdin is None else subprocess.PIPE
         proc = subprocess.Popen(
-            list(argv), stdin=subprocess.DEVNULL, stdout=out, stderr=out, text=True, env=env, start_new_session=True
+            list(argv), stdin=feed, stdout=out, stderr=out, text=True, env=env, start_new_session=True
         )
         self.procs[name] = proc
+        if stdin is not None and proc.stdin is not None:
+            with contextlib.suppress(BrokenPipeError):  # a child that died at once says why on stderr
+                proc.stdin.write(stdin)
+            with contextlib.suppress(BrokenPipeError):
+                proc.stdin.close()
         if pipe:
             self.outputs[name] = []
             self.errors[name] = collections.deque(maxlen=KEPT_LINES)

@@ -26,10 +26,10 @@ from pathlib import Path
 from typing import Any
 
 from pvfh_swarm.config.fields import ConfigError
-from pvfh_swarm.config.run import prepare_scenario
+from pvfh_swarm.config.record import scenario_of
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.channels import MAP_TOPIC
-from pvfh_swarm.orchestrator.logformat import RUN_METADATA, SCENARIO_ATTACHMENT, LogFormatError, RunMetadata
+from pvfh_swarm.orchestrator.logformat import RUN_METADATA, SCENARIO_ATTACHMENT, LogFormatError, LoggedRun
 from pvfh_swarm.orchestrator.logread import read_log
 from pvfh_swarm.orchestrator.recorder import MESSAGE_ENCODING
 from pvfh_swarm.orchestrator.scene import Frame, SceneBuilder
@@ -86,10 +86,8 @@ class ReplayLog:
         if record is None or blob is None:
             raise ReplayError(f"{path}: no {RUN_METADATA} record or {SCENARIO_ATTACHMENT} attachment: not a run log")
         try:
-            meta = RunMetadata.from_record(record)
-            scenario = prepare_scenario(
-                blob.decode("utf-8"), meta.scenario_source, meta.overrides, meta.robots, meta.max_steps
-            )
+            meta = LoggedRun.from_record(record, blob)
+            scenario = scenario_of(meta.config, foreign_tables=True)
         except (LogFormatError, ConfigError, UnicodeDecodeError) as exc:
             raise ReplayError(f"{path}: the run's scenario cannot be rebuilt: {exc}") from None
         out = cls(path, meta.run_id, scenario, truncated=log.truncated)

@@ -28,7 +28,7 @@ import typer
 
 from pvfh_swarm import commands, logs
 from pvfh_swarm.config.fields import ConfigError
-from pvfh_swarm.config.run import prepare_scenario
+from pvfh_swarm.config.record import decode_msgpack, scenario_of
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.channels import layout_path
 from pvfh_swarm.orchestrator.view import DEFAULT_HOST, DEFAULT_PORT, ViewUnavailable, load_sdk
@@ -153,10 +153,9 @@ def fetch_run_info(bus: Bus, run: str, timeout_s: float, stop: threading.Event) 
     return None
 
 
-def scenario_of(info: RunInfo) -> Scenario:
-    """The run's scenario, built as its agents build it."""
-    params = [f"{k}={v}" for k, v in info.params]
-    return prepare_scenario(info.scenario_toml, "<run info>", params, len(info.robots), info.max_steps)
+def info_scenario(info: RunInfo) -> Scenario:
+    """The run's scenario, built from its run record as its agents build it."""
+    return scenario_of(decode_msgpack(info.config), foreign_tables=True)
 
 
 def _live(
@@ -187,7 +186,7 @@ def _live(
                 return
             raise _fail(1, f"no world answered for run {run!r} at {endpoint} within {timeout_s} s")
         try:
-            scenario = scenario_of(info)
+            scenario = info_scenario(info)
         except (ConfigError, ValueError) as exc:
             raise _fail(1, f"run {run!r}: unusable RunInfo: {exc}") from None
         try:
@@ -197,7 +196,7 @@ def _live(
         world_gone = threading.Event()
         bus.subscribe(keys.everything(run), _forward_to(view))
         bus.watch_tokens(keys.alive_world(run), lambda key: None, lambda key: world_gone.set())
-        print(f"watching run {run} ({scenario.name}, {len(info.robots)} robots) at {endpoint}", file=sys.stderr)
+        print(f"watching run {run} ({scenario.name}, {scenario.robots} robots) at {endpoint}", file=sys.stderr)
         _announce("live view", view.url, view.ws_url)
         while not (stop.is_set() or world_gone.is_set() or view.run_over.is_set()):
             stop.wait(0.1)

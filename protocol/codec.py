@@ -53,13 +53,14 @@ from pvfh_swarm.protocol.messages import (
     Message,
     Pose,
     RunInfo,
+    RunResult,
     Tick,
 )
 
 VERSION_KEY: Final = "v"
 KIND_KEY: Final = "k"
 
-M = TypeVar("M", Pose, Command, Feedback, Tick, Event, RunInfo)
+M = TypeVar("M", Pose, Command, Feedback, Tick, Event, RunInfo, RunResult)
 Payload = bytes | bytearray | memoryview
 
 
@@ -220,6 +221,7 @@ FEEDBACK: Final = decoder(Feedback)
 TICK: Final = decoder(Tick)
 EVENT: Final = decoder(Event)
 RUN_INFO: Final = decoder(RunInfo)
+RESULT: Final = decoder(RunResult)
 
 _ANY: Final = msgspec.msgpack.Decoder(Message).decode
 _HEADERS: Final[dict[type[Any], int]] = {cls: 0x80 | _field_count(cls) for cls in MESSAGE_TYPES}

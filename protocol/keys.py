@@ -9,6 +9,7 @@ Layout (`<run>` is the run id, `<id>` a robot id, 0..N-1):
     pvfh/<run>/world/step           world -> all     Tick after every step
     pvfh/<run>/world/event          world -> all     Event (joins, losses, misses, drops, the end)
     pvfh/<run>/world/end            world -> agents  Event: run_finished / run_failed only (also on world/event)
+    pvfh/<run>/world/result         world -> all     RunResult, once, just before the finishing event
     pvfh/<run>/world/run            world queryable  RunInfo for joining agents
     pvfh/<run>/orchestrator/event   orchestrator     Event (robot_killed, world_killed), log only
     pvfh/<run>/alive/robot/<id>     agent token      liveliness: the robot is up
@@ -24,6 +25,8 @@ from dataclasses import dataclass
 from enum import Enum
 
 ROOT = "pvfh"
+MAX_RUN_ID_CHARS = 64
+"""Longest run id."""
 RUN_ID_PATTERN = re.compile(r"[A-Za-z0-9_-]{1,64}")
 """What a run id may be (matched in full): it becomes one chunk of every key."""
 
@@ -95,6 +98,11 @@ def world_end(run: str) -> str:
     return f"{ROOT}/{check_run_id(run)}/world/end"
 
 
+def world_result(run: str) -> str:
+    """Key of the world's RunResult (published once, at the end)."""
+    return f"{ROOT}/{check_run_id(run)}/world/result"
+
+
 def orchestrator_event(run: str) -> str:
     """Key of the orchestrator's own Events (fault injection), written to the log."""
     return f"{ROOT}/{check_run_id(run)}/orchestrator/event"
@@ -156,6 +164,7 @@ class Kind(Enum):
     TICK = "step"
     WORLD_EVENT = "world_event"
     WORLD_END = "world_end"
+    WORLD_RESULT = "world_result"
     RUN_INFO = "run"
     ORCHESTRATOR_EVENT = "orchestrator_event"
     ALIVE = "alive"
@@ -172,7 +181,13 @@ class Parsed:
 
 
 _ROBOT_LEAVES = {"pose": Kind.POSE, "cmd": Kind.COMMAND, "contact": Kind.FEEDBACK, "event": Kind.ROBOT_EVENT}
-_WORLD_LEAVES = {"step": Kind.TICK, "event": Kind.WORLD_EVENT, "end": Kind.WORLD_END, "run": Kind.RUN_INFO}
+_WORLD_LEAVES = {
+    "step": Kind.TICK,
+    "event": Kind.WORLD_EVENT,
+    "end": Kind.WORLD_END,
+    "result": Kind.WORLD_RESULT,
+    "run": Kind.RUN_INFO,
+}
 
 
 @functools.lru_cache(maxsize=8192)

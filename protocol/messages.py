@@ -26,8 +26,12 @@ from msgspec import Meta, Struct
 
 from pvfh_swarm.protocol.keys import RUN_ID_PATTERN
 
-PROTOCOL_VERSION: Final = 2
+PROTOCOL_VERSION: Final = 3
 """Wire version carried in every payload; a payload of another version is rejected."""
+OLDEST_READ_VERSION: Final = 2
+"""The oldest version still read for the kinds whose fields have not changed since (pose, command,
+feedback, tick, event): logs written before version 3 stay readable. RunInfo and RunResult are
+version 3 only."""
 
 NO_ROBOT: Final = -1
 """Robot id used by events that concern no single robot."""
@@ -90,7 +94,8 @@ EventName = Annotated[str, Meta(pattern=EVENT_NAME_PATTERN)]
 RunId = Annotated[str, Meta(pattern=RUN_ID_FIELD_PATTERN)]
 RobotIds = Annotated[tuple[RobotId, ...], Meta(max_length=MAX_ITEMS)]
 Overrides = Annotated[tuple[tuple[Text, Text], ...], Meta(max_length=MAX_ITEMS)]
-Version = Annotated[int, Meta(ge=PROTOCOL_VERSION, le=PROTOCOL_VERSION)]
+Version = Annotated[int, Meta(ge=OLDEST_READ_VERSION, le=PROTOCOL_VERSION)]
+RunConfigBytes = Annotated[bytes, Meta(max_length=2 * MAX_SCENARIO_CHARS)]
 
 
 class Contact(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
@@ -224,32 +229,98 @@ class Event(MessageBase, tag="event", frozen=True):
     value: Finite = 0.0
 
 
+def _current_only(msg: MessageBase) -> None:
+    """Refuse a message of a kind that changed in this version, labelled with an older one."""
+    if msg.v != PROTOCOL_VERSION:
+        raise ValueError(f"unsupported protocol version {msg.v} (expected {PROTOCOL_VERSION})")
+
+
 class RunInfo(MessageBase, tag="run_info", frozen=True):
     """What an agent needs to join a run: served by the world (key `world/run`).
 
     Attributes:
         run_id: The run's id (also part of every key).
-        seed: The run seed; robot i draws from its own stream seeded by (seed, i) (docs/MODEL.md).
-        scenario_toml: The full scenario file, so agents on boards need no copy.
-        max_steps: Step cap for this run.
-        robots: Ids of the robots the world expects.
-        policy: The policy the run was started with (an agent may be given its own).
-        params: Scenario overrides as ("section.key", "toml value") pairs, applied
-            by world and agents alike on top of `scenario_toml`.
+        config: The run record (`pvfh_swarm.config.record.RunConfig`) as msgpack: the scenario
+            text, its typed overrides, policy, seed, robots, cap, faults, deadline and pace.
+            Agents on boards need no copy of anything.
     """
 
     KIND: ClassVar[str] = "run_info"
     run_id: RunId
-    seed: Seed
-    scenario_toml: ScenarioText
-    max_steps: StepNumber
-    robots: RobotIds
+    config: RunConfigBytes
+
+    def __post_init__(self) -> None:
+        _current_only(self)
+
+
+class RunResult(MessageBase, tag="result", frozen=True, eq=False):
+    """How a run went, as the paper counts it: the world's, on key `world/result`, once.
+
+    The one encoding of a result: msgpack on the bus, JSON (the same fields) on the world's
+    standard output, in the log's result record and in `pvfh-orchestrate --json`. Its sizes
+    are those of a run (one entry per robot at most), so no legal run exceeds them.
+
+    Attributes:
+        run_id: The run.
+        scenario: Scenario name.
+        policy: Policy name.
+        seed: Run seed.
+        measure: "goal" or "coverage".
+        success: Measure met within the cap (goal: every robot reached it).
+        steps: The measure's step (sim1: step of reaching the goal; sim2: step
+            of 80% coverage; sec3: the last robot's), None if not met.
+        robot_steps: Per robot, the step it reached the goal (goal scenarios).
+        final_coverage: Coverage ratio at the end.
+        steps_run: Steps actually run.
+        robots: Number of robots.
+        robots_lost: Robots lost during the run (each once, in id order).
+        losses: How many losses there were (a respawned robot can be lost again).
+        missed_deadlines: Commands that missed the step deadline.
+        failed: The run could not finish (e.g. the world died); a reason.
+        timings: Wall-clock seconds of the run, filled in by the orchestrator: `join_s` (start
+            to the first tick), `stepping_s` (first tick to the last), `wall_s` (the whole run).
+        log: The run's MCAP log, filled in by the runner.
+
+    Equality leaves out `timings` and `log`: two runs with the same seeds are the same run
+    however long they took and wherever they were logged.
+    """
+
+    KIND: ClassVar[str] = "result"
+    run_id: RunId
+    scenario: Text
     policy: Text
-    params: Overrides = ()
+    seed: Seed
+    measure: Text
+    success: bool
+    steps: StepNumber | None
+    robot_steps: Annotated[dict[RobotId, StepNumber], Meta(max_length=MAX_ITEMS)]
+    final_coverage: Finite
+    steps_run: StepNumber
+    robots: Annotated[int, Meta(ge=0, le=MAX_ITEMS)]
+    robots_lost: RobotIds = ()
+    losses: Annotated[int, Meta(ge=0)] = 0
+    missed_deadlines: Annotated[int, Meta(ge=0)] = 0
+    failed: Text | None = None
+    timings: Annotated[dict[Text, Finite], Meta(max_length=16)] = {}
+    log: Text | None = None
+
+    def __post_init__(self) -> None:
+        _current_only(self)
+
+    def _key(self) -> tuple[object, ...]:
+        return tuple(getattr(self, f) for f in self.__struct_fields__ if f not in ("timings", "log"))
+
+    def __eq__(self, other: object) -> bool:
+        return type(other) is RunResult and self._key() == other._key()
+
+    def __ne__(self, other: object) -> bool:  # msgspec's own would compare identities
+        return not self == other
+
+    __hash__ = None  # type: ignore[assignment]  # robot_steps is a dict
 
 
-Message = Pose | Command | Feedback | Tick | Event | RunInfo
-MESSAGE_TYPES: Final[tuple[type[Message], ...]] = (Pose, Command, Feedback, Tick, Event, RunInfo)
+Message = Pose | Command | Feedback | Tick | Event | RunInfo | RunResult
+MESSAGE_TYPES: Final[tuple[type[Message], ...]] = (Pose, Command, Feedback, Tick, Event, RunInfo, RunResult)
 KINDS: Final[dict[str, type[Message]]] = {cls.KIND: cls for cls in MESSAGE_TYPES}
 
 for _cls in MESSAGE_TYPES:

@@ -21,8 +21,8 @@ def run(app: typer.Typer, prog: str, argv: list[str] | None = None) -> NoReturn:
     """Run `app` as `prog`; usage errors become one line and exit 2."""
     try:
         code: Any = app(argv, prog_name=prog, standalone_mode=False)
-    except typer.Abort:
-        print("error: aborted", file=sys.stderr)
+    except (typer.Abort, KeyboardInterrupt):
+        print("error: interrupted (SIGINT)", file=sys.stderr)
         sys.exit(130)
     except Exception as exc:
         message = getattr(exc, "format_message", None)

@@ -9,27 +9,33 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pvfh_swarm.config.run import load_run_scenario
-from pvfh_swarm.orchestrator.logformat import RESULT_METADATA, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, result_record
+from pvfh_swarm.config.record import RunConfig, scenario_of
+from pvfh_swarm.orchestrator.logformat import (
+    RESULT_METADATA,
+    SCENARIO_ATTACHMENT,
+    SCENARIO_MEDIA_TYPE,
+    LoggedRun,
+    result_record,
+)
 from pvfh_swarm.orchestrator.recorder import McapRecorder
-from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import encode
-from pvfh_swarm.protocol.messages import Event, Feedback, Tick
-from pvfh_swarm.world.result import RunResult, result_json
+from pvfh_swarm.protocol.messages import Event, Feedback, RunResult, Tick
 
 
 def spec(
     scenario: str, policy: str, seed: int, max_steps: int | None = None, overrides: tuple[str, ...] = ()
-) -> RunSpec:
-    """An in-process run spec of a shipped scenario."""
-    s = load_run_scenario(scenario, overrides, None, max_steps)
-    return RunSpec(f"{scenario}-{policy}-s{seed}-hand", s, policy, seed, s.max_steps, "inproc", overrides)
+) -> RunConfig:
+    """A run of a shipped scenario, with the id the hand-made logs have."""
+    return RunConfig.from_scenario(
+        scenario, run_id=f"{scenario}-{policy}-s{seed}-hand", policy=policy, seed=seed, max_steps=max_steps,
+        overrides=overrides,
+    )  # fmt: skip
 
 
 def write_goal_log(
     path: Path,
-    run: RunSpec,
+    run: RunConfig,
     goal_step: int | None,
     steps_run: int,
     result: str = "metadata",
@@ -45,19 +51,21 @@ def write_goal_log(
         run: The run (its metadata and scenario attachment are logged).
         goal_step: The step the robot reaches the goal area, None for never.
         steps_run: The last step logged.
-        result: "metadata" (result record and final event), "event" (only the event) or
+        result: "metadata" (result record, result message and final event), "event" (only the
+            result message and the event) or
             "none" (neither: the analysis must recompute it).
         hostile: Pairs of undecodable payloads to add.
         started: Whether the world's `run_started` event is logged.
         failed: The result's `failed` reason; the final event is then `run_failed`, as the world sends it.
         world_killed_at: Log the orchestrator's `world_killed` event at this step.
     """
-    scen = run.scenario
+    scen = scenario_of(run)
     sx, sy = scen.start.place(scen.robots)[0]
     gx, gy = scen.goal.x_m, scen.goal.y_m
-    attachments = [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, scen.text.encode())]
+    attachments = [(SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE, run.scenario_toml.encode())]
     rid = run.run_id
-    with McapRecorder(path, run.metadata().to_record(), attachments) as rec:
+    logged = LoggedRun(run, "inproc", scen.measure, scen.coverage.target_ratio, "test")
+    with McapRecorder(path, logged.to_record(), attachments) as rec:
         t = 1
 
         def put(key: str, payload: bytes) -> None:
@@ -94,6 +102,7 @@ def write_goal_log(
         )
         if result in ("metadata", "event"):
             name = "run_finished" if failed is None else "run_failed"
-            put(keys.world_event(rid), encode(Event(step=steps_run, name=name, detail=result_json(res))))
+            put(keys.world_result(rid), encode(res))
+            put(keys.world_event(rid), encode(Event(step=steps_run, name=name)))
         if result == "metadata":
             rec.add_metadata(RESULT_METADATA, result_record(res))

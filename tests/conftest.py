@@ -6,13 +6,17 @@ import contextlib
 import importlib
 import json
 import os
+import re
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 import pytest
+
+from pvfh_swarm.config.record import RunConfig
 
 EXAMPLE_PLUGIN = Path(__file__).resolve().parents[1] / "examples" / "policy-plugin"
 """The example policy plugin (`wallfollow`), which the tests run like any policy."""
@@ -81,3 +85,18 @@ def no_leftover_processes() -> Iterator[None]:
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, 9)
     assert not left, f"processes left behind: {sorted(left)}"
+
+
+@pytest.fixture
+def make_config(request: pytest.FixtureRequest) -> Callable[..., RunConfig]:
+    """The tests' one builder of run records: `RunConfig.from_scenario` with a run id from the test's name.
+
+    `make_config("sim2", policy="vfh", robots=3, max_steps=20, overrides=[...], run_id="x")`.
+    """
+    default_id = "t-" + re.sub(r"[^A-Za-z0-9_-]+", "_", request.node.name)[-60:]
+
+    def make(scenario: str = "sim2", **kw: Any) -> RunConfig:
+        kw.setdefault("run_id", default_id)
+        return RunConfig.from_scenario(scenario, **kw)
+
+    return make

@@ -42,10 +42,10 @@ PROBE = textwrap.dedent(
     import pvfh_swarm.agent.cli  # the entry module, and everything it imports
     from pvfh_swarm.agent.brain import RobotBrain
     from pvfh_swarm.agent.policies import POLICY_NAMES
-    from pvfh_swarm.config.run import load_run_scenario
+    from pvfh_swarm.config.loader import load_scenario, with_robots
     from pvfh_swarm.protocol.messages import Contact, Feedback
 
-    scenario = load_run_scenario("sim2", robots=2)
+    scenario = with_robots(load_scenario("sim2"), 2)
     hit = Contact(x=1.0, y=1.1, bearing=1.5, d_star=0.02, nx=0.0, ny=-1.0)
     for policy in POLICY_NAMES:  # build every built-in brain and step it, with and without a contact
         brain = RobotBrain(1, policy, scenario, 7)

@@ -45,6 +45,7 @@ from pvfh_swarm.protocol.messages import (
     Message,
     Pose,
     RunInfo,
+    RunResult,
     Tick,
 )
 
@@ -76,8 +77,14 @@ def strategy(t: mi.Type) -> st.SearchStrategy[Any]:
         return st.one_of(*(strategy(member) for member in t.types))
     if isinstance(t, mi.NoneType):
         return st.none()
-    if isinstance(t, mi.StructType):
-        return st.builds(t.cls, **{f.name: strategy(f.type) for f in t.fields})
+    if isinstance(t, mi.BytesType):
+        return st.binary(max_size=min(t.max_length or MAX_ITEMS, 64))
+    if isinstance(t, mi.DictType):
+        cap = min(t.max_length or MAX_ITEMS, 8)
+        return st.dictionaries(strategy(t.key_type), strategy(t.value_type), max_size=cap)
+    if isinstance(t, mi.StructType):  # written at the current version (older ones are only read)
+        fields = {f.name: strategy(f.type) if f.name != "v" else st.just(PROTOCOL_VERSION) for f in t.fields}
+        return st.builds(t.cls, **fields)
     raise TypeError(f"no strategy for {t!r}")
 
 
@@ -100,11 +107,27 @@ def samples() -> list[Message]:
         ),
         Tick(step=7, coverage=0.42, live=(0, 1, 3), centre_x=10.0, centre_y=10.0),
         Event(step=7, name="robot_lost", robot=NO_ROBOT, detail="", value=12.5),
-        RunInfo("run-1", 42, "[field]\nsize_m = 20\n", 200, (0, 1), "pvfh", (("pvfh.sectors", "36"),)),
+        RunInfo(run_id="run-1", config=b"\x81\xa6run_id\xa5run-1"),
+        RunResult(
+            run_id="run-1",
+            scenario="sim1",
+            policy="pvfh",
+            seed=42,
+            measure="goal",
+            success=True,
+            steps=33,
+            robot_steps={0: 33, 2: 31},
+            final_coverage=0.25,
+            steps_run=33,
+            robots=3,
+            robots_lost=(1,),
+            losses=1,
+            timings={"wall_s": 1.5},
+        ),
     ]
 
 
-POSE, COMMAND, FEEDBACK, TICK, EVENT, RUN_INFO = range(6)  # indexes into samples()
+POSE, COMMAND, FEEDBACK, TICK, EVENT, RUN_INFO, RESULT = range(7)  # indexes into samples()
 
 
 def fields_of(cls: type[msgspec.Struct]) -> tuple[str, ...]:
@@ -113,7 +136,7 @@ def fields_of(cls: type[msgspec.Struct]) -> tuple[str, ...]:
 
 def wire(msg: Message) -> dict[str, Any]:
     """The unpacked map of a valid encoding, to tamper with."""
-    result: dict[str, Any] = msgpack.unpackb(encode(msg))
+    result: dict[str, Any] = msgpack.unpackb(encode(msg), strict_map_key=False)
     return result
 
 
@@ -146,7 +169,7 @@ def test_every_kind_has_a_sample() -> None:
 
 
 def test_kinds_are_the_wire_tags() -> None:
-    assert set(KINDS) == {"pose", "command", "feedback", "tick", "event", "run_info"}
+    assert set(KINDS) == {"pose", "command", "feedback", "tick", "event", "run_info", "result"}
     for kind, cls in KINDS.items():
         config = cls.__struct_config__
         assert (cls.KIND, config.tag, config.tag_field) == (kind, kind, "k")
@@ -202,8 +225,9 @@ def test_a_payload_from_another_writer_decodes() -> None:
 
 def test_decoded_types_are_plain_python() -> None:
     info = decode(encode(samples()[RUN_INFO]))
-    assert isinstance(info, RunInfo)
-    assert type(info.robots) is tuple and type(info.params) is tuple and type(info.params[0]) is tuple
+    assert isinstance(info, RunInfo) and type(info.config) is bytes
+    result = decode(encode(samples()[RESULT]))
+    assert isinstance(result, RunResult) and type(result.robots_lost) is tuple and result.robot_steps == {0: 33, 2: 31}
     raw = wire(Pose(robot=1, step=2, x=1.0, y=2.0, heading=0.0))
     raw.update(x=3, y=-4)  # ints are accepted for float fields...
     pose = decode(pack(raw))
@@ -267,11 +291,8 @@ def test_the_protocol_imports_neither_numpy_nor_msgpack() -> None:
             "feedback.contact.d_star: expected a finite float",
         ),
         (Feedback(1, 1, 0.0, 0.0, 0.0, 0.0, 0.0, True, (1, 2)), "feedback.contact: expected a map or nil, got array"),  # type: ignore[arg-type]
-        (RunInfo("bad id!", 1, "", 1, (), "pvfh"), "run_info.run_id: expected a run id"),
-        (RunInfo("r", 1, "", 1, (), "pvfh", (("a", "b", "c"),)), "run_info.params[0]: expected array of length 2"),  # type: ignore[arg-type]
-        (RunInfo("r", -1, "", 1, (), "pvfh"), "run_info.seed: expected int >= 0"),
-        (RunInfo("r", 2**64, "", 1, (), "pvfh"), "run_info.seed: can't serialize ints"),
-        (RunInfo("r", 1, "x" * (MAX_SCENARIO_CHARS + 1), 1, (), "p"), "run_info.scenario_toml: expected str of length"),
+        (RunInfo(run_id="bad id!", config=b""), "run_info.run_id: expected a run id"),
+        (RunInfo(run_id="r", config="text"), "run_info.config: expected bytes, got str"),  # type: ignore[arg-type]
         (Pose(robot=1, step=1, x=0.0, y=0.0, heading=0.0, v=1), "pose: unsupported protocol version 1"),  # type: ignore[arg-type]
     ],
 )
@@ -286,7 +307,7 @@ def test_encode_rejects_non_messages_and_oversize_payloads() -> None:
         encode({"k": "pose"})  # type: ignore[arg-type]
     with pytest.raises(EncodeError, match="not a protocol message: Contact"):
         encode(Contact(0.0, 0.0, 0.0, 0.0, 0.0, 1.0))  # type: ignore[arg-type]
-    wide = RunInfo("r", 1, "€" * MAX_SCENARIO_CHARS, 1, (), "p")  # within the character limit, 1.5 MiB of UTF-8
+    wide = RunInfo(run_id="r", config=b"x" * (2 * MAX_SCENARIO_CHARS))  # within the field's limit, over the payload's
     with pytest.raises(EncodeError, match=r"run_info: encoded size \d+ bytes, over the limit of 1048576"):
         encode(wide)
 
@@ -339,12 +360,18 @@ def test_rejects_other_versions() -> None:
     raw = wire(samples()[POSE])
     del raw["v"]
     rejects(pack(raw), "pose: missing protocol version 'v'")
-    for version in (1, 3, 0, -1, True, "2", 2.0, None, [2]):
+    for version in (1, 4, 0, -1, True, "3", 3.0, None, [3]):
         raw["v"] = version
         rejects(pack(raw), f"pose: unsupported protocol version {version!r} (expected {PROTOCOL_VERSION})")
+    raw["v"] = 2  # the kinds unchanged since version 2 read as it wrote them (old logs)
+    assert decode(pack(raw)) == msgspec.structs.replace(samples()[POSE], v=2)
+    for index in (RUN_INFO, RESULT):  # changed in version 3: only that
+        new = wire(samples()[index])
+        new["v"] = 2
+        rejects(pack(new), f"unsupported protocol version 2 (expected {PROTOCOL_VERSION})")
     # A payload exactly as version 1 wrote it: the envelope first, then the fields.
     old = pack({"v": 1, "k": "pose", "robot": 3, "step": 7, "x": 1.5, "y": 2.5, "heading": -1.0})
-    rejects(old, "pose: unsupported protocol version 1 (expected 2)")
+    rejects(old, f"pose: unsupported protocol version 1 (expected {PROTOCOL_VERSION})")
     with pytest.raises(DecodeError, match="unsupported protocol version 1"):
         codec.POSE.decode(old)
 
@@ -409,8 +436,8 @@ def test_defaulted_fields_are_still_required_on_the_wire() -> None:
         with pytest.raises(DecodeError, match=f"event: missing field\\(s\\) '{name}'"):
             codec.EVENT.decode(pack(raw))
     raw = wire(samples()[RUN_INFO])
-    del raw["params"]
-    rejects(pack(raw), "run_info: missing field(s) 'params'")
+    del raw["config"]
+    rejects(pack(raw), "run_info: missing field(s) 'config'")
 
 
 @pytest.mark.parametrize(
@@ -457,16 +484,14 @@ def test_defaulted_fields_are_still_required_on_the_wire() -> None:
         (RUN_INFO, "run_id", "abc\n", "run_info.run_id: expected a run id"),
         (RUN_INFO, "run_id", "", "run_info.run_id: expected a run id"),
         (RUN_INFO, "run_id", "r" * 65, "run_info.run_id: expected a run id"),
-        (RUN_INFO, "seed", -1, "run_info.seed: expected int >= 0"),
-        (RUN_INFO, "seed", 1.5, "run_info.seed: expected int, got float"),
-        (RUN_INFO, "max_steps", 2**31, "run_info.max_steps: expected int <= 2147483647"),
-        (RUN_INFO, "scenario_toml", "x" * (MAX_SCENARIO_CHARS + 1), "run_info.scenario_toml: expected str of length"),
-        (RUN_INFO, "params", [["a", "b", "c"]], "run_info.params[0]: expected array of length 2, got 3"),
-        (RUN_INFO, "params", [["a", 1]], "run_info.params[0][1]: expected str, got int"),
-        (RUN_INFO, "params", [["a", "b"]] * (MAX_ITEMS + 1), "run_info.params: expected array of length <= 4096"),
-        (RUN_INFO, "params", [["x" * (MAX_STR_CHARS + 1), "b"]], "run_info.params[0][0]: expected str of length"),
-        (RUN_INFO, "robots", [0, -1], "run_info.robots[1]: expected int >= 0"),
-        (RUN_INFO, "policy", b"pvfh", "run_info.policy: expected str, got bytes"),
+        (RUN_INFO, "config", "text", "run_info.config: expected bytes, got str"),
+        (RESULT, "seed", -1, "result.seed: expected int >= 0"),
+        (RESULT, "steps", -1, "result.steps: expected int >= 0"),
+        (RESULT, "robot_steps", {"a": 1}, "result.robot_steps"),
+        (RESULT, "robot_steps", {i: 1 for i in range(MAX_ITEMS + 1)}, "result.robot_steps: expected a map of length"),
+        (RESULT, "final_coverage", math.nan, "result.final_coverage: expected a finite float"),
+        (RESULT, "failed", "x" * (MAX_STR_CHARS + 1), "result.failed: expected str of length"),
+        (RESULT, "robots_lost", [0, -1], "result.robots_lost[1]: expected int >= 0"),
     ],
 )
 def test_rejects_bad_field_values(index: int, field: str, value: object, fragment: str) -> None:
@@ -526,8 +551,12 @@ def test_limits_at_the_edges_are_accepted() -> None:
     edge = Pose(robot=2**31 - 1, step=2**31 - 1, x=-FLOAT_MAX, y=FLOAT_MAX, heading=-0.0)
     assert decode(encode(edge)) == edge
     assert decode(encode(Command(robot=0, step=0, heading=0.0, distance=0.0, avoid=True))).distance == 0.0  # type: ignore[union-attr]
-    big = RunInfo("r" * 64, 2**64 - 1, "x" * MAX_SCENARIO_CHARS, 2**31 - 1, tuple(range(MAX_ITEMS)), "p")
+    big = RunInfo(run_id="r" * 64, config=b"x" * MAX_SCENARIO_CHARS)
     assert decode(encode(big)) == big
+    most = msgspec.structs.replace(
+        samples()[RESULT], seed=2**64 - 1, robots=MAX_ITEMS, robot_steps={r: 2**31 - 1 for r in range(MAX_ITEMS)}
+    )
+    assert decode(encode(most)) == most
     assert decode(encode(Event(step=0, name="run_started", robot=NO_ROBOT))) == Event(0, "run_started")
     for name in EVENT_NAMES:
         assert decode(encode(Event(step=0, name=name))) == Event(0, name)
@@ -539,7 +568,7 @@ def test_limits_at_the_edges_are_accepted() -> None:
 
 
 def test_one_typed_decoder_per_kind() -> None:
-    constants = [codec.POSE, codec.COMMAND, codec.FEEDBACK, codec.TICK, codec.EVENT, codec.RUN_INFO]
+    constants = [codec.POSE, codec.COMMAND, codec.FEEDBACK, codec.TICK, codec.EVENT, codec.RUN_INFO, codec.RESULT]
     for cls, constant in zip(MESSAGE_TYPES, constants, strict=True):
         assert codec.decoder(cls) is constant and constant.cls is cls
     with pytest.raises(TypeError, match="not a message kind"):

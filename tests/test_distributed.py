@@ -7,7 +7,6 @@ over Zenoh as in one process, with no deadline missed.
 
 from __future__ import annotations
 
-import dataclasses
 import subprocess
 import sys
 import threading
@@ -20,23 +19,22 @@ import msgpack
 import pytest
 
 from pvfh_swarm.config.faults import FaultPlan, KillPlan
-from pvfh_swarm.config.run import load_run_scenario
-from pvfh_swarm.orchestrator.distributed import run_distributed
-from pvfh_swarm.orchestrator.inproc import run_logged
+from pvfh_swarm.config.record import RunConfig
+from pvfh_swarm.orchestrator import runner
 from pvfh_swarm.orchestrator.logread import read_log
 from pvfh_swarm.orchestrator.observer import RunObserver
-from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.orchestrator.runner import InProc, Zenoh
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
-from pvfh_swarm.protocol.messages import PROTOCOL_VERSION, Command, Event, Feedback, Message, Pose, Tick
+from pvfh_swarm.protocol.messages import PROTOCOL_VERSION, Command, Event, Feedback, Message, Pose, RunResult, Tick
 from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(240)]
 
 
-def spec(scenario: str, policy: str, seed: int, transport: str, run_id: str, **kw: int) -> RunSpec:
-    s = load_run_scenario(scenario, robots=kw.get("robots"), max_steps=kw.get("max_steps"))
-    return RunSpec(run_id, s, policy, seed, s.max_steps, transport)
+def spec(scenario: str, policy: str, seed: int, run_id: str, **kw: object) -> RunConfig:
+    """A run of a shipped scenario (the tests' run records are `RunConfig.from_scenario`'s)."""
+    return RunConfig.from_scenario(scenario, run_id=run_id, policy=policy, seed=seed, **kw)  # type: ignore[arg-type]
 
 
 def decoded(path: Path) -> Iterator[tuple[str, Message]]:
@@ -71,11 +69,11 @@ def events(path: Path) -> list[Event]:
 def test_distributed_run_equals_inproc_run(
     tmp_path: Path, scenario: str, policy: str, seed: int, max_steps: int | None
 ) -> None:
-    kw = {"max_steps": max_steps} if max_steps else {}
-    a = spec(scenario, policy, seed, "inproc", "eqa", **kw)
-    b = spec(scenario, policy, seed, "zenoh", "eqb", **kw)
-    ra = run_logged(a, tmp_path / "a.mcap")
-    rb = run_distributed(b, tmp_path / "b.mcap")
+    """One run record, both transports, through the one runner: the same run, message for message."""
+    config = spec(scenario, policy, seed, "eq", max_steps=max_steps)
+    ra = runner.run(config, InProc(), tmp_path / "a.mcap")
+    rb = runner.run(config, Zenoh(), tmp_path / "b.mcap")
+    assert ra == rb
     assert rb.failed is None
     assert rb.missed_deadlines == 0
     assert not [e for e in events(tmp_path / "b.mcap") if e.name == "deadline_missed"]
@@ -93,9 +91,8 @@ def test_distributed_run_equals_inproc_run(
 def test_malformed_payloads_are_dropped_and_the_run_is_unchanged(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     run = "hostile"
-    b = spec("sim2", "pvfh", 7, "zenoh", run, max_steps=40)
-    a = spec("sim2", "pvfh", 7, "inproc", "calm", max_steps=40)
-    ra = run_logged(a, tmp_path / "a.mcap")
+    b = spec("sim2", "pvfh", 7, run, max_steps=40)
+    ra = runner.run(b, InProc(), tmp_path / "a.mcap")
     garbage = [
         b"",
         b"\xc1",  # never valid msgpack
@@ -138,7 +135,7 @@ def test_malformed_payloads_are_dropped_and_the_run_is_unchanged(tmp_path: Path)
 
     t = threading.Thread(target=inject, daemon=True)
     t.start()
-    rb = run_distributed(b, tmp_path / "b.mcap", listen=endpoint)
+    rb = runner.run(b, Zenoh(listen=endpoint), tmp_path / "b.mcap")
     t.join(30)
     assert done.is_set() and sent[0] > 0
     assert rb.failed is None and rb.missed_deadlines == 0
@@ -153,11 +150,9 @@ def test_malformed_payloads_are_dropped_and_the_run_is_unchanged(tmp_path: Path)
 def test_planned_losses_are_the_same_in_both_modes(tmp_path: Path, respawn: bool) -> None:
     """A killed (and respawned) robot: same losses at the same steps, same messages, over Zenoh as in memory."""
     plan = FaultPlan(kills=(KillPlan(robot=2, step=10),), respawn=respawn)
-    s = load_run_scenario("sim2", ["coverage.target_ratio=1.0"], 4, 40)
-    a = RunSpec("kia", s, "pvfh", 2, 40, "inproc", ("coverage.target_ratio=1.0",), plan)
-    b = dataclasses.replace(a, run_id="kib", transport="zenoh")
-    ra = run_logged(a, tmp_path / "a.mcap")
-    rb = run_distributed(b, tmp_path / "b.mcap")
+    a = spec("sim2", "pvfh", 2, "ki", robots=4, max_steps=40, overrides=["coverage.target_ratio=1.0"], faults=plan)
+    ra = runner.run(a, InProc(), tmp_path / "a.mcap")
+    rb = runner.run(a, Zenoh(), tmp_path / "b.mcap")
     assert rb.failed is None and ra.failed is None
     assert ra.robots_lost == rb.robots_lost == (2,)
     assert (ra.final_coverage, ra.steps_run) == (rb.final_coverage, rb.steps_run)
@@ -179,7 +174,7 @@ def test_late_joiner_is_waited_for(tmp_path: Path) -> None:
     """The world waits, through liveliness, for an agent that starts late (here: by hand)."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     run = "late"
-    b = spec("sim1", "pvfh", 1, "zenoh", run, max_steps=5)
+    b = spec("sim1", "pvfh", 1, run, max_steps=5)
     procs: list[subprocess.Popen[bytes]] = []
 
     def start_late() -> None:
@@ -195,7 +190,7 @@ def test_late_joiner_is_waited_for(tmp_path: Path) -> None:
     t = threading.Thread(target=start_late, daemon=True)
     t.start()
     try:
-        rb = run_distributed(b, tmp_path / "b.mcap", listen=endpoint, external_agents=1)
+        rb = runner.run(b, Zenoh(listen=endpoint, boards=1), tmp_path / "b.mcap")
         t.join(30)
         assert procs, "the late agent was never started"
         assert procs[0].wait(30) == 0
@@ -215,10 +210,15 @@ def test_the_observer_waits_for_final_answers_the_finishing_event_overtook() -> 
     run = "overtaken"
     got: list[str] = []
     observer = RunObserver(run, lambda key, _p, _ns: got.append(key), robots=2)
-    end = Event(step=7, name="run_finished", detail="{}", value=2.0)
+    end = Event(step=7, name="run_finished", value=2.0)
+    result = RunResult(
+        run_id=run, scenario="sim2", policy="pvfh", seed=1, measure="coverage", success=False, steps=None,
+        robot_steps={}, final_coverage=0.1, steps_run=7, robots=2,
+    )  # fmt: skip
     observer.on_sample(keys.command(run, 0), encode(Command(robot=0, step=8, heading=0.0, distance=1.0, avoid=False)))
+    observer.on_sample(keys.world_result(run), encode(result))
     observer.on_sample(keys.world_event(run), encode(end))
-    assert observer.wait_final("{}", 1.0)
+    assert observer.wait_final(result, 1.0) == end
     assert not observer.wait_answers(8, 2, 0.05)  # robot 1's answer is still on its way
     late = encode(Command(robot=1, step=8, heading=0.0, distance=1.0, avoid=False))
     timer = threading.Timer(0.1, observer.on_sample, (keys.command(run, 1), late))

@@ -15,7 +15,7 @@ from pvfh_swarm.analysis.experiment import app
 from pvfh_swarm.analysis.jobs import Job, check_jobs, log_complete, parse_shard, shard, spec_jobs
 from pvfh_swarm.analysis.spec import load_spec
 from pvfh_swarm.analysis.sweep import PAPER_SIGMA_DELTA_M
-from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.loader import load_scenario
 
 SIM = ("backstep", "stress", "vfh", "pvfh")
 SEC3 = ("stress", "none")
@@ -28,7 +28,7 @@ def the_paper_job_list(runs: int) -> list[tuple[str, str, str, int, tuple[str, .
     cells += [("main", s, p, ()) for s in ("sim1", "sim2") for p in SIM]
     cells += [("ablation", s, "pvfh", o) for s in ("sim1", "sim2") for o in ABLATION]
     for scen, policies in (("sim1", SIM), ("sec3", SEC3)):
-        calibrated = load_run_scenario(scen).walk.sigma_r_m
+        calibrated = load_scenario(scen).walk.sigma_r_m
         for v in (calibrated - PAPER_SIGMA_DELTA_M, calibrated + PAPER_SIGMA_DELTA_M):
             cells += [("sweep", scen, p, (f"walk.sigma_r_m={v!r}",)) for p in policies]
     return [(part, s, p, seed, o) for part, s, p, o in cells for seed in range(1, runs + 1)]
@@ -91,7 +91,7 @@ def test_the_paper_specs_sigma_sweep_is_the_calibrated_value_plus_minus_one_metr
         s: [v for point in p.points for _, v in point] for p in spec.parts if p.name == "sweep" for s in p.scenarios
     }
     for scen, values in sweep.items():
-        calibrated = load_run_scenario(scen).walk.sigma_r_m
+        calibrated = load_scenario(scen).walk.sigma_r_m
         assert values == [calibrated - PAPER_SIGMA_DELTA_M, calibrated + PAPER_SIGMA_DELTA_M]
 
 

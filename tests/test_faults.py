@@ -13,21 +13,25 @@ from pathlib import Path
 import pytest
 
 from pvfh_swarm.config.faults import NO_FAULTS, WORLD, FaultPlan, KillPlan
-from pvfh_swarm.config.run import load_run_scenario
-from pvfh_swarm.orchestrator.distributed import run_distributed
+from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.orchestrator.logread import read_log
-from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.orchestrator.runner import InProc, Zenoh, run
 from pvfh_swarm.protocol.codec import DecodeError, decode
-from pvfh_swarm.protocol.messages import Event
+from pvfh_swarm.protocol.messages import Event, RunResult
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(240)]
 
 
 def spec(
     run_id: str, robots: int, max_steps: int, overrides: tuple[str, ...] = (), faults: FaultPlan = NO_FAULTS
-) -> RunSpec:
-    s = load_run_scenario("sim2", overrides, robots, max_steps)
-    return RunSpec(run_id, s, "pvfh", 3, s.max_steps, "zenoh", overrides, faults)
+) -> RunConfig:
+    return RunConfig.from_scenario(
+        "sim2", run_id=run_id, robots=robots, max_steps=max_steps, overrides=overrides, seed=3, faults=faults
+    )
+
+
+def run_distributed(config: RunConfig, path: Path) -> RunResult:
+    return run(config, Zenoh(), path)
 
 
 def events(path: Path) -> list[tuple[int, Event]]:
@@ -134,6 +138,42 @@ def test_world_death_fails_the_run_and_agents_exit(tmp_path: Path) -> None:
     assert not log.truncated and log.messages
     text = (tmp_path / "w.log").read_text()
     assert text.count("the world disappeared") == 3, text[-2000:]
+    assert last_tick(tmp_path / "w.mcap") == 10 == r.steps_run
+
+
+def last_tick(path: Path) -> int:
+    ticks = [m.step for m in (decode(r.payload) for r in read_log(path).messages if r.topic.endswith("/world/step"))]
+    return max(t for t in ticks if isinstance(t, int))
+
+
+@pytest.mark.parametrize("transport", ["inproc", "zenoh"])
+def test_kill_world_at_30_ends_the_log_at_step_30(tmp_path: Path, transport: str) -> None:
+    """The world is told its own death: it stops dead at step 30, and the result says so truly."""
+    argv = [sys.executable, "-m", "pvfh_swarm.orchestrator.cli", "--robots", "5", "--kill", "world@30"]
+    argv += ["--set", "coverage.target_ratio=1.0", "--out", str(tmp_path), "--run-id", "wk", "--json"]
+    done = subprocess.run(
+        [*argv, *(["--inproc"] if transport == "inproc" else [])], capture_output=True, text=True, timeout=180
+    )
+    assert done.returncode == 1, done.stderr
+    row = json.loads(done.stdout.strip().splitlines()[-1])
+    assert row["failed"] == "the world was killed at step 30 (--kill world@30)" and row["steps_run"] == 30
+    assert last_tick(tmp_path / "wk.mcap") == 30
+    feedback_steps = [
+        m.step
+        for m in (decode(r.payload) for r in read_log(tmp_path / "wk.mcap").messages if r.topic.endswith("/contact"))
+    ]
+    assert max(feedback_steps) == 30  # no feedback for a step the world never resolved
+
+
+def test_a_planned_robot_loss_lands_at_its_step_in_both_transports(tmp_path: Path) -> None:
+    config = spec("rk", 4, 30, ("coverage.target_ratio=1.0",), FaultPlan(kills=(KillPlan(1, 12),)))
+    for transport, name in ((InProc(), "a.mcap"), (Zenoh(), "b.mcap")):
+        r = run(config, transport, tmp_path / name)
+        assert r.failed is None and r.robots_lost == (1,)
+        lost = [(e.step, e.robot) for _, e in events(tmp_path / name) if e.name == "robot_lost"]
+        assert lost == [(12, 1)]
+        poses = [decode(x.payload) for x in read_log(tmp_path / name).messages if x.topic.endswith("robot/1/pose")]
+        assert max(p.step for p in poses) == 11  # type: ignore[union-attr]
 
 
 def test_sigterm_to_the_orchestrator_stops_every_child_and_keeps_the_log(tmp_path: Path) -> None:

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.loader import load_scenario
+from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.orchestrator.channels import (
     CHANNELS,
     COVERAGE_TOPIC,
@@ -23,10 +24,9 @@ from pvfh_swarm.orchestrator.channels import (
     SCENE_TOPIC,
     TICK_TOPIC,
 )
-from pvfh_swarm.orchestrator.distributed import run_distributed
 from pvfh_swarm.orchestrator.foxglove import FILE_COVERAGE_EVERY
 from pvfh_swarm.orchestrator.inproc import run_logged
-from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.orchestrator.runner import Zenoh, run
 from pvfh_swarm.orchestrator.scene import decode_grid, grid_cells
 from pvfh_swarm.world.coverage import CoverageGrid
 
@@ -79,14 +79,13 @@ def check(path: Path, robots: int, steps: int, obstacles: int, final_coverage: f
 
 
 def free_cells() -> int:
-    s = load_run_scenario("sim2", robots=None, max_steps=None)
+    s = load_scenario("sim2")
     return CoverageGrid(s.field, s.coverage, s.obstacles).free_count
 
 
 def test_inproc_log_has_foxglove_channels(tmp_path: Path) -> None:
-    s = load_run_scenario("sim2", robots=None, max_steps=25)
-    r = run_logged(RunSpec("fox", s, "pvfh", 1, 25, "inproc"), tmp_path / "f.mcap")
-    frames = check(tmp_path / "f.mcap", 10, r.steps_run, len(s.obstacles), r.final_coverage)
+    r = run_logged(RunConfig.from_scenario("sim2", run_id="fox", max_steps=25), tmp_path / "f.mcap")
+    frames = check(tmp_path / "f.mcap", 10, r.steps_run, len(load_scenario("sim2").obstacles), r.final_coverage)
     contacts = [e for _, m in frames[SCENE_TOPIC] for e in m["entities"] if e["id"] == "contacts"]
     assert len(contacts) == r.steps_run + 1 and any(e["spheres"] for e in contacts)  # sim2 has obstacles to hit
     assert all(len(e["spheres"]) == len(e["arrows"]) for e in contacts)
@@ -95,21 +94,19 @@ def test_inproc_log_has_foxglove_channels(tmp_path: Path) -> None:
 @pytest.mark.usefixtures("no_leftover_processes")
 @pytest.mark.timeout(120)
 def test_distributed_log_has_foxglove_channels(tmp_path: Path) -> None:
-    s = load_run_scenario("sim2", robots=3, max_steps=10)
-    r = run_distributed(RunSpec("foxd", s, "vfh", 1, 10, "zenoh"), tmp_path / "f.mcap")
+    s = RunConfig.from_scenario("sim2", run_id="foxd", policy="vfh", robots=3, max_steps=10)
+    r = run(s, Zenoh(), tmp_path / "f.mcap")
     assert r.failed is None
-    check(tmp_path / "f.mcap", 3, 10, len(s.obstacles), r.final_coverage)
+    check(tmp_path / "f.mcap", 3, 10, len(load_scenario("sim2").obstacles), r.final_coverage)
 
 
 def test_the_file_side_needs_no_foxglove_sdk(tmp_path: Path) -> None:
     code = (
         "import sys; sys.modules['foxglove'] = None\n"
         "from pathlib import Path\n"
-        "from pvfh_swarm.config.run import load_run_scenario\n"
-        "from pvfh_swarm.orchestrator.inproc import run_logged\n"
-        "from pvfh_swarm.orchestrator.runspec import RunSpec\n"
-        "s = load_run_scenario('sim2', robots=2, max_steps=5)\n"
-        f"run_logged(RunSpec('nosdk', s, 'pvfh', 1, 5, 'inproc'), Path({str(tmp_path / 'n.mcap')!r}))\n"
+        "from pvfh_swarm import RunConfig, run\n"
+        "s = RunConfig.from_scenario('sim2', run_id='nosdk', robots=2, max_steps=5)\n"
+        f"run(s, log=Path({str(tmp_path / 'n.mcap')!r}))\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
     channels, frames = foxglove_view(tmp_path / "n.mcap")

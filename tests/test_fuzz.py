@@ -17,10 +17,8 @@ import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from pvfh_swarm.config.run import load_run_scenario
-from pvfh_swarm.orchestrator.distributed import run_distributed
-from pvfh_swarm.orchestrator.inproc import run_inproc
-from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.config.record import RunConfig
+from pvfh_swarm.orchestrator.runner import InProc, Zenoh, run
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
 from pvfh_swarm.protocol.messages import KINDS, PROTOCOL_VERSION, Command, Event, Feedback, Pose
@@ -103,16 +101,16 @@ def test_fuzzed_run_is_unchanged(tmp_path_factory: pytest.TempPathFactory, corpu
     corpus = [p for p in corpus if not is_spoof(p)]
     tmp = tmp_path_factory.mktemp("fuzz")
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    run = "fuzz"
-    s = load_run_scenario("sim2", robots=4, max_steps=30)
-    calm = run_inproc(RunSpec("calm", s, "stress", 11, 30, "inproc"))
+    run_id = "fuzz"
+    s = RunConfig.from_scenario("sim2", run_id=run_id, policy="stress", seed=11, robots=4, max_steps=30)
+    calm = run(s, InProc(), tmp / "calm.mcap")
     targets = [
-        keys.command(run, 0),  # world
-        keys.pose(run, 1),  # world
-        keys.robot_event(run, 2),  # world
-        keys.command(run, 77),  # world, an unknown robot
-        keys.contact(run, 0),  # agent 0
-        keys.world_event(run),  # every agent
+        keys.command(run_id, 0),  # world
+        keys.pose(run_id, 1),  # world
+        keys.robot_event(run_id, 2),  # world
+        keys.command(run_id, 77),  # world, an unknown robot
+        keys.contact(run_id, 0),  # agent 0
+        keys.world_event(run_id),  # every agent
     ]
     stop = threading.Event()
     sent = [0]
@@ -120,7 +118,7 @@ def test_fuzzed_run_is_unchanged(tmp_path_factory: pytest.TempPathFactory, corpu
     def flood() -> None:
         with ZenohBus(zenoh_config("client", connect=[endpoint], connect_timeout_ms=30_000)) as bus:
             ticking = threading.Event()
-            bus.subscribe(keys.tick(run), lambda _k, _p: ticking.set())
+            bus.subscribe(keys.tick(run_id), lambda _k, _p: ticking.set())
             if not ticking.wait(60):
                 return
             for payload in corpus:
@@ -133,7 +131,7 @@ def test_fuzzed_run_is_unchanged(tmp_path_factory: pytest.TempPathFactory, corpu
     t = threading.Thread(target=flood, daemon=True)
     t.start()
     try:
-        r = run_distributed(RunSpec(run, s, "stress", 11, 30, "zenoh"), tmp / "f.mcap", listen=endpoint)
+        r = run(s, Zenoh(listen=endpoint), tmp / "f.mcap")
     finally:
         stop.set()
         t.join(30)

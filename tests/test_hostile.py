@@ -8,7 +8,6 @@ written, the killed world in memory).
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import signal
 import socket
@@ -19,30 +18,46 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import msgspec
 import pytest
 from test_distributed import events
 
 from pvfh_swarm.analysis.reading import read_run
 from pvfh_swarm.config.faults import WORLD, FaultPlan, KillPlan
-from pvfh_swarm.config.run import load_run_scenario
-from pvfh_swarm.orchestrator.distributed import run_distributed
-from pvfh_swarm.orchestrator.inproc import run_logged
+from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.orchestrator.logread import read_log
-from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.orchestrator.runner import InProc, Zenoh, run
+from pvfh_swarm.orchestrator.runs import OnTick, failed_result
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import decode, encode
-from pvfh_swarm.protocol.messages import Event, Feedback, Tick
+from pvfh_swarm.protocol.messages import Event, Feedback, RunResult, Tick
 from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
-from pvfh_swarm.world.result import result_json
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(240)]
 
 NEVER = ("coverage.target_ratio=1.0",)
 
 
-def spec(run_id: str, robots: int, max_steps: int, transport: str = "zenoh", **kw: object) -> RunSpec:
-    s = load_run_scenario("sim2", NEVER, robots, max_steps)
-    return RunSpec(run_id, s, "pvfh", 3, max_steps, transport, NEVER, **kw)  # type: ignore[arg-type]
+def spec(run_id: str, robots: int, max_steps: int, **kw: object) -> RunConfig:
+    return RunConfig.from_scenario(
+        "sim2",
+        run_id=run_id,
+        robots=robots,
+        max_steps=max_steps,
+        seed=3,
+        overrides=NEVER,
+        **kw,  # type: ignore[arg-type]
+    )
+
+
+def run_distributed(
+    config: RunConfig, path: Path, listen: str | None = None, on_tick: OnTick | None = None
+) -> RunResult:
+    return run(config, Zenoh(listen=listen), path, on_tick=on_tick)
+
+
+def run_logged(config: RunConfig, path: Path, on_tick: OnTick | None = None) -> RunResult:
+    return run(config, InProc(), path, on_tick=on_tick)
 
 
 def attacker(endpoint: str, run: str, act: Callable[[ZenohBus, Tick], bool]) -> threading.Thread:
@@ -68,12 +83,15 @@ def test_a_forged_run_finished_is_not_the_result(tmp_path: Path) -> None:
     """1: a valid-looking run_finished on the bus (success at step 5) neither ends the run nor becomes its result."""
     endpoint, run = f"tcp/127.0.0.1:{free_tcp_port()}", "forged-end"
     s = spec(run, 4, 300)  # long enough that the forged event lands mid-run
-    fake = dataclasses.replace(s.failed("x"), success=True, steps=5, steps_run=5, failed=None)
+    fake = msgspec.structs.replace(
+        failed_result(s, scenario_of(s), "x"), success=True, steps=5, steps_run=5, failed=None
+    )
 
     def forge(bus: ZenohBus, tick: Tick) -> bool:
         if tick.step < 5:
             return False
-        forged = encode(Event(step=tick.step, name="run_finished", detail=result_json(fake)))
+        forged = encode(Event(step=tick.step, name="run_finished"))
+        bus.publish(keys.world_result(run), encode(msgspec.structs.replace(fake, steps_run=tick.step)))
         bus.publish(keys.world_event(run), forged)  # what observers and the orchestrator follow
         bus.publish(keys.world_end(run), forged)  # what the agents follow
         return True
@@ -82,7 +100,8 @@ def test_a_forged_run_finished_is_not_the_result(tmp_path: Path) -> None:
     result = run_distributed(s, tmp_path / "f.mcap", listen=endpoint)
     t.join(30)
     assert result.failed is None and result.steps_run == 300 and not result.success
-    assert "ignored a forged run_finished" in (tmp_path / "f.log").read_text()
+    text = (tmp_path / "f.log").read_text()
+    assert "ignored a run_finished" in text and "ignored a result" in text
     row = read_run(tmp_path / "f.mcap")[0]
     assert row.steps_run == 300 and not row.success and row.failure is None
     assert result.robots_lost == ()  # no agent took the forged event for the end
@@ -91,7 +110,7 @@ def test_a_forged_run_finished_is_not_the_result(tmp_path: Path) -> None:
 def test_a_burst_of_forged_feedback_keeps_a_robot_out_for_at_most_a_deadline(tmp_path: Path) -> None:
     """6: feedback for every future step, sent to robot 3 at once; it resynchronises to the world's repeat."""
     endpoint, run = f"tcp/127.0.0.1:{free_tcp_port()}", "forged-fb"
-    s = dataclasses.replace(spec(run, 4, 300), step_deadline_s=1.0)  # long enough that the burst lands mid-run
+    s = spec(run, 4, 300, step_deadline_s=1.0)  # long enough that the burst lands mid-run
 
     def burst(bus: ZenohBus, tick: Tick) -> bool:
         if tick.step < 3:
@@ -153,7 +172,7 @@ def _full_disk_at(path: Path, step: int) -> Callable[[Tick], None]:
 def test_a_log_that_cannot_be_written_ends_the_run_at_once(tmp_path: Path, mode: str) -> None:
     """7: the disk fills mid-run: the run fails with the cause, every node stops, what was written stays readable."""
     path = tmp_path / "full.mcap"
-    s = spec("full", 3, 100_000, mode)
+    s = spec("full", 3, 100_000)
     hook = _full_disk_at(path, 20)
     t0 = time.monotonic()
     result = run_logged(s, path, hook) if mode == "inproc" else run_distributed(s, path, on_tick=hook)
@@ -226,10 +245,10 @@ def test_inproc_on_a_signal_exits_1_with_a_failed_line(tmp_path: Path, sig: sign
 def test_chaos_is_reproducible_and_the_same_in_both_modes(tmp_path: Path) -> None:
     """5: chaos kills are drawn from the seed by step: same seed, same losses, same result, in memory and over Zenoh."""
     plan = FaultPlan(chaos_rate=0.02)
-    a = spec("chaos-a", 6, 60, "inproc", faults=plan)
+    a = spec("chaos-a", 6, 60, faults=plan)
     first = run_logged(a, tmp_path / "a1.mcap")
     again = run_logged(a, tmp_path / "a2.mcap")
-    over_zenoh = run_distributed(dataclasses.replace(a, run_id="chaos-b", transport="zenoh"), tmp_path / "b.mcap")
+    over_zenoh = run_distributed(a.replace(run_id="chaos-b"), tmp_path / "b.mcap")
     assert first.robots_lost, "the seed was meant to lose robots"
     for other in (again, over_zenoh):
         assert (other.robots_lost, other.final_coverage, other.steps_run) == (
@@ -243,7 +262,7 @@ def test_chaos_is_reproducible_and_the_same_in_both_modes(tmp_path: Path) -> Non
 
 def test_a_killed_world_is_a_failed_run_for_the_analyser(tmp_path: Path) -> None:
     """3: --kill world@5, in memory: the run fails, and pvfh-analyze counts it as failed, not as a 0% run."""
-    s = spec("wk", 3, 50, "inproc", faults=FaultPlan(kills=(KillPlan(WORLD, 5),)))
+    s = spec("wk", 3, 50, faults=FaultPlan(kills=(KillPlan(WORLD, 5),)))
     result = run_logged(s, tmp_path / "wk.mcap")
     assert result.failed == "the world was killed at step 5 (--kill world@5)"
     row = read_run(tmp_path / "wk.mcap")[0]

@@ -2,32 +2,22 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import pytest
 
 from pvfh_swarm.config.policies import BUILTIN_POLICIES as POLICY_NAMES
-from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.orchestrator.inproc import run_inproc
-from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.protocol.codec import decode
 from pvfh_swarm.protocol.messages import Command, Event, Feedback, Message, Pose, Tick
 from pvfh_swarm.world.geometry import Geometry
 from pvfh_swarm.world.result import RunResult
 
-
-def spec_for(scenario: str, policy: str, seed: int = 1, overrides: tuple[str, ...] = (), **kw: int) -> RunSpec:
-    s = load_run_scenario(scenario, overrides, kw.get("robots"), kw.get("max_steps"))
-    return RunSpec(
-        run_id=f"t-{scenario}-{policy}-{seed}",
-        scenario=s,
-        policy=policy,
-        seed=seed,
-        max_steps=s.max_steps,
-        transport="inproc",
-        overrides=overrides,
-    )
+MakeConfig = Callable[..., RunConfig]
 
 
-def collect(spec: RunSpec) -> tuple[list[tuple[str, Message]], RunResult]:
+def collect(spec: RunConfig) -> tuple[list[tuple[str, Message]], RunResult]:
     out: list[tuple[str, Message]] = []
     result = run_inproc(spec, lambda key, payload, _ns: out.append((key, decode(payload))))
     return out, result
@@ -35,13 +25,14 @@ def collect(spec: RunSpec) -> tuple[list[tuple[str, Message]], RunResult]:
 
 @pytest.mark.parametrize("policy", POLICY_NAMES)
 @pytest.mark.parametrize("scenario", ["sim1", "sim2"])
-def test_every_policy_runs_to_the_cap(scenario: str, policy: str) -> None:
+def test_every_policy_runs_to_the_cap(scenario: str, policy: str, make_config: MakeConfig) -> None:
     # An unreachable measure forces the run to its step cap.
     never = ("coverage.target_ratio=1.0",) if scenario == "sim2" else ("goal.radius_m=0.001",)
-    spec = spec_for(scenario, policy, overrides=never)
+    spec = make_config(scenario, policy=policy, overrides=never)
     msgs, result = collect(spec)
     assert result.steps_run == spec.max_steps
-    geo = Geometry(spec.scenario.field, spec.scenario.obstacles)
+    scen = scenario_of(spec)
+    geo = Geometry(scen.field, scen.obstacles)
     poses = [m for _, m in msgs if isinstance(m, Pose)]
     assert len(poses) == spec.robots * (spec.max_steps + 1)
     for p in poses:
@@ -50,22 +41,24 @@ def test_every_policy_runs_to_the_cap(scenario: str, policy: str) -> None:
     assert ticks == sorted(ticks) and 0.0 < ticks[-1] <= 1.0
 
 
-def test_same_seed_same_messages_other_seed_other_messages() -> None:
-    a, ra = collect(spec_for("sim2", "pvfh", seed=5, max_steps=60))
-    b, rb = collect(spec_for("sim2", "pvfh", seed=5, max_steps=60))
+def test_same_seed_same_messages_other_seed_other_messages(make_config: MakeConfig) -> None:
+    a, ra = collect(make_config("sim2", policy="pvfh", seed=5, max_steps=60))
+    b, rb = collect(make_config("sim2", policy="pvfh", seed=5, max_steps=60))
     assert a == b and ra == rb
-    c, _ = collect(spec_for("sim2", "pvfh", seed=6, max_steps=60))
+    c, _ = collect(make_config("sim2", policy="pvfh", seed=6, max_steps=60))
     assert [m for _, m in a if isinstance(m, Pose)] != [m for _, m in c if isinstance(m, Pose)]
 
 
-def test_robots_draw_different_streams() -> None:
-    msgs, _ = collect(spec_for("sim2", "none", max_steps=5))
+def test_robots_draw_different_streams(make_config: MakeConfig) -> None:
+    msgs, _ = collect(make_config("sim2", policy="none", max_steps=5))
     first = [m for _, m in msgs if isinstance(m, Command) and m.step == 1]
     assert len({(c.heading, c.distance) for c in first}) == len(first) == 10
 
 
-def test_each_step_carries_feedback_pose_and_command_per_robot() -> None:
-    spec = spec_for("sim2", "stress", max_steps=3, overrides=("coverage.target_ratio=1.0",))
+def test_each_step_carries_feedback_pose_and_command_per_robot(make_config: MakeConfig) -> None:
+    spec = make_config(
+        "sim2", policy="stress", max_steps=3, overrides=("coverage.target_ratio=1.0",), run_id="t-sim2-stress-1"
+    )
     msgs, _ = collect(spec)
     for step in range(4):
         fb = [m for _, m in msgs if isinstance(m, Feedback) and m.step == step]
@@ -80,19 +73,21 @@ def test_each_step_carries_feedback_pose_and_command_per_robot() -> None:
     assert "pvfh/t-sim2-stress-1/world/step" in keys
 
 
-def test_results_count_as_the_paper_does() -> None:
-    _, r = collect(spec_for("sim1", "pvfh", seed=2))
+def test_results_count_as_the_paper_does(make_config: MakeConfig) -> None:
+    _, r = collect(make_config("sim1", policy="pvfh", seed=2))
     if r.success:
         assert r.steps == r.robot_steps[0] <= 200
     else:
         assert r.steps is None and r.steps_run == 200
-    _, r2 = collect(spec_for("sim2", "backstep", seed=2))
+    _, r2 = collect(make_config("sim2", policy="backstep", seed=2))
     if r2.success:
         assert r2.steps == r2.steps_run
         assert r2.final_coverage >= 0.8
 
 
-def test_a_policy_that_raises_stops_its_robot_and_the_world_loses_it(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_policy_that_raises_stops_its_robot_and_the_world_loses_it(
+    monkeypatch: pytest.MonkeyPatch, make_config: MakeConfig
+) -> None:
     """A decide() that raises (a buggy plugin): the robot stops loudly, as its process would exit."""
     from pvfh_swarm.agent.policies.pvfh import ProbabilisticVFH
 
@@ -106,13 +101,13 @@ def test_a_policy_that_raises_stops_its_robot_and_the_world_loses_it(monkeypatch
         return real(self, state, contact, rng)
 
     monkeypatch.setattr(ProbabilisticVFH, "decide", flaky)
-    result = run_inproc(spec_for("sim2", "pvfh", max_steps=20, overrides=("coverage.target_ratio=1.0",)))
+    result = run_inproc(make_config("sim2", policy="pvfh", max_steps=20, overrides=("coverage.target_ratio=1.0",)))
     assert result.failed is None and result.steps_run == 20
     assert result.robots_lost == (1,)
 
 
-def test_run_finished_counts_the_answers_to_the_final_feedback() -> None:
-    msgs, r = collect(spec_for("sim2", "none", max_steps=4, overrides=("coverage.target_ratio=1.0",)))
+def test_run_finished_counts_the_answers_to_the_final_feedback(make_config: MakeConfig) -> None:
+    msgs, r = collect(make_config("sim2", policy="none", max_steps=4, overrides=("coverage.target_ratio=1.0",)))
     (end,) = [m for k, m in msgs if isinstance(m, Event) and m.name == "run_finished" and k.endswith("world/event")]
     final = [m for _, m in msgs if isinstance(m, Command) and m.step == end.step + 1]
     assert end.step == r.steps_run == 4

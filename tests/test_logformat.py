@@ -1,49 +1,96 @@
-"""The log's own records: the run metadata and the result read back exactly as written."""
+"""The log's own records: the run record and the result read back exactly as written, old logs too."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
+import msgspec
 import pytest
 
-from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.analysis.reading import read_run
+from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.orchestrator.inproc import run_inproc
-from pvfh_swarm.orchestrator.logformat import LogFormatError, RunMetadata, result_from_record, result_record
-from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.orchestrator.logformat import (
+    RUN_METADATA,
+    LogFormatError,
+    LoggedRun,
+    read_run_log,
+    result_from_record,
+    result_record,
+)
+from pvfh_swarm.orchestrator.logread import read_log
+from pvfh_swarm.protocol.messages import PROTOCOL_VERSION
+
+DATA = Path(__file__).parent / "data"
+"""Logs committed as the previous format wrote them (format 2: before the run record), to be read for good."""
 
 
-def _spec() -> RunSpec:
-    scen = load_run_scenario("sim1", ["pvfh.scope=on_contact"], max_steps=20)
-    return RunSpec("r1", scen, "pvfh", 7, 20, "inproc", ("pvfh.scope=on_contact",))
+def _config() -> RunConfig:
+    return RunConfig.from_scenario("sim1", run_id="r1", seed=7, max_steps=20, overrides=["pvfh.scope=on_contact"])
 
 
-def test_run_metadata_round_trips_through_its_text_record() -> None:
-    meta = _spec().metadata()
-    record = meta.to_record()
+def _logged() -> LoggedRun:
+    return LoggedRun(_config(), "inproc", "goal", 0.8, "1.2.3")
+
+
+def test_the_run_record_round_trips_through_its_text_record() -> None:
+    record = _logged().to_record()
     assert all(isinstance(v, str) for v in record.values())
-    assert record["robots"] == "1" and record["overrides"] == '["pvfh.scope=on_contact"]'
-    assert RunMetadata.from_record(record) == meta
+    assert record["format"] == "3" and record["protocol_version"] == str(PROTOCOL_VERSION)
+    back = LoggedRun.from_record(record)
+    assert back == _logged() and back.config == _config()
+    assert back.overrides == ("pvfh.scope=on_contact",) and back.robots == 1 and back.seed == 7
 
 
-def test_a_record_from_an_older_log_without_optional_fields_still_reads() -> None:
-    record = _spec().metadata().to_record()
-    del record["package_version"], record["overrides"]
-    meta = RunMetadata.from_record(record)
-    assert meta.overrides == () and meta.package_version == ""
-
-
-@pytest.mark.parametrize(("field", "value"), [("seed", "seven"), ("overrides", "[1]"), ("target_ratio", "x")])
+@pytest.mark.parametrize(("field", "value"), [("config", '{"run_id": 3}'), ("target_ratio", "x")])
 def test_a_malformed_field_is_named(field: str, value: str) -> None:
-    record = _spec().metadata().to_record()
+    record = _logged().to_record()
     record[field] = value
-    with pytest.raises(LogFormatError, match=f"field {field!r}"):
-        RunMetadata.from_record(record)
-    del record[field]
-    if field != "overrides":
-        with pytest.raises(LogFormatError, match=f"field {field!r} is missing"):
-            RunMetadata.from_record(record)
+    with pytest.raises(LogFormatError, match=RUN_METADATA):
+        LoggedRun.from_record(record)
+    record = _logged().to_record()
+    del record["transport"]
+    with pytest.raises(LogFormatError, match="field 'transport' is missing"):
+        LoggedRun.from_record(record)
 
 
 def test_the_result_record_round_trips() -> None:
-    result = run_inproc(_spec())
+    result = run_inproc(_config())
     assert result_from_record(result_record(result)) == result
     with pytest.raises(LogFormatError):
         result_from_record({"success": "true"})
+    with pytest.raises(LogFormatError):
+        result_from_record({"result": '{"k": "result", "v": 3, "run_id": "bad id"}'})
+
+
+def test_a_result_of_600_robots_reaching_the_goal_fits() -> None:
+    """No field of a result has a limit a legal run can reach (one entry per robot at most)."""
+    result = run_inproc(_config())
+    big = msgspec.structs.replace(result, robots=4096, robot_steps={r: 2**31 - 1 for r in range(4096)})
+    assert result_from_record(result_record(big)) == big
+
+
+@pytest.mark.parametrize(
+    ("name", "expected"),
+    [
+        ("old-format-v2.mcap", {"steps_run": 12, "final_coverage": 0.08863941018766756, "failure": None}),
+        (
+            "old-format-v2-killed.mcap",
+            {"steps_run": 9, "final_coverage": 0.023337595907928388, "failure": "the world was killed at step 9"},
+        ),
+    ],
+)
+def test_a_log_of_the_previous_format_reads(name: str, expected: dict[str, object]) -> None:
+    """Logs written before the run record (committed as written) read into the same rows as then."""
+    log = read_run_log(DATA / name)
+    assert log.run.format == "2" and not log.truncated and log.result is not None
+    assert log.config.scenario_toml == read_log(DATA / name).attachments["scenario.toml"].decode()
+    scenario_of(log.config)  # the run record it stood for rebuilds its scenario
+    row = read_run(DATA / name)[0]
+    assert row.steps_run == expected["steps_run"] and row.final_coverage == expected["final_coverage"]
+    failure = expected["failure"]
+    assert row.failure == failure if failure is None else str(row.failure).startswith(str(failure))
+    if name == "old-format-v2.mcap":
+        assert row.variant == "pvfh.spread_deg=30,robots=3,max_steps=12" and row.seed == 4
+        assert json.loads(json.dumps(row.overrides)) == ["pvfh.spread_deg=30"]

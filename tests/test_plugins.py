@@ -28,7 +28,7 @@ from pvfh_swarm.agent.policies import check_builds, make_policy, policy_class
 from pvfh_swarm.agent.walk import MetropolisWalk
 from pvfh_swarm.analysis.reading import read_run
 from pvfh_swarm.config.fields import ConfigError
-from pvfh_swarm.config.loader import parse_scenario
+from pvfh_swarm.config.loader import load_scenario, parse_scenario
 from pvfh_swarm.config.policies import (
     ENTRY_POINT_GROUP,
     NoConfig,
@@ -40,10 +40,9 @@ from pvfh_swarm.config.policies import (
     load_plugin,
     policy_config,
 )
-from pvfh_swarm.config.run import load_run_scenario
-from pvfh_swarm.orchestrator.distributed import run_distributed
-from pvfh_swarm.orchestrator.inproc import run_logged
-from pvfh_swarm.orchestrator.runspec import RunSpec
+from pvfh_swarm.config.record import RunConfig
+from pvfh_swarm.orchestrator import runner
+from pvfh_swarm.orchestrator.runner import InProc, Zenoh
 from pvfh_swarm.policy import Contact, Move, PolicyBase, RandomStream, Range, RobotState
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.messages import Command, Feedback
@@ -75,9 +74,7 @@ def test_the_example_is_an_installed_plugin_found_by_name() -> None:
     assert check_policy_name("wallfollow") == "wallfollow"
     config = policy_config("wallfollow", {"wallfollow": {"follow_steps": 7, "wall": "left"}})
     assert (config.follow_steps, config.wall, config.step_m) == (7, "left", 0.5)
-    policy = make_policy(
-        "wallfollow", {"wallfollow": {"follow_steps": 7}}, MetropolisWalk(load_run_scenario("sim2").walk)
-    )
+    policy = make_policy("wallfollow", {"wallfollow": {"follow_steps": 7}}, MetropolisWalk(load_scenario("sim2").walk))
     assert type(policy) is plugin.cls and policy.config.follow_steps == 7
 
 
@@ -89,7 +86,7 @@ def test_an_unknown_name_lists_the_builtins_and_the_plugins() -> None:
 
 
 def test_a_scenario_table_named_after_a_plugin_is_validated_and_others_still_refused() -> None:
-    text = (Path(load_run_scenario("sim2").source)).read_text()
+    text = (Path(load_scenario("sim2").source)).read_text()
     scen = parse_scenario(text + "\n[wallfollow]\nfollow_steps = 2\n", "mine.toml")
     assert scen.policy_params["wallfollow"] == {"follow_steps": 2}
     with pytest.raises(ConfigError, match=r"mine\.toml, line \d+: field 'wallfollow\.step_m': .* pvfh-wallfollow"):
@@ -103,10 +100,9 @@ def test_a_scenario_table_named_after_a_plugin_is_validated_and_others_still_ref
 def test_the_analyser_rebuilds_a_logged_scenario_whose_plugin_is_not_installed_here(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    s = load_run_scenario("sim2", max_steps=5)
+    s = load_scenario("sim2")
     text = Path(s.source).read_text() + "\n[wallfollow]\nfollow_steps = 2\n"
-    logged = dataclasses.replace(s, text=text)
-    run_logged(RunSpec("gone", logged, "pvfh", 1, 5, "inproc"), tmp_path / "gone.mcap")
+    runner.run(RunConfig.from_text(text, s.source, run_id="gone", max_steps=5), InProc(), tmp_path / "gone.mcap")
     monkeypatch.setattr("pvfh_swarm.config.policies.installed_plugins", lambda: ())  # read where it is not
     with pytest.raises(ConfigError, match=r"field 'wallfollow': expected one of the known keys"):
         parse_scenario(text, "logged.toml")  # where a run starts, still refused
@@ -123,10 +119,10 @@ PROBE = textwrap.dedent(
     import pvfh_swarm.agent.cli
     from pvfh_swarm.agent.brain import RobotBrain
     from pvfh_swarm.config.policies import check_policy_name
-    from pvfh_swarm.config.run import load_run_scenario
+    from pvfh_swarm.config.loader import load_scenario, with_robots
     from pvfh_swarm.protocol.messages import Feedback
 
-    scenario = load_run_scenario("sim2", robots=2)
+    scenario = with_robots(load_scenario("sim2"), 2)
     check_policy_name("pvfh", scan=False)  # what pvfh-agent --policy pvfh does
     RobotBrain(1, "pvfh", scenario, 7).on_feedback(Feedback(1, 0, 1.0, 1.0, 0.0, 5.0, 5.0, True, None))
     builtin = sorted(m for m in sys.modules if m.startswith(("importlib.metadata", "pvfh_wallfollow")))
@@ -242,7 +238,7 @@ def test_the_example_in_docs_plugins_is_a_valid_plugin() -> None:
     namespace: dict[str, object] = {"__name__": "docs_example"}
     exec(compile(code, "docs/PLUGINS.md", "exec", dont_inherit=True), namespace)  # as its own module would run
     plugin = check_plugin("turn", "my-turn-policy", namespace["Turn"])
-    policy = plugin.cls(MetropolisWalk(load_run_scenario("sim2").walk), plugin.config(side="right"))
+    policy = plugin.cls(MetropolisWalk(load_scenario("sim2").walk), plugin.config(side="right"))
     hit = Contact(x=1.0, y=1.1, bearing=1.5, d_star=0.02, nx=0.0, ny=-1.0)
     move = policy.decide(RobotState(0, 1, 1.0, 1.0, 0.0, 5.0, 5.0), hit, RandomStream.for_robot(1, 0))
     assert move.avoid and 0.0 <= move.heading_rad < 2 * math.pi
@@ -251,20 +247,17 @@ def test_the_example_in_docs_plugins_is_a_valid_plugin() -> None:
 # ------------------------------------------------------------------ runs everywhere a built-in runs
 
 
-def _spec(policy: str, transport: str, run_id: str, overrides: tuple[str, ...], **kw: int) -> RunSpec:
-    s = load_run_scenario("sim2", overrides, robots=kw.get("robots"), max_steps=kw.get("max_steps"))
-    return RunSpec(run_id, s, policy, 11, s.max_steps, transport, overrides)
-
-
 @pytest.mark.usefixtures("no_leftover_processes")
 @pytest.mark.timeout(240)
 def test_a_plugin_run_over_zenoh_equals_the_same_run_in_process(tmp_path: Path) -> None:
     """Message for message, as tests/test_distributed.py proves for the built-ins; its table travels in RunInfo."""
     overrides = ("wallfollow.follow_steps=4", "wallfollow.wall=left")
-    a = _spec("wallfollow", "inproc", "wfa", overrides, robots=4, max_steps=60)
-    b = _spec("wallfollow", "zenoh", "wfb", overrides, robots=4, max_steps=60)
-    ra = run_logged(a, tmp_path / "a.mcap")
-    rb = run_distributed(b, tmp_path / "b.mcap")
+    a = RunConfig.from_scenario(
+        "sim2", run_id="wfb", policy="wallfollow", seed=11, robots=4, max_steps=60, overrides=overrides
+    )
+    ra = runner.run(a, InProc(), tmp_path / "a.mcap")
+    rb = runner.run(a, Zenoh(), tmp_path / "b.mcap")
+    assert ra == rb
     assert rb.failed is None and rb.missed_deadlines == 0
     assert not [e for e in events(tmp_path / "b.mcap") if e.name == "deadline_missed"]
     assert (ra.steps, ra.steps_run, ra.success, ra.robot_steps) == (rb.steps, rb.steps_run, rb.success, rb.robot_steps)
@@ -289,7 +282,7 @@ def test_a_plugin_run_over_zenoh_equals_the_same_run_in_process(tmp_path: Path) 
 def test_a_board_runs_the_plugin_by_name_beside_builtin_robots(tmp_path: Path) -> None:
     """`pvfh-agent --policy wallfollow` started by hand joins a p-VFH run as its last robot."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    spec = _spec("pvfh", "zenoh", "board", (), robots=3, max_steps=15)
+    spec = RunConfig.from_scenario("sim2", run_id="board", seed=11, robots=3, max_steps=15)
     argv = command("pvfh-agent", "--id", "2", "--policy", "wallfollow", "--connect", endpoint, "--run-id", "board")
     boards: list[subprocess.Popen[str]] = []
 
@@ -303,7 +296,7 @@ def test_a_board_runs_the_plugin_by_name_beside_builtin_robots(tmp_path: Path) -
     starter = threading.Thread(target=start_board, daemon=True)
     starter.start()
     try:
-        result = run_distributed(spec, tmp_path / "b.mcap", listen=endpoint, external_agents=1)
+        result = runner.run(spec, Zenoh(listen=endpoint, boards=1), tmp_path / "b.mcap")
         starter.join(30)
         assert boards, "the board's agent was never started"
         _, err = boards[0].communicate(timeout=60)  # it ends with the run (its exit code: test_distributed)

@@ -452,16 +452,13 @@ def test_deploy_configs_are_valid_zenoh_configs(name: str) -> None:
 @pytest.mark.timeout(180)
 def test_orchestrated_secure_run_equals_the_open_run(tmp_path: Path) -> None:
     """`--secure` end to end: generated credentials, ACL on the router, same result as without."""
-    from pvfh_swarm.config.run import load_run_scenario
-    from pvfh_swarm.orchestrator.distributed import Transport, run_distributed
-    from pvfh_swarm.orchestrator.inproc import run_inproc
-    from pvfh_swarm.orchestrator.runspec import RunSpec
+    from pvfh_swarm.config.record import RunConfig
+    from pvfh_swarm.orchestrator.runner import InProc, Zenoh, run
 
-    s = load_run_scenario("sim2", robots=3, max_steps=25)
-    open_run = run_inproc(RunSpec("open", s, "pvfh", 4, 25, "inproc"))
-    secure = run_distributed(
-        RunSpec("secured", s, "pvfh", 4, 25, "zenoh"), tmp_path / "s.mcap", transport=Transport(secure=True)
-    )
+    s = RunConfig.from_scenario("sim2", run_id="secured", seed=4, robots=3, max_steps=25)
+    open_run = run(s, InProc(), tmp_path / "o.mcap")
+    secure = run(s, Zenoh(secure=True), tmp_path / "s.mcap")
+    assert secure == open_run
     assert secure.failed is None and secure.missed_deadlines == 0
     assert (secure.steps_run, secure.final_coverage) == (open_run.steps_run, open_run.final_coverage)
     creds = tmp_path / "secured.credentials"

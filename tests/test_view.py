@@ -24,7 +24,8 @@ from pathlib import Path
 
 import pytest
 
-from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.loader import load_scenario
+from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.channels import (
     CHANNELS,
@@ -39,7 +40,6 @@ from pvfh_swarm.orchestrator.channels import (
 from pvfh_swarm.orchestrator.cli import optional_port
 from pvfh_swarm.orchestrator.inproc import run_inproc, run_logged
 from pvfh_swarm.orchestrator.replay import REPLAY_STEP_S, ReplayLog
-from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.orchestrator.scene import SceneBuilder, decode_grid
 from pvfh_swarm.protocol.messages import Message, Tick
 from pvfh_swarm.protocol.zenoh_bus import free_tcp_port
@@ -220,9 +220,9 @@ def file_frames(path: Path, topic: str) -> list[bytes]:
 
 @pytest.fixture
 def small_log(tmp_path: Path) -> Path:
-    s = load_run_scenario("sim2", robots=3, max_steps=12)
+    s = RunConfig.from_scenario("sim2", run_id="small", seed=2, robots=3, max_steps=12)
     path = tmp_path / "small.mcap"
-    run_logged(RunSpec("small", s, "pvfh", 2, 12, "inproc"), path)
+    run_logged(s, path)
     return path
 
 
@@ -275,16 +275,16 @@ def test_replay_plays_pauses_and_seeks_by_step(small_log: Path) -> None:
 
 
 def inproc_messages(robots: int | None = None) -> list[Message]:
-    s = load_run_scenario("sim2", robots=robots, max_steps=None)
+    s = RunConfig.from_scenario("sim2", run_id="msgs", robots=robots)
     out: list[Message] = []
-    run_inproc(RunSpec("msgs", s, "pvfh", 1, s.max_steps, "inproc"), mirror=lambda msg, t: out.append(msg))
+    run_inproc(s, mirror=lambda msg, t: out.append(msg))
     return out
 
 
 @pytest.mark.timeout(120)
 def test_a_slow_viewer_drops_steps_and_never_holds_the_caller() -> None:
     """Messages handed over faster than the view can render them: it skips steps, the caller never waits."""
-    s = load_run_scenario("sim2", robots=None, max_steps=None)
+    s = load_scenario("sim2")
     msgs = inproc_messages()
     ticks = [m for m in msgs if isinstance(m, Tick)]
     # The test session's own heap out of the collector's way: its pauses would be timed too.
@@ -332,7 +332,7 @@ def check_slow_viewer(s: Scenario, msgs: list[Message], ticks: list[Tick]) -> No
 
 
 def test_rebuilt_coverage_is_the_worlds_at_every_step() -> None:
-    s = load_run_scenario("sim2", robots=None, max_steps=None)
+    s = load_scenario("sim2")
     builder = SceneBuilder(s)
     seen = 0
     for m in inproc_messages():
@@ -427,7 +427,7 @@ def test_the_server_speaks_the_sdk_subprotocol_only() -> None:
     """foxglove-sdk 0.30 picks `foxglove.sdk.v1` when offered both, and refuses `foxglove.websocket.v1` alone."""
     from websockets.exceptions import InvalidStatus
 
-    s = load_run_scenario("sim1", robots=None, max_steps=None)
+    s = load_scenario("sim1")
     with LiveView(s, 0) as view:
         both = FoxgloveClient.open(view.ws_url, ("foxglove.websocket.v1", SUBPROTOCOL))
         try:

@@ -33,14 +33,15 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import TypeVar
 
-from pvfh_swarm.config.faults import FAULT_DETAIL, NO_FAULTS, FaultPlan
+from pvfh_swarm.config.faults import FAULT_DETAIL
+from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.protocol import codec, keys
 from pvfh_swarm.protocol.bus import Bus, BusClosedError, Handle
 from pvfh_swarm.protocol.codec import DecodeError, TypedDecoder, encode
 from pvfh_swarm.protocol.messages import Command, Event, RunInfo, Tick
 from pvfh_swarm.world.engine import StepOutcome, WorldEngine
-from pvfh_swarm.world.result import RunResult, result_json, result_of
+from pvfh_swarm.world.result import RunResult, reason, result_of
 
 _LOG = logging.getLogger("pvfh_swarm.world")
 M = TypeVar("M", Command, Event)
@@ -58,6 +59,7 @@ class Phase(Enum):
 
     JOINING = "joining"
     RUNNING = "running"
+    HALTED = "halted"
     DONE = "done"
 
 
@@ -76,40 +78,38 @@ class WorldNode:
 
     Args:
         bus: The bus (a Zenoh session in the world process, or in-memory).
-        run_info: The run (id, seed, scenario text, cap, expected robot ids, policy).
-        scenario: The scenario built from `run_info` (`pvfh_swarm.config.run.prepare_scenario`).
-        step_deadline_s: How long a step waits for every live robot's command.
+        config: The run: its scenario, policy, seed, robots, cap, fault plan, step deadline
+            (how long a step waits for every live robot's command) and pace (the least wall
+            time between two steps' feedback, for someone watching it live).
         join_timeout_s: How long to wait for every expected robot (and a respawned one) to join.
         wait_for: Liveliness keys of observers to wait for before starting (the recorder);
             the run fails if one leaves while it runs.
         resend_after_s: Repeat a step's feedback to robots that have not answered after this.
-        faults: Robots lost on purpose (`--kill`, `--chaos`, `--respawn`).
-        step_period_s: The least wall time between two steps' feedback (0: as fast as the robots
-            answer); paces a run for someone watching it live.
+        scenario: `scenario_of(config)`, if the caller has it already.
     """
 
     def __init__(
         self,
         bus: Bus,
-        run_info: RunInfo,
-        scenario: Scenario,
-        step_deadline_s: float = 2.0,
+        config: RunConfig,
         join_timeout_s: float = DEFAULT_JOIN_TIMEOUT_S,
         wait_for: Iterable[str] = (),
         resend_after_s: float = DEFAULT_RESEND_AFTER_S,
-        faults: FaultPlan = NO_FAULTS,
-        step_period_s: float = 0.0,
+        scenario: Scenario | None = None,
     ) -> None:
         self.bus = bus
-        self.info = run_info
-        self.run = run_info.run_id
-        self.engine = WorldEngine(scenario, run_info.robots)
-        self.expected = frozenset(run_info.robots)
-        self.step_deadline_s = step_deadline_s
+        self.config = config
+        self.info = RunInfo(run_id=config.run_id, config=config.to_msgpack())
+        self.run = config.run_id
+        robots = tuple(range(config.robots))
+        self.engine = WorldEngine(scenario if scenario is not None else scenario_of(config), robots)
+        self.expected = frozenset(robots)
+        self.step_deadline_s = config.step_deadline_s
         self.join_timeout_s = join_timeout_s
         self.resend_after_s = resend_after_s
-        self.faults = faults
-        self.step_period_s = step_period_s
+        self.faults = config.faults
+        self.step_period_s = config.step_period_s
+        self._halt_step = config.faults.world_kill_step()
         self._last_publish_s = -math.inf
         self.wait_for = frozenset(wait_for)
         self.phase = Phase.JOINING
@@ -119,6 +119,8 @@ class WorldNode:
         self.result: RunResult | None = None
         self.done = threading.Event()
         """Set once the result is published."""
+        self.halted = threading.Event()
+        """Set once the world has stopped at its planned death, without a result."""
         self._lock = threading.Lock()
         self._handles: list[Handle] = []
         self._token: Handle | None = None
@@ -132,7 +134,7 @@ class WorldNode:
         self._respawn: set[int] = set()
         self._respawn_deadline_s = 0.0
         self._final = False
-        self._contact_keys = {r: keys.contact(self.run, r) for r in run_info.robots}
+        self._contact_keys = {r: keys.contact(self.run, r) for r in robots}
 
     # -- lifecycle ---------------------------------------------------------------
 
@@ -336,7 +338,7 @@ class WorldNode:
     def _start(self) -> None:
         _LOG.info("run started with robots %s", sorted(self.engine.live))
         self.phase = Phase.RUNNING
-        self._event(Event(step=0, name="run_started", detail=self.info.policy))
+        self._event(Event(step=0, name="run_started", detail=self.config.policy))
         self._pending = _Pending(step=1)
         self._publish(self.engine.start())
 
@@ -371,7 +373,7 @@ class WorldNode:
         outcome = engine.resolve(commands)
         self._pending = _Pending(step=engine.step + 1)
         if self.faults.active:
-            lost = self.faults.losses_at(self.info.seed, engine.step, engine.live)
+            lost = self.faults.losses_at(self.config.seed, engine.step, engine.live)
             for robot in lost:
                 self._lose(robot, 0.0, f"{FAULT_DETAIL} at step {engine.step}")
             if lost:
@@ -401,6 +403,9 @@ class WorldNode:
         for ev in outcome.events:
             self._event(ev)
         publish(keys.tick(self.run), encode(outcome.tick))
+        if self._halt_step is not None and self.engine.step >= self._halt_step:
+            self._halt()
+            return
         self._final = self.engine.done
         now = self._last_publish_s = self.bus.now()
         p = self._pending
@@ -414,19 +419,29 @@ class WorldNode:
     def _event(self, ev: Event) -> None:
         self.bus.publish(keys.world_event(self.run), encode(ev))
 
+    def _halt(self) -> None:
+        """Stop dead at the planned step of its own death (`--kill world@STEP`): no more feedback, no result;
+        the orchestrator kills it on seeing this step's tick, the log's last (lock held)."""
+        self.phase = Phase.HALTED
+        self._cancel_timer()
+        _LOG.info("halted at step %d: --kill world@%s", self.engine.step, self._halt_step)
+        self.halted.set()
+
     def _finish(self, failed: str | None) -> None:
         """Publish the result (`failed`: why the run did not finish) and stop (lock held)."""
-        if self.phase is Phase.DONE:
+        if self.phase in (Phase.DONE, Phase.HALTED):
             return
         self.phase = Phase.DONE
         self._cancel_timer()
         engine = self.engine
-        result = result_of(self.run, self.info.policy, self.info.seed, engine, self.missed, failed)
+        result = result_of(self.run, self.config.policy, self.config.seed, engine, self.missed, failed)
         self.result = result
         name = "run_finished" if failed is None else "run_failed"
         # value: how many answers to the final feedback the world took (a recorder waits for as many)
         answers = len(self._pending.commands) if self._final and failed is None else 0
-        end = encode(Event(step=engine.step, name=name, detail=result_json(result), value=float(answers)))
+        self.bus.publish(keys.world_result(self.run), encode(result))  # before the end: observers wait for it
+        detail = "" if failed is None else reason(failed)[:500]
+        end = encode(Event(step=engine.step, name=name, detail=detail, value=float(answers)))
         self.bus.publish(keys.world_event(self.run), end)  # the log's, and every observer's
         self.bus.publish(keys.world_end(self.run), end)  # the agents': they listen to nothing else of the world's
         _LOG.info("%s at step %d%s", name, engine.step, f": {failed}" if failed else "")

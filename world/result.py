@@ -1,62 +1,23 @@
-"""A run's result as the paper counts it, computed by the world from its engine."""
+"""A run's result as the paper counts it, computed by the world from its engine.
+
+The result is one typed message, `RunResult` (`pvfh_swarm.protocol.messages`):
+msgpack on the bus, and `result_json` / `result_from_json` (the same fields as
+JSON) on the world's standard output, in the log's result record and in
+`pvfh-orchestrate --json`.
+"""
 
 from __future__ import annotations
 
-import dataclasses
-import json
-from collections.abc import Mapping
-from dataclasses import dataclass, field
 from typing import Any
 
+import msgspec
+
+from pvfh_swarm.protocol.messages import MAX_STR_CHARS, RunResult
 from pvfh_swarm.world.engine import WorldEngine
 
+__all__ = ["RunResult", "as_dict", "format_result", "result_from_json", "result_json", "result_of"]
 
-@dataclass(frozen=True, slots=True)
-class RunResult:
-    """How a run went, as the paper counts it.
-
-    Attributes:
-        run_id: The run.
-        scenario: Scenario name.
-        policy: Policy name.
-        seed: Run seed.
-        measure: "goal" or "coverage".
-        success: Measure met within the cap (goal: every robot reached it).
-        steps: The measure's step (sim1: step of reaching the goal; sim2: step
-            of 80% coverage; sec3: the last robot's), None if not met.
-        robot_steps: Per robot, the step it reached the goal (goal scenarios).
-        final_coverage: Coverage ratio at the end.
-        steps_run: Steps actually run.
-        robots_lost: Robots whose process was lost during the run.
-        missed_deadlines: Commands that missed the step deadline.
-        failed: The run could not finish (e.g. the world died); a reason.
-    """
-
-    run_id: str
-    scenario: str
-    policy: str
-    seed: int
-    measure: str
-    success: bool
-    steps: int | None
-    robot_steps: Mapping[int, int]
-    final_coverage: float
-    steps_run: int
-    robots: int
-    robots_lost: tuple[int, ...] = ()
-    missed_deadlines: int = 0
-    failed: str | None = None
-    timings: Mapping[str, float] = field(default_factory=dict, compare=False)
-    """Wall-clock seconds of the run, filled in by the orchestrator: `join_s` (start to the first
-    tick), `stepping_s` (first tick to the last), `wall_s` (the whole run). Not part of equality:
-    two runs with the same seeds are the same run however long they took."""
-
-    def as_dict(self) -> dict[str, Any]:
-        """A JSON-able dict."""
-        d = dataclasses.asdict(self)
-        d["robot_steps"] = {str(k): v for k, v in self.robot_steps.items()}
-        d["robots_lost"] = list(self.robots_lost)
-        return d
+_JSON_DECODER = msgspec.json.Decoder(RunResult)
 
 
 def result_of(
@@ -84,10 +45,16 @@ def result_of(
         final_coverage=float(engine.coverage.ratio),
         steps_run=engine.step,
         robots=s.robots,
-        robots_lost=tuple(r for r, _ in engine.losses),
+        robots_lost=tuple(sorted({r for r, _ in engine.losses})),
+        losses=len(engine.losses),
         missed_deadlines=missed,
-        failed=failed,
+        failed=None if failed is None else reason(failed),
     )
+
+
+def reason(text: str) -> str:
+    """`text` cut to what a result's `failed` field holds."""
+    return text if len(text) <= MAX_STR_CHARS else text[: MAX_STR_CHARS - 3] + "..."
 
 
 def format_result(r: RunResult, target_ratio: float = 0.8) -> str:
@@ -111,15 +78,23 @@ def format_result(r: RunResult, target_ratio: float = 0.8) -> str:
     return f"{r.run_id}: {ok}; {what}; {cov}; {r.steps_run} steps{lost}{miss}{rate}"
 
 
+def as_dict(result: RunResult) -> dict[str, Any]:
+    """The result's fields as JSON-able builtins (without the kind and version tags)."""
+    d: dict[str, Any] = msgspec.to_builtins(result)
+    d.pop("k", None)
+    d.pop("v", None)
+    return d
+
+
 def result_json(result: RunResult) -> str:
-    """The result as compact JSON (carried in the run_finished event's detail)."""
-    return json.dumps(result.as_dict(), separators=(",", ":"), sort_keys=True)
+    """The result as one line of JSON (the world's standard output, the log's record)."""
+    return msgspec.json.encode(result).decode()
 
 
-def result_from_json(text: str) -> RunResult:
-    """Inverse of `result_json`."""
-    d = json.loads(text)
-    d["robot_steps"] = {int(k): v for k, v in d["robot_steps"].items()}
-    d["robots_lost"] = tuple(d["robots_lost"])
-    d.pop("extra", None)  # logs written before timings existed
-    return RunResult(**d)
+def result_from_json(text: str | bytes) -> RunResult:
+    """Inverse of `result_json`.
+
+    Raises:
+        ValueError: not the JSON of a valid result (msgspec's errors are ValueErrors).
+    """
+    return _JSON_DECODER.decode(text)

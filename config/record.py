@@ -1,0 +1,372 @@
+"""The run record: everything one run is, in one frozen, typed `RunConfig`.
+
+A run is its scenario text, the overrides applied to it (typed once, when the
+record is made), the policy, the seed, the robot count, the step cap, the
+fault plan, the step deadline and the pace. The same record is what the world
+process is started with (`pvfh-world --run-config FILE`), what its RunInfo
+serves to joining agents, what the log holds as the run's parameters, what a
+sweep job is, and what the analyser, replay and the live view read back; each
+of them builds the scenario with the one `scenario_of(config)`.
+
+`RunConfig.from_scenario` makes a record from a shipped name or a TOML path;
+every value is checked there (`ConfigError` naming the flag or field), so a
+record that exists is one a run can start from. Encoded with msgspec (JSON in
+files and logs, msgpack on the bus); a decoded record is checked by the same
+field constraints.
+
+Pure standard library plus msgspec, which robot processes load anyway.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Annotated, Any
+
+import msgspec
+from msgspec import Meta, Struct
+
+from pvfh_swarm.config.faults import NO_FAULTS, FaultPlan
+from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.scenario import MAX_ROBOTS, MAX_STEPS, Scenario
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.messages import MAX_ITEMS, MAX_SCENARIO_CHARS, MAX_STR_CHARS, RUN_ID_FIELD_PATTERN, SEED_LIMIT
+
+DEFAULT_STEP_DEADLINE_S = 2.0
+"""How long the world waits for every live agent each step: long enough that a loaded 2-core machine never misses."""
+MAX_STEP_DEADLINE_S = 3600.0
+"""Longest step deadline (an hour: a robot that silent is lost anyway)."""
+MAX_STEP_PERIOD_S = 60.0
+"""Longest pause between two steps."""
+MIN_STEP_DEADLINE_S = 0.01
+"""Shortest step deadline."""
+
+OverrideValue = str | int | float | bool | list[Any] | dict[str, Any]
+"""A TOML value an override may set (no dates: they do not round-trip through JSON)."""
+
+
+class Override(Struct, frozen=True, forbid_unknown_fields=True):
+    """One scenario override, parsed once: the key's path, its typed value and the text it was given as.
+
+    Attributes:
+        key: The dotted path, e.g. ``pvfh.scope`` or ``obstacles.0.depth_m``.
+        value: The TOML value (a bare word is a string).
+        text: ``key=value`` as the user wrote it (labels and job names).
+    """
+
+    key: Annotated[str, Meta(min_length=1, max_length=MAX_STR_CHARS)]
+    value: OverrideValue
+    text: Annotated[str, Meta(max_length=MAX_STR_CHARS)]
+
+    @property
+    def path(self) -> list[str]:
+        """The key split at its dots."""
+        return [p.strip() for p in self.key.split(".")]
+
+    @classmethod
+    def parse(cls, item: str) -> Override:
+        """``section.key=value`` (value in TOML syntax; a bare word is a string) as an Override.
+
+        Raises:
+            ConfigError: naming the override.
+        """
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected section.key=value")
+        path, raw = item.split("=", 1)
+        parts = [p.strip() for p in path.strip().split(".")]
+        if not all(parts):
+            raise ConfigError(f"--set {item!r}: expected section.key=value")
+        if len(item) > MAX_STR_CHARS:
+            raise ConfigError(f"--set {item[:40]!r}...: an override of at most {MAX_STR_CHARS} characters expected")
+        try:
+            value: Any = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        if not _plain(value):
+            raise ConfigError(f"--set {item!r}: dates and times are not scenario values")
+        return cls(".".join(parts), value, item.strip())
+
+
+def _plain(value: object) -> bool:
+    """Whether a TOML value is made of strings, numbers, booleans, arrays and tables only."""
+    if isinstance(value, list):
+        return all(_plain(v) for v in value)
+    if isinstance(value, dict):
+        return all(_plain(v) for v in value.values())
+    return isinstance(value, str | int | float | bool)
+
+
+RunId = Annotated[str, Meta(pattern=RUN_ID_FIELD_PATTERN)]
+Robots = Annotated[int, Meta(ge=1, le=MAX_ROBOTS)]
+Steps = Annotated[int, Meta(ge=1, le=MAX_STEPS)]
+Deadline = Annotated[float, Meta(ge=MIN_STEP_DEADLINE_S, le=MAX_STEP_DEADLINE_S)]
+Period = Annotated[float, Meta(ge=0.0, le=MAX_STEP_PERIOD_S)]
+
+
+class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One run, whole: what every process and every reader of its log is given.
+
+    Attributes:
+        run_id: The run id (part of every key).
+        scenario: The scenario's name.
+        source: Where its text was read from (a label; never read again).
+        scenario_toml: The scenario file's text.
+        overrides: What is applied on top of it, in order, typed.
+        policy: The policy every agent runs.
+        seed: The run seed; robot i draws from the stream of (seed, i).
+        robots: Number of robots (ids 0..robots-1).
+        max_steps: Step cap.
+        faults: Robots (and the world) lost on purpose.
+        step_deadline_s: How long the world waits for every live agent each step.
+        step_period_s: The least wall time between two steps (0: as fast as the robots answer).
+    """
+
+    run_id: RunId
+    scenario: Annotated[str, Meta(max_length=MAX_STR_CHARS)]
+    source: Annotated[str, Meta(max_length=MAX_STR_CHARS)]
+    scenario_toml: Annotated[str, Meta(max_length=MAX_SCENARIO_CHARS)]
+    overrides: Annotated[tuple[Override, ...], Meta(max_length=MAX_ITEMS)] = ()
+    policy: Annotated[str, Meta(min_length=1, max_length=MAX_STR_CHARS)] = "pvfh"
+    seed: Annotated[int, Meta(ge=0)] = 1
+    robots: Robots
+    max_steps: Steps
+    faults: FaultPlan = NO_FAULTS
+    step_deadline_s: Deadline = DEFAULT_STEP_DEADLINE_S
+    step_period_s: Period = 0.0
+
+    def __post_init__(self) -> None:
+        if self.seed >= SEED_LIMIT:
+            raise ValueError(f"seed {self.seed}: expected an integer in [0, {SEED_LIMIT - 1}]")
+        for value in (self.step_deadline_s, self.step_period_s):
+            if not math.isfinite(value):
+                raise ValueError(f"{value}: a finite number of seconds expected")
+
+    @classmethod
+    def from_scenario(
+        cls,
+        scenario: str | Path = "sim2",
+        *,
+        run_id: str = "run",
+        robots: int | None = None,
+        policy: str = "pvfh",
+        seed: int = 1,
+        max_steps: int | None = None,
+        overrides: Mapping[str, Any] | Iterable[str] = (),
+        faults: FaultPlan = NO_FAULTS,
+        step_deadline_s: float = DEFAULT_STEP_DEADLINE_S,
+        step_period_s: float = 0.0,
+    ) -> RunConfig:
+        """The record of a run of a shipped scenario (by name) or a scenario file (by path).
+
+        Args:
+            scenario: ``sec3``, ``sim1``, ``sim2`` or a path to a TOML file.
+            run_id: The run id.
+            robots: Number of robots (None: the scenario's).
+            policy: A built-in policy or an installed plugin's name.
+            seed: The run seed.
+            max_steps: Step cap (None: the scenario's).
+            overrides: ``{"walk.sigma_r_m": 6.0}`` or ``["walk.sigma_r_m=6.0"]``.
+            faults: Robots lost on purpose.
+            step_deadline_s: The world's step deadline.
+            step_period_s: The least wall time between steps.
+
+        Raises:
+            ConfigError: naming the flag, file, field or override that is wrong.
+        """
+        from pvfh_swarm.config.loader import read_scenario_text
+
+        text, source = read_scenario_text(scenario)
+        return cls.from_text(
+            text, source, run_id=run_id, robots=robots, policy=policy, seed=seed, max_steps=max_steps,
+            overrides=overrides, faults=faults, step_deadline_s=step_deadline_s, step_period_s=step_period_s,
+        )  # fmt: skip
+
+    @classmethod
+    def from_text(
+        cls,
+        text: str,
+        source: str = "<string>",
+        *,
+        run_id: str = "run",
+        robots: int | None = None,
+        policy: str = "pvfh",
+        seed: int = 1,
+        max_steps: int | None = None,
+        overrides: Mapping[str, Any] | Iterable[str] = (),
+        faults: FaultPlan = NO_FAULTS,
+        step_deadline_s: float = DEFAULT_STEP_DEADLINE_S,
+        step_period_s: float = 0.0,
+    ) -> RunConfig:
+        """`from_scenario` of scenario TOML `text` (`source` labels it in errors).
+
+        Raises:
+            ConfigError: naming the flag, field or override that is wrong.
+        """
+        from pvfh_swarm.config.policies import check_policy_name
+
+        keys.check_run_id(run_id)
+        check_policy_name(policy)
+        _check_args(seed, robots, max_steps, step_deadline_s, step_period_s)
+        parsed = parse_overrides(overrides)
+        from pvfh_swarm.config.loader import parse_scenario
+
+        base = parse_scenario(text, source, parsed)
+        config = cls(
+            run_id=run_id,
+            scenario=base.name,
+            source=source,
+            scenario_toml=text,
+            overrides=parsed,
+            policy=policy,
+            seed=seed,
+            robots=base.robots if robots is None else robots,
+            max_steps=base.max_steps if max_steps is None else max_steps,
+            faults=faults,
+            step_deadline_s=float(step_deadline_s),
+            step_period_s=float(step_period_s),
+        )
+        faults.check_robots(config.robots)
+        scenario_of(config)  # the robot count's placement
+        return config
+
+    def replace(self, **changes: Any) -> RunConfig:
+        """A copy with `changes` (checked as a decoded record is)."""
+        return decode_json(msgspec.json.encode(msgspec.structs.replace(self, **changes)))
+
+    @property
+    def override_texts(self) -> tuple[str, ...]:
+        """The overrides as the ``section.key=value`` texts they were given as."""
+        return tuple(o.text for o in self.overrides)
+
+    def to_json(self) -> bytes:
+        """The record as JSON (files, logs)."""
+        return msgspec.json.encode(self)
+
+    def to_msgpack(self) -> bytes:
+        """The record as msgpack (the world's RunInfo)."""
+        return msgspec.msgpack.encode(self)
+
+
+def _check_args(
+    seed: int, robots: int | None, max_steps: int | None, step_deadline_s: float, step_period_s: float
+) -> None:
+    """Refuse values out of range, naming the flag they come from."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < SEED_LIMIT:
+        raise ConfigError(f"--seed {seed}: expected an integer in [0, {SEED_LIMIT - 1}]")
+    if robots is not None and not 1 <= robots <= MAX_ROBOTS:
+        raise ConfigError(f"--robots must be in [1, {MAX_ROBOTS}], got {robots}")
+    if max_steps is not None and not 1 <= max_steps <= MAX_STEPS:
+        raise ConfigError(f"--max-steps must be in [1, {MAX_STEPS}], got {max_steps}")
+    if not (math.isfinite(step_deadline_s) and MIN_STEP_DEADLINE_S <= step_deadline_s <= MAX_STEP_DEADLINE_S):
+        raise ConfigError(
+            f"--step-deadline {step_deadline_s}: expected seconds in [{MIN_STEP_DEADLINE_S:g}, {MAX_STEP_DEADLINE_S:g}]"
+        )
+    if not (math.isfinite(step_period_s) and 0.0 <= step_period_s <= MAX_STEP_PERIOD_S):
+        raise ConfigError(f"--step-period {step_period_s}: expected seconds in [0, {MAX_STEP_PERIOD_S:g}]")
+
+
+def parse_overrides(overrides: Mapping[str, Any] | Iterable[str | Override]) -> tuple[Override, ...]:
+    """Overrides given as a mapping (``{"pvfh.scope": "always"}``) or as ``key=value`` texts, typed once.
+
+    Raises:
+        ConfigError: naming the override.
+    """
+    if isinstance(overrides, Mapping):
+        out = []
+        for key, value in overrides.items():
+            if not _plain(value) or not str(key).strip():
+                raise ConfigError(f"override {key!r}: a string, number, boolean, array or table expected")
+            out.append(Override(str(key).strip(), value, f"{str(key).strip()}={_toml(value)}"))
+        return tuple(out)
+    return tuple(o if isinstance(o, Override) else Override.parse(o) for o in overrides)
+
+
+def _toml(value: Any) -> str:
+    """`value` as TOML text (the label of an override given as a mapping)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return msgspec.json.encode(value).decode()
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + "}"
+    return repr(value)
+
+
+def scenario_of(config: RunConfig, foreign_tables: bool = False, sized: bool = True) -> Scenario:
+    """The run's scenario: its text, the overrides, its robot count and its step cap.
+
+    The one place a run's scenario is built, by the orchestrator, the world, every agent,
+    the analyser, replay and the live view alike.
+
+    Args:
+        config: The run.
+        foreign_tables: Leave out tables of policy plugins not installed here (reading a log).
+        sized: Give it the run's robot count and step cap (False: the file's, with the overrides).
+
+    Raises:
+        ConfigError: naming the field or override that is wrong.
+    """
+    import dataclasses
+
+    from pvfh_swarm.config.fields import Where
+    from pvfh_swarm.config.loader import check_placement, parse_scenario
+
+    s = parse_scenario(config.scenario_toml, config.source, config.overrides, foreign_tables=foreign_tables)
+    if not sized:
+        return s
+    if config.robots != s.robots:
+        s = dataclasses.replace(s, robots=config.robots)
+        check_placement(s, config.robots, Where(s.source, s.text))
+    if config.max_steps != s.max_steps:
+        s = dataclasses.replace(s, max_steps=config.max_steps)
+    return s
+
+
+_JSON = msgspec.json.Decoder(RunConfig)
+_MSGPACK = msgspec.msgpack.Decoder(RunConfig)
+
+
+def decode_json(data: bytes | str) -> RunConfig:
+    """A record from its JSON.
+
+    Raises:
+        ConfigError: not a valid run record (naming the field).
+    """
+    try:
+        return _JSON.decode(data)
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise ConfigError(f"run record: {exc}") from None
+
+
+def decode_msgpack(data: bytes) -> RunConfig:
+    """A record from its msgpack (a RunInfo's).
+
+    Raises:
+        ConfigError: not a valid run record (naming the field).
+    """
+    try:
+        return _MSGPACK.decode(data)
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise ConfigError(f"run record: {exc}") from None
+
+
+def read_config(path: str | Path) -> RunConfig:
+    """A record from a JSON file (``-``: standard input).
+
+    Raises:
+        ConfigError: the file cannot be read or holds no valid record.
+    """
+    import sys
+
+    try:
+        data = sys.stdin.buffer.read() if str(path) == "-" else Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"--run-config {path}: cannot read: {exc.strerror or exc}") from None
+    try:
+        return decode_json(data)
+    except ConfigError as exc:
+        raise ConfigError(f"--run-config {path}: {exc}") from None
