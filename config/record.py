@@ -209,26 +209,30 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
         keys.check_run_id(run_id)
         check_policy_name(policy)
         _check_args(seed, robots, max_steps, step_deadline_s, step_period_s)
-        parsed = parse_overrides(overrides)
-        from pvfh_swarm.config.loader import parse_scenario
-
-        base = parse_scenario(text, source, parsed)
-        config = cls(
+        draft = cls(
             run_id=run_id,
-            scenario=base.name,
+            scenario="",
             source=source,
             scenario_toml=text,
-            overrides=parsed,
+            overrides=parse_overrides(overrides),
             policy=policy,
             seed=seed,
-            robots=base.robots if robots is None else robots,
-            max_steps=base.max_steps if max_steps is None else max_steps,
+            robots=1 if robots is None else robots,
+            max_steps=1 if max_steps is None else max_steps,
             faults=faults,
             step_deadline_s=float(step_deadline_s),
             step_period_s=float(step_period_s),
         )
+        base = scenario_of(draft, sized=False)
+        config = msgspec.structs.replace(
+            draft,
+            scenario=base.name,
+            robots=base.robots if robots is None else robots,
+            max_steps=base.max_steps if max_steps is None else max_steps,
+        )
         faults.check_robots(config.robots)
-        scenario_of(config)  # the robot count's placement
+        if config.robots != base.robots:
+            scenario_of(config)  # the robot count's placement
         return config
 
     def replace(self, **changes: Any) -> RunConfig:

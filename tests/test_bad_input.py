@@ -68,6 +68,12 @@ def orchestrate(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[in
         (["--external-agents", "2", "--chaos", "0.1"], "--chaos"),
         (["--robots", "0"], "--robots"),
         (["--bogus"], "--bogus"),
+        (["--set", "description=" + "x" * 5000], "--set"),
+        (["--seed", "18446744073709551616"], "--seed"),
+        (["--seed", "18446744073709551615", "--runs", "2"], "--seed"),
+        (["--seed", "-1"], "--seed"),
+        (["--step-period", "nan"], "--step-period"),
+        (["--max-steps", "0"], "--max-steps"),
     ],
 )
 def test_bad_flags_exit_2_naming_the_flag_and_create_nothing(
@@ -147,3 +153,35 @@ def test_listening_off_loopback_turns_security_on_unless_insecure() -> None:
     assert not prepare(Flags(listen=f"tcp/0.0.0.0:{port}", insecure=True, max_steps=2)).transport.secure
     assert not prepare(Flags(listen=f"tcp/127.0.0.1:{port}", max_steps=2)).transport.secure
     assert not prepare(Flags(listen=f"tcp/localhost:{port}", max_steps=2)).transport.secure
+
+
+def test_a_taken_view_port_is_refused_before_out_is_made(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("foxglove")
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        out = tmp_path / "runs"
+        code, err = orchestrate(["--out", str(out), "--inproc", "--view", str(port), "--view-wait", "0"], capsys)
+    assert code == 2 and "--view" in err and not out.exists(), err
+
+
+def test_a_full_disk_at_start_is_a_failed_line_not_a_traceback(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The log's first bytes cannot be written (ENOSPC): the run's FAILED line, exit 1, no traceback."""
+    import os as os_module
+
+    real_open = os_module.open
+
+    def full(path: str, flags: int, mode: int = 0o777) -> int:  # the log's file is on a full disk
+        return (
+            real_open("/dev/full", os_module.O_WRONLY) if str(path).endswith(".mcap") else real_open(path, flags, mode)
+        )
+
+    monkeypatch.setattr("pvfh_swarm.orchestrator.runner.os.open", full)
+    out = tmp_path / "runs"
+    code, err = orchestrate(["--out", str(out), "--inproc", "--max-steps", "3", "--run-id", "full"], capsys)
+    line = orchestrate.out.strip()  # type: ignore[attr-defined]
+    assert code == 1 and "FAILED" in line and "No space left on device" in line, (line, err)
+    assert "Traceback" not in err and not list(out.glob("*.mcap"))
