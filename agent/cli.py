@@ -126,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     if (args.user is None) != (args.password_file is None):
         print("error: --user and --password-file go together", file=sys.stderr)
         return EXIT_USAGE
-    from pvfh_swarm.protocol.zenoh_bus import ZenohBus, zenoh_config
+    from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, zenoh_config
 
     from_env = [e.strip() for e in os.environ.get("PVFH_CONNECT", "").split(",") if e.strip()]
     endpoints = list(args.connect or from_env or [DEFAULT_CONNECT])
@@ -134,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
         extra: dict[str, str] = {}
         if args.user and args.password_file:
             # only a --secure world's robots load the credential code (hmac: OpenSSL, ~3 MB)
-            from pvfh_swarm.protocol.security import client_security_config
+            from pvfh_swarm.protocol.transports.security import client_security_config
 
             extra = client_security_config(args.user, args.password_file)
         conf = zenoh_config(

@@ -34,7 +34,7 @@ from pvfh_swarm.analysis.export import (
 from pvfh_swarm.analysis.reading import load_dataset
 from pvfh_swarm.analysis.summary import PairwiseRow, SummaryRow, pairwise, summarize
 from pvfh_swarm.analysis.tables import Dataset
-from pvfh_swarm.orchestrator.logread import MAGIC, iter_logs
+from pvfh_swarm.orchestrator.log.reader import MAGIC, iter_logs
 
 # analysis.stats imports scipy on first use; analysis.plots (matplotlib) and analysis.parquet
 # (pyarrow) are imported inside `analyze`, after `require_analysis_extra` has checked for them.

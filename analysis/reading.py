@@ -1,6 +1,6 @@
 """Logs into tables: one MCAP log -> its `RunRow` and its slice of the `LongTable`.
 
-The log format belongs to `orchestrator.logformat`: the run's parameters are its
+The log format belongs to `orchestrator.log.format`: the run's parameters are its
 `RunMetadata` record, the result its result record, the scenario its attachment;
 messages are matched to their exact keys (`protocol.keys`, from the run id).
 
@@ -37,7 +37,7 @@ from pvfh_swarm.analysis.tables import SOURCE_EVENT, SOURCE_METADATA, SOURCE_REC
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.record import scenario_of
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.orchestrator.logformat import (
+from pvfh_swarm.orchestrator.log.format import (
     RESULT_METADATA,
     RUN_METADATA,
     SCENARIO_ATTACHMENT,
@@ -46,7 +46,7 @@ from pvfh_swarm.orchestrator.logformat import (
     result_from_format2_json,
     result_from_record,
 )
-from pvfh_swarm.orchestrator.logread import Log, LogError, read_log
+from pvfh_swarm.orchestrator.log.reader import Log, LogError, read_log
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode
 from pvfh_swarm.protocol.messages import Event, Feedback, RunResult, Tick
@@ -331,7 +331,7 @@ def load_dataset(paths: Iterable[str | Path], on_skip: Callable[[str, str], None
     """Read every log in `paths` into one dataset; unreadable files are skipped, not fatal.
 
     Args:
-        paths: MCAP files (e.g. from `orchestrator.logread.iter_logs`).
+        paths: MCAP files (e.g. from `orchestrator.log.reader.iter_logs`).
         on_skip: Called with (path, reason) for each file skipped.
 
     Returns:

@@ -111,7 +111,7 @@ def joined_agents(agents: int, policy: str, env: dict[str, str], timeout_s: floa
     from pvfh_swarm.protocol import keys
     from pvfh_swarm.protocol.codec import encode
     from pvfh_swarm.protocol.messages import NO_ROBOT, Event, Feedback, RunInfo
-    from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+    from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
     run = "bench-agent-start"
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"

@@ -34,7 +34,7 @@ from pvfh_swarm.analysis.reading import load_dataset
 from pvfh_swarm.analysis.summary import pairwise, summarize
 from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.inproc import run_logged
-from pvfh_swarm.orchestrator.logread import iter_logs
+from pvfh_swarm.orchestrator.log.reader import iter_logs
 from pvfh_swarm.orchestrator.runspec import RunSpec
 
 

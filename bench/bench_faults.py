@@ -48,7 +48,7 @@ def kill_detect_ms(robots: int, kills: int, out_dir: Path) -> list[float]:
     """SIGKILL-to-robot_lost gaps (ms) of one run."""
     from pvfh_swarm.config.run import load_run_scenario
     from pvfh_swarm.orchestrator.distributed import run_distributed
-    from pvfh_swarm.orchestrator.logread import read_log
+    from pvfh_swarm.orchestrator.log.reader import read_log
     from pvfh_swarm.orchestrator.runspec import RunSpec
     from pvfh_swarm.protocol.codec import DecodeError, decode
     from pvfh_swarm.protocol.messages import Event

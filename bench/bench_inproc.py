@@ -33,7 +33,7 @@ from mcap.writer import CompressionType, Writer
 from pvfh_swarm.config.policies import BUILTIN_POLICIES as POLICY_NAMES
 from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.inproc import run_inproc, run_logged
-from pvfh_swarm.orchestrator.recorder import DEFAULT_CHUNK_SIZE
+from pvfh_swarm.orchestrator.log.recorder import DEFAULT_CHUNK_SIZE
 from pvfh_swarm.orchestrator.runspec import RunSpec
 
 

@@ -8,7 +8,7 @@ Feedback) and times each until its pong arrives. Both legs are real Zenoh
 pub/sub through the router's TCP link.
 
 `--layer raw` (default) uses the zenoh API directly: no codec, no `Bus`.
-`--layer bus` does the same through `protocol.zenoh_bus.ZenohBus`, to show what
+`--layer bus` does the same through `protocol.transports.zenoh_bus.ZenohBus`, to show what
 the wrapper adds. Both use `zenoh_config`, the config the runtime uses.
 
 Two ways of waiting (`--wait`):
@@ -44,7 +44,7 @@ from typing import Protocol
 
 import zenoh
 
-from pvfh_swarm.protocol.zenoh_bus import DEFAULT_QOS, PublisherQos, ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.protocol.transports.zenoh_bus import DEFAULT_QOS, PublisherQos, ZenohBus, free_tcp_port, zenoh_config
 
 PING_KEY = "bench/rtt/ping"
 PONG_KEY = "bench/rtt/pong"

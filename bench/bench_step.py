@@ -51,7 +51,7 @@ def step_times_us(robots: int, steps: int, out_dir: Path) -> tuple[list[float], 
 
     from pvfh_swarm.config.run import load_run_scenario
     from pvfh_swarm.orchestrator.distributed import run_distributed
-    from pvfh_swarm.orchestrator.logread import read_log
+    from pvfh_swarm.orchestrator.log.reader import read_log
     from pvfh_swarm.orchestrator.runspec import RunSpec
     from pvfh_swarm.protocol.codec import decode
     from pvfh_swarm.protocol.messages import Tick

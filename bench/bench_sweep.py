@@ -44,7 +44,7 @@ max_steps = 200
 
 def command(spec: Path, out: Path, jobs: int | None) -> list[str]:
     exe = Path(sys.executable).with_name("pvfh-experiment")
-    argv = [str(exe)] if exe.exists() else [sys.executable, "-m", "pvfh_swarm.analysis.experiment"]
+    argv = [str(exe)] if exe.exists() else [sys.executable, "-m", "pvfh_swarm.experiments.cli"]
     argv += ["sweep", str(spec), "--out", str(out)]
     return argv + (["--jobs", str(jobs)] if jobs else [])
 

@@ -33,9 +33,9 @@ from websockets.typing import Subprotocol
 from pvfh_swarm.config.run import load_run_scenario
 from pvfh_swarm.orchestrator.distributed import run_distributed
 from pvfh_swarm.orchestrator.inproc import run_logged
-from pvfh_swarm.orchestrator.logread import read_log
+from pvfh_swarm.orchestrator.log.reader import read_log
 from pvfh_swarm.orchestrator.runspec import RunSpec
-from pvfh_swarm.orchestrator.view import LiveView
+from pvfh_swarm.orchestrator.view.live import LiveView
 
 MODES = ("no_view", "view_idle", "view_reader", "view_stalled")
 INPROC_MODES = ("inproc_no_view", "inproc_view_idle", "inproc_view_reader")

@@ -26,12 +26,12 @@ from pvfh_swarm.world.result import RunResult, as_dict, format_result
 
 if TYPE_CHECKING:
     from pvfh_swarm.config.scenario import Scenario
-    from pvfh_swarm.orchestrator.view import LiveView
+    from pvfh_swarm.orchestrator.view.live import LiveView
 
 app = typer.Typer(add_completion=False, no_args_is_help=False, help=__doc__)
 
 VIEW_PORT = 8765
-"""The Foxglove WebSocket port of a bare `--view` (as `orchestrator.view.DEFAULT_PORT`)."""
+"""The Foxglove WebSocket port of a bare `--view` (as `orchestrator.view.live.DEFAULT_PORT`)."""
 
 
 def _stamp() -> str:
@@ -181,8 +181,8 @@ def _start_view(scenario: Scenario, port: int | None, wait_s: float) -> LiveView
     the extra if foxglove-sdk is missing."""
     if port is None:
         return None
-    from pvfh_swarm.orchestrator.channels import layout_path
-    from pvfh_swarm.orchestrator.view import LiveView, ViewUnavailable
+    from pvfh_swarm.orchestrator.view.channels import layout_path
+    from pvfh_swarm.orchestrator.view.live import LiveView, ViewUnavailable
 
     try:
         live = LiveView(scenario, port)

@@ -31,12 +31,12 @@ import msgspec
 from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.faults import FaultInjector
-from pvfh_swarm.orchestrator.foxglove import fan_out
 from pvfh_swarm.orchestrator.observer import Mirror, RunLog, RunObserver
 from pvfh_swarm.orchestrator.processes import EXIT_GRACE_S, Children, ProcessLauncher, stop_on_signals
 from pvfh_swarm.orchestrator.runs import LOOPBACK, OnTick, Zenoh, failed_result
+from pvfh_swarm.orchestrator.view.foxglove import fan_out
 from pvfh_swarm.protocol import keys
-from pvfh_swarm.protocol.security import (
+from pvfh_swarm.protocol.transports.security import (
     RECORDER_USER,
     Credentials,
     client_security_config,
@@ -47,7 +47,7 @@ from pvfh_swarm.world.node import DEFAULT_JOIN_TIMEOUT_S
 from pvfh_swarm.world.result import RunResult, result_from_json
 
 if TYPE_CHECKING:
-    from pvfh_swarm.protocol.zenoh_bus import ZenohBus
+    from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus
 
 _LOG = logging.getLogger("pvfh_swarm.orchestrator")
 
@@ -131,7 +131,7 @@ def run_distributed(
     Returns:
         The world's result (with the run's timings); `failed` says why if the run did not finish.
     """
-    from pvfh_swarm.protocol.zenoh_bus import free_tcp_port
+    from pvfh_swarm.protocol.transports.zenoh_bus import free_tcp_port
 
     if not 0 <= transport.boards <= spec.robots:
         raise ValueError(f"external agents {transport.boards} must be in [0, {spec.robots}]")
@@ -290,7 +290,7 @@ def _connect(endpoint: str, security: dict[str, str], gave_up: Callable[[], bool
     """A Zenoh client of the world's router, retried while the world lives; None if it never answered."""
     import zenoh
 
-    from pvfh_swarm.protocol.zenoh_bus import ZenohBus, zenoh_config
+    from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, zenoh_config
 
     conf = zenoh_config("client", connect=[endpoint], connect_timeout_ms=CONNECT_ATTEMPT_MS, extra_json5=security)
     deadline = time.monotonic() + START_TIMEOUT_S

@@ -21,13 +21,13 @@ from pvfh_swarm.agent.node import AgentNode
 from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.faults import FaultInjector
-from pvfh_swarm.orchestrator.foxglove import fan_out
 from pvfh_swarm.orchestrator.observer import Mirror, RunLog, RunObserver, Write
 from pvfh_swarm.orchestrator.processes import stop_on_signals
 from pvfh_swarm.orchestrator.runs import OnTick, failed_result
+from pvfh_swarm.orchestrator.view.foxglove import fan_out
 from pvfh_swarm.protocol import keys
-from pvfh_swarm.protocol.memory import InMemoryBus, InMemoryNetwork
 from pvfh_swarm.protocol.messages import Tick
+from pvfh_swarm.protocol.transports.memory import InMemoryBus, InMemoryNetwork
 from pvfh_swarm.world.node import WorldNode
 from pvfh_swarm.world.result import RunResult
 

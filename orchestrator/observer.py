@@ -27,16 +27,16 @@ from typing import Any, Protocol, Self
 from pvfh_swarm import package_version
 from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.orchestrator.foxglove import FoxgloveMirror
-from pvfh_swarm.orchestrator.logformat import (
+from pvfh_swarm.orchestrator.log.format import (
     RESULT_METADATA,
     SCENARIO_ATTACHMENT,
     SCENARIO_MEDIA_TYPE,
     LoggedRun,
     result_record,
 )
-from pvfh_swarm.orchestrator.recorder import McapRecorder
+from pvfh_swarm.orchestrator.log.recorder import McapRecorder
 from pvfh_swarm.orchestrator.runs import OnTick
+from pvfh_swarm.orchestrator.view.foxglove import FoxgloveMirror
 from pvfh_swarm.protocol import codec, keys
 from pvfh_swarm.protocol.bus import Bus, Handle
 from pvfh_swarm.protocol.codec import DecodeError, TypedDecoder, encode

@@ -2,8 +2,8 @@
 
 Every node (world, agent, recorder, orchestrator) talks to the others through a
 `Bus`: publish/subscribe on key expressions, liveliness tokens, one query/reply
-pair, and timers on the bus's own clock. `pvfh_swarm.protocol.zenoh_bus.ZenohBus`
-implements it over Zenoh; `pvfh_swarm.protocol.memory.InMemoryBus` inside one
+pair, and timers on the bus's own clock. `pvfh_swarm.protocol.transports.zenoh_bus.ZenohBus`
+implements it over Zenoh; `pvfh_swarm.protocol.transports.memory.InMemoryBus` inside one
 process, in real time (threads) or in virtual time (one thread drives every
 node, and time jumps to the next timer when nothing else is left to do). All
 pass the same conformance suite (`tests/test_bus_conformance.py`).

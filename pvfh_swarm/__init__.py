@@ -20,8 +20,9 @@ The parts live in the repository's top-level folders and import as
 - `pvfh_swarm.config`: scenarios, policy configs and the run record, the config layer below world and agent;
 - `pvfh_swarm.world`: the world authority (geometry, coverage, engine, node);
 - `pvfh_swarm.agent`: one robot (walk, policies, brain, node);
-- `pvfh_swarm.orchestrator`: the runner, the log, fault injection, the views;
-- `pvfh_swarm.analysis`: logs into tables, statistics, figures, experiments;
+- `pvfh_swarm.orchestrator`: the runner, fault injection, the log (`.log`), the views (`.view`);
+- `pvfh_swarm.analysis`: logs into tables, statistics and figures;
+- `pvfh_swarm.experiments`: sweeps, the paper's experiment and calibration, run and reported;
 - `pvfh_swarm.policy`: the API for policy plugins (docs/PLUGINS.md).
 
 The names above are imported when first used: a robot process, which imports this
@@ -34,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from pvfh_swarm.config.record import RunConfig
-    from pvfh_swarm.orchestrator.logformat import RunLogFile
+    from pvfh_swarm.orchestrator.log.format import RunLogFile
     from pvfh_swarm.orchestrator.runner import InProc, LogExists, Zenoh, run
     from pvfh_swarm.protocol.messages import RunResult
 
@@ -75,7 +76,7 @@ def read_log(path: str) -> RunLogFile:
     Raises:
         LogFormatError: not a run log (a ValueError); OSError: the file cannot be read.
     """
-    from pvfh_swarm.orchestrator.logformat import read_run_log
+    from pvfh_swarm.orchestrator.log.format import read_run_log
 
     return read_run_log(path)
 
@@ -90,6 +91,6 @@ def sweep(spec: str, out: str, **options: Any) -> Any:
     Returns:
         The runs table (``out/runs.parquet``) as a pyarrow Table; ``.to_pandas()`` gives a DataFrame.
     """
-    from pvfh_swarm.analysis.experiment import sweep_table
+    from pvfh_swarm.experiments.cli import sweep_table
 
     return sweep_table(spec, out, **options)

@@ -10,14 +10,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from pvfh_swarm.config.record import RunConfig, scenario_of
-from pvfh_swarm.orchestrator.logformat import (
+from pvfh_swarm.orchestrator.log.format import (
     RESULT_METADATA,
     SCENARIO_ATTACHMENT,
     SCENARIO_MEDIA_TYPE,
     LoggedRun,
     result_record,
 )
-from pvfh_swarm.orchestrator.recorder import McapRecorder
+from pvfh_swarm.orchestrator.log.recorder import McapRecorder
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import encode
 from pvfh_swarm.protocol.messages import Event, Feedback, RunResult, Tick

@@ -17,8 +17,8 @@ import time
 
 import msgpack
 
-from pvfh_swarm.orchestrator.logformat import SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE
-from pvfh_swarm.orchestrator.recorder import McapRecorder
+from pvfh_swarm.orchestrator.log.format import SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE
+from pvfh_swarm.orchestrator.log.recorder import McapRecorder
 
 KEYS = (*(f"pvfh/kill/robot/{robot}/pose" for robot in range(3)), "pvfh/kill/world/step")
 METADATA = {"run": "kill", "seed": "3"}

@@ -179,7 +179,7 @@ def observe(connect: str, run: str) -> None:
     from pvfh_swarm.protocol import keys
     from pvfh_swarm.protocol.codec import DecodeError, decode
     from pvfh_swarm.protocol.messages import Event, Tick
-    from pvfh_swarm.protocol.zenoh_bus import ZenohBus, zenoh_config
+    from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, zenoh_config
 
     def on_sample(key: str, payload: bytes) -> None:
         try:

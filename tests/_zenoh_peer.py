@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from pvfh_swarm.protocol.zenoh_bus import ZenohBus, zenoh_config
+from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, zenoh_config
 
 PUBLISH_PERIOD_S = 0.02
 """Publish rate: a subscriber that joins late still sees a sample soon."""

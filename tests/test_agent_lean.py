@@ -134,7 +134,7 @@ def test_bad_flags_exit_2_with_one_line_naming_the_flag(args: tuple[str, ...], n
 
 
 def test_no_world_to_join_exits_2() -> None:
-    from pvfh_swarm.protocol.zenoh_bus import free_tcp_port
+    from pvfh_swarm.protocol.transports.zenoh_bus import free_tcp_port
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     done = agent("--id", "0", "--connect", endpoint, "--join-timeout", "0.5", "--connect-timeout", "0.5")

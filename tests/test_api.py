@@ -13,7 +13,7 @@ import pvfh_swarm
 from pvfh_swarm.config.faults import FaultPlan, KillPlan
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.record import RunConfig, decode_json, decode_msgpack, scenario_of
-from pvfh_swarm.orchestrator.logread import read_log
+from pvfh_swarm.orchestrator.log.reader import read_log
 from pvfh_swarm.orchestrator.runner import InProc, LogExists, run
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "API.md"

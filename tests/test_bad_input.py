@@ -145,7 +145,7 @@ def test_the_result_line_names_the_real_coverage_target(tmp_path: Path, capsys: 
 
 def test_listening_off_loopback_turns_security_on_unless_insecure() -> None:
     from pvfh_swarm.orchestrator.plan import Flags, prepare
-    from pvfh_swarm.protocol.zenoh_bus import free_tcp_port
+    from pvfh_swarm.protocol.transports.zenoh_bus import free_tcp_port
 
     port = free_tcp_port()
     plan = prepare(Flags(listen=f"tcp/0.0.0.0:{port}", max_steps=2))

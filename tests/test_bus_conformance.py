@@ -25,8 +25,8 @@ import pytest
 import zenoh
 
 from pvfh_swarm.protocol.bus import Bus, BusClosedError, InvalidKeyExpr, key_matches, query_wait
-from pvfh_swarm.protocol.memory import InMemoryNetwork
-from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.protocol.transports.memory import InMemoryNetwork
+from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 TIMEOUT_S = 10.0
 """Upper bound on any wait for a condition; a passing test waits milliseconds."""
@@ -535,7 +535,7 @@ def test_sigkilled_peer_token_leaves(spawn: Callable[[list[str]], subprocess.Pop
 
 
 EXIT_WITHOUT_CLOSE = """
-from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 bus = ZenohBus(zenoh_config("router", listen=[f"tcp/127.0.0.1:{free_tcp_port()}"]))
 bus.subscribe("x", lambda key, payload: None)  # starts one of zenoh-python's non-daemon threads
 bus.declare_token("alive/x")

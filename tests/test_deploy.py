@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from pvfh_swarm.protocol.zenoh_bus import SWARM_PROFILE, zenoh_config
+from pvfh_swarm.protocol.transports.zenoh_bus import SWARM_PROFILE, zenoh_config
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 

@@ -21,13 +21,13 @@ import pytest
 from pvfh_swarm.config.faults import FaultPlan, KillPlan
 from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.orchestrator import runner
-from pvfh_swarm.orchestrator.logread import read_log
+from pvfh_swarm.orchestrator.log.reader import read_log
 from pvfh_swarm.orchestrator.observer import RunObserver
 from pvfh_swarm.orchestrator.runner import InProc, Zenoh
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
 from pvfh_swarm.protocol.messages import PROTOCOL_VERSION, Command, Event, Feedback, Message, Pose, RunResult, Tick
-from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(240)]
 

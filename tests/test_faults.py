@@ -14,7 +14,7 @@ import pytest
 
 from pvfh_swarm.config.faults import NO_FAULTS, WORLD, FaultPlan, KillPlan
 from pvfh_swarm.config.record import RunConfig
-from pvfh_swarm.orchestrator.logread import read_log
+from pvfh_swarm.orchestrator.log.reader import read_log
 from pvfh_swarm.orchestrator.runner import InProc, Zenoh, run
 from pvfh_swarm.protocol.codec import DecodeError, decode
 from pvfh_swarm.protocol.messages import Event, RunResult

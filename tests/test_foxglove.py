@@ -1,4 +1,4 @@
-"""Every log carries the Foxglove channels of `orchestrator.scene`, with or without foxglove-sdk."""
+"""Every log carries the Foxglove channels of `orchestrator.view.scene`, with or without foxglove-sdk."""
 
 from __future__ import annotations
 
@@ -15,7 +15,9 @@ from mcap.reader import make_reader
 
 from pvfh_swarm.config.loader import load_scenario
 from pvfh_swarm.config.record import RunConfig
-from pvfh_swarm.orchestrator.channels import (
+from pvfh_swarm.orchestrator.inproc import run_logged
+from pvfh_swarm.orchestrator.runner import Zenoh, run
+from pvfh_swarm.orchestrator.view.channels import (
     CHANNELS,
     COVERAGE_TOPIC,
     LOG_TOPIC,
@@ -24,10 +26,8 @@ from pvfh_swarm.orchestrator.channels import (
     SCENE_TOPIC,
     TICK_TOPIC,
 )
-from pvfh_swarm.orchestrator.foxglove import FILE_COVERAGE_EVERY
-from pvfh_swarm.orchestrator.inproc import run_logged
-from pvfh_swarm.orchestrator.runner import Zenoh, run
-from pvfh_swarm.orchestrator.scene import decode_grid, grid_cells
+from pvfh_swarm.orchestrator.view.foxglove import FILE_COVERAGE_EVERY
+from pvfh_swarm.orchestrator.view.scene import decode_grid, grid_cells
 from pvfh_swarm.world.coverage import CoverageGrid
 
 Frames = dict[str, list[tuple[int, Any]]]

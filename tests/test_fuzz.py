@@ -22,7 +22,7 @@ from pvfh_swarm.orchestrator.runner import InProc, Zenoh, run
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
 from pvfh_swarm.protocol.messages import KINDS, PROTOCOL_VERSION, Command, Event, Feedback, Pose
-from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(300)]
 

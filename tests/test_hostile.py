@@ -25,13 +25,13 @@ from test_distributed import events
 from pvfh_swarm.analysis.reading import read_run
 from pvfh_swarm.config.faults import WORLD, FaultPlan, KillPlan
 from pvfh_swarm.config.record import RunConfig, scenario_of
-from pvfh_swarm.orchestrator.logread import read_log
+from pvfh_swarm.orchestrator.log.reader import read_log
 from pvfh_swarm.orchestrator.runner import InProc, Zenoh, run
 from pvfh_swarm.orchestrator.runs import OnTick, failed_result
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import decode, encode
 from pvfh_swarm.protocol.messages import Event, Feedback, RunResult, Tick
-from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(240)]
 

@@ -11,7 +11,7 @@ import pytest
 from pvfh_swarm.analysis.reading import read_run
 from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.orchestrator.inproc import run_inproc
-from pvfh_swarm.orchestrator.logformat import (
+from pvfh_swarm.orchestrator.log.format import (
     RUN_METADATA,
     LogFormatError,
     LoggedRun,
@@ -19,7 +19,7 @@ from pvfh_swarm.orchestrator.logformat import (
     result_from_record,
     result_record,
 )
-from pvfh_swarm.orchestrator.logread import read_log
+from pvfh_swarm.orchestrator.log.reader import read_log
 from pvfh_swarm.protocol.messages import PROTOCOL_VERSION
 
 DATA = Path(__file__).parent / "data"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from pvfh_swarm.protocol.memory import InMemoryNetwork
+from pvfh_swarm.protocol.transports.memory import InMemoryNetwork
 
 
 def test_nothing_runs_until_the_network_is_driven_and_then_in_order() -> None:

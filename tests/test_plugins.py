@@ -46,7 +46,7 @@ from pvfh_swarm.orchestrator.runner import InProc, Zenoh
 from pvfh_swarm.policy import Contact, Move, PolicyBase, RandomStream, Range, RobotState
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.messages import Command, Feedback
-from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 EXAMPLE = PluginEntry("wallfollow", "pvfh-wallfollow", "pvfh_wallfollow:WallFollower")
 BIN = Path(sys.executable).parent

@@ -18,9 +18,9 @@ import msgpack
 import pytest
 from mcap.reader import make_reader
 
-from pvfh_swarm.orchestrator.logformat import RESULT_METADATA, RUN_METADATA, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE
-from pvfh_swarm.orchestrator.logread import MAGIC, Log, LogError, LogRecord, iter_logs, read_log
-from pvfh_swarm.orchestrator.recorder import (
+from pvfh_swarm.orchestrator.log.format import RESULT_METADATA, RUN_METADATA, SCENARIO_ATTACHMENT, SCENARIO_MEDIA_TYPE
+from pvfh_swarm.orchestrator.log.reader import MAGIC, Log, LogError, LogRecord, iter_logs, read_log
+from pvfh_swarm.orchestrator.log.recorder import (
     DEFAULT_CHUNK_SIZE,
     MESSAGE_ENCODING,
     PROFILE,

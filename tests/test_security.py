@@ -1,4 +1,4 @@
-"""Authentication and access control (`protocol.security`) over real Zenoh sessions.
+"""Authentication and access control (`protocol.transports.security`) over real Zenoh sessions.
 
 The router is a real Zenoh router (the world's, in-process here or a `pvfh-world`
 process), the clients real Zenoh clients on 127.0.0.1. Negative cases never
@@ -22,9 +22,10 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from pvfh_swarm.protocol import keys, security
+from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.bus import query_wait
-from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.protocol.transports import security
+from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(120)]
 

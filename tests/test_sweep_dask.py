@@ -21,11 +21,11 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from pvfh_swarm.analysis.executors import DaskExecutor, RunOptions, run_jobs
-from pvfh_swarm.analysis.experiment import app
-from pvfh_swarm.analysis.jobs import log_complete, spec_jobs
-from pvfh_swarm.analysis.spec import load_spec
-from pvfh_swarm.analysis.sweep import SweepContext, analyze_sweep
+from pvfh_swarm.experiments.cli import app
+from pvfh_swarm.experiments.executors import DaskExecutor, RunOptions, run_jobs
+from pvfh_swarm.experiments.jobs import log_complete, spec_jobs
+from pvfh_swarm.experiments.spec import load_spec
+from pvfh_swarm.experiments.sweep import SweepContext, analyze_sweep
 
 distributed = pytest.importorskip("distributed")
 pl = pytest.importorskip("polars")

@@ -7,10 +7,10 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from pvfh_swarm.analysis.experiment import app
-from pvfh_swarm.analysis.phase import holm, phase_map, reference_tests, verdict_md, winners
 from pvfh_swarm.analysis.stats import fisher_exact
-from pvfh_swarm.analysis.sweeptables import SweepRun, pool, series_name
+from pvfh_swarm.experiments.cli import app
+from pvfh_swarm.experiments.phase import holm, phase_map, reference_tests, verdict_md, winners
+from pvfh_swarm.experiments.tables import SweepRun, pool, series_name
 
 pl = pytest.importorskip("polars")
 pd = pytest.importorskip("pandas")

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from pvfh_swarm.analysis.executors import RunOptions, SerialExecutor
-from pvfh_swarm.analysis.jobs import spec_jobs
-from pvfh_swarm.analysis.spec import load_spec
-from pvfh_swarm.analysis.sweepreport import runs_from_parquet, study_sections
+from pvfh_swarm.experiments.executors import RunOptions, SerialExecutor
+from pvfh_swarm.experiments.jobs import spec_jobs
+from pvfh_swarm.experiments.report import runs_from_parquet, study_sections
+from pvfh_swarm.experiments.spec import load_spec
 
 pq = pytest.importorskip("pyarrow.parquet")
 

@@ -27,7 +27,9 @@ import pytest
 from pvfh_swarm.config.loader import load_scenario
 from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.orchestrator.channels import (
+from pvfh_swarm.orchestrator.cli import optional_port
+from pvfh_swarm.orchestrator.inproc import run_inproc, run_logged
+from pvfh_swarm.orchestrator.view.channels import (
     CHANNELS,
     COVERAGE_TOPIC,
     LOG_TOPIC,
@@ -37,18 +39,16 @@ from pvfh_swarm.orchestrator.channels import (
     TICK_TOPIC,
     layout_path,
 )
-from pvfh_swarm.orchestrator.cli import optional_port
-from pvfh_swarm.orchestrator.inproc import run_inproc, run_logged
-from pvfh_swarm.orchestrator.replay import REPLAY_STEP_S, ReplayLog
-from pvfh_swarm.orchestrator.scene import SceneBuilder, decode_grid
+from pvfh_swarm.orchestrator.view.replay import REPLAY_STEP_S, ReplayLog
+from pvfh_swarm.orchestrator.view.scene import SceneBuilder, decode_grid
 from pvfh_swarm.protocol.messages import Message, Tick
-from pvfh_swarm.protocol.zenoh_bus import free_tcp_port
+from pvfh_swarm.protocol.transports.zenoh_bus import free_tcp_port
 
 pytest.importorskip("foxglove", reason="the view tests need the 'view' extra")
 
 from _foxglove_client import ENDED, PAUSE, PAUSED, PLAY, SUBPROTOCOL, FoxgloveClient
 
-from pvfh_swarm.orchestrator.view import LiveView
+from pvfh_swarm.orchestrator.view.live import LiveView
 
 SCHEMAS = {c.topic: c.schema_name for c in CHANNELS}
 STEP_TOPICS = (ROBOTS_TOPIC, SCENE_TOPIC, COVERAGE_TOPIC, TICK_TOPIC)
@@ -169,7 +169,7 @@ def test_live_view_of_a_secure_distributed_run(tmp_path: Path) -> None:
         clients.append(live)
         viewer = Proc(
             [
-                *(sys.executable, "-m", "pvfh_swarm.orchestrator.view_cli", "--connect", endpoint, "--run-id", run),
+                *(sys.executable, "-m", "pvfh_swarm.orchestrator.view.cli", "--connect", endpoint, "--run-id", run),
                 *("--port", "0", "--user", "recorder", "--password-file", str(creds / "recorder.password")),
             ]
         )
@@ -231,7 +231,7 @@ def small_log(tmp_path: Path) -> Path:
 def test_replay_plays_pauses_and_seeks_by_step(small_log: Path) -> None:
     log = ReplayLog.load(small_log)
     assert len(log.steps) == 13
-    replay = Proc([sys.executable, "-m", "pvfh_swarm.orchestrator.view_cli", str(small_log), "--port", "0"])
+    replay = Proc([sys.executable, "-m", "pvfh_swarm.orchestrator.view.cli", str(small_log), "--port", "0"])
     client: FoxgloveClient | None = None
     try:
         client = FoxgloveClient.open(replay.url())
@@ -353,7 +353,8 @@ def test_optional_port() -> None:
 def test_without_the_extra_view_exits_2_naming_it(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from pvfh_swarm.orchestrator import cli, view_cli
+    from pvfh_swarm.orchestrator import cli
+    from pvfh_swarm.orchestrator.view import cli as view_cli
 
     monkeypatch.setitem(sys.modules, "foxglove", None)  # what `import foxglove` meets without the extra
     log = tmp_path / "x.mcap"
@@ -375,7 +376,7 @@ def test_only_the_view_imports_foxglove_sdk() -> None:
         "import sys\n"
         "import pvfh_swarm.agent.cli, pvfh_swarm.agent.node, pvfh_swarm.world.cli\n"
         "import pvfh_swarm.orchestrator.cli, pvfh_swarm.orchestrator.inproc, pvfh_swarm.orchestrator.distributed\n"
-        "import pvfh_swarm.orchestrator.foxglove, pvfh_swarm.orchestrator.scene, pvfh_swarm.analysis.cli\n"
+        "import pvfh_swarm.orchestrator.view.foxglove, pvfh_swarm.orchestrator.view.scene, pvfh_swarm.analysis.cli\n"
         "print(sorted(m for m in sys.modules if m == 'foxglove' or m.startswith('foxglove.')))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
@@ -385,7 +386,7 @@ def test_only_the_view_imports_foxglove_sdk() -> None:
 def test_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 
-    from pvfh_swarm.orchestrator.view_cli import app
+    from pvfh_swarm.orchestrator.view.cli import app
 
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap")

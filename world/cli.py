@@ -29,7 +29,7 @@ from pvfh_swarm.world.node import DEFAULT_JOIN_TIMEOUT_S, WorldNode
 from pvfh_swarm.world.result import result_json
 
 if TYPE_CHECKING:
-    from pvfh_swarm.protocol.zenoh_bus import Mode, ZenohBus
+    from pvfh_swarm.protocol.transports.zenoh_bus import Mode, ZenohBus
 
 app = typer.Typer(add_completion=False, help=__doc__)
 
@@ -145,8 +145,8 @@ def _open_bus(
     credentials_dir: Path | None,
 ) -> ZenohBus:
     """The world's Zenoh session (a router unless it connects to one), or exit 2 naming what was wrong."""
-    from pvfh_swarm.protocol.security import CredentialError, load_credentials, router_security_config
-    from pvfh_swarm.protocol.zenoh_bus import ZenohBus, prepare_router_runtime, zenoh_config
+    from pvfh_swarm.protocol.transports.security import CredentialError, load_credentials, router_security_config
+    from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, prepare_router_runtime, zenoh_config
 
     mode: Mode = "peer" if connect else "router"
     if mode == "router":

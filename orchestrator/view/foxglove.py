@@ -1,7 +1,7 @@
-"""The Foxglove channels of every log: what `orchestrator.scene` builds, written as JSON into the MCAP.
+"""The Foxglove channels of every log: what `orchestrator.view.scene` builds, written as JSON into the MCAP.
 
 Beside the msgpack channels (the bus traffic, as it crossed), the recorder
-writes the channels of `orchestrator.channels.CHANNELS` (JSON messages with
+writes the channels of `orchestrator.view.channels.CHANNELS` (JSON messages with
 Foxglove's well-known schema names and compact JSON Schemas), so a log opened
 in Foxglove shows the swarm, and looks like the live view (`--view`, which logs
 the same frames, byte for byte, on a Foxglove WebSocket server). No
@@ -18,7 +18,8 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.orchestrator.channels import (
+from pvfh_swarm.orchestrator.log.recorder import ChannelSchema, McapRecorder
+from pvfh_swarm.orchestrator.view.channels import (
     CHANNELS,
     JSON_ENCODING,
     MAP_TOPIC,
@@ -26,8 +27,7 @@ from pvfh_swarm.orchestrator.channels import (
     SCENE_TOPIC,
     SCHEMA_ENCODING,
 )
-from pvfh_swarm.orchestrator.recorder import ChannelSchema, McapRecorder
-from pvfh_swarm.orchestrator.scene import Frame, SceneBuilder
+from pvfh_swarm.orchestrator.view.scene import Frame, SceneBuilder
 from pvfh_swarm.protocol.messages import Message
 
 __all__ = [

@@ -1,8 +1,8 @@
 """What Foxglove shows of a run: typed Foxglove messages built from the run's own messages.
 
 One builder for every view of a run: the recorder writes its output into the
-MCAP file (`orchestrator.foxglove`), the live view (`orchestrator.view`) and
-the replay (`orchestrator.replay`) log it on a Foxglove WebSocket server. Each
+MCAP file (`orchestrator.view.foxglove`), the live view (`orchestrator.view.live`) and
+the replay (`orchestrator.view.replay`) log it on a Foxglove WebSocket server. Each
 output is a `Frame`: a topic, a log time and a plain dict in the JSON form of a
 Foxglove well-known schema, serialised by `Frame.payload` to the same bytes for
 the file and the server. Why JSON and not the SDK's protobuf-typed channels:
@@ -30,7 +30,7 @@ point. Fed every message of a run, the rebuilt ratio equals the world's. The
 grid shown has at most `MAX_GRID_SIDE` cells a side; a finer coverage grid is
 shown pooled (each shown cell: the covered fraction of the cells it holds).
 The channels themselves (topics, schemas, log levels, the layout) are in
-`orchestrator.channels`.
+`orchestrator.view.channels`.
 
 Pure: numpy and the standard library, nothing of foxglove-sdk, zenoh or mcap.
 """
@@ -46,7 +46,7 @@ import msgspec
 import numpy as np
 
 from pvfh_swarm.config.scenario import Circle, Scenario
-from pvfh_swarm.orchestrator.channels import (
+from pvfh_swarm.orchestrator.view.channels import (
     COVERAGE_TOPIC,
     FINAL_EVENTS,
     LOG_TOPIC,

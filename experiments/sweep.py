@@ -4,10 +4,10 @@ Only the logs of the spec's own jobs (every shard's, as far as they are in
 ``DIR/logs``) are read, in file-name order, so the same logs give the same
 tables whichever machine or executor made them. ``runs.parquet`` carries, beyond
 the analyser's columns, the spec's name, the job's part and one column per grid
-key with the value it had in the run's scenario (`analysis.jobs.grid_columns`).
+key with the value it had in the run's scenario (`experiments.jobs.grid_columns`).
 A spec whose ``[report]`` kind is ``paper`` gets the paper's report
 (`analysis.report`, with the standard figures); any other the sweep report
-(`analysis.sweepreport`).
+(`experiments.report`).
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ from pathlib import Path
 
 from pvfh_swarm.analysis.cli import Analysis, analyze
 from pvfh_swarm.analysis.errors import UsageError
-from pvfh_swarm.analysis.executors import SweepStats
-from pvfh_swarm.analysis.jobs import Job, grid_columns, point_of
-from pvfh_swarm.analysis.spec import SweepSpec
+from pvfh_swarm.experiments.executors import SweepStats
+from pvfh_swarm.experiments.jobs import Job, grid_columns, point_of
+from pvfh_swarm.experiments.spec import SweepSpec
 
 PAPER_SIGMA_DELTA_M = 1.0
 """The paper spec's sigma_r sweep: calibrated -1 m and +1 m (experiments/paper.toml, checked by a test)."""
@@ -81,7 +81,7 @@ def analyze_sweep(spec: SweepSpec, jobs: Sequence[Job], out: Path, ctx: SweepCon
     write_parquet(result.dataset.runs, result.dataset.steps, out, extra)
     if paper:
         return _paper_report(result, out, ctx)
-    from pvfh_swarm.analysis.sweepreport import ReportRun, sweep_runs, write_sweep_report
+    from pvfh_swarm.experiments.report import ReportRun, sweep_runs, write_sweep_report
 
     s = ctx.stats
     run = ReportRun(ctx.runs, ctx.transport, ctx.shard, ctx.executor, s.ran, s.skipped, s.failed, s.seconds)

@@ -4,15 +4,15 @@
         [--executor local|dask --scheduler tcp://HOST:PORT] [--jobs N]
     pvfh-experiment paper [--runs 10] [--inproc] --out DIR
 
-A spec (docs/EXPERIMENTS.md; `analysis.spec`) names scenarios x robots x grid
+A spec (docs/EXPERIMENTS.md; `experiments.spec`) names scenarios x robots x grid
 points x policies x seeds; `paper` is the shipped spec experiments/paper.toml.
 Everything is checked before anything runs or any folder is made: the spec, every
 grid key against every scenario of its part, the shard, the extras the run will
 need, the Dask scheduler. Each job writes ``DIR/logs/<name>.mcap``; a job whose
 log is complete is skipped, so a cut sweep resumes and shards merge
-(`analysis.jobs`). Then every log of the spec's jobs in ``DIR/logs`` is analysed
+(`experiments.jobs`). Then every log of the spec's jobs in ``DIR/logs`` is analysed
 into ``DIR`` (tables, ``runs.parquet``, ``steps.parquet``) with ``DIR/REPORT.md``
-(`analysis.sweep`).
+(`experiments.sweep`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import typer
 
 from pvfh_swarm import commands, logs
 from pvfh_swarm.analysis.errors import UsageError, require_analysis_extra
-from pvfh_swarm.analysis.executors import (
+from pvfh_swarm.experiments.executors import (
     DaskExecutor,
     Executor,
     LocalExecutor,
@@ -38,8 +38,8 @@ from pvfh_swarm.analysis.executors import (
     describe,
     run_jobs,
 )
-from pvfh_swarm.analysis.jobs import Job, check_jobs, parse_shard, shard, spec_jobs
-from pvfh_swarm.analysis.spec import SpecError, SweepSpec, load_spec
+from pvfh_swarm.experiments.jobs import Job, check_jobs, parse_shard, shard, spec_jobs
+from pvfh_swarm.experiments.spec import SpecError, SweepSpec, load_spec
 
 app = typer.Typer(add_completion=False, help=__doc__, no_args_is_help=True)
 
@@ -161,7 +161,7 @@ def run_spec(spec: SweepSpec, opts: SweepOptions, say: Callable[[str], None] = p
     stats = run_jobs(mine, logs, executor, options, say=say)
     say(f"ran {stats.ran} jobs in {stats.seconds:.1f} s ({stats.skipped} already complete, {stats.failed} failed)")
     if opts.analyze:
-        from pvfh_swarm.analysis.sweep import SweepContext, analyze_sweep
+        from pvfh_swarm.experiments.sweep import SweepContext, analyze_sweep
 
         runs = opts.runs if opts.runs is not None else spec.runs
         ctx = SweepContext(runs, transport, f"{k}/{m}", describe(executor), stats)

@@ -19,10 +19,10 @@ from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from pvfh_swarm.analysis.plots import DPI, FORMATS
-from pvfh_swarm.analysis.sweeptables import Cell, fmt_value
+from pvfh_swarm.experiments.tables import Cell, fmt_value
 
 if TYPE_CHECKING:
-    from pvfh_swarm.analysis.phase import PhaseMap, Point, Series
+    from pvfh_swarm.experiments.phase import PhaseMap, Point, Series
 
 
 def save(fig: Figure, stem: Path) -> list[Path]:

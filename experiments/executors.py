@@ -39,7 +39,7 @@ from typing import Any, Protocol
 
 import msgspec
 
-from pvfh_swarm.analysis.jobs import Job, log_complete
+from pvfh_swarm.experiments.jobs import Job, log_complete
 from pvfh_swarm.world.result import RunResult, format_result
 
 MAX_JOB_RETRIES = 3

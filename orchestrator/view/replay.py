@@ -1,7 +1,7 @@
 """Replay a finished log in Foxglove with its playback controls: play, pause, speed, seek by step.
 
 `ReplayLog` reads a log (a truncated one too, salvaged by
-`orchestrator.logread.read_log`) into its steps: the bus messages up to and
+`orchestrator.log.reader.read_log`) into its steps: the bus messages up to and
 including each tick, decoded. `ReplayServer` serves them on a Foxglove
 WebSocket server with the `playbackControl` and `time` capabilities
 (foxglove-sdk 0.30): Foxglove's play, pause, speed and seek buttons send
@@ -28,12 +28,19 @@ from typing import Any
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.record import scenario_of
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.orchestrator.channels import MAP_TOPIC
-from pvfh_swarm.orchestrator.logformat import RUN_METADATA, SCENARIO_ATTACHMENT, LogFormatError, LoggedRun
-from pvfh_swarm.orchestrator.logread import read_log
-from pvfh_swarm.orchestrator.recorder import MESSAGE_ENCODING
-from pvfh_swarm.orchestrator.scene import Frame, SceneBuilder
-from pvfh_swarm.orchestrator.view import DEFAULT_HOST, DEFAULT_PORT, FoxgloveServer, Served, Subscriptions, load_sdk
+from pvfh_swarm.orchestrator.log.format import RUN_METADATA, SCENARIO_ATTACHMENT, LogFormatError, LoggedRun
+from pvfh_swarm.orchestrator.log.reader import read_log
+from pvfh_swarm.orchestrator.log.recorder import MESSAGE_ENCODING
+from pvfh_swarm.orchestrator.view.channels import MAP_TOPIC
+from pvfh_swarm.orchestrator.view.live import (
+    DEFAULT_HOST,
+    DEFAULT_PORT,
+    FoxgloveServer,
+    Served,
+    Subscriptions,
+    load_sdk,
+)
+from pvfh_swarm.orchestrator.view.scene import Frame, SceneBuilder
 from pvfh_swarm.protocol.codec import DecodeError, decode
 from pvfh_swarm.protocol.messages import Event, Feedback, Message, Tick
 

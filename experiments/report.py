@@ -1,7 +1,7 @@
 """REPORT.md of a sweep: how it ran, success and steps against each grid key, the phase map, every group.
 
-Every number is computed here from the run rows (`analysis.sweeptables`); the
-phase map and the reference tests come from `analysis.phase`. Nothing in the
+Every number is computed here from the run rows (`experiments.tables`); the
+phase map and the reference tests come from `experiments.phase`. Nothing in the
 sections after the first depends on how or how fast the runs were made, so two
 runs of the same spec write the same sections.
 """
@@ -14,10 +14,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pvfh_swarm.analysis.export import markdown_table
-from pvfh_swarm.analysis.phase import phase_map, plot_phase_map, rates_md, reference_tests, verdict_md
-from pvfh_swarm.analysis.spec import SweepSpec
 from pvfh_swarm.analysis.summary import SummaryRow
-from pvfh_swarm.analysis.sweeptables import (
+from pvfh_swarm.analysis.tables import RunRow
+from pvfh_swarm.experiments.phase import phase_map, plot_phase_map, rates_md, reference_tests, verdict_md
+from pvfh_swarm.experiments.spec import SweepSpec
+from pvfh_swarm.experiments.tables import (
     SweepRun,
     fmt_interval,
     fmt_rate,
@@ -26,7 +27,6 @@ from pvfh_swarm.analysis.sweeptables import (
     policy_order,
     value_order,
 )
-from pvfh_swarm.analysis.tables import RunRow
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,7 +86,7 @@ def key_section(runs: Sequence[SweepRun], key: str, out: Path, figures: bool) ->
             )
     files: list[Path] = []
     if figures and panels:
-        from pvfh_swarm.analysis.sweepplots import key_lines
+        from pvfh_swarm.experiments.plots import key_lines
 
         files = key_lines(key, panels, values, out / f"fig_sweep_{file_stem(key)}")  # type: ignore[arg-type]
         lines += ["", f"![fig_sweep_{file_stem(key)}](fig_sweep_{file_stem(key)}.png)"]

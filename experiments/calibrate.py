@@ -6,7 +6,7 @@ least 95% of 100 seeded runs; `sim1` and `sec3` take the largest such sigma_r
 on a 0.5 m grid (the weakest pull that still navigates), `sim2` the smallest
 (the strongest pull that still covers). No policy comparison is looked at.
 
-    python -m pvfh_swarm.analysis.calibrate sim1 sim2 sec3 [--runs 100] [--json]
+    python -m pvfh_swarm.experiments.calibrate sim1 sim2 sec3 [--runs 100] [--json]
 
 Prints a table of success rate against sigma_r and the chosen value; the
 chosen values are frozen into the shipped scenario files and recorded in
@@ -78,7 +78,9 @@ def calibrate(scenario: str, seeds: range = SEEDS, workers: int = 0) -> tuple[fl
 
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry point."""
-    ap = argparse.ArgumentParser(prog="python -m pvfh_swarm.analysis.calibrate", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="python -m pvfh_swarm.experiments.calibrate", description=__doc__.split("\n\n")[0]
+    )
     ap.add_argument("scenarios", nargs="+")
     ap.add_argument("--runs", type=int, default=len(SEEDS), help="seeded runs per grid value (seeds 1..N)")
     ap.add_argument("--json", action="store_true")

@@ -30,8 +30,8 @@ from pvfh_swarm import commands, logs
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.record import decode_msgpack, scenario_of
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.orchestrator.channels import layout_path
-from pvfh_swarm.orchestrator.view import DEFAULT_HOST, DEFAULT_PORT, ViewUnavailable, load_sdk
+from pvfh_swarm.orchestrator.view.channels import layout_path
+from pvfh_swarm.orchestrator.view.live import DEFAULT_HOST, DEFAULT_PORT, ViewUnavailable, load_sdk
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.bus import Bus, query_wait
 from pvfh_swarm.protocol.codec import DecodeError, decode
@@ -40,7 +40,7 @@ from pvfh_swarm.protocol.messages import RunInfo
 if TYPE_CHECKING:
     from zenoh import Config as ZenohConfig
 
-    from pvfh_swarm.orchestrator.view import LiveView
+    from pvfh_swarm.orchestrator.view.live import LiveView
 
 app = typer.Typer(add_completion=False, help=__doc__)
 
@@ -115,7 +115,7 @@ def view(
 
 
 def _replay(path: Path, port: int, host: str) -> None:
-    from pvfh_swarm.orchestrator.replay import ReplayError, ReplayLog, ReplayServer
+    from pvfh_swarm.orchestrator.view.replay import ReplayError, ReplayLog, ReplayServer
 
     try:
         log = ReplayLog.load(path)
@@ -168,8 +168,8 @@ def _live(
     password_file: str | None,
     timeout_s: float,
 ) -> None:
-    from pvfh_swarm.orchestrator.view import LiveView
-    from pvfh_swarm.protocol.zenoh_bus import ZenohBus
+    from pvfh_swarm.orchestrator.view.live import LiveView
+    from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus
 
     conf = _client_config(endpoint, run, config, user, password_file, timeout_s)
     stop = threading.Event()
@@ -214,8 +214,8 @@ def _client_config(
     endpoint: str, run: str, config: str | None, user: str | None, password_file: str | None, timeout_s: float
 ) -> ZenohConfig:
     """The viewer's Zenoh client configuration, or exit 2 naming the bad flag or file."""
-    from pvfh_swarm.protocol.security import client_security_config
-    from pvfh_swarm.protocol.zenoh_bus import zenoh_config
+    from pvfh_swarm.protocol.transports.security import client_security_config
+    from pvfh_swarm.protocol.transports.zenoh_bus import zenoh_config
 
     try:
         keys.check_run_id(run)

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from pvfh_swarm.analysis.stats import fisher_exact
-from pvfh_swarm.analysis.sweeptables import (
+from pvfh_swarm.experiments.tables import (
     Cell,
     SweepRun,
     fmt_rate,
@@ -264,7 +264,7 @@ def _points_table(
 
 def plot_phase_map(pm: PhaseMap, tests: Sequence[Test], stem: Path) -> list[Path]:
     """One heat map of success rate per series (x: `x_key`, y: `y_key`); a star where the reference wins."""
-    from pvfh_swarm.analysis.sweepplots import heat_maps
+    from pvfh_swarm.experiments.plots import heat_maps
 
     won = winners(pm, tests)
     marks = {(s, p) for (scen, p), refs in won.items() for s in refs}

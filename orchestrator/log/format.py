@@ -27,7 +27,7 @@ from pathlib import Path
 
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.record import Override, RunConfig, decode_json
-from pvfh_swarm.orchestrator.logread import LogError, LogRecord, read_log
+from pvfh_swarm.orchestrator.log.reader import LogError, LogRecord, read_log
 from pvfh_swarm.protocol.messages import PROTOCOL_VERSION
 from pvfh_swarm.world.result import RunResult, result_from_json, result_json
 

@@ -1,9 +1,9 @@
 """The Foxglove channels of a run: topics, JSON Schemas, log levels and the shipped layout.
 
-What `orchestrator.scene` builds is published on these channels, by the
-recorder into the MCAP file (`orchestrator.foxglove`) and by the live view and
-the replay on a Foxglove WebSocket server (`orchestrator.view`,
-`orchestrator.replay`); the topic table is in `orchestrator.scene`. Each
+What `orchestrator.view.scene` builds is published on these channels, by the
+recorder into the MCAP file (`orchestrator.view.foxglove`) and by the live view and
+the replay on a Foxglove WebSocket server (`orchestrator.view.live`,
+`orchestrator.view.replay`); the topic table is in `orchestrator.view.scene`. Each
 schema is a compact JSON Schema of exactly the fields written; Foxglove keys
 on the schema name (`foxglove.SceneUpdate`, ...), so the panels render them as
 the well-known types.

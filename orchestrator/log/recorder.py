@@ -6,13 +6,13 @@ schema (schema id 0, which MCAP allows for self-describing encodings). Channels 
 another encoding and a schema (e.g. JSON with a Foxglove JSON schema) are declared up
 front with `McapRecorder.add_channel` and then written with the same `write`.
 
-Crash safety: the run's parameters (metadata record `logformat.RUN_METADATA`) and attachments
+Crash safety: the run's parameters (metadata record `format.RUN_METADATA`) and attachments
 are written straight after the header, outside any chunk, before the first message, so
 even a log cut after a few hundred bytes still says what run it was. Messages are
 grouped in small chunks (`DEFAULT_CHUNK_SIZE`, no compression); the file is opened
 unbuffered, so each chunk reaches the operating system as soon as the mcap writer
 emits it. A SIGKILLed recorder therefore loses at most the chunk in progress;
-`orchestrator.logread.read_log` salvages the rest. (The data is in the OS page cache, not
+`orchestrator.log.reader.read_log` salvages the rest. (The data is in the OS page cache, not
 necessarily on the platter: a power cut can lose more; we do not fsync per chunk.)
 """
 
@@ -29,7 +29,7 @@ from typing import IO, Self, cast
 
 from mcap.writer import CompressionType, Writer
 
-from pvfh_swarm.orchestrator.logformat import RUN_METADATA
+from pvfh_swarm.orchestrator.log.format import RUN_METADATA
 
 MESSAGE_ENCODING = "msgpack"
 """Message encoding of every bus channel (as `mcap.well_known.MessageEncoding.MessagePack`)."""
@@ -95,7 +95,7 @@ class McapRecorder:
 
     Args:
         path: File to create (truncated if it exists).
-        metadata: The run's parameters, written as metadata record `logformat.RUN_METADATA`.
+        metadata: The run's parameters, written as metadata record `format.RUN_METADATA`.
         attachments: ``(name, media_type, data)`` triples, e.g. the scenario TOML under
             `SCENARIO_ATTACHMENT`, written right after the metadata.
         chunk_size: Chunk size in bytes; a killed recorder loses at most about this much.
@@ -219,7 +219,7 @@ class McapRecorder:
             RuntimeError: If the recorder is closed or an earlier write failed.
             OSError: If the file cannot be written (e.g. disk full). The recorder then
                 stops: later calls raise RuntimeError, and the file stays a truncated
-                log, which `orchestrator.logread.read_log` salvages.
+                log, which `orchestrator.log.reader.read_log` salvages.
         """
         with self._lock:
             self._check_open()
@@ -244,7 +244,7 @@ class McapRecorder:
             self._messages_written += 1
 
     def add_metadata(self, name: str, mapping: Mapping[str, str]) -> None:
-        """Write a metadata record now, e.g. `logformat.RESULT_METADATA` just before `close`.
+        """Write a metadata record now, e.g. `format.RESULT_METADATA` just before `close`.
 
         The mcap writer puts metadata records between chunks at the current file
         position (the chunk in progress stays open), so this works at any time until

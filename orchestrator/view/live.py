@@ -3,7 +3,7 @@
 `LiveView` has the shape of the recorder's other observer (`on_message(msg,
 log_time_ns)`, in bus order), plus `on_payload` for raw bus payloads (the
 `pvfh-view --connect` subscriber), `begin_run` and `close`. It logs the frames
-of `orchestrator.scene` (the same bytes the log file gets) on a server of its
+of `orchestrator.view.scene` (the same bytes the log file gets) on a server of its
 own (`foxglove.Context`), stamped with the step time.
 
 Never slowing the run: `on_message` and `on_payload` only append to a queue
@@ -17,7 +17,7 @@ and drops a slow client's oldest messages. With no client subscribed, the
 worker keeps the state and renders nothing.
 
 A client that subscribes late gets the map (field, obstacles, goal) again; the
-rest comes with the next step. Only this module and `orchestrator.replay`
+rest comes with the next step. Only this module and `orchestrator.view.replay`
 import foxglove-sdk (the `view` extra); `load_sdk` names the extra when it is
 missing.
 """
@@ -32,8 +32,8 @@ from types import ModuleType
 from typing import Any
 
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.orchestrator.channels import CHANNELS, FINAL_EVENTS, JSON_ENCODING, MAP_TOPIC, SCHEMA_ENCODING
-from pvfh_swarm.orchestrator.scene import Frame, SceneBuilder
+from pvfh_swarm.orchestrator.view.channels import CHANNELS, FINAL_EVENTS, JSON_ENCODING, MAP_TOPIC, SCHEMA_ENCODING
+from pvfh_swarm.orchestrator.view.scene import Frame, SceneBuilder
 from pvfh_swarm.protocol.codec import DecodeError, decode
 from pvfh_swarm.protocol.messages import Event, Feedback, Message, Tick
 

@@ -21,12 +21,12 @@ from typing import Any
 
 from mcap.reader import make_reader
 
-from pvfh_swarm.analysis.spec import GridPoint, SpecError, SweepSpec, Value, override_text
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.loader import SHIPPED, apply_override, read_scenario_text
 from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.orchestrator.logformat import RESULT_METADATA
+from pvfh_swarm.experiments.spec import GridPoint, SpecError, SweepSpec, Value, override_text
+from pvfh_swarm.orchestrator.log.format import RESULT_METADATA
 
 
 @dataclass(frozen=True, slots=True)

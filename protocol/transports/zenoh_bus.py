@@ -56,7 +56,7 @@ from pvfh_swarm.protocol.bus import (
     check_key_expr,
 )
 from pvfh_swarm.protocol.handles import Gate, Handle, HandleSet, call_logged
-from pvfh_swarm.protocol.scheduler import ThreadedScheduler, schedule_timer
+from pvfh_swarm.protocol.transports.scheduler import ThreadedScheduler, schedule_timer
 
 Mode = Literal["router", "peer", "client"]
 

@@ -40,7 +40,7 @@ from pvfh_swarm.protocol.bus import (
     key_matches,
 )
 from pvfh_swarm.protocol.handles import Gate, Handle, HandleSet, call_logged
-from pvfh_swarm.protocol.scheduler import Job, ThreadedScheduler, Timer, VirtualScheduler, schedule_timer
+from pvfh_swarm.protocol.transports.scheduler import Job, ThreadedScheduler, Timer, VirtualScheduler, schedule_timer
 
 _LOG = logging.getLogger("pvfh_swarm.protocol.bus")
 

@@ -6,7 +6,7 @@ closing magic present) comes back with ``truncated=False``. Anything else that s
 starts with the MCAP magic (recorder SIGKILLed, disk full, file copied while being
 written, cut at any byte) is salvaged: the walk stops at the first incomplete or corrupt
 record and keeps everything before it, i.e. the metadata and attachments (which
-`orchestrator.recorder.McapRecorder` writes first) and every complete chunk's messages.
+`orchestrator.log.recorder.McapRecorder` writes first) and every complete chunk's messages.
 A chunk is kept whole or not at all, so salvaged messages are always a prefix (per
 channel) of what the recorder wrote.
 

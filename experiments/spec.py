@@ -10,7 +10,7 @@ for designs that are not a full product (the paper's ablation). The format is
 documented in docs/EXPERIMENTS.md.
 
 Everything is checked here, before anything runs: unknown keys, wrong types,
-empty lists, duplicates; `analysis.jobs` then checks every grid key against
+empty lists, duplicates; `experiments.jobs` then checks every grid key against
 every scenario of its part. Every error is a `SpecError` whose one line names
 the spec file and the key.
 """
