@@ -10,6 +10,7 @@ same scenario everywhere.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -28,9 +29,19 @@ def prepare_scenario(
 ) -> Scenario:
     """Parse `text` with `overrides`, then set the robot count and the step cap (None: the file's).
 
+    The same arguments give the same (frozen) Scenario object: the agents of an
+    in-process run share one instead of each checking every robot's start.
+
     Raises:
         ConfigError: naming the field, flag or line that is wrong.
     """
+    return _prepared(text, source, tuple(overrides), robots, max_steps)
+
+
+@functools.lru_cache(maxsize=8)
+def _prepared(
+    text: str, source: str, overrides: tuple[str, ...], robots: int | None, max_steps: int | None
+) -> Scenario:
     s = parse_scenario(text, source, overrides)
     if robots is not None and robots != s.robots:
         if not 1 <= robots <= MAX_ROBOTS:

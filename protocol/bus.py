@@ -61,6 +61,8 @@ __all__ = [
     "TokenCallback",
     "check_key",
     "check_key_expr",
+    "compile_key_expr",
+    "is_wild",
     "key_matches",
     "query_wait",
 ]
@@ -124,8 +126,17 @@ def check_key(key: str) -> str:
     return key
 
 
-@functools.lru_cache(maxsize=1024)
-def _pattern(key_expr: str) -> re.Pattern[str]:
+def is_wild(key_expr: str) -> bool:
+    """Whether `key_expr` has a wildcard chunk (else it matches exactly the key it spells)."""
+    return "*" in key_expr
+
+
+def compile_key_expr(key_expr: str) -> re.Pattern[str]:
+    """`key_expr` as a regular expression to `fullmatch` against "/" + a concrete key.
+
+    Compiles every time: callers that match one expression often keep the
+    pattern (`key_matches` caches a few).
+    """
     # Matched against "/" + key so that every chunk, `**`'s zero or more
     # included, is a run of "/chunk" pieces.
     parts = []
@@ -137,6 +148,9 @@ def _pattern(key_expr: str) -> re.Pattern[str]:
         else:
             parts.append("/" + re.escape(chunk))
     return re.compile("".join(parts))
+
+
+_pattern = functools.lru_cache(maxsize=1024)(compile_key_expr)
 
 
 def key_matches(key_expr: str, key: str) -> bool:

@@ -24,9 +24,10 @@ from __future__ import annotations
 import collections
 import itertools
 import logging
+import re
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 
 from pvfh_swarm.protocol.bus import (
@@ -37,6 +38,8 @@ from pvfh_swarm.protocol.bus import (
     TokenCallback,
     check_key,
     check_key_expr,
+    compile_key_expr,
+    is_wild,
     key_matches,
 )
 from pvfh_swarm.protocol.handles import Gate, Handle, HandleSet, call_logged
@@ -70,6 +73,62 @@ class _Entry:
                 _LOG.exception("subscriber %r raised", self.key)
 
 
+class _Index:
+    """Declarations by key expression: exact keys in a dict, wildcard expressions compiled once.
+
+    Finding the declarations that match a concrete key costs one dict lookup
+    and one regular-expression match per wildcard declaration (a run has a
+    handful: the world's and the observer's), whatever the number of exact
+    ones, so a swarm's joins cost time linear in its size.
+    """
+
+    def __init__(self) -> None:
+        self.entries: dict[int, _Entry] = {}
+        """Every declaration by id, in declaration order."""
+        self.exact: dict[str, dict[int, _Entry]] = {}
+        self.wild: dict[int, tuple[re.Pattern[str], _Entry]] = {}
+
+    def add(self, entry_id: int, entry: _Entry) -> None:
+        """Index `entry` under `entry_id` (ids only grow)."""
+        self.entries[entry_id] = entry
+        if is_wild(entry.key):
+            self.wild[entry_id] = (compile_key_expr(entry.key), entry)
+        else:
+            self.exact.setdefault(entry.key, {})[entry_id] = entry
+
+    def pop(self, entry_id: int) -> _Entry | None:
+        """Remove and return the entry of `entry_id` (None if it is not there)."""
+        entry = self.entries.pop(entry_id, None)
+        if entry is None:
+            return None
+        if entry_id in self.wild:
+            del self.wild[entry_id]
+        else:
+            same = self.exact[entry.key]
+            del same[entry_id]
+            if not same:
+                del self.exact[entry.key]
+        return entry
+
+    def matching(self, key: str) -> list[_Entry]:
+        """The entries whose expression matches the concrete `key`, in declaration order."""
+        exact = self.exact.get(key)
+        slashed = "/" + key
+        wild = [(i, e) for i, (pattern, e) in self.wild.items() if pattern.fullmatch(slashed)]
+        if not wild:
+            return list(exact.values()) if exact else []
+        both = sorted([*exact.items(), *wild] if exact else wild, key=lambda item: item[0])
+        return [e for _, e in both]
+
+
+def _keys_matched(key_expr: str, keys: Collection[str]) -> list[str]:
+    """Those of the concrete `keys` that `key_expr` matches, in their order."""
+    if not is_wild(key_expr):
+        return [key_expr] if key_expr in keys else []
+    pattern = compile_key_expr(key_expr)
+    return [k for k in keys if pattern.fullmatch("/" + k)]
+
+
 class InMemoryNetwork:
     """The medium that connects `InMemoryBus`es in one process.
 
@@ -85,12 +144,14 @@ class InMemoryNetwork:
         self._lock = threading.RLock()
         self._ids = itertools.count()
         self._buses = 0
-        self._subscribers: dict[int, _Entry] = {}
+        self._subscribers = _Index()
+        # The subscribers of every key published so far; a declaration or an
+        # undeclaration drops only the keys its expression matches.
         self._matches: dict[str, tuple[_Entry, ...]] = {}
         self._tokens: dict[int, _Entry] = {}
         self._token_counts: collections.Counter[str] = collections.Counter()
-        self._watchers: dict[int, _Entry] = {}
-        self._queryables: dict[int, _Entry] = {}
+        self._watchers = _Index()
+        self._queryables = _Index()
 
     def bus(self) -> InMemoryBus:
         """A new bus attached to this network."""
@@ -155,25 +216,30 @@ class InMemoryNetwork:
         with self._lock:
             targets = self._matches.get(key)
             if targets is None:
-                targets = self._matches[key] = tuple(e for e in self._subscribers.values() if key_matches(e.key, key))
+                targets = self._matches[key] = tuple(self._subscribers.matching(key))
             if targets:
                 self._sched.enqueue_calls((e.deliver, key, payload) for e in targets)
 
-    def _add(self, table: dict[int, _Entry], entry: _Entry) -> int:
+    def _add(self, index: _Index, entry: _Entry) -> int:
         with self._lock:
             entry_id = next(self._ids)
-            table[entry_id] = entry
-            if table is self._subscribers:
-                self._matches.clear()
+            index.add(entry_id, entry)
+            if index is self._subscribers:
+                self._forget_matches(entry.key)
         return entry_id
 
-    def _remove(self, table: dict[int, _Entry], entry_id: int) -> None:
+    def _remove(self, index: _Index, entry_id: int) -> None:
         with self._lock:
-            entry = table.pop(entry_id, None)
-            if table is self._subscribers:
-                self._matches.clear()
+            entry = index.pop(entry_id)
+            if entry is not None and index is self._subscribers:
+                self._forget_matches(entry.key)
         if entry is not None:
             entry.gate.shut()
+
+    def _forget_matches(self, key_expr: str) -> None:
+        """Drop the cached subscribers of the keys `key_expr` matches (lock held)."""
+        for key in _keys_matched(key_expr, self._matches):
+            del self._matches[key]
 
     def _add_token(self, key: str) -> int:
         with self._lock:
@@ -181,9 +247,7 @@ class InMemoryNetwork:
             self._tokens[entry_id] = _Entry(key)
             self._token_counts[key] += 1
             if self._token_counts[key] == 1:
-                self._sched.enqueue(
-                    w.job(f"on_join of {w.key!r}", 0, key) for w in self._watchers.values() if key_matches(w.key, key)
-                )
+                self._sched.enqueue(w.job(f"on_join of {w.key!r}", 0, key) for w in self._watchers.matching(key))
         return entry_id
 
     def _remove_token(self, entry_id: int) -> None:
@@ -195,15 +259,13 @@ class InMemoryNetwork:
             self._token_counts[key] -= 1
             if self._token_counts[key] == 0:
                 del self._token_counts[key]
-                self._sched.enqueue(
-                    w.job(f"on_leave of {w.key!r}", 1, key) for w in self._watchers.values() if key_matches(w.key, key)
-                )
+                self._sched.enqueue(w.job(f"on_leave of {w.key!r}", 1, key) for w in self._watchers.matching(key))
 
     def _add_watcher(self, entry: _Entry) -> int:
         with self._lock:
             entry_id = next(self._ids)
-            self._watchers[entry_id] = entry
-            alive = sorted(k for k in self._token_counts if key_matches(entry.key, k))
+            self._watchers.add(entry_id, entry)
+            alive = sorted(_keys_matched(entry.key, self._token_counts))
             self._sched.enqueue(entry.job(f"on_join of {entry.key!r}", 0, k) for k in alive)
         return entry_id
 
@@ -213,7 +275,7 @@ class InMemoryNetwork:
 
     def _query(self, key_expr: str, timeout_s: float, on_reply: ReplyCallback) -> None:
         with self._lock:
-            targets = [e for e in self._queryables.values() if key_matches(key_expr, e.key)]
+            targets = [e for e in self._queryables.entries.values() if key_matches(key_expr, e.key)]
         answered = threading.Lock()
 
         def reply(payload: bytes | None) -> None:

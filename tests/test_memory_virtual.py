@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from pvfh_swarm.protocol.handles import Handle
 from pvfh_swarm.protocol.memory import InMemoryNetwork
 
 
@@ -90,3 +91,57 @@ def test_a_real_time_network_is_not_driven_by_run() -> None:
     net = InMemoryNetwork()
     with net.bus(), pytest.raises(RuntimeError, match="virtual"):
         net.run()
+
+
+def test_exact_and_wildcard_subscribers_get_a_key_in_declaration_order_as_they_come_and_go() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    bus = net.bus()
+    got: list[str] = []
+
+    def sub(key_expr: str, name: str) -> Handle:
+        return bus.subscribe(key_expr, lambda key, _payload: got.append(f"{name}:{key}"))
+
+    def publish(*keys: str) -> list[str]:
+        got.clear()
+        for key in keys:
+            bus.publish(key, b"")
+        net.run()
+        return list(got)
+
+    wild = sub("r/*/pose", "w1")
+    exact = sub("r/1/pose", "e1")
+    assert publish("r/1/pose", "r/2/pose") == ["w1:r/1/pose", "e1:r/1/pose", "w1:r/2/pose"]
+    every = sub("r/**", "w2")  # joins keys already published
+    other = sub("r/2/pose", "e2")
+    assert publish("r/1/pose", "r/2/pose") == [
+        *("w1:r/1/pose", "e1:r/1/pose", "w2:r/1/pose"),
+        *("w1:r/2/pose", "w2:r/2/pose", "e2:r/2/pose"),
+    ]
+    wild.close()
+    exact.close()
+    assert publish("r/1/pose", "r/2/pose", "r") == ["w2:r/1/pose", "w2:r/2/pose", "e2:r/2/pose", "w2:r"]
+    every.close()
+    other.close()
+    assert publish("r/1/pose", "r/2/pose") == []
+
+
+def test_token_watchers_exact_and_wildcard_hear_joins_in_declaration_order() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    bus = net.bus()
+    got: list[str] = []
+
+    def watch(key_expr: str, name: str) -> Handle:
+        return bus.watch_tokens(key_expr, lambda k: got.append(f"{name}+{k}"), lambda k: got.append(f"{name}-{k}"))
+
+    early = bus.declare_token("a/1")
+    watch("a/1", "e")
+    watch("a/*", "w")
+    net.run()
+    assert got == ["e+a/1", "w+a/1"]  # the tokens alive at declaration
+    got.clear()
+    watch("a/2", "f")
+    late = bus.declare_token("a/2")
+    early.close()
+    late.close()
+    net.run()
+    assert got == ["w+a/2", "f+a/2", "e-a/1", "w-a/1", "w-a/2", "f-a/2"]
