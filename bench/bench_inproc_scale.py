@@ -8,10 +8,11 @@ process on the virtual-time in-memory bus, as `pvfh-orchestrate --inproc
 an MCAP file (every payload and the Foxglove channels), else `run_inproc`
 bare. Each run is a fresh interpreter, so one count's garbage and caches do
 not carry into the next. Per count it prints the run's own timings:
-`join_s_<N>` (start to every agent joined), `step_ms_<N>` (stepping time per
-step), `robot_step_us_<N>` (per robot-step: flat when the step grows
-linearly) and `wall_s_<N>` (the whole run, the interpreter's start and the
-imports left out).
+`inproc_join_s_<N>` (start to the first step: every agent joined),
+`inproc_step_ms_<N>` (stepping time per step), `inproc_robot_step_us_<N>`
+(per robot-step: flat when the step grows linearly), `inproc_wall_s_<N>` (the
+run, without the interpreter's start and the imports) and
+`inproc_process_s_<N>` (the whole process, as a user waits for it).
 """
 
 from __future__ import annotations
@@ -76,11 +77,11 @@ def main(argv: list[str] | None = None) -> int:
             log = str(Path(tmp) / f"scale-{n}.mcap") if args.logged else ""
             started = time.perf_counter()
             t = measure(n, args.steps, log)
-            out[f"join_s_{n}"] = t["join_s"]
-            out[f"step_ms_{n}"] = 1000.0 * t["stepping_s"] / args.steps
-            out[f"robot_step_us_{n}"] = 1e6 * t["stepping_s"] / (args.steps * n)
-            out[f"wall_s_{n}"] = t["run_s"]
-            out[f"process_s_{n}"] = time.perf_counter() - started
+            out[f"inproc_join_s_{n}"] = t["join_s"]
+            out[f"inproc_step_ms_{n}"] = 1000.0 * t["stepping_s"] / args.steps
+            out[f"inproc_robot_step_us_{n}"] = 1e6 * t["stepping_s"] / (args.steps * n)
+            out[f"inproc_wall_s_{n}"] = t["run_s"]
+            out[f"inproc_process_s_{n}"] = time.perf_counter() - started
             if not args.json:
                 print(" ".join(f"{k}: {out[k]:.3f}" for k in out if k.endswith(f"_{n}")), flush=True)
     if args.json:

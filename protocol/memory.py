@@ -145,9 +145,10 @@ class InMemoryNetwork:
         self._ids = itertools.count()
         self._buses = 0
         self._subscribers = _Index()
-        # The subscribers of every key published so far; a declaration or an
-        # undeclaration drops only the keys its expression matches.
-        self._matches: dict[str, tuple[_Entry, ...]] = {}
+        # The subscribers' `deliver` of every key published so far (so also the
+        # keys already checked); a declaration or an undeclaration drops only
+        # the keys its expression matches.
+        self._matches: dict[str, tuple[Callable[[str, bytes], None], ...]] = {}
         self._tokens: dict[int, _Entry] = {}
         self._token_counts: collections.Counter[str] = collections.Counter()
         self._watchers = _Index()
@@ -216,9 +217,9 @@ class InMemoryNetwork:
         with self._lock:
             targets = self._matches.get(key)
             if targets is None:
-                targets = self._matches[key] = tuple(self._subscribers.matching(key))
+                targets = self._matches[key] = tuple(e.deliver for e in self._subscribers.matching(key))
             if targets:
-                self._sched.enqueue_calls((e.deliver, key, payload) for e in targets)
+                self._sched.enqueue_calls([(deliver, key, payload) for deliver in targets])
 
     def _add(self, index: _Index, entry: _Entry) -> int:
         with self._lock:
@@ -316,9 +317,11 @@ class InMemoryBus(Bus):
 
     def publish(self, key: str, payload: bytes) -> None:
         """See `Bus.publish`."""
-        check_key(key)
+        net = self.network
+        if type(key) is not str or key not in net._matches:  # (a key published before was checked then)
+            check_key(key)
         self._handles.check_open()
-        self.network._publish(key, bytes(payload))
+        net._publish(key, bytes(payload))
 
     def subscribe(self, key_expr: str, callback: SampleCallback) -> Handle:
         """See `Bus.subscribe`."""
