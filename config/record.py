@@ -19,6 +19,7 @@ Pure standard library plus msgspec, which robot processes load anyway.
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
 from collections.abc import Iterable, Mapping
@@ -311,9 +312,17 @@ def scenario_of(config: RunConfig, foreign_tables: bool = False, sized: bool = T
         foreign_tables: Leave out tables of policy plugins not installed here (reading a log).
         sized: Give it the run's robot count and step cap (False: the file's, with the overrides).
 
+    The same arguments give the same (frozen) Scenario object: the agents of an in-process
+    run share one instead of each checking every robot's start again.
+
     Raises:
         ConfigError: naming the field or override that is wrong.
     """
+    return _scenario_of(config, foreign_tables, sized)
+
+
+@functools.lru_cache(maxsize=8)
+def _scenario_of(config: RunConfig, foreign_tables: bool, sized: bool) -> Scenario:
     import dataclasses
 
     from pvfh_swarm.config.fields import Where
