@@ -32,17 +32,15 @@ from mcap.reader import make_reader
 
 from pvfh_swarm.analysis.reading import load_dataset
 from pvfh_swarm.analysis.summary import pairwise, summarize
-from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.orchestrator.inproc import run_logged
 from pvfh_swarm.orchestrator.log.reader import iter_logs
-from pvfh_swarm.orchestrator.runspec import RunSpec
 
 
 def generate(folder: Path, runs: int) -> None:
     """`runs` in-process sim2 pvfh runs (seeds 1..runs) logged into `folder`."""
-    scen = load_run_scenario("sim2")
     for seed in range(1, runs + 1):
-        spec = RunSpec(f"bench-sim2-pvfh-s{seed}", scen, "pvfh", seed, scen.max_steps, "inproc")
+        spec = RunConfig.from_scenario("sim2", run_id=f"bench-sim2-pvfh-s{seed}", policy="pvfh", seed=seed)
         run_logged(spec, folder / f"{spec.run_id}.mcap")
 
 

@@ -34,7 +34,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from pvfh_swarm.agent.brain import RobotBrain
-from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.protocol.messages import Command
 from pvfh_swarm.world.engine import WorldEngine
 
@@ -79,7 +79,8 @@ def resolve_times_ns(
     Raises:
         AssertionError: the baseline engine's outcome of a step differs.
     """
-    scenario = load_run_scenario("sim2", ["coverage.target_ratio=1.0"], robots, steps)
+    config = RunConfig.from_scenario("sim2", robots=robots, max_steps=steps, overrides=["coverage.target_ratio=1.0"])
+    scenario = scenario_of(config)
     engine = WorldEngine(scenario)
     other = baseline(scenario) if baseline is not None else None
     brains = {r: RobotBrain(r, policy, scenario, seed) for r in engine.live}

@@ -46,10 +46,9 @@ def _agent_pids(parent: int) -> dict[int, int]:
 
 def kill_detect_ms(robots: int, kills: int, out_dir: Path) -> list[float]:
     """SIGKILL-to-robot_lost gaps (ms) of one run."""
-    from pvfh_swarm.config.run import load_run_scenario
+    from pvfh_swarm.config.record import RunConfig
     from pvfh_swarm.orchestrator.distributed import run_distributed
     from pvfh_swarm.orchestrator.log.reader import read_log
-    from pvfh_swarm.orchestrator.runspec import RunSpec
     from pvfh_swarm.protocol.codec import DecodeError, decode
     from pvfh_swarm.protocol.messages import Event
 
@@ -57,14 +56,12 @@ def kill_detect_ms(robots: int, kills: int, out_dir: Path) -> list[float]:
         raise SystemExit("--kills must be smaller than --robots (someone has to finish the run)")
     steps = 100_000  # the kills end it early: the script stops the run once they are done
     never = ("coverage.target_ratio=1.0",)
-    scen = load_run_scenario("sim2", never, robots, steps)
+    spec = RunConfig.from_scenario(
+        "sim2", run_id="bench-faults", robots=robots, seed=1, max_steps=steps, overrides=never
+    )
     path = out_dir / "faults.mcap"
     box: list[object] = []
-    runner = threading.Thread(
-        target=lambda: box.append(
-            run_distributed(RunSpec("bench-faults", scen, "pvfh", 1, steps, "zenoh", never), path)
-        )
-    )
+    runner = threading.Thread(target=lambda: box.append(run_distributed(spec, path)))
     runner.start()
     log = path.with_suffix(".log")
     deadline = time.monotonic() + 120

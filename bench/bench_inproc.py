@@ -31,10 +31,9 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from pvfh_swarm.config.policies import BUILTIN_POLICIES as POLICY_NAMES
-from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.orchestrator.inproc import run_inproc, run_logged
 from pvfh_swarm.orchestrator.log.recorder import DEFAULT_CHUNK_SIZE
-from pvfh_swarm.orchestrator.runspec import RunSpec
 
 
 def messages_of(path: Path) -> list[tuple[str, str, bytes]]:
@@ -69,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     never = ("coverage.target_ratio=1.0",)
-    scen = load_run_scenario("sim2", never, args.robots, args.steps)
+    base = RunConfig.from_scenario("sim2", robots=args.robots, max_steps=args.steps, overrides=never)
     robot_steps = args.robots * args.steps
     out: dict[str, float] = {}
     bare_rates, ratios, logged_rates = [], [], []
@@ -77,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         for policy in args.policies.split(","):
             bare, logged, writer = [], [], []
             for k in range(args.repeats):
-                spec = RunSpec(f"bench-{policy}-{k}", scen, policy, k + 1, args.steps, "inproc", never)
+                spec = base.replace(run_id=f"bench-{policy}-{k}", policy=policy, seed=k + 1)
                 t = time.perf_counter()
                 run_inproc(spec)
                 bare.append(time.perf_counter() - t)

@@ -29,13 +29,13 @@ _CHILD = """
 import json, sys, time
 from pathlib import Path
 t0 = time.perf_counter()
-from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.orchestrator.inproc import run_inproc, run_logged
-from pvfh_swarm.orchestrator.runspec import RunSpec
 robots, steps, log = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
 never = ("coverage.target_ratio=1.0",)
-scenario = load_run_scenario("sim2", never, robots, steps)
-spec = RunSpec(f"scale-{robots}", scenario, "pvfh", 1, steps, "inproc", never)
+spec = RunConfig.from_scenario(
+    "sim2", run_id=f"scale-{robots}", robots=robots, seed=1, max_steps=steps, overrides=never
+)
 t = time.perf_counter()
 result = run_logged(spec, Path(log)) if log else run_inproc(spec)
 wall_s = time.perf_counter() - t

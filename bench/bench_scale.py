@@ -50,15 +50,13 @@ def agent_rss_mb(run_id: str) -> list[float]:
 
 def scale_run(robots: int, steps: int, out_dir: Path) -> dict[str, float]:
     """One distributed run of `robots` agents; its join time, memory and throughput."""
-    from pvfh_swarm.config.run import load_run_scenario
+    from pvfh_swarm.config.record import RunConfig
     from pvfh_swarm.orchestrator.distributed import run_distributed
-    from pvfh_swarm.orchestrator.runspec import RunSpec
     from pvfh_swarm.protocol.messages import Tick
 
     never = ("coverage.target_ratio=1.0",)
-    scen = load_run_scenario("sim2", never, robots, steps)
     run_id = f"bench-scale-{robots}"
-    spec = RunSpec(run_id, scen, "pvfh", 1, steps, "zenoh", never)
+    spec = RunConfig.from_scenario("sim2", run_id=run_id, robots=robots, seed=1, max_steps=steps, overrides=never)
     first: list[float] = []
     last: list[float] = []
     rss: list[float] = []

@@ -49,16 +49,16 @@ def step_times_us(robots: int, steps: int, out_dir: Path) -> tuple[list[float], 
     """Tick intervals (us), missed deadlines and wall time of one distributed run."""
     import time
 
-    from pvfh_swarm.config.run import load_run_scenario
+    from pvfh_swarm.config.record import RunConfig
     from pvfh_swarm.orchestrator.distributed import run_distributed
     from pvfh_swarm.orchestrator.log.reader import read_log
-    from pvfh_swarm.orchestrator.runspec import RunSpec
     from pvfh_swarm.protocol.codec import decode
     from pvfh_swarm.protocol.messages import Tick
 
     never = ("coverage.target_ratio=1.0",)
-    scen = load_run_scenario("sim2", never, robots, steps)
-    spec = RunSpec(f"bench-step-{robots}", scen, "pvfh", 1, steps, "zenoh", never)
+    spec = RunConfig.from_scenario(
+        "sim2", run_id=f"bench-step-{robots}", robots=robots, seed=1, max_steps=steps, overrides=never
+    )
     path = out_dir / f"step-{robots}.mcap"
     t = time.perf_counter()
     result = run_distributed(spec, path)

@@ -30,11 +30,10 @@ from pathlib import Path
 from websockets.sync.client import ClientConnection, connect
 from websockets.typing import Subprotocol
 
-from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.orchestrator.distributed import run_distributed
 from pvfh_swarm.orchestrator.inproc import run_logged
 from pvfh_swarm.orchestrator.log.reader import read_log
-from pvfh_swarm.orchestrator.runspec import RunSpec
 from pvfh_swarm.orchestrator.view.live import LiveView
 
 MODES = ("no_view", "view_idle", "view_reader", "view_stalled")
@@ -72,14 +71,14 @@ def step_ms(path: Path) -> float:
     return statistics.median(b - a for a, b in itertools.pairwise(times)) / 1e6
 
 
-def one(mode: str, spec: RunSpec, path: Path) -> tuple[float, dict[str, int]]:
+def one(mode: str, spec: RunConfig, path: Path) -> tuple[float, dict[str, int]]:
     if mode == "no_view":
         run_distributed(spec, path)
         return step_ms(path), {}
     if mode == "inproc_no_view":
         run_logged(spec, path)
         return step_ms(path), {}
-    view = LiveView(spec.scenario, 0)
+    view = LiveView(scenario_of(spec), 0)
     clients: list[ClientConnection] = []
     got = [0]
     try:
@@ -109,14 +108,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--robots", type=int, default=10)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    scen = load_run_scenario("sim2", ["coverage.target_ratio=1.0"], args.robots, args.steps)
+    base = RunConfig.from_scenario(
+        "sim2", robots=args.robots, max_steps=args.steps, overrides=["coverage.target_ratio=1.0"]
+    )
     times: dict[str, list[float]] = {m: [] for m in MODES + INPROC_MODES}
     counters: dict[str, dict[str, int]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(args.repeats):
             for mode in MODES + INPROC_MODES:
-                transport = "inproc" if mode.startswith("inproc") else "zenoh"
-                spec = RunSpec(f"bv-{mode}-{k}".replace("_", "-"), scen, "pvfh", 1 + k, args.steps, transport)
+                spec = base.replace(run_id=f"bv-{mode}-{k}".replace("_", "-"), seed=1 + k)
                 ms, c = one(mode, spec, Path(tmp) / f"{spec.run_id}.mcap")
                 times[mode].append(ms)
                 counters[mode] = c

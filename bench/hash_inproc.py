@@ -1,6 +1,6 @@
 """Fingerprints of in-process runs: a sha256 of every (key, payload) a run's bus carried, and of its result.
 
-    python bench/hash_inproc.py [--save FILE | --check FILE] [--seeds 2]
+    python bench/hash_inproc.py [--save FILE | --check FILE] [--seeds 2] [--results]
 
 Runs sim1, sim2 and sec3 under every built-in policy, seeds 1..`--seeds`
 (30 runs by default), plus a few bigger swarms (sim2 with 100 and 400 robots)
@@ -16,52 +16,65 @@ messages byte for byte as they were.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import hashlib
 import json
 import sys
 from pathlib import Path
 
+import msgspec
+
 from pvfh_swarm.config.faults import FaultPlan, KillPlan
 from pvfh_swarm.config.policies import BUILTIN_POLICIES
-from pvfh_swarm.config.run import load_run_scenario
+from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.orchestrator.inproc import run_inproc
-from pvfh_swarm.orchestrator.runspec import RunSpec
 
 _SCENARIOS = ("sim1", "sim2", "sec3")
 _MAX_STEPS = 200
 """A cap that keeps the 30 runs to well under a minute while every policy meets walls and obstacles."""
 
 
-def fingerprint(spec: RunSpec) -> str:
-    """sha256 (hex) of a run's (key, payload) sequence, then its result without timings."""
+RESULT_FIELDS = ("success", "steps", "robot_steps", "final_coverage", "steps_run", "robots_lost")
+"""What `--results` keeps of a result: the measures, which a change to the wire format leaves alone."""
+
+
+def fingerprint(config: RunConfig, results_only: bool = False) -> str:
+    """sha256 (hex) of a run's (key, payload) sequence, then its result without timings.
+
+    With `results_only`, of the result's measures alone (RESULT_FIELDS, as canonical JSON): comparable
+    across a protocol version, whose payloads differ byte for byte while the physics does not.
+    """
     digest = hashlib.sha256()
 
     def write(key: str, payload: bytes, _log_ns: int) -> None:
         digest.update(len(key).to_bytes(4, "little") + key.encode())
         digest.update(len(payload).to_bytes(4, "little") + payload)
 
-    result = run_inproc(spec, write)
-    digest.update(repr(dataclasses.replace(result, timings={})).encode())
+    result = run_inproc(config, None if results_only else write)
+    if results_only:
+        measures = {f: getattr(result, f) for f in RESULT_FIELDS}
+        measures["robot_steps"] = {str(k): v for k, v in sorted(dict(measures["robot_steps"]).items())}
+        measures["robots_lost"] = sorted(set(measures["robots_lost"]))
+        return hashlib.sha256(json.dumps(measures, sort_keys=True).encode()).hexdigest()
+    digest.update(repr(msgspec.structs.replace(result, timings={})).encode())
     return digest.hexdigest()
 
 
-def specs(seeds: int) -> list[RunSpec]:
+def configs(seeds: int) -> list[RunConfig]:
     """Every run fingerprinted, in a fixed order with fixed run ids."""
     out = []
     for name in _SCENARIOS:
         for policy in BUILTIN_POLICIES:
             for seed in range(1, seeds + 1):
-                scenario = load_run_scenario(name, (), None, _MAX_STEPS)
-                out.append(RunSpec(f"h-{name}-{policy}-{seed}", scenario, policy, seed, _MAX_STEPS, "inproc"))
+                run_id = f"h-{name}-{policy}-{seed}"
+                out.append(RunConfig.from_scenario(name, run_id=run_id, policy=policy, seed=seed, max_steps=_MAX_STEPS))
     for robots, steps in ((100, 40), (400, 12)):
-        scenario = load_run_scenario("sim2", (), robots, steps)
-        out.append(RunSpec(f"h-sim2-{robots}", scenario, "pvfh", 3, steps, "inproc"))
-    scenario = load_run_scenario("sim2", (), None, 60)
+        out.append(RunConfig.from_scenario("sim2", run_id=f"h-sim2-{robots}", robots=robots, seed=3, max_steps=steps))
     kills = FaultPlan(kills=(KillPlan.parse("3@20"),), respawn=True)
-    out.append(RunSpec("h-sim2-respawn", scenario, "pvfh", 1, 60, "inproc", faults=kills))
+    out.append(RunConfig.from_scenario("sim2", run_id="h-sim2-respawn", seed=1, max_steps=60, faults=kills))
     chaos = FaultPlan(chaos_rate=0.02)
-    out.append(RunSpec("h-sim2-chaos", scenario, "bug", 2, 60, "inproc", faults=chaos))
+    out.append(
+        RunConfig.from_scenario("sim2", run_id="h-sim2-chaos", policy="wallfollow", seed=2, max_steps=60, faults=chaos)
+    )
     return out
 
 
@@ -71,8 +84,9 @@ def main(argv: list[str] | None = None) -> int:
     group.add_argument("--save", type=Path, help="write the fingerprints to this JSON file")
     group.add_argument("--check", type=Path, help="compare the fingerprints with this JSON file")
     ap.add_argument("--seeds", type=int, default=2, help="seeds per scenario and policy (default 2)")
+    ap.add_argument("--results", action="store_true", help="hash the results' measures only (across wire versions)")
     args = ap.parse_args(argv)
-    got = {spec.run_id: fingerprint(spec) for spec in specs(args.seeds)}
+    got = {config.run_id: fingerprint(config, args.results) for config in configs(args.seeds)}
     if args.save is not None:
         args.save.write_text(json.dumps(got, indent=1) + "\n")
     if args.check is None:

@@ -30,7 +30,7 @@ SCHEMA_ENCODING = "jsonschema"
 """Schema encoding of every Foxglove channel."""
 
 LAYOUT_FILE = "layouts/pvfh-swarm.json"
-"""The shipped Foxglove layout (package data of `pvfh_swarm.orchestrator`)."""
+"""The shipped Foxglove layout (package data of `pvfh_swarm.orchestrator.view`)."""
 
 # -- JSON Schemas: compact, exactly the fields written here; Foxglove keys on the name --
 
@@ -192,4 +192,4 @@ def event_level(name: str) -> int:
 
 def layout_path() -> Path:
     """Where the shipped Foxglove layout file is (import it in Foxglove: docs/FOXGLOVE.md)."""
-    return Path(str(resources.files("pvfh_swarm.orchestrator").joinpath(LAYOUT_FILE)))
+    return Path(str(resources.files("pvfh_swarm.orchestrator.view").joinpath(LAYOUT_FILE)))
