@@ -1,0 +1,166 @@
+"""The documented flags and environment variables reach what they set, through the commands themselves.
+
+Each test runs a console script (`pvfh-orchestrate`, `pvfh-agent`) as a user would
+and checks the flag's effect where it lands, against an oracle that does not go
+through the same plumbing: run k of ``--runs`` against a one-run command with seed
++ k, ``--step-deadline`` against the deadline the world logs with every missed
+step (a robot that never answers, joined from this test over Zenoh), the log
+level against the lines on stderr, the ``PVFH_*`` variables against a run the
+agent joins with nothing but them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+from test_distributed import events
+
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+
+COMPARED = ("success", "steps", "robot_steps", "final_coverage", "steps_run", "missed_deadlines")
+"""The outcome fields of a result row (the rest are ids, paths and timings)."""
+
+
+def command(name: str) -> list[str]:
+    """The console script `name` of this environment (or its module, if the script is not installed)."""
+    exe = Path(sys.executable).with_name(name)
+    module = {"pvfh-orchestrate": "pvfh_swarm.orchestrator.cli", "pvfh-agent": "pvfh_swarm.agent.cli"}[name]
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", module]
+
+
+def run(
+    argv: list[str], env: dict[str, str] | None = None, timeout_s: float = 170.0
+) -> subprocess.CompletedProcess[str]:
+    full_env = {k: v for k, v in os.environ.items() if not k.startswith("PVFH_")}
+    full_env.update(env or {})
+    return subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s, env=full_env, check=False)
+
+
+def orchestrate(tmp_path: Path, *flags: str, env: dict[str, str] | None = None) -> list[dict[str, Any]]:
+    done = run([*command("pvfh-orchestrate"), "--out", str(tmp_path), "--json", "--no-progress", *flags], env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
+
+
+def outcome(row: dict[str, Any]) -> dict[str, Any]:
+    return {k: row[k] for k in COMPARED}
+
+
+QUICK = ("--inproc", "--scenario", "sim2", "--robots", "3", "--max-steps", "15", "--policy", "pvfh")
+
+
+@pytest.mark.timeout(200)
+def test_runs_k_uses_seed_plus_k(tmp_path: Path) -> None:
+    rows = orchestrate(tmp_path / "a", *QUICK, "--runs", "3", "--seed", "5")
+    assert [r["seed"] for r in rows] == [5, 6, 7]
+    assert len({r["run_id"] for r in rows}) == 3 and len({r["log"] for r in rows}) == 3
+    # Run 2 of the three is the run a one-run command makes with seed 7, outcome for outcome,
+    # and the seeds make a difference (else this comparison would prove nothing).
+    (alone,) = orchestrate(tmp_path / "b", *QUICK, "--seed", "7")
+    assert outcome(rows[2]) == outcome(alone)
+    assert len({json.dumps(outcome(r), sort_keys=True) for r in rows}) == 3
+
+
+@pytest.mark.usefixtures("no_leftover_processes")
+@pytest.mark.timeout(200)
+def test_step_deadline_reaches_the_world(tmp_path: Path) -> None:
+    # sim1's one robot is external and joins from here: it holds its token and never answers,
+    # so the world closes every step at its deadline and logs the deadline it waited.
+    endpoint, run_id, steps = f"tcp/127.0.0.1:{free_tcp_port()}", "deadline", 3
+    argv = [*command("pvfh-orchestrate"), "--scenario", "sim1", "--max-steps", str(steps), "--external-agents", "1"]
+    argv += ["--listen", endpoint, "--run-id", run_id, "--step-deadline", "0.35", "--out", str(tmp_path)]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PVFH_")}
+    proc = subprocess.Popen([*argv, "--json", "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    try:
+        conf = zenoh_config("client", connect=[endpoint], connect_timeout_ms=60_000)
+        with ZenohBus(conf) as bus:
+            bus.declare_token(keys.alive_robot(run_id, 0))
+            out, err = proc.communicate(timeout=150)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err.decode()[-3000:]
+    row = json.loads(out.decode().strip().splitlines()[-1])
+    assert (row["failed"], row["steps_run"], row["missed_deadlines"]) == (None, steps, steps)
+    missed = [e for e in events(Path(row["log"])) if e.name == "deadline_missed"]
+    assert [(e.step, e.robot, e.value) for e in missed] == [(s, 0, 350.0) for s in range(1, steps + 1)]
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize(
+    ("flags", "env", "shown"),
+    [
+        ((), {}, False),  # the default, warning: no info lines
+        (("--log-level", "info"), {}, True),
+        ((), {"PVFH_LOG_LEVEL": "info"}, True),
+        (("--log-level", "warning"), {"PVFH_LOG_LEVEL": "debug"}, False),  # the flag wins
+    ],
+)
+def test_log_level_by_flag_and_environment(
+    tmp_path: Path, flags: tuple[str, ...], env: dict[str, str], shown: bool
+) -> None:
+    argv = [*command("pvfh-orchestrate"), *QUICK, "--max-steps", "2", "--out", str(tmp_path), "--no-progress", *flags]
+    done = run(argv, env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    # The world node logs its start at info, in this process's log ("[orchestrator] ...").
+    assert ("[orchestrator] run started with robots [0, 1, 2]" in done.stderr) is shown, done.stderr[-2000:]
+
+
+def test_a_bad_log_level_from_the_environment_is_refused() -> None:
+    done = run([*command("pvfh-orchestrate"), *QUICK], {"PVFH_LOG_LEVEL": "loud"}, timeout_s=60)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        "error: --log-level 'loud': expected one of debug, info, warning, error"
+    ]
+
+
+@pytest.mark.xfail(strict=True, reason="pvfh-agent takes PVFH_LOG_LEVEL unchecked: a bad value ends in a traceback")
+def test_the_agent_refuses_a_bad_log_level_from_the_environment() -> None:
+    done = run([*command("pvfh-agent"), "--id", "0", "--connect-timeout", "0"], {"PVFH_LOG_LEVEL": "loud"}, 60)
+    assert done.returncode == 2 and done.stderr.startswith("error: "), done.stderr[-2000:]
+
+
+def test_the_agent_takes_its_endpoint_and_run_id_from_the_environment() -> None:
+    nobody = f"tcp/127.0.0.1:{free_tcp_port()}"  # nothing listens there
+    argv = [*command("pvfh-agent"), "--id", "0", "--connect-timeout", "0"]
+    done = run(argv, {"PVFH_CONNECT": f" {nobody} ,"}, 60)
+    assert done.returncode == 2 and f"error: cannot connect to the world at ['{nobody}']" in done.stderr
+    done = run([*argv, "--connect", nobody], {"PVFH_RUN_ID": "no spaces allowed"}, 60)
+    assert done.returncode == 2 and "no spaces allowed" in done.stderr and done.stderr.startswith("error: ")
+
+
+@pytest.mark.usefixtures("no_leftover_processes")
+@pytest.mark.timeout(200)
+def test_an_agent_joins_a_run_with_nothing_but_the_environment(tmp_path: Path) -> None:
+    endpoint, run_id = f"tcp/127.0.0.1:{free_tcp_port()}", "envjoin"
+    argv = [*command("pvfh-orchestrate"), "--scenario", "sim1", "--max-steps", "3", "--external-agents", "1"]
+    argv += ["--listen", endpoint, "--run-id", run_id, "--out", str(tmp_path), "--json", "--no-progress"]
+    base = {k: v for k, v in os.environ.items() if not k.startswith("PVFH_")}
+    world = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=base)
+    env = {**base, "PVFH_CONNECT": endpoint, "PVFH_RUN_ID": run_id, "PVFH_LOG_LEVEL": "debug"}
+    agent = subprocess.Popen(
+        [*command("pvfh-agent"), "--id", "0", "--connect-timeout", "60"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env=env,
+    )
+    try:
+        out, err = world.communicate(timeout=150)
+        _, agent_err = agent.communicate(timeout=60)
+    finally:
+        for p in (world, agent):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert world.returncode == 0, err.decode()[-3000:]
+    row = json.loads(out.decode().strip().splitlines()[-1])
+    assert (row["failed"], row["steps_run"], row["missed_deadlines"]) == (None, 3, 0)
+    assert f"joined run {run_id}" in agent_err.decode()
