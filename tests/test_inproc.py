@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from pvfh_swarm.config.policies import BUILTIN_POLICIES as POLICY_NAMES
@@ -81,15 +83,25 @@ def test_each_step_carries_feedback_pose_and_command_per_robot() -> None:
 
 
 def test_results_count_as_the_paper_does() -> None:
-    _, r = collect(spec_for("sim1", "pvfh", seed=2))
-    if r.success:
-        assert r.steps == r.robot_steps[0] <= 200
-    else:
-        assert r.steps is None and r.steps_run == 200
-    _, r2 = collect(spec_for("sim2", "backstep", seed=2))
-    if r2.success:
-        assert r2.steps == r2.steps_run
-        assert r2.final_coverage >= 0.8
+    # Both outcomes of each measure, each checked against the messages (seeds 1 and 2 of sim1
+    # are a success and a failure; sim2 reaches 80% within its cap, and not within 30 steps).
+    def in_goal(m: Message) -> bool:
+        return isinstance(m, Feedback) and math.hypot(m.x - 10.0, m.y - 17.0) <= 3.0
+
+    msgs, r = collect(spec_for("sim1", "pvfh", seed=1))
+    first = min(m.step for _, m in msgs if isinstance(m, Feedback) and in_goal(m))
+    assert r.success and r.steps == r.robot_steps[0] == first == r.steps_run < 200
+    msgs, r = collect(spec_for("sim1", "pvfh", seed=2))
+    assert not any(in_goal(m) for _, m in msgs)
+    assert not r.success and r.steps is None and r.robot_steps == {} and r.steps_run == 200
+    msgs, r2 = collect(spec_for("sim2", "backstep", seed=2))
+    ticks = [m for _, m in msgs if isinstance(m, Tick)]
+    assert r2.success and r2.steps == r2.steps_run == min(t.step for t in ticks if t.coverage >= 0.8)
+    assert r2.final_coverage == ticks[-1].coverage >= 0.8
+    msgs, r3 = collect(spec_for("sim2", "backstep", seed=2, max_steps=30))
+    ticks = [m for _, m in msgs if isinstance(m, Tick)]
+    assert not r3.success and r3.steps is None and r3.steps_run == 30
+    assert r3.final_coverage == ticks[-1].coverage < 0.8
 
 
 def test_a_policy_that_raises_stops_its_robot_and_the_world_loses_it(monkeypatch: pytest.MonkeyPatch) -> None:
