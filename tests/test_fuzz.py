@@ -133,7 +133,9 @@ def test_fuzzed_run_is_unchanged(tmp_path_factory: pytest.TempPathFactory, corpu
     t = threading.Thread(target=flood, daemon=True)
     t.start()
     try:
-        r = run_distributed(RunSpec(run, s, "stress", 11, 30, "zenoh"), tmp / "f.mcap", listen=endpoint)
+        # Paced (0.05 s a step, which changes no outcome) so that the flood lands while the run goes on.
+        paced = RunSpec(run, s, "stress", 11, 30, "zenoh", step_period_s=0.05)
+        r = run_distributed(paced, tmp / "f.mcap", listen=endpoint)
     finally:
         stop.set()
         t.join(30)
@@ -141,5 +143,7 @@ def test_fuzzed_run_is_unchanged(tmp_path_factory: pytest.TempPathFactory, corpu
     assert (r.steps_run, r.final_coverage, r.robots_lost) == (calm.steps_run, calm.final_coverage, ())
     text = (tmp / "f.log").read_text()
     assert "Traceback" not in text
-    if sent[0]:
-        assert "dropped message on" in text
+    # The flood arrived: it was sent, and the world dropped some of it on each of its own keys.
+    assert sent[0] >= len(targets)
+    for key in (keys.command(run, 0), keys.command(run, 77)):
+        assert f"dropped message on {key}" in text, key
