@@ -91,7 +91,9 @@ def test_a_forged_run_finished_is_not_the_result(tmp_path: Path) -> None:
 def test_a_burst_of_forged_feedback_keeps_a_robot_out_for_at_most_a_deadline(tmp_path: Path) -> None:
     """6: feedback for every future step, sent to robot 3 at once; it resynchronises to the world's repeat."""
     endpoint, run = f"tcp/127.0.0.1:{free_tcp_port()}", "forged-fb"
-    s = dataclasses.replace(spec(run, 4, 300), step_deadline_s=1.0)  # long enough that the burst lands mid-run
+    # 1 s deadline, 0.5 s repeats: a robot thrown out of step is back at the repeat. 60 steps:
+    # the burst lands mid-run, and a robot kept out would miss the rest within a minute.
+    s = dataclasses.replace(spec(run, 4, 60), step_deadline_s=1.0)
 
     def burst(bus: ZenohBus, tick: Tick) -> bool:
         if tick.step < 3:
@@ -104,16 +106,18 @@ def test_a_burst_of_forged_feedback_keeps_a_robot_out_for_at_most_a_deadline(tmp
         return True
 
     t = attacker(endpoint, run, burst)
-    start = time.monotonic()
     result = run_distributed(s, tmp_path / "b.mcap", listen=endpoint)
-    took = time.monotonic() - start
     t.join(30)
-    assert result.failed is None and result.steps_run == 300 and result.robots_lost == ()
-    assert result.missed_deadlines <= 2, result  # locked out for one step at most, and counted
+    assert result.failed is None and result.steps_run == 60 and result.robots_lost == ()
+    text = (tmp_path / "b.log").read_text()
+    # The burst landed: robot 3 took forged steps, so the world dropped its commands as from
+    # the future, until it resynchronised to the world's repeat of the real feedback.
+    assert f"dropped message on {keys.command(run, 3)}: command for step" in text
+    assert "from the future" in text and "resynchronised" in text
+    # Out of step for the repeat interval (0.5 s), within the deadline: at most one miss, its.
     missed = [e for e in events(tmp_path / "b.mcap") if e.name == "deadline_missed"]
-    assert len(missed) == result.missed_deadlines
-    assert took < 60, f"{took:.1f} s: the robot was kept out of step"
-    assert "resynchronised" in (tmp_path / "b.log").read_text()
+    assert result.missed_deadlines <= 1, result
+    assert len(missed) == result.missed_deadlines and {e.robot for e in missed} <= {3}
 
 
 def test_a_world_that_dies_at_start_fails_the_run_with_its_own_message(tmp_path: Path) -> None:
