@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from importlib import metadata
@@ -64,6 +65,36 @@ def test_every_figure_is_produced_for_a_small_real_sweep(tmp_path: Path) -> None
         assert all(key in r for r in rows)
     assert all(r["steps_ci95"] is None or len(r["steps_ci95"]) == 2 for r in rows)
     assert {"robots_lost", "truncated_logs", "failed_runs"} <= set(rows[0])
+    # What the figures show, read from the SVGs (matplotlib keeps each text as a comment):
+    # one path per robot per panel with a vertex per step, the panels' and lines' labels,
+    # and each group's successes/finished runs over its box.
+    for scen, robots, cap in (("sim1", 1, 40), ("sim2", 10, 25)):
+        traj = (out / f"fig_trajectories_{scen}.svg").read_text()
+        assert robot_paths(traj) == [cap + 1] * (2 * robots), scen
+        assert {"pvfh (seed 1)", "stress (seed 1)"} <= svg_texts(traj)
+        curves = (out / f"fig_coverage_{scen}.svg").read_text()
+        assert {"pvfh (n=2)", "stress (n=2)"} <= svg_texts(curves)
+        assert sorted(n for n in path_vertices(curves) if n > 10) == [cap + 1, cap + 1]  # the two medians
+        cover = (out / f"fig_coverage_map_{scen}.svg").read_text()
+        assert cover.count("<image ") == 3, scen  # one heat map per policy, and the colour bar
+    steps_texts = svg_texts((out / "fig_steps.svg").read_text())
+    assert {f"{r['successes']}/{r['runs'] - r['failed_runs']}" for r in rows} <= steps_texts
+
+
+def svg_texts(svg: str) -> set[str]:
+    """The texts of a matplotlib SVG (each drawn as paths, with the text in a comment)."""
+    return set(re.findall(r"<!-- (.*?) -->", svg))
+
+
+def path_vertices(svg: str) -> list[int]:
+    """The number of vertices of every path."""
+    return [d.count("L ") + 1 for d in re.findall(r'<path d="([^"]*)"', svg)]
+
+
+def robot_paths(svg: str) -> list[int]:
+    """The vertices of every robot path of a trajectories figure (drawn 0.8 wide at alpha 0.85)."""
+    found = re.findall(r'<path d="([^"]*)"[^>]*style="([^"]*)"', svg)
+    return [d.count("L ") + 1 for d, style in found if "stroke-opacity: 0.85; stroke-width: 0.8" in style]
 
 
 def test_cli_errors_exit_2_with_a_message(tmp_path: Path) -> None:
