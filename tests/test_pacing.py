@@ -31,8 +31,14 @@ def test_steps_come_no_faster_than_the_period(tmp_path: Path, transport: str) ->
     runner = run_logged if transport == "inproc" else run_distributed
     result = runner(spec, tmp_path / "p.mcap", on_tick=on_tick)  # type: ignore[operator]
     assert result.failed is None and [step for step, _ in seen] == list(range(9))
-    gaps = [b - a for (_, a), (_, b) in itertools.pairwise(seen)]
-    assert min(gaps) >= PERIOD_S * 0.9, gaps  # a lower bound: pacing, not speed
+    # A lower bound (pacing, not speed), seen where the ticks arrive: the world spaces its
+    # steps a period apart, but a tick may reach us late and the next one on time, so a single
+    # gap may be short by up to that delay. Allowing any tick one period of delay: ticks i < j
+    # arrive at least (j - i - 1) periods apart (a loaded 2-core machine delays some by 10+ ms).
+    times = [t for _, t in seen]
+    for (i, ti), (j, tj) in itertools.combinations(enumerate(times), 2):
+        assert tj - ti >= (j - i - 1) * PERIOD_S, (i, j, [round(b - a, 4) for a, b in itertools.pairwise(times)])
+    assert times[-1] - times[0] >= 7 * PERIOD_S  # 8 steps: unpaced, they take a few ms
     unpaced = run_logged(
         dataclasses.replace(spec, run_id="free", transport="inproc", step_period_s=0.0), tmp_path / "f.mcap"
     )
