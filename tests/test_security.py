@@ -65,6 +65,26 @@ def has(key: str, payload: bytes | None = None) -> Callable[[list[tuple[str, byt
     return lambda items: any(k == key and (payload is None or p == payload) for k, p in items)
 
 
+def until_heard(send: Callable[[bytes], None], inbox: Inbox, key: str) -> None:
+    """Send probes on `key` until `inbox` gets one (instead of sleeping a while and hoping).
+
+    Once a probe has crossed, the sender knows of the receiver's subscription and of
+    every declaration made before it on the same links (writer-side filtering would
+    otherwise drop a message before it reaches the ACL, and a negative test would
+    pass without testing anything).
+    """
+    for i in range(200):
+        probe = b"probe-%d" % i
+        send(probe)
+        if inbox.wait_for(has(key, probe), 0.1):
+            return
+    raise AssertionError(f"no probe on {key} arrived in 200 tries")
+
+
+def probes(items: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
+    return [(k, p) for k, p in items if not p.startswith(b"probe-")]
+
+
 class SecureRouter:
     """A router with the run's auth dictionary and ACL (what `pvfh-world --secure` opens)."""
 
@@ -204,7 +224,7 @@ def test_robot_cannot_publish_on_another_robots_keys(router: SecureRouter) -> No
     got = Inbox()
     router.bus.subscribe(keys.everything(RUN), got.add)
     robot0 = router.client("robot0")
-    time.sleep(0.2)  # not a correctness wait: lets the client learn of the subscriber (writer-side filtering)
+    until_heard(lambda p: robot0.publish(keys.pose(RUN, 0), p), got, keys.pose(RUN, 0))
     forbidden = [
         keys.pose(RUN, 1),
         keys.command(RUN, 1),
@@ -232,11 +252,11 @@ def test_control_without_acl_the_spoof_is_delivered(tmp_path: Path) -> None:
         got = Inbox()
         router.bus.subscribe(keys.everything(RUN), got.add)
         robot0 = router.client("robot0")
-        time.sleep(0.2)
+        until_heard(lambda p: robot0.publish(keys.pose(RUN, 0), p), got, keys.pose(RUN, 0))
         robot0.publish(keys.pose(RUN, 1), b"spoof")
         robot0.publish(keys.pose(RUN, 0), b"own")
         assert got.wait_for(has(keys.pose(RUN, 0), b"own"))
-        assert got.items[0] == (keys.pose(RUN, 1), b"spoof")
+        assert probes(got.items)[0] == (keys.pose(RUN, 1), b"spoof")
     finally:
         router.close()
 
@@ -260,13 +280,15 @@ def test_robot_cannot_eavesdrop_on_another_robot(router: SecureRouter) -> None:
     robot0.subscribe(keys.contact(RUN, 1), got.add)
     robot0.subscribe(keys.all_poses(RUN), got.add)
     robot0.subscribe(keys.contact(RUN, 0), got.add)
-    time.sleep(0.2)  # the declarations reach the router (ordering below is what the test relies on)
+    # The declarations reach the router: the last one has once a probe for it arrives.
+    until_heard(lambda p: router.bus.publish(keys.contact(RUN, 0), p), got, keys.contact(RUN, 0))
     for i in range(3):
         router.bus.publish(keys.contact(RUN, 1), b"for-1")
         router.bus.publish(keys.pose(RUN, 1), b"pose-1")
         router.bus.publish(keys.contact(RUN, 0), b"for-0-%d" % i)
         assert got.wait_for(has(keys.contact(RUN, 0), b"for-0-%d" % i)), got.items
-    assert got.keys() == [keys.contact(RUN, 0)] * 3
+    assert [k for k, _ in probes(got.items)] == [keys.contact(RUN, 0)] * 3
+    assert {k for k, _ in got.items} == {keys.contact(RUN, 0)}
 
 
 def test_robot_gets_what_an_agent_needs(router: SecureRouter) -> None:
@@ -279,14 +301,14 @@ def test_robot_gets_what_an_agent_needs(router: SecureRouter) -> None:
     assert world.wait_for(has(keys.alive_world(RUN)))
     got = Inbox()
     robot1.subscribe(keys.world_event(RUN), got.add)
-    time.sleep(0.2)
+    until_heard(lambda p: router.bus.publish(keys.world_event(RUN), p), got, keys.world_event(RUN))
     router.bus.publish(keys.world_event(RUN), b"ev")
     assert got.wait_for(has(keys.world_event(RUN), b"ev"))
     # Another run's keys are not its business.
-    other = Inbox()
+    other, later = Inbox(), Inbox()
     robot1.subscribe("pvfh/other/world/event", other.add)
-    robot1.subscribe(keys.world_event(RUN), got.add)
-    time.sleep(0.2)
+    robot1.subscribe(keys.world_event(RUN), later.add)  # declared after it: heard, so is the other
+    until_heard(lambda p: router.bus.publish(keys.world_event(RUN), p), later, keys.world_event(RUN))
     router.bus.publish("pvfh/other/world/event", b"x")
     router.bus.publish(keys.world_event(RUN), b"ev2")
     assert got.wait_for(has(keys.world_event(RUN), b"ev2"))
@@ -300,7 +322,9 @@ def test_recorder_hears_everything_but_cannot_publish(router: SecureRouter) -> N
     world_side = Inbox()
     router.bus.subscribe(keys.everything(RUN), world_side.add)
     robot0 = router.client("robot0")
-    time.sleep(0.2)
+    # The router's subscription reaches the recorder before the router's later probe does.
+    until_heard(lambda p: router.bus.publish(keys.tick(RUN), p), rec, keys.tick(RUN))
+    until_heard(lambda p: robot0.publish(keys.pose(RUN, 0), p), world_side, keys.pose(RUN, 0))
     recorder.publish(keys.command(RUN, 0), b"recorder-spoof")
     recorder.publish(keys.world_event(RUN), b"recorder-spoof")
     robot0.publish(keys.pose(RUN, 0), b"p")
