@@ -175,7 +175,8 @@ class Lines:
 
 
 def observe(connect: str, run: str) -> None:
-    """Print `step N` per tick and `event NAME ROBOT` per world event, until killed."""
+    """Print `step N` per tick and `event NAME ROBOT` per world event (and `silent ROBOT MS ms DETAIL`
+    after a `robot_lost`), until killed."""
     from pvfh_swarm.protocol import keys
     from pvfh_swarm.protocol.codec import DecodeError, decode
     from pvfh_swarm.protocol.messages import Event, Tick
@@ -190,6 +191,8 @@ def observe(connect: str, run: str) -> None:
             print(f"step {msg.step}", flush=True)
         elif isinstance(msg, Event):
             print(f"event {msg.name} {msg.robot}", flush=True)
+            if msg.name == "robot_lost":  # how long the world had not heard from it, by the world's clock
+                print(f"silent {msg.robot} {msg.value:.0f} ms {msg.detail}", flush=True)
 
     with ZenohBus(zenoh_config("client", connect=[connect], connect_timeout_ms=10_000)) as bus:
         bus.subscribe(keys.tick(run), on_sample)

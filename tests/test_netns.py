@@ -11,7 +11,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -178,9 +177,7 @@ def test_cut_board_link_loses_its_robots(topology: nh.Topology, procs: Procs) ->
     step = procs.out["observer"].wait(lambda line: line.startswith("step ") and int(line.split()[1]) >= cut_at, 40)
     assert step is not None, procs.err["world"].text()
     topology.boards[0].cut()
-    cut_t = time.monotonic()
-    lost = procs.out["observer"].wait(lambda line: line.startswith("event robot_lost"), 20)
-    lost_after_s = time.monotonic() - cut_t
+    lost = procs.out["observer"].wait(lambda line: line.startswith("silent "), 30)
     assert lost is not None, procs.err["world"].text()
     result = world_result(procs, 60)
     err = procs.err["world"].text()
@@ -195,8 +192,13 @@ def test_cut_board_link_loses_its_robots(topology: nh.Topology, procs: Procs) ->
         ln for ln in procs.out["observer"].lines if ln in ("event deadline_missed 2", "event deadline_missed 3")
     ]
     assert len(healthy_missed) <= 2, healthy_missed
-    # Noticed by the lease, not at once (no FIN/RST crossed the cut link) and not much later.
-    assert 0.3 * LEASE_MS / 1000 <= lost_after_s <= 3 * LEASE_MS / 1000 + 1.0, lost_after_s
+    # Noticed by the liveliness lease, by the world's own clock (how long it had not heard from
+    # the robot when its token went): not at once (no FIN/RST crossed the cut link), and well
+    # before the 10 s TCP linger a close would wait. Not the test's clock: on a loaded machine
+    # the observer's line may come late.
+    _, robot, silent_ms, _, detail = lost.split()
+    assert int(robot) in (0, 1) and detail == "liveliness", lost
+    assert 0.3 * LEASE_MS <= float(silent_ms) <= 5 * LEASE_MS, lost
     for robot in (2, 3):
         agent = procs.procs[f"agent{robot}"]
         agent.wait(15)
