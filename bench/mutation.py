@@ -29,8 +29,9 @@ fixtures).
 The operators left out (``exclude-operators`` in the table): binary-operator
 replacements by bit, shift, power, modulo and floor-division operators (all but
 always crash or are killed along with the arithmetic ones, at ten times the
-mutants), comparisons replaced by ``is``/``is not``, and the variable
-inserter/replacer.
+mutants), every replacement of ``|`` (in these modules nearly always a type
+union in an annotation, which postponed annotations never evaluate),
+comparisons replaced by ``is``/``is not``, and the variable inserter/replacer.
 
 Not in CI: a module takes minutes to an hour (a mutant costs one pytest start).
 """
