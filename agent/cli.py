@@ -115,6 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Join the run with the parsed flags, answer every feedback until it ends; the exit code."""
+    if args.log_level not in logs.LEVELS:  # argparse checks a flag's choices, not a default from the environment
+        print(f"error: PVFH_LOG_LEVEL: {args.log_level!r} is not one of {', '.join(logs.LEVELS)}", file=sys.stderr)
+        return EXIT_USAGE
     logs.configure(f"agent {args.id}", args.log_level)
     try:
         keys.check_run_id(args.run_id)

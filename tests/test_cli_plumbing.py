@@ -122,10 +122,10 @@ def test_a_bad_log_level_from_the_environment_is_refused() -> None:
     ]
 
 
-@pytest.mark.xfail(strict=True, reason="pvfh-agent takes PVFH_LOG_LEVEL unchecked: a bad value ends in a traceback")
 def test_the_agent_refuses_a_bad_log_level_from_the_environment() -> None:
     done = run([*command("pvfh-agent"), "--id", "0", "--connect-timeout", "0"], {"PVFH_LOG_LEVEL": "loud"}, 60)
-    assert done.returncode == 2 and done.stderr.startswith("error: "), done.stderr[-2000:]
+    assert done.returncode == 2 and done.stderr.startswith("error: PVFH_LOG_LEVEL: 'loud'"), done.stderr[-2000:]
+    assert len(done.stderr.splitlines()) == 1
 
 
 def test_the_agent_takes_its_endpoint_and_run_id_from_the_environment() -> None:
