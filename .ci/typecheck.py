@@ -25,11 +25,14 @@ def main() -> int:
         target = TREE.joinpath(*package.split("."))
         back[str(target.relative_to(ROOT)) + "/"] = folder.rstrip("/") + "/"
         if "." not in package:
-            # The root package gets a real folder (its parts are linked into it), its files linked one by one.
+            # The root package gets a real folder (its parts are linked into it), its files and
+            # subpackages linked one by one.
             target.mkdir(parents=True)
             for item in (ROOT / folder).iterdir():
                 if item.suffix in (".py", ".pyi", ".typed"):
                     (target / item.name).symlink_to(item)
+                elif (item / "__init__.py").is_file():  # a subpackage kept in the root folder (pvfh_swarm.env)
+                    (target / item.name).symlink_to(item, target_is_directory=True)
         else:
             target.symlink_to(ROOT / folder, target_is_directory=True)
     proc = subprocess.run(

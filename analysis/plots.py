@@ -90,6 +90,18 @@ def draw_map(ax: Axes, scenario: Scenario) -> None:
     ax.set_ylabel("y (m)")
 
 
+def draw_paths(ax: Axes, paths: Sequence[tuple[Any, Any]], contact_x_m: Any, contact_y_m: Any) -> None:
+    """Robot paths (x and y arrays, one pair per robot), each ending in a dot, and contacts as red crosses.
+
+    The trajectory figure's marks; `pvfh_swarm.env` renders its frames with the same call.
+    """
+    for xs, ys in paths:
+        ax.plot(xs, ys, "-", linewidth=0.8, alpha=0.85)
+        ax.plot(xs[-1:], ys[-1:], "o", markersize=3, color="black")
+    if len(contact_x_m):
+        ax.plot(contact_x_m, contact_y_m, "rx", markersize=3, label="contact")
+
+
 def plot_trajectories(
     table: LongTable, runs: Mapping[str, int], scenario: Scenario, stem: Path, title: str = ""
 ) -> list[Path]:
@@ -109,13 +121,8 @@ def plot_trajectories(
     for ax, (label, run) in zip(axes, runs.items(), strict=False):
         draw_map(ax, scenario)
         t = table.of_run(run)
-        for robot in np.unique(t.robot):
-            sel = t.robot == robot
-            ax.plot(t.x_m[sel], t.y_m[sel], "-", linewidth=0.8, alpha=0.85)
-            ax.plot(t.x_m[sel][-1:], t.y_m[sel][-1:], "o", markersize=3, color="black")
-        hits = t.contact
-        if np.any(hits):
-            ax.plot(t.contact_x_m[hits], t.contact_y_m[hits], "rx", markersize=3, label="contact")
+        paths = [(t.x_m[t.robot == robot], t.y_m[t.robot == robot]) for robot in np.unique(t.robot)]
+        draw_paths(ax, paths, t.contact_x_m[t.contact], t.contact_y_m[t.contact])
         ax.set_title(label)
     if title:
         fig.suptitle(title)
