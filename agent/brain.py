@@ -7,6 +7,7 @@ the two modes rests on this being the only place the decision is made.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from pvfh_swarm.agent.policies import PolicyBase, make_policy
@@ -28,11 +29,25 @@ class Reply:
 class RobotBrain:
     """A robot's policy, walk, random stream and memory of its last move."""
 
-    def __init__(self, robot: int, policy: str, scenario: Scenario, run_seed: int) -> None:
+    def __init__(
+        self,
+        robot: int,
+        policy: str,
+        scenario: Scenario,
+        run_seed: int,
+        build: Callable[[MetropolisWalk], PolicyBase] | None = None,
+    ) -> None:
+        """Robot `robot`'s brain running policy `policy` on `scenario`'s walk, drawing from (run_seed, robot).
+
+        `build`: makes the policy on the walk instead of looking `policy` up by name (a policy
+        class not installed as a plugin, as `pvfh_swarm.testing.check_policy` drives one).
+        """
         self.robot = robot
         self.policy_name = policy
         self.walk = MetropolisWalk(scenario.walk)
-        self.policy: PolicyBase = make_policy(policy, scenario.policy_params, self.walk)
+        self.policy: PolicyBase = (
+            make_policy(policy, scenario.policy_params, self.walk) if build is None else build(self.walk)
+        )
         self.rng = RandomStream.for_robot(run_seed, robot)
         self.last_move: Move | None = None
 

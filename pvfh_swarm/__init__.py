@@ -23,7 +23,9 @@ The parts live in the repository's top-level folders and import as
 - `pvfh_swarm.orchestrator`: the runner, fault injection, the log (`.log`), the views (`.view`);
 - `pvfh_swarm.analysis`: logs into tables, statistics and figures;
 - `pvfh_swarm.experiments`: sweeps, the paper's experiment and calibration, run and reported;
-- `pvfh_swarm.policy`: the API for policy plugins (docs/PLUGINS.md).
+- `pvfh_swarm.policy`: the API for policy plugins (docs/PLUGINS.md);
+- `pvfh_swarm.testing`: the policy contract as `check_policy(cls)`, for a plugin's own tests;
+- `pvfh_swarm.env`: the swarm as a PettingZoo environment (the `rl` extra, docs/RL.md).
 
 The names above are imported when first used: a robot process, which imports this
 package for its version, loads none of them.

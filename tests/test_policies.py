@@ -30,6 +30,7 @@ from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.policies import PvfhConfig, StressConfig, VfhConfig, installed_plugins, policy_config
 from pvfh_swarm.config.scenario import WalkConfig
 from pvfh_swarm.protocol.messages import Contact
+from pvfh_swarm.testing import FORBIDDEN_IMPORTS
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGINS = installed_plugins()
@@ -424,8 +425,8 @@ def test_every_policy_module_is_registered() -> None:
     assert set(POLICY_NAMES) == {"none", "backstep", "stress", "vfh", "pvfh"}
 
 
-FORBIDDEN_IN_POLICIES = ("pvfh_swarm.world", "pvfh_swarm.orchestrator", "zenoh", "msgpack", "mcap", "time")
-"""What no policy module may import: the world, the transport, the log, a clock."""
+FORBIDDEN_IN_POLICIES = FORBIDDEN_IMPORTS
+"""What no policy module may import: the world, the transport, the log, a clock (the list `check_policy` holds)."""
 
 
 def _plugin_sources(module: str) -> list[Path]:

@@ -1,8 +1,9 @@
 """The wall follower's own tests: its moves by hand, its config from a scenario, a run by name.
 
 They use what a plugin author has: the plugin API (`pvfh_swarm.policy`), the
-plugin itself and the installed commands. Run them with the plugin installed
-(`pip install -e examples/policy-plugin`): `pytest examples/policy-plugin/tests`.
+project's shipped checks (`pvfh_swarm.testing`), the plugin itself and the installed
+commands. Run them with the plugin installed (`pip install -e examples/policy-plugin`):
+`pytest examples/policy-plugin/tests`.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import pytest
 from pvfh_wallfollow import WallFollowConfig, WallFollower
 
 from pvfh_swarm.policy import Contact, MetropolisWalk, Move, RandomStream, RobotState, WalkConfig
+from pvfh_swarm.testing import check_policy
 
 
 def walk() -> MetropolisWalk:
@@ -62,6 +64,12 @@ def test_a_new_contact_restarts_along_the_new_wall() -> None:
     move = policy.decide(state(2), north_wall, rng)
     assert move.heading_rad == pytest.approx(math.pi)  # west: the north wall on the robot's right
     assert policy.steps_left == 4
+
+
+def test_it_keeps_the_policy_contract() -> None:
+    """pvfh-swarm's own contract checks (docs/PLUGINS.md): valid moves, determinism, no world access or global state."""
+    assert check_policy(WallFollower).contacts > 0  # robots of a real engine run met obstacles
+    check_policy(WallFollower, WallFollowConfig(wall="left", follow_steps=6), scenario="sec3", seeds=(3,))
 
 
 def _orchestrate(tmp_path: Path, *args: str) -> subprocess.CompletedProcess[str]:
