@@ -22,6 +22,7 @@ from pvfh_swarm.agent.policies import POLICY_NAMES
 from pvfh_swarm.config.faults import FaultPlan, KillPlan
 from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.env import SwarmEnv, parallel_env
+from pvfh_swarm.env.actions import KNOBS
 from pvfh_swarm.env.observation import OBS_FIELDS, OBS_SIZE
 from pvfh_swarm.protocol.messages import Feedback, Tick
 from pvfh_swarm.world.engine import command_limit_m
@@ -220,3 +221,29 @@ def test_the_brains_through_the_env_are_the_inproc_run(
         result.robot_steps,
         result.robots_lost,
     )
+
+
+@pytest.mark.parametrize("policy", ["stress", "vfh", "pvfh"])
+def test_policy_params_at_the_configs_own_values_are_the_inproc_run(policy: str, tmp_path: Path) -> None:
+    """action="policy_params": each robot's own brain decides; knobs equal to its config change nothing."""
+    config = RunConfig.from_scenario("sim2", run_id=f"knobs-{policy}", robots=3, policy=policy, seed=4, max_steps=30)
+    result, coverage, _ = run_inproc(config, tmp_path)
+    env = SwarmEnv(config, action="policy_params")
+    env.reset(seed=4)
+    own: Any = env.actions.brains[0].policy  # type: ignore[union-attr]
+    action = np.array([float(getattr(own.config, field)) for field in KNOBS[policy]])
+    env_coverage = [env.engine.coverage.ratio]
+    while env.agents:
+        env.step(dict.fromkeys(env.agents, action))
+        env_coverage.append(env.engine.coverage.ratio)
+    assert env_coverage == coverage and env.result().final_coverage == result.final_coverage
+    # and the knobs do act: p-VFH with a wide spread, stress with no amplification (vfh's window changes
+    # nothing here: its robots' contacts lie away from the centre they steer for, in any window)
+    if policy == "vfh":
+        return
+    other = action.copy()
+    other[0] = {"stress": 0.0, "pvfh": 90.0}[policy]
+    env.reset(seed=4)
+    while env.agents:
+        env.step(dict.fromkeys(env.agents, other))
+    assert env.engine.coverage.ratio != result.final_coverage
