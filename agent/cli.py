@@ -1,4 +1,4 @@
-"""`pvfh-agent`: one robot process, a Zenoh client of the world's router.
+"""`pvfh-agent`: one robot process, a Zenoh client of the world's router (or of its site's, in a mesh).
 
 Exit 0 when the run finished, 1 when the world disappeared or the run failed,
 2 when it could not join (bad flags, no world, unusable RunInfo).
@@ -11,6 +11,7 @@ of milliseconds and `--help` or a bad flag costs no transport at all.
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import os
 import signal
@@ -23,6 +24,8 @@ from pvfh_swarm.agent.node import DEFAULT_JOIN_TIMEOUT_S, EXIT_NOT_JOINED, Agent
 from pvfh_swarm.agent.policies import check_policy
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.messages import PROTOCOL_VERSION
+
+_LOG = logging.getLogger("pvfh_swarm.agent")
 
 EXIT_FINISHED, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 """0: the run finished; 1: the world disappeared or the run failed; 2: bad flags or could not join."""
@@ -80,7 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--connect",
         action="append",
         metavar="ENDPOINT",
-        help=f"World router endpoint, repeatable (default: $PVFH_CONNECT, comma-separated, or {DEFAULT_CONNECT}).",
+        help="Router endpoints, tried in order (the local router first), comma-separated or repeated; the session "
+        f"fails over to the next when its router goes (default: $PVFH_CONNECT, or {DEFAULT_CONNECT}).",
     )
     ap.add_argument(
         "--run-id", default=os.environ.get("PVFH_RUN_ID", "run"), help="Run id to join (default: $PVFH_RUN_ID or run)."
@@ -113,6 +117,17 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def connect_endpoints(flags: Sequence[str] | None, env: str) -> list[str]:
+    """The endpoints to try, in order: `--connect` (each comma-separated), else `PVFH_CONNECT`, else the default.
+
+    A Zenoh client opens its session to the first endpoint that answers and, when that
+    router goes, reopens it to the first of the list that answers then: list the local
+    router (the site's) first and the other sites' routers after it.
+    """
+    given = [e.strip() for value in (flags or [env]) for e in value.split(",") if e.strip()]
+    return given or [DEFAULT_CONNECT]
+
+
 def run(args: argparse.Namespace) -> int:
     """Join the run with the parsed flags, answer every feedback until it ends; the exit code."""
     logs.configure(f"agent {args.id}", args.log_level)
@@ -128,8 +143,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, zenoh_config
 
-    from_env = [e.strip() for e in os.environ.get("PVFH_CONNECT", "").split(",") if e.strip()]
-    endpoints = list(args.connect or from_env or [DEFAULT_CONNECT])
+    endpoints = connect_endpoints(args.connect, os.environ.get("PVFH_CONNECT", ""))
     try:
         extra: dict[str, str] = {}
         if args.user and args.password_file:
@@ -154,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
     except Exception as exc:  # zenoh's own error type: no router reachable, bad endpoint
         print(f"error: cannot connect to the world at {endpoints}: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    _LOG.info("session open through router %s", ", ".join(str(z) for z in bus.session.info.routers_zid()))
     node = AgentNode(bus, args.run_id, args.id, args.policy, join_timeout_s=args.join_timeout)
 
     def on_signal(signum: int, frame: object) -> None:

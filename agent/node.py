@@ -16,7 +16,9 @@ feedback moved it on), and the robot resynchronises to it. A `run_finished` or
 the world's token then goes away (the world withdraws it once it has published
 its result), with the exit code the event says. A finishing event followed by
 feedback for a later step was forged and is forgotten. The world's token going
-away without one stops the robot as failed.
+away without one stops the robot as failed, unless it is back within
+`END_GRACE_S`: the robot's session failed over to another router of a mesh
+(`pvfh-agent --connect A,B`), which takes milliseconds.
 
 No blocking, no clock of its own: timers are the bus's, so the same node runs
 over Zenoh in real time and in memory in virtual time.
@@ -110,6 +112,7 @@ class AgentNode:
         self._stray: tuple[int, bytes] | None = None
         self._finishing: tuple[str, int] | None = None
         self._world_gone = False
+        self._world_leaves = 0
         self._pose_key = keys.pose(self.run, robot)
         self._command_key = keys.command(self.run, robot)
         self._event_key = keys.robot_event(self.run, robot)
@@ -258,15 +261,18 @@ class AgentNode:
     def _on_world_join(self, key: str) -> None:
         with self._lock:
             self._world_seen = True
+            self._world_gone = False  # back: the session failed over to another router of the mesh
 
     def _on_world_leave(self, key: str) -> None:
         with self._lock:
             self._world_gone = True
+            self._world_leaves += 1
+            leaves = self._world_leaves
             if self._finishing is not None:
                 self._stop_finished()
                 return
         with contextlib.suppress(BusClosedError):
-            self.bus.call_later(END_GRACE_S, self._on_world_gone)
+            self.bus.call_later(END_GRACE_S, lambda: self._on_world_gone(leaves))
 
     def _stop_finished(self) -> None:
         """The world's end after its finishing event: stop with the exit code it says (lock held)."""
@@ -274,9 +280,10 @@ class AgentNode:
         name, step = self._finishing
         self._stop(f"the world says {name} at step {step}", EXIT_FINISHED if name == "run_finished" else EXIT_FAILED)
 
-    def _on_world_gone(self) -> None:
+    def _on_world_gone(self, leaves: int) -> None:
+        """END_GRACE_S after the world's token went: stop, unless it came back (or went again since)."""
         with self._lock:
-            if self._finishing is None:
+            if self._finishing is None and self._world_gone and leaves == self._world_leaves:
                 self._stop("the world disappeared (its liveliness token is gone)", EXIT_FAILED)
 
     def _on_world_timeout(self) -> None:

@@ -15,6 +15,7 @@ Layout (`<run>` is the run id, `<id>` a robot id, 0..N-1):
     pvfh/<run>/alive/robot/<id>     agent token      liveliness: the robot is up
     pvfh/<run>/alive/world          world token      liveliness: the world is up
     pvfh/<run>/alive/recorder       recorder token   liveliness: the recorder is listening
+    pvfh/<run>/alive/router/<name>  router token     liveliness: a mesh router (`pvfh-router`) is up
 """
 
 from __future__ import annotations
@@ -133,6 +134,27 @@ def alive_world(run: str) -> str:
 def alive_recorder(run: str) -> str:
     """Liveliness token key of the run's recorder (the world may wait for it)."""
     return f"{ROOT}/{check_run_id(run)}/alive/recorder"
+
+
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_-]{1,64}")
+"""What a router's name may be (matched in full): one chunk of its token's key."""
+
+
+def check_name(name: str) -> str:
+    """Return `name` if it is a valid router name (1-64 of A-Z a-z 0-9 _ -), else raise."""
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
+        raise InvalidKey(f"router name {name!r} must be 1-64 characters of A-Z, a-z, 0-9, '_' or '-'")
+    return name
+
+
+def alive_router(run: str, name: str) -> str:
+    """Liveliness token key of mesh router `name`."""
+    return f"{ROOT}/{check_run_id(run)}/alive/router/{check_name(name)}"
+
+
+def alive_routers(run: str) -> str:
+    """Wildcard over every mesh router's liveliness token."""
+    return f"{ROOT}/{check_run_id(run)}/alive/router/*"
 
 
 def alive_all(run: str) -> str:

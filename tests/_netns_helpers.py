@@ -2,7 +2,8 @@
 
 Also a script: `python tests/_netns_helpers.py observe --connect EP --run-id R`
 connects to the world as a plain Zenoh client and prints one line per tick
-(`step N`) and per world event (`event NAME ROBOT`), flushed, until killed.
+(`step N`), per world event (`event NAME ROBOT`) and per liveliness token of the
+run (`token join KEY`, `token leave KEY`), flushed, until killed.
 """
 
 from __future__ import annotations
@@ -149,10 +150,10 @@ class Lines:
                 self.lines.append(line.rstrip("\n"))
                 self._cond.notify_all()
 
-    def wait(self, pred: object, timeout_s: float) -> str | None:
-        """The first line (in order) for which `pred(line)` holds, waiting up to `timeout_s`."""
+    def wait(self, pred: object, timeout_s: float, start: int = 0) -> str | None:
+        """The first line (in order, from line `start` on) for which `pred(line)` holds, waiting up to `timeout_s`."""
         deadline = time.monotonic() + timeout_s
-        seen = 0
+        seen = start
         with self._cond:
             while True:
                 for line in self.lines[seen:]:
@@ -175,11 +176,18 @@ class Lines:
 
 
 def observe(connect: str, run: str) -> None:
-    """Print `step N` per tick and `event NAME ROBOT` per world event, until killed."""
+    """Print `step N` per tick, `event NAME ROBOT` per world event, `token join|leave KEY`, until killed."""
     from pvfh_swarm.protocol import keys
     from pvfh_swarm.protocol.codec import DecodeError, decode
     from pvfh_swarm.protocol.messages import Event, Tick
     from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, zenoh_config
+
+    lock = threading.Lock()
+
+    def say(line: str) -> None:  # one write per line: Zenoh calls back on several threads
+        with lock:
+            sys.stdout.write(line + "\n")
+            sys.stdout.flush()
 
     def on_sample(key: str, payload: bytes) -> None:
         try:
@@ -187,14 +195,19 @@ def observe(connect: str, run: str) -> None:
         except DecodeError:
             return
         if isinstance(msg, Tick):
-            print(f"step {msg.step}", flush=True)
+            say(f"step {msg.step}")
         elif isinstance(msg, Event):
-            print(f"event {msg.name} {msg.robot}", flush=True)
+            say(f"event {msg.name} {msg.robot}")
 
     with ZenohBus(zenoh_config("client", connect=[connect], connect_timeout_ms=10_000)) as bus:
         bus.subscribe(keys.tick(run), on_sample)
         bus.subscribe(keys.world_event(run), on_sample)
-        print("observing", flush=True)
+        bus.watch_tokens(
+            keys.alive_all(run),
+            lambda key: say(f"token join {key}"),
+            lambda key: say(f"token leave {key}"),
+        )
+        say("observing")
         with contextlib.suppress(KeyboardInterrupt):
             threading.Event().wait()
 

@@ -29,6 +29,7 @@ the router's `dictionary_file`).
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import secrets
@@ -41,6 +42,9 @@ from pvfh_swarm.protocol import keys
 
 RECORDER_USER = "recorder"
 """User name of the recorder (the orchestrator's session): listens to the whole run."""
+
+ROUTER_USER_PREFIX = "router-"
+"""User names starting with this are mesh routers (`pvfh-router --secure`): trusted to carry the whole run."""
 
 DICTIONARY_FILE = "router.dict"
 """Name of the router's user:password dictionary inside a credentials directory."""
@@ -267,13 +271,61 @@ def observer_rules(run: str, user: str) -> list[JsonObject]:
     ]
 
 
-def access_control(run: str, robots: Iterable[int], *, observers: Sequence[str] = (RECORDER_USER,)) -> JsonObject:
+ROUTER_MESSAGES: tuple[str, ...] = ("put", "delete", "declare_subscriber", "declare_queryable", "query", "reply")
+ROUTER_MESSAGES += ("liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
+"""Everything a mesh router forwards for the robots, the world and the observers behind it."""
+
+
+def router_rules(run: str, user: str) -> list[JsonObject]:
+    """The ACL rules of a mesh router's user: every message of the run, both ways.
+
+    A router carries what its own ACL let its clients say (each robot's rights
+    are checked at the router it reaches), and what they may hear.
+    """
+    everything = [keys.everything(run)]
+    return [
+        _rule(f"{user}-in", "ingress", ROUTER_MESSAGES, everything),
+        _rule(f"{user}-out", "egress", ROUTER_MESSAGES, everything),
+    ]
+
+
+WORLD_ROUTER = "world"
+"""The name the world's embedded router has among a mesh's routers (for its Zenoh id)."""
+
+
+def router_zid(run: str, name: str) -> str:
+    """The Zenoh id of mesh router `name` in a secure run (the world's embedded one is `WORLD_ROUTER`).
+
+    Zenoh's user/password authentication goes one way, from the side that opens a link
+    to the side that accepts it: a router that connected to another has no user name
+    for it. Routers of a secure mesh therefore also know each other by these ids, fixed
+    by the run and the router's name, and each one's ACL lets them carry the run.
+    """
+    digest = hashlib.sha256(f"{keys.ROOT}/{keys.check_run_id(run)}/router/{name}".encode()).hexdigest()
+    return "1" + digest[1:32]  # a leading nonzero digit: Zenoh prints (and matches) ids without leading zeros
+
+
+def dictionary_users(path: str | os.PathLike[str]) -> list[str]:
+    """The user names of a `user:password` dictionary file (checked to be private)."""
+    p = Path(path)
+    check_private(p)
+    return [line.split(":", 1)[0] for line in p.read_text(encoding="utf-8").splitlines() if ":" in line]
+
+
+def access_control(
+    run: str,
+    robots: Iterable[int],
+    *,
+    observers: Sequence[str] = (RECORDER_USER,),
+    routers: Sequence[str] = (),
+) -> JsonObject:
     """The router's `access_control` section: default deny, one policy per user.
 
     Args:
         run: The run id.
         robots: The run's robot ids (user `robot<id>` each).
         observers: Users allowed to listen to the whole run (the recorder).
+        routers: Mesh routers' users (`router-<name>`), which carry the whole run both ways.
 
     Returns:
         The JSON object (enabled, default_permission, rules, subjects, policies).
@@ -294,6 +346,13 @@ def access_control(run: str, robots: Iterable[int], *, observers: Sequence[str] 
         add(robot_user(robot), robot_rules(run, robot))
     for user in observers:
         add(check_user(user), observer_rules(run, user))
+    for user in routers:
+        add(check_user(user), router_rules(run, user))
+    if routers:  # the same routers by their ids, for the links they did not open (see `router_zid`)
+        names = [WORLD_ROUTER, *(u.removeprefix(ROUTER_USER_PREFIX) for u in routers)]
+        rules.extend(router_rules(run, "mesh"))
+        subjects.append({"id": "mesh-subject", "zids": [router_zid(run, n) for n in names]})
+        policies.append({"id": "mesh-policy", "rules": ["mesh-in", "mesh-out"], "subjects": ["mesh-subject"]})
     return {
         "enabled": True,
         "default_permission": "deny",
@@ -321,6 +380,10 @@ def router_security_config(
         credentials_dictionary_path: The `user:password` dictionary (checked to be 0600).
         observers: Users allowed to listen to the whole run.
 
+    Every mesh router in the dictionary (a user `router-<name>`, `pvfh-router
+    --secure`) may carry the whole run: the same call gives every router of a
+    mesh the same ACL, so a robot's rights do not depend on the router it reaches.
+
     Returns:
         Config path -> JSON5 value: `transport/auth/usrpwd/dictionary_file` and `access_control`.
 
@@ -328,11 +391,14 @@ def router_security_config(
         CredentialError: The dictionary is missing or readable by others.
     """
     path = Path(credentials_dictionary_path).resolve()
-    check_private(path)
-    return {
+    routers = [u for u in dictionary_users(path) if u.startswith(ROUTER_USER_PREFIX)]
+    settings = {
         "transport/auth/usrpwd/dictionary_file": json.dumps(str(path)),
-        "access_control": json.dumps(access_control(run, robots, observers=observers)),
+        "access_control": json.dumps(access_control(run, robots, observers=observers, routers=routers)),
     }
+    if routers:  # a mesh: this (the world's) router has its fixed id; `pvfh-router` replaces it by its own
+        settings["id"] = json.dumps(router_zid(run, WORLD_ROUTER))
+    return settings
 
 
 def client_security_config(user: str, password_file: str | os.PathLike[str]) -> dict[str, str]:

@@ -1,0 +1,128 @@
+"""A Zenoh router mesh on loopback: `pvfh-router`s meshed with the world's embedded router, agents failing over.
+
+Real processes, real sessions: the world embeds R0; R1 and R2 are `pvfh-router`s
+meshed with it; the agents connect with `--connect R1,R2`. SIGKILL of R1 mid-run
+(by its pid: only processes this test started): the agents' sessions reopen
+through R2 within milliseconds and the run goes on to its end.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import _mesh as m
+import pytest
+
+from pvfh_swarm.protocol.transports.zenoh_bus import free_tcp_port
+
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(150)]
+
+
+@pytest.fixture
+def procs() -> Iterator[m.Procs]:
+    p = m.Procs()
+    try:
+        yield p
+    finally:
+        p.close()
+
+
+def test_agents_fail_over_to_the_second_router(procs: m.Procs) -> None:
+    run, max_steps, kill_at = "mesh-failover", 60, 20
+    p0, p1, p2 = (f"tcp/127.0.0.1:{free_tcp_port()}" for _ in range(3))
+    m.start_world(procs, run, 3, max_steps, p0, None, "--step-period", "0.1", "--step-deadline", "1.0")
+    r1 = m.start_router(procs, "r1", run, p1, [p0])
+    m.start_router(procs, "r2", run, p2, [p0, p1])
+    observer = m.start_observer(procs, run, p0)
+    # Robots 0 and 1 have R1 as their local router, R2 next; robot 2 is on R0 (the world's), and
+    # keeps the run going while the others fail over (a world whose every robot is lost fails).
+    for robot, connect in ((0, [p1, p2]), (1, [p1, p2]), (2, [p0])):
+        m.start_agent(procs, robot, run, connect)
+    for robot in (0, 1):  # the local router first: both opened their sessions through R1
+        line = procs.err[f"agent{robot}"].wait(lambda ln: "session open through router" in ln, 60)
+        assert line is not None and r1 in line, procs.text(f"agent{robot}")
+    assert observer.wait(lambda ln: ln == f"token join pvfh/{run}/alive/router/r2", 10), observer.text()
+    m.wait_step(observer, kill_at, 60)
+    seen = len(observer.lines)
+    procs.procs["r1"].kill()
+    killed_at = time.monotonic()
+    for robot in (0, 1):
+        key = f"pvfh/{run}/alive/robot/{robot}"
+        assert observer.wait(lambda ln, k=key: ln == f"token leave {k}", 10, seen), observer.text()
+        back = observer.wait(lambda ln, k=key: ln == f"token join {k}", 10, seen)
+        assert back is not None, f"robot {robot} did not come back through R2:\n{observer.text()[-2000:]}"
+    assert time.monotonic() - killed_at < 5.0
+    result = m.world_result(procs, 90)
+    assert result["failed"] is None and result["steps_run"] == max_steps, result
+    for robot in (0, 1, 2):  # they went on to the end of the run (0 and 1 through R2)
+        agent = procs.procs[f"agent{robot}"]
+        agent.wait(20)
+        assert agent.returncode == 0, procs.text(f"agent{robot}")
+        assert "run_finished" in procs.err[f"agent{robot}"].text()
+    after = observer.lines[seen:]
+    assert sum(ln.startswith("event deadline_missed") for ln in after) <= 4, after
+
+
+def test_connect_list_order_flags_then_environment() -> None:
+    from pvfh_swarm.agent.cli import DEFAULT_CONNECT, connect_endpoints
+
+    assert connect_endpoints(["tcp/a:1,tcp/b:2", "tcp/c:3"], "tcp/x:9") == ["tcp/a:1", "tcp/b:2", "tcp/c:3"]
+    assert connect_endpoints(None, " tcp/a:1 , ,tcp/b:2") == ["tcp/a:1", "tcp/b:2"]
+    assert connect_endpoints(None, "") == [DEFAULT_CONNECT]
+
+
+def test_router_bad_flags_exit_2_with_one_line() -> None:
+    import subprocess
+
+    argv = [sys.executable, "-m", "pvfh_swarm.protocol.transports.router"]
+    for bad, says in (
+        (["--name", "a b"], "router name"),
+        (["--run-id", "x/y"], "run id"),
+        (["--secure"], "--secure and --credentials-dir go together"),
+        (["--lease-ms", "0"], "--lease-ms"),
+        (["--listen", "tcp/127.0.0.1:notaport"], "cannot open router"),
+    ):
+        proc = subprocess.run([*argv, *bad], capture_output=True, text=True, timeout=30)
+        assert proc.returncode == 2, (bad, proc.stderr)
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: ") and says in lines[0], (bad, proc.stderr)
+
+
+def test_secure_mesh_same_rights_whichever_router(procs: m.Procs, tmp_path: Path) -> None:
+    """--secure on the world and on a `pvfh-router`: robots on R1 join and finish; the ACL of R1 is the world's."""
+    import zenoh
+
+    from pvfh_swarm.protocol import keys
+    from pvfh_swarm.protocol.transports.security import RECORDER_USER, client_security_config, generate_credentials
+    from pvfh_swarm.protocol.transports.zenoh_bus import zenoh_config
+
+    run, creds_dir = "mesh-secure", tmp_path / "creds"
+    creds = generate_credentials(creds_dir, range(2), extra_users=(RECORDER_USER, "router-r1"))
+    p0, p1 = (f"tcp/127.0.0.1:{free_tcp_port()}" for _ in range(2))
+    secure = ["--secure", "--credentials-dir", str(creds_dir)]
+    m.start_world(procs, run, 2, 20, p0, None, "--step-period", "0.05", *secure)
+    m.start_router(procs, "r1", run, p1, [p0], None, *secure)
+
+    def session(user: str, endpoint: str) -> zenoh.Session:
+        extra = client_security_config(user, creds.password_file(user))
+        return zenoh.open(zenoh_config("client", connect=[endpoint], connect_timeout_ms=10_000, extra_json5=extra))
+
+    got: list[str] = []
+    with session(RECORDER_USER, p0) as recorder, session("robot0", p1) as robot0:
+        recorder.declare_subscriber(keys.all_poses(run), lambda s: got.append(str(s.key_expr)))
+        time.sleep(1.0)  # the subscription reaches R1 through the mesh
+        for key in (keys.pose(run, 1), keys.pose(run, 0)):  # robot 1's key first: R1 must drop it
+            robot0.put(key, b"x")
+        deadline = time.monotonic() + 5
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+    assert got == [keys.pose(run, 0)], got
+    for robot in (0, 1):
+        user = f"robot{robot}"
+        m.start_agent(procs, robot, run, [p1], None, "--user", user, "--password-file", str(creds.password_file(user)))
+    result = m.world_result(procs, 90)
+    assert result["failed"] is None and result["steps_run"] == 20 and result["robots_lost"] == [], result
