@@ -50,6 +50,13 @@ _Listen = Annotated[
 _ExternalAgents = Annotated[
     int, typer.Option(help="Wait for this many agents (the highest ids) started elsewhere, e.g. on boards.", min=0)
 ]
+_Sites = Annotated[
+    int,
+    typer.Option(
+        help="Sites: the world's router and a pvfh-router per further site, meshed, the robots spread over them "
+        "(docs/DEPLOY.md)."
+    ),
+]
 _RunId = Annotated[
     str | None,
     typer.Option(help="Run id (keys and log name); default scenario-policy-s<seed>-<time>; -<k> added per run."),
@@ -92,6 +99,7 @@ def orchestrate(
     chaos: runflags.Chaos = 0.0,
     respawn: runflags.Respawn = False,
     external_agents: _ExternalAgents = 0,
+    sites: _Sites = 1,
     run_id: _RunId = None,
     lease_ms: runflags.LeaseMs = None,
     secure: runflags.Secure = False,

@@ -34,6 +34,7 @@ from pvfh_swarm.orchestrator.faults import FaultInjector
 from pvfh_swarm.orchestrator.observer import Mirror, RunLog, RunObserver
 from pvfh_swarm.orchestrator.processes import EXIT_GRACE_S, Children, ProcessLauncher, stop_on_signals
 from pvfh_swarm.orchestrator.runs import LOOPBACK, OnTick, Zenoh, failed_result
+from pvfh_swarm.orchestrator.sites import MAX_SITES, Sites, make_sites, router_users, site_name, wait_routers
 from pvfh_swarm.orchestrator.view.foxglove import fan_out
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.transports.security import (
@@ -135,6 +136,8 @@ def run_distributed(
 
     if not 0 <= transport.boards <= spec.robots:
         raise ValueError(f"external agents {transport.boards} must be in [0, {spec.robots}]")
+    if not 1 <= transport.sites <= min(MAX_SITES, spec.robots):
+        raise ValueError(f"sites {transport.sites} must be in [1, {min(MAX_SITES, spec.robots)}]")
     started_at = time.perf_counter()
     scenario = scenario_of(spec)
     listen = transport.listen or f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -170,6 +173,7 @@ class _Run:
     ) -> None:
         self.spec, self.scenario, self.path, self.listen, self.transport = spec, scenario, path, listen, transport
         self.endpoint = connect_endpoint(listen)
+        self.sites: Sites | None = None
         self.runlog, self.children, self.stop = runlog, children, stop
         self.bus: ZenohBus | None = None
         self.observer: RunObserver | None = None
@@ -184,10 +188,12 @@ class _Run:
         creds, security = None, {}
         if self.transport.secure:
             where = self.transport.credentials_dir or self.path.with_name(f"{spec.run_id}.credentials")
-            creds = generate_credentials(where, range(spec.robots))
+            users = (RECORDER_USER, *router_users(self.transport.sites))
+            creds = generate_credentials(where, range(spec.robots), extra_users=users)
             security = client_security_config(RECORDER_USER, creds.password_file(RECORDER_USER))
         argv = world_argv(spec, self.listen, self.transport, creds)
         world = children.start("world", argv, stdin=spec.to_json().decode())
+        self._start_routers(creds)
         self.bus = _connect(self.endpoint, security, self.gave_up)
         ready = threading.Event()
         if self.bus is not None:
@@ -195,10 +201,12 @@ class _Run:
             _wait(ready, START_TIMEOUT_S, self.gave_up)
         if self.bus is None or not ready.is_set():
             return _not_started(spec, self.scenario, children, self.stop)
+        if self.sites is not None and not wait_routers(self.bus, spec.run_id, self.sites.count, self.gave_up):
+            return failed_result(spec, self.scenario, f"the site routers did not all come up{_last_error(children)}")
         observer = self.observer = RunObserver(
             spec.run_id, self.runlog.write, fan_out(self.runlog.mirror.on_message, mirror), robots=spec.robots
         )
-        launcher = ProcessLauncher(children, lambda r: agent_argv(spec, r, self.endpoint, self.transport, creds))
+        launcher = ProcessLauncher(children, lambda r: agent_argv(spec, r, self.connect(r), self.transport, creds))
         injector = FaultInjector(spec, launcher, observer.record)
         observer.follow(injector, on_tick)
         observer.attach(self.bus)
@@ -231,8 +239,27 @@ class _Run:
             observer.wait_answers(final.step + 1, int(final.value), FINAL_WAIT_S)
         _check_bus_result(observer, result, children.log_file)
         self.bus.close()  # the recorder's token leaves: the world stops lingering
-        children.wait_all(list(children.procs), EXIT_GRACE_S)
+        children.wait_all(self.nodes(), EXIT_GRACE_S)
         return result
+
+    def _start_routers(self, creds: Credentials | None) -> None:
+        """With sites, start each further site's router (they mesh with the world's as it comes up)."""
+        if self.transport.sites <= 1:
+            return
+        from pvfh_swarm.protocol.transports.zenoh_bus import free_tcp_port
+
+        self.sites = make_sites(self.endpoint, self.transport.sites, free_tcp_port)
+        for site in range(1, self.sites.count):
+            argv = self.sites.router_argv(site, self.spec.run_id, self.transport.lease_ms, creds)
+            self.children.start(f"router-{site_name(site)}", argv)
+
+    def connect(self, robot: int) -> str:
+        """Robot `robot`'s `--connect`: the world's router, or with sites its site's first, then the others."""
+        return self.endpoint if self.sites is None else self.sites.connect(robot, self.spec.robots)
+
+    def nodes(self) -> list[str]:
+        """The world's and the agents' processes: those that end by themselves (the routers are stopped last)."""
+        return [name for name in self.children.procs if not name.startswith("router-")]
 
     def timings(self, started_at: float) -> dict[str, float]:
         """The run's join, stepping and wall seconds."""
@@ -245,7 +272,7 @@ class _Run:
         if self.bus is not None:
             self.bus.close()
         if not self.stop:  # the agents follow the world by themselves; a signal means now
-            self.children.wait_all(list(self.children.procs), EXIT_GRACE_S)
+            self.children.wait_all(self.nodes(), EXIT_GRACE_S)
         self.children.close(grace_s=0.0 if self.stop else EXIT_GRACE_S)
 
 

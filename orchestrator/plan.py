@@ -26,6 +26,7 @@ from pvfh_swarm.agent.policies import check_policy
 from pvfh_swarm.config.record import DEFAULT_STEP_DEADLINE_S, RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.runs import InProc, Transport, Zenoh
+from pvfh_swarm.orchestrator.sites import MAX_SITES
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.messages import SEED_LIMIT
 
@@ -56,6 +57,7 @@ class Flags:
     chaos: float = 0.0
     respawn: bool = False
     external_agents: int = 0
+    sites: int = 1
     run_id: str | None = None
     lease_ms: int | None = None
     secure: bool = False
@@ -122,7 +124,9 @@ def prepare(flags: Flags) -> Plan:
         check_listen(flags.listen)
     transport: Transport = InProc()
     if not flags.inproc:
-        transport = Zenoh(flags.listen, flags.lease_ms, secure, flags.credentials_dir, flags.external_agents)
+        transport = Zenoh(
+            flags.listen, flags.lease_ms, secure, flags.credentials_dir, flags.external_agents, flags.sites
+        )
     return Plan(base, scenario_of(base), transport, run_ids, notes)
 
 
@@ -131,6 +135,8 @@ def _check_runtime(flags: Flags, base: RunConfig) -> None:
     robots = base.robots
     if not 0 <= flags.external_agents <= robots:
         raise ValueError(f"--external-agents {flags.external_agents}: expected 0..{robots} (the robot count)")
+    if not 1 <= flags.sites <= min(MAX_SITES, robots):
+        raise ValueError(f"--sites {flags.sites}: expected 1..{min(MAX_SITES, robots)} (at most one site a robot)")
     if flags.external_agents and base.faults.chaos_rate:
         raise ValueError("--chaos needs every agent started here (not with --external-agents)")
     for plan in base.faults.kills:
@@ -138,6 +144,7 @@ def _check_runtime(flags: Flags, base: RunConfig) -> None:
             raise ValueError(f"--kill {plan.flag()}: robot {plan.robot}'s agent runs elsewhere (--external-agents)")
     remote_only = {
         "--external-agents": bool(flags.external_agents),
+        "--sites": flags.sites != 1,
         "--secure": flags.secure,
         "--insecure": flags.insecure,
         "--lease-ms": flags.lease_ms is not None,

@@ -53,7 +53,7 @@ def run(
 
     Args:
         config: The run (`RunConfig.from_scenario(...)`).
-        transport: `InProc()` (default) or `Zenoh(listen=..., secure=..., boards=...)`.
+        transport: `InProc()` (default) or `Zenoh(listen=..., secure=..., boards=..., sites=...)`.
         log: A folder (the log is ``<folder>/<run id>.mcap``) or a file path (see `log_path`).
         view: Also gets every decoded tick, feedback and world event (a live view's `on_message`).
         on_tick: Called with each tick (progress).

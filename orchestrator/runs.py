@@ -73,6 +73,8 @@ class Zenoh:
         credentials_dir: Where secure credentials are generated (default: beside the log).
         boards: Robots (the highest ids) whose agents run elsewhere, e.g. on boards; the
             world waits for them.
+        sites: Routers of the run: the world's, and a `pvfh-router` per further site,
+            meshed, the robots spread over them (`orchestrator.sites`).
     """
 
     name: ClassVar[str] = "zenoh"
@@ -81,6 +83,7 @@ class Zenoh:
     secure: bool = False
     credentials_dir: Path | None = None
     boards: int = 0
+    sites: int = 1
 
 
 Transport = InProc | Zenoh
