@@ -11,6 +11,7 @@ cut sweep resumes, and shards run on several machines merge by copying their
 from __future__ import annotations
 
 import copy
+import hashlib
 import re
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -21,7 +22,15 @@ from typing import Any
 
 from mcap.reader import make_reader
 
-from pvfh_swarm.analysis.spec import GridPoint, SpecError, SweepSpec, Value, override_text
+from pvfh_swarm.analysis.spec import (
+    DEFAULT_MAX_JOBS,
+    GridPoint,
+    SpecError,
+    SweepSpec,
+    Value,
+    check_job_count,
+    override_text,
+)
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.loader import SHIPPED, apply_override, read_scenario_text
 from pvfh_swarm.config.run import load_run_scenario
@@ -54,7 +63,7 @@ class Job:
     @property
     def name(self) -> str:
         """File name stem of the job's log: unique per job, stable across machines."""
-        variant = "-".join(re.sub(r"[^A-Za-z0-9.]+", "_", o) for o in self.overrides) or "base"
+        variant = "-".join(_override_stem(o) for o in self.overrides) or "base"
         scen = self.scenario if self.scenario in SHIPPED else re.sub(r"[^A-Za-z0-9.]+", "_", Path(self.scenario).stem)
         robots = f"-r{self.robots}" if self.robots is not None else ""
         cap = f"-cap{self.max_steps}" if self.max_steps is not None else ""
@@ -65,11 +74,28 @@ class Job:
         return logs / f"{self.name}.mcap"
 
 
+_PLAIN = re.compile(r"[A-Za-z0-9_.]+=[A-Za-z0-9_.]+")
+
+
+def _override_stem(override: str) -> str:
+    """An override as part of a file name: ``walk.sigma_r_m=4.0`` -> ``walk.sigma_r_m_4.0``.
+
+    An override of other characters (a sign, an exponent, a quoted string, an array) has them
+    replaced by ``_`` and a hash of its exact text appended, so that values that differ only
+    there (``-1.0`` and ``1.0``) make different names.
+    """
+    if _PLAIN.fullmatch(override):
+        return override.replace("=", "_", 1)
+    digest = hashlib.sha1(override.encode("utf-8")).hexdigest()[:10]
+    return f"{re.sub(r'[^A-Za-z0-9.]+', '_', override)}_{digest}"
+
+
 def spec_jobs(
     spec: SweepSpec,
     runs: int | None = None,
     parts: Sequence[str] | None = None,
     max_steps: int | None = None,
+    max_jobs: int = DEFAULT_MAX_JOBS,
 ) -> list[Job]:
     """Every job of `spec`, in the fixed order (see the module docstring).
 
@@ -78,10 +104,15 @@ def spec_jobs(
         runs: Seeds 1..runs per cell (None: the spec's).
         parts: Only the parts of these names (None: all).
         max_steps: Step cap of every run, over the spec's (quick tests).
+        max_jobs: The most jobs allowed; the count is computed and checked before any job is built.
 
     Returns:
         The jobs.
+
+    Raises:
+        SpecError: the spec makes more than `max_jobs` jobs (naming the product).
     """
+    check_job_count(spec, max_jobs, runs, parts)
     n = spec.runs if runs is None else runs
     out: list[Job] = []
     for part in spec.parts:
@@ -90,7 +121,7 @@ def spec_jobs(
         cap = max_steps if max_steps is not None else part.max_steps
         for scenario in part.scenarios:
             for robots in part.robots:
-                for point in part.points:
+                for point in part.iter_points():
                     overrides = tuple(override_text(k, v) for k, v in point)
                     for policy in part.policies:
                         out += [Job(part.name, scenario, policy, s, overrides, cap, robots) for s in range(1, n + 1)]
@@ -109,9 +140,8 @@ def check_jobs(spec: SweepSpec, jobs: Sequence[Job]) -> None:
     """
     for part in spec.parts:
         for scenario in part.scenarios:
-            for point in part.points:
-                for key, value in point:
-                    _check_key(spec, scenario, key, value)
+            for key, value in dict.fromkeys(kv for point in part.iter_points() for kv in point):
+                _check_key(spec, scenario, key, value)
     for scenario, overrides, robots, cap in dict.fromkeys(
         (j.scenario, j.overrides, j.robots, j.max_steps) for j in jobs
     ):

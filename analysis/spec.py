@@ -17,10 +17,11 @@ the spec file and the key.
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -35,6 +36,11 @@ Scalar = str | int | float | bool
 Value = Scalar | tuple[Scalar, ...]
 GridPoint = tuple[tuple[str, Value], ...]
 """One grid point: (key, value) pairs in the spec's order."""
+GridAxes = tuple[tuple[str, tuple[Value, ...]], ...]
+"""A ``[grid]`` table: (key, values) pairs in the spec's order."""
+
+DEFAULT_MAX_JOBS = 100_000
+"""The most jobs a spec may make unless the caller raises the limit (`check_job_count`)."""
 
 TOP_KEYS = ("name", "description", "runs", "inproc", "parts", "report")
 PART_KEYS = ("name", "scenarios", "policies", "robots", "max_steps", "grid", "points")
@@ -60,7 +66,9 @@ class Part:
         policies: Policy names.
         robots: Robot counts (None: each scenario's own).
         max_steps: Step cap (None: each scenario's).
-        points: The grid points, in order (one empty point when the part has no grid).
+        axes: The ``[grid]``: (key, values) in order; its points are their product, built only
+            when asked for (`points`), so that a spec's size is known before (`count`).
+        listed: The explicit ``points = [...]``, when the part gives them instead of a grid.
     """
 
     name: str
@@ -68,12 +76,55 @@ class Part:
     policies: tuple[str, ...]
     robots: tuple[int | None, ...] = (None,)
     max_steps: int | None = None
-    points: tuple[GridPoint, ...] = ((),)
+    axes: GridAxes = ()
+    listed: tuple[GridPoint, ...] = ()
+
+    @property
+    def n_points(self) -> int:
+        """How many grid points the part has (1 when it has no grid), without building them."""
+        return len(self.listed) if self.listed else math.prod(len(values) for _, values in self.axes)
+
+    def iter_points(self) -> Iterator[GridPoint]:
+        """The grid points in order: the first key varies slowest (one empty point without a grid)."""
+        if self.listed:
+            yield from self.listed
+            return
+        keys = [k for k, _ in self.axes]
+        for combo in itertools.product(*(values for _, values in self.axes)):
+            yield tuple(zip(keys, combo, strict=True))
+
+    @property
+    def points(self) -> tuple[GridPoint, ...]:
+        """Every grid point, in order (`iter_points`)."""
+        return tuple(self.iter_points())
+
+    def count(self, runs: int) -> int:
+        """Jobs of the part with `runs` seeds per cell."""
+        return len(self.scenarios) * len(self.robots) * self.n_points * len(self.policies) * runs
+
+    def product_text(self, runs: int) -> str:
+        """How the part's job count comes about, e.g. ``2 scenarios x 1 robot count x 1,000,000 grid points
+        (1,000 x 1,000) x 5 policies x 10 seeds``."""
+        grid = f" ({' x '.join(f'{len(v):,}' for _, v in self.axes)})" if len(self.axes) > 1 else ""
+        factors = (
+            _counted(len(self.scenarios), "scenario"),
+            _counted(len(self.robots), "robot count"),
+            _counted(self.n_points, "grid point") + grid,
+            _counted(len(self.policies), "policy", "policies"),
+            _counted(runs, "seed"),
+        )
+        return " x ".join(factors)
 
     @property
     def keys(self) -> tuple[str, ...]:
         """The grid keys this part sets, in order of first appearance."""
-        return tuple(dict.fromkeys(k for point in self.points for k, _ in point))
+        if not self.listed:
+            return tuple(k for k, _ in self.axes)
+        return tuple(dict.fromkeys(k for point in self.listed for k, _ in point))
+
+
+def _counted(n: int, one: str, many: str = "") -> str:
+    return f"{n:,} {one if n == 1 else many or one + 's'}"
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,11 +222,21 @@ def _list(value: object, source: str, path: str) -> list[Any]:
         raise SpecError(f"{_where(source, path)}: expected a list, got {value!r}")
     if not value:
         raise SpecError(f"{_where(source, path)}: expected a non-empty list, got []")
-    seen: list[Any] = []
+    seen: set[Any] = set()  # a set: a list of 10^5 values is checked in linear time, not quadratic
     for v in value:
-        if v in seen:
+        h = _hashable(v)
+        if h in seen:
             raise SpecError(f"{_where(source, path)}: {v!r} is listed twice")
-        seen.append(v)
+        seen.add(h)
+    return value
+
+
+def _hashable(value: Any) -> Any:
+    """`value` with its lists (and tables) as tuples, equal where the TOML values are equal."""
+    if isinstance(value, list):
+        return tuple(_hashable(v) for v in value)
+    if isinstance(value, dict):
+        return tuple((k, _hashable(v)) for k, v in value.items())
     return value
 
 
@@ -195,17 +256,17 @@ def _grid_key(key: object, source: str, path: str) -> str:
     return key
 
 
-def _grid(value: object, source: str, path: str) -> tuple[GridPoint, ...]:
+def _grid(value: object, source: str, path: str) -> GridAxes:
     if not isinstance(value, dict) or not value:
         raise SpecError(f"{_where(source, path)}: expected a table of key = [values, ...], got {value!r}")
-    points: list[GridPoint] = [()]
+    axes: list[tuple[str, tuple[Value, ...]]] = []
     for key, values in value.items():
         k = _grid_key(key, source, f"{path}.{key!r}")
-        vals = [
+        vals = tuple(
             _scalar(v, source, f"{path}.{key!r}[{i}]") for i, v in enumerate(_list(values, source, f"{path}.{key!r}"))
-        ]
-        points = [(*p, (k, v)) for p in points for v in vals]
-    return tuple(points)
+        )
+        axes.append((k, vals))
+    return tuple(axes)
 
 
 def _points(value: object, source: str, path: str) -> tuple[GridPoint, ...]:
@@ -253,11 +314,8 @@ def _part(table: Mapping[str, Any], defaults: Mapping[str, Any], source: str, pa
         except ConfigError as exc:
             raise SpecError(f"{_where(source, f'{path}policies[{i}]')}: {exc}") from None
     robots = merged.get("robots")
-    points: tuple[GridPoint, ...] = ((),)
-    if "grid" in merged:
-        points = _grid(merged["grid"], source, path + "grid")
-    elif "points" in merged:
-        points = _points(merged["points"], source, path + "points")
+    axes = _grid(merged["grid"], source, path + "grid") if "grid" in merged else ()
+    listed = _points(merged["points"], source, path + "points") if "points" in merged else ()
     name = merged.get("name", "")
     if not isinstance(name, str) or not name:
         raise SpecError(f"{_where(source, path + 'name')}: expected a non-empty string, got {name!r}")
@@ -270,7 +328,8 @@ def _part(table: Mapping[str, Any], defaults: Mapping[str, Any], source: str, pa
         if robots is None
         else tuple(_int(r, source, f"{path}robots[{i}]") for i, r in enumerate(_list(robots, source, path + "robots"))),
         max_steps=None if max_steps is None else _int(max_steps, source, path + "max_steps"),
-        points=points,
+        axes=axes,
+        listed=listed,
     )
 
 
@@ -344,6 +403,31 @@ def parse_spec(text: str, source: str = "<string>", base: Path | None = None) ->
     policies = tuple(dict.fromkeys(pol for p in parts for pol in p.policies))
     report = _report(data.get("report", {}), keys, policies, source)
     return SweepSpec(name, description, runs, inproc, parts, report, source)
+
+
+def job_count(spec: SweepSpec, runs: int | None = None, parts: Sequence[str] | None = None) -> int:
+    """How many jobs `spec` makes (seeds 1..`runs`, only `parts` if given), computed, not built."""
+    n = spec.runs if runs is None else runs
+    return sum(p.count(n) for p in spec.parts if parts is None or p.name in parts)
+
+
+def check_job_count(
+    spec: SweepSpec, max_jobs: int = DEFAULT_MAX_JOBS, runs: int | None = None, parts: Sequence[str] | None = None
+) -> int:
+    """The job count of `spec` (`job_count`), refused above `max_jobs` before any job is built.
+
+    Raises:
+        SpecError: naming the count, each part's product and the limit.
+    """
+    total = job_count(spec, runs, parts)
+    if total <= max_jobs:
+        return total
+    n = spec.runs if runs is None else runs
+    chosen = [p for p in spec.parts if parts is None or p.name in parts]
+    products = "; ".join(f"part {p.name!r}: {p.product_text(n)} = {p.count(n):,}" for p in chosen)
+    raise SpecError(
+        f"spec {spec.source}: {total:,} jobs ({products}), over the limit of {max_jobs:,} jobs (--max-jobs raises it)"
+    )
 
 
 def shipped_spec_path(name: str) -> Path:
