@@ -60,15 +60,27 @@ class Range:
 
 @dataclass(slots=True)
 class Where:
-    """Where a value came from (source, TOML text, dotted path), for error messages."""
+    """Where a value came from (source, TOML text, dotted path), for error messages.
+
+    Attributes:
+        source: The file (or other label) the text came from.
+        text: The TOML text, to find an error's line in.
+        path: The dotted path of the value, one part a key or an array index.
+        overrides: The "section.key=value" overrides applied on top of `text`: an error in a
+            value one of them set names the override, not the file.
+        labels: Labels of array entries by dotted path (``"obstacles.0" -> "U-trap"``), named
+            in errors beside the index.
+    """
 
     source: str
     text: str
     path: list[str] = field(default_factory=list)
+    overrides: tuple[str, ...] = ()
+    labels: Mapping[str, str] = field(default_factory=dict)
 
     def child(self, key: str | int) -> Where:
         """The location of `key` inside this one."""
-        return Where(self.source, self.text, [*self.path, str(key)])
+        return Where(self.source, self.text, [*self.path, str(key)], self.overrides, self.labels)
 
     def name(self) -> str:
         """The dotted field name, e.g. `obstacles[1].points[2][1]`."""
@@ -77,12 +89,35 @@ class Where:
             out += f"[{part}]" if part.isdigit() else (f".{part}" if out else part)
         return out or "<top level>"
 
+    def override(self) -> str | None:
+        """The last override that set this value, a table holding it or a value inside it (None: the file's)."""
+        for item in reversed(self.overrides):
+            parts = [p.strip() for p in item.split("=", 1)[0].split(".")]
+            n = min(len(parts), len(self.path))
+            if n and parts[:n] == self.path[:n]:
+                return item
+        return None
+
+    def label(self) -> str:
+        """The label of the innermost labelled entry holding this value (e.g. an obstacle's), or ""."""
+        for depth in range(len(self.path), 0, -1):
+            found = self.labels.get(".".join(self.path[:depth]))
+            if found is not None:
+                return found
+        return ""
+
     def error(self, expected: str, got: object = dataclasses.MISSING) -> ConfigError:
         """A ConfigError saying what was expected here (and what was found)."""
-        line = find_line(self.text, self.path)
-        at = f"{self.source}" + (f", line {line}" if line else "")
+        item = self.override()
+        if item is not None:
+            at = f"override {item!r} (over {self.source})"
+        else:
+            line = find_line(self.text, self.path)
+            at = f"{self.source}" + (f", line {line}" if line else "")
+        label = self.label()
+        labelled = f" (obstacle {label!r})" if label and self.path[0] == "obstacles" else ""
         got_s = "" if got is dataclasses.MISSING else f", got {got!r}"
-        return ConfigError(f"{at}: field '{self.name()}': expected {expected}{got_s}")
+        return ConfigError(f"{at}: field '{self.name()}'{labelled}: expected {expected}{got_s}")
 
 
 def find_line(text: str, path: Sequence[str]) -> int | None:

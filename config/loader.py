@@ -158,7 +158,7 @@ def parse_scenario(
     from pvfh_swarm.config.policies import validate_policy_tables
 
     data = _read_toml(text, source, overrides)
-    where = Where(source, text)
+    where = Where(source, text, overrides=tuple(overrides), labels=_labels(data))
     plugins = _check_top_keys(data, where, foreign_tables)
     robots = _bounded_int(data, "robots", MAX_ROBOTS, where)
     max_steps = _bounded_int(data, "max_steps", MAX_STEPS, where)
@@ -197,6 +197,24 @@ def parse_scenario(
     _check_grid(scenario, where)
     check_placement(scenario, scenario.robots, where)
     return scenario
+
+
+def _labels(data: dict[str, Any]) -> dict[str, str]:
+    """The obstacles' labels by dotted path ("obstacles.0" -> "U-trap"), for errors to name them by."""
+    obstacles = data.get("obstacles")
+    if not isinstance(obstacles, list):
+        return {}
+    return {
+        f"obstacles.{i}": t["label"]
+        for i, t in enumerate(obstacles)
+        if isinstance(t, dict) and isinstance(t.get("label"), str)
+    }
+
+
+def obstacle_name(where: Where, index: int) -> str:
+    """An obstacle as errors name it: ``obstacle 'U-trap' (obstacles[0])``, or ``obstacles[0]`` unlabelled."""
+    label = where.labels.get(f"obstacles.{index}")
+    return f"obstacle {label!r} (obstacles[{index}])" if label else f"obstacles[{index}]"
 
 
 def _read_toml(text: str, source: str, overrides: Sequence[str]) -> dict[str, Any]:
@@ -277,8 +295,9 @@ def check_placement(s: Scenario, robots: int, where: Where) -> None:
             raise where.child("start").error(f"robot {i}'s start ({x:.3f}, {y:.3f}) inside the field")
         for j, ob in enumerate(s.obstacles):
             if point_in_obstacle(x, y, ob):
+                inside = obstacle_name(where, j)
                 raise where.child("start").error(
-                    f"robot {i}'s start ({x:.3f}, {y:.3f}) outside every obstacle; it is inside obstacles[{j}]"
+                    f"robot {i}'s start ({x:.3f}, {y:.3f}) outside every obstacle; it is inside {inside}"
                 )
     for wp in ((s.centre.x_m, s.centre.y_m), *((w.x_m, w.y_m) for w in s.centre.waypoints)):
         if not (0.0 <= wp[0] <= s.field.width_m and 0.0 <= wp[1] <= s.field.height_m):
@@ -375,5 +394,9 @@ def with_robots(s: Scenario, robots: int) -> Scenario:
     if not 1 <= robots <= MAX_ROBOTS:
         raise ConfigError(f"--robots must be in [1, {MAX_ROBOTS}], got {robots}")
     out = dataclasses.replace(s, robots=robots)
-    check_placement(out, robots, Where(s.source, s.text))
+    try:
+        labels = _labels(tomllib.loads(s.text))
+    except tomllib.TOMLDecodeError:  # a scenario built by hand, not from its text
+        labels = {}
+    check_placement(out, robots, Where(s.source, s.text, labels=labels))
     return out

@@ -1,0 +1,78 @@
+"""Config errors name what the user gave: the override, not the shipped file; the obstacle's label."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.loader import load_scenario, parse_scenario, shipped_path, with_robots
+
+LABELLED = """
+name = "t"
+robots = 2
+max_steps = 10
+measure = "coverage"
+
+[start]
+x_m = 10.0
+y_m = 10.0
+radius_m = 1.0
+
+[[obstacles]]
+kind = "circle"
+label = "boulder"
+x_m = 3.0
+y_m = 3.0
+radius_m = {radius}
+"""
+
+
+@pytest.mark.parametrize(
+    ("overrides", "named"),
+    [
+        (["pvfh.sectors=0"], "override 'pvfh.sectors=0' (over "),
+        (["walk.mu_m=2.0", "walk.sigma_r_m=-1"], "override 'walk.sigma_r_m=-1' (over "),
+        (["obstacles.0.depth_m=-5"], "override 'obstacles.0.depth_m=-5' (over "),
+        (["nosuch.key=1"], "override 'nosuch.key=1' (over "),
+    ],
+)
+def test_a_bad_override_is_named_not_the_shipped_file(overrides: list[str], named: str) -> None:
+    with pytest.raises(ConfigError) as err:
+        load_scenario("sim1", overrides)
+    message = str(err.value)
+    assert message.startswith(named), message
+    assert not message.startswith(str(shipped_path("sim1")))
+
+
+def test_an_error_in_the_file_itself_still_names_the_file_and_line_under_overrides() -> None:
+    text = LABELLED.format(radius="-1.0")
+    with pytest.raises(
+        ConfigError, match=r"^t\.toml, line 17: field 'obstacles\[0\]\.radius_m' \(obstacle 'boulder'\)"
+    ):
+        parse_scenario(text, "t.toml", ["walk.sigma_r_m=2.0"])
+
+
+def test_obstacle_errors_name_the_label() -> None:
+    with pytest.raises(ConfigError, match=r"obstacles\[0\]\.radius_m' \(obstacle 'boulder'\): expected a number > 0"):
+        parse_scenario(LABELLED.format(radius="0.0"), "t.toml")
+    # The start inside it: named by its label, in a file and through --robots alike.
+    on_start = LABELLED.format(radius="0.5").replace("x_m = 3.0\ny_m = 3.0", "x_m = 11.0\ny_m = 10.0")
+    with pytest.raises(ConfigError, match=r"it is inside obstacle 'boulder' \(obstacles\[0\]\)"):
+        parse_scenario(on_start, "t.toml")
+    # Robots on a circle of 1 m round (10, 10): 2 miss the boulder at (10, 11.2), the 4th of 4 is in it.
+    two = parse_scenario(on_start.replace("x_m = 11.0\ny_m = 10.0", "x_m = 10.0\ny_m = 11.2"), "t.toml")
+    with pytest.raises(ConfigError, match=r"robot 1's start .* inside obstacle 'boulder' \(obstacles\[0\]\)"):
+        with_robots(two, 4)
+
+
+def test_the_command_names_the_override(tmp_path: Path) -> None:
+    argv = [sys.executable, "-m", "pvfh_swarm.orchestrator.cli", "--inproc", "--out", str(tmp_path / "out")]
+    done = subprocess.run([*argv, "--set", "pvfh.sectors=0"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert done.stderr.startswith("error: override 'pvfh.sectors=0' (over "), done.stderr
+    assert "field 'pvfh.sectors': expected a number >= 1" in done.stderr
+    assert not (tmp_path / "out").exists()
