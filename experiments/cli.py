@@ -1,7 +1,7 @@
 """`pvfh-experiment`: run a sweep spec (`sweep SPEC`) or the paper's (`paper`), then analyse it.
 
     pvfh-experiment sweep SPEC.toml --out DIR [--shard K/M] [--dry-run]
-        [--executor local|dask --scheduler tcp://HOST:PORT] [--jobs N]
+        [--executor local|dask --scheduler tcp://HOST:PORT] [--jobs N] [--max-jobs N]
     pvfh-experiment paper [--runs 10] [--inproc] --out DIR
 
 A spec (docs/EXPERIMENTS.md; `experiments.spec`) names scenarios x robots x grid
@@ -39,7 +39,7 @@ from pvfh_swarm.experiments.executors import (
     run_jobs,
 )
 from pvfh_swarm.experiments.jobs import Job, check_jobs, parse_shard, shard, spec_jobs
-from pvfh_swarm.experiments.spec import SpecError, SweepSpec, load_spec
+from pvfh_swarm.experiments.spec import DEFAULT_MAX_JOBS, SpecError, SweepSpec, load_spec
 
 app = typer.Typer(add_completion=False, help=__doc__, no_args_is_help=True)
 
@@ -62,6 +62,7 @@ class SweepOptions:
         max_steps: Step cap over the spec's (quick tests).
         inproc: Force in-process runs.
         parts: Only these parts (None: all).
+        max_jobs: The most jobs the spec may make (a typo such as ``runs = 1000000000`` is refused).
         analyze: Analyse and write REPORT.md.
         figures: Draw the figures.
     """
@@ -77,6 +78,7 @@ class SweepOptions:
     max_steps: int | None = None
     inproc: bool = False
     parts: tuple[str, ...] | None = None
+    max_jobs: int = DEFAULT_MAX_JOBS
     analyze: bool = True
     figures: bool = True
 
@@ -132,7 +134,7 @@ def plan(spec: SweepSpec, opts: SweepOptions) -> tuple[list[Job], list[Job], tup
     names = sorted({p.name for p in spec.parts})
     if opts.parts is not None and (not opts.parts or not set(opts.parts) <= set(names)):
         raise UsageError(f"--parts {','.join(opts.parts)!r}: expected a comma-separated subset of {', '.join(names)}")
-    all_jobs = spec_jobs(spec, opts.runs, opts.parts, opts.max_steps)
+    all_jobs = spec_jobs(spec, opts.runs, opts.parts, opts.max_steps, opts.max_jobs)
     check_jobs(spec, all_jobs)
     return all_jobs, shard(all_jobs, k, m), (k, m)
 
@@ -225,6 +227,9 @@ Runs = Annotated[int | None, typer.Option(help="Seeds 1..runs per cell (default:
 MaxSteps = Annotated[int | None, typer.Option(help="Step cap for every run (quick tests only).", min=1)]
 Inproc = Annotated[bool, typer.Option("--inproc", help="Run in one process instead of over Zenoh.")]
 Parts = Annotated[str | None, typer.Option(help="Comma-separated part names to run (default: all).")]
+MaxJobs = Annotated[
+    int, typer.Option(help="Refuse a spec of more jobs than this, before any is built.", min=1, max=10**9)
+]
 Analyze = Annotated[bool, typer.Option("--analyze/--no-analyze", help="Analyse and write REPORT.md.")]
 Figures = Annotated[bool, typer.Option(help="Draw the figures.")]
 
@@ -250,6 +255,7 @@ def sweep(
     max_steps: MaxSteps = None,
     inproc: Inproc = False,
     parts: Parts = None,
+    max_jobs: MaxJobs = DEFAULT_MAX_JOBS,
     analyze: Analyze = True,
     figures: Figures = True,
     log_level: commands.LogLevelOption = "warning",
@@ -272,6 +278,7 @@ def paper(
     max_steps: MaxSteps = None,
     inproc: Inproc = False,
     parts: Parts = None,
+    max_jobs: MaxJobs = DEFAULT_MAX_JOBS,
     analyze: Analyze = True,
     figures: Figures = True,
     log_level: commands.LogLevelOption = "warning",
