@@ -1,11 +1,14 @@
 """REPORT.md: our table beside the paper's Table I, the findings checked, ablation, sweep, figures.
 
 Every verdict in the report is computed from the summary and pairwise tables here
-(`findings`), never written by hand: a finding is "confirmed" when our numbers show
-the same ordering the paper reports, "not confirmed" when they do not, and "not
-testable" when a group it needs has no data. Orderings of means are shown with the
-Mann-Whitney p-value of the pair that decides them, so a confirmed ordering that is
-not significant says so.
+(`findings`), never written by hand. A claim orders two groups (the one the paper
+names against the one that decides it: the runner-up when ours agree, the group
+that beats it when they do not) and has a test of that pair (Mann-Whitney on steps,
+Fisher on successes, Mann-Whitney on robots reached per run). Its verdict is one of
+`VERDICTS`: "supported" (our ordering is the paper's and the test is significant at
+`ALPHA`), "same direction, not significant", "contradicted" (the opposite ordering,
+significant) and "opposite direction, not significant"; "not testable" when a group
+it needs has no data. An ordering alone never reads as a confirmation.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from pathlib import Path
 
 from pvfh_swarm.analysis.cli import Analysis
 from pvfh_swarm.analysis.export import markdown_pairwise, markdown_table
-from pvfh_swarm.analysis.stats import mann_whitney_u
+from pvfh_swarm.analysis.stats import fisher_exact, mann_whitney_u
 from pvfh_swarm.analysis.summary import SummaryRow
 
 PAPER_TABLE: Mapping[tuple[str, str], str] = {
@@ -41,6 +44,27 @@ ABSTRACT_NOTE = (
 )
 
 ALPHA = 0.05
+"""The significance level of every verdict."""
+
+VERDICTS = (
+    "supported",
+    "same direction, not significant",
+    "contradicted",
+    "opposite direction, not significant",
+    "not testable",
+)
+"""Every verdict a finding can have."""
+
+
+def verdict(agrees: bool, p_value: float | None, alpha: float = ALPHA) -> str:
+    """A claim's verdict from whether our ordering is the paper's and the p-value of the deciding test.
+
+    A p-value that could not be computed (None or NaN) counts as not significant.
+    """
+    significant = p_value is not None and not math.isnan(p_value) and p_value < alpha
+    if agrees:
+        return VERDICTS[0] if significant else VERDICTS[1]
+    return VERDICTS[2] if significant else VERDICTS[3]
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,7 +98,7 @@ class Finding:
 
     Attributes:
         claim: The claim, as the paper makes it.
-        verdict: "confirmed", "not confirmed" or "not testable".
+        verdict: One of `VERDICTS`.
         evidence: Our numbers behind the verdict.
     """
 
@@ -109,12 +133,13 @@ def _ours(s: SummaryRow) -> str:
     return f"{ms}{ci}, {_rate(s)} ({s.successes}/{s.finished}{_failed(s)})"
 
 
-def _p(a: SummaryRow, b: SummaryRow) -> str:
+def _p(a: SummaryRow, b: SummaryRow) -> tuple[float | None, str]:
+    """The Mann-Whitney p-value of `a`'s steps against `b`'s, and how the evidence states it."""
     if not a.steps or not b.steps:
-        return "p n/a"
+        return None, "p n/a"
     mw = mann_whitney_u(a.steps, b.steps)
     sig = "significant" if mw.p_value < ALPHA else "not significant"
-    return f"Mann-Whitney p = {mw.p_value:.3g} vs {b.policy}, {sig} at {ALPHA}"
+    return mw.p_value, f"Mann-Whitney p = {mw.p_value:.3g} vs {b.policy}, {sig} at {ALPHA}"
 
 
 def _extreme(base: Mapping[str, SummaryRow], policy: str, policies: Sequence[str], lowest: bool, claim: str) -> Finding:
@@ -135,8 +160,9 @@ def _extreme(base: Mapping[str, SummaryRow], policy: str, policies: Sequence[str
     ranked = sorted(means, key=lambda p: means[p], reverse=not lowest)
     ok = ranked[0] == policy and all(means[p] != means[policy] for p in ranked[1:])
     runner = ranked[1] if ranked[0] == policy else ranked[0]
-    evidence = ", ".join(f"{p} {means[p]:.1f}" for p in ranked) + f"; {_p(have[policy], have[runner])}"
-    return Finding(claim, "confirmed" if ok else "not confirmed", "ours (mean steps): " + evidence)
+    p_value, test = _p(have[policy], have[runner])
+    evidence = ", ".join(f"{p} {means[p]:.1f}" for p in ranked) + f"; {test}"
+    return Finding(claim, verdict(ok, p_value), "ours (mean steps): " + evidence)
 
 
 def findings(summary: Sequence[SummaryRow]) -> list[Finding]:
@@ -153,8 +179,13 @@ def findings(summary: Sequence[SummaryRow]) -> list[Finding]:
     if "pvfh" in rates and len(rates) > 1:
         top = rates["pvfh"]
         ok = all(top > r for p, r in rates.items() if p != "pvfh")
+        # the deciding pair: p-VFH against the best other policy (by rate, then by name for a tie)
+        rival = max((p for p in rates if p != "pvfh"), key=lambda p: (rates[p], p))
+        pv, ri = sim1["pvfh"], sim1[rival]
+        fisher_p = fisher_exact(pv.successes, pv.finished - pv.successes, ri.successes, ri.finished - ri.successes)
         ev = ", ".join(f"{p} {100 * r:.0f}% ({sim1[p].successes}/{sim1[p].finished})" for p, r in rates.items())
-        out.append(Finding(claim, "confirmed" if ok else "not confirmed", "ours: " + ev))
+        ev += f"; Fisher p = {fisher_p:.3g} vs {rival}"
+        out.append(Finding(claim, verdict(ok, fisher_p), "ours: " + ev))
     else:
         out.append(Finding(claim, "not testable", "no finished sim1 runs of p-VFH and another policy"))
 
@@ -169,10 +200,11 @@ def findings(summary: Sequence[SummaryRow]) -> list[Finding]:
         st, no = sec3["stress"], sec3["none"]
         ok = st.robots_reached > no.robots_reached
         ev = f"ours: stress {st.robots_reached}/{st.robots_total}, none {no.robots_reached}/{no.robots_total} robots"
+        p_value = None
         if st.reached_counts and no.reached_counts:
-            mw = mann_whitney_u(st.reached_counts, no.reached_counts)
-            ev += f"; Mann-Whitney on robots per run p = {mw.p_value:.3g}"
-        out.append(Finding(claim, "confirmed" if ok else "not confirmed", ev))
+            p_value = mann_whitney_u(st.reached_counts, no.reached_counts).p_value
+            ev += f"; Mann-Whitney on robots per run p = {p_value:.3g}"
+        out.append(Finding(claim, verdict(ok, p_value), ev))
     else:
         out.append(Finding(claim, "not testable", "no sec3 runs of both stress and none"))
     return out

@@ -1,0 +1,141 @@
+"""The report's verdicts on the paper's claims, on constructed summaries either side of alpha.
+
+Each claim is built four ways: our ordering the paper's or the opposite, and the
+deciding test significant or not. The p-values come from scipy (an independent
+oracle), so a verdict that ignored the test, or read an ordering alone as a
+confirmation, fails here.
+"""
+
+from __future__ import annotations
+
+import statistics
+
+import pytest
+import scipy.stats
+
+from pvfh_swarm.analysis.report import ALPHA, VERDICTS, Finding, findings, verdict
+from pvfh_swarm.analysis.summary import SummaryRow
+
+
+def row(
+    scenario: str, policy: str, *, steps: tuple[int, ...] = (), runs: int = 10, reached: tuple[int, ...] = ()
+) -> SummaryRow:
+    """A base-run summary row: `steps` of its successful runs, or robots `reached` per run (goal scenarios)."""
+    goal = bool(reached)
+    return SummaryRow(
+        scenario=scenario, policy=policy, variant="", measure="goal" if goal else "coverage",
+        robots=7 if goal else 10, runs=runs, successes=len(steps), success_rate=len(steps) / runs,
+        steps_mean=statistics.fmean(steps) if steps else None,
+        steps_std=statistics.stdev(steps) if len(steps) > 1 else None,
+        steps_ci95=None, steps_median=statistics.median(steps) if steps else None, steps=steps,
+        reached_counts=reached, robots_reached=sum(reached), robots_total=7 * len(reached),
+        reached_per_run=(), robots_lost=0, failed_runs=0, truncated_logs=0, recomputed=0,
+        bad_payloads=0, final_coverage_mean=None,
+    )  # fmt: skip
+
+
+def finding(summary: list[SummaryRow], starts: str) -> Finding:
+    (f,) = [f for f in findings(summary) if f.claim.startswith(starts)]
+    return f
+
+
+FAST = tuple(range(100, 110))  # ten runs, clearly below SLOW
+SLOW = tuple(range(200, 210))
+SLOWEST = tuple(range(300, 310))
+NEAR = tuple(range(101, 111))  # overlaps FAST almost entirely
+
+
+def mw_p(a: tuple[int, ...], b: tuple[int, ...]) -> float:
+    """scipy's two-sided p-value, by the method docs/RESULTS.md states: exact without ties, else asymptotic."""
+    ties = len(set(a) | set(b)) < len(a) + len(b)
+    method = "asymptotic" if ties else "exact"
+    return float(scipy.stats.mannwhitneyu(a, b, alternative="two-sided", method=method).pvalue)
+
+
+def test_verdict_table() -> None:
+    assert verdict(True, ALPHA / 2) == "supported"
+    assert verdict(True, ALPHA) == "same direction, not significant"  # p < alpha, strictly
+    assert verdict(False, ALPHA / 2) == "contradicted"
+    assert verdict(False, 0.9) == "opposite direction, not significant"
+    assert verdict(True, None) == "same direction, not significant"
+    assert verdict(True, float("nan")) == "same direction, not significant"
+    assert set(VERDICTS) >= {verdict(a, p) for a in (True, False) for p in (0.01, 0.5)}
+
+
+@pytest.mark.parametrize(
+    ("pvfh", "stress", "expected"),
+    [
+        (FAST, SLOW, "supported"),
+        (FAST, NEAR, "same direction, not significant"),
+        (SLOW, FAST, "contradicted"),
+        (NEAR, FAST, "opposite direction, not significant"),
+    ],
+)
+def test_fewest_steps_claim(pvfh: tuple[int, ...], stress: tuple[int, ...], expected: str) -> None:
+    summary = [
+        row("sim2", "pvfh", steps=pvfh),
+        row("sim2", "stress", steps=stress),
+        row("sim2", "backstep", steps=SLOWEST),
+    ]
+    f = finding(summary, "p-VFH needs the fewest steps")
+    assert f.verdict == expected
+    p = mw_p(pvfh, stress)
+    assert (p < ALPHA) == (expected in ("supported", "contradicted"))
+    assert f"p = {p:.3g} vs stress" in f.evidence
+
+
+def test_the_readme_case_p_equal_1_is_not_a_confirmation() -> None:
+    # the case the old report called "confirmed": the means ordered as the paper says, p = 1
+    pvfh, stress = (200, 212, 220, 224), (195, 215, 221, 229)
+    assert statistics.fmean(pvfh) < statistics.fmean(stress)
+    summary = [row("sim2", "pvfh", steps=pvfh), row("sim2", "stress", steps=stress)]
+    assert finding(summary, "p-VFH needs the fewest steps").verdict == "same direction, not significant"
+
+
+@pytest.mark.parametrize(
+    ("pvfh_ok", "rival_ok", "expected"),
+    [
+        (10, 3, "supported"),  # Fisher p = 0.0031
+        (6, 4, "same direction, not significant"),
+        (1, 9, "contradicted"),
+        (4, 5, "opposite direction, not significant"),
+    ],
+)
+def test_sim1_success_claim_uses_fisher_on_successes_and_failures(pvfh_ok: int, rival_ok: int, expected: str) -> None:
+    summary = [
+        row("sim1", "pvfh", steps=(100,) * pvfh_ok),
+        row("sim1", "stress", steps=(100,) * rival_ok),
+        row("sim1", "vfh", steps=(100,) * min(rival_ok, 2)),
+    ]
+    f = finding(summary, "p-VFH has the highest sim1 success rate")
+    assert f.verdict == expected
+    p = scipy.stats.fisher_exact([[pvfh_ok, 10 - pvfh_ok], [rival_ok, 10 - rival_ok]]).pvalue
+    assert f"Fisher p = {p:.3g} vs stress" in f.evidence
+
+
+@pytest.mark.parametrize(
+    ("stress", "none", "expected"),
+    [
+        ((3, 4, 3, 4, 3, 4, 3, 4, 3, 4), (0, 1, 0, 1, 0, 0, 1, 0, 0, 1), "supported"),
+        ((1, 2, 1, 0, 2, 1, 1, 0, 1, 2), (1, 1, 0, 1, 2, 1, 0, 1, 1, 1), "same direction, not significant"),
+        ((0, 1, 0, 1, 0, 0, 1, 0, 0, 1), (3, 4, 3, 4, 3, 4, 3, 4, 3, 4), "contradicted"),
+        ((1, 1, 0, 1, 2, 1, 0, 1, 1, 1), (1, 2, 1, 0, 2, 1, 1, 0, 1, 2), "opposite direction, not significant"),
+    ],
+)
+def test_sec3_claim(stress: tuple[int, ...], none: tuple[int, ...], expected: str) -> None:
+    summary = [row("sec3", "stress", reached=stress), row("sec3", "none", reached=none)]
+    f = finding(summary, "stress beats none in sec3")
+    assert f.verdict == expected
+    p = mw_p(stress, none)
+    assert f"p = {p:.3g}" in f.evidence
+
+
+def test_slowest_claim_is_decided_against_the_runner_up() -> None:
+    summary = [row("sim2", "vfh", steps=SLOW), row("sim2", "pvfh", steps=FAST), row("sim2", "stress", steps=NEAR)]
+    f = finding(summary, "VFH is slowest in sim2")
+    assert f.verdict == "supported"
+    assert f"p = {mw_p(SLOW, NEAR):.3g} vs stress" in f.evidence
+
+
+def test_missing_groups_are_not_testable() -> None:
+    assert {f.verdict for f in findings([])} == {"not testable"}
