@@ -318,6 +318,10 @@ def scenario_of(config: RunConfig, foreign_tables: bool = False, sized: bool = T
     Raises:
         ConfigError: naming the field or override that is wrong.
     """
+    try:
+        hash(config)
+    except TypeError:  # an override's value is an array or a table (`obstacles=[]`): not cached
+        return _scenario_of.__wrapped__(config, foreign_tables, sized)
     return _scenario_of(config, foreign_tables, sized)
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import msgspec
@@ -94,3 +96,32 @@ def test_a_600_robot_goal_run_finishes_with_its_result_in_the_log(tmp_path: Path
     logged = pvfh_swarm.read_log(str(tmp_path / "big-goal.mcap"))
     assert logged.result == result and logged.result is not None and len(logged.result.robot_steps) > 300
     assert any(m.topic.endswith("/world/result") for m in logged.messages)
+
+
+@pytest.mark.parametrize(
+    "override",
+    [
+        "obstacles=[]",
+        'obstacles=[{label = "r", kind = "circle", x_m = 10.0, y_m = 10.0, radius_m = 0.5}]',
+        "walk={sigma_r_m = 6.0}",
+    ],
+)
+def test_overrides_of_arrays_and_tables_build_and_run(override: str, tmp_path: Path) -> None:
+    # an array or table value makes the record unhashable: the scenario cache must not refuse it
+    config = RunConfig.from_scenario("sim2", robots=3, max_steps=3, overrides=[override])
+    scenario_of(config)
+    assert run(config, log=tmp_path / "api").failed is None
+    p = subprocess.run(
+        [sys.executable, "-m", "pvfh_swarm.orchestrator.cli", "--inproc", "--robots", "3", "--max-steps", "3",
+         "--set", override, "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert len(list(tmp_path.glob("*.mcap"))) == 1
+
+
+def test_the_calibration_rule_runs_obstacle_free() -> None:
+    from pvfh_swarm.experiments.calibrate import success_rate
+
+    point = success_rate("sim1", 5.0, range(1, 3))
+    assert point.runs == 2 and 0 <= point.successes <= 2
