@@ -68,7 +68,8 @@ def world_argv(spec: RunConfig, listen: str, transport: Zenoh, creds: Credential
     """The world process's command line for `spec` (the run record itself goes to its standard input)."""
     argv = [sys.executable, "-m", "pvfh_swarm.world.cli", "--run-config", "-", "--run-id", spec.run_id]
     argv += ["--listen", listen]
-    argv += ["--wait-recorder", "--join-timeout", repr(join_timeout_s(spec.robots))]
+    join_s = join_timeout_s(spec.robots) if transport.join_timeout_s is None else transport.join_timeout_s
+    argv += ["--wait-recorder", "--join-timeout", repr(join_s)]
     if transport.lease_ms is not None:
         argv += ["--lease-ms", str(transport.lease_ms)]
     if creds is not None:

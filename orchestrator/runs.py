@@ -75,6 +75,8 @@ class Zenoh:
             world waits for them.
         sites: Routers of the run: the world's, and a `pvfh-router` per further site,
             meshed, the robots spread over them (`orchestrator.sites`).
+        join_timeout_s: How long the world waits for every robot to join (None: a minute,
+            or 0.25 s a robot for big swarms; more for slow boards or a busy machine).
     """
 
     name: ClassVar[str] = "zenoh"
@@ -84,6 +86,7 @@ class Zenoh:
     credentials_dir: Path | None = None
     boards: int = 0
     sites: int = 1
+    join_timeout_s: float | None = None
 
 
 Transport = InProc | Zenoh

@@ -26,7 +26,7 @@ def test_a_goal_run_of_460_robot_processes_logs_its_result(tmp_path: Path) -> No
     config = RunConfig.from_scenario(
         "sec3", run_id="big-goal-z", robots=ROBOTS, overrides={"goal.y_min_m": 5.0}, step_deadline_s=30.0
     )
-    result = run(config, Zenoh(), tmp_path)
+    result = run(config, Zenoh(join_timeout_s=600.0), tmp_path)  # 460 starts on a busy 2-core machine
     assert result.failed is None, result.failed
     assert len(result.robot_steps) > 300, len(result.robot_steps)
     logged = read_log(str(tmp_path / "big-goal-z.mcap"))
