@@ -9,15 +9,21 @@ points x policies x seeds; `paper` is the shipped spec experiments/paper.toml.
 Everything is checked before anything runs or any folder is made: the spec, every
 grid key against every scenario of its part, the shard, the extras the run will
 need, the Dask scheduler. Each job writes ``DIR/logs/<name>.mcap``; a job whose
-log is complete is skipped, so a cut sweep resumes and shards merge
-(`experiments.jobs`). Then every log of the spec's jobs in ``DIR/logs`` is analysed
-into ``DIR`` (tables, ``runs.parquet``, ``steps.parquet``) with ``DIR/REPORT.md``
+log is complete and of the same run (the digest of its run record and versions)
+is skipped, so a cut sweep resumes and shards merge; a job whose scenario file,
+code or version changed, or whose run a signal or a crash of its runner cut
+short, runs again, and a line says how many and why (`experiments.resume`).
+SIGINT or SIGTERM stops the sweep: the runs under way are dropped (every log in
+place is whole), and the same command resumes it (exit 130, or 143 for SIGTERM).
+Then every log of the spec's jobs in ``DIR/logs`` is analysed into ``DIR``
+(tables, ``runs.parquet``, ``steps.parquet``) with ``DIR/REPORT.md``
 (`experiments.sweep`).
 """
 
 from __future__ import annotations
 
 import os
+import signal
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -33,12 +39,11 @@ from pvfh_swarm.experiments.executors import (
     LocalExecutor,
     RunOptions,
     SerialExecutor,
-    SweepStats,
     check_cluster_extra,
     describe,
-    run_jobs,
 )
-from pvfh_swarm.experiments.jobs import Job, check_jobs, parse_shard, shard, spec_jobs
+from pvfh_swarm.experiments.jobs import Job, check_jobs, parse_shard, reread_scenarios, shard, spec_jobs
+from pvfh_swarm.experiments.resume import SweepStats, run_jobs
 from pvfh_swarm.experiments.spec import DEFAULT_MAX_JOBS, SpecError, SweepSpec, load_spec
 
 app = typer.Typer(add_completion=False, help=__doc__, no_args_is_help=True)
@@ -146,6 +151,7 @@ def run_spec(spec: SweepSpec, opts: SweepOptions, say: Callable[[str], None] = p
         UsageError, SpecError: bad input, before anything runs or any folder is made.
     """
     inproc = opts.inproc or spec.inproc
+    reread_scenarios()
     all_jobs, mine, (k, m) = plan(spec, opts)
     if opts.analyze and not opts.dry_run:
         require_analysis_extra()
@@ -202,6 +208,11 @@ def _run_command(spec_ref: str, opts: SweepOptions, log_level: str) -> None:
         stats = run_spec(spec, opts, say=lambda line: print(line, flush=True))
     except (UsageError, SpecError, ValueError) as exc:
         raise fail(str(exc)) from None
+    except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM as `SweepInterrupted`
+        name = getattr(exc, "signal_name", "SIGINT")
+        where = f"; the logs in {opts.out / 'logs'} are whole and the same command resumes" if not opts.dry_run else ""
+        typer.echo(f"error: interrupted ({name}){where}", err=True)
+        raise typer.Exit(128 + signal.Signals[name].value) from None
     if stats is not None and stats.failed:
         typer.echo(f"error: {stats.failed} of {stats.ran} jobs failed (their lines above say why)", err=True)
         raise typer.Exit(1)

@@ -2,9 +2,13 @@
 
 Every executor runs `run_job` (or, on a Dask worker, `run_job_remote`) and
 yields one `Outcome` per job, in the order the jobs finish. A log is written
-beside its final name and renamed into place only once its run is over, so a
+beside its final name (a partial file of this process's own, so two processes
+never share one) and renamed into place only once its run is over, so a
 ``*.mcap`` in the logs folder is always a whole log, and a job cut off (a
-killed process, a lost worker) leaves nothing that counts: it is run again.
+killed process, a lost worker, SIGINT or SIGTERM) leaves nothing that counts:
+it is run again. A run that a signal interrupted is never put in place: the
+sweep stops (`SweepInterrupted`) with every executor, the jobs it was running
+are dropped, and the same command resumes it.
 
 * `SerialExecutor`: one job after another in this process.
 * `LocalExecutor`: a pool of worker processes over this machine's cores (fresh
@@ -24,12 +28,14 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import secrets
+import signal
 import socket
 import tempfile
 import time
 import zlib
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from multiprocessing import get_context
 from multiprocessing.connection import Connection, wait
@@ -39,15 +45,25 @@ from typing import Any, Protocol
 
 import msgspec
 
-from pvfh_swarm.experiments.jobs import Job, log_complete
-from pvfh_swarm.world.result import RunResult, format_result
+from pvfh_swarm.experiments.jobs import RUNNER_CRASHES, Job
+from pvfh_swarm.world.result import RunResult
 
 MAX_JOB_RETRIES = 3
 """How often a job whose local worker process died is run again before it counts as failed."""
 WORKER_STOP_S = 5.0
 """How long a local worker may take to stop when asked, before it is killed."""
+INTERRUPT_WAIT_S = 30.0
+"""How long the busy local workers of an interrupted sweep may take to stop their runs, before they are killed."""
 CLUSTER_EXTRA_HINT = "pip install 'pvfh-swarm[cluster]'"
 """What installs Dask distributed (`--executor dask`)."""
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM stopped the sweep; the jobs under way were dropped (their logs never put in place)."""
+
+    def __init__(self, signal_name: str) -> None:
+        super().__init__(signal_name)
+        self.signal_name = signal_name
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,7 +110,11 @@ class Executor(Protocol):
 
 
 def run_job(job: Job, logs: Path, options: RunOptions = RunOptions()) -> RunResult:
-    """Run one job through the one runner, its log ending up at ``job.log(logs)`` once the run is over."""
+    """Run one job through the one runner, its log ending up at ``job.log(logs)`` once the run is over.
+
+    Raises:
+        SweepInterrupted: a signal interrupted the run (no log is put in place).
+    """
     from pvfh_swarm.orchestrator.runner import InProc, Zenoh, run
     from pvfh_swarm.orchestrator.runs import make_run_id
 
@@ -104,14 +124,19 @@ def run_job(job: Job, logs: Path, options: RunOptions = RunOptions()) -> RunResu
     )
     logs.mkdir(parents=True, exist_ok=True)
     final = job.log(logs)
-    partial = final.with_name(f".{final.name}.partial")
+    partial = final.with_name(f"{_partial_prefix(final, os.getpid())}{secrets.token_hex(4)}.partial")
     try:
-        result = run(config, InProc() if options.inproc else Zenoh(), partial, overwrite=True)
+        result = run(config, InProc() if options.inproc else Zenoh(), partial)
+        if result.failed is not None and result.failed.startswith(RUNNER_CRASHES[0]):
+            raise SweepInterrupted(result.failed.removeprefix(RUNNER_CRASHES[0]).split()[0])
         if partial.with_suffix(".log").exists():
             os.replace(partial.with_suffix(".log"), final.with_suffix(".log"))
+        else:  # a text log of an earlier run of the job (distributed, now in-process) is not this run's
+            final.with_suffix(".log").unlink(missing_ok=True)
         os.replace(partial, final)
     finally:
         partial.unlink(missing_ok=True)
+        partial.with_suffix(".log").unlink(missing_ok=True)
     return msgspec.structs.replace(result, log=str(final))
 
 
@@ -123,6 +148,21 @@ def _timed(job: Job, logs: Path, options: RunOptions) -> Outcome:
         return Outcome(job, None, repr(exc), time.monotonic() - t0)
 
 
+def _partial_prefix(final: Path, pid: int) -> str:
+    """How the names of process `pid`'s partial files of the log `final` start (its text log's too)."""
+    return f".{final.name}.{pid}-"
+
+
+def drop_partials(final: Path, pid: int | None) -> None:
+    """Remove what process `pid` (killed mid-run) left of the log `final`: partial files never count."""
+    if pid is None or not final.parent.is_dir():
+        return
+    prefix = _partial_prefix(final, pid)
+    for p in final.parent.iterdir():
+        if p.name.startswith(prefix):
+            p.unlink(missing_ok=True)
+
+
 class SerialExecutor:
     """One job after another, in this process."""
 
@@ -132,11 +172,24 @@ class SerialExecutor:
             yield _timed(job, logs, options)
 
 
+INTERRUPTED = "interrupted"
+"""`Outcome.error` of a job a signal interrupted on a local worker (the sweep stops)."""
+
+
 def _serve(conn: Connection) -> None:
-    """A local worker process: run each job it is sent, send its outcome back; stop on None."""
+    """A local worker process: run each job it is sent, send its outcome back; stop on None.
+
+    A signal between jobs is the sweep's to act on: the worker only ever stops a
+    run on the parent's word (it forwards SIGINT to a busy worker) or with it.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     while (task := conn.recv()) is not None:
         job, logs, options = task
-        conn.send(_timed(job, logs, options))
+        try:
+            conn.send(_timed(job, logs, options))
+        except SweepInterrupted as exc:
+            conn.send(Outcome(job, None, f"{INTERRUPTED} by {exc.signal_name}", 0.0))
 
 
 class _Worker:
@@ -181,7 +234,12 @@ class LocalExecutor:
     workers: int
 
     def run(self, jobs: Sequence[Job], logs: Path, options: RunOptions) -> Iterator[Outcome]:
-        """Run `jobs` in order, at most `workers` at once."""
+        """Run `jobs` in order, at most `workers` at once.
+
+        Raises:
+            SweepInterrupted: SIGINT or SIGTERM here, or on a worker: the busy workers are
+                told (SIGINT), their runs dropped, and the pool closed.
+        """
         ctx = get_context("spawn")
         queue = deque(jobs)
         lost: dict[str, int] = {}
@@ -190,28 +248,56 @@ class LocalExecutor:
             while queue or any(w.job is not None for w in pool):
                 for i, w in enumerate(pool):
                     if w.job is None and queue and not w.give(queue.popleft(), logs, options):
-                        yield from _replace(pool, i, ctx, queue, lost)
+                        yield from _replace(pool, i, ctx, queue, lost, logs)
                 busy = [w.conn for w in pool if w.job is not None]
                 for conn in wait(busy) if busy else ():
                     i = next(i for i, w in enumerate(pool) if w.conn is conn)
                     try:
                         outcome: Outcome = pool[i].conn.recv()
                     except (EOFError, OSError):  # the worker died holding its job
-                        yield from _replace(pool, i, ctx, queue, lost)
+                        yield from _replace(pool, i, ctx, queue, lost, logs)
                         continue
                     pool[i].job = None
+                    if outcome.error is not None and outcome.error.startswith(INTERRUPTED):
+                        raise SweepInterrupted(outcome.error.split()[-1])
                     yield outcome
+        except (KeyboardInterrupt, GeneratorExit):  # a signal, here or while the caller held an outcome
+            _stop_busy(pool, logs)
+            raise
         finally:
             for w in pool:
                 w.close()
 
 
+def _stop_busy(pool: Sequence[_Worker], logs: Path) -> None:
+    """Interrupt every busy worker's run (SIGINT, again until it answers) and wait for its answer, bounded."""
+    deadline = time.monotonic() + INTERRUPT_WAIT_S
+    for w in pool:
+        while w.job is not None and w.proc.is_alive() and time.monotonic() < deadline:
+            if w.proc.pid is not None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(w.proc.pid, signal.SIGINT)
+            if w.conn.poll(0.2):
+                with contextlib.suppress(Exception):  # a pipe a signal cut mid-message is as good as closed
+                    w.conn.recv()  # its outcome: interrupted (no log), or finished (a whole log)
+                w.job = None
+        if w.job is not None and w.proc.is_alive():
+            w.proc.kill()
+            w.proc.join()
+            drop_partials(w.job.log(logs), w.proc.pid)
+
+
 def _replace(
-    pool: list[_Worker], i: int, ctx: SpawnContext, queue: deque[Job], lost: dict[str, int]
+    pool: list[_Worker], i: int, ctx: SpawnContext, queue: deque[Job], lost: dict[str, int], logs: Path
 ) -> Iterator[Outcome]:
-    """Replace the dead worker `pool[i]`; its job goes back to the front of `queue`, or fails after retries."""
+    """Replace the dead worker `pool[i]`; its job goes back to the front of `queue`, or fails after retries.
+
+    What the dead worker left of its job's log (its partial files) is removed.
+    """
     job = pool[i].job
     pool[i].close()
+    if job is not None:
+        drop_partials(job.log(logs), pool[i].proc.pid)
     pool[i] = _Worker(ctx)
     if job is None:
         return
@@ -252,9 +338,12 @@ class DaskExecutor:
             raise OSError(f"--scheduler {self.address}: cannot connect: {exc}") from None
 
     def run(self, jobs: Sequence[Job], logs: Path, options: RunOptions) -> Iterator[Outcome]:
-        """Submit every job, then yield outcomes as the cluster finishes them."""
-        from distributed import as_completed
+        """Submit every job, then yield outcomes as the cluster finishes them.
 
+        Raises:
+            KeyboardInterrupt: SIGINT or SIGTERM here: the jobs not yet done are cancelled,
+                and what they would have sent back is never written.
+        """
         target = str(logs.resolve()) if self.shared else None
         with self.connect() as client:
             started = time.monotonic()
@@ -262,16 +351,27 @@ class DaskExecutor:
                 client.submit(run_job_remote, job, options, target, key=f"pvfh-{job.name}", pure=False): job
                 for job in jobs
             }
-            for fut in as_completed(list(futures), loop=client.loop):  # type: ignore[no-untyped-call]
-                job = futures[fut]
-                try:
-                    result, files = fut.result()
-                except Exception as exc:  # the job raised on its worker, or killed too many workers
-                    yield Outcome(job, None, repr(exc), time.monotonic() - started)
-                    continue
-                for name, data in files.items():
-                    write_atomically(logs / name, data)
-                yield Outcome(job, result, None, time.monotonic() - started)
+            try:
+                yield from _collect(futures, logs, started, client)
+            except (KeyboardInterrupt, GeneratorExit):
+                client.cancel(list(futures))  # jobs under way finish on their workers, unheard
+                raise
+
+
+def _collect(futures: dict[Any, Job], logs: Path, started: float, client: Any) -> Iterator[Outcome]:
+    """Each Dask job's outcome as it finishes, its files written into `logs`."""
+    from distributed import as_completed
+
+    for fut in as_completed(list(futures), loop=client.loop):  # type: ignore[no-untyped-call]
+        job = futures[fut]
+        try:
+            result, files = fut.result()
+        except Exception as exc:  # the job raised on its worker, or killed too many workers
+            yield Outcome(job, None, repr(exc), time.monotonic() - started)
+            continue
+        for name, data in files.items():
+            write_atomically(logs / name, data)
+        yield Outcome(job, result, None, time.monotonic() - started)
 
 
 def _probe(address: str, timeout_s: float) -> None:
@@ -296,8 +396,8 @@ def run_job_remote(job: Job, options: RunOptions, shared_logs: str | None) -> tu
 
 
 def write_atomically(path: Path, data: bytes) -> None:
-    """Write `data` beside `path` and rename it into place (no reader sees half a file)."""
-    partial = path.with_name(f".{path.name}.partial")
+    """Write `data` beside `path` (a file of this process's own) and rename it into place (no reader sees half)."""
+    partial = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.partial")
     partial.write_bytes(data)
     os.replace(partial, path)
 
@@ -314,56 +414,6 @@ def check_cluster_extra() -> None:
         raise ImportError(
             f"--executor dask needs the [cluster] extra (Dask distributed): {CLUSTER_EXTRA_HINT}"
         ) from None
-
-
-@dataclass(frozen=True, slots=True)
-class SweepStats:
-    """What running the jobs took.
-
-    Attributes:
-        ran: Jobs run now.
-        skipped: Jobs whose log was already complete.
-        failed: Jobs whose run failed (no result, or a failed one).
-        seconds: Wall time of the runs.
-    """
-
-    ran: int
-    skipped: int
-    failed: int
-    seconds: float
-
-
-def run_jobs(
-    jobs: Sequence[Job],
-    logs: Path,
-    executor: Executor,
-    options: RunOptions = RunOptions(),
-    say: Callable[[str], None] = print,
-) -> SweepStats:
-    """Run every job whose log is not complete yet, printing a progress line per job.
-
-    Args:
-        jobs: The jobs.
-        logs: Folder of the logs (created).
-        executor: Where they run.
-        options: How each runs.
-        say: Where progress lines go.
-
-    Returns:
-        Counts and wall time.
-    """
-    logs.mkdir(parents=True, exist_ok=True)
-    todo = [j for j in jobs if not log_complete(j.log(logs))]
-    skipped = len(jobs) - len(todo)
-    if skipped:
-        say(f"skipping {skipped} of {len(jobs)} jobs: their logs are complete in {logs}")
-    start = time.monotonic()
-    failed = 0
-    for i, out in enumerate(executor.run(todo, logs, options), 1):
-        failed += out.failed
-        what = format_result(out.result) if out.result is not None else f"ERROR {out.error}"
-        say(f"[{i}/{len(todo)}] {out.job.part} {out.job.name} ({out.seconds:.1f} s): {what}")
-    return SweepStats(len(todo), skipped, failed, time.monotonic() - start)
 
 
 def describe(executor: Any) -> str:

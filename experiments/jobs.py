@@ -3,9 +3,12 @@
 The order (so that ``--shard K/M`` slices it the same way on every machine):
 parts in the spec's order; inside a part, for each scenario, robot count, grid
 point and policy, seeds 1..runs. Each job writes ``DIR/logs/<job.name>.mcap``; a
-job whose log is complete (footer and result record present) is skipped, so a
-cut sweep resumes, and shards run on several machines merge by copying their
-``logs`` folders together.
+job whose log is complete (footer and result record present) and is of the same
+run (`stale`: the log's recorded digest equals the job's, `orchestrator.log.format.run_digest`)
+is skipped, so a cut sweep resumes, and shards run on several machines merge by
+copying their ``logs`` folders together. A log of another digest (the scenario
+file, the policy's config, the code changed), or whose run was interrupted or
+lost to a crash of the runner, is run again.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+import msgspec
 from mcap.reader import make_reader
 
 from pvfh_swarm.config.fields import ConfigError
@@ -35,7 +39,21 @@ from pvfh_swarm.experiments.spec import (
     check_job_count,
     override_text,
 )
-from pvfh_swarm.orchestrator.log.format import RESULT_METADATA
+from pvfh_swarm.orchestrator.log.format import RESULT_METADATA, RUN_METADATA, result_from_record, run_digest
+
+RUNNER_CRASHES = (
+    "interrupted by ",
+    "not started: ",
+    "the world did not come up",
+    "the world exited",
+    "the world stopped without a result",
+    "the log cannot be written",
+)
+"""How the `failed` reason of a run cut short by a signal or lost to its runner starts (such a log is run again).
+
+A run that failed on its own terms (every robot lost, a planned kill of the world) is
+its job's result and is kept.
+"""
 
 
 @dataclass(frozen=True, slots=True)
@@ -214,6 +232,63 @@ def shard(jobs: Sequence[Job], k: int, m: int) -> list[Job]:
     return list(jobs[k - 1 :: m])
 
 
+def job_digests(jobs: Sequence[Job], step_deadline_s: float) -> dict[str, str]:
+    """Each job's identity, by name: `run_digest` of the run record it runs, with this package's version.
+
+    The record is built from the scenario file as it is now (each cell once: the seed
+    is the only field its jobs do not share), so an edited file gives its jobs new digests.
+
+    Raises:
+        ConfigError: a scenario no longer builds.
+    """
+    from pvfh_swarm import package_version
+
+    version = package_version()
+    cells: dict[tuple[str, tuple[str, ...], int | None, int | None, str], RunConfig] = {}
+    out: dict[str, str] = {}
+    for job in jobs:
+        key = (job.scenario, job.overrides, job.robots, job.max_steps, job.policy)
+        base = cells.get(key)
+        if base is None:
+            base = cells[key] = job.config(step_deadline_s=step_deadline_s)
+        out[job.name] = run_digest(msgspec.structs.replace(base, seed=job.seed), version)
+    return out
+
+
+def stale(path: Path, digest: str) -> str | None:
+    """Why the log at `path` does not stand for the job of `digest` (None: it does, skip the job).
+
+    Reads only the MCAP summary and the two metadata records, so that resuming a
+    sweep of many thousand runs checks them in a moment.
+
+    Returns:
+        "no log", "incomplete" (no footer or result record, or a record that does not
+        parse), "changed" (another digest, or none: written before digests),
+        "interrupted" or "crashed" (the result says the run was cut by a signal or
+        lost to its runner), or None.
+    """
+    if not path.is_file():
+        return "no log"
+    try:
+        with path.open("rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            if summary is None or not any(m.name == RESULT_METADATA for m in summary.metadata_indexes):
+                return "incomplete"
+            records = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        result = result_from_record(records[RESULT_METADATA])
+    except Exception:  # a damaged file of any kind (or record) does not stand for its job
+        return "incomplete"
+    if records.get(RUN_METADATA, {}).get("digest") != digest:
+        return "changed"
+    failed = result.failed or ""
+    if failed.startswith(RUNNER_CRASHES[0]):
+        return "interrupted"
+    if failed.startswith(RUNNER_CRASHES[1:]):
+        return "crashed"
+    return None
+
+
 def log_complete(path: Path) -> bool:
     """Whether `path` is a finished run log holding its result record.
 
@@ -234,6 +309,12 @@ def log_complete(path: Path) -> bool:
 def _file_data(scenario: str) -> dict[str, Any]:
     text, _ = read_scenario_text(scenario)
     return tomllib.loads(text)
+
+
+def reread_scenarios() -> None:
+    """Forget the scenarios this process has read and built (a sweep started again in one process sees edits)."""
+    build_scenario.cache_clear()
+    _file_data.cache_clear()
 
 
 def _lookup(data: Any, key: str) -> Any:
@@ -293,9 +374,12 @@ __all__ = [
     "check_jobs",
     "grid_columns",
     "grid_values",
+    "job_digests",
     "log_complete",
     "parse_shard",
     "point_of",
+    "reread_scenarios",
     "shard",
     "spec_jobs",
+    "stale",
 ]

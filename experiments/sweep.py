@@ -18,8 +18,8 @@ from pathlib import Path
 
 from pvfh_swarm.analysis.cli import Analysis, analyze
 from pvfh_swarm.analysis.errors import UsageError
-from pvfh_swarm.experiments.executors import SweepStats
 from pvfh_swarm.experiments.jobs import Job, grid_columns, point_of
+from pvfh_swarm.experiments.resume import SweepStats
 from pvfh_swarm.experiments.spec import SweepSpec
 
 PAPER_SIGMA_DELTA_M = 1.0

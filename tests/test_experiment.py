@@ -12,8 +12,9 @@ from typer.testing import CliRunner
 
 from pvfh_swarm.config.loader import load_scenario
 from pvfh_swarm.experiments.cli import app
-from pvfh_swarm.experiments.executors import LocalExecutor, Outcome, RunOptions, SerialExecutor, run_jobs
+from pvfh_swarm.experiments.executors import LocalExecutor, Outcome, RunOptions, SerialExecutor
 from pvfh_swarm.experiments.jobs import Job, check_jobs, log_complete, parse_shard, shard, spec_jobs
+from pvfh_swarm.experiments.resume import run_jobs
 from pvfh_swarm.experiments.spec import load_spec
 from pvfh_swarm.experiments.sweep import PAPER_SIGMA_DELTA_M
 

@@ -22,8 +22,9 @@ import pytest
 from typer.testing import CliRunner
 
 from pvfh_swarm.experiments.cli import app
-from pvfh_swarm.experiments.executors import DaskExecutor, RunOptions, run_jobs
+from pvfh_swarm.experiments.executors import DaskExecutor, RunOptions
 from pvfh_swarm.experiments.jobs import log_complete, spec_jobs
+from pvfh_swarm.experiments.resume import run_jobs
 from pvfh_swarm.experiments.spec import load_spec
 from pvfh_swarm.experiments.sweep import SweepContext, analyze_sweep
 

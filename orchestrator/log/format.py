@@ -4,8 +4,9 @@ Beside the bus traffic (one msgpack channel per key), every MCAP log holds:
 
 - metadata record `RUN_METADATA` (`pvfh_run`), written first: the run record
   (`RunConfig`, as JSON under `config`), how it ran (`transport`), the package and
-  protocol versions, and for readers that cannot rebuild the scenario its measure
-  and target ratio;
+  protocol versions, the run's `digest` (`run_digest`: what the run was, its id
+  left out) and, for readers that cannot rebuild the scenario, its measure and
+  target ratio;
 - attachment `SCENARIO_ATTACHMENT` (`scenario.toml`): the scenario text of the run record;
 - metadata record `RESULT_METADATA` (`pvfh_result`), written last: the run's
   `RunResult` as JSON under `result` (the same JSON the world printed).
@@ -19,11 +20,14 @@ record and field.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+
+import msgspec
 
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.record import Override, RunConfig, decode_json
@@ -39,12 +43,29 @@ SCENARIO_ATTACHMENT = "scenario.toml"
 """Attachment name of the scenario text the run was started from."""
 SCENARIO_MEDIA_TYPE = "application/toml"
 """Media type of `SCENARIO_ATTACHMENT`."""
+DIGEST_CHARS = 32
+"""Hex digits of a run's digest (`run_digest`)."""
 LOG_FORMAT = "3"
 """The format of the log's own records (`format` in both): 3 holds the run record whole."""
 
 
 class LogFormatError(ValueError):
     """A metadata record that is missing a field or holds one that does not parse."""
+
+
+def run_digest(config: RunConfig, package_version: str) -> str:
+    """What a run was, as a hex digest: its run record and the package and protocol versions.
+
+    The record is taken whole (`RunConfig.to_msgpack`: the scenario text, the overrides,
+    the policy and its config, seed, robots, cap, faults, deadline and pace) but for its
+    run id and the label of where its text was read from (`source`: a path that differs
+    from machine to machine). Two runs of one digest are the same sample; a sweep's job
+    whose log has another digest is stale.
+    """
+    record = msgspec.structs.replace(config, run_id="", source="").to_msgpack()
+    h = hashlib.sha256(record)
+    h.update(f"\0{package_version}\0{PROTOCOL_VERSION}".encode())
+    return h.hexdigest()[:DIGEST_CHARS]
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,6 +87,11 @@ class LoggedRun:
     target_ratio: float
     package_version: str = ""
     format: str = LOG_FORMAT
+
+    @property
+    def digest(self) -> str:
+        """What the run was (`run_digest`), as this process computes it from the record."""
+        return run_digest(self.config, self.package_version)
 
     @property
     def run_id(self) -> str:
@@ -117,6 +143,7 @@ class LoggedRun:
             "target_ratio": repr(self.target_ratio),
             "package_version": self.package_version,
             "protocol_version": str(PROTOCOL_VERSION),
+            "digest": self.digest,
         }
 
     @classmethod
