@@ -27,7 +27,9 @@ def run(app: typer.Typer, prog: str, argv: list[str] | None = None) -> NoReturn:
     except Exception as exc:
         message = getattr(exc, "format_message", None)
         if type(exc).__module__.startswith("typer") and callable(message):  # the click layer's usage errors
-            print(f"error: {message()} (see {prog} --help)", file=sys.stderr)
+            # no arguments at all: the help is printed (stdout), and the error says what is missing
+            what = "a command is needed" if type(exc).__name__ == "NoArgsIsHelpError" else message()
+            print(f"error: {what} (see {prog} --help)", file=sys.stderr)
             sys.exit(2)
         raise
     sys.exit(code if isinstance(code, int) else 0)
