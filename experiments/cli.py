@@ -1,7 +1,7 @@
 """`pvfh-experiment`: run a sweep spec (`sweep SPEC`) or the paper's (`paper`), then analyse it.
 
     pvfh-experiment sweep SPEC.toml --out DIR [--shard K/M] [--dry-run]
-        [--executor local|dask --scheduler tcp://HOST:PORT] [--jobs N] [--max-jobs N]
+        [--executor local|dask --scheduler tcp://HOST:PORT] [--jobs N] [--max-jobs N] [--wait]
     pvfh-experiment paper [--runs 10] [--inproc] --out DIR
 
 A spec (docs/EXPERIMENTS.md; `experiments.spec`) names scenarios x robots x grid
@@ -13,6 +13,8 @@ log is complete and of the same run (the digest of its run record and versions)
 is skipped, so a cut sweep resumes and shards merge; a job whose scenario file,
 code or version changed, or whose run a signal or a crash of its runner cut
 short, runs again, and a line says how many and why (`experiments.resume`).
+A sweep holds a lock on ``DIR`` (`experiments.lock`): a second sweep into it is
+refused (exit 2), or with ``--wait`` starts when the first ends.
 SIGINT or SIGTERM stops the sweep: the runs under way are dropped (every log in
 place is whole), and the same command resumes it (exit 130, or 143 for SIGTERM).
 Then every log of the spec's jobs in ``DIR/logs`` is analysed into ``DIR``
@@ -43,6 +45,7 @@ from pvfh_swarm.experiments.executors import (
     describe,
 )
 from pvfh_swarm.experiments.jobs import Job, check_jobs, parse_shard, reread_scenarios, shard, spec_jobs
+from pvfh_swarm.experiments.lock import out_lock
 from pvfh_swarm.experiments.resume import SweepStats, run_jobs
 from pvfh_swarm.experiments.spec import DEFAULT_MAX_JOBS, SpecError, SweepSpec, load_spec
 
@@ -70,6 +73,7 @@ class SweepOptions:
         max_jobs: The most jobs the spec may make (a typo such as ``runs = 1000000000`` is refused).
         analyze: Analyse and write REPORT.md.
         figures: Draw the figures.
+        wait: If another sweep holds `out`, wait for it to end (else refused).
     """
 
     out: Path
@@ -86,6 +90,7 @@ class SweepOptions:
     max_jobs: int = DEFAULT_MAX_JOBS
     analyze: bool = True
     figures: bool = True
+    wait: bool = False
 
 
 def fail(message: str) -> typer.Exit:
@@ -164,17 +169,18 @@ def run_spec(spec: SweepSpec, opts: SweepOptions, say: Callable[[str], None] = p
             print(job.part, job.name)
         return None
     logs = opts.out / "logs"
-    say(f"{header}, on {describe(executor)}, logs in {logs}")
-    options = RunOptions(inproc=inproc)
-    stats = run_jobs(mine, logs, executor, options, say=say)
-    say(f"ran {stats.ran} jobs in {stats.seconds:.1f} s ({stats.skipped} already complete, {stats.failed} failed)")
-    if opts.analyze:
-        from pvfh_swarm.experiments.sweep import SweepContext, analyze_sweep
+    with out_lock(opts.out, opts.wait, say):
+        say(f"{header}, on {describe(executor)}, logs in {logs}")
+        options = RunOptions(inproc=inproc)
+        stats = run_jobs(mine, logs, executor, options, say=say)
+        say(f"ran {stats.ran} jobs in {stats.seconds:.1f} s ({stats.skipped} already complete, {stats.failed} failed)")
+        if opts.analyze:
+            from pvfh_swarm.experiments.sweep import SweepContext, analyze_sweep
 
-        runs = opts.runs if opts.runs is not None else spec.runs
-        ctx = SweepContext(runs, transport, f"{k}/{m}", describe(executor), stats)
-        report = analyze_sweep(spec, all_jobs, opts.out, ctx, figures=opts.figures)
-        say(f"wrote {report}")
+            runs = opts.runs if opts.runs is not None else spec.runs
+            ctx = SweepContext(runs, transport, f"{k}/{m}", describe(executor), stats)
+            report = analyze_sweep(spec, all_jobs, opts.out, ctx, figures=opts.figures)
+            say(f"wrote {report}")
     return stats
 
 
@@ -243,6 +249,9 @@ MaxJobs = Annotated[
 ]
 Analyze = Annotated[bool, typer.Option("--analyze/--no-analyze", help="Analyse and write REPORT.md.")]
 Figures = Annotated[bool, typer.Option(help="Draw the figures.")]
+Wait = Annotated[
+    bool, typer.Option("--wait", help="If another sweep is writing into --out, wait for it to end (default: refuse).")
+]
 
 
 def _options(opts: dict[str, Any]) -> SweepOptions:
@@ -269,6 +278,7 @@ def sweep(
     max_jobs: MaxJobs = DEFAULT_MAX_JOBS,
     analyze: Analyze = True,
     figures: Figures = True,
+    wait: Wait = False,
     log_level: commands.LogLevelOption = "warning",
     version: commands.VersionOption = False,
 ) -> None:
@@ -292,6 +302,7 @@ def paper(
     max_jobs: MaxJobs = DEFAULT_MAX_JOBS,
     analyze: Analyze = True,
     figures: Figures = True,
+    wait: Wait = False,
     log_level: commands.LogLevelOption = "warning",
     version: commands.VersionOption = False,
 ) -> None:
