@@ -127,7 +127,9 @@ def analyze(
     for r in dataset.runs:
         if r.truncated:
             say(f"truncated (salvaged, result {r.result_source}): {r.path}")
-        if r.failed:
+        if r.record_error is not None:
+            say(f"result record not trusted ({r.record_error}): {r.path}")
+        elif r.failed:
             say(f"failed ({r.failure}): {r.path}")
     summary = summarize(dataset.runs)
     tests = pairwise(summary)

@@ -54,6 +54,7 @@ RUNS_SCHEMA = pa.schema(
         ("result_source", pa.string()),
         ("truncated", pa.bool_()),
         ("bad_payloads", pa.int64()),
+        ("record_error", pa.string()),  # why the result record is not trusted, null when it is
         ("path", pa.string()),
     ]
 )
@@ -104,6 +105,7 @@ def _run_values(r: RunRow) -> dict[str, Any]:
         "result_source": r.result_source,
         "truncated": r.truncated,
         "bad_payloads": r.bad_payloads,
+        "record_error": r.record_error,
         "path": r.path,
     }
 

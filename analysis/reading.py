@@ -4,20 +4,26 @@ The log format belongs to `orchestrator.log.format`: the run's parameters are it
 `RunMetadata` record, the result its result record, the scenario its attachment;
 messages are matched to their exact keys (`protocol.keys`, from the run id).
 
-Where a run's result comes from (`RunRow.result_source`): the result record; else
-the world's result message on the bus (`world/result`; in logs of format 2 the
-detail of its final `run_finished` / `run_failed` event), e.g. the orchestrator died
-before writing the record); else, for a log without either, recomputed from its
-messages (what can be, no more).
+Where a run's result comes from (`RunRow.result_source`): the result record, which
+the orchestrator writes from the world's own result, and which is then the only thing
+trusted: on an insecure bus anyone can publish events and result messages on the
+world's keys, so none of them can change a run that has its record. A record that
+does not parse or does not fit its run (another run id, seed or policy, more steps
+than the cap, a robot the run did not have) is not trusted: `RunRow.record_error`
+says why, the run is failed and its result recomputed. Only a log without a record
+(the orchestrator died before writing it) falls back to the bus: the world's result
+message (`world/result`, when one result for this run was published; in logs of
+format 2 the detail of the final `run_finished` / `run_failed` event), else
+recomputed from its messages (what can be, no more).
 
 A run is *failed* (`RunRow.failure` says why) when its world did not finish it:
 
 * its result has `failed` set (the world or the orchestrator said so, e.g. interrupted);
-* the orchestrator killed the world (`world_killed` event);
-* the world published `run_failed`;
-* the run never started (no `run_started` event);
-* the log holds no result at all: neither a result record nor a final event (the
-  run was interrupted, the world died, or the log was cut before the end).
+* its result record is not trusted (`record_error`);
+* the run never started (no `run_started` event: an event missing is not one forged);
+* without a record: the orchestrator killed the world (`world_killed` event), the
+  world published `run_failed`, or the log holds no result at all (the run was
+  interrupted, the world died, or the log was cut before the end).
 
 Failed runs stay in the tables (counted per group) but are left out of success
 rates and step statistics (`analysis.summary`).
@@ -30,6 +36,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from pvfh_swarm.analysis.errors import AnalysisError
@@ -75,6 +82,8 @@ class _Scan:
     world_killed: Event | None = None
     lost: set[int] = field(default_factory=set)
     bad: int = 0
+    format2: bool = False
+    results: list[RunResult] = field(default_factory=list)
 
     def add_feedback(self, fb: Feedback) -> None:
         self.step.append(fb.step)
@@ -94,11 +103,11 @@ class _Scan:
             self.started = True
         elif ev.name in ("run_finished", "run_failed"):
             self.final = ev
-            if ev.detail.startswith("{"):  # a log of format 2: the result was the event's detail
+            if self.format2 and ev.detail.startswith("{"):  # a log of format 2: the result was the event's detail
                 try:
-                    self.final_result = result_from_format2_json(ev.detail)
-                except (ValueError, TypeError, KeyError):
-                    return  # not a result (a stray event): the run's end is not known from it
+                    self.results.append(result_from_format2_json(ev.detail))
+                except Exception:  # not a result (a stray or forged event): the run's end is not known from it
+                    return
         elif ev.name == "robot_lost":
             self.lost.add(ev.robot)
 
@@ -116,7 +125,7 @@ def _topics(meta: LoggedRun) -> dict[str, int]:
 
 def _scan(log: Log, meta: LoggedRun) -> _Scan:
     """One pass over the messages; poses and commands are skipped (the feedback holds what we need)."""
-    scan = _Scan()
+    scan = _Scan(format2=meta.format == "2")
     kinds = _topics(meta)
     for rec in log.messages:
         kind = kinds.get(rec.topic)
@@ -136,7 +145,9 @@ def _scan(log: Log, meta: LoggedRun) -> _Scan:
         elif kind == _ORCHESTRATOR_EVENT and type(msg) is Event and msg.name == "world_killed":
             scan.world_killed = msg
         elif kind == _WORLD_RESULT and type(msg) is RunResult:
-            scan.final_result = msg
+            scan.results.append(msg)
+    distinct = {msgspec.json.encode(r) for r in scan.results}
+    scan.final_result = scan.results[-1] if len(distinct) == 1 else None  # two different results: neither
     return scan
 
 
@@ -208,23 +219,51 @@ def _variant(meta: LoggedRun, scenario: Scenario | None) -> str:
     return ",".join(parts)
 
 
-def _logged_result(log: Log, scan: _Scan) -> tuple[RunResult | None, str]:
-    """The run's result as logged (record, else final event) and where it came from."""
+def _logged_result(log: Log, scan: _Scan, meta: LoggedRun) -> tuple[RunResult | None, str, str | None]:
+    """The run's result as logged (record, else the bus's), where it came from, and why a record is not trusted."""
     record = log.metadata.get(RESULT_METADATA)
     if record is not None:
         try:
-            return result_from_record(record), SOURCE_METADATA
-        except LogFormatError:
-            pass  # a damaged record: fall back to the world's own event
-    if scan.final_result is not None:
-        return scan.final_result, SOURCE_EVENT
-    return None, SOURCE_RECOMPUTED
+            result = result_from_record(record)
+        except LogFormatError as exc:
+            return None, SOURCE_RECOMPUTED, f"result record malformed: {exc}"
+        except Exception as exc:  # any other fault of a crafted record is the file's, not the folder's
+            return None, SOURCE_RECOMPUTED, f"result record malformed: {type(exc).__name__}: {exc}"
+        misfit = _misfit(result, meta)
+        if misfit is not None:
+            return None, SOURCE_RECOMPUTED, f"result record does not fit its run: {misfit}"
+        return result, SOURCE_METADATA, None
+    if scan.final_result is not None and _misfit(scan.final_result, meta) is None:
+        return scan.final_result, SOURCE_EVENT, None
+    return None, SOURCE_RECOMPUTED, None
 
 
-def _failure(log: Log, result: RunResult | None, scan: _Scan) -> str | None:
+def _misfit(result: RunResult, meta: LoggedRun) -> str | None:
+    """What in `result` cannot be of the run `meta` (None: nothing)."""
+    if result.run_id != meta.run_id:
+        return f"run id {result.run_id!r} is not the log's {meta.run_id!r}"
+    if result.seed != meta.seed:
+        return f"seed {result.seed} is not the run's {meta.seed}"
+    if result.policy != meta.policy:
+        return f"policy {result.policy!r} is not the run's {meta.policy!r}"
+    if result.steps_run > meta.max_steps:
+        return f"steps_run {result.steps_run} is past the run's cap of {meta.max_steps}"
+    if result.steps is not None and result.steps > result.steps_run:
+        return f"steps {result.steps} is past its steps_run {result.steps_run}"
+    for robot, step in result.robot_steps.items():
+        if not 0 <= robot < meta.robots or step > result.steps_run:
+            return f"robot {robot} at step {step} is not of a run of {meta.robots} robots and {result.steps_run} steps"
+    return None
+
+
+def _failure(log: Log, result: RunResult | None, scan: _Scan, source: str, record_error: str | None) -> str | None:
     """Why the world did not finish the run (see the module docstring), or None if it did."""
+    if record_error is not None:
+        return f"result record not trusted ({record_error})"
     if result is not None and result.failed is not None:
         return result.failed
+    if source == SOURCE_METADATA:  # the record is the world's word: no event anyone published changes it
+        return None if scan.started else "the run never started (no run_started event)"  # (an absence is no forgery)
     if scan.world_killed is not None:
         ev = scan.world_killed
         return f"world killed at step {ev.step}" + (f" ({ev.detail})" if ev.detail else "")
@@ -289,8 +328,8 @@ def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenari
     base, scenario = _scenarios(meta)
     scan = _scan(log, meta)
     table = _long_table(run, scan)
-    result, source = _logged_result(log, scan)
-    failure = _failure(log, result, scan)
+    result, source, record_error = _logged_result(log, scan, meta)
+    failure = _failure(log, result, scan, source, record_error)
     if result is not None:
         steps, robot_steps = result.steps, dict(result.robot_steps)
         final_cov, steps_run, lost = float(result.final_coverage), int(result.steps_run), len(result.robots_lost)
@@ -323,6 +362,7 @@ def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenari
         truncated=log.truncated,
         bad_payloads=scan.bad,
         error=log.error,
+        record_error=record_error,
     )
     return row, table, scenario
 

@@ -68,6 +68,8 @@ class RunRow:
         truncated: The log was cut short and salvaged.
         bad_payloads: Messages that did not decode (skipped).
         error: The reader's note on a truncated log, or None.
+        record_error: Why the log's result record is not trusted (malformed, or not of its
+            run), or None; such a run is failed and its result recomputed.
     """
 
     run: int
@@ -94,6 +96,7 @@ class RunRow:
     truncated: bool
     bad_payloads: int
     error: str | None = None
+    record_error: str | None = None
 
     @property
     def failed(self) -> bool:

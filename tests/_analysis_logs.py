@@ -7,6 +7,7 @@ by hand.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from pvfh_swarm.config.record import RunConfig, scenario_of
@@ -43,6 +44,8 @@ def write_goal_log(
     started: bool = True,
     failed: str | None = None,
     world_killed_at: int | None = None,
+    forged: Sequence[tuple[str, bytes]] = (),
+    record: Mapping[str, str] | None = None,
 ) -> None:
     """A one-robot goal run: the robot sits at the start until `goal_step`, then in the goal area.
 
@@ -58,6 +61,8 @@ def write_goal_log(
         started: Whether the world's `run_started` event is logged.
         failed: The result's `failed` reason; the final event is then `run_failed`, as the world sends it.
         world_killed_at: Log the orchestrator's `world_killed` event at this step.
+        forged: (key, payload) pairs a peer published, logged after the world's last message.
+        record: The result record to write instead of the true one's (with result "metadata").
     """
     scen = scenario_of(run)
     sx, sy = scen.start.place(scen.robots)[0]
@@ -104,5 +109,7 @@ def write_goal_log(
             name = "run_finished" if failed is None else "run_failed"
             put(keys.world_result(rid), encode(res))
             put(keys.world_event(rid), encode(Event(step=steps_run, name=name)))
+        for key, payload in forged:
+            put(key, payload)
         if result == "metadata":
-            rec.add_metadata(RESULT_METADATA, result_record(res))
+            rec.add_metadata(RESULT_METADATA, dict(record) if record is not None else result_record(res))
