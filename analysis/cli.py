@@ -92,6 +92,7 @@ def analyze(
     figures: bool = True,
     parquet: bool = False,
     console: Console | None = None,
+    mix_versions: bool = False,
 ) -> Analysis:
     """Read the logs under `paths`, write tables, tests and figures into `out`.
 
@@ -106,6 +107,8 @@ def analyze(
         figures: Whether to draw the figures.
         parquet: Whether to write the Parquet tables.
         console: Where progress, failed and skipped runs are reported (stderr by default).
+        mix_versions: Group runs of different package versions together (by default a
+            folder of several versions has the version in each run's variant).
 
     Returns:
         The analysis.
@@ -121,12 +124,14 @@ def analyze(
     def say(text: str) -> None:
         console.print(text, markup=False, highlight=False)
 
-    dataset = load_dataset(logs, on_skip=lambda path, reason: say(f"skipped {path}: {reason}"))
+    dataset = load_dataset(logs, lambda path, reason: say(f"skipped {path}: {reason}"), mix_versions)
     if not dataset.runs:
         raise UsageError("no readable run log among: " + ", ".join(str(p) for p in paths))
     for r in dataset.runs:
         if r.truncated:
             say(f"truncated (salvaged, result {r.result_source}): {r.path}")
+        if r.duplicate_of is not None:
+            say(f"repeats {r.duplicate_of} (the same run record and seed: counted once): {r.path}")
         if r.record_error is not None:
             say(f"result record not trusted ({r.record_error}): {r.path}")
         elif r.failed:
@@ -191,6 +196,9 @@ def main_command(
     parquet: Annotated[
         bool, typer.Option("--parquet", help="Also write runs.parquet (one row per run) and steps.parquet.")
     ] = False,
+    mix_versions: Annotated[
+        bool, typer.Option("--mix-versions", help="Group runs of different pvfh-swarm versions together.")
+    ] = False,
     log_level: commands.LogLevelOption = "warning",
     version: commands.VersionOption = False,
 ) -> None:
@@ -198,14 +206,17 @@ def main_command(
     console = Console(stderr=True, soft_wrap=True)
     try:
         logs.configure("analyze", commands.check_log_level(log_level))
-        result = analyze(paths, out, figures=figures, parquet=parquet, console=console)
+        result = analyze(paths, out, figures=figures, parquet=parquet, console=console, mix_versions=mix_versions)
     except (UsageError, ValueError) as exc:
         console.print(f"error: {exc}", markup=False, highlight=False)
         raise typer.Exit(2) from None
     print(markdown_table(result.summary), end="")
     failed = sum(r.failed for r in result.dataset.runs)
+    repeats = sum(r.duplicate_of is not None for r in result.dataset.runs)
     console.print(
-        f"{len(result.dataset.runs)} runs ({failed} failed), {len(result.dataset.skipped)} skipped; "
+        f"{len(result.dataset.runs)} runs ({failed} failed"
+        + (f", {repeats} repeats of another run counted once" if repeats else "")
+        + f"), {len(result.dataset.skipped)} skipped; "
         f"{len(result.files)} files written to {out}",
         markup=False,
         highlight=False,

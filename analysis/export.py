@@ -42,8 +42,9 @@ def markdown_table(summary: Sequence[SummaryRow]) -> str:
         ms = f"{_fmt(s.steps_mean)} ± {_fmt(s.steps_std)}" if s.steps_mean is not None else "-"
         reached = f"{s.robots_reached}/{s.robots_total}" if s.measure == "goal" and s.finished else "-"
         trunc = str(s.truncated_logs) + (f" ({s.recomputed} recomputed)" if s.recomputed else "")
+        runs = f"{s.runs} (+{s.duplicates} repeated, counted once)" if s.duplicates else str(s.runs)
         lines.append(
-            f"| {s.scenario} | {s.policy} | {s.variant or '-'} | {s.runs} | {s.failed_runs} | {s.successes} | "
+            f"| {s.scenario} | {s.policy} | {s.variant or '-'} | {runs} | {s.failed_runs} | {s.successes} | "
             f"{_rate(s.success_rate)} | {ms} | {ci} | {reached} | {s.robots_lost} | {trunc} |"
         )
     return head + "\n".join(lines) + "\n"

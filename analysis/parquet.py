@@ -55,6 +55,11 @@ RUNS_SCHEMA = pa.schema(
         ("truncated", pa.bool_()),
         ("bad_payloads", pa.int64()),
         ("record_error", pa.string()),  # why the result record is not trusted, null when it is
+        ("faults", pa.string()),  # the fault plan as flags, "" for none
+        ("pace_s", pa.float64()),
+        ("package_version", pa.string()),
+        ("digest", pa.string()),  # the run record's (but its id) and the versions': one digest, one sample
+        ("duplicate_of", pa.string()),  # the log this run repeats (same digest), null for a first run
         ("path", pa.string()),
     ]
 )
@@ -106,6 +111,11 @@ def _run_values(r: RunRow) -> dict[str, Any]:
         "truncated": r.truncated,
         "bad_payloads": r.bad_payloads,
         "record_error": r.record_error,
+        "faults": r.faults,
+        "pace_s": r.pace_s,
+        "package_version": r.package_version,
+        "digest": r.digest,
+        "duplicate_of": r.duplicate_of,
         "path": r.path,
     }
 

@@ -31,6 +31,7 @@ rates and step statistics (`analysis.summary`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -42,7 +43,7 @@ import numpy as np
 from pvfh_swarm.analysis.errors import AnalysisError
 from pvfh_swarm.analysis.tables import SOURCE_EVENT, SOURCE_METADATA, SOURCE_RECOMPUTED, Dataset, LongTable, RunRow
 from pvfh_swarm.config.fields import ConfigError
-from pvfh_swarm.config.record import scenario_of
+from pvfh_swarm.config.record import DEFAULT_STEP_DEADLINE_S, scenario_of
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.log.format import (
     RESULT_METADATA,
@@ -216,7 +217,27 @@ def _variant(meta: LoggedRun, scenario: Scenario | None) -> str:
             parts.append(f"robots={meta.robots}")
         if meta.max_steps != scenario.max_steps:
             parts.append(f"max_steps={meta.max_steps}")
+    config = meta.config
+    if faults := _faults(meta):
+        parts.append(faults)
+    if config.step_period_s > 0:
+        parts.append(f"pace={config.step_period_s:g}s")
+    if config.step_deadline_s != DEFAULT_STEP_DEADLINE_S:
+        parts.append(f"deadline={config.step_deadline_s:g}s")
     return ",".join(parts)
+
+
+def _faults(meta: LoggedRun) -> str:
+    """The run's fault plan as flags, "" for none: ``kill=3@20+world@50 chaos=0.1 respawn``."""
+    plan = meta.config.faults
+    parts = []
+    if plan.kills:
+        parts.append("kill=" + "+".join(k.flag() for k in plan.kills))
+    if plan.chaos_rate > 0:
+        parts.append(f"chaos={plan.chaos_rate:g}")
+    if plan.respawn and plan.active:
+        parts.append("respawn")
+    return " ".join(parts)
 
 
 def _logged_result(log: Log, scan: _Scan, meta: LoggedRun) -> tuple[RunResult | None, str, str | None]:
@@ -363,16 +384,28 @@ def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenari
         bad_payloads=scan.bad,
         error=log.error,
         record_error=record_error,
+        faults=_faults(meta),
+        pace_s=float(meta.config.step_period_s),
+        package_version=meta.package_version,
+        digest=meta.digest,
     )
     return row, table, scenario
 
 
-def load_dataset(paths: Iterable[str | Path], on_skip: Callable[[str, str], None] | None = None) -> Dataset:
+def load_dataset(
+    paths: Iterable[str | Path], on_skip: Callable[[str, str], None] | None = None, mix_versions: bool = False
+) -> Dataset:
     """Read every log in `paths` into one dataset; unreadable files are skipped, not fatal.
+
+    Logs of one digest (run record but its id, and the versions) are one sample run
+    more than once: the first finished one (else the first) counts, every other is
+    marked `duplicate_of` it. When the logs are of more than one package version, each run's version is
+    part of its variant (unless `mix_versions`), so no group mixes them.
 
     Args:
         paths: MCAP files (e.g. from `orchestrator.log.reader.iter_logs`).
         on_skip: Called with (path, reason) for each file skipped.
+        mix_versions: Group runs of different package versions together.
 
     Returns:
         The dataset (runs in the order of `paths`).
@@ -393,4 +426,22 @@ def load_dataset(paths: Iterable[str | Path], on_skip: Callable[[str, str], None
         parts.append(part)
         if scen is not None:
             scenarios[row.run] = scen
-    return Dataset(tuple(rows), LongTable.concat(parts), scenarios, tuple(skipped))
+    return Dataset(tuple(_mark(rows, mix_versions)), LongTable.concat(parts), scenarios, tuple(skipped))
+
+
+def _mark(rows: list[RunRow], mix_versions: bool) -> list[RunRow]:
+    """Mark the repeats of a run (`duplicate_of`) and, over several versions, put each run's in its variant."""
+    first: dict[str, str] = {}
+    for r in sorted(rows, key=lambda r: r.failed):  # of repeats, a finished one is kept (then the first)
+        if r.digest:
+            first.setdefault(r.digest, r.path)
+    versions = {r.package_version for r in rows}
+    out = []
+    for r in rows:
+        change: dict[str, object] = {}
+        if r.digest and first[r.digest] != r.path:
+            change["duplicate_of"] = first[r.digest]
+        if len(versions) > 1 and not mix_versions:
+            change["variant"] = ",".join(filter(None, [r.variant, f"version={r.package_version or '?'}"]))
+        out.append(dataclasses.replace(r, **change) if change else r)  # type: ignore[arg-type]
+    return out

@@ -296,7 +296,9 @@ def _header(analysis: Analysis, ctx: ReportContext) -> list[str]:
         f"This invocation (shard {ctx.shard}, {ctx.transport}) ran {ctx.ran} jobs in {ctx.seconds:.0f} s, "
         f"skipped {ctx.skipped} already complete, {ctx.failed} failed. "
         f"Truncated logs: {sum(r.truncated for r in runs)}; results recomputed from messages: "
-        f"{sum(r.result_source == 'recomputed' for r in runs)}; files skipped: {len(analysis.dataset.skipped)}.",
+        f"{sum(r.result_source == 'recomputed' for r in runs)}; files skipped: {len(analysis.dataset.skipped)}; "
+        f"repeated runs (the same run record and seed as another log, counted once): "
+        f"{sum(r.duplicate_of is not None for r in runs)}.",
         "",
         "Steps are over successful runs (as the paper counts them), mean ± sample std (ddof = 1), "
         "with a 95% percentile-bootstrap CI of the mean (10 000 resamples, seeded).",

@@ -58,6 +58,8 @@ class SummaryRow:
         recomputed: Runs whose result was recomputed from the messages.
         bad_payloads: Undecodable messages skipped, summed over runs.
         final_coverage_mean: Mean final coverage ratio of the finished runs (None if none).
+        duplicates: Logs of a run already counted (same run record and seed: `RunRow.duplicate_of`),
+            left out of every count and statistic above.
     """
 
     scenario: str
@@ -83,6 +85,7 @@ class SummaryRow:
     recomputed: int
     bad_payloads: int
     final_coverage_mean: float | None
+    duplicates: int = 0
 
     @property
     def key(self) -> tuple[str, str, str]:
@@ -155,7 +158,8 @@ def sort_key(key: tuple[str, str, str]) -> tuple[int, str, int, str, str]:
     return (SCENARIO_ORDER.get(scen, 9), scen, POLICY_ORDER.get(pol, 9), pol, var)
 
 
-def _summary_row(key: tuple[str, str, str], rows: Sequence[RunRow], seed: int) -> SummaryRow:
+def _summary_row(key: tuple[str, str, str], every: Sequence[RunRow], seed: int) -> SummaryRow:
+    rows = [r for r in every if r.duplicate_of is None] or list(every)
     done = [r for r in rows if not r.failed]
     steps = [r.steps for r in done if r.success and r.steps is not None]
     goal = rows[0].measure == "goal"
@@ -183,6 +187,7 @@ def _summary_row(key: tuple[str, str, str], rows: Sequence[RunRow], seed: int) -
         recomputed=sum(r.result_source == SOURCE_RECOMPUTED for r in rows),
         bad_payloads=sum(r.bad_payloads for r in rows),
         final_coverage_mean=float(np.mean([r.final_coverage for r in done])) if done else None,
+        duplicates=len(every) - len(rows),
     )
 
 

@@ -11,8 +11,11 @@
 `analysis.reading` builds them from logs, `analysis.summary` the summary table from
 the run rows, `analysis.coverage` the figures' tables from the long table.
 
-A run's *variant* is its overrides (plus robot count or step cap when they differ
-from the scenario file's), so ablation runs never mix with the base runs.
+A run's *variant* is everything of its run record but scenario, policy and seed that
+is not the scenario file's: its overrides, robot count or step cap when they differ
+from the file's, its fault plan, pace and step deadline (and, when a folder holds runs
+of several package versions, the version), so ablation or fault runs never mix with
+the base runs.
 """
 
 from __future__ import annotations
@@ -70,6 +73,13 @@ class RunRow:
         error: The reader's note on a truncated log, or None.
         record_error: Why the log's result record is not trusted (malformed, or not of its
             run), or None; such a run is failed and its result recomputed.
+        faults: The run's fault plan as flags (``kill=3@20,world@50 chaos=0.1 respawn``), "" for none.
+        pace_s: Its pace (``step_period_s``; 0: as fast as it goes).
+        package_version: The pvfh-swarm version that ran it.
+        digest: What the run was (`run_digest`: its run record but the id, and the versions):
+            two logs of one digest are one sample run twice.
+        duplicate_of: The log of the first run of the same digest, when this one repeats it
+            (left out of the summary: each run counts once).
     """
 
     run: int
@@ -97,6 +107,11 @@ class RunRow:
     bad_payloads: int
     error: str | None = None
     record_error: str | None = None
+    faults: str = ""
+    pace_s: float = 0.0
+    package_version: str = ""
+    digest: str = ""
+    duplicate_of: str | None = None
 
     @property
     def failed(self) -> bool:

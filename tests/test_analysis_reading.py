@@ -153,6 +153,10 @@ def test_truncated_real_log_is_salvaged_flagged_and_failed(tmp_path: Path) -> No
     assert half.failed and "cut off" in str(half.failure)
     assert 0 < half.steps_run < 60
     assert whole.failure is None and not whole.truncated
+    # The cut copy is of the same run (one digest): the whole one counts, the copy is its repeat.
+    assert half.duplicate_of == whole.path and whole.duplicate_of is None
     (row,) = summarize(ds.runs)
-    assert (row.runs, row.failed_runs, row.truncated_logs, row.recomputed) == (2, 1, 1, 1)
+    assert (row.runs, row.duplicates, row.failed_runs, row.truncated_logs, row.recomputed) == (1, 1, 0, 0, 0)
     assert row.success_rate == (1.0 if whole.success else 0.0)
+    (alone,) = summarize([half])  # alone, the cut log is a failed run, flagged
+    assert (alone.runs, alone.failed_runs, alone.truncated_logs, alone.recomputed) == (1, 1, 1, 1)

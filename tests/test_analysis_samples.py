@@ -1,0 +1,100 @@
+"""One sample per run: the analyser groups by the whole run record and counts a run logged twice once.
+
+Real runs through the one runner (in-process, real MCAP logs): four runs of one seed and
+one record plus a run with a planned kill are not "5 runs"; they are one base run
+(counted once, its three repeats marked and reported) and one fault run in a group of
+its own, its plan a variant column. Pace and deadline are variants too, and runs of
+different package versions are not grouped together unless asked.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from _analysis_logs import spec, write_goal_log
+
+from pvfh_swarm.analysis.reading import load_dataset
+from pvfh_swarm.analysis.summary import summarize
+from pvfh_swarm.config.faults import FaultPlan, KillPlan
+from pvfh_swarm.config.record import RunConfig
+from pvfh_swarm.orchestrator.runner import InProc, run
+
+CAP = "max_steps=30"  # the runs' step cap, not sim2's own: a variant of every run here
+
+
+def _run(folder: Path, run_id: str, **change: object) -> Path:
+    config = RunConfig.from_scenario("sim2", run_id=run_id, policy="stress", seed=1, max_steps=30)
+    result = run(config.replace(**change) if change else config, InProc(), folder)
+    assert result.log is not None
+    return Path(result.log)
+
+
+def test_four_repeats_of_one_run_and_a_fault_run_are_two_groups_of_one(tmp_path: Path) -> None:
+    logs = tmp_path / "runs"
+    for i in range(4):
+        _run(logs, f"same-{i}")
+    kill = FaultPlan(kills=(KillPlan(0, 10),))
+    _run(logs, "killed", faults=kill)
+    data = load_dataset(sorted(logs.glob("*.mcap")))
+    assert len(data.runs) == 5
+    by_id = {r.run_id: r for r in data.runs}
+    assert by_id["killed"].faults == "kill=0@10" and "kill=0@10" in by_id["killed"].variant
+    assert [by_id[f"same-{i}"].duplicate_of for i in range(4)] == [None, *[by_id["same-0"].path] * 3]
+    assert by_id["killed"].duplicate_of is None
+    groups = {s.variant: s for s in summarize(data.runs)}
+    assert sorted(groups) == ["max_steps=30", "max_steps=30,kill=0@10"]
+    base = groups["max_steps=30"]
+    assert (base.runs, base.duplicates, base.failed_runs) == (1, 3, 0)  # each of the four runs is this one
+    assert groups["max_steps=30,kill=0@10"].runs == 1
+    argv = [sys.executable, "-m", "pvfh_swarm.analysis.cli", str(logs), "--out", str(tmp_path / "out"), "--no-figures"]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 0, done.stderr
+    assert sum(line.startswith(f"repeats {by_id['same-0'].path}") for line in done.stderr.splitlines()) == 3
+    assert "3 repeats of another run counted once" in done.stderr
+    assert "| 1 (+3 repeated, counted once) |" in done.stdout
+
+
+def test_pace_and_deadline_are_variants(tmp_path: Path) -> None:
+    logs = tmp_path / "runs"
+    _run(logs, "plain")
+    _run(logs, "paced", step_period_s=0.001)
+    _run(logs, "deadline", step_deadline_s=0.5)
+    rows = {r.run_id: r for r in load_dataset(sorted(logs.glob("*.mcap"))).runs}
+    assert (rows["plain"].variant, rows["paced"].variant, rows["deadline"].variant) == (
+        CAP,
+        f"{CAP},pace=0.001s",
+        f"{CAP},deadline=0.5s",
+    )
+    assert rows["paced"].pace_s == 0.001 and all(r.duplicate_of is None for r in rows.values())
+    assert len(summarize(list(rows.values()))) == 3
+
+
+def test_runs_of_two_package_versions_are_not_grouped_together_unless_asked(tmp_path: Path) -> None:
+    real = _run(tmp_path, "real")  # this package's version
+    hand = tmp_path / "hand.mcap"
+    write_goal_log(hand, spec("sim2", "stress", 2, max_steps=30), None, 30)  # version "test"
+    rows = load_dataset([real, hand]).runs
+    assert sorted(r.variant.rsplit(",", 1)[-1] for r in rows) == sorted(
+        [f"version={rows[0].package_version}", "version=test"]
+    )
+    assert len(summarize(rows)) == 2
+    mixed = load_dataset([real, hand], mix_versions=True).runs
+    assert [r.variant for r in mixed] == [CAP, CAP]
+    (group,) = summarize(mixed)
+    assert group.runs == 2
+
+
+@pytest.mark.parametrize("failed_first", [True, False])
+def test_of_repeats_a_finished_one_is_counted(tmp_path: Path, failed_first: bool) -> None:
+    run_spec = spec("sim1", "pvfh", 1, max_steps=20)
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    write_goal_log(a if failed_first else b, run_spec, None, 5, failed="interrupted by SIGINT")
+    write_goal_log(b if failed_first else a, run_spec, 7, 12)
+    rows = load_dataset([a, b]).runs
+    kept = [r for r in rows if r.duplicate_of is None]
+    assert len(kept) == 1 and kept[0].success and not kept[0].failed
+    (group,) = summarize(rows)
+    assert (group.runs, group.failed_runs, group.successes, group.duplicates) == (1, 0, 1, 1)
