@@ -154,3 +154,64 @@ def test_the_sweep_command_on_dask_with_a_shared_logs_folder(tmp_path: Path, clu
     assert _runs(out).equals(_runs(_local(tmp_path, spec_file)))
     again = CliRunner().invoke(app, [*args, "--scheduler", cluster.address, "--shared-logs"])
     assert again.exit_code == 0 and "skipping 8 of 8 jobs" in again.stdout
+
+
+def _sigint_after_two_logs(cmd: list[str], logs: Path) -> tuple[int, str, float]:
+    """Start `cmd` in a session of its own and SIGINT it (as Ctrl-C does) once two logs are in place.
+
+    The logs come back from the workers one by one: when two are there, the others are under way.
+    """
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        _wait(lambda: len(list(logs.glob("*.mcap"))) >= 2 or proc.poll() is not None, "two logs", 240)
+        assert proc.poll() is None, proc.communicate()[1]
+        t0 = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=90)
+        return proc.returncode, err, time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+SLOW_SPEC = """
+name = "dask-cut"
+runs = 6
+inproc = true
+scenarios = ["sim2"]
+policies = ["stress", "pvfh"]
+max_steps = 250
+"""
+
+
+@pytest.mark.usefixtures("no_leftover_processes")
+@pytest.mark.timeout(400)
+def test_sigint_mid_dask_sweep_stops_it_and_the_resumed_sweep_equals_the_local_one(
+    tmp_path: Path, cluster: Cluster
+) -> None:
+    from pvfh_swarm.experiments.jobs import job_digests, stale
+
+    spec_file = tmp_path / "spec.toml"
+    spec_file.write_text(SLOW_SPEC)
+    out = tmp_path / "dask"
+    cli = [sys.executable, "-m", "pvfh_swarm.experiments.cli", "sweep", str(spec_file), "--out", str(out)]
+    cmd = [*cli, "--no-figures", "--executor", "dask", "--scheduler", cluster.address]
+    jobs = spec_jobs(load_spec(spec_file))
+    code, err, stopped_s = _sigint_after_two_logs(cmd, out / "logs")
+    assert code == 130, err
+    assert err.strip().splitlines()[-1].startswith("error: interrupted (SIGINT); the logs in"), err
+    assert "Traceback" not in err and stopped_s < 30.0
+    logs = out / "logs"
+    assert [p.name for p in logs.iterdir() if p.name.startswith(".")] == []  # no partial file
+    present = sorted(logs.glob("*.mcap"))
+    assert 2 <= len(present) < len(jobs), "the signal did not land mid-sweep"
+    digests = job_digests(jobs, RunOptions().step_deadline_s)
+    by_path = {j.log(logs): j.name for j in jobs}
+    assert [stale(p, digests[by_path[p]]) for p in present] == [None] * len(present)
+    assert not (out / "runs.parquet").exists()
+    assert all(w.poll() is None for w in cluster.workers)  # the cluster is left as it was
+    resumed = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"skipping {len(present)} of {len(jobs)} jobs" in resumed.stdout
+    assert _runs(out).equals(_runs(_local(tmp_path, spec_file)))
