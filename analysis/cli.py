@@ -33,7 +33,7 @@ from pvfh_swarm.analysis.export import (
 )
 from pvfh_swarm.analysis.reading import load_dataset
 from pvfh_swarm.analysis.summary import PairwiseRow, SummaryRow, pairwise, summarize
-from pvfh_swarm.analysis.tables import Dataset
+from pvfh_swarm.analysis.tables import Dataset, RunRow
 from pvfh_swarm.orchestrator.log.reader import MAGIC, iter_logs
 
 # analysis.stats imports scipy on first use; analysis.plots (matplotlib) and analysis.parquet
@@ -128,14 +128,8 @@ def analyze(
     if not dataset.runs:
         raise UsageError("no readable run log among: " + ", ".join(str(p) for p in paths))
     for r in dataset.runs:
-        if r.truncated:
-            say(f"truncated (salvaged, result {r.result_source}): {r.path}")
-        if r.duplicate_of is not None:
-            say(f"repeats {r.duplicate_of} (the same run record and seed: counted once): {r.path}")
-        if r.record_error is not None:
-            say(f"result record not trusted ({r.record_error}): {r.path}")
-        elif r.failed:
-            say(f"failed ({r.failure}): {r.path}")
+        for line in _notes(r):
+            say(line)
     summary = summarize(dataset.runs)
     tests = pairwise(summary)
     files = write_tables(dataset, summary, tests, out)
@@ -148,6 +142,18 @@ def analyze(
 
         files += write_figures(dataset, summary, out)
     return Analysis(dataset, summary, tests, files)
+
+
+def _notes(r: RunRow) -> list[str]:
+    """The lines a run is worth (each naming its file): salvaged, a repeat, not trusted, failed."""
+    notes = [f"truncated (salvaged, result {r.result_source}): {r.path}"] if r.truncated else []
+    if r.duplicate_of is not None:
+        notes.append(f"repeats {r.duplicate_of} (the same run record and seed: counted once): {r.path}")
+    if r.record_error is not None:
+        notes.append(f"result record not trusted ({r.record_error}): {r.path}")
+    elif r.failed:
+        notes.append(f"failed ({r.failure}): {r.path}")
+    return notes
 
 
 def write_tables(

@@ -31,16 +31,17 @@ rates and step statistics (`analysis.summary`).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import numpy as np
 
 from pvfh_swarm.analysis.errors import AnalysisError
+from pvfh_swarm.analysis.samples import mark_samples
 from pvfh_swarm.analysis.tables import SOURCE_EVENT, SOURCE_METADATA, SOURCE_RECOMPUTED, Dataset, LongTable, RunRow
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.record import DEFAULT_STEP_DEADLINE_S, scenario_of
@@ -327,6 +328,27 @@ def _recompute(
     return steps, dict(sorted(robot_steps.items())), float(final_cov), last_step
 
 
+def _parameters(meta: LoggedRun, base: Scenario | None) -> dict[str, Any]:
+    """The run row's fields that come from the run record."""
+    return {
+        "run_id": meta.run_id,
+        "scenario": meta.scenario,
+        "policy": meta.policy,
+        "variant": _variant(meta, base),
+        "overrides": meta.overrides,
+        "seed": meta.seed,
+        "robots": meta.robots,
+        "max_steps": meta.max_steps,
+        "measure": meta.measure,
+        "target_ratio": meta.target_ratio,
+        "transport": meta.transport,
+        "faults": _faults(meta),
+        "pace_s": float(meta.config.step_period_s),
+        "package_version": meta.package_version,
+        "digest": meta.digest,
+    }
+
+
 def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenario | None]:
     """Read one log into its run row and its slice of the long table.
 
@@ -360,18 +382,8 @@ def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenari
         lost, success = len(scan.lost), False
     row = RunRow(
         run=run,
-        run_id=meta.run_id,
         path=str(path),
-        scenario=meta.scenario,
-        policy=meta.policy,
-        variant=_variant(meta, base),
-        overrides=meta.overrides,
-        seed=meta.seed,
-        robots=meta.robots,
-        max_steps=meta.max_steps,
-        measure=meta.measure,
-        target_ratio=meta.target_ratio,
-        transport=meta.transport,
+        **_parameters(meta, base),
         success=success and failure is None,
         steps=steps,
         robot_steps=robot_steps,
@@ -384,10 +396,6 @@ def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenari
         bad_payloads=scan.bad,
         error=log.error,
         record_error=record_error,
-        faults=_faults(meta),
-        pace_s=float(meta.config.step_period_s),
-        package_version=meta.package_version,
-        digest=meta.digest,
     )
     return row, table, scenario
 
@@ -426,22 +434,4 @@ def load_dataset(
         parts.append(part)
         if scen is not None:
             scenarios[row.run] = scen
-    return Dataset(tuple(_mark(rows, mix_versions)), LongTable.concat(parts), scenarios, tuple(skipped))
-
-
-def _mark(rows: list[RunRow], mix_versions: bool) -> list[RunRow]:
-    """Mark the repeats of a run (`duplicate_of`) and, over several versions, put each run's in its variant."""
-    first: dict[str, str] = {}
-    for r in sorted(rows, key=lambda r: r.failed):  # of repeats, a finished one is kept (then the first)
-        if r.digest:
-            first.setdefault(r.digest, r.path)
-    versions = {r.package_version for r in rows}
-    out = []
-    for r in rows:
-        change: dict[str, object] = {}
-        if r.digest and first[r.digest] != r.path:
-            change["duplicate_of"] = first[r.digest]
-        if len(versions) > 1 and not mix_versions:
-            change["variant"] = ",".join(filter(None, [r.variant, f"version={r.package_version or '?'}"]))
-        out.append(dataclasses.replace(r, **change) if change else r)  # type: ignore[arg-type]
-    return out
+    return Dataset(tuple(mark_samples(rows, mix_versions)), LongTable.concat(parts), scenarios, tuple(skipped))
