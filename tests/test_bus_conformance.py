@@ -445,6 +445,25 @@ def test_in_memory_drain_waits_for_every_callback() -> None:
     network.drain()  # no bus left: nothing to wait for
 
 
+def test_in_memory_callbacks_stay_one_at_a_time_when_a_network_is_reused() -> None:
+    """The last bus closing stops the worker; a bus attaching before it went must not start a second one."""
+    network = InMemoryNetwork()
+    entered, release, inbox = threading.Event(), threading.Event(), Inbox()
+    first = network.bus()
+    first.call_later(0.0, lambda: (entered.set(), release.wait(TIMEOUT_S)))
+    assert entered.wait(TIMEOUT_S)
+    first.close()  # the network's last bus: its worker stops once the running timer returns
+    try:
+        with network.bus() as second:  # attaches while that worker is still busy
+            second.subscribe("one/k", inbox.add)
+            second.publish("one/k", b"x")
+            assert not inbox.wait_contains(("one/k", b"x"), 0.2), "a second worker ran a callback beside the first"
+            release.set()
+            assert inbox.wait_contains(("one/k", b"x"))
+    finally:
+        release.set()
+
+
 @pytest.mark.parametrize(
     ("key_expr", "key"),
     [

@@ -153,18 +153,20 @@ class ThreadedScheduler(VirtualScheduler):
         self.start()
 
     def start(self) -> None:
-        """Start the worker thread (if it is not running)."""
+        """Start the worker thread, or keep the one that is stopping (never two: jobs run one at a time)."""
         with self.cond:
+            self.stopping = False
             if self.worker is None:
-                self.stopping = False
                 self.worker = threading.Thread(target=self._work, name=self.name, daemon=True)
                 self.worker.start()
 
     def stop(self) -> None:
-        """Stop the worker once the jobs already queued have run (timers not yet due are dropped)."""
+        """Stop the worker once the jobs already queued have run (timers not yet due are dropped).
+
+        The worker goes only once it has run them: a `start()` before that keeps it.
+        """
         with self.cond:
             self.stopping = True
-            self.worker = None
             self.cond.notify()
 
     def on_worker(self) -> bool:
@@ -175,8 +177,9 @@ class ThreadedScheduler(VirtualScheduler):
         while True:
             with self.cond:
                 call = self._take()
-            if call is None:
-                return
+                if call is None:  # decided under the lock, so a later start() makes a new worker
+                    self.worker = None
+                    return
             fn, a, b = call
             fn(a, b)
 
