@@ -5,8 +5,10 @@ Every node (world, agent, recorder, orchestrator) talks to the others through a
 pair, and timers on the bus's own clock. `pvfh_swarm.protocol.transports.zenoh_bus.ZenohBus`
 implements it over Zenoh; `pvfh_swarm.protocol.transports.memory.InMemoryBus` inside one
 process, in real time (threads) or in virtual time (one thread drives every
-node, and time jumps to the next timer when nothing else is left to do). All
-pass the same conformance suite (`tests/test_bus_conformance.py`).
+node, and time jumps to the next timer when nothing else is left to do). The
+rules below ship as checks a transport's own tests call
+(`pvfh_swarm.testing.check_bus`, docs/API.md); both real-time buses keep them
+(`tests/test_bus_conformance.py`).
 
 Semantics shared by every implementation:
 

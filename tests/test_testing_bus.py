@@ -9,11 +9,13 @@ tests/test_bus_conformance.py.)
 from __future__ import annotations
 
 import contextlib
+import re
 import subprocess
 import sys
 import threading
 from collections import Counter
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 
@@ -245,3 +247,12 @@ def test_a_factory_that_gives_no_bus_is_refused() -> None:
 def test_the_shipped_checks_do_not_import_pytest() -> None:
     code = "import sys, pvfh_swarm.testing; assert 'pytest' not in sys.modules, 'pytest imported'"
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_the_api_doc_lists_every_rule_in_order() -> None:
+    text = (Path(__file__).resolve().parents[1] / "docs" / "API.md").read_text()
+    section = text[text.index("pvfh_swarm.testing.check_bus(connect)") :]
+    listed = section[section.index("The rules, in order:") : section.index("In this repository")]
+    names = [name for name in re.findall(r"`([a-z_]+)`", listed) if name in {rule.name for rule in BUS_RULES}]
+    assert names == [rule.name for rule in BUS_RULES]
+    assert f"{len(BROKEN)} broken buses".replace("11", "eleven") in section
