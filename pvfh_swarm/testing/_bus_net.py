@@ -25,20 +25,6 @@ PROBE = b"probe"
 _RUNS = itertools.count()
 
 
-class BusContractError(AssertionError):
-    """A bus broke the contract of `pvfh_swarm.protocol.bus`; the message names the rule.
-
-    Attributes:
-        rule: The name of the rule broken (a `BusRule.name`).
-        detail: What was observed.
-    """
-
-    def __init__(self, rule: str, detail: str) -> None:
-        super().__init__(f"bus contract, rule {rule!r}: {detail}")
-        self.rule = rule
-        self.detail = detail
-
-
 class Breach(Exception):
     """Raised by a rule's body; `BusRule` adds the rule's name."""
 

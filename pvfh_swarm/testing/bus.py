@@ -33,10 +33,24 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from pvfh_swarm.testing._bus_calls import CLOSE_RULES, QUERY_RULES, TIMER_RULES
-from pvfh_swarm.testing._bus_net import TIMEOUT_S, Breach, BusContractError, BusFactory, Net
+from pvfh_swarm.testing._bus_net import TIMEOUT_S, Breach, BusFactory, Net
 from pvfh_swarm.testing._bus_pubsub import PUBSUB_RULES, TOKEN_RULES
 
 __all__ = ["BUS_RULES", "TIMEOUT_S", "BusCheck", "BusContractError", "BusFactory", "BusRule", "check_bus"]
+
+
+class BusContractError(AssertionError):
+    """A bus broke the contract of `pvfh_swarm.protocol.bus`; the message names the rule.
+
+    Attributes:
+        rule: The name of the rule broken (a `BusRule.name`).
+        detail: What was observed.
+    """
+
+    def __init__(self, rule: str, detail: str) -> None:
+        super().__init__(f"bus contract, rule {rule!r}: {detail}")
+        self.rule = rule
+        self.detail = detail
 
 
 @dataclass(frozen=True, slots=True)
