@@ -102,6 +102,18 @@ class ExpressionNotKey(Wrapped):
         return self.inner.subscribe(key_expr, lambda key, payload: callback(key_expr, payload))
 
 
+class Impatient(Wrapped):
+    """Runs each callback on a thread of its own and waits 50 ms for it: a slow one overlaps the next."""
+
+    def subscribe(self, key_expr: str, callback: SampleCallback) -> Handle:
+        def deliver(key: str, payload: bytes) -> None:
+            thread = threading.Thread(target=call_logged, args=("subscriber", callback, key, payload), daemon=True)
+            thread.start()
+            thread.join(0.05)
+
+        return self.inner.subscribe(key_expr, deliver)
+
+
 class LeakyClose(Wrapped):
     """A subscriber's handle says closed but the callback goes on being called."""
 
@@ -196,6 +208,7 @@ class ClosedButQuiet(Wrapped):
 BROKEN: dict[type[Wrapped], str] = {
     Inline: "callbacks_never_run_on_the_publishing_thread",
     ExpressionNotKey: "publish_reaches_matching_subscribers",
+    Impatient: "callbacks_of_one_subscriber_run_one_at_a_time",
     LeakyClose: "no_delivery_after_handle_close",
     GivesUpOnError: "a_raising_callback_does_not_stop_delivery",
     NoHistory: "tokens_alive_before_watching_are_reported",
@@ -255,4 +268,4 @@ def test_the_api_doc_lists_every_rule_in_order() -> None:
     listed = section[section.index("The rules, in order:") : section.index("In this repository")]
     names = [name for name in re.findall(r"`([a-z_]+)`", listed) if name in {rule.name for rule in BUS_RULES}]
     assert names == [rule.name for rule in BUS_RULES]
-    assert f"{len(BROKEN)} broken buses".replace("11", "eleven") in section
+    assert f"{ {12: 'twelve'}.get(len(BROKEN)) } broken buses" in section

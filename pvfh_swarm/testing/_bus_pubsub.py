@@ -94,6 +94,35 @@ def callbacks_never_run_on_the_publishing_thread(net: Net) -> None:
     expect("blocked" not in how, "publish() waited for the callback to finish (it could not take the caller's lock)")
 
 
+def callbacks_of_one_subscriber_run_one_at_a_time(net: Net) -> None:
+    """One subscriber's callbacks run one at a time: a sample waits while its callback is still running."""
+    inbox, lock, release = net.inbox(), threading.Lock(), threading.Event()
+    running = [0, 0]  # now, most at once
+
+    def slow(key: str, payload: bytes) -> None:
+        with lock:
+            running[0] += 1
+            running[1] = max(running)
+        inbox.add(key, payload)
+        if payload == b"first":
+            release.wait(net.timeout_s)
+        with lock:
+            running[0] -= 1
+
+    key = net.key("one/k")
+    net.b.subscribe(key, slow)
+    net.probe(net.a, key, inbox)
+    try:
+        net.a.publish(key, b"first")
+        expect(inbox.wait_contains((key, b"first")), "a sample never came")
+        net.a.publish(key, b"second")
+        overlapped = inbox.wait_contains((key, b"second"), min(0.2, net.timeout_s))  # the chance to break it
+    finally:
+        release.set()
+    expect(inbox.wait_contains((key, b"second")), "the sample after a slow callback never came")
+    expect(not overlapped and running[1] == 1, "a subscriber's callback was called again while it was still running")
+
+
 def no_delivery_after_handle_close(net: Net) -> None:
     """Once a subscriber's `Handle.close()` returns, its callback is not called again; close is idempotent."""
     closed, kept = net.inbox(), net.inbox()
@@ -222,6 +251,7 @@ PUBSUB_RULES = (
     publish_reaches_matching_subscribers,
     samples_from_one_publisher_arrive_in_order,
     callbacks_never_run_on_the_publishing_thread,
+    callbacks_of_one_subscriber_run_one_at_a_time,
     no_delivery_after_handle_close,
     a_raising_callback_does_not_stop_delivery,
     invalid_keys_are_rejected,
