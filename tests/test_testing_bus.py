@@ -9,6 +9,7 @@ tests/test_bus_conformance.py.)
 from __future__ import annotations
 
 import contextlib
+import queue
 import re
 import subprocess
 import sys
@@ -122,6 +123,30 @@ class LeakyClose(Wrapped):
         return Handle(lambda: None)
 
 
+class OwnDispatcher(Wrapped):
+    """Runs a subscriber's callbacks on a thread of its own, in order, but close() does not wait for it."""
+
+    def subscribe(self, key_expr: str, callback: SampleCallback) -> Handle:
+        samples: queue.SimpleQueue[tuple[str, bytes] | None] = queue.SimpleQueue()
+        is_open = threading.Event()
+        is_open.set()
+
+        def dispatch() -> None:
+            while (sample := samples.get()) is not None:
+                if is_open.is_set():
+                    call_logged("subscriber", callback, *sample)
+
+        threading.Thread(target=dispatch, daemon=True).start()
+        inner = self.inner.subscribe(key_expr, lambda key, payload: samples.put((key, payload)))
+
+        def close() -> None:
+            is_open.clear()
+            inner.close()
+            samples.put(None)
+
+        return Handle(close)
+
+
 class GivesUpOnError(Wrapped):
     """Stops delivering to a subscriber once its callback raised."""
 
@@ -210,6 +235,7 @@ BROKEN: dict[type[Wrapped], str] = {
     ExpressionNotKey: "publish_reaches_matching_subscribers",
     Impatient: "callbacks_of_one_subscriber_run_one_at_a_time",
     LeakyClose: "no_delivery_after_handle_close",
+    OwnDispatcher: "handle_close_waits_for_a_running_callback",
     GivesUpOnError: "a_raising_callback_does_not_stop_delivery",
     NoHistory: "tokens_alive_before_watching_are_reported",
     NoLeaves: "token_join_and_leave_on_close",
@@ -268,4 +294,4 @@ def test_the_api_doc_lists_every_rule_in_order() -> None:
     listed = section[section.index("The rules, in order:") : section.index("In this repository")]
     names = [name for name in re.findall(r"`([a-z_]+)`", listed) if name in {rule.name for rule in BUS_RULES}]
     assert names == [rule.name for rule in BUS_RULES]
-    assert f"{ {12: 'twelve'}.get(len(BROKEN)) } broken buses" in section
+    assert f"{ {13: 'thirteen'}.get(len(BROKEN)) } broken buses" in section

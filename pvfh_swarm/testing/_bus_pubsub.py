@@ -138,6 +138,33 @@ def no_delivery_after_handle_close(net: Net) -> None:
     expect(closed.snapshot() == [], f"a closed subscriber was called: {closed.snapshot()}")  # same route: by now
 
 
+def handle_close_waits_for_a_running_callback(net: Net) -> None:
+    """A subscriber's `Handle.close()` waits for its callback if that is running on another thread."""
+    inbox, entered, release = net.inbox(), threading.Event(), threading.Event()
+
+    def slow(key: str, payload: bytes) -> None:
+        inbox.add(key, payload)
+        if payload == b"slow":
+            entered.set()
+            release.wait(net.timeout_s)
+
+    key = net.key("cw/k")
+    handle = net.b.subscribe(key, slow)
+    net.probe(net.a, key, inbox)
+    closer = threading.Thread(target=handle.close, name="bus-check-closer", daemon=True)
+    try:
+        net.a.publish(key, b"slow")
+        expect(entered.wait(net.timeout_s), "a sample never came")
+        closer.start()
+        closer.join(min(0.2, net.timeout_s))  # the chance to return too early
+        early = not closer.is_alive()
+    finally:
+        release.set()
+    closer.join(net.timeout_s)
+    expect(not closer.is_alive(), "a subscriber's close() never returned after its callback did")
+    expect(not early, "a subscriber's close() returned while its callback was still running")
+
+
 def a_raising_callback_does_not_stop_delivery(net: Net) -> None:
     """An exception in a callback is swallowed: neither the publisher sees it nor does delivery stop."""
     inbox = net.inbox()
@@ -253,6 +280,7 @@ PUBSUB_RULES = (
     callbacks_never_run_on_the_publishing_thread,
     callbacks_of_one_subscriber_run_one_at_a_time,
     no_delivery_after_handle_close,
+    handle_close_waits_for_a_running_callback,
     a_raising_callback_does_not_stop_delivery,
     invalid_keys_are_rejected,
 )
