@@ -7,14 +7,15 @@ the two modes rests on this being the only place the decision is made.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from pvfh_swarm.agent.policies import PolicyBase, make_policy
 from pvfh_swarm.agent.rng import RandomStream
-from pvfh_swarm.agent.walk import MetropolisWalk, Move, RobotState
+from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.protocol.messages import Command, Event, Feedback, Pose
+from pvfh_swarm.protocol.messages import EVENT_NAMES, MAX_STR_CHARS, Command, Event, Feedback, Pose
 
 
 @dataclass(frozen=True, slots=True)
@@ -24,6 +25,37 @@ class Reply:
     pose: Pose
     command: Command
     events: tuple[Event, ...]
+
+
+class BadMoveError(ValueError):
+    """A policy's move outside the contract (docs/PLUGINS.md); the message names the policy and the value.
+
+    Attributes:
+        move: What the policy returned (None when its events were what broke the contract).
+    """
+
+    def __init__(self, message: str, move: object = None) -> None:
+        super().__init__(message)
+        self.move = move
+
+
+def move_problem(move: object, limit_m: float) -> str | None:
+    """What is wrong with a policy's move, or None if it keeps the contract.
+
+    A move is a `Move` with a finite heading in [0, 2pi) rad, a finite distance
+    in [0, `limit_m`] m (the field's diagonal: the world refuses longer) and a
+    bool `avoid` (docs/PLUGINS.md, "The contract").
+    """
+    if not isinstance(move, Move):
+        return f"{type(move).__name__} {move!r:.80}, not a Move"
+    heading, distance = move.heading_rad, move.distance_m
+    if not isinstance(heading, int | float) or not (math.isfinite(heading) and 0.0 <= heading < TWO_PI):
+        return f"heading_rad={heading!r:.40}, not a finite number in [0, 2pi)"
+    if not isinstance(distance, int | float) or not (math.isfinite(distance) and 0.0 <= distance <= limit_m):
+        return f"distance_m={distance!r:.40}, not a finite number in [0, {limit_m:.3f}] m"
+    if not isinstance(move.avoid, bool):
+        return f"avoid={move.avoid!r:.40}, not a bool"
+    return None
 
 
 class RobotBrain:
@@ -50,9 +82,37 @@ class RobotBrain:
         )
         self.rng = RandomStream.for_robot(run_seed, robot)
         self.last_move: Move | None = None
+        self.limit_m = scenario.command_limit_m
+
+    def decide(self, state: RobotState, fb: Feedback) -> Move:
+        """The policy's move for `state`, checked against the contract.
+
+        Raises:
+            BadMoveError: the move is not one (NaN, inf, out of range, not a Move), naming the policy and value.
+        """
+        move = self.policy.decide(state, fb.contact, self.rng)
+        problem = move_problem(move, self.limit_m)
+        if problem is not None:
+            raise BadMoveError(f"policy {self.policy_name} returned {problem} for step {state.step}", move)
+        return move
+
+    def _event(self, step: int, name: object, detail: object) -> Event:
+        """A policy's event as the robot sends it; a name the protocol does not know is the policy's error.
+
+        Raises:
+            BadMoveError: naming the policy and the name.
+        """
+        if not isinstance(name, str) or name not in EVENT_NAMES:
+            raise BadMoveError(f"policy {self.policy_name} emitted an event named {name!r:.60}, not one of EVENT_NAMES")
+        return Event(step=step, name=name, robot=self.robot, detail=str(detail)[:MAX_STR_CHARS])
 
     def on_feedback(self, fb: Feedback) -> Reply:
-        """Decide the next step from the world's feedback on the last one."""
+        """Decide the next step from the world's feedback on the last one.
+
+        Raises:
+            BadMoveError: the policy's move is outside the contract.
+            Exception: whatever the policy's `decide` raised.
+        """
         state = RobotState(
             robot=self.robot,
             step=fb.step + 1,
@@ -64,11 +124,9 @@ class RobotBrain:
             last_move=self.last_move,
             executed=fb.executed,
         )
-        move = self.policy.decide(state, fb.contact, self.rng)
+        move = self.decide(state, fb)
         self.last_move = move
-        events = tuple(
-            Event(step=fb.step, name=e.name, robot=self.robot, detail=e.detail) for e in self.policy.drain_events()
-        )
+        events = tuple(self._event(fb.step, e.name, e.detail) for e in self.policy.drain_events())
         return Reply(
             pose=Pose(robot=self.robot, step=fb.step, x=fb.x, y=fb.y, heading=fb.heading),
             command=Command(

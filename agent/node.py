@@ -18,7 +18,10 @@ its result), with the exit code the event says. A finishing event followed by
 feedback for a later step was forged and is forgotten. The world's token going
 away without one stops the robot as failed, unless it is back within
 `END_GRACE_S`: the robot's session failed over to another router of a mesh
-(`pvfh-agent --connect A,B`), which takes milliseconds.
+(`pvfh-agent --connect A,B`), which takes milliseconds. A policy move outside
+the contract (docs/PLUGINS.md) is sent as a `robot_lost` event in place of the
+command, once, and the robot stops. What it drops is logged at most 10 lines
+every 10 s (`RateLimitedLog`), so that a flood of forged payloads cannot fill a disk.
 
 No blocking, no clock of its own: timers are the bus's, so the same node runs
 over Zenoh in real time and in memory in virtual time.
@@ -32,13 +35,14 @@ import threading
 from collections.abc import Callable
 from enum import Enum
 
-from pvfh_swarm.agent.brain import RobotBrain
+from pvfh_swarm.agent.brain import BadMoveError, RobotBrain
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.record import RunConfig, decode_msgpack, scenario_of
+from pvfh_swarm.logs import RateLimitedLog
 from pvfh_swarm.protocol import codec, keys
 from pvfh_swarm.protocol.bus import Bus, BusClosedError, Handle
-from pvfh_swarm.protocol.codec import DecodeError, encode
-from pvfh_swarm.protocol.messages import RunInfo
+from pvfh_swarm.protocol.codec import DecodeError, EncodeError, encode
+from pvfh_swarm.protocol.messages import Event, RunInfo
 
 _LOG = logging.getLogger("pvfh_swarm.agent")
 
@@ -110,6 +114,8 @@ class AgentNode:
         self._last_step = -1
         self._last_command: bytes | None = None
         self._stray: tuple[int, bytes] | None = None
+        self._gave_up = False
+        self._drop_log = RateLimitedLog(_LOG, logging.INFO, bus.now)  # a flood of forged feedback: a line an interval
         self._finishing: tuple[str, int] | None = None
         self._world_gone = False
         self._world_leaves = 0
@@ -208,13 +214,13 @@ class AgentNode:
         try:
             fb = codec.FEEDBACK.decode(payload)
         except DecodeError as exc:
-            _LOG.info("dropped message on %s: %s", key, exc)
+            self._drop_log.log("dropped message on %s: %s", key, exc)
             return
         if fb.robot != self.robot:
-            _LOG.info("dropped message on %s: not feedback for robot %d", key, self.robot)
+            self._drop_log.log("dropped message on %s: not feedback for robot %d", key, self.robot)
             return
         with self._lock:
-            if self.brain is None or self.phase is not Phase.RUNNING:
+            if self.brain is None or self.phase is not Phase.RUNNING or self._gave_up:
                 return
             if fb.step == self._last_step and self._last_command is not None:
                 self.bus.publish(self._command_key, self._last_command)  # the world did not get it
@@ -222,7 +228,7 @@ class AgentNode:
             if self._last_step >= 0 and fb.step != self._last_step + 1:
                 if self._stray != (fb.step, payload):
                     self._stray = (fb.step, payload)
-                    _LOG.info("dropped feedback for step %d: expected step %d", fb.step, self._last_step + 1)
+                    self._drop_log.log("dropped feedback for step %d: expected step %d", fb.step, self._last_step + 1)
                     return
                 _LOG.info("resynchronised to the world's repeated feedback for step %d", fb.step)
             self._stray = None
@@ -232,16 +238,36 @@ class AgentNode:
             self._last_step = fb.step
             try:
                 reply = self.brain.on_feedback(fb)
+                pose, events, command = encode(reply.pose), [encode(e) for e in reply.events], encode(reply.command)
+            except BadMoveError as exc:
+                self._give_up(fb.step, str(exc))
+                return
+            except EncodeError as exc:  # e.g. an event name the protocol does not know: the policy's fault too
+                self._give_up(fb.step, f"policy {self.brain.policy_name} made an unsendable reply: {exc}")
+                return
             except Exception:  # a plugin's decide() may raise: the robot stops, loudly, and the world loses it
                 _LOG.exception("policy %s raised on the feedback for step %d", self.brain.policy_name, fb.step)
                 self._stop(f"policy {self.brain.policy_name} raised at step {fb.step}", EXIT_FAILED)
                 return
             publish = self.bus.publish
-            publish(self._pose_key, encode(reply.pose))
-            for ev in reply.events:
-                publish(self._event_key, encode(ev))
-            self._last_command = encode(reply.command)
-            publish(self._command_key, self._last_command)
+            publish(self._pose_key, pose)
+            for ev in events:
+                publish(self._event_key, ev)
+            self._last_command = command
+            publish(self._command_key, command)
+
+    def _give_up(self, step: int, reason: str) -> None:
+        """The policy's move broke the contract: tell the world this robot is lost, once, and stop (lock held).
+
+        The `robot_lost` Event goes in place of the command, on the command key (the one key the world
+        listens to); the robot stops after `END_GRACE_S`, so that the world has it before the token goes.
+        """
+        self._gave_up = True
+        _LOG.error("robot %d lost at step %d: %s", self.robot, step, reason)
+        lost = Event(step=step, name="robot_lost", robot=self.robot, detail=reason[:500])
+        with contextlib.suppress(BusClosedError):
+            self.bus.publish(self._command_key, encode(lost))
+            self.bus.call_later(END_GRACE_S, lambda: self.stop(f"lost: {reason}", EXIT_FAILED))
 
     def _on_world_event(self, key: str, payload: bytes) -> None:
         try:
@@ -252,7 +278,8 @@ class AgentNode:
             return
         with self._lock:
             if ev.step != self._last_step:
-                _LOG.info("ignored %s for step %d: this robot is at step %d", ev.name, ev.step, self._last_step)
+                what = (ev.name, ev.step, self._last_step)
+                self._drop_log.log("ignored %s for step %d: this robot is at step %d", *what)
                 return
             self._finishing = (ev.name, ev.step)  # stop once the world's token goes too
             if self._world_gone:

@@ -262,6 +262,11 @@ class Scenario:
         """A copy with other obstacles (e.g. none, for calibration)."""
         return dataclasses.replace(self, obstacles=obstacles)
 
+    @property
+    def command_limit_m(self) -> float:
+        """The longest move a robot may command: the field's diagonal (the world refuses longer ones)."""
+        return math.hypot(self.field.width_m, self.field.height_m)
+
 
 def point_in_obstacle(x: Any, y: Any, obstacle: Obstacle) -> Any:
     """Whether (x, y) is strictly inside `obstacle`: for floats, or elementwise for numpy arrays.

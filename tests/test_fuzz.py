@@ -87,7 +87,9 @@ def is_spoof(payload: bytes) -> bool:
         msg = decode(payload)
     except DecodeError:
         return False
-    return isinstance(msg, Feedback) or (isinstance(msg, Event) and msg.name in ("run_finished", "run_failed"))
+    return isinstance(msg, Feedback) or (
+        isinstance(msg, Event) and msg.name in ("run_finished", "run_failed", "robot_lost")
+    )
 
 
 @settings(

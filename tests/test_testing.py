@@ -88,6 +88,12 @@ BREACHES = {
     "negative": ("", "return Move(0.0, -0.5 if contact else 0.5)", "valid moves: distance -0.5"),
     "too_far": ("", "return Move(0.0, 1000.0 if contact else 0.5)", r"valid moves: distance 1000.0 .* \[0, 28.284\]"),
     "not_a_move": ("", "return (0.0, 1.0)", "valid moves: decide returned .*, not a Move"),
+    "avoid_not_bool": ("", "return Move(0.0, 0.1, avoid=1 if contact else False)", "valid moves: avoid 1"),
+    "unknown_event": (
+        "class Unknown:\n    name, detail = 'no_such_event', ''\n",
+        "self.drain_events = lambda: [Unknown()] if contact else []\nreturn self.walk.explore(state, rng)",
+        "valid moves: policy bad emitted an event named 'no_such_event', not one of EVENT_NAMES",
+    ),
     "shared": (
         "SEEN = {}\n",
         """

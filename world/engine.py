@@ -10,7 +10,6 @@ No clock, no transport: `world/node.py` and the one-process runner drive it.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -32,8 +31,8 @@ class StepOutcome:
 
 
 def command_limit_m(scenario: Scenario) -> float:
-    """The longest distance a command may ask for: the field's diagonal."""
-    return math.hypot(scenario.field.width_m, scenario.field.height_m)
+    """The longest distance a command may ask for: the field's diagonal (`Scenario.command_limit_m`)."""
+    return scenario.command_limit_m
 
 
 class WorldEngine:

@@ -7,9 +7,11 @@ its `contact` key; once every live robot's command for the next step has
 arrived, or the step deadline passes (a robot that misses it stays still for
 that step, logged as `deadline_missed`), the engine resolves the step.
 Feedback not answered within `resend_after_s` is sent again (at least once).
-A robot whose token goes away is lost (`robot_lost`); one that comes back
-rejoins at its last pose. The world listens to commands only: poses and a
-robot's own events are for observers (the recorder logs them as they came).
+A robot whose token goes away is lost (`robot_lost`), as is one that says so
+in place of its command (its policy made a move outside the contract; what the
+command keys may carry is `world/intake.py`'s); one that comes back rejoins at
+its last pose. The world listens to commands only: poses and a robot's own
+events are for observers (the recorder logs them as they came).
 Planned losses (`FaultPlan`) are applied at their step, and with `respawn`
 the world waits at the next step for the replacement.
 If an awaited observer (the recorder of the orchestrator that started the run)
@@ -31,23 +33,20 @@ import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import TypeVar
 
 from pvfh_swarm.config.faults import FAULT_DETAIL
 from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.protocol import codec, keys
+from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.bus import Bus, BusClosedError, Handle
-from pvfh_swarm.protocol.codec import DecodeError, TypedDecoder, encode
+from pvfh_swarm.protocol.codec import encode
 from pvfh_swarm.protocol.messages import Command, Event, RunInfo, Tick
 from pvfh_swarm.world.engine import StepOutcome, WorldEngine
+from pvfh_swarm.world.intake import Intake
 from pvfh_swarm.world.result import RunResult, reason, result_of
 
 _LOG = logging.getLogger("pvfh_swarm.world")
-M = TypeVar("M", Command, Event)
 
-MAX_DROP_EVENTS_PER_STEP = 20
-"""Dropped-message events published per step; more are only counted (no amplification)."""
 DEFAULT_RESEND_AFTER_S = 0.5
 """A robot that has not answered a step's feedback after this gets it again."""
 DEFAULT_JOIN_TIMEOUT_S = 60.0
@@ -114,7 +113,6 @@ class WorldNode:
         self.wait_for = frozenset(wait_for)
         self.phase = Phase.JOINING
         self.missed = 0
-        self.dropped = 0
         self.resent = 0
         self.result: RunResult | None = None
         self.done = threading.Event()
@@ -127,10 +125,10 @@ class WorldNode:
         self._timer: Handle | None = None
         self._joined: set[int] = set()
         self._present: set[str] = set()
-        self._last_seen_s: dict[int, float] = {}
+        self._intake = Intake(bus, self.expected, self.engine.limit_m, self._event)
+        self._last_seen_s = self._intake.last_seen_s
         self._pending = _Pending()
         self._sent: dict[int, bytes] = {}
-        self._drops_this_step = 0
         self._respawn: set[int] = set()
         self._respawn_deadline_s = 0.0
         self._final = False
@@ -224,42 +222,19 @@ class WorldNode:
 
     # -- bus callbacks -----------------------------------------------------------
 
-    def _drop(self, key: str, reason: str) -> None:
-        """Count and log a dropped message (lock held)."""
-        self.dropped += 1
-        self._drops_this_step += 1
-        _LOG.info("dropped message on %s: %s", key, reason)
-        if self._drops_this_step <= MAX_DROP_EVENTS_PER_STEP:
-            self._event(Event(step=self.engine.step, name="message_dropped", detail=f"{key}: {reason}"[:500]))
-
-    def _decode(self, key: str, payload: bytes, decoder: TypedDecoder[M]) -> M | None:
-        """The message on a robot's key, or None (dropped, logged) if it is not a valid one of its kind (lock held)."""
-        try:
-            msg = decoder.decode(payload)
-        except DecodeError as exc:
-            self._drop(key, str(exc))
-            return None
-        parsed = keys.parse(key)  # cached: a run has few keys
-        robot = parsed.robot if parsed is not None else None
-        if robot is None or robot not in self.expected:
-            self._drop(key, f"robot id in key {robot!r} is not one of this run's robots")
-            return None
-        if getattr(msg, "robot", robot) != robot:
-            self._drop(key, f"message robot {getattr(msg, 'robot', None)} does not match the key's robot {robot}")
-            return None
-        self._last_seen_s[robot] = self.bus.now()
-        return msg
+    @property
+    def dropped(self) -> int:
+        """Messages refused on the command keys since the start."""
+        return self._intake.dropped
 
     def _on_command(self, key: str, payload: bytes) -> None:
         with self._lock:
-            msg = self._decode(key, payload, codec.COMMAND)
-            if msg is None:
+            msg = self._intake.take(key, payload, self.engine.step)
+            if msg is None or self.phase is not Phase.RUNNING:
+                return  # refused; or before the start, or the answers to the final feedback after the end
+            if isinstance(msg, Event):
+                self._on_own_loss(msg)
                 return
-            if not (0.0 <= msg.distance <= self.engine.limit_m) or not math.isfinite(msg.heading):
-                self._drop(key, f"distance {msg.distance} outside [0, {self.engine.limit_m:.3f}] m")
-                return
-            if self.phase is not Phase.RUNNING:
-                return  # before the start, or the answers to the final feedback after the end
             pending = self._pending.step
             if msg.step == pending:
                 if msg.robot in self.engine.live and msg.robot not in self._pending.commands:
@@ -270,7 +245,17 @@ class WorldNode:
             if msg.step == pending - 1:
                 return  # a late repeat for the step just resolved
             why = "stale" if msg.step < pending else "from the future"
-            self._drop(key, f"command for step {msg.step} is {why} (waiting for step {pending})")
+            what = f"command for step {msg.step} is {why} (waiting for step {pending})"
+            self._intake.drop(key, what, self.engine.step)
+
+    def _on_own_loss(self, ev: Event) -> None:
+        """A robot says it is lost (its policy's move broke the contract): lose it at this step, once (lock held)."""
+        if ev.robot not in self.engine.live:
+            return  # lost already (a repeat), or lost by its token first
+        _LOG.warning("robot %d lost at step %d: %s", ev.robot, self.engine.step, ev.detail)
+        self._lose(ev.robot, 0.0, f"bad move: {ev.detail}"[:500])  # never FAULT_DETAIL: that kills the process
+        if self._ready(self.bus.now()):
+            self._advance()
 
     def _on_join(self, key: str) -> None:
         with self._lock:
@@ -357,7 +342,7 @@ class WorldNode:
     def _advance(self) -> None:
         """Close the pending step: resolve it and publish, or finish the run."""
         engine, commands = self.engine, self._pending.commands
-        self._drops_this_step = 0
+        self._intake.new_step()
         if self._final:
             self._finish(None)  # the answers to the final feedback are in (or timed out)
             return

@@ -7,8 +7,9 @@ The checks, each failing with a `PolicyContractError` that names the policy and 
   `cls(walk, config)`;
 * **no world access, no clock**: its module and the modules beside it in its package import
   none of `FORBIDDEN_IMPORTS` (the world, the orchestrator, the transport, the log, `time`, `datetime`);
-* **valid moves**: every move has a finite heading in [0, 2pi) and a finite distance in
-  [0, the field's diagonal] (the world drops a longer command and the robot stays); checked
+* **valid moves**: every move is a `Move` with a finite heading in [0, 2pi), a finite distance
+  in [0, the field's diagonal] and a bool `avoid`, and the policy's events have names the
+  protocol knows (in a run, a robot whose policy breaks this is lost at that step); checked
   on robots of a real run of the world engine (real contacts) and on random states and contacts;
 * **determinism under a seed**: the same seed gives the same moves, while Python's and
   numpy's global random generators are reseeded differently in between (a policy must draw
@@ -31,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pvfh_swarm.agent.brain import RobotBrain
+from pvfh_swarm.agent.brain import BadMoveError, RobotBrain
 from pvfh_swarm.agent.policies.base import PolicyBase
 from pvfh_swarm.agent.rng import RandomStream
 from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState
@@ -224,6 +225,8 @@ def _valid(cls: type[Any], move: Any, limit_m: float) -> Move:
         raise _breach(cls, "valid moves", f"heading {h!r} is not a finite number in [0, 2pi): wrap_angle it")
     if not (isinstance(d, float | int) and math.isfinite(d) and 0.0 <= d <= limit_m):
         raise _breach(cls, "valid moves", f"distance {d!r} is not a finite number in [0, {limit_m:.3f}] m")
+    if not isinstance(move.avoid, bool):
+        raise _breach(cls, "valid moves", f"avoid {move.avoid!r} is not a bool")
     return move
 
 
@@ -244,9 +247,10 @@ def _engine_run(
             inputs[fb.robot].append((_state_of(fb, brain.last_move), fb.contact))
             try:
                 commands[fb.robot] = brain.on_feedback(fb).command
-            except Exception:
-                _valid(cls, brain.last_move, limit)  # what it returned, if that is what failed
-                raise
+            except BadMoveError as exc:
+                if exc.move is not None:
+                    _valid(cls, exc.move, limit)  # the breach, named as the random inputs name it
+                raise _breach(cls, "valid moves", str(exc)) from None
             moves[fb.robot].append(_valid(cls, brain.last_move, limit))
         outcome = engine.resolve(commands)
     return inputs, moves
