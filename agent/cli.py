@@ -11,6 +11,7 @@ of milliseconds and `--help` or a bad flag costs no transport at all.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import os
@@ -33,6 +34,8 @@ EXIT_FINISHED, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 DEFAULT_CONNECT_TIMEOUT_S = 5.0
 """How long an agent keeps trying to open its session (a router busy with a swarm's start, or not up yet)."""
+FOREVER_S = 1e9
+"""A `--connect-timeout` of this or more (~31 years; `inf` too) retries forever (Zenoh's -1)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -102,7 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=_number(float, "a number", 0.0),
         default=DEFAULT_CONNECT_TIMEOUT_S,
         metavar="SECONDS",
-        help="Seconds to keep trying to reach the world's router (default: %(default)s).",
+        help="Seconds to keep trying to reach the world's router; inf (or 1e9 and more) retries forever "
+        "(default: %(default)s).",
     )
     ap.add_argument("--lease-ms", type=_number(int, "an integer", 1), metavar="MS", help="Zenoh transport lease (ms).")
     ap.add_argument("--user", help="Zenoh user name (a --secure world), e.g. robot3.")
@@ -115,6 +119,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--version", action=_Version, help="Print the version and the protocol version, then exit.")
     return ap
+
+
+def connect_timeout_ms(seconds: float) -> int:
+    """`--connect-timeout` as Zenoh's `connect/timeout_ms`: -1 (forever) from `FOREVER_S` on, `inf` included."""
+    return -1 if seconds >= FOREVER_S else round(seconds * 1000)
 
 
 def connect_endpoints(flags: Sequence[str] | None, env: str) -> list[str]:
@@ -144,34 +153,28 @@ def run(args: argparse.Namespace) -> int:
     if (args.user is None) != (args.password_file is None):
         print("error: --user and --password-file go together", file=sys.stderr)
         return EXIT_USAGE
-    from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, zenoh_config
+    from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus
 
     endpoints = connect_endpoints(args.connect, os.environ.get("PVFH_CONNECT", ""))
     try:
-        extra: dict[str, str] = {}
-        if args.user and args.password_file:
-            # only a --secure world's robots load the credential code (hmac: OpenSSL, ~3 MB)
-            from pvfh_swarm.protocol.transports.security import client_security_config
-
-            extra = client_security_config(args.user, args.password_file)
-        conf = zenoh_config(
-            "client",
-            connect=endpoints,
-            lease_ms=args.lease_ms,
-            # a busy router (hundreds of boards starting at once), or a world not up yet: keep trying a while
-            connect_timeout_ms=round(args.connect_timeout * 1000),
-            config_file=args.config,
-            extra_json5=extra,
-        )
+        conf = _session_config(args, endpoints)
     except (OSError, ValueError) as exc:  # bad credentials or config file (CredentialError is a ValueError)
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     try:
         bus = ZenohBus(conf)
-    except Exception as exc:  # zenoh's own error type: no router reachable, bad endpoint
-        print(f"error: cannot connect to the world at {endpoints}: {exc}", file=sys.stderr)
+    except Exception as exc:  # zenoh's own error type: no router reachable, bad endpoint, refused login
+        # Zenoh says "Timeout!" both when no router answers and when the router refuses the login.
+        user = _user_of(conf)
+        who = "" if user is None else f" as user {user} (no router answered, or it refused the password)"
+        print(f"error: cannot connect to the world at {endpoints}{who}: {exc}", file=sys.stderr)
         return EXIT_USAGE
     _LOG.info("session open through router %s", ", ".join(str(z) for z in bus.session.info.routers_zid()))
+    return _serve(bus, args)
+
+
+def _serve(bus: Any, args: argparse.Namespace) -> int:
+    """Run the agent node on the open session until it stops (or a signal stops it); its exit code."""
     node = AgentNode(bus, args.run_id, args.id, args.policy, join_timeout_s=args.join_timeout)
 
     def on_signal(signum: int, frame: object) -> None:
@@ -190,6 +193,47 @@ def run(args: argparse.Namespace) -> int:
         node.close()
         bus.close()
     return node.exit_code
+
+
+def _session_config(args: argparse.Namespace, endpoints: list[str]) -> Any:
+    """The agent's Zenoh client config from its flags.
+
+    Raises:
+        ValueError: a bad config file, bad credentials, or another robot's credentials.
+        OSError: a password file that cannot be read.
+    """
+    from pvfh_swarm.protocol.transports.zenoh_bus import zenoh_config
+
+    extra: dict[str, str] = {}
+    if args.user and args.password_file:
+        # only a --secure world's robots load the credential code (hmac: OpenSSL, ~3 MB)
+        from pvfh_swarm.protocol.transports.security import client_security_config
+
+        extra = client_security_config(args.user, args.password_file)
+    conf = zenoh_config(
+        "client",
+        connect=endpoints,
+        lease_ms=args.lease_ms,
+        # a busy router (hundreds of boards starting at once), or a world not up yet: keep trying a while
+        connect_timeout_ms=connect_timeout_ms(args.connect_timeout),
+        config_file=args.config,
+        extra_json5=extra,
+    )
+    user = _user_of(conf)
+    if user is not None and user != f"robot{args.id}":
+        # A secure world's access control lets user robot<i> use robot i's keys only (docs/SECURITY.md):
+        # the session would open, the router would drop its every message, and it would wait for nothing.
+        raise ValueError(
+            f"--id {args.id} with the credentials of user {user!r}: a secure world lets only user "
+            f"'robot{args.id}' run robot {args.id} (give that robot's --user/--password-file or --config)"
+        )
+    return conf
+
+
+def _user_of(conf: Any) -> str | None:
+    """The user name a Zenoh config logs in with (`transport/auth/usrpwd/user`), or None."""
+    user = json.loads(conf.get_json("transport/auth/usrpwd/user"))
+    return user if isinstance(user, str) and user else None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

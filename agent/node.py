@@ -146,6 +146,7 @@ class AgentNode:
             return
         self.phase = Phase.STOPPED
         self.reason, self.exit_code = reason, code
+        self._drop_log.flush()
         _LOG.info("stopping: %s", reason)
         self.stopped.set()
         if self.on_stop is not None:

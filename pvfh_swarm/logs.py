@@ -27,8 +27,8 @@ def configure(tag: str, level: str = "info") -> None:
 class RateLimitedLog:
     """Log lines of one kind, at most `burst` per `interval_s`; the others are counted, not written.
 
-    The first line after a window that suppressed some says how many were left out, so that a
-    flood of hostile payloads costs one line per interval, not one per payload.
+    The first line after a window that suppressed some (or `flush`, at the end) says how many
+    were left out, so that a flood of hostile payloads costs a few lines an interval, not one a payload.
 
     Args:
         logger: Where the lines go.
@@ -58,14 +58,19 @@ class RateLimitedLog:
         """Write `msg % args` unless `burst` lines were written in this interval already."""
         now = self.clock()
         if now >= self._window_end_s:
-            if self._suppressed:
-                self.logger.log(
-                    self.level, "(%d more lines like the last were left out in %g s)", self._suppressed, self.interval_s
-                )
-            self._window_end_s, self._written, self._suppressed = now + self.interval_s, 0, 0
+            self.flush()
+            self._window_end_s, self._written = now + self.interval_s, 0
         if self._written < self.burst:
             self._written += 1
             self.logger.log(self.level, msg, *args)
         else:
             self._suppressed += 1
             self.suppressed_total += 1
+
+    def flush(self) -> None:
+        """Write the count of the lines left out since the last line, if any (at the end of an interval, or a run)."""
+        if self._suppressed:
+            self.logger.log(
+                self.level, "(%d more lines like the last were left out in %g s)", self._suppressed, self.interval_s
+            )
+            self._suppressed = 0

@@ -164,3 +164,46 @@ def test_an_agent_joins_a_run_with_nothing_but_the_environment(tmp_path: Path) -
     row = json.loads(out.decode().strip().splitlines()[-1])
     assert (row["failed"], row["steps_run"], row["missed_deadlines"]) == (None, 3, 0)
     assert f"joined run {run_id}" in agent_err.decode()
+
+
+def test_an_infinite_connect_timeout_means_forever() -> None:
+    from pvfh_swarm.agent.cli import FOREVER_S, connect_timeout_ms
+
+    assert [connect_timeout_ms(s) for s in (0.0, 5.0, 0.0004, FOREVER_S * 0.999)] == [0, 5000, 0, 999_000_000_000]
+    assert [connect_timeout_ms(s) for s in (float("inf"), 1e300, FOREVER_S)] == [-1, -1, -1]
+
+
+@pytest.mark.usefixtures("no_leftover_processes")
+@pytest.mark.timeout(200)
+@pytest.mark.parametrize("timeout", ["inf", "1e300"])
+def test_agents_with_a_connect_timeout_of_inf_wait_for_the_world_and_join(timeout: str) -> None:
+    """`--connect-timeout inf` (which the help says retries forever) and 1e300 (capped to forever).
+
+    Before: inf raised OverflowError and 1e300 a Zenoh traceback, before any session opened.
+    """
+    endpoint, run_id = f"tcp/127.0.0.1:{free_tcp_port()}", "forever"
+    base = {k: v for k, v in os.environ.items() if not k.startswith("PVFH_")}
+    agent_argv = [*command("pvfh-agent"), "--connect", endpoint, "--run-id", run_id, "--connect-timeout", timeout]
+    agents = [
+        subprocess.Popen([*agent_argv, "--id", str(r)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=base)
+        for r in range(2)
+    ]
+    world_argv = [sys.executable, "-m", "pvfh_swarm.world.cli", "--run-id", run_id, "--robots", "2"]
+    world_argv += ["--max-steps", "3", "--listen", endpoint]
+    world = None
+    try:
+        with pytest.raises(subprocess.TimeoutExpired):
+            agents[0].wait(timeout=2.0)  # no router yet: still trying, no traceback
+        assert agents[1].poll() is None
+        world = subprocess.Popen(world_argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=base)
+        out, err = world.communicate(timeout=120)
+        agent_errs = [a.communicate(timeout=60)[1].decode() for a in agents]
+    finally:
+        for p in [*agents, *([world] if world is not None else [])]:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert world.returncode == 0, err.decode()[-3000:]
+    assert json.loads(out.decode().strip().splitlines()[-1])["steps_run"] == 3
+    for a, text in zip(agents, agent_errs, strict=True):
+        assert a.returncode == 0 and "Traceback" not in text and f"joined run {run_id}" in text, text[-2000:]

@@ -3,10 +3,18 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 
 import pytest
 
+from pvfh_swarm.agent.node import AgentNode
+from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.logs import RateLimitedLog
+from pvfh_swarm.protocol import codec, keys
+from pvfh_swarm.protocol.transports.memory import InMemoryNetwork
+from pvfh_swarm.world.node import WorldNode
+
+FLOOD = 5000
 
 
 def test_a_flood_is_a_burst_an_interval_and_a_count_of_the_rest(caplog: pytest.LogCaptureFixture) -> None:
@@ -31,3 +39,43 @@ def test_a_flood_is_a_burst_an_interval_and_a_count_of_the_rest(caplog: pytest.L
     ]
     assert all(r.levelno == logging.WARNING for r in caplog.records)
     assert log.suppressed_total == 998
+
+
+def test_a_garbage_flood_on_a_run_is_a_burst_of_lines_and_a_count(
+    caplog: pytest.LogCaptureFixture, make_config: Callable[..., RunConfig]
+) -> None:
+    """Garbage on a robot's feedback key and the world's command keys, 5000 payloads each, in a real run.
+
+    Before, every payload was one log line (22 MB of log text in 6 s over Zenoh); now each node writes
+    at most a burst an interval and, at its end, one line counting the rest. The run is unchanged.
+    """
+    config = make_config("sim2", robots=2, max_steps=10, seed=3)
+    net = InMemoryNetwork(virtual_time=True)
+    world_bus, hostile = net.bus(), net.bus()
+    world = WorldNode(world_bus, config)
+    buses = [net.bus() for _ in range(config.robots)]
+    agents = [AgentNode(bus, config.run_id, r, on_stop=bus.close) for r, bus in enumerate(buses)]
+    flooded: list[int] = []
+
+    def flood(_key: str, payload: bytes) -> None:
+        if not flooded:
+            flooded.append(codec.TICK.decode(payload).step)
+            for _ in range(FLOOD):
+                hostile.publish(keys.contact(config.run_id, 0), b"\xc1garbage")
+                hostile.publish(keys.command(config.run_id, 1), b"\xc1garbage")
+
+    hostile.subscribe(keys.tick(config.run_id), flood)
+    with caplog.at_level(logging.INFO, logger="pvfh_swarm"):
+        world.open()
+        for agent in agents:
+            agent.start()
+        net.run(until=lambda: world.done.is_set() and all(a.stopped.is_set() for a in agents), max_virtual_s=60)
+    assert world.result is not None and world.result.steps_run == 10 and not world.result.robots_lost
+    assert flooded and world.dropped == FLOOD
+    for logger, level in (("pvfh_swarm.world", logging.WARNING), ("pvfh_swarm.agent", logging.INFO)):
+        lines = [r for r in caplog.records if r.name == logger and "dropped message" in r.getMessage()]
+        counts = [r.getMessage() for r in caplog.records if r.name == logger and "were left out" in r.getMessage()]
+        assert len(lines) == 10 and all(r.levelno == level for r in lines), logger
+        assert counts == [f"({FLOOD - 10} more lines like the last were left out in 10 s)"], logger
+    for bus in [*buses, world_bus, hostile]:
+        bus.close()

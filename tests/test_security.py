@@ -439,25 +439,37 @@ def test_agent_process_with_wrong_password_cannot_join(tmp_path: Path) -> None:
         procs.append(start(agent_argv(0, endpoint, bad, "--connect-timeout", "1")))  # refused: no retry helps
         _, err = procs[1].communicate(timeout=30)
         assert procs[1].returncode == 2 and "cannot connect" in err
+        # Zenoh's own message is "Timeout!": the agent says which user tried and that it may have been refused.
+        assert "as user robot0 (no router answered, or it refused the password)" in err, err
         assert procs[0].poll() is None  # the world still waits
     finally:
         stop_all(procs)
 
 
 def test_agent_process_impersonating_another_robot_never_joins(tmp_path: Path) -> None:
-    """Robot 0's credentials with `--id 1`: the world never sees robot 1; robot 0's own agent joins."""
+    """Robot 0's credentials with `--id 1`: the world never sees robot 1; robot 0's own agent joins.
+
+    The impostor says why and exits 2 before it opens a session (before, it joined a session whose
+    every message the router dropped, and exited 1 after ~89 s with no reason, past its --join-timeout).
+    """
     argv, creds, endpoint = secure_world(tmp_path, 2, "--join-timeout", "3", "--max-steps", "5")
     robot0_conf = creds.client_config_file("robot0")
     procs = [start(argv)]
     try:
         wait_line(procs[0], "waiting for robots")
-        procs.append(start(agent_argv(1, endpoint, robot0_conf)))  # the impostor
+        procs.append(start(agent_argv(1, endpoint, robot0_conf, "--join-timeout", "2")))  # the impostor
         procs.append(start(agent_argv(0, endpoint, robot0_conf)))
         _, err = procs[0].communicate(timeout=40)
         assert procs[0].returncode == 1, err
         assert "robot 0 joined" in err
         assert "robot 1 joined" not in err
         assert "robots [1] did not join" in err
+        _, impostor = procs[1].communicate(timeout=10)
+        assert procs[1].returncode == 2, impostor
+        assert impostor.strip().splitlines() == [
+            "error: --id 1 with the credentials of user 'robot0': a secure world lets only user 'robot1' run "
+            "robot 1 (give that robot's --user/--password-file or --config)"
+        ]
     finally:
         stop_all(procs)
 

@@ -57,6 +57,10 @@ class Intake:
         """A step was resolved: up to `MAX_DROP_EVENTS_PER_STEP` events again."""
         self.drops_this_step = 0
 
+    def flush(self) -> None:
+        """Log how many drop lines were left out since the last one (the run is over)."""
+        self._log.flush()
+
     def drop(self, key: str, reason: str, step: int) -> None:
         """Count, log and publish a refused message (`step`: the world's current step)."""
         self.dropped += 1

@@ -430,6 +430,7 @@ class WorldNode:
         self.bus.publish(keys.world_event(self.run), end)  # the log's, and every observer's
         self.bus.publish(keys.world_end(self.run), end)  # the agents': they listen to nothing else of the world's
         _LOG.info("%s at step %d%s", name, engine.step, f": {failed}" if failed else "")
+        self._intake.flush()
         if self._token is not None:
             self._token.close()  # the agents stop once the world's token is gone (a bus event alone can be forged)
         self.done.set()
