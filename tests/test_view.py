@@ -437,3 +437,49 @@ def test_the_server_speaks_the_sdk_subprotocol_only() -> None:
             both.close()
         with pytest.raises(InvalidStatus):
             FoxgloveClient.open(view.ws_url, ("foxglove.websocket.v1",))
+
+
+@pytest.mark.usefixtures("no_leftover_processes")
+@pytest.mark.timeout(180)
+def test_clients_that_never_read_do_not_hold_the_orchestrators_exit(tmp_path: Path) -> None:
+    """A WebSocket client that subscribes and never reads, and one that connects and never finishes its handshake.
+
+    Before, the second held `pvfh-orchestrate --view` past its result line for as long as it stayed
+    connected (foxglove-sdk's stop waits for every connection): now the command exits within its
+    linger (1 s) and the stop's half second; the clients are still connected then.
+    """
+    import socket
+
+    from websockets.sync.client import connect
+
+    port = free_tcp_port()
+    argv = [sys.executable, "-m", "pvfh_swarm.orchestrator.cli", "--inproc", "--scenario", "sim2", "--robots", "4"]
+    argv += ["--max-steps", "30", "--view", str(port), "--out", str(tmp_path), "--json", "--no-progress"]
+    proc = Proc(argv)
+    try:
+        proc.url()
+        sock = socket.socket()
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # the kernel holds little for it
+        sock.connect(("127.0.0.1", port))
+        with (
+            socket.create_connection(("127.0.0.1", port), timeout=10) as mute,  # never sends its upgrade request
+            # max_queue=1: the client's own reader stops after one frame (websockets' backpressure)
+            connect(f"ws://127.0.0.1:{port}", sock=sock, subprotocols=[SUBPROTOCOL], max_queue=1) as ws,  # type: ignore[list-item]
+        ):
+            advertised = json.loads(ws.recv(timeout=10))
+            while advertised.get("op") != "advertise":
+                advertised = json.loads(ws.recv(timeout=10))
+            subs = [{"id": i, "channelId": ch["id"]} for i, ch in enumerate(advertised["channels"])]
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))  # the run starts: --view-wait is over
+            assert proc.proc.stdout is not None
+            line = proc.proc.stdout.readline()  # the result line
+            result_at = time.monotonic()
+            assert json.loads(line)["steps_run"] == 30, line
+            code = proc.proc.wait(timeout=60)
+            exit_s = time.monotonic() - result_at
+            assert code == 0, "".join(proc.lines)
+            assert exit_s < 10.0, exit_s  # linger 1 s + stop 0.5 s, room for a loaded machine; before: never
+            mute.settimeout(5)
+            assert mute.recv(1) == b""  # the server's end closed by its exit, while this client stayed
+    finally:
+        proc.stop()

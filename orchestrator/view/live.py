@@ -49,6 +49,9 @@ FRAME_PERIOD_S = 1 / 60
 over the interpreter lock at every step (Foxglove redraws at about this rate anyway)."""
 DEFAULT_LINGER_S = 1.0
 """How long `close` waits for subscribed clients to receive the last frames and leave."""
+STOP_TIMEOUT_S = 0.5
+"""How long stopping the server may take past the linger (a client that never finished connecting
+holds foxglove-sdk's stop: the process exits without it)."""
 QUEUE_MAX = 1 << 18
 """Most messages waiting for the worker; past this, new ones are dropped (counted)."""
 SERVER_NAME = "pvfh-swarm"
@@ -130,6 +133,10 @@ class FoxgloveServer:
             for spec in CHANNELS
         }
         self.sdk = fox
+        self._stop_lock = threading.Lock()
+        self._stopper: threading.Thread | None = None
+        self.stuck_stops = 0
+        """Stops that did not complete within their timeout (a client stuck in its handshake)."""
 
     @property
     def port(self) -> int:
@@ -162,9 +169,23 @@ class FoxgloveServer:
         for frame in frames:
             self._channels[frame.topic].log(frame.payload(), log_time=frame.log_time_ns)
 
-    def stop(self) -> None:
-        """Stop the server (idempotent)."""
-        self._server.stop()
+    def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> bool:
+        """Stop the server (idempotent), waiting at most `timeout_s`; whether it has stopped.
+
+        foxglove-sdk's stop waits for every connection, and has no handshake timeout: a
+        client that connected and never sent (or never finished) its WebSocket upgrade
+        holds it until that client goes. So the stop runs on a daemon thread and the caller
+        goes on after `timeout_s`, counted in `stuck_stops`: the process exits past it.
+        """
+        with self._stop_lock:
+            if self._stopper is None:
+                self._stopper = threading.Thread(target=self._server.stop, name="pvfh-view-stop", daemon=True)
+                self._stopper.start()
+        self._stopper.join(max(0.0, timeout_s))
+        stopped = not self._stopper.is_alive()
+        if not stopped:
+            self.stuck_stops += 1
+        return stopped
 
 
 class Subscriptions:
@@ -319,7 +340,9 @@ class LiveView(Served):
     def close(self, linger_s: float = DEFAULT_LINGER_S) -> None:
         """Show what is still queued, give subscribed clients `linger_s` to leave, stop the server.
 
-        Idempotent.
+        Idempotent. Returns within `linger_s` + `STOP_TIMEOUT_S` of the last frame, whatever the
+        clients do: one that never reads loses its oldest frames (foxglove-sdk's bounded
+        per-client queue, `backlog`), one that never finished connecting is left to the exit.
         """
         if self._closed:
             return
