@@ -1,4 +1,4 @@
-"""Where the CPU goes, by process role: ours against `../shared/bench/skeleton.py`, side by side.
+"""Where the CPU goes, by process role: ours against `bench/skeleton.py`, side by side.
 
     python bench/bench_cpu.py [--robots 10] [--steps 1000] [--repeats 2] [--json]
 

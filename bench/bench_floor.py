@@ -1,4 +1,4 @@
-"""The runtime against the floor of its own architecture, side by side: `../shared/bench/skeleton.py`.
+"""The runtime against the floor of its own architecture, side by side: `bench/skeleton.py`.
 
     python bench/bench_floor.py [--robots 10,100] [--steps 300] [--repeats 3] [--json]
 
@@ -30,7 +30,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-SKELETON = ROOT.parent / "shared" / "bench" / "skeleton.py"
+SKELETON = HERE / "skeleton.py"
 
 
 def bytecode_env() -> dict[str, str]:

@@ -3,7 +3,7 @@
     python bench/run_all.py [--json] [--quick]
 
 Each script measures against its own baseline in the same run: distributed
-throughput and join against `../shared/bench/skeleton.py` (the floor of the
+throughput and join against `bench/skeleton.py` (the floor of the
 architecture, runs alternating), the logged in-process run against the bare
 mcap Writer, the engine against its own step count. `--quick` shrinks every
 run (its figures are indicative only). Keys (issue 9's targets in brackets):

@@ -244,6 +244,48 @@ def test_the_example_in_docs_plugins_is_a_valid_plugin() -> None:
     assert move.avoid and 0.0 <= move.heading_rad < 2 * math.pi
 
 
+def _blocks(text: str, lang: str) -> list[str]:
+    return [b.split("```", 1)[0] for b in text.split(f"```{lang}\n")[1:]]
+
+
+@pytest.mark.timeout(300)
+def test_the_package_in_docs_plugins_installs_and_runs_as_written(tmp_path: Path) -> None:
+    """The doc's module and pyproject.toml, as written, in a folder: it builds, installs and runs by name.
+
+    Before, the snippet had no version and no [build-system] ("`project` must contain ['version']").
+    Installed into a folder of its own (`--target`), not this environment; the doc's `pip install -e`
+    is checked for its folder.
+    """
+    text = (Path(__file__).resolve().parents[1] / "docs" / "PLUGINS.md").read_text()
+    module = _blocks(text, "python")[0]
+    pyproject = next(b for b in _blocks(text, "toml") if "[build-system]" in b)
+    install, command = next(b for b in _blocks(text, "bash") if "my-turn-policy/" in b).strip().splitlines()
+    assert install.split("#")[0].split() == ["pip", "install", "-e", "my-turn-policy/"]
+    project = tmp_path / "my-turn-policy"
+    project.mkdir()
+    (project / "pyproject.toml").write_text(pyproject)
+    (project / "my_turn_policy.py").write_text(module)
+    site = tmp_path / "site"
+    pip = [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--target", str(site)]
+    done = subprocess.run([*pip, str(project)], capture_output=True, text=True, timeout=300, check=False)
+    assert done.returncode == 0, done.stderr[-3000:]
+    argv = command.split("#")[0].split()
+    assert argv[0] == "pvfh-orchestrate"
+    exe = Path(sys.executable).with_name("pvfh-orchestrate")
+    argv = [
+        str(exe) if exe.exists() else sys.executable,
+        *([] if exe.exists() else ["-m", "pvfh_swarm.orchestrator.cli"]),
+    ]
+    argv += [*command.split("#")[0].split()[1:], "--json"]
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=240, cwd=tmp_path, env=env, check=False)
+    assert done.returncode == 0, done.stderr[-3000:]
+    row = json.loads(done.stdout.strip().splitlines()[-1])
+    assert (
+        row["policy"] == "turn" and row["failed"] is None and (tmp_path / row["log"]).is_file()
+    )  # runs/ of its folder
+
+
 # ------------------------------------------------------------------ runs everywhere a built-in runs
 
 
