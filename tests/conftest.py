@@ -33,15 +33,20 @@ def _example_installed() -> bool:
     return bool(info.get("dir_info", {}).get("editable")) and info.get("url") == EXAMPLE_PLUGIN.as_uri()
 
 
+_INSTALLED_HERE: list[bool] = []
+"""True once `pytest_configure` installed the example: `pytest_unconfigure` uninstalls it again."""
+
+
 def pytest_configure(config: pytest.Config) -> None:
     """Install examples/policy-plugin into the test environment, editable, unless it is there already.
 
     Before collection, so that the policy contract tests parametrise over it. Offline: no
-    dependencies and no build isolation (setuptools comes with the test extra).
+    dependencies and no build isolation (setuptools comes with the test extra). Installed
+    here, it is uninstalled at the end of the session (`pytest_unconfigure`): the suite leaves
+    the environment's packages as it found them.
     """
-    del config
-    if _example_installed():
-        return
+    if hasattr(config, "workerinput") or _example_installed():
+        return  # a pytest-xdist worker: the controller installs and uninstalls
     argv = [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "-e"]
     done = subprocess.run([*argv, str(EXAMPLE_PLUGIN)], capture_output=True, text=True, timeout=300, check=False)
     if done.returncode != 0:
@@ -55,6 +60,19 @@ def pytest_configure(config: pytest.Config) -> None:
                     sys.path.append(line.strip())
     importlib.invalidate_caches()
     assert _example_installed(), f"could not install {EXAMPLE_PLUGIN}"
+    _INSTALLED_HERE.append(True)
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    """Uninstall the example plugin if this session installed it."""
+    del config
+    if not _INSTALLED_HERE:
+        return
+    _INSTALLED_HERE.clear()
+    argv = [sys.executable, "-m", "pip", "uninstall", "-q", "-y", EXAMPLE_DIST]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=300, check=False)
+    if done.returncode != 0:
+        sys.stderr.write(f"could not uninstall {EXAMPLE_DIST} after the tests:\n{done.stderr[-3000:]}\n")
 
 
 def child_pids() -> set[int]:
