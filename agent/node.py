@@ -183,7 +183,9 @@ class AgentNode:
                 why = f"robot {self.robot} is not one of run {self.run!r}'s robots 0..{config.robots - 1}"
                 self._stop(why, EXIT_NOT_JOINED)
                 return
-            self.brain = RobotBrain(self.robot, self.policy or config.policy, scenario_of(config), config.seed)
+            group = config.group_of(self.robot)  # in a mixed run, its group's policy and overrides
+            policy = self.policy or config.policy_of(self.robot)
+            self.brain = RobotBrain(self.robot, policy, scenario_of(config, group=group), config.seed)
         except (ConfigError, ValueError) as exc:
             self._stop(f"run {self.run!r}: unusable RunInfo: {exc}", EXIT_NOT_JOINED)
             return

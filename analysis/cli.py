@@ -24,6 +24,7 @@ from rich.console import Console
 from pvfh_swarm import commands, logs
 from pvfh_swarm.analysis.errors import FIGURES, PARQUET, STATISTICS, UsageError, require_analysis_extra
 from pvfh_swarm.analysis.export import (
+    markdown_groups,
     markdown_pairwise,
     markdown_runs,
     markdown_table,
@@ -148,7 +149,7 @@ def write_tables(
 ) -> list[Path]:
     """Write the Markdown, CSV and JSON tables into `out` (created); return the files."""
     out.mkdir(parents=True, exist_ok=True)
-    pair_md, runs_md = markdown_pairwise(tests), markdown_runs(dataset.runs)
+    pair_md, runs_md, groups_md = markdown_pairwise(tests), markdown_runs(dataset.runs), markdown_groups(dataset.runs)
     texts = {
         "table.md": (
             "# Summary (steps over successful runs; std with ddof = 1; 95% percentile bootstrap CI; "
@@ -156,6 +157,7 @@ def write_tables(
             + markdown_table(summary)
             + "\n## Pairwise tests (two-sided Mann-Whitney U on steps; Fisher exact on successes)\n\n"
             + pair_md
+            + ("\n## Groups of mixed runs (robots that reached the goal area)\n\n" + groups_md if groups_md else "")
             + "\n## Runs\n\n"
             + runs_md
             + _skipped_md(dataset)
@@ -166,6 +168,7 @@ def write_tables(
         "pairwise.json": to_json(tests),
         "runs.md": runs_md,
         "runs.csv": runs_csv(dataset.runs),
+        **({"groups.md": groups_md} if groups_md else {}),
     }
     files = []
     for name, text in texts.items():
@@ -201,6 +204,9 @@ def main_command(
         console.print(f"error: {exc}", markup=False, highlight=False)
         raise typer.Exit(2) from None
     print(markdown_table(result.summary), end="")
+    groups_md = markdown_groups(result.dataset.runs)
+    if groups_md:
+        print("\n" + groups_md, end="")
     failed = sum(r.failed for r in result.dataset.runs)
     console.print(
         f"{len(result.dataset.runs)} runs ({failed} failed), {len(result.dataset.skipped)} skipped; "

@@ -85,6 +85,44 @@ def markdown_runs(runs: Sequence[RunRow]) -> str:
     return head + "\n".join(lines) + "\n"
 
 
+def markdown_groups(runs: Sequence[RunRow]) -> str:
+    """Mixed runs split by group: per (scenario, policy map, variant, group), its robots and how many
+    reached the goal area over the finished runs, and their median step ("-" in a coverage run:
+    coverage is the swarm's); "" if no run is mixed."""
+    cells: dict[tuple[str, str, str, str, str], list[tuple[int, list[int]]]] = {}
+    coverage = {(r.scenario, r.policy, r.variant) for r in runs if r.measure == "coverage"}
+    for r in runs:
+        if r.failed:
+            continue
+        for g in r.groups:
+            got = [r.robot_steps[i] for i in g.ids if i in r.robot_steps]
+            cells.setdefault((r.scenario, r.policy, r.variant, g.name, g.policy), []).append((len(g.ids), got))
+    if not cells:
+        return ""
+    head = (
+        "| scenario | policy map | variant | group | policy | runs | robots reached | median step |\n"
+        "| --- | --- | --- | --- | --- | ---: | ---: | ---: |\n"
+    )
+    lines = []
+    for (scenario, label, variant, name, policy), parts in sorted(cells.items()):
+        steps = sorted(s for _, got in parts for s in got)
+        total = sum(n for n, _ in parts)
+        reached, median = f"{len(steps)}/{total}", _fmt(_median(steps), 1)
+        if (scenario, label, variant) in coverage:
+            reached, median = "-", "-"
+        lines.append(
+            f"| {scenario} | {label} | {variant or '-'} | {name} | {policy} | {len(parts)} | {reached} | {median} |"
+        )
+    return head + "\n".join(lines) + "\n"
+
+
+def _median(values: Sequence[int]) -> float | None:
+    if not values:
+        return None
+    mid = len(values) // 2
+    return float(values[mid]) if len(values) % 2 else (values[mid - 1] + values[mid]) / 2.0
+
+
 SUMMARY_CSV_COLUMNS = (
     "scenario",
     "policy",
@@ -133,6 +171,7 @@ def runs_csv(runs: Sequence[RunRow]) -> str:
         d = dataclasses.asdict(r)
         d["robot_steps"] = json.dumps({str(k): v for k, v in r.robot_steps.items()})
         d["overrides"] = json.dumps(list(r.overrides))
+        d["groups"] = json.dumps([{"name": g.name, "ids": list(g.ids), "policy": g.policy} for g in r.groups])
         w.writerow(["" if d[c] is None else d[c] for c in cols])
     return buf.getvalue()
 

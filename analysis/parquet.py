@@ -5,6 +5,11 @@ the column types do not depend on the data (a folder whose runs all succeeded
 still has a nullable ``failure`` string column); readable by polars, pandas,
 DuckDB, Spark. ``steps.parquet``'s ``run`` column is ``runs.parquet``'s ``run``.
 
+Mixed swarms: ``steps.parquet``'s ``group`` column is each row's robot's group
+(the policy's name in a run of one policy), so every per-robot measure splits
+by group; ``runs.parquet``'s ``groups`` column lists a mixed run's groups with
+their robots and how many of them reached the goal area (empty for one policy).
+
 Callers that know more about each run than its log (a sweep's spec name, one
 value per grid key) pass it as `extra_columns`: one column per name, one value
 per run, appended after the log's own columns.
@@ -19,6 +24,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -55,6 +61,19 @@ RUNS_SCHEMA = pa.schema(
         ("truncated", pa.bool_()),
         ("bad_payloads", pa.int64()),
         ("path", pa.string()),
+        (
+            "groups",
+            pa.list_(
+                pa.struct(
+                    [
+                        ("group", pa.string()),
+                        ("policy", pa.string()),
+                        ("ids", pa.list_(pa.int64())),
+                        ("robots_reached", pa.int64()),
+                    ]
+                )
+            ),
+        ),
     ]
 )
 """One row per run (`RunRow`); ``robots_reached`` is ``len(robot_steps)``."""
@@ -73,12 +92,14 @@ STEPS_SCHEMA = pa.schema(
         ("contact_y_m", pa.float64()),
         ("d_star_m", pa.float64()),
         ("coverage", pa.float64()),
+        ("group", pa.string()),
     ]
 )
 """The long table (`LongTable`), one row per (run, step, robot)."""
 
 
 def _run_values(r: RunRow) -> dict[str, Any]:
+    reached = set(r.robot_steps)
     return {
         "run": r.run,
         "run_id": r.run_id,
@@ -105,6 +126,10 @@ def _run_values(r: RunRow) -> dict[str, Any]:
         "truncated": r.truncated,
         "bad_payloads": r.bad_payloads,
         "path": r.path,
+        "groups": [
+            {"group": g.name, "policy": g.policy, "ids": list(g.ids), "robots_reached": len(set(g.ids) & reached)}
+            for g in r.groups
+        ],
     }
 
 
@@ -126,10 +151,25 @@ def runs_table(runs: Sequence[RunRow], extra_columns: Mapping[str, Sequence[Any]
     return table
 
 
-def steps_table(steps: LongTable) -> pa.Table:
-    """The long table as an Arrow table under `STEPS_SCHEMA`."""
-    columns = steps.columns()
+def steps_table(steps: LongTable, runs: Sequence[RunRow] = ()) -> pa.Table:
+    """The long table as an Arrow table under `STEPS_SCHEMA` (`runs`: its runs, for the ``group`` column)."""
+    columns: dict[str, Any] = dict(steps.columns())
+    columns["group"] = _group_column(steps, runs)
     return pa.table({f.name: pa.array(columns[f.name], type=f.type) for f in STEPS_SCHEMA}, schema=STEPS_SCHEMA)
+
+
+def _group_column(steps: LongTable, runs: Sequence[RunRow]) -> Any:
+    """Each row's robot's group (`RunRow.group_names`); null for a run not in `runs`."""
+    out = np.full(len(steps), None, dtype=object)
+    for r in runs:
+        names = np.asarray(r.group_names(), dtype=object)
+        lo, hi = np.searchsorted(steps.run, [r.run, r.run + 1])
+        robot = steps.robot[lo:hi]
+        known = (robot >= 0) & (robot < len(names))
+        part = names[np.clip(robot, 0, len(names) - 1)]
+        part[~known] = None
+        out[lo:hi] = part
+    return out
 
 
 def _write(table: pa.Table, path: Path) -> Path:
@@ -163,4 +203,4 @@ def write_parquet(
     """
     out.mkdir(parents=True, exist_ok=True)
     runs_arrow = runs_table(runs, extra_columns)
-    return _write(runs_arrow, out / RUNS_PARQUET), _write(steps_table(steps), out / STEPS_PARQUET)
+    return _write(runs_arrow, out / RUNS_PARQUET), _write(steps_table(steps, runs), out / STEPS_PARQUET)

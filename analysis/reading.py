@@ -323,6 +323,7 @@ def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenari
         truncated=log.truncated,
         bad_payloads=scan.bad,
         error=log.error,
+        groups=meta.config.mix,
     )
     return row, table, scenario
 

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from pvfh_swarm.config.groups import Group
 from pvfh_swarm.config.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -68,6 +69,7 @@ class RunRow:
         truncated: The log was cut short and salvaged.
         bad_payloads: Messages that did not decode (skipped).
         error: The reader's note on a truncated log, or None.
+        groups: A mixed run's groups (its record's `groups`; `policy` is then their label), () for one policy.
     """
 
     run: int
@@ -94,6 +96,16 @@ class RunRow:
     truncated: bool
     bad_payloads: int
     error: str | None = None
+    groups: tuple[Group, ...] = ()
+
+    def group_names(self) -> list[str]:
+        """Each robot's group name, by id (the policy's name in a run of one policy)."""
+        names = [self.policy] * self.robots
+        for g in self.groups:
+            for i in g.ids:
+                if i < self.robots:
+                    names[i] = g.name
+        return names
 
     @property
     def failed(self) -> bool:

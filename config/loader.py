@@ -43,7 +43,8 @@ from pvfh_swarm.config.scenario import (
 )
 
 if TYPE_CHECKING:
-    from pvfh_swarm.config.record import Override
+    from pvfh_swarm.config.groups import Group
+    from pvfh_swarm.config.overrides import Override
 
 SHIPPED = ("sec3", "sim1", "sim2")
 """The scenarios shipped with the package (`config/scenarios/<name>.toml`)."""
@@ -139,7 +140,7 @@ def _section(cls: type[T], data: dict[str, Any], key: str, where: Where) -> T:
 
 
 TOP_KEYS = ("name", "description", "robots", "max_steps", "measure")
-SECTIONS = ("field", "coverage", "centre", "goal", "start", "walk", "obstacles")
+SECTIONS = ("field", "coverage", "centre", "goal", "start", "walk", "obstacles", "groups")
 
 
 def parse_scenario(
@@ -195,12 +196,26 @@ def parse_scenario(
         walk=_section(WalkConfig, data, "walk", where),
         obstacles=tuple(_obstacle(t, where.child("obstacles").child(i)) for i, t in enumerate(raw_obstacles)),
         policy_params=validate_policy_tables(data, where, plugins),
+        groups=() if foreign_tables else _groups(data),
         source=source,
         text=text,
     )
     _check_grid(scenario, where)
     check_placement(scenario, scenario.robots, where)
     return scenario
+
+
+def _groups(data: dict[str, Any]) -> tuple[Group, ...]:
+    """The ``[[groups]]`` tables (a group may set ``walk`` and the tables of built-in and installed policies)."""
+    from pvfh_swarm.config.groups import GROUP_KEYS, groups_from_tables
+    from pvfh_swarm.config.policies import plugin_sections, policy_sections
+
+    tables = data.get("groups")
+    if tables is None:
+        return ()
+    rows = tables if isinstance(tables, list) else []
+    named = {k for t in rows if isinstance(t, dict) for k in t if k not in GROUP_KEYS}
+    return groups_from_tables(tables, ("walk", *policy_sections(), *plugin_sections(named)))
 
 
 def _read_toml(text: str, source: str, overrides: Sequence[str | Override]) -> dict[str, Any]:
@@ -308,7 +323,7 @@ def apply_override(data: dict[str, Any], override: str | Override) -> None:
         ConfigError: not of the form section.key=value, a path through a non-table, or
             an index that is not one of the array's.
     """
-    from pvfh_swarm.config.record import Override
+    from pvfh_swarm.config.overrides import Override
 
     parsed = override if isinstance(override, Override) else Override.parse(override)
     item, parts, value = parsed.text, parsed.path, copy.deepcopy(parsed.value)

@@ -21,19 +21,31 @@ from __future__ import annotations
 
 import functools
 import math
-import tomllib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Annotated, Any
 
 import msgspec
-from msgspec import Meta, Struct
+from msgspec import UNSET, Meta, Struct, UnsetType
 
 from pvfh_swarm.config.faults import NO_FAULTS, FaultPlan
 from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.groups import Group, check_groups, group_of, parse_policy_map, policy_label
+from pvfh_swarm.config.overrides import Override, parse_overrides
 from pvfh_swarm.config.scenario import MAX_ROBOTS, MAX_STEPS, Scenario
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.messages import MAX_ITEMS, MAX_SCENARIO_CHARS, MAX_STR_CHARS, RUN_ID_FIELD_PATTERN, SEED_LIMIT
+
+__all__ = [
+    "Group",
+    "Override",
+    "RunConfig",
+    "decode_json",
+    "decode_msgpack",
+    "parse_overrides",
+    "read_config",
+    "scenario_of",
+]
 
 DEFAULT_STEP_DEADLINE_S = 2.0
 """How long the world waits for every live agent each step: long enough that a loaded 2-core machine never misses."""
@@ -43,61 +55,6 @@ MAX_STEP_PERIOD_S = 60.0
 """Longest pause between two steps."""
 MIN_STEP_DEADLINE_S = 0.01
 """Shortest step deadline."""
-
-OverrideValue = str | int | float | bool | list[Any] | dict[str, Any]
-"""A TOML value an override may set (no dates: they do not round-trip through JSON)."""
-
-
-class Override(Struct, frozen=True, forbid_unknown_fields=True):
-    """One scenario override, parsed once: the key's path, its typed value and the text it was given as.
-
-    Attributes:
-        key: The dotted path, e.g. ``pvfh.scope`` or ``obstacles.0.depth_m``.
-        value: The TOML value (a bare word is a string).
-        text: ``key=value`` as the user wrote it (labels and job names).
-    """
-
-    key: Annotated[str, Meta(min_length=1, max_length=MAX_STR_CHARS)]
-    value: OverrideValue
-    text: Annotated[str, Meta(max_length=MAX_STR_CHARS)]
-
-    @property
-    def path(self) -> list[str]:
-        """The key split at its dots."""
-        return [p.strip() for p in self.key.split(".")]
-
-    @classmethod
-    def parse(cls, item: str) -> Override:
-        """``section.key=value`` (value in TOML syntax; a bare word is a string) as an Override.
-
-        Raises:
-            ConfigError: naming the override.
-        """
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected section.key=value")
-        path, raw = item.split("=", 1)
-        parts = [p.strip() for p in path.strip().split(".")]
-        if not all(parts):
-            raise ConfigError(f"--set {item!r}: expected section.key=value")
-        if len(item) > MAX_STR_CHARS:
-            raise ConfigError(f"--set {item[:40]!r}...: an override of at most {MAX_STR_CHARS} characters expected")
-        try:
-            value: Any = tomllib.loads(f"v = {raw.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw.strip()
-        if not _plain(value):
-            raise ConfigError(f"--set {item!r}: dates and times are not scenario values")
-        return cls(".".join(parts), value, item.strip())
-
-
-def _plain(value: object) -> bool:
-    """Whether a TOML value is made of strings, numbers, booleans, arrays and tables only."""
-    if isinstance(value, list):
-        return all(_plain(v) for v in value)
-    if isinstance(value, dict):
-        return all(_plain(v) for v in value.values())
-    return isinstance(value, str | int | float | bool)
-
 
 RunId = Annotated[str, Meta(pattern=RUN_ID_FIELD_PATTERN)]
 Robots = Annotated[int, Meta(ge=1, le=MAX_ROBOTS)]
@@ -115,13 +72,16 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
         source: Where its text was read from (a label; never read again).
         scenario_toml: The scenario file's text.
         overrides: What is applied on top of it, in order, typed.
-        policy: The policy every agent runs.
+        policy: The policy every agent runs; in a mixed run, the groups' `policy_label` (``0-4=pvfh,5-9=stress``).
         seed: The run seed; robot i draws from the stream of (seed, i).
         robots: Number of robots (ids 0..robots-1).
         max_steps: Step cap.
         faults: Robots (and the world) lost on purpose.
         step_deadline_s: How long the world waits for every live agent each step.
         step_period_s: The least wall time between two steps (0: as fast as the robots answer).
+        groups: A mixed run's groups (`config.groups`), every robot in exactly one; unset for one
+            policy (left out of the record's JSON, so a run of one policy logs what it always did).
+            Read it as `mix`.
     """
 
     run_id: RunId
@@ -136,8 +96,10 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     faults: FaultPlan = NO_FAULTS
     step_deadline_s: Deadline = DEFAULT_STEP_DEADLINE_S
     step_period_s: Period = 0.0
+    groups: Annotated[tuple[Group, ...], Meta(max_length=MAX_ITEMS)] | UnsetType = UNSET
 
     def __post_init__(self) -> None:
+        check_groups(self.mix, self.robots)
         if self.seed >= SEED_LIMIT:
             raise ValueError(f"seed {self.seed}: expected an integer in [0, {SEED_LIMIT - 1}]")
         for value in (self.step_deadline_s, self.step_period_s):
@@ -151,13 +113,14 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
         *,
         run_id: str = "run",
         robots: int | None = None,
-        policy: str = "pvfh",
+        policy: str | None = None,
         seed: int = 1,
         max_steps: int | None = None,
         overrides: Mapping[str, Any] | Iterable[str] = (),
         faults: FaultPlan = NO_FAULTS,
         step_deadline_s: float = DEFAULT_STEP_DEADLINE_S,
         step_period_s: float = 0.0,
+        policy_map: str | None = None,
     ) -> RunConfig:
         """The record of a run of a shipped scenario (by name) or a scenario file (by path).
 
@@ -165,13 +128,16 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
             scenario: ``sec3``, ``sim1``, ``sim2`` or a path to a TOML file.
             run_id: The run id.
             robots: Number of robots (None: the scenario's).
-            policy: A built-in policy or an installed plugin's name.
+            policy: A built-in policy or an installed plugin's name, for every robot (None: ``pvfh``,
+                or the scenario's ``[[groups]]`` if it has them).
             seed: The run seed.
             max_steps: Step cap (None: the scenario's).
             overrides: ``{"walk.sigma_r_m": 6.0}`` or ``["walk.sigma_r_m=6.0"]``.
             faults: Robots lost on purpose.
             step_deadline_s: The world's step deadline.
             step_period_s: The least wall time between steps.
+            policy_map: ``0-4=pvfh,5-9=stress``: a policy per group of robots (instead of `policy`
+                and of the scenario's ``[[groups]]``).
 
         Raises:
             ConfigError: naming the flag, file, field or override that is wrong.
@@ -182,6 +148,7 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
         return cls.from_text(
             text, source, run_id=run_id, robots=robots, policy=policy, seed=seed, max_steps=max_steps,
             overrides=overrides, faults=faults, step_deadline_s=step_deadline_s, step_period_s=step_period_s,
+            policy_map=policy_map,
         )  # fmt: skip
 
     @classmethod
@@ -192,13 +159,14 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
         *,
         run_id: str = "run",
         robots: int | None = None,
-        policy: str = "pvfh",
+        policy: str | None = None,
         seed: int = 1,
         max_steps: int | None = None,
         overrides: Mapping[str, Any] | Iterable[str] = (),
         faults: FaultPlan = NO_FAULTS,
         step_deadline_s: float = DEFAULT_STEP_DEADLINE_S,
         step_period_s: float = 0.0,
+        policy_map: str | None = None,
     ) -> RunConfig:
         """`from_scenario` of scenario TOML `text` (`source` labels it in errors).
 
@@ -208,7 +176,9 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
         from pvfh_swarm.config.policies import check_policy_name
 
         keys.check_run_id(run_id)
-        check_policy_name(policy)
+        if policy is not None and policy_map is not None:
+            raise ConfigError("--policy and --policy-map: give one")
+        check_policy_name(policy or "pvfh")
         _check_args(seed, robots, max_steps, step_deadline_s, step_period_s)
         draft = cls(
             run_id=run_id,
@@ -216,7 +186,7 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
             source=source,
             scenario_toml=text,
             overrides=parse_overrides(overrides),
-            policy=policy,
+            policy=policy or "pvfh",
             seed=seed,
             robots=1 if robots is None else robots,
             max_steps=1 if max_steps is None else max_steps,
@@ -234,7 +204,32 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
         faults.check_robots(config.robots)
         if config.robots != base.robots:
             scenario_of(config)  # the robot count's placement
+        if policy_map is not None or (policy is None and base.groups):
+            given = parse_policy_map(policy_map) if policy_map is not None else base.groups
+            config = _mixed(config, given, "--policy-map" if policy_map is not None else "groups")
         return config
+
+    @property
+    def mix(self) -> tuple[Group, ...]:
+        """The run's groups, () for a run of one policy."""
+        return () if isinstance(self.groups, UnsetType) else self.groups
+
+    def group_of(self, robot: int) -> Group | None:
+        """`robot`'s group (None in a run of one policy)."""
+        return group_of(self.mix, robot)
+
+    def policy_of(self, robot: int) -> str:
+        """The policy `robot` runs."""
+        group = self.group_of(robot)
+        return self.policy if group is None else group.policy
+
+    def group_names(self) -> list[str]:
+        """Each robot's group name, by id (the policy's name in a run of one policy)."""
+        names = [self.policy] * self.robots
+        for g in self.mix:
+            for i in g.ids:
+                names[i] = g.name
+        return names
 
     def replace(self, **changes: Any) -> RunConfig:
         """A copy with `changes` (checked as a decoded record is)."""
@@ -252,6 +247,23 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     def to_msgpack(self) -> bytes:
         """The record as msgpack (the world's RunInfo)."""
         return msgspec.msgpack.encode(self)
+
+
+def _mixed(config: RunConfig, groups: tuple[Group, ...], label: str) -> RunConfig:
+    """`config` with `groups` checked and in force (one group without overrides: a run of its policy)."""
+    from pvfh_swarm.config.policies import check_policy_name
+
+    check_groups(groups, config.robots, label)
+    for g in groups:
+        check_policy_name(g.policy, label)
+        if g.overrides:
+            scenario_of(config, group=g)  # its overrides apply
+    if len(groups) == 1 and not groups[0].overrides:
+        return msgspec.structs.replace(config, policy=groups[0].policy)
+    label_text = policy_label(groups)
+    if len(label_text) > MAX_STR_CHARS:
+        raise ConfigError(f"{label}: {len(groups)} groups too many to name (at most {MAX_STR_CHARS} characters)")
+    return msgspec.structs.replace(config, policy=label_text, groups=groups)
 
 
 def _check_args(
@@ -272,36 +284,9 @@ def _check_args(
         raise ConfigError(f"--step-period {step_period_s}: expected seconds in [0, {MAX_STEP_PERIOD_S:g}]")
 
 
-def parse_overrides(overrides: Mapping[str, Any] | Iterable[str | Override]) -> tuple[Override, ...]:
-    """Overrides given as a mapping (``{"pvfh.scope": "always"}``) or as ``key=value`` texts, typed once.
-
-    Raises:
-        ConfigError: naming the override.
-    """
-    if isinstance(overrides, Mapping):
-        out = []
-        for key, value in overrides.items():
-            if not _plain(value) or not str(key).strip():
-                raise ConfigError(f"override {key!r}: a string, number, boolean, array or table expected")
-            out.append(Override(str(key).strip(), value, f"{str(key).strip()}={_toml(value)}"))
-        return tuple(out)
-    return tuple(o if isinstance(o, Override) else Override.parse(o) for o in overrides)
-
-
-def _toml(value: Any) -> str:
-    """`value` as TOML text (the label of an override given as a mapping)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return msgspec.json.encode(value).decode()
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + "}"
-    return repr(value)
-
-
-def scenario_of(config: RunConfig, foreign_tables: bool = False, sized: bool = True) -> Scenario:
+def scenario_of(
+    config: RunConfig, foreign_tables: bool = False, sized: bool = True, group: Group | None = None
+) -> Scenario:
     """The run's scenario: its text, the overrides, its robot count and its step cap.
 
     The one place a run's scenario is built, by the orchestrator, the world, every agent,
@@ -311,6 +296,7 @@ def scenario_of(config: RunConfig, foreign_tables: bool = False, sized: bool = T
         config: The run.
         foreign_tables: Leave out tables of policy plugins not installed here (reading a log).
         sized: Give it the run's robot count and step cap (False: the file's, with the overrides).
+        group: The scenario this group's robots decide with (its overrides applied after the run's).
 
     The same arguments give the same (frozen) Scenario object: the agents of an in-process
     run share one instead of each checking every robot's start again.
@@ -318,17 +304,22 @@ def scenario_of(config: RunConfig, foreign_tables: bool = False, sized: bool = T
     Raises:
         ConfigError: naming the field or override that is wrong.
     """
-    return _scenario_of(config, foreign_tables, sized)
+    try:
+        hash((config, group))
+    except TypeError:  # an override's value is an array or a table: not cached
+        return _scenario_of.__wrapped__(config, foreign_tables, sized, group)
+    return _scenario_of(config, foreign_tables, sized, group)
 
 
 @functools.lru_cache(maxsize=8)
-def _scenario_of(config: RunConfig, foreign_tables: bool, sized: bool) -> Scenario:
+def _scenario_of(config: RunConfig, foreign_tables: bool, sized: bool, group: Group | None) -> Scenario:
     import dataclasses
 
     from pvfh_swarm.config.fields import Where
     from pvfh_swarm.config.loader import check_placement, parse_scenario
 
-    s = parse_scenario(config.scenario_toml, config.source, config.overrides, foreign_tables=foreign_tables)
+    overrides = config.overrides if group is None else (*config.overrides, *group.overrides)
+    s = parse_scenario(config.scenario_toml, config.source, overrides, foreign_tables=foreign_tables)
     if not sized:
         return s
     if config.robots != s.robots:

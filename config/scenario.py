@@ -17,10 +17,13 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pvfh_swarm.config.fields import Range
 from pvfh_swarm.protocol.messages import MAX_ITEMS
+
+if TYPE_CHECKING:
+    from pvfh_swarm.config.groups import Group
 
 MAX_LENGTH_M = 100_000.0
 """Largest length any field takes (field sides, step lengths, radii): 100 km."""
@@ -254,6 +257,8 @@ class Scenario:
     walk: WalkConfig = WalkConfig()
     obstacles: tuple[Obstacle, ...] = ()
     policy_params: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
+    groups: tuple[Group, ...] = ()
+    """The ``[[groups]]`` tables: a policy per group of robots (the run record resolves them)."""
     source: str = "<string>"
     text: str = ""
     """The TOML text it was read from (logged as an attachment)."""

@@ -78,7 +78,8 @@ _Progress = Annotated[bool, typer.Option(help="Show a progress bar.")]
 @app.command()
 def orchestrate(
     robots: runflags.Robots = None,
-    policy: runflags.Policy = "pvfh",
+    policy: runflags.Policy = None,
+    policy_map: runflags.PolicyMap = None,
     scenario: runflags.Scenario = "sim2",
     seed: runflags.Seed = 1,
     runs: _Runs = 1,

@@ -46,7 +46,7 @@ class MemoryLauncher:
         """A fresh agent node for `robot` on a bus of its own."""
         bus = self.net.bus()
         self.buses.append(bus)
-        node = AgentNode(bus, self.spec.run_id, robot, self.spec.policy, on_stop=bus.close)  # as a process exits
+        node = AgentNode(bus, self.spec.run_id, robot, on_stop=bus.close)  # the run's policy; closes as a process exits
         self.agents[robot] = (bus, node)
         node.start()
 

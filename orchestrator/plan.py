@@ -41,7 +41,8 @@ class Flags:
 
     scenario: str = "sim2"
     robots: int | None = None
-    policy: str = "pvfh"
+    policy: str | None = None
+    policy_map: str | None = None
     seed: int = 1
     runs: int = 1
     max_steps: int | None = None
@@ -94,7 +95,8 @@ def prepare(flags: Flags) -> Plan:
     Raises:
         ValueError: naming the flag, file or field that is wrong (ConfigError and InvalidKey are ValueErrors).
     """
-    check_policy(flags.policy)
+    if flags.policy is not None:
+        check_policy(flags.policy)
     if not 1 <= flags.runs <= MAX_RUNS:
         raise ValueError(f"--runs {flags.runs}: expected 1..{MAX_RUNS}")
     if not isinstance(flags.seed, int) or not 0 <= flags.seed <= SEED_LIMIT - flags.runs:
@@ -105,8 +107,10 @@ def prepare(flags: Flags) -> Plan:
     base = runflags.run_config(
         scenario=flags.scenario, robots=flags.robots, policy=flags.policy, seed=flags.seed, max_steps=flags.max_steps,
         param=flags.param, kill=flags.kill, chaos=flags.chaos, respawn=flags.respawn,
-        step_deadline=flags.step_deadline, step_period=period,
+        step_deadline=flags.step_deadline, step_period=period, policy_map=flags.policy_map,
     )  # fmt: skip
+    for group in base.mix:
+        check_policy(group.policy, "--policy-map" if flags.policy_map is not None else f"groups ({group.name})")
     _check_runtime(flags, base)
     notes: list[str] = []
     secure = _secure(flags, notes)

@@ -1,7 +1,7 @@
 """The flags that define a run, declared once for every command that starts one.
 
 `pvfh-orchestrate` and `pvfh-world` take the same options for what a run is
-(scenario, robots, policy, seed, cap, overrides, faults, deadline, pace) and
+(scenario, robots, policy or policy map, seed, cap, overrides, faults, deadline, pace) and
 for how its router is secured; each is declared here, once, with its help
 and bounds, and `run_config` maps them onto the one run record (`RunConfig`).
 Everything is checked there: a value out of range is a `ConfigError` naming
@@ -22,8 +22,18 @@ from pvfh_swarm.config.record import DEFAULT_STEP_DEADLINE_S, RunConfig
 Scenario = Annotated[str, typer.Option(help="Shipped scenario name (sec3, sim1, sim2) or a TOML path.")]
 Robots = Annotated[int | None, typer.Option(help="Number of robots, ids 0..N-1 (default: the scenario's).")]
 Policy = Annotated[
-    str,
-    typer.Option(help=f"Obstacle-avoidance policy: {', '.join(BUILTIN_POLICIES)}, or an installed plugin's name."),
+    str | None,
+    typer.Option(
+        help=f"Obstacle-avoidance policy of every robot: {', '.join(BUILTIN_POLICIES)}, or an installed plugin's"
+        " name (default: pvfh, or the scenario's [[groups]])."
+    ),
+]
+PolicyMap = Annotated[
+    str | None,
+    typer.Option(
+        help="A mixed swarm: a policy per group of robots, IDS=POLICY,... e.g. 0-4=pvfh,5-9=stress"
+        " (every robot in one group; instead of --policy)."
+    ),
 ]
 Seed = Annotated[int, typer.Option(help="Run seed (with --runs, run k uses seed + k).")]
 MaxSteps = Annotated[int | None, typer.Option(help="Step cap (default: the scenario's).")]
@@ -80,7 +90,7 @@ def run_config(
     *,
     scenario: str,
     robots: int | None,
-    policy: str,
+    policy: str | None,
     seed: int,
     max_steps: int | None,
     param: list[str] | None,
@@ -90,6 +100,7 @@ def run_config(
     step_deadline: float = DEFAULT_STEP_DEADLINE_S,
     step_period: float | None = None,
     run_id: str = "run",
+    policy_map: str | None = None,
 ) -> RunConfig:
     """The run record of these flags, every one checked.
 
@@ -107,4 +118,5 @@ def run_config(
         faults=fault_plan(kill, chaos, respawn),
         step_deadline_s=step_deadline,
         step_period_s=0.0 if step_period is None else step_period,
+        policy_map=policy_map,
     )

@@ -65,7 +65,8 @@ def world(
     robots: runflags.Robots = None,
     seed: runflags.Seed = 1,
     max_steps: runflags.MaxSteps = None,
-    policy: runflags.Policy = "pvfh",
+    policy: runflags.Policy = None,
+    policy_map: runflags.PolicyMap = None,
     step_deadline: runflags.StepDeadline = 2.0,
     step_period: runflags.StepPeriod = None,
     kill: runflags.Kill = None,
@@ -94,7 +95,7 @@ def world(
             record = runflags.run_config(
                 scenario=scenario, robots=robots, policy=policy, seed=seed, max_steps=max_steps, param=param,
                 kill=kill, chaos=chaos, respawn=respawn, step_deadline=step_deadline, step_period=step_period,
-                run_id=run_id,
+                run_id=run_id, policy_map=policy_map,
             )  # fmt: skip
         scen = scenario_of(record)
     except ValueError as exc:  # ConfigError, InvalidKey

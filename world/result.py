@@ -75,7 +75,8 @@ def format_result(r: RunResult, target_ratio: float = 0.8) -> str:
     ok = "success" if r.success else "no success"
     stepping = r.timings.get("stepping_s", 0.0)
     rate = f"; {r.robots * r.steps_run / stepping:,.0f} robot-steps/s" if stepping > 0 else ""
-    return f"{r.run_id}: {ok}; {what}; {cov}; {r.steps_run} steps{lost}{miss}{rate}"
+    mixed = f"; policies {r.policy}" if "=" in r.policy else ""  # a mixed run's label (config.groups)
+    return f"{r.run_id}: {ok}{mixed}; {what}; {cov}; {r.steps_run} steps{lost}{miss}{rate}"
 
 
 def as_dict(result: RunResult) -> dict[str, Any]:

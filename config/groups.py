@@ -1,0 +1,185 @@
+"""Mixed swarms: which robots run which policy, with which overrides of their walk and policy tables.
+
+A run's groups come from ``--policy-map 0-4=pvfh,5-9=stress`` (`parse_policy_map`)
+or, without it, from the scenario's ``[[groups]]`` tables (`groups_from_tables`):
+each names its robots (``ids``), its ``policy`` and, as tables of its own, the
+``walk`` and policy-table values its robots use instead of the scenario's. The
+run record (`RunConfig.groups`) holds them resolved: every robot of the run in
+exactly one group. A run without groups is one policy for every robot, as before.
+
+Pure standard library plus msgspec, which robot processes load anyway.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from typing import Annotated, Any
+
+from msgspec import Meta, Struct
+
+from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.overrides import Override, parse_overrides
+from pvfh_swarm.protocol.messages import MAX_ITEMS, MAX_STR_CHARS
+
+MAX_GROUPS = 256
+"""Most groups a run may have."""
+GROUP_KEYS = ("name", "ids", "policy")
+"""The keys of a ``[[groups]]`` table besides its override tables."""
+
+
+class Group(Struct, frozen=True, forbid_unknown_fields=True):
+    """Robots that run one policy with the same overrides.
+
+    Attributes:
+        name: The group's name (default: its policy's); the analyser's ``group`` column.
+        ids: Its robots, ascending.
+        policy: The policy they run (a built-in or an installed plugin).
+        overrides: Applied after the run's own to the scenario these robots decide with
+            (``walk.*`` and policy tables only).
+    """
+
+    name: Annotated[str, Meta(min_length=1, max_length=MAX_STR_CHARS)]
+    ids: Annotated[tuple[int, ...], Meta(min_length=1, max_length=MAX_ITEMS)]
+    policy: Annotated[str, Meta(min_length=1, max_length=MAX_STR_CHARS)]
+    overrides: Annotated[tuple[Override, ...], Meta(max_length=MAX_ITEMS)] = ()
+
+    @property
+    def ids_text(self) -> str:
+        """The ids as ranges: ``0-4,7``."""
+        return ids_text(self.ids)
+
+
+def ids_text(ids: Iterable[int]) -> str:
+    """Ascending ids as ranges (``0-4,7``)."""
+    out: list[str] = []
+    run: list[int] = []
+    for i in sorted(ids):
+        if run and i == run[-1] + 1:
+            run.append(i)
+            continue
+        if run:
+            out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+        run = [i]
+    if run:
+        out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+    return ",".join(out)
+
+
+def parse_ids(value: object, what: str) -> tuple[int, ...]:
+    """Robot ids from ``"0-4"``, ``"0-4,7"``, ``3`` or ``[0, 1, 2]``, ascending (`what` names them in errors).
+
+    Raises:
+        ConfigError: not ids, or a range that runs backwards.
+    """
+    if isinstance(value, int) and not isinstance(value, bool):
+        value = [value]
+    if isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+        ids = list(value)
+    elif isinstance(value, str):
+        ids = []
+        for part in value.split(","):
+            lo, sep, hi = part.strip().partition("-")
+            if not lo.strip().isdigit() or (sep and not hi.strip().isdigit()):
+                raise ConfigError(f"{what} {value!r}: expected robot ids like 0-4 or 0-4,7")
+            a, b = int(lo), int(hi) if sep else int(lo)
+            if b < a or b - a >= MAX_ITEMS:
+                raise ConfigError(f"{what} {value!r}: the range {part.strip()} runs backwards or is too long")
+            ids += range(a, b + 1)
+    else:
+        raise ConfigError(f'{what} {value!r}: expected robot ids like "0-4" or an array of integers')
+    if not ids or min(ids) < 0 or len(set(ids)) != len(ids) or len(ids) > MAX_ITEMS:
+        raise ConfigError(f"{what} {value!r}: expected distinct non-negative robot ids")
+    return tuple(sorted(ids))
+
+
+def parse_policy_map(text: str) -> tuple[Group, ...]:
+    """``0-4=pvfh,5-9=stress`` as groups, one per policy (a policy named twice is one group).
+
+    Raises:
+        ConfigError: naming the flag and the part that is wrong.
+    """
+    by_policy: dict[str, list[int]] = {}
+    for item in text.split(","):
+        ids, sep, policy = item.partition("=")
+        if not sep or not ids.strip() or not policy.strip():
+            raise ConfigError(f"--policy-map {text!r}: expected IDS=POLICY,..., e.g. 0-4=pvfh,5-9=stress")
+        by_policy.setdefault(policy.strip(), []).extend(parse_ids(ids.strip(), "--policy-map"))
+    return tuple(Group(p, tuple(sorted(ids)), p) for p, ids in by_policy.items())
+
+
+def groups_from_tables(tables: object, override_tables: Iterable[str]) -> tuple[Group, ...]:
+    """The scenario's ``[[groups]]`` tables as groups (`override_tables`: the tables a group may set).
+
+    Raises:
+        ConfigError: naming ``groups[i]`` and the key that is wrong.
+    """
+    if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
+        raise ConfigError("groups: expected an array of tables [[groups]]")
+    allowed = set(override_tables)
+    out = []
+    for i, table in enumerate(tables):
+        where = f"groups[{i}]"
+        policy = table.get("policy")
+        if not isinstance(policy, str) or not policy:
+            raise ConfigError(f"{where}.policy: expected a policy name")
+        name = table.get("name", policy)
+        if not isinstance(name, str) or not name:
+            raise ConfigError(f"{where}.name: expected a non-empty string")
+        if "ids" not in table:
+            raise ConfigError(f'{where}.ids: expected robot ids like "0-4" or an array of integers')
+        overrides: dict[str, Any] = {}
+        for key, value in table.items():
+            if key in GROUP_KEYS:
+                continue
+            if key not in allowed or not isinstance(value, dict):
+                tables = ", ".join(sorted(allowed))
+                raise ConfigError(f"{where}.{key}: expected one of {', '.join(GROUP_KEYS)} or a table of {tables}")
+            overrides.update(_flat(key, value))
+        out.append(Group(name, parse_ids(table["ids"], f"{where}.ids"), policy, parse_overrides(overrides)))
+    return tuple(out)
+
+
+def _flat(prefix: str, table: Mapping[str, Any]) -> dict[str, Any]:
+    """A table's values under dotted keys (``walk.sigma_r_m``)."""
+    return {f"{prefix}.{k}": v for k, v in table.items()}
+
+
+def check_groups(groups: tuple[Group, ...], robots: int, label: str = "groups") -> None:
+    """Every robot 0..robots-1 in exactly one group, names distinct, at most MAX_GROUPS.
+
+    Raises:
+        ConfigError: naming `label` and the robots or the group that are wrong.
+    """
+    if len(groups) > MAX_GROUPS:
+        raise ConfigError(f"{label}: at most {MAX_GROUPS} groups, got {len(groups)}")
+    names = [g.name for g in groups]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ConfigError(f"{label}: two groups named {twice[0]!r} (give each a name of its own)")
+    seen: dict[int, str] = {}
+    for g in groups:
+        for i in g.ids:
+            if i >= robots:
+                raise ConfigError(f"{label}: group {g.name!r} has robot {i}, the run's robots are 0..{robots - 1}")
+            if i in seen:
+                raise ConfigError(f"{label}: robot {i} is in groups {seen[i]!r} and {g.name!r}")
+            seen[i] = g.name
+    missing = [i for i in range(robots) if i not in seen]
+    if groups and missing:
+        which = f"robot{'s' if len(missing) > 1 else ''} {ids_text(missing)}"
+        raise ConfigError(f"{label}: {which} in no group (every robot needs one)")
+
+
+def policy_label(groups: tuple[Group, ...]) -> str:
+    """A mixed run's policy as results and tables show it: ``0-4=pvfh,5-9=stress``
+    (a group named apart from its policy: ``5-9=calm(pvfh)``)."""
+    parts = [f"{g.ids_text}={g.policy if g.name == g.policy else f'{g.name}({g.policy})'}" for g in groups]
+    return ",".join(parts)
+
+
+def group_of(groups: tuple[Group, ...], robot: int) -> Group | None:
+    """`robot`'s group, None in a run without groups."""
+    for g in groups:
+        if robot in g.ids:
+            return g
+    return None

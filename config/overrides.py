@@ -1,0 +1,99 @@
+"""Scenario overrides (``section.key=value``), typed once: what `--set` and a group's tables give.
+
+Pure standard library plus msgspec, which robot processes load anyway.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Iterable, Mapping
+from typing import Annotated, Any
+
+import msgspec
+from msgspec import Meta, Struct
+
+from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.protocol.messages import MAX_STR_CHARS
+
+OverrideValue = str | int | float | bool | list[Any] | dict[str, Any]
+"""A TOML value an override may set (no dates: they do not round-trip through JSON)."""
+
+
+class Override(Struct, frozen=True, forbid_unknown_fields=True):
+    """One scenario override, parsed once: the key's path, its typed value and the text it was given as.
+
+    Attributes:
+        key: The dotted path, e.g. ``pvfh.scope`` or ``obstacles.0.depth_m``.
+        value: The TOML value (a bare word is a string).
+        text: ``key=value`` as the user wrote it (labels and job names).
+    """
+
+    key: Annotated[str, Meta(min_length=1, max_length=MAX_STR_CHARS)]
+    value: OverrideValue
+    text: Annotated[str, Meta(max_length=MAX_STR_CHARS)]
+
+    @property
+    def path(self) -> list[str]:
+        """The key split at its dots."""
+        return [p.strip() for p in self.key.split(".")]
+
+    @classmethod
+    def parse(cls, item: str) -> Override:
+        """``section.key=value`` (value in TOML syntax; a bare word is a string) as an Override.
+
+        Raises:
+            ConfigError: naming the override.
+        """
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected section.key=value")
+        path, raw = item.split("=", 1)
+        parts = [p.strip() for p in path.strip().split(".")]
+        if not all(parts):
+            raise ConfigError(f"--set {item!r}: expected section.key=value")
+        if len(item) > MAX_STR_CHARS:
+            raise ConfigError(f"--set {item[:40]!r}...: an override of at most {MAX_STR_CHARS} characters expected")
+        try:
+            value: Any = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        if not _plain(value):
+            raise ConfigError(f"--set {item!r}: dates and times are not scenario values")
+        return cls(".".join(parts), value, item.strip())
+
+
+def _plain(value: object) -> bool:
+    """Whether a TOML value is made of strings, numbers, booleans, arrays and tables only."""
+    if isinstance(value, list):
+        return all(_plain(v) for v in value)
+    if isinstance(value, dict):
+        return all(_plain(v) for v in value.values())
+    return isinstance(value, str | int | float | bool)
+
+
+def parse_overrides(overrides: Mapping[str, Any] | Iterable[str | Override]) -> tuple[Override, ...]:
+    """Overrides given as a mapping (``{"pvfh.scope": "always"}``) or as ``key=value`` texts, typed once.
+
+    Raises:
+        ConfigError: naming the override.
+    """
+    if isinstance(overrides, Mapping):
+        out = []
+        for key, value in overrides.items():
+            if not _plain(value) or not str(key).strip():
+                raise ConfigError(f"override {key!r}: a string, number, boolean, array or table expected")
+            out.append(Override(str(key).strip(), value, f"{str(key).strip()}={_toml(value)}"))
+        return tuple(out)
+    return tuple(o if isinstance(o, Override) else Override.parse(o) for o in overrides)
+
+
+def _toml(value: Any) -> str:
+    """`value` as TOML text (the label of an override given as a mapping)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return msgspec.json.encode(value).decode()
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + "}"
+    return repr(value)
