@@ -10,11 +10,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from msgspec import UNSET
+
 from pvfh_swarm.agent.policies import PolicyBase, make_policy
 from pvfh_swarm.agent.rng import RandomStream
-from pvfh_swarm.agent.walk import MetropolisWalk, Move, RobotState
-from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.protocol.messages import Command, Event, Feedback, Pose
+from pvfh_swarm.agent.walk import Message, MetropolisWalk, Move, RobotState
+from pvfh_swarm.config.scenario import CommsConfig, Scenario
+from pvfh_swarm.protocol.messages import Command, Event, Feedback, Pose, Received
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +52,7 @@ class RobotBrain:
         )
         self.rng = RandomStream.for_robot(run_seed, robot)
         self.last_move: Move | None = None
+        self.comms: CommsConfig | None = scenario.comms
 
     def on_feedback(self, fb: Feedback) -> Reply:
         """Decide the next step from the world's feedback on the last one."""
@@ -63,12 +66,18 @@ class RobotBrain:
             centre_y_m=fb.centre_y,
             last_move=self.last_move,
             executed=fb.executed,
+            inbox=() if fb.inbox is UNSET else _inbox(fb.inbox),
         )
         move = self.policy.decide(state, fb.contact, self.rng)
         self.last_move = move
         events = tuple(
             Event(step=fb.step, name=e.name, robot=self.robot, detail=e.detail) for e in self.policy.drain_events()
         )
+        said = UNSET if move.broadcast is None else self._broadcast(move.broadcast)
+        if isinstance(said, str):
+            size = float(len(move.broadcast)) if isinstance(move.broadcast, bytes) else 0.0
+            events += (Event(step=fb.step + 1, name="broadcast_dropped", robot=self.robot, detail=said, value=size),)
+            said = UNSET
         return Reply(
             pose=Pose(robot=self.robot, step=fb.step, x=fb.x, y=fb.y, heading=fb.heading),
             command=Command(
@@ -77,6 +86,22 @@ class RobotBrain:
                 heading=move.heading_rad,
                 distance=move.distance_m,
                 avoid=move.avoid,
+                broadcast=said,
             ),
             events=events,
         )
+
+    def _broadcast(self, payload: object) -> bytes | str:
+        """`payload` if the run's ``[comms]`` lets it go, else why it is dropped."""
+        if self.comms is None:
+            return "no [comms] table: this run has no robot-to-robot messages"
+        if not isinstance(payload, bytes):
+            return f"a broadcast must be bytes, got {type(payload).__name__}"
+        if len(payload) > self.comms.max_payload:
+            return f"a broadcast of {len(payload)} bytes, over comms.max_payload = {self.comms.max_payload}: refused"
+        return payload
+
+
+def _inbox(received: tuple[Received, ...]) -> tuple[Message, ...]:
+    """The feedback's messages as the policy sees them."""
+    return tuple(Message(m.sender, m.bearing, m.distance, m.payload) for m in received)

@@ -37,11 +37,33 @@ class Move:
         distance_m: Distance to travel, >= 0 (0 = stay).
         avoid: True for an avoidance move (executed as commanded), False for
             an exploration move (which has passed the Metropolis test).
+        broadcast: Bytes for every robot within the scenario's ``comms.range_m`` (at most
+            ``comms.max_payload``), delivered in their next `RobotState.inbox`; None: nothing.
+            Without a ``[comms]`` table, or over the size, it is dropped with a
+            ``broadcast_dropped`` event (the move itself is made).
     """
 
     heading_rad: float
     distance_m: float
     avoid: bool = False
+    broadcast: bytes | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Message:
+    """A message from another robot in range, as its policy sees it (`RobotState.inbox`).
+
+    Attributes:
+        sender: The robot that broadcast it.
+        bearing_rad: Direction from this robot to the sender, world frame, in [0, 2pi).
+        distance_m: Distance to the sender after the step it broadcast in.
+        payload: What it broadcast.
+    """
+
+    sender: int
+    bearing_rad: float
+    distance_m: float
+    payload: bytes
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,6 +81,8 @@ class RobotState:
         last_move: The move it commanded for the previous step (None at the start).
         executed: Whether the world executed `last_move` (False if it missed
             the step deadline).
+        inbox: The messages robots in range broadcast with their moves of the previous
+            step (a scenario's ``[comms]``), nearest first; () without any.
     """
 
     robot: int
@@ -70,6 +94,7 @@ class RobotState:
     centre_y_m: float
     last_move: Move | None = None
     executed: bool = True
+    inbox: tuple[Message, ...] = ()
 
 
 HeadingSampler = Callable[[RandomStream], float]

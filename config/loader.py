@@ -27,6 +27,7 @@ from pvfh_swarm.config.scenario import (
     MAX_VERTICES,
     CentreConfig,
     Circle,
+    CommsConfig,
     CoverageConfig,
     FieldConfig,
     GoalConfig,
@@ -140,7 +141,7 @@ def _section(cls: type[T], data: dict[str, Any], key: str, where: Where) -> T:
 
 
 TOP_KEYS = ("name", "description", "robots", "max_steps", "measure")
-SECTIONS = ("field", "coverage", "centre", "goal", "start", "walk", "obstacles", "groups")
+SECTIONS = ("field", "coverage", "centre", "goal", "start", "walk", "obstacles", "groups", "comms")
 
 
 def parse_scenario(
@@ -178,11 +179,7 @@ def parse_scenario(
     goal = _section(GoalConfig, data, "goal", where)
     if goal.kind == "rect" and not (goal.x_min_m < goal.x_max_m and goal.y_min_m < goal.y_max_m):
         raise where.child("goal").error("x_min_m < x_max_m and y_min_m < y_max_m for a rect")
-    raw_obstacles = data.get("obstacles", [])
-    if not isinstance(raw_obstacles, list):
-        raise where.child("obstacles").error("an array of tables [[obstacles]]", raw_obstacles)
-    if len(raw_obstacles) > MAX_OBSTACLES:
-        raise where.child("obstacles").error(f"at most {MAX_OBSTACLES} obstacles", len(raw_obstacles))
+    raw_obstacles = _obstacle_tables(data, where)
     scenario = Scenario(
         name=convert(data["name"], str, where.child("name")),
         robots=robots,
@@ -198,12 +195,23 @@ def parse_scenario(
         obstacles=tuple(_obstacle(t, where.child("obstacles").child(i)) for i, t in enumerate(raw_obstacles)),
         policy_params=validate_policy_tables(data, where, plugins),
         groups=() if foreign_tables else _groups(data),
+        comms=_section(CommsConfig, data, "comms", where) if "comms" in data else None,
         source=source,
         text=text,
     )
     _check_grid(scenario, where)
     check_placement(scenario, scenario.robots, where)
     return scenario
+
+
+def _obstacle_tables(data: dict[str, Any], where: Where) -> list[Any]:
+    """The ``[[obstacles]]`` tables, at most MAX_OBSTACLES of them."""
+    raw_obstacles = data.get("obstacles", [])
+    if not isinstance(raw_obstacles, list):
+        raise where.child("obstacles").error("an array of tables [[obstacles]]", raw_obstacles)
+    if len(raw_obstacles) > MAX_OBSTACLES:
+        raise where.child("obstacles").error(f"at most {MAX_OBSTACLES} obstacles", len(raw_obstacles))
+    return raw_obstacles
 
 
 def _groups(data: dict[str, Any]) -> tuple[Group, ...]:

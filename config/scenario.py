@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pvfh_swarm.config.fields import Range
-from pvfh_swarm.protocol.messages import MAX_ITEMS
+from pvfh_swarm.protocol.messages import MAX_BROADCAST_BYTES, MAX_INBOX, MAX_ITEMS
 
 if TYPE_CHECKING:
     from pvfh_swarm.config.groups import Group
@@ -159,6 +159,25 @@ class WalkConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class CommsConfig:
+    """Robot-to-robot messages (table ``[comms]``; without it robots cannot broadcast).
+
+    A robot's broadcast (`Move.broadcast`) goes with its command for a step; once the
+    world has resolved the step it delivers it, with the next feedback, to every other
+    live robot within `range_m` of the sender (positions after the step).
+    """
+
+    range_m: Distance = 2.0
+    """Greatest sender-receiver distance at which a message arrives (0: only at the same point)."""
+    line_of_sight: bool = False
+    """True: an obstacle between sender and receiver blocks the message."""
+    max_payload: Annotated[int, Range(ge=1, le=MAX_BROADCAST_BYTES)] = 256
+    """Largest broadcast, bytes; a longer one is refused (`broadcast_dropped`)."""
+    max_inbox: Annotated[int, Range(ge=1, le=MAX_INBOX)] = 16
+    """Most messages a robot receives per step: the nearest (ties: lower sender id); the rest are dropped."""
+
+
+@dataclass(frozen=True, slots=True)
 class Circle:
     """A circular obstacle."""
 
@@ -259,6 +278,8 @@ class Scenario:
     policy_params: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
     groups: tuple[Group, ...] = ()
     """The ``[[groups]]`` tables: a policy per group of robots (the run record resolves them)."""
+    comms: CommsConfig | None = None
+    """Robot-to-robot messages (``[comms]``), None when the file has no such table: robots cannot broadcast."""
     source: str = "<string>"
     text: str = ""
     """The TOML text it was read from (logged as an attachment)."""

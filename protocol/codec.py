@@ -12,7 +12,7 @@ once (msgspec would fill in a missing defaulted field, and lets a repeated key
 win over the first): the map's length, read from its header, must be the kind's
 field count plus one. So `v` and every defaulted field are required on the
 wire, except in the one case docs/PROTOCOL.md names (a repeated key standing in
-for a missing defaulted one).
+for a missing defaulted one), but a kind's `OPTIONAL` field, absent while unset.
 
 Conversion at the boundary (STYLE principle 3): `encode` accepts numpy scalars
 and arrays (anything with `.tolist()`, so numpy itself is never imported) and
@@ -192,7 +192,7 @@ class TypedDecoder(Generic[M]):
             msg = self._decode(data)
         except (msgspec.MsgspecError, RecursionError) as exc:
             raise DecodeError(_explain(exc, data, self.cls)) from None
-        if data[0] != self._header and _map_len(data) != self._count:
+        if data[0] != self._header and not _counted(data, msg, self._count):
             raise DecodeError(_miscounted(data, self.cls))
         return msg
 
@@ -244,9 +244,15 @@ def decode(payload: Payload) -> Message:
     except (msgspec.MsgspecError, RecursionError) as exc:
         raise DecodeError(_explain(exc, data, None)) from None
     cls = type(msg)
-    if data[0] != _HEADERS[cls] and _map_len(data) != _field_count(cls):
+    if data[0] != _HEADERS[cls] and not _counted(data, msg, _field_count(cls)):
         raise DecodeError(_miscounted(data, cls))
     return msg
+
+
+def _counted(data: bytes, msg: Message, count: int) -> bool:
+    """Whether the map in `data` has `count` keys, or one fewer with `msg`'s optional field unset."""
+    n = _map_len(data)
+    return n == count or (n == count - 1 and bool(msg.OPTIONAL) and getattr(msg, msg.OPTIONAL[0]) is msgspec.UNSET)
 
 
 # --------------------------------------------------------------------------- error messages
@@ -346,7 +352,7 @@ def _miscounted(data: bytes, cls: type[Message]) -> str:
         seen.add(key)
     if repeated:
         return f"{cls.KIND}: field {', '.join(map(repr, repeated))} appears twice"
-    missing = [name for name in (KIND_KEY, *cls.__struct_fields__) if name not in seen]
+    missing = [name for name in (KIND_KEY, *cls.__struct_fields__) if name not in seen and name not in cls.OPTIONAL]
     if not missing:
         return f"{cls.KIND}: the map does not hold each field exactly once"
     if missing == [VERSION_KEY]:

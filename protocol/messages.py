@@ -22,7 +22,7 @@ its unit.
 import sys
 from typing import Annotated, ClassVar, Final
 
-from msgspec import Meta, Struct
+from msgspec import UNSET, Meta, Struct, UnsetType
 
 from pvfh_swarm.protocol.keys import RUN_ID_PATTERN
 
@@ -48,6 +48,10 @@ MAX_ITEMS: Final = 4096
 """Length limit of an array field (robot lists, overrides)."""
 ID_LIMIT: Final = 2**31
 """Robot ids and step numbers lie in [0, ID_LIMIT)."""
+MAX_BROADCAST_BYTES: Final = 1024
+"""Largest payload a robot may broadcast in one step (a scenario's `comms.max_payload` is at most this)."""
+MAX_INBOX: Final = 256
+"""Most messages one feedback delivers (a scenario's `comms.max_inbox` is at most this)."""
 SEED_LIMIT: Final = 2**64
 """Run seeds lie in [0, SEED_LIMIT): what a msgpack unsigned integer carries."""
 FLOAT_MAX: Final = sys.float_info.max
@@ -65,6 +69,7 @@ EVENT_NAMES: Final = frozenset(
         "world_killed",
         "deadline_missed",
         "message_dropped",
+        "broadcast_dropped",
         "pvfh_reset",
         "goal_reached",
         "coverage_reached",
@@ -121,6 +126,24 @@ class Contact(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
     ny: Finite
 
 
+class Received(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
+    """A robot-to-robot message, as the world delivers it in the receiver's feedback.
+
+    Nested in `Feedback.inbox`; on the wire a map of these fields (no kind, no version).
+
+    Attributes:
+        sender: The robot that broadcast it.
+        bearing: Direction from the receiver to the sender, world frame (rad).
+        distance: Distance between them when it was delivered (m).
+        payload: What the sender broadcast.
+    """
+
+    sender: RobotId
+    bearing: Finite
+    distance: NonNegative
+    payload: Annotated[bytes, Meta(max_length=MAX_BROADCAST_BYTES)]
+
+
 class MessageBase(Struct, frozen=True, forbid_unknown_fields=True, tag_field="k", kw_only=True, gc=False):
     """What every message kind shares: the kind tag `k` and the version field `v`.
 
@@ -130,6 +153,8 @@ class MessageBase(Struct, frozen=True, forbid_unknown_fields=True, tag_field="k"
     """
 
     KIND: ClassVar[str]
+    OPTIONAL: ClassVar[tuple[str, ...]] = ()
+    """Fields left out of the payload while unset (at most one per kind; the codec counts keys with it)."""
     v: Version = PROTOCOL_VERSION
 
 
@@ -155,6 +180,8 @@ class Command(MessageBase, tag="command", frozen=True):
         distance: Commanded distance (m), >= 0; 0 means stay.
         avoid: True when the policy returned an avoidance move (executed as
             commanded, no Metropolis test), False for an exploration move.
+        broadcast: Bytes for the robots in range (a scenario's ``[comms]``), delivered
+            with the next feedback; unset (and absent from the payload) when none.
     """
 
     KIND: ClassVar[str] = "command"
@@ -163,6 +190,10 @@ class Command(MessageBase, tag="command", frozen=True):
     heading: Finite
     distance: NonNegative
     avoid: bool
+    broadcast: Annotated[bytes, Meta(max_length=MAX_BROADCAST_BYTES)] | UnsetType = UNSET
+
+    OPTIONAL: ClassVar[tuple[str, ...]] = ("broadcast",)
+    """Fields left out of the payload while unset (the codec counts the map's keys with this)."""
 
 
 class Feedback(MessageBase, tag="feedback", frozen=True):
@@ -182,6 +213,8 @@ class Feedback(MessageBase, tag="feedback", frozen=True):
         centre_y: Swarm centre for the next step (m).
         executed: Whether the robot's command for this step was applied.
         contact: The contact sensed during the step, or None.
+        inbox: The messages of robots in range that broadcast with their command for this
+            step (a scenario's ``[comms]``); unset (and absent from the payload) when none.
     """
 
     KIND: ClassVar[str] = "feedback"
@@ -194,6 +227,10 @@ class Feedback(MessageBase, tag="feedback", frozen=True):
     centre_y: Finite
     executed: bool
     contact: Contact | None
+    inbox: Annotated[tuple[Received, ...], Meta(max_length=MAX_INBOX)] | UnsetType = UNSET
+
+    OPTIONAL: ClassVar[tuple[str, ...]] = ("inbox",)
+    """Fields left out of the payload while unset (the codec counts the map's keys with this)."""
 
 
 class Tick(MessageBase, tag="tick", frozen=True):

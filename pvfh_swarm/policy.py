@@ -41,7 +41,7 @@ from __future__ import annotations
 
 from pvfh_swarm.agent.policies.base import PolicyBase
 from pvfh_swarm.agent.rng import RandomStream
-from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState, wrap_angle
+from pvfh_swarm.agent.walk import TWO_PI, Message, MetropolisWalk, Move, RobotState, wrap_angle
 from pvfh_swarm.config.fields import Range
 from pvfh_swarm.config.policies import ENTRY_POINT_GROUP
 from pvfh_swarm.config.scenario import WalkConfig
@@ -51,6 +51,7 @@ __all__ = [
     "ENTRY_POINT_GROUP",
     "TWO_PI",
     "Contact",
+    "Message",
     "MetropolisWalk",
     "Move",
     "PolicyBase",

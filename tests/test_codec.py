@@ -35,6 +35,8 @@ from pvfh_swarm.protocol.messages import (
     EVENT_NAMES,
     FLOAT_MAX,
     KINDS,
+    MAX_BROADCAST_BYTES,
+    MAX_INBOX,
     MESSAGE_TYPES,
     NO_ROBOT,
     PROTOCOL_VERSION,
@@ -44,6 +46,7 @@ from pvfh_swarm.protocol.messages import (
     Feedback,
     Message,
     Pose,
+    Received,
     RunInfo,
     RunResult,
     Tick,
@@ -84,6 +87,8 @@ def strategy(t: mi.Type) -> st.SearchStrategy[Any]:
         return st.dictionaries(strategy(t.key_type), strategy(t.value_type), max_size=cap)
     if isinstance(t, mi.StructType):  # written at the current version (older ones are only read)
         fields = {f.name: strategy(f.type) if f.name != "v" else st.just(PROTOCOL_VERSION) for f in t.fields}
+        for name in getattr(t.cls, "OPTIONAL", ()):  # left out of the payload while unset (inspect drops UNSET)
+            fields[name] = st.one_of(st.just(msgspec.UNSET), fields[name])
         return st.builds(t.cls, **fields)
     raise TypeError(f"no strategy for {t!r}")
 
@@ -131,7 +136,9 @@ POSE, COMMAND, FEEDBACK, TICK, EVENT, RUN_INFO, RESULT = range(7)  # indexes int
 
 
 def fields_of(cls: type[msgspec.Struct]) -> tuple[str, ...]:
-    return cls.__struct_fields__
+    """The fields a payload of `cls` carries with its optional ones (`OPTIONAL`) unset."""
+    optional = getattr(cls, "OPTIONAL", ())
+    return tuple(f for f in cls.__struct_fields__ if f not in optional)
 
 
 def wire(msg: Message) -> dict[str, Any]:
@@ -211,6 +218,53 @@ def test_payload_is_a_plain_msgpack_map() -> None:
     contact = wire(samples()[FEEDBACK])["contact"]
     assert contact == {"x": 1.0, "y": 2.0, "bearing": 0.5, "d_star": 0.05, "nx": 0.0, "ny": 1.0}
     assert wire(msgspec.structs.replace(samples()[FEEDBACK], contact=None))["contact"] is None
+
+
+def test_optional_fields_travel_only_when_set() -> None:
+    """`command.broadcast` and `feedback.inbox` (robot-to-robot messages): absent while unset, so a run
+    without ``[comms]`` writes the bytes it wrote before they existed; set, each is one more key before `v`."""
+    cmd, fb = samples()[COMMAND], samples()[FEEDBACK]
+    assert Command.OPTIONAL == ("broadcast",) and Feedback.OPTIONAL == ("inbox",)
+    assert cmd.broadcast is msgspec.UNSET and fb.inbox is msgspec.UNSET
+    before = pack({"k": "command", "robot": 3, "step": 8, "heading": 0.25, "distance": 1.2, "avoid": False, "v": V})
+    assert encode(cmd) == before  # the payload of a command as version 3 always wrote it
+    said = msgspec.structs.replace(cmd, broadcast=b"\x00hi")
+    assert list(wire(said)) == ["k", "robot", "step", "heading", "distance", "avoid", "broadcast", "v"]
+    assert wire(said)["broadcast"] == b"\x00hi" and decode(encode(said)) == said
+    assert codec.COMMAND.decode(encode(said)) == said
+    heard = (Received(sender=1, bearing=3.0, distance=1.5, payload=b"a"), Received(2, 0.5, 2.0, b""))
+    got = msgspec.structs.replace(fb, inbox=heard)
+    assert list(wire(got))[-2:] == ["inbox", "v"]
+    assert wire(got)["inbox"][0] == {"sender": 1, "bearing": 3.0, "distance": 1.5, "payload": b"a"}
+    assert decode(encode(got)) == got and codec.FEEDBACK.decode(encode(got)) == got
+    assert decode(encode(msgspec.structs.replace(fb, inbox=()))).inbox == ()  # set but empty: travels
+    # Absent is allowed only for the optional field: any other missing key is still refused.
+    raw = wire(said)
+    del raw["broadcast"], raw["v"]
+    rejects(pack(raw), "command: missing protocol version 'v'")
+    raw = wire(cmd)
+    del raw["avoid"]
+    rejects(pack(raw), "command: missing field(s) 'avoid'")
+    raw = wire(said)
+    del raw["v"]
+    rejects(pack(raw), "command: missing protocol version 'v'")
+    # Their limits: bytes of at most MAX_BROADCAST_BYTES, at most MAX_INBOX messages of four fields each.
+    raw = wire(said)
+    raw["broadcast"] = b"x" * (MAX_BROADCAST_BYTES + 1)
+    rejects(pack(raw), "command.broadcast: expected bytes of length <= 1024")
+    raw["broadcast"] = "text"
+    rejects(pack(raw), "command.broadcast: expected bytes, got str")
+    raw = wire(got)
+    raw["inbox"] = raw["inbox"] * (MAX_INBOX // 2 + 1)
+    rejects(pack(raw), "feedback.inbox: expected array of length <= 256")
+    raw = wire(got)
+    raw["inbox"][1]["distance"] = -1.0
+    rejects(pack(raw), "feedback.inbox[1].distance: expected float >= 0.0")
+    raw = wire(got)
+    raw["inbox"][0]["k"] = "received"
+    rejects(pack(raw), "feedback.inbox[0]: unknown field 'k'")
+    with pytest.raises(EncodeError):
+        encode(msgspec.structs.replace(cmd, broadcast=b"x" * (MAX_BROADCAST_BYTES + 1)))
 
 
 def test_a_payload_from_another_writer_decodes() -> None:

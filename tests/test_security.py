@@ -24,6 +24,8 @@ import zenoh
 
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.bus import query_wait
+from pvfh_swarm.protocol.codec import encode
+from pvfh_swarm.protocol.messages import Command
 from pvfh_swarm.protocol.transports import security
 from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
@@ -290,6 +292,53 @@ def test_robot_cannot_eavesdrop_on_another_robot(router: SecureRouter) -> None:
         assert got.wait_for(has(keys.contact(RUN, 0), b"for-0-%d" % i)), got.items
     assert [k for k, _ in probes(got.items)] == [keys.contact(RUN, 0)] * 3
     assert {k for k, _ in got.items} == {keys.contact(RUN, 0)}
+
+
+def _outbox_probe(router: SecureRouter) -> tuple[ZenohBus, ZenohBus, Inbox, Inbox]:
+    """Robot 1 talking on its own outbox (its command key) as the world hears it; robot 0 listening in on it."""
+    world = Inbox()
+    router.bus.subscribe(keys.all_commands(RUN), world.add)
+    robot0, robot1 = router.client("robot0"), router.client("robot1")
+    eaves = Inbox()
+    robot0.subscribe(keys.command(RUN, 1), eaves.add)  # another robot's outbox: hear it out of range
+    robot0.subscribe(keys.all_commands(RUN), eaves.add)
+    robot0.subscribe(keys.contact(RUN, 0), eaves.add)  # its own inbox (its feedback), declared last
+    until_heard(lambda p: router.bus.publish(keys.contact(RUN, 0), p), eaves, keys.contact(RUN, 0))
+    until_heard(lambda p: robot1.publish(keys.command(RUN, 1), p), world, keys.command(RUN, 1))
+    return robot0, robot1, world, eaves
+
+
+def _said(robot: int, payload: bytes) -> bytes:
+    return encode(Command(robot=robot, step=1, heading=0.0, distance=0.0, avoid=True, broadcast=payload))
+
+
+def test_robot_puts_only_its_own_outbox_and_hears_only_its_own_inbox(router: SecureRouter) -> None:
+    """Robot-to-robot messages ride in a robot's command (docs/SECURITY.md): robot 1's credentials cannot put a
+    broadcast on robot 0's command key (speak as robot 0), and robot 0's cannot subscribe to robot 1's (hear it
+    whatever the range); messages reach a robot only in its own feedback, from the world."""
+    _, robot1, world, eaves = _outbox_probe(router)
+    for i in range(3):
+        robot1.publish(keys.command(RUN, 0), _said(0, b"spoof"))  # robot 0's outbox
+        robot1.publish(keys.command(RUN, 1), _said(1, b"mine-%d" % i))
+        assert world.wait_for(has(keys.command(RUN, 1), _said(1, b"mine-%d" % i))), world.keys()
+        router.bus.publish(keys.contact(RUN, 0), b"after-%d" % i)  # the world's own feedback to robot 0, later
+        assert eaves.wait_for(has(keys.contact(RUN, 0), b"after-%d" % i)), eaves.items
+    assert not [k for k, _ in world.items if k == keys.command(RUN, 0)], world.items
+    assert {k for k, _ in eaves.items} == {keys.contact(RUN, 0)}, eaves.items
+
+
+def test_control_without_acl_a_robot_hears_anothers_outbox(tmp_path: Path) -> None:
+    """The method above does detect eavesdropping and spoofing: with auth but no ACL, both get through."""
+    router = SecureRouter(tmp_path, acl=False)
+    try:
+        _, robot1, world, eaves = _outbox_probe(router)
+        robot1.publish(keys.command(RUN, 0), _said(0, b"spoof"))
+        robot1.publish(keys.command(RUN, 1), _said(1, b"mine"))
+        assert world.wait_for(has(keys.command(RUN, 1), _said(1, b"mine")))
+        assert world.wait_for(has(keys.command(RUN, 0), _said(0, b"spoof")))
+        assert eaves.wait_for(has(keys.command(RUN, 1), _said(1, b"mine")))
+    finally:
+        router.close()
 
 
 def test_robot_gets_what_an_agent_needs(router: SecureRouter) -> None:

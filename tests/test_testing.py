@@ -88,6 +88,8 @@ BREACHES = {
     "negative": ("", "return Move(0.0, -0.5 if contact else 0.5)", "valid moves: distance -0.5"),
     "too_far": ("", "return Move(0.0, 1000.0 if contact else 0.5)", r"valid moves: distance 1000.0 .* \[0, 28.284\]"),
     "not_a_move": ("", "return (0.0, 1.0)", "valid moves: decide returned .*, not a Move"),
+    "broadcast_str": ("", "return Move(0.0, 0.1, broadcast='hi')", "valid moves: broadcast of str is not"),
+    "broadcast_big": ("", "return Move(0.0, 0.1, broadcast=b'x' * 1025)", "valid moves: broadcast of 1025 bytes"),
     "shared": (
         "SEEN = {}\n",
         """

@@ -18,6 +18,7 @@ import numpy as np
 
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.protocol.messages import Command, Contact, Event, Feedback, Tick
+from pvfh_swarm.world.comms import comms_of
 from pvfh_swarm.world.coverage import CoverageGrid
 from pvfh_swarm.world.geometry import Geometry
 
@@ -57,6 +58,8 @@ class WorldEngine:
         self.goal_step: dict[int, int] = {}
         self.coverage_step: int | None = None
         self.limit_m = command_limit_m(scenario)
+        self.comms = comms_of(scenario.comms, self.geometry)
+        """Delivers robot-to-robot messages (a scenario's ``[comms]``; without it, refuses every broadcast)."""
         self._centre_step = -1
         self._centre_xy = scenario.centre.at(0)
         # The live robots' positions as arrays (x row, y row) for the next step,
@@ -215,4 +218,5 @@ class WorldEngine:
             for r, cmd, px, py, contact in zip(live, moves, ex, ey, contacts, strict=True)
         )
         events = self._check_measure(live)
-        return StepOutcome(feedbacks, self._tick(), tuple(events))
+        feedbacks, said = self.comms.deliver(step, live, moves, (ex, ey), feedbacks)  # with this step's feedback
+        return StepOutcome(feedbacks, self._tick(), tuple(said + events if said else events))

@@ -226,6 +226,9 @@ def robot_rules(run: str, robot: int) -> list[JsonObject]:
     liveliness token; subscribe to its own contact key and the world's
     events; watch the world's token; query the world's RunInfo. Egress (to
     the agent): what those declarations bring back.
+
+    Robot-to-robot messages (``[comms]``) need no rule: its outbox is its own `cmd`, its inbox
+    its own `contact`; letting it subscribe to another's `cmd` would defeat the range.
     """
     rid = f"robot{robot}"
     return [

@@ -8,7 +8,9 @@ The checks, each failing with a `PolicyContractError` that names the policy and 
 * **no world access, no clock**: its module and the modules beside it in its package import
   none of `FORBIDDEN_IMPORTS` (the world, the orchestrator, the transport, the log, `time`, `datetime`);
 * **valid moves**: every move has a finite heading in [0, 2pi) and a finite distance in
-  [0, the field's diagonal] (the world drops a longer command and the robot stays); checked
+  [0, the field's diagonal] (the world drops a longer command and the robot stays), and its
+  broadcast is None or bytes of at most `MAX_BROADCAST_BYTES` (a scenario's `comms.max_payload`
+  may be smaller: the robot's brain refuses a longer one with a `broadcast_dropped` event); checked
   on robots of a real run of the world engine (real contacts) and on random states and contacts;
 * **determinism under a seed**: the same seed gives the same moves, while Python's and
   numpy's global random generators are reseeded differently in between (a policy must draw
@@ -39,7 +41,7 @@ from pvfh_swarm.config.fields import ConfigError, check_config
 from pvfh_swarm.config.policies import BUILTIN_CONFIGS, PluginError, check_plugin
 from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario, WalkConfig
-from pvfh_swarm.protocol.messages import Contact, Feedback
+from pvfh_swarm.protocol.messages import MAX_BROADCAST_BYTES, Contact, Feedback
 from pvfh_swarm.world.engine import WorldEngine, command_limit_m
 
 FORBIDDEN_IMPORTS = ("pvfh_swarm.world", "pvfh_swarm.orchestrator", "zenoh", "msgpack", "mcap", "time", "datetime")
@@ -224,6 +226,10 @@ def _valid(cls: type[Any], move: Any, limit_m: float) -> Move:
         raise _breach(cls, "valid moves", f"heading {h!r} is not a finite number in [0, 2pi): wrap_angle it")
     if not (isinstance(d, float | int) and math.isfinite(d) and 0.0 <= d <= limit_m):
         raise _breach(cls, "valid moves", f"distance {d!r} is not a finite number in [0, {limit_m:.3f}] m")
+    b = move.broadcast
+    if b is not None and not (isinstance(b, bytes) and len(b) <= MAX_BROADCAST_BYTES):
+        what = f"{len(b)} bytes" if isinstance(b, bytes) else type(b).__name__
+        raise _breach(cls, "valid moves", f"broadcast of {what} is not None or bytes of at most {MAX_BROADCAST_BYTES}")
     return move
 
 
