@@ -170,12 +170,6 @@ def parse_scenario(
     robots = _bounded_int(data, "robots", MAX_ROBOTS, where)
     max_steps = _bounded_int(data, "max_steps", MAX_STEPS, where)
     fld = _section(FieldConfig, data, "field", where)
-    if fld.robot_radius_m != 0.0:
-        raise (
-            where.child("field")
-            .child("robot_radius_m")
-            .error("0 (robot-robot collisions are not implemented yet)", fld.robot_radius_m)
-        )
     goal = _section(GoalConfig, data, "goal", where)
     if goal.kind == "rect" and not (goal.x_min_m < goal.x_max_m and goal.y_min_m < goal.y_max_m):
         raise where.child("goal").error("x_min_m < x_max_m and y_min_m < y_max_m for a rect")
@@ -327,9 +321,27 @@ def check_placement(s: Scenario, robots: int, where: Where) -> None:
                 raise where.child("start").error(
                     f"robot {i}'s start ({x:.3f}, {y:.3f}) outside every obstacle; it is inside {inside}"
                 )
+    _check_spacing(positions, s.field.robot_radius_m, where)
     for wp in ((s.centre.x_m, s.centre.y_m), *((w.x_m, w.y_m) for w in s.centre.waypoints)):
         if not (0.0 <= wp[0] <= s.field.width_m and 0.0 <= wp[1] <= s.field.height_m):
             raise where.child("centre").error(f"a centre inside the field, got {wp}")
+
+
+def _check_spacing(positions: Sequence[tuple[float, float]], radius: float, where: Where) -> None:
+    """Robots with a body (`field.robot_radius_m` > 0) must start at least two radii apart."""
+    if radius <= 0.0 or len(positions) < 2:
+        return
+    import numpy as np
+
+    xy = np.asarray(positions, dtype=np.float64)
+    for i in range(len(xy) - 1):
+        gap = np.hypot(xy[i + 1 :, 0] - xy[i, 0], xy[i + 1 :, 1] - xy[i, 1])
+        if (close := np.flatnonzero(gap < 2.0 * radius)).shape[0]:
+            j = i + 1 + int(close[0])
+            raise where.child("start").error(
+                f"robots at least 2 * field.robot_radius_m = {2.0 * radius:g} m apart; "
+                f"robots {i} and {j} start {float(gap[close[0]]):.3f} m apart"
+            )
 
 
 def _index(item: str, name: str, items: list[Any], part: str) -> int:

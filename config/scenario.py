@@ -59,7 +59,7 @@ class FieldConfig:
     stop_margin_m: Length = 0.05
     """A robot whose step meets a surface stops this far short of the hit."""
     robot_radius_m: Distance = 0.0
-    """0: robots are points and never collide with each other (the paper)."""
+    """0: robots are points and never collide with each other (the paper); > 0: discs that stop short of each other."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -103,8 +103,8 @@ Version = Annotated[int, Meta(ge=OLDEST_READ_VERSION, le=PROTOCOL_VERSION)]
 RunConfigBytes = Annotated[bytes, Meta(max_length=2 * MAX_SCENARIO_CHARS)]
 
 
-class Contact(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
-    """What a robot senses when its step meets an obstacle or the wall.
+class Contact(Struct, frozen=True, forbid_unknown_fields=True, omit_defaults=True, gc=False):
+    """What a robot senses when its step meets an obstacle, the wall or (with a body) another robot.
 
     Nested in `Feedback`; on the wire a map of these fields (no kind, no version).
 
@@ -115,6 +115,9 @@ class Contact(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
         d_star: Distance from the stop point to the hit point (m), the paper's d*.
         nx: Unit surface normal at the hit point, pointing out of the obstacle.
         ny: Unit surface normal, y component.
+        robot: The robot it met (``field.robot_radius_m`` > 0), or None for a wall or
+            an obstacle; absent from the map when None, so a contact of a run of
+            point robots has its six fields, as before.
     """
 
     KIND: ClassVar[str] = "contact"
@@ -124,6 +127,7 @@ class Contact(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
     d_star: Finite
     nx: Finite
     ny: Finite
+    robot: RobotId | None = None
 
 
 class Received(Struct, frozen=True, forbid_unknown_fields=True, gc=False):

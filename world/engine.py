@@ -11,13 +11,14 @@ No clock, no transport: `world/node.py` and the one-process runner drive it.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.protocol.messages import Command, Contact, Event, Feedback, Tick
+from pvfh_swarm.world.bodies import resolve_bodies
 from pvfh_swarm.world.comms import comms_of
 from pvfh_swarm.world.coverage import CoverageGrid
 from pvfh_swarm.world.geometry import Geometry
@@ -58,6 +59,8 @@ class WorldEngine:
         self.goal_step: dict[int, int] = {}
         self.coverage_step: int | None = None
         self.limit_m = command_limit_m(scenario)
+        self.radius = float(scenario.field.robot_radius_m)
+        """Robots' radius: 0 points (the paper), else discs that stop short of each other (`world.bodies`)."""
         self.comms = comms_of(scenario.comms, self.geometry)
         """Delivers robot-to-robot messages (a scenario's ``[comms]``; without it, refuses every broadcast)."""
         self._centre_step = -1
@@ -162,6 +165,29 @@ class WorldEngine:
         feedbacks = tuple(self.feedback_for(r, True, None) for r in self.live)
         return StepOutcome(feedbacks, self._tick(), tuple(events))
 
+    @staticmethod
+    def _contacts(
+        hits: Sequence[int], surfaces: Sequence[tuple[float, float, float, float, float]], moves: list[Command | None]
+    ) -> list[Contact | None]:
+        """Each robot's contact with a wall or an obstacle in the step (None: it met nothing)."""
+        contacts: list[Contact | None] = [None] * len(moves)
+        for j, (hx, hy, d_star, nx, ny) in zip(hits, surfaces, strict=True):
+            cmd = moves[j]
+            assert cmd is not None  # a robot that stays never hits
+            contacts[j] = Contact(x=hx, y=hy, bearing=float(cmd.heading), d_star=d_star, nx=nx, ny=ny)
+        return contacts
+
+    def _bodies(
+        self, x0: np.ndarray, y0: np.ndarray, end: np.ndarray, contacts: list[Contact | None], live: list[int]
+    ) -> np.ndarray:
+        """Robots with a body: where they stop short of each other (`world.bodies`), and those contacts."""
+        bx, by, bumps = resolve_bodies(x0, y0, end[0], end[1], self.radius, self.geometry.stop_margin_m)
+        for b in bumps:
+            bearing = math.atan2(-b.ny, -b.nx) % (2.0 * math.pi)  # toward the other robot
+            other = live[b.other]
+            contacts[b.robot] = Contact(b.hit_x, b.hit_y, bearing, b.d_star, b.nx, b.ny, robot=other)
+        return np.stack([bx, by])
+
     def resolve(self, commands: Mapping[int, Command]) -> StepOutcome:
         """Advance one step with the commands received for it.
 
@@ -187,18 +213,14 @@ class WorldEngine:
             self._xy = np.array([[x[r] for r in live], [y[r] for r in live]], dtype=np.float64).reshape(2, n)
         x0, y0 = self._xy
         stops = self.geometry.move(x0, y0, head, dist)
-        end = stops.end_m
+        contacts = self._contacts(stops.hits, stops.contacts, moves)
+        end = stops.end_m if self.radius == 0.0 else self._bodies(x0, y0, stops.end_m, contacts, live)
         self.coverage.mark_segments(x0, y0, end[0], end[1])
         # A robot that stays ends exactly where it started (a zero-length move).
         self._xy, self._xy_live = end, live.copy()
         ex, ey = end.tolist()
         x.update(zip(live, ex, strict=True))
         y.update(zip(live, ey, strict=True))
-        contacts: list[Contact | None] = [None] * n
-        for j, (hx, hy, d_star, nx, ny) in zip(stops.hits, stops.contacts, strict=True):
-            cmd = moves[j]
-            assert cmd is not None  # a robot that stays never hits
-            contacts[j] = Contact(x=hx, y=hy, bearing=float(cmd.heading), d_star=d_star, nx=nx, ny=ny)
         for r, cmd in zip(live, moves, strict=True):
             if cmd is not None and cmd.distance > 0.0:
                 heading[r] = float(cmd.heading)
