@@ -21,16 +21,18 @@ from pvfh_swarm.config.record import RunConfig
 EXAMPLE_PLUGIN = Path(__file__).resolve().parents[1] / "examples" / "policy-plugin"
 """The example policy plugin (`wallfollow`), which the tests run like any policy."""
 EXAMPLE_DIST = "pvfh-wallfollow"
+EXAMPLES = ((EXAMPLE_PLUGIN, EXAMPLE_DIST), (EXAMPLE_PLUGIN.parent / "share-contacts", "pvfh-sharecontacts"))
+"""Every example plugin the tests install and run: the wall follower, and `sharecontacts` (it talks)."""
 
 
-def _example_installed() -> bool:
-    """Whether this environment has the example plugin installed, editable, from this checkout."""
+def _example_installed(plugin: Path = EXAMPLE_PLUGIN, dist: str = EXAMPLE_DIST) -> bool:
+    """Whether this environment has an example plugin installed, editable, from this checkout."""
     try:
-        direct_url = metadata.distribution(EXAMPLE_DIST).read_text("direct_url.json")
+        direct_url = metadata.distribution(dist).read_text("direct_url.json")
     except metadata.PackageNotFoundError:
         return False
     info = json.loads(direct_url or "{}")
-    return bool(info.get("dir_info", {}).get("editable")) and info.get("url") == EXAMPLE_PLUGIN.as_uri()
+    return bool(info.get("dir_info", {}).get("editable")) and info.get("url") == plugin.as_uri()
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -40,21 +42,26 @@ def pytest_configure(config: pytest.Config) -> None:
     dependencies and no build isolation (setuptools comes with the test extra).
     """
     del config
-    if _example_installed():
+    for plugin, dist in EXAMPLES:
+        _install_example(plugin, dist)
+
+
+def _install_example(plugin: Path, dist: str) -> None:
+    if _example_installed(plugin, dist):
         return
     argv = [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "-e"]
-    done = subprocess.run([*argv, str(EXAMPLE_PLUGIN)], capture_output=True, text=True, timeout=300, check=False)
+    done = subprocess.run([*argv, str(plugin)], capture_output=True, text=True, timeout=300, check=False)
     if done.returncode != 0:
-        raise pytest.UsageError(f"cannot install {EXAMPLE_PLUGIN} into the test environment:\n{done.stderr[-3000:]}")
+        raise pytest.UsageError(f"cannot install {plugin} into the test environment:\n{done.stderr[-3000:]}")
     # This interpreter read its .pth files when it started: put the new one's paths on
     # sys.path the way `site` would have (later processes read it themselves).
-    for file in metadata.distribution(EXAMPLE_DIST).files or ():
+    for file in metadata.distribution(dist).files or ():
         if file.suffix == ".pth":
             for line in Path(str(file.locate())).read_text().splitlines():
                 if line.strip() and not line.startswith(("#", "import")) and line not in sys.path:
                     sys.path.append(line.strip())
     importlib.invalidate_caches()
-    assert _example_installed(), f"could not install {EXAMPLE_PLUGIN}"
+    assert _example_installed(plugin, dist), f"could not install {plugin}"
 
 
 def child_pids() -> set[int]:
