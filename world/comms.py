@@ -32,6 +32,8 @@ from pvfh_swarm.world.geometry import Geometry
 DROPPED = "broadcast_dropped"
 """The event of a refused broadcast or a message an inbox had no room for."""
 TWO_PI = 2.0 * math.pi
+CHUNK = 512
+"""Receivers per block of the receivers x senders matrix (bounds memory for thousands of robots)."""
 
 
 def refuse_all(step: int, live: Sequence[int], moves: Sequence[Command | None]) -> list[Event]:
@@ -107,46 +109,56 @@ class Comms:
             senders.append((j, c.broadcast))
         if not senders:
             return feedbacks, events
-        inbox = self._inboxes(live, senders, np.asarray(xy[0], dtype=np.float64), np.asarray(xy[1], dtype=np.float64))
         out = list(feedbacks)
         most = self.config.max_inbox
-        for j in sorted(inbox):
-            got = sorted(inbox[j], key=lambda m: (m.distance, m.sender))
-            if len(got) > most:
-                detail = f"{len(got)} messages for an inbox of comms.max_inbox = {most}: the farthest dropped"
-                events.append(
-                    Event(step=step, name=DROPPED, robot=live[j], detail=detail, value=float(len(got) - most))
-                )
-                got = got[:most]
-            out[j] = msgspec.structs.replace(out[j], inbox=tuple(got))
+        for i, got, total in self._inboxes(live, senders, np.asarray(xy[0], np.float64), np.asarray(xy[1], np.float64)):
+            if total > most:
+                detail = f"{total} messages for an inbox of comms.max_inbox = {most}: the farthest dropped"
+                events.append(Event(step=step, name=DROPPED, robot=live[i], detail=detail, value=float(total - most)))
+            out[i] = msgspec.structs.replace(out[i], inbox=got)
         return tuple(out), events
 
     def _inboxes(
         self, live: Sequence[int], senders: list[tuple[int, bytes]], x: np.ndarray, y: np.ndarray
-    ) -> dict[int, list[Received]]:
-        """Per receiver (index into `live`), the messages that reach it."""
-        reach = self.config.range_m
-        inbox: dict[int, list[Received]] = {}
-        for j, payload in senders:
-            dx, dy = x - x[j], y - y[j]
-            dist = np.hypot(dx, dy)
-            near = dist <= reach
-            near[j] = False
-            idx = near.nonzero()[0]
-            if not idx.shape[0]:
-                continue
-            if self.config.line_of_sight:
-                idx = idx[self._visible(float(x[j]), float(y[j]), dx[idx], dy[idx], dist[idx])]
-            sender = live[j]
-            for i in idx.tolist():
-                bearing = math.atan2(-float(dy[i]), -float(dx[i])) % TWO_PI  # receiver to sender
-                inbox.setdefault(i, []).append(
-                    Received(sender=sender, bearing=bearing, distance=float(dist[i]), payload=payload)
-                )
-        return inbox
+    ) -> list[tuple[int, tuple[Received, ...], int]]:
+        """Per receiver (index into `live`, in order) that any message reaches: its inbox, and how many reached it.
 
-    def _visible(self, sx: float, sy: float, dx: np.ndarray, dy: np.ndarray, dist: np.ndarray) -> np.ndarray:
-        """Which receivers the segment from the sender reaches without meeting a wall or an obstacle."""
-        k = dist.shape[0]
-        cast = self.geometry.cast(np.full(k, sx), np.full(k, sy), np.arctan2(dy, dx), dist)
-        return ~cast.hit
+        The inbox is the nearest `max_inbox` messages, nearest first.
+
+        A matrix of receivers x senders, `CHUNK` receivers at a time: the nearest first, ties to the
+        lower sender id (the senders are in id order, and the sort is stable).
+        """
+        src = np.fromiter((j for j, _ in senders), np.intp, len(senders))
+        out: list[tuple[int, tuple[Received, ...], int]] = []
+        most = self.config.max_inbox
+        for lo in range(0, x.shape[0], CHUNK):
+            rows = np.arange(lo, min(lo + CHUNK, x.shape[0]))
+            dx = x[src][None, :] - x[rows][:, None]  # receiver to sender
+            dy = y[src][None, :] - y[rows][:, None]
+            dist = np.hypot(dx, dy)
+            near = (dist <= self.config.range_m) & (rows[:, None] != src[None, :])  # not to itself
+            if self.config.line_of_sight and near.any():
+                ri, si = near.nonzero()
+                heading = np.arctan2(-dy[ri, si], -dx[ri, si])  # sender to receiver
+                near[ri, si] = ~self.geometry.cast(x[src[si]], y[src[si]], heading, dist[ri, si]).hit
+            ri, si = near.nonzero()
+            if not ri.shape[0]:
+                continue
+            d = dist[ri, si]
+            order = np.lexsort((si, d, ri))  # by receiver, then nearest, then lower sender
+            ri, si, d = ri[order], si[order], d[order]
+            counts = np.bincount(ri, minlength=rows.shape[0])
+            firsts = np.cumsum(counts) - counts
+            keep = np.arange(ri.shape[0]) - np.repeat(firsts, counts) < most
+            ri, si, d = ri[keep], si[keep], d[keep]
+            bearing = np.arctan2(dy[ri, si], dx[ri, si]) % TWO_PI
+            msgs = [
+                Received(sender=live[senders[c][0]], bearing=b, distance=e, payload=senders[c][1])
+                for c, b, e in zip(si.tolist(), bearing.tolist(), d.tolist(), strict=True)
+            ]
+            at = 0
+            for k in counts.nonzero()[0].tolist():
+                n = min(int(counts[k]), most)
+                out.append((lo + k, tuple(msgs[at : at + n]), int(counts[k])))
+                at += n
+        return out
