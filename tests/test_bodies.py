@@ -187,3 +187,14 @@ def test_a_run_of_robots_with_a_body_in_process_and_over_zenoh(
         gaps = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
         np.fill_diagonal(gaps, np.inf)
         assert gaps.min() >= 0.6
+
+
+def test_a_robot_rejoining_inside_another_may_only_move_away_from_it() -> None:
+    engine = WorldEngine(scenario([(5.0, 5.0), (8.0, 5.0)], 0.25))
+    engine.start()
+    engine.remove(1)
+    engine.add(1, 5.3, 5.0)  # where robot 0 now stands (0.3 m < 2r)
+    fb = step(engine, {0: (0.0, 1.0), 1: (math.pi, 1.0)})  # both toward each other: neither moves
+    assert (fb[0].x, fb[1].x) == (5.0, 5.3) and fb[0].contact is not None and fb[0].contact.robot == 1
+    fb = step(engine, {1: (0.0, 1.0)})  # away: it goes
+    assert fb[1].x == pytest.approx(6.3) and fb[1].contact is None

@@ -15,7 +15,8 @@ the other's centre (the robot, a point, against the other's body grown by its
 own), d* the gap left (the stop margin) and the normal pointing from the other
 to it; one that was standing still and was hit gets none (it sensed no move of
 its own stopped). Against walls and obstacles a robot is still its centre, as
-in the paper.
+in the paper. (A robot rejoining where another now stands starts inside it: such a
+pair may only move apart, the approaching one stopping at once.)
 
 Pure numpy: positions in, positions out.
 """
