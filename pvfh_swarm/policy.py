@@ -34,6 +34,9 @@ docs/PLUGINS.md has the whole story and examples/policy-plugin/ a working one.
             return Move(state.heading_rad, self.config.step_m, avoid=True)
 
 `WalkConfig` builds a walk in a plugin's own tests (`MetropolisWalk(WalkConfig())`).
+With a scenario's ``[comms]`` a policy may also talk: `Move(..., broadcast=b"...")` reaches
+the robots in range, whose policies read it next step in `state.inbox` (each a `Message`:
+`sender`, `bearing_rad`, `distance_m`, `payload`); docs/PLUGINS.md, "Talking to neighbours".
 Only this module's names are the plugin API; the rest of the package may change.
 """
 
