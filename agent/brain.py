@@ -11,11 +11,13 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from msgspec import UNSET
+
 from pvfh_swarm.agent.policies import PolicyBase, make_policy
 from pvfh_swarm.agent.rng import RandomStream
-from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState
-from pvfh_swarm.config.scenario import Scenario
-from pvfh_swarm.protocol.messages import EVENT_NAMES, MAX_STR_CHARS, Command, Event, Feedback, Pose
+from pvfh_swarm.agent.walk import TWO_PI, Message, MetropolisWalk, Move, RobotState
+from pvfh_swarm.config.scenario import CommsConfig, Scenario
+from pvfh_swarm.protocol.messages import EVENT_NAMES, MAX_STR_CHARS, Command, Event, Feedback, Pose, Received
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,6 +85,7 @@ class RobotBrain:
         self.rng = RandomStream.for_robot(run_seed, robot)
         self.last_move: Move | None = None
         self.limit_m = scenario.command_limit_m
+        self.comms: CommsConfig | None = scenario.comms
 
     def decide(self, state: RobotState, fb: Feedback) -> Move:
         """The policy's move for `state`, checked against the contract.
@@ -123,10 +126,16 @@ class RobotBrain:
             centre_y_m=fb.centre_y,
             last_move=self.last_move,
             executed=fb.executed,
+            inbox=() if fb.inbox is UNSET else _inbox(fb.inbox),
         )
         move = self.decide(state, fb)
         self.last_move = move
         events = tuple(self._event(fb.step, e.name, e.detail) for e in self.policy.drain_events())
+        said = UNSET if move.broadcast is None else self._broadcast(move.broadcast)
+        if isinstance(said, str):
+            size = float(len(move.broadcast)) if isinstance(move.broadcast, bytes) else 0.0
+            events += (Event(step=fb.step + 1, name="broadcast_dropped", robot=self.robot, detail=said, value=size),)
+            said = UNSET
         return Reply(
             pose=Pose(robot=self.robot, step=fb.step, x=fb.x, y=fb.y, heading=fb.heading),
             command=Command(
@@ -135,6 +144,22 @@ class RobotBrain:
                 heading=move.heading_rad,
                 distance=move.distance_m,
                 avoid=move.avoid,
+                broadcast=said,
             ),
             events=events,
         )
+
+    def _broadcast(self, payload: object) -> bytes | str:
+        """`payload` if the run's ``[comms]`` lets it go, else why it is dropped."""
+        if self.comms is None:
+            return "no [comms] table: this run has no robot-to-robot messages"
+        if not isinstance(payload, bytes):
+            return f"a broadcast must be bytes, got {type(payload).__name__}"
+        if len(payload) > self.comms.max_payload:
+            return f"a broadcast of {len(payload)} bytes, over comms.max_payload = {self.comms.max_payload}: refused"
+        return payload
+
+
+def _inbox(received: tuple[Received, ...]) -> tuple[Message, ...]:
+    """The feedback's messages as the policy sees them."""
+    return tuple(Message(m.sender, m.bearing, m.distance, m.payload) for m in received)

@@ -396,6 +396,7 @@ def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenari
         bad_payloads=scan.bad,
         error=log.error,
         record_error=record_error,
+        groups=meta.config.mix,
     )
     return row, table, scenario
 

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from pvfh_swarm.config.groups import Group
 from pvfh_swarm.config.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -80,6 +81,7 @@ class RunRow:
             two logs of one digest are one sample run twice.
         duplicate_of: The log of the first run of the same digest, when this one repeats it
             (left out of the summary: each run counts once).
+        groups: A mixed run's groups (its record's `groups`; `policy` is then their label), () for one policy.
     """
 
     run: int
@@ -112,6 +114,16 @@ class RunRow:
     package_version: str = ""
     digest: str = ""
     duplicate_of: str | None = None
+    groups: tuple[Group, ...] = ()
+
+    def group_names(self) -> list[str]:
+        """Each robot's group name, by id (the policy's name in a run of one policy)."""
+        names = [self.policy] * self.robots
+        for g in self.groups:
+            for i in g.ids:
+                if i < self.robots:
+                    names[i] = g.name
+        return names
 
     @property
     def failed(self) -> bool:

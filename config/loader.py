@@ -27,6 +27,7 @@ from pvfh_swarm.config.scenario import (
     MAX_VERTICES,
     CentreConfig,
     Circle,
+    CommsConfig,
     CoverageConfig,
     FieldConfig,
     GoalConfig,
@@ -43,7 +44,8 @@ from pvfh_swarm.config.scenario import (
 )
 
 if TYPE_CHECKING:
-    from pvfh_swarm.config.record import Override
+    from pvfh_swarm.config.groups import Group
+    from pvfh_swarm.config.overrides import Override
 
 SHIPPED = ("sec3", "sim1", "sim2")
 """The scenarios shipped with the package (`config/scenarios/<name>.toml`)."""
@@ -139,7 +141,7 @@ def _section(cls: type[T], data: dict[str, Any], key: str, where: Where) -> T:
 
 
 TOP_KEYS = ("name", "description", "robots", "max_steps", "measure")
-SECTIONS = ("field", "coverage", "centre", "goal", "start", "walk", "obstacles")
+SECTIONS = ("field", "coverage", "centre", "goal", "start", "walk", "obstacles", "groups", "comms")
 
 
 def parse_scenario(
@@ -168,20 +170,10 @@ def parse_scenario(
     robots = _bounded_int(data, "robots", MAX_ROBOTS, where)
     max_steps = _bounded_int(data, "max_steps", MAX_STEPS, where)
     fld = _section(FieldConfig, data, "field", where)
-    if fld.robot_radius_m != 0.0:
-        raise (
-            where.child("field")
-            .child("robot_radius_m")
-            .error("0 (robot-robot collisions are not implemented yet)", fld.robot_radius_m)
-        )
     goal = _section(GoalConfig, data, "goal", where)
     if goal.kind == "rect" and not (goal.x_min_m < goal.x_max_m and goal.y_min_m < goal.y_max_m):
         raise where.child("goal").error("x_min_m < x_max_m and y_min_m < y_max_m for a rect")
-    raw_obstacles = data.get("obstacles", [])
-    if not isinstance(raw_obstacles, list):
-        raise where.child("obstacles").error("an array of tables [[obstacles]]", raw_obstacles)
-    if len(raw_obstacles) > MAX_OBSTACLES:
-        raise where.child("obstacles").error(f"at most {MAX_OBSTACLES} obstacles", len(raw_obstacles))
+    raw_obstacles = _obstacle_tables(data, where)
     scenario = Scenario(
         name=convert(data["name"], str, where.child("name")),
         robots=robots,
@@ -196,12 +188,37 @@ def parse_scenario(
         walk=_section(WalkConfig, data, "walk", where),
         obstacles=tuple(_obstacle(t, where.child("obstacles").child(i)) for i, t in enumerate(raw_obstacles)),
         policy_params=validate_policy_tables(data, where, plugins),
+        groups=() if foreign_tables else _groups(data),
+        comms=_section(CommsConfig, data, "comms", where) if "comms" in data else None,
         source=source,
         text=text,
     )
     _check_grid(scenario, where)
     check_placement(scenario, scenario.robots, where)
     return scenario
+
+
+def _obstacle_tables(data: dict[str, Any], where: Where) -> list[Any]:
+    """The ``[[obstacles]]`` tables, at most MAX_OBSTACLES of them."""
+    raw_obstacles = data.get("obstacles", [])
+    if not isinstance(raw_obstacles, list):
+        raise where.child("obstacles").error("an array of tables [[obstacles]]", raw_obstacles)
+    if len(raw_obstacles) > MAX_OBSTACLES:
+        raise where.child("obstacles").error(f"at most {MAX_OBSTACLES} obstacles", len(raw_obstacles))
+    return raw_obstacles
+
+
+def _groups(data: dict[str, Any]) -> tuple[Group, ...]:
+    """The ``[[groups]]`` tables (a group may set ``walk`` and the tables of built-in and installed policies)."""
+    from pvfh_swarm.config.groups import GROUP_KEYS, groups_from_tables
+    from pvfh_swarm.config.policies import plugin_sections, policy_sections
+
+    tables = data.get("groups")
+    if tables is None:
+        return ()
+    rows = tables if isinstance(tables, list) else []
+    named = {k for t in rows if isinstance(t, dict) for k in t if k not in GROUP_KEYS}
+    return groups_from_tables(tables, ("walk", *policy_sections(), *plugin_sections(named)))
 
 
 def _labels(data: dict[str, Any]) -> dict[str, str]:
@@ -304,9 +321,27 @@ def check_placement(s: Scenario, robots: int, where: Where) -> None:
                 raise where.child("start").error(
                     f"robot {i}'s start ({x:.3f}, {y:.3f}) outside every obstacle; it is inside {inside}"
                 )
+    _check_spacing(positions, s.field.robot_radius_m, where)
     for wp in ((s.centre.x_m, s.centre.y_m), *((w.x_m, w.y_m) for w in s.centre.waypoints)):
         if not (0.0 <= wp[0] <= s.field.width_m and 0.0 <= wp[1] <= s.field.height_m):
             raise where.child("centre").error(f"a centre inside the field, got {wp}")
+
+
+def _check_spacing(positions: Sequence[tuple[float, float]], radius: float, where: Where) -> None:
+    """Robots with a body (`field.robot_radius_m` > 0) must start at least two radii apart."""
+    if radius <= 0.0 or len(positions) < 2:
+        return
+    import numpy as np
+
+    xy = np.asarray(positions, dtype=np.float64)
+    for i in range(len(xy) - 1):
+        gap = np.hypot(xy[i + 1 :, 0] - xy[i, 0], xy[i + 1 :, 1] - xy[i, 1])
+        if (close := np.flatnonzero(gap < 2.0 * radius)).shape[0]:
+            j = i + 1 + int(close[0])
+            raise where.child("start").error(
+                f"robots at least 2 * field.robot_radius_m = {2.0 * radius:g} m apart; "
+                f"robots {i} and {j} start {float(gap[close[0]]):.3f} m apart"
+            )
 
 
 def _index(item: str, name: str, items: list[Any], part: str) -> int:
@@ -328,7 +363,7 @@ def apply_override(data: dict[str, Any], override: str | Override) -> None:
         ConfigError: not of the form section.key=value, a path through a non-table, or
             an index that is not one of the array's.
     """
-    from pvfh_swarm.config.record import Override
+    from pvfh_swarm.config.overrides import Override
 
     parsed = override if isinstance(override, Override) else Override.parse(override)
     item, parts, value = parsed.text, parsed.path, copy.deepcopy(parsed.value)

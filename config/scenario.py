@@ -17,10 +17,13 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pvfh_swarm.config.fields import Range
-from pvfh_swarm.protocol.messages import MAX_ITEMS
+from pvfh_swarm.protocol.messages import MAX_BROADCAST_BYTES, MAX_INBOX, MAX_ITEMS
+
+if TYPE_CHECKING:
+    from pvfh_swarm.config.groups import Group
 
 MAX_LENGTH_M = 100_000.0
 """Largest length any field takes (field sides, step lengths, radii): 100 km."""
@@ -56,7 +59,7 @@ class FieldConfig:
     stop_margin_m: Length = 0.05
     """A robot whose step meets a surface stops this far short of the hit."""
     robot_radius_m: Distance = 0.0
-    """0: robots are points and never collide with each other (the paper)."""
+    """0: robots are points and never collide with each other (the paper); > 0: discs that stop short of each other."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,6 +156,25 @@ class WalkConfig:
     """Spread of phi; calibrated per scenario (docs/CALIBRATION.md)."""
     max_redraws: Annotated[int, Range(ge=0, le=1000)] = 10
     """A rejected candidate is redrawn up to this many times, then the robot stays."""
+
+
+@dataclass(frozen=True, slots=True)
+class CommsConfig:
+    """Robot-to-robot messages (table ``[comms]``; without it robots cannot broadcast).
+
+    A robot's broadcast (`Move.broadcast`) goes with its command for a step; once the
+    world has resolved the step it delivers it, with the next feedback, to every other
+    live robot within `range_m` of the sender (positions after the step).
+    """
+
+    range_m: Distance = 2.0
+    """Greatest sender-receiver distance at which a message arrives (0: only at the same point)."""
+    line_of_sight: bool = False
+    """True: an obstacle between sender and receiver blocks the message."""
+    max_payload: Annotated[int, Range(ge=1, le=MAX_BROADCAST_BYTES)] = 256
+    """Largest broadcast, bytes; a longer one is refused (`broadcast_dropped`)."""
+    max_inbox: Annotated[int, Range(ge=1, le=MAX_INBOX)] = 16
+    """Most messages a robot receives per step: the nearest (ties: lower sender id); the rest are dropped."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -254,6 +276,10 @@ class Scenario:
     walk: WalkConfig = WalkConfig()
     obstacles: tuple[Obstacle, ...] = ()
     policy_params: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
+    groups: tuple[Group, ...] = ()
+    """The ``[[groups]]`` tables: a policy per group of robots (the run record resolves them)."""
+    comms: CommsConfig | None = None
+    """Robot-to-robot messages (``[comms]``), None when the file has no such table: robots cannot broadcast."""
     source: str = "<string>"
     text: str = ""
     """The TOML text it was read from (logged as an attachment)."""

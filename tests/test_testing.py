@@ -94,6 +94,8 @@ BREACHES = {
         "self.drain_events = lambda: [Unknown()] if contact else []\nreturn self.walk.explore(state, rng)",
         "valid moves: policy bad emitted an event named 'no_such_event', not one of EVENT_NAMES",
     ),
+    "broadcast_str": ("", "return Move(0.0, 0.1, broadcast='hi')", "valid moves: broadcast of str is not"),
+    "broadcast_big": ("", "return Move(0.0, 0.1, broadcast=b'x' * 1025)", "valid moves: broadcast of 1025 bytes"),
     "shared": (
         "SEEN = {}\n",
         """

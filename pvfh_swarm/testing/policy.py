@@ -8,7 +8,9 @@ The checks, each failing with a `PolicyContractError` that names the policy and 
 * **no world access, no clock**: its module and the modules beside it in its package import
   none of `FORBIDDEN_IMPORTS` (the world, the orchestrator, the transport, the log, `time`, `datetime`);
 * **valid moves**: every move is a `Move` with a finite heading in [0, 2pi), a finite distance
-  in [0, the field's diagonal] and a bool `avoid`, and the policy's events have names the
+  in [0, the field's diagonal] and a bool `avoid`, its broadcast is None or bytes of at most
+  `MAX_BROADCAST_BYTES` (a scenario's `comms.max_payload` may be smaller: the robot's brain
+  refuses a longer one with a `broadcast_dropped` event), and the policy's events have names the
   protocol knows (in a run, a robot whose policy breaks this is lost at that step); checked
   on robots of a real run of the world engine (real contacts) and on random states and contacts;
 * **determinism under a seed**: the same seed gives the same moves, while Python's and
@@ -40,7 +42,7 @@ from pvfh_swarm.config.fields import ConfigError, check_config
 from pvfh_swarm.config.policies import BUILTIN_CONFIGS, PluginError, check_plugin
 from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario, WalkConfig
-from pvfh_swarm.protocol.messages import Contact, Feedback
+from pvfh_swarm.protocol.messages import MAX_BROADCAST_BYTES, Contact, Feedback
 from pvfh_swarm.world.engine import WorldEngine, command_limit_m
 
 FORBIDDEN_IMPORTS = ("pvfh_swarm.world", "pvfh_swarm.orchestrator", "zenoh", "msgpack", "mcap", "time", "datetime")
@@ -227,6 +229,10 @@ def _valid(cls: type[Any], move: Any, limit_m: float) -> Move:
         raise _breach(cls, "valid moves", f"distance {d!r} is not a finite number in [0, {limit_m:.3f}] m")
     if not isinstance(move.avoid, bool):
         raise _breach(cls, "valid moves", f"avoid {move.avoid!r} is not a bool")
+    b = move.broadcast
+    if b is not None and not (isinstance(b, bytes) and len(b) <= MAX_BROADCAST_BYTES):
+        what = f"{len(b)} bytes" if isinstance(b, bytes) else type(b).__name__
+        raise _breach(cls, "valid moves", f"broadcast of {what} is not None or bytes of at most {MAX_BROADCAST_BYTES}")
     return move
 
 
