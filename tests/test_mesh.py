@@ -57,6 +57,11 @@ def test_agents_fail_over_to_the_second_router(procs: m.Procs) -> None:
     assert time.monotonic() - killed_at < 5.0
     result = m.world_result(procs, 90)
     assert result["failed"] is None and result["steps_run"] == max_steps, result
+    # Back within the world's grace (one lease, 1 s here) and no step missed meanwhile: never lost.
+    assert result["robots_lost"] == [] and result["losses"] == 0, result
+    world_log = procs.err["world"].text()
+    for robot in (0, 1):
+        assert f"robot {robot} reconnected at step" in world_log, world_log[-3000:]
     for robot in (0, 1, 2):  # they went on to the end of the run (0 and 1 through R2)
         agent = procs.procs[f"agent{robot}"]
         agent.wait(20)

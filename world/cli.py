@@ -102,7 +102,8 @@ def world(
         raise typer.Exit(2) from None
     bus = _open_bus(record, listen, connect, config, lease_ms, secure, credentials_dir)
     wait_for = [keys.alive_recorder(record.run_id)] if wait_recorder else []
-    node = WorldNode(bus, record, join_timeout_s=join_timeout, wait_for=wait_for, scenario=scen)
+    # a robot whose token goes has one lease to come back (through another router) before it is lost
+    node = WorldNode(bus, record, join_timeout_s=join_timeout, wait_for=wait_for, scenario=scen, grace_s=bus.lease_s)
     about = f"{record.scenario}, {record.robots} robots, policy {record.policy}, seed {record.seed}"
     raise typer.Exit(_serve(node, bus, about))
 

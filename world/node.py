@@ -7,8 +7,11 @@ its `contact` key; once every live robot's command for the next step has
 arrived, or the step deadline passes (a robot that misses it stays still for
 that step, logged as `deadline_missed`), the engine resolves the step.
 Feedback not answered within `resend_after_s` is sent again (at least once).
-A robot whose token goes away is lost (`robot_lost`); one that comes back
-rejoins at its last pose. The world listens to commands only: poses and a
+A robot whose token goes away is away for a grace (`grace_s`, the world
+process's Zenoh lease): back within it, with no step closed without its
+command meanwhile, it was never lost (a failover to another router; logged
+`robot_joined`, detail `reconnected`); otherwise it is lost (`robot_lost`), and
+with `respawn` one that comes back rejoins at its last pose. The world listens to commands only: poses and a
 robot's own events are for observers (the recorder logs them as they came).
 Planned losses (`FaultPlan`) are applied at their step, and with `respawn`
 the world waits at the next step for the replacement.
@@ -50,6 +53,8 @@ MAX_DROP_EVENTS_PER_STEP = 20
 """Dropped-message events published per step; more are only counted (no amplification)."""
 DEFAULT_RESEND_AFTER_S = 0.5
 """A robot that has not answered a step's feedback after this gets it again."""
+DEFAULT_GRACE_S = 0.0
+"""How long a robot whose token went may take to come back before it is lost (0: lost at once)."""
 DEFAULT_JOIN_TIMEOUT_S = 60.0
 """How long the world waits for every expected robot to join (and for a respawned one to rejoin)."""
 
@@ -85,6 +90,8 @@ class WorldNode:
         wait_for: Liveliness keys of observers to wait for before starting (the recorder);
             the run fails if one leaves while it runs.
         resend_after_s: Repeat a step's feedback to robots that have not answered after this.
+        grace_s: A robot whose token goes is lost only if it is not back within this, or if a
+            step closes without its command before then (docs/PROTOCOL.md, "Membership").
         scenario: `scenario_of(config)`, if the caller has it already.
     """
 
@@ -96,6 +103,7 @@ class WorldNode:
         wait_for: Iterable[str] = (),
         resend_after_s: float = DEFAULT_RESEND_AFTER_S,
         scenario: Scenario | None = None,
+        grace_s: float = DEFAULT_GRACE_S,
     ) -> None:
         self.bus = bus
         self.config = config
@@ -107,6 +115,7 @@ class WorldNode:
         self.step_deadline_s = config.step_deadline_s
         self.join_timeout_s = join_timeout_s
         self.resend_after_s = resend_after_s
+        self.grace_s = grace_s
         self.faults = config.faults
         self.step_period_s = config.step_period_s
         self._halt_step = config.faults.world_kill_step()
@@ -128,6 +137,8 @@ class WorldNode:
         self._joined: set[int] = set()
         self._present: set[str] = set()
         self._last_seen_s: dict[int, float] = {}
+        self._away: dict[int, tuple[float, float]] = {}
+        """Live robots whose token went, in grace: when it went, and ms it had been silent then."""
         self._pending = _Pending()
         self._sent: dict[int, bytes] = {}
         self._drops_this_step = 0
@@ -284,12 +295,18 @@ class WorldNode:
                 return
             self._joined.add(robot)
             self._last_seen_s[robot] = self.bus.now()
+            if robot in self._away:
+                self._reconnected(robot)
+                return
             _LOG.info("robot %d joined", robot)
             self._event(Event(step=self.engine.step, name="robot_joined", robot=robot))
             if self.phase is Phase.JOINING:
                 self._start_if_ready()
             elif self.phase is Phase.RUNNING and robot not in self.engine.live:
-                self._rejoin(robot)
+                if self.faults.respawn:
+                    self._rejoin(robot)
+                else:
+                    _LOG.info("robot %d is back after its loss: it stays lost (no --respawn)", robot)
 
     def _on_leave(self, key: str) -> None:
         with self._lock:
@@ -303,10 +320,17 @@ class WorldNode:
                 return
             self._joined.discard(robot)
             if self.phase is Phase.RUNNING and robot in self.engine.live:
-                silent_ms = (self.bus.now() - self._last_seen_s.get(robot, self.bus.now())) * 1000.0
-                self._lose(robot, silent_ms, "liveliness")
-                if self._ready(self.bus.now()):
-                    self._advance()
+                now = self.bus.now()
+                silent_ms = (now - self._last_seen_s.get(robot, now)) * 1000.0
+                if self.grace_s <= 0:
+                    self._lose(robot, silent_ms, "liveliness")
+                    if self._ready(now):
+                        self._advance()
+                    return
+                self._away[robot] = (now, silent_ms)
+                step, grace = self.engine.step, self.grace_s
+                _LOG.info("robot %d's token went at step %d: lost unless back within %s s", robot, step, grace)
+                self.bus.call_later(self.grace_s, lambda: self._locked(self._grace_over, robot, now))
 
     # -- membership (lock held) --------------------------------------------------
 
@@ -314,6 +338,31 @@ class WorldNode:
         self.engine.remove(robot)
         _LOG.info("robot %d lost at step %d (%s)", robot, self.engine.step, detail)
         self._event(Event(step=self.engine.step, name="robot_lost", robot=robot, value=value, detail=detail))
+
+    def _grace_over(self, robot: int, since: float) -> None:
+        """The grace of a robot whose token went at `since` is over: lost, unless it came back meanwhile."""
+        away = self._away.get(robot)
+        if away is None or away[0] != since or self.phase is not Phase.RUNNING:
+            return
+        self._lose_away(robot, f"liveliness: not back within {self.grace_s} s")
+        if self._ready(self.bus.now()):
+            self._advance()
+
+    def _lose_away(self, robot: int, why: str) -> None:
+        since, silent_ms = self._away.pop(robot)
+        _LOG.info("robot %d away since %.3f s: %s", robot, since, why)
+        self._lose(robot, silent_ms, "liveliness")
+
+    def _reconnected(self, robot: int) -> None:
+        """An away robot's token is back within the grace, no step missed: as if it never went."""
+        since, _ = self._away.pop(robot)
+        away_ms = (self.bus.now() - since) * 1000.0
+        _LOG.info("robot %d reconnected at step %d after %.0f ms", robot, self.engine.step, away_ms)
+        self._event(Event(step=self.engine.step, name="robot_joined", robot=robot, value=away_ms, detail="reconnected"))
+        payload = self._sent.get(robot)
+        if payload is not None and robot not in self._pending.commands:
+            self.resent += 1  # the feedback may have gone while it was away: repeat it now, not at the next resend
+            self.bus.publish(self._contact_keys[robot], payload)
 
     def _rejoin(self, robot: int) -> None:
         """A lost robot's token is back (a respawned process): it continues from its last pose."""
@@ -361,6 +410,9 @@ class WorldNode:
         if self._final:
             self._finish(None)  # the answers to the final feedback are in (or timed out)
             return
+        for r in sorted(self._away):
+            if r not in commands:  # the step closes without it while it is away: it missed a step
+                self._lose_away(r, f"missed step {engine.step + 1} while away")
         if not engine.live:
             self._finish("every robot was lost")
             return
@@ -371,7 +423,7 @@ class WorldNode:
                     Event(step=engine.step + 1, name="deadline_missed", robot=r, value=self.step_deadline_s * 1000.0)
                 )
         outcome = engine.resolve(commands)
-        self._pending = _Pending(step=engine.step + 1)
+        self._pending = _Pending(step=engine.step + 1, deadline_s=math.inf)  # armed once its feedback is out
         if self.faults.active:
             lost = self.faults.losses_at(self.config.seed, engine.step, engine.live)
             for robot in lost:

@@ -239,6 +239,8 @@ class ZenohBus(Bus):
 
     def __init__(self, config: zenoh.Config, *, qos: PublisherQos = DEFAULT_QOS) -> None:
         self.qos = qos
+        self.lease_s = float(json.loads(config.get_json("transport/link/tx/lease"))) / 1000.0
+        """The session's link lease (s): a flag's, a config file's or Zenoh's default."""
         self._session = zenoh.open(config)
         self._handles = HandleSet()
         self._lock = threading.Lock()
