@@ -156,3 +156,29 @@ def test_without_grace_a_token_going_between_two_paced_steps_loses_only_that_rob
     result = w.node.result
     assert result is not None and result.missed_deadlines == 0 and result.steps_run == 10
     assert [s for _, s, _, _ in steady.seen] == list(range(11))
+
+
+@dataclass
+class Slow(FakeRobot):
+    """A robot that takes `delay_s` to answer each feedback (as on a busy machine)."""
+
+    delay_s: float = 0.3
+
+    def _on_feedback(self, key: str, payload: bytes) -> None:
+        assert self.bus is not None
+        self.bus.call_later(self.delay_s, lambda: FakeRobot._on_feedback(self, key, payload))
+
+
+def test_the_repeat_waits_longer_for_a_swarm_that_answers_slowly() -> None:
+    """Half the swarm took 0.3 s to answer: a silent robot's feedback is repeated after min(4 x 0.3, deadline / 2)
+    = 1.0 s, not every 0.5 s (which would only load a busy machine further)."""
+    net = InMemoryNetwork(virtual_time=True)
+    quiet = Slow(net, 1, silent={3})
+    w = world([Slow(net, 0), quiet], net, GRACE_S, max_steps=4)
+    w.node.step_period_s = 0.0  # unpaced: each step goes out when the last answer is in
+    w.run()
+    # Feedback 2 goes out at 0.6 (two steps of 0.3); robot 1 does not answer it; its repeat comes at
+    # 1.6 (it sees both 0.3 s late), then the deadline (2.6) closes the step.
+    assert quiet.feedback_times(2) == pytest.approx([0.9, 1.9])
+    assert w.node.resent == 1
+    assert [(e.step, e.robot) for e in w.named("deadline_missed")] == [(3, 1)]

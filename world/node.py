@@ -6,7 +6,10 @@ tokens and any awaited observer) -> running (one lockstep step after another)
 its `contact` key; once every live robot's command for the next step has
 arrived, or the step deadline passes (a robot that misses it stays still for
 that step, logged as `deadline_missed`), the engine resolves the step.
-Feedback not answered within `resend_after_s` is sent again (at least once).
+Feedback not answered within `resend_after_s` is sent again (at least once), or
+within `RESEND_SLACK` times the time half the swarm took to answer the last
+step, if longer (at most half the deadline): a big swarm on a busy machine
+answers slowly, and repeating to its tail then would only add load.
 A robot whose token goes away is away for a grace (`grace_s`, the world
 process's Zenoh lease): back within it, with no step closed without its
 command meanwhile, it was never lost (a failover to another router; logged
@@ -53,6 +56,9 @@ MAX_DROP_EVENTS_PER_STEP = 20
 """Dropped-message events published per step; more are only counted (no amplification)."""
 DEFAULT_RESEND_AFTER_S = 0.5
 """A robot that has not answered a step's feedback after this gets it again."""
+RESEND_SLACK = 4.0
+"""Feedback is repeated no sooner than this many times the time half the swarm took to answer the last step
+(answers come in about evenly: the last is at about twice that; a few lossy robots do not move it)."""
 DEFAULT_GRACE_S = 0.0
 """How long a robot whose token went may take to come back before it is lost (0: lost at once)."""
 DEFAULT_JOIN_TIMEOUT_S = 60.0
@@ -76,6 +82,8 @@ class _Pending:
     commands: dict[int, Command] = field(default_factory=dict)
     deadline_s: float = 0.0
     resend_s: float = 0.0
+    half_s: float | None = None
+    """When half the live robots had answered, from the feedback."""
 
 
 class WorldNode:
@@ -120,6 +128,8 @@ class WorldNode:
         self.step_period_s = config.step_period_s
         self._halt_step = config.faults.world_kill_step()
         self._last_publish_s = -math.inf
+        self._answer_s = 0.0
+        """How long half the live robots took to answer the last step's feedback."""
         self.wait_for = frozenset(wait_for)
         self.phase = Phase.JOINING
         self.missed = 0
@@ -229,7 +239,7 @@ class WorldNode:
                 if r not in p.commands and payload is not None:
                     self.resent += 1
                     self.bus.publish(self._contact_keys[r], payload)
-            p.resend_s = now + self.resend_after_s
+            p.resend_s = now + self._resend_delay()
         wake = min(p.deadline_s, p.resend_s, self._respawn_deadline_s if self._respawn else math.inf)
         self._set_timer(max(0.0, wake - now), self._on_step_timer)
 
@@ -274,7 +284,10 @@ class WorldNode:
             pending = self._pending.step
             if msg.step == pending:
                 if msg.robot in self.engine.live and msg.robot not in self._pending.commands:
-                    self._pending.commands[msg.robot] = msg
+                    p = self._pending
+                    p.commands[msg.robot] = msg
+                    if p.half_s is None and 2 * len(p.commands) >= len(self.engine.live):
+                        p.half_s = self.bus.now() - self._last_publish_s
                     if self._ready(self.bus.now()):
                         self._advance()
                 return  # a repeat of a command already taken is not an error
@@ -410,6 +423,8 @@ class WorldNode:
         if self._final:
             self._finish(None)  # the answers to the final feedback are in (or timed out)
             return
+        if self._pending.half_s is not None:
+            self._answer_s = self._pending.half_s
         for r in sorted(self._away):
             if r not in commands:  # the step closes without it while it is away: it missed a step
                 self._lose_away(r, f"missed step {engine.step + 1} while away")
@@ -462,11 +477,16 @@ class WorldNode:
         now = self._last_publish_s = self.bus.now()
         p = self._pending
         p.deadline_s = now + self.step_deadline_s
-        p.resend_s = now + self.resend_after_s
+        resend_s = self._resend_delay()
+        p.resend_s = now + resend_s
         if not self.engine.live:
             self._finish("every robot was lost")
             return
-        self._set_timer(min(self.step_deadline_s, self.resend_after_s), self._on_step_timer)
+        self._set_timer(min(self.step_deadline_s, resend_s), self._on_step_timer)
+
+    def _resend_delay(self) -> float:
+        """How long a step's feedback waits for an answer before it is repeated (scales with the swarm's answers)."""
+        return max(self.resend_after_s, min(RESEND_SLACK * self._answer_s, self.step_deadline_s / 2))
 
     def _event(self, ev: Event) -> None:
         self.bus.publish(keys.world_event(self.run), encode(ev))
