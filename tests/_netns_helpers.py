@@ -120,6 +120,80 @@ class Topology:
         return [line.split()[0] for line in listed.splitlines() if line.startswith(f"pvfh-{self.tag}-")]
 
 
+BRIDGE_NET = "10.78.0"
+"""Addresses of `Bridged` sites: site i is 10.78.0.(i + 1)/24 on the one bridge."""
+
+
+@dataclass
+class Site:
+    """One site namespace on the bridge: its address and the veth end it holds."""
+
+    index: int
+    netns: str
+    ifname: str
+    hub_ifname: str
+
+    @property
+    def address(self) -> str:
+        return f"{BRIDGE_NET}.{self.index + 1}"
+
+    def cut(self) -> None:
+        """Pull the site's cable: its end of the link goes down (no FIN, no RST; only leases notice)."""
+        ip("-n", self.netns, "link", "set", self.ifname, "down")
+
+
+@dataclass
+class Bridged:
+    """`sites_wanted` site namespaces on one bridge, which lives in a hub namespace of its own.
+
+    Site 0 is the base station. Every name is unique per instance; `close()`
+    deletes every namespace made (with them the bridge and the veth pairs) and
+    is safe after a partial `open()`.
+    """
+
+    sites_wanted: int
+    tag: str = field(default_factory=lambda: f"{os.getpid() % 10000}{secrets.token_hex(2)}")
+    hub: str = ""
+    sites: list[Site] = field(default_factory=list)
+    _made: list[str] = field(default_factory=list)
+
+    def open(self) -> Bridged:
+        """Create the hub with its bridge, the sites and their links (RuntimeError with ip's message on failure)."""
+        self.hub = f"pvfh-{self.tag}-hub"
+        self._add_ns(self.hub)
+        bridge = f"br{self.tag}"
+        ip("-n", self.hub, "link", "add", bridge, "type", "bridge")
+        ip("-n", self.hub, "link", "set", bridge, "up")
+        for i in range(self.sites_wanted):
+            site = Site(i, f"pvfh-{self.tag}-s{i}", f"vs{self.tag}{i}", f"vh{self.tag}{i}")
+            self._add_ns(site.netns)
+            self.sites.append(site)
+            ip("-n", self.hub, "link", "add", site.hub_ifname, "type", "veth", "peer", "name", site.ifname,
+               "netns", site.netns)  # fmt: skip
+            ip("-n", self.hub, "link", "set", site.hub_ifname, "master", bridge)
+            ip("-n", self.hub, "link", "set", site.hub_ifname, "up")
+            ip("-n", site.netns, "addr", "add", f"{site.address}/24", "dev", site.ifname)
+            ip("-n", site.netns, "link", "set", site.ifname, "up")
+        for site in self.sites[1:]:
+            _wait_reachable(self.sites[0].netns, site.address)
+        return self
+
+    def _add_ns(self, name: str) -> None:
+        ip("netns", "add", name)
+        self._made.append(name)
+        ip("-n", name, "link", "set", "lo", "up")
+
+    def close(self) -> None:
+        """Delete every namespace this made (the bridge and veth pairs go with them)."""
+        for name in reversed(self._made):
+            ip("netns", "del", name, check=False)
+        self._made.clear()
+
+    def leftovers(self) -> list[str]:
+        listed = ip("netns", "list", check=False).stdout
+        return [line.split()[0] for line in listed.splitlines() if line.startswith(f"pvfh-{self.tag}-")]
+
+
 def _wait_reachable(netns: str, address: str, timeout_s: float = 10.0) -> None:
     if shutil.which("ping") is None:
         return  # nothing to probe with; the links are up and Zenoh retries its connects
