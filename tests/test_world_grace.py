@@ -182,3 +182,19 @@ def test_the_repeat_waits_longer_for_a_swarm_that_answers_slowly() -> None:
     assert quiet.feedback_times(2) == pytest.approx([0.9, 1.9])
     assert w.node.resent == 1
     assert [(e.step, e.robot) for e in w.named("deadline_missed")] == [(3, 1)]
+
+
+def test_a_planned_loss_of_an_away_robot_is_its_one_loss() -> None:
+    """Robot 1 answered step 0's feedback and went; the plan kills it at step 1 (which robot 0, answering
+    0.3 s late, closes): lost once, by the plan, not again when its grace ends."""
+    from pvfh_swarm.config.faults import KillPlan
+
+    net = InMemoryNetwork(virtual_time=True)
+    slow = Slow(net, 0)
+    w = world([slow, Flaky(net, 1, leave_s=0.05)], net, GRACE_S, max_steps=5, faults=FaultPlan(kills=(KillPlan(1, 1),)))
+    w.node.step_period_s = 0.0
+    w.run()
+    lost = w.named("robot_lost")
+    assert [(e.robot, e.step) for e in lost] == [(1, 1)] and lost[0].detail.startswith("fault injection"), lost
+    result = w.node.result
+    assert result is not None and result.failed is None and result.losses == 1 and result.steps_run == 5

@@ -14,8 +14,9 @@ A robot whose token goes away is away for a grace (`grace_s`, the world
 process's Zenoh lease): back within it, with no step closed without its
 command meanwhile, it was never lost (a failover to another router; logged
 `robot_joined`, detail `reconnected`); otherwise it is lost (`robot_lost`), and
-with `respawn` one that comes back rejoins at its last pose. The world listens to commands only: poses and a
-robot's own events are for observers (the recorder logs them as they came).
+with `respawn` one that comes back rejoins at its last pose. The world listens
+to commands only: poses and a robot's own events are for observers (the
+recorder logs them as they came).
 Planned losses (`FaultPlan`) are applied at their step, and with `respawn`
 the world waits at the next step for the replacement.
 If an awaited observer (the recorder of the orchestrator that started the run)
@@ -348,6 +349,7 @@ class WorldNode:
     # -- membership (lock held) --------------------------------------------------
 
     def _lose(self, robot: int, value: float, detail: str) -> None:
+        self._away.pop(robot, None)  # lost by plan while away: its grace is over
         self.engine.remove(robot)
         _LOG.info("robot %d lost at step %d (%s)", robot, self.engine.step, detail)
         self._event(Event(step=self.engine.step, name="robot_lost", robot=robot, value=value, detail=detail))
@@ -372,8 +374,8 @@ class WorldNode:
         away_ms = (self.bus.now() - since) * 1000.0
         _LOG.info("robot %d reconnected at step %d after %.0f ms", robot, self.engine.step, away_ms)
         self._event(Event(step=self.engine.step, name="robot_joined", robot=robot, value=away_ms, detail="reconnected"))
-        payload = self._sent.get(robot)
-        if payload is not None and robot not in self._pending.commands:
+        payload, p = self._sent.get(robot), self._pending
+        if payload is not None and robot not in p.commands and math.isfinite(p.deadline_s):  # its feedback is out
             self.resent += 1  # the feedback may have gone while it was away: repeat it now, not at the next resend
             self.bus.publish(self._contact_keys[robot], payload)
 
