@@ -49,7 +49,11 @@ Respawn = Annotated[
     bool, typer.Option(help="A replacement for every robot lost on purpose, waited for at the next step.")
 ]
 LeaseMs = Annotated[
-    int | None, typer.Option(help="Zenoh lease (ms) of the world's sessions; short detects cut links fast.")
+    int | None,
+    typer.Option(
+        help="Zenoh lease (ms) of the world's sessions; short detects cut links fast. Also the world's grace for a"
+        " robot whose token goes (a failover): back within it, missing no step, it is not lost."
+    ),
 ]
 Secure = Annotated[
     bool,
