@@ -20,9 +20,9 @@ import pytest
 from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.orchestrator.inproc import run_inproc
 
-ROBOTS = 60
-"""Robot processes per run. The issue asks for 150; on the shared 2-core machine the three runs of 150
-took too long to join reliably under load (see docs/DEPLOY.md), so 60, spread 20 a site."""
+ROBOTS = 150
+"""Robot processes per run, 50 a site (issue 22's number). On the shared 2-core machine each run takes 1-2
+minutes; with the machine at a load average of ~90 the agents did not all join within 240 s (60 did)."""
 STEPS = 30
 KILL_AT = 10
 PORT = 7447
