@@ -6,12 +6,19 @@ tokens and any awaited observer) -> running (one lockstep step after another)
 its `contact` key; once every live robot's command for the next step has
 arrived, or the step deadline passes (a robot that misses it stays still for
 that step, logged as `deadline_missed`), the engine resolves the step.
-Feedback not answered within `resend_after_s` is sent again (at least once).
-A robot whose token goes away is lost (`robot_lost`), as is one that says so
-in place of its command (its policy made a move outside the contract; what the
-command keys may carry is `world/intake.py`'s); one that comes back rejoins at
-its last pose. The world listens to commands only: poses and a robot's own
-events are for observers (the recorder logs them as they came).
+Feedback not answered within `resend_after_s` is sent again (at least once), or
+within `RESEND_SLACK` times the time half the swarm took to answer the last
+step, if longer (at most half the deadline): a big swarm on a busy machine
+answers slowly, and repeating to its tail then would only add load.
+A robot whose token goes away is away for a grace (`grace_s`, the world
+process's Zenoh lease): back within it, with no step closed without its
+command meanwhile, it was never lost (a failover to another router; logged
+`robot_joined`, detail `reconnected`); otherwise it is lost (`robot_lost`), and
+with `respawn` one that comes back rejoins at its last pose. A robot is lost too
+when it says so in place of its command (its policy made a move outside the
+contract; what the command keys may carry is `world/intake.py`'s). The world listens
+to commands only: poses and a robot's own events are for observers (the
+recorder logs them as they came).
 Planned losses (`FaultPlan`) are applied at their step, and with `respawn`
 the world waits at the next step for the replacement.
 If an awaited observer (the recorder of the orchestrator that started the run)
@@ -32,7 +39,6 @@ import math
 import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from enum import Enum
 
 from pvfh_swarm.config.faults import FAULT_DETAIL
 from pvfh_swarm.config.record import RunConfig, scenario_of
@@ -41,25 +47,23 @@ from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.bus import Bus, BusClosedError, Handle
 from pvfh_swarm.protocol.codec import encode
 from pvfh_swarm.protocol.messages import Command, Event, RunInfo, Tick
+from pvfh_swarm.world import membership
 from pvfh_swarm.world.engine import StepOutcome, WorldEngine
 from pvfh_swarm.world.intake import Intake
+from pvfh_swarm.world.membership import Phase
 from pvfh_swarm.world.result import RunResult, reason, result_of
 
 _LOG = logging.getLogger("pvfh_swarm.world")
 
 DEFAULT_RESEND_AFTER_S = 0.5
 """A robot that has not answered a step's feedback after this gets it again."""
+RESEND_SLACK = 4.0
+"""Feedback is repeated no sooner than this many times the time half the swarm took to answer the last step
+(answers come in about evenly: the last is at about twice that; a few lossy robots do not move it)."""
+DEFAULT_GRACE_S = 0.0
+"""How long a robot whose token went may take to come back before it is lost (0: lost at once)."""
 DEFAULT_JOIN_TIMEOUT_S = 60.0
 """How long the world waits for every expected robot to join (and for a respawned one to rejoin)."""
-
-
-class Phase(Enum):
-    """The world's lifecycle states."""
-
-    JOINING = "joining"
-    RUNNING = "running"
-    HALTED = "halted"
-    DONE = "done"
 
 
 @dataclass
@@ -70,6 +74,8 @@ class _Pending:
     commands: dict[int, Command] = field(default_factory=dict)
     deadline_s: float = 0.0
     resend_s: float = 0.0
+    half_s: float | None = None
+    """When half the live robots had answered, from the feedback."""
 
 
 class WorldNode:
@@ -84,6 +90,8 @@ class WorldNode:
         wait_for: Liveliness keys of observers to wait for before starting (the recorder);
             the run fails if one leaves while it runs.
         resend_after_s: Repeat a step's feedback to robots that have not answered after this.
+        grace_s: A robot whose token goes is lost only if it is not back within this, or if a
+            step closes without its command before then (docs/PROTOCOL.md, "Membership").
         scenario: `scenario_of(config)`, if the caller has it already.
     """
 
@@ -95,6 +103,7 @@ class WorldNode:
         wait_for: Iterable[str] = (),
         resend_after_s: float = DEFAULT_RESEND_AFTER_S,
         scenario: Scenario | None = None,
+        grace_s: float = DEFAULT_GRACE_S,
     ) -> None:
         self.bus = bus
         self.config = config
@@ -106,10 +115,13 @@ class WorldNode:
         self.step_deadline_s = config.step_deadline_s
         self.join_timeout_s = join_timeout_s
         self.resend_after_s = resend_after_s
+        self.grace_s = grace_s
         self.faults = config.faults
         self.step_period_s = config.step_period_s
         self._halt_step = config.faults.world_kill_step()
         self._last_publish_s = -math.inf
+        self._answer_s = 0.0
+        """How long half the live robots took to answer the last step's feedback."""
         self.wait_for = frozenset(wait_for)
         self.phase = Phase.JOINING
         self.missed = 0
@@ -127,6 +139,8 @@ class WorldNode:
         self._present: set[str] = set()
         self._intake = Intake(bus, self.expected, self.engine.limit_m, self._event)
         self._last_seen_s = self._intake.last_seen_s
+        self._away: dict[int, tuple[float, float]] = {}
+        """Live robots whose token went, in grace: when it went, and ms it had been silent then."""
         self._pending = _Pending()
         self._sent: dict[int, bytes] = {}
         self._respawn: set[int] = set()
@@ -216,7 +230,7 @@ class WorldNode:
                 if r not in p.commands and payload is not None:
                     self.resent += 1
                     self.bus.publish(self._contact_keys[r], payload)
-            p.resend_s = now + self.resend_after_s
+            p.resend_s = now + self._resend_delay()
         wake = min(p.deadline_s, p.resend_s, self._respawn_deadline_s if self._respawn else math.inf)
         self._set_timer(max(0.0, wake - now), self._on_step_timer)
 
@@ -238,7 +252,10 @@ class WorldNode:
             pending = self._pending.step
             if msg.step == pending:
                 if msg.robot in self.engine.live and msg.robot not in self._pending.commands:
-                    self._pending.commands[msg.robot] = msg
+                    p = self._pending
+                    p.commands[msg.robot] = msg
+                    if p.half_s is None and 2 * len(p.commands) >= len(self.engine.live):
+                        p.half_s = self.bus.now() - self._last_publish_s
                     if self._ready(self.bus.now()):
                         self._advance()
                 return  # a repeat of a command already taken is not an error
@@ -257,62 +274,12 @@ class WorldNode:
         if self._ready(self.bus.now()):
             self._advance()
 
-    def _on_join(self, key: str) -> None:
-        with self._lock:
-            if key in self.wait_for:
-                self._present.add(key)
-                self._start_if_ready()
-                return
-            robot = keys.robot_of(key)
-            if robot is None or robot not in self.expected:
-                _LOG.info("ignoring liveliness token %s: not one of this run's robots", key)
-                return
-            self._joined.add(robot)
-            self._last_seen_s[robot] = self.bus.now()
-            _LOG.info("robot %d joined", robot)
-            self._event(Event(step=self.engine.step, name="robot_joined", robot=robot))
-            if self.phase is Phase.JOINING:
-                self._start_if_ready()
-            elif self.phase is Phase.RUNNING and robot not in self.engine.live:
-                self._rejoin(robot)
-
-    def _on_leave(self, key: str) -> None:
-        with self._lock:
-            if key in self.wait_for:
-                self._present.discard(key)
-                if self.phase is Phase.RUNNING:
-                    self._finish(f"{key} left: nobody records the run any more")
-                return
-            robot = keys.robot_of(key)
-            if robot is None or robot not in self.expected:
-                return
-            self._joined.discard(robot)
-            if self.phase is Phase.RUNNING and robot in self.engine.live:
-                silent_ms = (self.bus.now() - self._last_seen_s.get(robot, self.bus.now())) * 1000.0
-                self._lose(robot, silent_ms, "liveliness")
-                if self._ready(self.bus.now()):
-                    self._advance()
-
-    # -- membership (lock held) --------------------------------------------------
-
-    def _lose(self, robot: int, value: float, detail: str) -> None:
-        self.engine.remove(robot)
-        _LOG.info("robot %d lost at step %d (%s)", robot, self.engine.step, detail)
-        self._event(Event(step=self.engine.step, name="robot_lost", robot=robot, value=value, detail=detail))
-
-    def _rejoin(self, robot: int) -> None:
-        """A lost robot's token is back (a respawned process): it continues from its last pose."""
-        if robot not in self.engine.x:
-            return
-        self.engine.add(robot)
-        self._respawn.discard(robot)
-        _LOG.info("robot %d rejoined at step %d", robot, self.engine.step)
-        self._event(Event(step=self.engine.step, name="robot_respawned", robot=robot))
-        payload = encode(self.engine.feedback_for(robot, executed=False))
-        self._sent[robot] = payload
-        self.bus.publish(self._contact_keys[robot], payload)
-        p = self._pending
-        p.deadline_s = max(p.deadline_s, self.bus.now() + self.step_deadline_s)  # time to answer
+    _on_join = membership.on_join
+    _on_leave = membership.on_leave
+    _lose = membership.lose
+    _grace_over = membership.grace_over
+    _reconnected = membership.reconnected
+    _rejoin = membership.rejoin
 
     def _start_if_ready(self) -> None:
         if self.phase is Phase.JOINING and self._joined >= self.expected and self._present >= self.wait_for:
@@ -346,6 +313,11 @@ class WorldNode:
         if self._final:
             self._finish(None)  # the answers to the final feedback are in (or timed out)
             return
+        if self._pending.half_s is not None:
+            self._answer_s = self._pending.half_s
+        for r in sorted(self._away):
+            if r not in commands:  # the step closes without it while it is away: it missed a step
+                membership.lose_away(self, r, f"missed step {engine.step + 1} while away")
         if not engine.live:
             self._finish("every robot was lost")
             return
@@ -356,7 +328,7 @@ class WorldNode:
                     Event(step=engine.step + 1, name="deadline_missed", robot=r, value=self.step_deadline_s * 1000.0)
                 )
         outcome = engine.resolve(commands)
-        self._pending = _Pending(step=engine.step + 1)
+        self._pending = _Pending(step=engine.step + 1, deadline_s=math.inf)  # armed once its feedback is out
         if self.faults.active:
             lost = self.faults.losses_at(self.config.seed, engine.step, engine.live)
             for robot in lost:
@@ -395,11 +367,16 @@ class WorldNode:
         now = self._last_publish_s = self.bus.now()
         p = self._pending
         p.deadline_s = now + self.step_deadline_s
-        p.resend_s = now + self.resend_after_s
+        resend_s = self._resend_delay()
+        p.resend_s = now + resend_s
         if not self.engine.live:
             self._finish("every robot was lost")
             return
-        self._set_timer(min(self.step_deadline_s, self.resend_after_s), self._on_step_timer)
+        self._set_timer(min(self.step_deadline_s, resend_s), self._on_step_timer)
+
+    def _resend_delay(self) -> float:
+        """How long a step's feedback waits for an answer before it is repeated (scales with the swarm's answers)."""
+        return max(self.resend_after_s, min(RESEND_SLACK * self._answer_s, self.step_deadline_s / 2))
 
     def _event(self, ev: Event) -> None:
         self.bus.publish(keys.world_event(self.run), encode(ev))

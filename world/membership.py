@@ -1,0 +1,132 @@
+"""Who is in a run, for the world node: robots that join, leave, are away within their grace, reconnect
+or rejoin (docs/PROTOCOL.md, "Membership").
+
+Functions of the node (its methods `_on_join`, `_on_leave`, ...), called with its lock held or,
+for the token callbacks, taking it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from enum import Enum
+from typing import TYPE_CHECKING
+
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.codec import encode
+from pvfh_swarm.protocol.messages import Event
+
+if TYPE_CHECKING:
+    from pvfh_swarm.world.node import WorldNode
+
+_LOG = logging.getLogger("pvfh_swarm.world")
+
+
+class Phase(Enum):
+    """The world's lifecycle states."""
+
+    JOINING = "joining"
+    RUNNING = "running"
+    HALTED = "halted"
+    DONE = "done"
+
+
+def on_join(node: WorldNode, key: str) -> None:
+    with node._lock:
+        if key in node.wait_for:
+            node._present.add(key)
+            node._start_if_ready()
+            return
+        robot = keys.robot_of(key)
+        if robot is None or robot not in node.expected:
+            _LOG.info("ignoring liveliness token %s: not one of this run's robots", key)
+            return
+        node._joined.add(robot)
+        node._last_seen_s[robot] = node.bus.now()
+        if robot in node._away:
+            node._reconnected(robot)
+            return
+        _LOG.info("robot %d joined", robot)
+        node._event(Event(step=node.engine.step, name="robot_joined", robot=robot))
+        if node.phase is Phase.JOINING:
+            node._start_if_ready()
+        elif node.phase is Phase.RUNNING and robot not in node.engine.live:
+            if node.faults.respawn:
+                node._rejoin(robot)
+            else:
+                _LOG.info("robot %d is back after its loss: it stays lost (no --respawn)", robot)
+
+
+def on_leave(node: WorldNode, key: str) -> None:
+    with node._lock:
+        if key in node.wait_for:
+            node._present.discard(key)
+            if node.phase is Phase.RUNNING:
+                node._finish(f"{key} left: nobody records the run any more")
+            return
+        robot = keys.robot_of(key)
+        if robot is None or robot not in node.expected:
+            return
+        node._joined.discard(robot)
+        if node.phase is Phase.RUNNING and robot in node.engine.live:
+            now = node.bus.now()
+            silent_ms = (now - node._last_seen_s.get(robot, now)) * 1000.0
+            if node.grace_s <= 0:
+                node._lose(robot, silent_ms, "liveliness")
+                if node._ready(now):
+                    node._advance()
+                return
+            node._away[robot] = (now, silent_ms)
+            step, grace = node.engine.step, node.grace_s
+            _LOG.info("robot %d's token went at step %d: lost unless back within %s s", robot, step, grace)
+            node.bus.call_later(node.grace_s, lambda: node._locked(node._grace_over, robot, now))
+
+
+def lose(node: WorldNode, robot: int, value: float, detail: str) -> None:
+    node._away.pop(robot, None)  # lost by plan while away: its grace is over
+    node.engine.remove(robot)
+    _LOG.info("robot %d lost at step %d (%s)", robot, node.engine.step, detail)
+    node._event(Event(step=node.engine.step, name="robot_lost", robot=robot, value=value, detail=detail))
+
+
+def grace_over(node: WorldNode, robot: int, since: float) -> None:
+    """The grace of a robot whose token went at `since` is over: lost, unless it came back meanwhile."""
+    away = node._away.get(robot)
+    if away is None or away[0] != since or node.phase is not Phase.RUNNING:
+        return
+    lose_away(node, robot, f"liveliness: not back within {node.grace_s} s")
+    if node._ready(node.bus.now()):
+        node._advance()
+
+
+def lose_away(node: WorldNode, robot: int, why: str) -> None:
+    since, silent_ms = node._away.pop(robot)
+    _LOG.info("robot %d away since %.3f s: %s", robot, since, why)
+    node._lose(robot, silent_ms, "liveliness")
+
+
+def reconnected(node: WorldNode, robot: int) -> None:
+    """An away robot's token is back within the grace, no step missed: as if it never went."""
+    since, _ = node._away.pop(robot)
+    away_ms = (node.bus.now() - since) * 1000.0
+    _LOG.info("robot %d reconnected at step %d after %.0f ms", robot, node.engine.step, away_ms)
+    node._event(Event(step=node.engine.step, name="robot_joined", robot=robot, value=away_ms, detail="reconnected"))
+    payload, p = node._sent.get(robot), node._pending
+    if payload is not None and robot not in p.commands and math.isfinite(p.deadline_s):  # its feedback is out
+        node.resent += 1  # the feedback may have gone while it was away: repeat it now, not at the next resend
+        node.bus.publish(node._contact_keys[robot], payload)
+
+
+def rejoin(node: WorldNode, robot: int) -> None:
+    """A lost robot's token is back (a respawned process): it continues from its last pose."""
+    if robot not in node.engine.x:
+        return
+    node.engine.add(robot)
+    node._respawn.discard(robot)
+    _LOG.info("robot %d rejoined at step %d", robot, node.engine.step)
+    node._event(Event(step=node.engine.step, name="robot_respawned", robot=robot))
+    payload = encode(node.engine.feedback_for(robot, executed=False))
+    node._sent[robot] = payload
+    node.bus.publish(node._contact_keys[robot], payload)
+    p = node._pending
+    p.deadline_s = max(p.deadline_s, node.bus.now() + node.step_deadline_s)  # time to answer
