@@ -9,6 +9,7 @@ through R2 within milliseconds and the run goes on to its end.
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -110,17 +111,33 @@ def test_secure_mesh_same_rights_whichever_router(procs: m.Procs, tmp_path: Path
         extra = client_security_config(user, creds.password_file(user))
         return zenoh.open(zenoh_config("client", connect=[endpoint], connect_timeout_ms=10_000, extra_json5=extra))
 
-    got: list[str] = []
+    got: list[tuple[str, bytes]] = []
+    arrived = threading.Condition()
+
+    def on_pose(sample: zenoh.Sample) -> None:
+        with arrived:
+            got.append((str(sample.key_expr), sample.payload.to_bytes()))
+            arrived.notify_all()
+
+    def wait_for(payload: bytes, timeout_s: float) -> bool:
+        with arrived:
+            return arrived.wait_for(lambda: any(p == payload for _, p in got), timeout_s)
+
     with session(RECORDER_USER, p0) as recorder, session("robot0", p1) as robot0:
-        recorder.declare_subscriber(keys.all_poses(run), lambda s: got.append(str(s.key_expr)))
-        time.sleep(1.0)  # the subscription reaches R1 through the mesh
-        for key in (keys.pose(run, 1), keys.pose(run, 0)):  # robot 1's key first: R1 must drop it
-            robot0.put(key, b"x")
-        deadline = time.monotonic() + 5
-        while not got and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(0.3)
-    assert got == [keys.pose(run, 0)], got
+        recorder.declare_subscriber(keys.all_poses(run), on_pose)
+        # Probes on robot 0's own key until one crosses (not a sleep and a hope): then the
+        # subscription has reached R1 through the mesh, and a pose of robot 1 that does not
+        # arrive was dropped by R1's ACL, not sent before there was a route.
+        for i in range(300):
+            robot0.put(keys.pose(run, 0), b"probe-%d" % i)
+            if wait_for(b"probe-%d" % i, 0.1):
+                break
+        else:
+            pytest.fail("no probe of robot 0 crossed the mesh in 30 s")
+        robot0.put(keys.pose(run, 1), b"forbidden")  # robot 1's key from robot 0: R1 must drop it
+        robot0.put(keys.pose(run, 0), b"after")  # sent after it on the same session and route
+        assert wait_for(b"after", 10), got
+    assert {k for k, _ in got} == {keys.pose(run, 0)} and all(p != b"forbidden" for _, p in got), got
     for robot in (0, 1):
         user = f"robot{robot}"
         m.start_agent(procs, robot, run, [p1], None, "--user", user, "--password-file", str(creds.password_file(user)))
