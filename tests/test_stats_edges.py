@@ -71,3 +71,13 @@ def test_a_test_result_cannot_be_changed() -> None:
     mw = mann_whitney_u([1.0, 2.0], [3.0, 4.0])
     with pytest.raises(dataclasses.FrozenInstanceError):
         mw.p_value = 0.0  # type: ignore[misc]
+
+
+def test_fisher_refuses_a_negative_count() -> None:
+    # A count below zero is a broken table, not "no evidence": scipy refuses it, and so must
+    # the shortcut for an empty table (a negative total, or a zero product a * b, is not empty).
+    for table in ((-1, 0, 0, 0), (0, 0, -2, 0), (3, 0, 0, -1)):
+        with pytest.raises(ValueError, match="nonnegative"):
+            fisher_exact(*table)
+    # A table with one row or column empty has a single arrangement: p = 1 (scipy's own answer).
+    assert fisher_exact(5, 0, 0, 0) == 1.0 and fisher_exact(0, 0, 0, 0) == 1.0
