@@ -23,8 +23,10 @@ the copy: the copy gets an import tree of symlinks with the installed layout (as
 comes after the path entries) and ``PYTHONSAFEPATH=1`` keeps each process's
 working directory off ``sys.path``, so the tests, and the commands they start,
 import the mutated copy. The tests run with ``--noconftest``: tests/conftest.py would
-install the example policy plugin from the copy (the selections need none of its
-fixtures).
+install the example policy plugin from the copy (into this tree's environment);
+its fixtures (`no_leftover_processes`, `make_config`) come from a small pytest plugin
+written into the import tree (`FIXTURES_PLUGIN`), which loads the copy's conftest as
+a plain module and takes only those, not its ``pytest_configure``.
 
 The operators left out (``exclude-operators`` in the table): binary-operator
 replacements by bit, shift, power, modulo and floor-division operators (all but
@@ -111,6 +113,24 @@ def import_tree(tree: Path, dest: Path) -> None:
             target.symlink_to(tree / folder, target_is_directory=True)
 
 
+FIXTURES_PLUGIN = "pvfh_mutation_fixtures"
+"""The pytest plugin (a module in the import tree) that gives the selections conftest's fixtures."""
+
+
+def fixtures_plugin(tree: Path, dest: Path) -> None:
+    """Write `FIXTURES_PLUGIN` into `dest`: the fixtures of `tree`'s tests/conftest.py, without its hooks."""
+    conftest = tree / "tests" / "conftest.py"
+    (dest / f"{FIXTURES_PLUGIN}.py").write_text(
+        '"""conftest\'s fixtures for the mutation runs (bench/mutation.py), not its pytest_configure."""\n'
+        "import importlib.util\n"
+        f"_spec = importlib.util.spec_from_file_location('_pvfh_mutation_conftest', {str(conftest)!r})\n"
+        "_conftest = importlib.util.module_from_spec(_spec)\n"
+        "_spec.loader.exec_module(_conftest)\n"
+        "no_leftover_processes = _conftest.no_leftover_processes\n"
+        "make_config = _conftest.make_config\n"
+    )
+
+
 def check_imports(tree: Path, imports: Path, env: dict[str, str]) -> None:
     """Fail unless a process started in the copy imports the parts from the import tree, not this tree."""
     probe = "import pvfh_swarm.config, pvfh_swarm.world; print(pvfh_swarm.config.__file__, pvfh_swarm.world.__file__)"
@@ -122,7 +142,8 @@ def check_imports(tree: Path, imports: Path, env: dict[str, str]) -> None:
 
 def session_config(module: str, tests: Sequence[str], table: dict[str, object]) -> str:
     """cosmic-ray's config for one module (TOML)."""
-    command = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "--noconftest", *tests]
+    command = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "--noconftest"]
+    command += ["-p", FIXTURES_PLUGIN, *tests]
     excluded = table.get("exclude-operators", [])
     assert isinstance(excluded, list)
     lines = [
@@ -237,6 +258,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         tree.mkdir(parents=True)
         copy_tree(tree)
         import_tree(tree, scratch / "import")
+        fixtures_plugin(tree, scratch / "import")
         path = os.pathsep.join([str(scratch / "import"), os.environ.get("PYTHONPATH", "")])
         # PYTHONSAFEPATH: no process puts its working directory (the copy, whose pvfh_swarm/ folder
         # lacks the parts) first on sys.path, so every import goes through the import tree.
