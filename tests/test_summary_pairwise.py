@@ -174,6 +174,14 @@ def test_robots_reached_is_tested_per_run_for_a_swarm() -> None:
     assert t.p_reached == pytest.approx(want.pvalue)
 
 
+def test_robots_reached_is_not_tested_for_a_single_robot() -> None:
+    # One robot: the count of robots that reached the goal is the run's success (0 or 1),
+    # which Fisher's test already has; the per-run count is tested for a swarm only.
+    t = pairwise_of(group("pvfh", [20, 21, None]) + group("vfh", [None, 30, None]))["vfh"]
+    assert (t.u_reached, t.p_reached) == (None, None)
+    assert t.success_p == pytest.approx(stats.fisher_exact([[1, 2], [2, 1]]).pvalue)
+
+
 # ------------------------------------------------------------------ the summary rows they rest on
 
 
