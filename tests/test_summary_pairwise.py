@@ -9,6 +9,7 @@ when the tied values are split across the two samples.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 
@@ -180,6 +181,16 @@ def test_robots_reached_is_not_tested_for_a_single_robot() -> None:
     t = pairwise_of(group("pvfh", [20, 21, None]) + group("vfh", [None, 30, None]))["vfh"]
     assert (t.u_reached, t.p_reached) == (None, None)
     assert t.success_p == pytest.approx(stats.fisher_exact([[1, 2], [2, 1]]).pvalue)
+
+
+def test_a_summary_or_pairwise_row_cannot_be_changed() -> None:
+    # The tables, the JSON and the report are all written from the same rows: none may edit one.
+    (s,) = summarize(group("pvfh", [20, 21]))
+    t = pairwise_of(group("pvfh", [20, 21]) + group("vfh", [30, None]))["vfh"]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.successes = 0  # type: ignore[misc]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        t.p_value = 1.0  # type: ignore[misc]
 
 
 # ------------------------------------------------------------------ the summary rows they rest on
