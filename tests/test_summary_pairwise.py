@@ -175,6 +175,15 @@ def test_robots_reached_is_tested_per_run_for_a_swarm() -> None:
     assert t.p_reached == pytest.approx(want.pvalue)
 
 
+def test_robots_reached_is_tested_for_a_swarm_of_two() -> None:
+    ref = [run_row("pvfh", s, None, scenario="sim2", robots=2, reached=r) for s, r in enumerate([2, 2, 1])]
+    other = [run_row("vfh", s, None, scenario="sim2", robots=2, reached=r) for s, r in enumerate([0, 1, 0])]
+    t = pairwise_of(ref + other)["vfh"]
+    assert t.u_reached == u_by_pairs([0, 1, 0], [2, 2, 1]) == 0.5
+    want = stats.mannwhitneyu([0, 1, 0], [2, 2, 1], method="asymptotic", use_continuity=True)
+    assert t.p_reached == pytest.approx(want.pvalue)
+
+
 def test_robots_reached_is_not_tested_for_a_single_robot() -> None:
     # One robot: the count of robots that reached the goal is the run's success (0 or 1),
     # which Fisher's test already has; the per-run count is tested for a swarm only.
@@ -205,6 +214,17 @@ def test_summary_counts_over_finished_runs() -> None:
     assert s.steps_mean == 30.0 and s.steps_median == 30.0
     assert s.steps_std == pytest.approx(10.0)
     assert s.robots_reached == 3 and s.robots_total == 4
+
+
+def test_final_coverage_mean_is_over_the_finished_runs() -> None:
+    coverages = [0.25, 0.5, 0.9]
+    runs = group("pvfh", [20, None, 30])
+    finished = [dataclasses.replace(r, final_coverage=c) for r, c in zip(runs, coverages, strict=True)]
+    failed = dataclasses.replace(run_row("pvfh", 9, None, failure="join timeout"), final_coverage=0.0)
+    (s,) = summarize([*finished, failed])
+    assert s.final_coverage_mean == pytest.approx((0.25 + 0.5 + 0.9) / 3)
+    (only_failed,) = summarize([failed])
+    assert only_failed.final_coverage_mean is None
 
 
 def test_reference_is_pvfh_else_none_and_a_variant_tests_against_its_base() -> None:
