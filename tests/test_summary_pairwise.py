@@ -184,6 +184,16 @@ def test_robots_reached_is_tested_for_a_swarm_of_two() -> None:
     assert t.p_reached == pytest.approx(want.pvalue)
 
 
+def test_a_swarm_with_no_finished_run_has_no_robots_reached_test() -> None:
+    # Every vfh run failed: there is no per-run count to test (and no Mann-Whitney on an
+    # empty sample, which would raise), but Fisher's table still has the reference's row.
+    ref = [run_row("pvfh", s, 40, scenario="sim2", robots=7) for s in range(3)]
+    failed = [run_row("vfh", s, None, scenario="sim2", robots=7, failure="join timeout") for s in range(2)]
+    t = pairwise_of(ref + failed)["vfh"]
+    assert (t.u, t.u_reached, t.p_reached) == (None, None, None)
+    assert t.success_p == pytest.approx(stats.fisher_exact([[0, 0], [3, 0]]).pvalue)
+
+
 def test_robots_reached_is_not_tested_for_a_single_robot() -> None:
     # One robot: the count of robots that reached the goal is the run's success (0 or 1),
     # which Fisher's test already has; the per-run count is tested for a swarm only.
