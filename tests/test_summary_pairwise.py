@@ -256,3 +256,22 @@ def test_reference_is_pvfh_else_none_and_a_variant_tests_against_its_base() -> N
         ("sec3", "stress", ""): "none[]",
     }
     assert [t.reference for t in pairwise(summary)] == ["none", "pvfh", "pvfh"]
+
+
+def test_a_variant_of_another_policy_without_its_reference_is_not_tested() -> None:
+    # The docstring's rule: the reference with the same variant, or (for a variant of the
+    # reference itself) its base runs. vfh[x] against pvfh's base runs would mix two changes.
+    x = "walk.step_max_m=2"
+    rows = group("pvfh", [20]) + group("vfh", [30], variant=x) + group("backstep", [40], variant=x)
+    rows += group("none", [12], scenario="sec3") + group("stress", [9], scenario="sec3", variant=x)
+    rows += group("none", [14], scenario="sec3", variant=x)
+    by_key = {s.key: s for s in summarize(rows)}
+    got = {k: reference_for(s, by_key) for k, s in by_key.items()}
+    assert {k: None if r is None else r.key for k, r in got.items()} == {
+        ("sim1", "pvfh", ""): None,
+        ("sim1", "vfh", x): None,
+        ("sim1", "backstep", x): None,
+        ("sec3", "none", ""): None,
+        ("sec3", "none", x): ("sec3", "none", ""),
+        ("sec3", "stress", x): ("sec3", "none", x),
+    }
