@@ -203,7 +203,7 @@ def tally(module: str, dump: str) -> Outcome:
             out.skipped += 1
         elif worker == "abnormal" or test == "incompetent":
             out.incompetent += 1
-        elif test == "killed" and "timeout" in (result.get("output") or "").lower():
+        elif test == "killed" and (result.get("output") or "").strip() == "timeout":  # cosmic-ray's own word
             out.timeouts += 1
         elif test == "killed":
             out.killed += 1
