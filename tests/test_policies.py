@@ -258,6 +258,29 @@ def test_stress_resets_after_three_contact_free_steps() -> None:
     assert (pol.n_cs, pol.n_afs, pol.p_left) == (0, 0, 0.5)
 
 
+def test_stress_distance_is_the_amplification_times_the_rayleigh_length() -> None:
+    # Eq. 1, d_m = A(N_cs) * d_Ray, with a length of 2 m (at 1 m a product and a quotient agree).
+    move = StressBased(WALK).decide(state(), contact(1.0), scripted(0.3, u_for_rayleigh(2.0)))
+    assert move.distance_m == pytest.approx(1.5 * 2.0)
+
+
+def test_stress_turns_left_on_the_lower_p_left_of_the_unit_interval() -> None:
+    # P(u < p_left) = p_left for u uniform on [0, 1): u = p_left itself falls to the right turn.
+    move = StressBased(WALK).decide(state(), contact(1.0), scripted(0.5, u_for_rayleigh(1.0)))
+    assert move.heading_rad == pytest.approx(wrap_angle(1.0 - math.radians(120)))
+
+
+def test_a_contact_after_an_exploration_step_is_no_avoidance_failure() -> None:
+    # Eqs. 2-3 count a failure only when the avoidance move itself meets an obstacle: after a
+    # contact-free exploration step (one: no reset yet), the next contact is a first contact again.
+    for first_u in (0.3, 0.7):  # a left, then a right avoidance turn
+        pol = StressBased(WALK)
+        pol.decide(state(), contact(1.0), scripted(first_u, u_for_rayleigh(1.0)))
+        pol.decide(state(5.0, 10.0), None, scripted(0.0, u_for_rayleigh(1.0), 0.0))
+        pol.decide(state(), contact(2.0), scripted(0.3, u_for_rayleigh(1.0)))
+        assert (pol.n_afs, pol.p_left, pol.n_cs) == (0, 0.5, 2), first_u
+
+
 # ------------------------------------------------------------------ VFH
 
 
