@@ -9,6 +9,7 @@ when the tied values are split across the two samples.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 
@@ -174,6 +175,43 @@ def test_robots_reached_is_tested_per_run_for_a_swarm() -> None:
     assert t.p_reached == pytest.approx(want.pvalue)
 
 
+def test_robots_reached_is_tested_for_a_swarm_of_two() -> None:
+    ref = [run_row("pvfh", s, None, scenario="sim2", robots=2, reached=r) for s, r in enumerate([2, 2, 1])]
+    other = [run_row("vfh", s, None, scenario="sim2", robots=2, reached=r) for s, r in enumerate([0, 1, 0])]
+    t = pairwise_of(ref + other)["vfh"]
+    assert t.u_reached == u_by_pairs([0, 1, 0], [2, 2, 1]) == 0.5
+    want = stats.mannwhitneyu([0, 1, 0], [2, 2, 1], method="asymptotic", use_continuity=True)
+    assert t.p_reached == pytest.approx(want.pvalue)
+
+
+def test_a_swarm_with_no_finished_run_has_no_robots_reached_test() -> None:
+    # Every vfh run failed: there is no per-run count to test (and no Mann-Whitney on an
+    # empty sample, which would raise), but Fisher's table still has the reference's row.
+    ref = [run_row("pvfh", s, 40, scenario="sim2", robots=7) for s in range(3)]
+    failed = [run_row("vfh", s, None, scenario="sim2", robots=7, failure="join timeout") for s in range(2)]
+    t = pairwise_of(ref + failed)["vfh"]
+    assert (t.u, t.u_reached, t.p_reached) == (None, None, None)
+    assert t.success_p == pytest.approx(stats.fisher_exact([[0, 0], [3, 0]]).pvalue)
+
+
+def test_robots_reached_is_not_tested_for_a_single_robot() -> None:
+    # One robot: the count of robots that reached the goal is the run's success (0 or 1),
+    # which Fisher's test already has; the per-run count is tested for a swarm only.
+    t = pairwise_of(group("pvfh", [20, 21, None]) + group("vfh", [None, 30, None]))["vfh"]
+    assert (t.u_reached, t.p_reached) == (None, None)
+    assert t.success_p == pytest.approx(stats.fisher_exact([[1, 2], [2, 1]]).pvalue)
+
+
+def test_a_summary_or_pairwise_row_cannot_be_changed() -> None:
+    # The tables, the JSON and the report are all written from the same rows: none may edit one.
+    (s,) = summarize(group("pvfh", [20, 21]))
+    t = pairwise_of(group("pvfh", [20, 21]) + group("vfh", [30, None]))["vfh"]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.successes = 0  # type: ignore[misc]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        t.p_value = 1.0  # type: ignore[misc]
+
+
 # ------------------------------------------------------------------ the summary rows they rest on
 
 
@@ -186,6 +224,17 @@ def test_summary_counts_over_finished_runs() -> None:
     assert s.steps_mean == 30.0 and s.steps_median == 30.0
     assert s.steps_std == pytest.approx(10.0)
     assert s.robots_reached == 3 and s.robots_total == 4
+
+
+def test_final_coverage_mean_is_over_the_finished_runs() -> None:
+    coverages = [0.25, 0.5, 0.9]
+    runs = group("pvfh", [20, None, 30])
+    finished = [dataclasses.replace(r, final_coverage=c) for r, c in zip(runs, coverages, strict=True)]
+    failed = dataclasses.replace(run_row("pvfh", 9, None, failure="join timeout"), final_coverage=0.0)
+    (s,) = summarize([*finished, failed])
+    assert s.final_coverage_mean == pytest.approx((0.25 + 0.5 + 0.9) / 3)
+    (only_failed,) = summarize([failed])
+    assert only_failed.final_coverage_mean is None
 
 
 def test_reference_is_pvfh_else_none_and_a_variant_tests_against_its_base() -> None:
@@ -207,3 +256,22 @@ def test_reference_is_pvfh_else_none_and_a_variant_tests_against_its_base() -> N
         ("sec3", "stress", ""): "none[]",
     }
     assert [t.reference for t in pairwise(summary)] == ["none", "pvfh", "pvfh"]
+
+
+def test_a_variant_of_another_policy_without_its_reference_is_not_tested() -> None:
+    # The docstring's rule: the reference with the same variant, or (for a variant of the
+    # reference itself) its base runs. vfh[x] against pvfh's base runs would mix two changes.
+    x = "walk.step_max_m=2"
+    rows = group("pvfh", [20]) + group("vfh", [30], variant=x) + group("backstep", [40], variant=x)
+    rows += group("none", [12], scenario="sec3") + group("stress", [9], scenario="sec3", variant=x)
+    rows += group("none", [14], scenario="sec3", variant=x)
+    by_key = {s.key: s for s in summarize(rows)}
+    got = {k: reference_for(s, by_key) for k, s in by_key.items()}
+    assert {k: None if r is None else r.key for k, r in got.items()} == {
+        ("sim1", "pvfh", ""): None,
+        ("sim1", "vfh", x): None,
+        ("sim1", "backstep", x): None,
+        ("sec3", "none", ""): None,
+        ("sec3", "none", x): ("sec3", "none", ""),
+        ("sec3", "stress", x): ("sec3", "none", x),
+    }
