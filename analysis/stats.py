@@ -136,7 +136,13 @@ def mann_whitney_u(x: Sequence[float], y: Sequence[float]) -> MannWhitney:
 
 
 def fisher_exact(a: int, b: int, c: int, d: int) -> float:
-    """Two-sided Fisher exact p-value of the 2x2 table [[a, b], [c, d]] (`scipy.stats.fisher_exact`)."""
+    """Two-sided Fisher exact p-value of the 2x2 table [[a, b], [c, d]] (`scipy.stats.fisher_exact`).
+
+    Raises:
+        ValueError: a count is negative (as scipy refuses it, also for a table whose counts sum to 0).
+    """
+    if min(a, b, c, d) < 0:
+        raise ValueError(f"Fisher's exact test needs nonnegative counts, got [[{a}, {b}], [{c}, {d}]]")
     if a + b + c + d == 0:
         return 1.0
     from scipy import stats

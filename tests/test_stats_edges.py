@@ -76,8 +76,8 @@ def test_a_test_result_cannot_be_changed() -> None:
 def test_fisher_refuses_a_negative_count() -> None:
     # A count below zero is a broken table, not "no evidence": scipy refuses it, and so must the
     # shortcut for an empty table (a negative total, a total of one made with a negative count,
-    # a zero product a * b: none of these tables is empty).
-    for table in ((-1, 0, 0, 0), (0, 0, -2, 0), (3, 0, 0, -1), (2, -1, 0, 0)):
+    # a zero product a * b, a sum of zero made with a negative count: none of these tables is empty).
+    for table in ((-1, 0, 0, 0), (0, 0, -2, 0), (3, 0, 0, -1), (2, -1, 0, 0), (1, -1, 0, 0)):
         with pytest.raises(ValueError, match="nonnegative"):
             fisher_exact(*table)
     # A table with one row or column empty has a single arrangement: p = 1 (scipy's own answer).
