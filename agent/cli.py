@@ -18,17 +18,17 @@ import os
 import signal
 import sys
 from collections.abc import Callable, Sequence
-from typing import Any, NoReturn
+from typing import Any
 
-from pvfh_swarm import logs, package_version
+from pvfh_swarm import logs
 from pvfh_swarm.agent.node import DEFAULT_JOIN_TIMEOUT_S, EXIT_NOT_JOINED, AgentNode
 from pvfh_swarm.agent.policies import check_policy
+from pvfh_swarm.argv import EXIT_USAGE, UsageParser, VersionAction
 from pvfh_swarm.protocol import keys
-from pvfh_swarm.protocol.messages import PROTOCOL_VERSION
 
 _LOG = logging.getLogger("pvfh_swarm.agent")
 
-EXIT_FINISHED, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+EXIT_FINISHED, EXIT_FAILED = 0, 1
 """0: the run finished; 1: the world disappeared or the run failed; 2: bad flags or could not join."""
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
@@ -36,24 +36,6 @@ DEFAULT_CONNECT_TIMEOUT_S = 5.0
 """How long an agent keeps trying to open its session (a router busy with a swarm's start, or not up yet)."""
 FOREVER_S = 1e9
 """A `--connect-timeout` of this or more (~31 years; `inf` too) retries forever (Zenoh's -1)."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse, with every usage error on one line (naming the flag) and exit 2."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(EXIT_USAGE, f"error: {message} (see {self.prog} --help)\n")
-
-
-class _Version(argparse.Action):
-    """`--version`, looked up only when asked (importlib.metadata is not free)."""
-
-    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
-        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
-
-    def __call__(self, parser: argparse.ArgumentParser, *args: object) -> NoReturn:
-        print(f"{parser.prog} {package_version()} (protocol {PROTOCOL_VERSION})")
-        parser.exit(0)
 
 
 def _number(kind: Callable[[str], float], what: str, low: float) -> Callable[[str], Any]:
@@ -74,7 +56,7 @@ def _number(kind: Callable[[str], float], what: str, low: float) -> Callable[[st
 def build_parser() -> argparse.ArgumentParser:
     """The flags of `pvfh-agent`."""
     doc = (__doc__ or "").split("\n\n")
-    ap = _Parser(
+    ap = UsageParser(
         prog="pvfh-agent",
         description=doc[0],
         epilog=doc[1],
@@ -117,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=os.environ.get("PVFH_LOG_LEVEL", "info"),
         help="Least severe log lines to write (default: $PVFH_LOG_LEVEL or info).",
     )
-    ap.add_argument("--version", action=_Version, help="Print the version and the protocol version, then exit.")
+    ap.add_argument("--version", action=VersionAction, help="Print the version and the protocol version, then exit.")
     return ap
 
 

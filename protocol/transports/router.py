@@ -29,14 +29,15 @@ import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NoReturn
+from typing import TYPE_CHECKING
 
+from pvfh_swarm.argv import EXIT_USAGE, UsageParser, VersionAction
 from pvfh_swarm.protocol import keys
 
 if TYPE_CHECKING:
     import zenoh
 
-EXIT_STOPPED, EXIT_USAGE = 0, 2
+EXIT_STOPPED = 0
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 DEFAULT_NAME = "router"
 
@@ -135,23 +136,6 @@ class Router:
         self.close()
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        self.exit(EXIT_USAGE, f"error: {message} (see {self.prog} --help)\n")
-
-
-class _Version(argparse.Action):
-    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
-        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
-
-    def __call__(self, parser: argparse.ArgumentParser, *args: object) -> NoReturn:
-        from pvfh_swarm import package_version
-        from pvfh_swarm.protocol.messages import PROTOCOL_VERSION
-
-        print(f"{parser.prog} {package_version()} (protocol {PROTOCOL_VERSION})")
-        parser.exit(0)
-
-
 def _lease(text: str) -> int:
     if not text.isdigit() or int(text) < 1:
         raise argparse.ArgumentTypeError(f"{text!r} must be an integer >= 1")
@@ -160,7 +144,7 @@ def _lease(text: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The flags of `pvfh-router`."""
-    ap = _Parser(prog="pvfh-router", description=(__doc__ or "").split("\n\n")[0], allow_abbrev=False)
+    ap = UsageParser(prog="pvfh-router", description=(__doc__ or "").split("\n\n")[0], allow_abbrev=False)
     ap.add_argument("--name", default=DEFAULT_NAME, help="This router's name, e.g. its site (default: %(default)s).")
     ap.add_argument(
         "--listen",
@@ -183,7 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--lease-ms", type=_lease, metavar="MS", help="Zenoh transport lease (ms).")
     ap.add_argument("--secure", action="store_true", help="User/password authentication and the run's ACL.")
     ap.add_argument("--credentials-dir", type=Path, metavar="DIR", help="With --secure: the run's credentials.")
-    ap.add_argument("--version", action=_Version, help="Print the version and the protocol version, then exit.")
+    ap.add_argument("--version", action=VersionAction, help="Print the version and the protocol version, then exit.")
     return ap
 
 
