@@ -1,6 +1,6 @@
 """The paper's base exploration: a Metropolis walk around the swarm centre.
 
-SPEC section 2 (the authors' earlier probabilistic exploration, ref. [5]): a
+The paper's base walk (the authors' earlier probabilistic exploration, ref. [5]; docs/MODEL.md): a
 candidate move has a heading uniform in [0, 2pi) (or drawn by a policy) and a
 length d_Ray ~ Rayleigh(step_sigma), capped at step_max. It is accepted with
 probability min(1, phi(r_new) / phi(r_now)), where r is the distance to the

@@ -79,7 +79,7 @@ class CoverageMap:
 
 
 def coverage_map(table: LongTable, runs: Sequence[int], scenario: Scenario) -> CoverageMap:
-    """Path-segment coverage (SPEC section 1) per run, averaged over the runs.
+    """Path-segment coverage (docs/MODEL.md) per run, averaged over the runs.
 
     Args:
         table: The long table.

@@ -35,7 +35,7 @@ PAPER_TABLE: Mapping[tuple[str, str], str] = {
     ("sim2", "vfh"): "188.2 ± 35.27",
     ("sim2", "pvfh"): "159.5 ± 37.87",
 }
-"""The paper's Table I (SPEC section 4), as printed."""
+"""The paper's Table I (docs/MODEL.md), as printed."""
 
 ABSTRACT_NOTE = (
     "The paper's abstract says p-VFH needed the fewest steps to 80% coverage, while its own "
@@ -216,7 +216,7 @@ def _reading(variant: str) -> tuple[str, str]:
 
 
 def ablation_md(summary: Sequence[SummaryRow]) -> str:
-    """The p-VFH readings of SPEC section 3 on sim1 and sim2 as a Markdown table."""
+    """The p-VFH readings of docs/MODEL.md on sim1 and sim2 as a Markdown table."""
     lines = [
         "| scenario | pvfh.scope | pvfh.kernel | runs | success rate | steps mean ± std | 95% CI | p vs default |",
         "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |",
@@ -326,7 +326,7 @@ def write_report(analysis: Analysis, out: Path, ctx: ReportContext) -> Path:
     lines += [f"- **{f.claim}**: {f.verdict}. {f.evidence}." for f in findings(summary)]
     lines += ["", f"Note: {ABSTRACT_NOTE}", ""]
     lines += [
-        "## Ablation: the two readings SPEC section 3 keeps open (p-VFH)",
+        "## Ablation: the two readings the paper leaves open (p-VFH)",
         "",
         "`pvfh.scope`: `always` draws every exploration heading from p, `on_contact` only the step after a "
         "contact; `pvfh.kernel`: Eq. 4 as printed, exp(+d*) (`paper`), or exp(-d*/lambda) (`decay`).",

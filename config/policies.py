@@ -1,6 +1,6 @@
 """Policy names and configs: one frozen dataclass per policy, read from the scenario table named after it.
 
-Defaults are SPEC section 3's; each number carries its valid range. This is
+Defaults are docs/MODEL.md's; each number carries its valid range. This is
 the config layer: world, orchestrator and agents all validate a scenario's
 policy tables here (the world and the orchestrator refuse a bad `--set
 pvfh.sectors=-5` before any agent starts), and the agent's policy classes
@@ -51,11 +51,11 @@ class StressConfig:
     """Parameters of the stress-based policy (TOML table `[stress]`)."""
 
     a: Annotated[float, Range(ge=0.0, le=1000.0)] = 0.5
-    """A(N) = 1 + a * N (Eq. 1), SPEC `stress_a`."""
+    """A(N) = 1 + a * N (Eq. 1), short name `stress_a`."""
     a_max: Annotated[float, Range(ge=1.0, le=1000.0)] = 5.0
-    """Cap on A(N), SPEC `stress_a_max`."""
+    """Cap on A(N), short name `stress_a_max`."""
     b: Annotated[float, Range(ge=0.0, le=1.0)] = 0.1
-    """B(N) = b * N (Eqs. 2-3), SPEC `stress_b`."""
+    """B(N) = b * N (Eqs. 2-3), short name `stress_b`."""
     p_min: Annotated[float, Range(ge=0.0, le=0.5)] = 0.05
     """p_left and p_right are kept in [p_min, 1 - p_min]."""
     turn_deg: Annotated[float, Range(ge=0.0, le=360.0)] = 120.0
@@ -69,9 +69,9 @@ class VfhConfig:
     """Parameters of the conventional VFH (TOML table `[vfh]`)."""
 
     sectors: Sectors = 72
-    """Number of polar sectors (5 deg each), SPEC `vfh_sectors`."""
+    """Number of polar sectors (5 deg each), short name `vfh_sectors`."""
     window_m: Length = 3.0
-    """Points farther than this do not count, SPEC `vfh_window`."""
+    """Points farther than this do not count, short name `vfh_window`."""
     smoothing_l: Annotated[int, Range(ge=1, le=1800)] = 5
     """Smoothing half-width l (Borenstein & Koren 1991)."""
     known_radius_m: Distance = 0.3
@@ -83,17 +83,17 @@ class PvfhConfig:
     """Parameters of p-VFH (TOML table `[pvfh]`)."""
 
     sectors: Sectors = 36
-    """n, SPEC `pvfh_sectors`."""
+    """n, short name `pvfh_sectors`."""
     known_radius_m: Distance = 0.3
-    """A contact within this of a recorded point is known, SPEC `known_radius`."""
+    """A contact within this of a recorded point is known, short name `known_radius`."""
     spread_deg: Annotated[float, Range(ge=0.0, le=180.0)] = 0.0
-    """Also update sectors within this angle of the bearing, SPEC `pvfh_spread_deg`."""
+    """Also update sectors within this angle of the bearing, short name `pvfh_spread_deg`."""
     known: Literal["backstep", "explore"] = "backstep"
-    """Avoidance behaviour on a known contact, SPEC `pvfh_known`."""
+    """Avoidance behaviour on a known contact, short name `pvfh_known`."""
     scope: Literal["always", "on_contact"] = "always"
-    """Which headings are drawn from p, SPEC `pvfh_scope`."""
+    """Which headings are drawn from p, short name `pvfh_scope`."""
     kernel: Literal["paper", "decay"] = "paper"
-    """Eq. 4's K(d*): exp(d*) ("paper") or exp(-d*/decay_lambda_m), SPEC `pvfh_kernel`."""
+    """Eq. 4's K(d*): exp(d*) ("paper") or exp(-d*/decay_lambda_m), short name `pvfh_kernel`."""
     decay_lambda_m: Length = 1.0
     """Length scale of the "decay" kernel."""
 

@@ -64,7 +64,7 @@ class FieldConfig:
 
 @dataclass(frozen=True, slots=True)
 class CoverageConfig:
-    """The coverage grid (SPEC section 1)."""
+    """The coverage grid (docs/MODEL.md)."""
 
     cell_m: Length = 0.25
     radius_m: Length = 0.5
@@ -144,7 +144,7 @@ class StartConfig:
 
 @dataclass(frozen=True, slots=True)
 class WalkConfig:
-    """The Metropolis exploration walk around the swarm centre (SPEC section 2)."""
+    """The Metropolis exploration walk around the swarm centre (docs/MODEL.md)."""
 
     step_sigma_m: Length = 1.0
     """Rayleigh scale of a candidate step's length."""

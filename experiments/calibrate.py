@@ -1,6 +1,6 @@
-"""Calibrate a scenario's `walk.sigma_r_m` by the SPEC's policy-blind rule.
+"""Calibrate a scenario's `walk.sigma_r_m` by the model's policy-blind rule.
 
-SPEC section 2: on the scenario's field with the obstacles removed, the plain
+docs/MODEL.md: on the scenario's field with the obstacles removed, the plain
 walk (policy `none`) must reach the scenario's goal within its step cap in at
 least 95% of 100 seeded runs; `sim1` and `sec3` take the largest such sigma_r
 on a 0.5 m grid (the weakest pull that still navigates), `sim2` the smallest

@@ -4,7 +4,7 @@ test_policies.py checks Eqs. 4-5 on one sector and the contract; these check the
 parts only the golden trap-study regression used to catch: the update applied to
 every sector of the spread cone, exploration headings drawn from p under
 ``scope = "always"`` (and not under ``"on_contact"``), and the reset once sum H
-reaches 0 (SPEC: "If sum H reaches 0, every H resets to 1 and the reset is logged").
+reaches 0 (docs/MODEL.md: "If sum H reaches 0, every H resets to 1 and the reset is logged").
 
 The uniforms are scripted, so each heading is worked out by hand: with p
 concentrated on sector k of n, a uniform u falls in k's share of the CDF and the

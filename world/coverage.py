@@ -1,4 +1,4 @@
-"""The coverage grid (SPEC section 1): which free cells a robot's path has passed near.
+"""The coverage grid (docs/MODEL.md): which free cells a robot's path has passed near.
 
 The field is cut into square cells of side `coverage.cell_m`, cell (i, j)
 (column i, row j) centred at ((i + 0.5) * cell, (j + 0.5) * cell). A cell is

@@ -1,4 +1,4 @@
-"""Straight-line motion against the field's walls and obstacles (SPEC section 1).
+"""Straight-line motion against the field's walls and obstacles (docs/MODEL.md).
 
 The world moves each robot along the segment it commanded and stops it
 `stop_margin_m` short of the first surface on that segment. `Geometry.cast`

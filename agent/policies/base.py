@@ -3,7 +3,7 @@
 A policy sees only its robot's own state, the contact the robot sensed in the
 last step (or None) and the robot's own random stream; it never sees the
 world's map. It returns the next `Move`. Policies are small classes with a
-typed, frozen config whose defaults are SPEC section 3's.
+typed, frozen config whose defaults are docs/MODEL.md's.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ exploration candidate's heading is drawn that way (so before the first contact
 p-VFH is the base walk); with `"on_contact"` only the step after a contact.
 If sum H reaches 0 (no sector has H > 0 left) every H resets to 1, logged.
 
-Interpretations (SPEC section 3): "the corresponding histogram value" is the
+Interpretations (docs/MODEL.md): "the corresponding histogram value" is the
 sector of the contact's bearing; `spread_deg` > 0 also applies Eq. 4 to every
 sector whose centre is within that angle of the bearing. The step after an
 unknown contact is an avoidance move (heading from p, length d_Ray, executed
