@@ -70,6 +70,8 @@ COMMANDS: list[tuple[str, str, str]] = [
     ("docs/PLUGINS.md", r"pip install -e my-turn-policy/", "tests/test_plugins.py builds it from this page"),
     ("docs/PLUGINS.md", r"pvfh-orchestrate --policy turn", "tests/test_plugins.py runs it once built"),
     ("docs/PLUGINS.md", r"pip install -e examples/share-contacts", f"{INDEX}; tests/conftest.py installs it"),
+    ("docs/RESULTS.md", r"pip install -e examples/share-contacts", f"{INDEX}; tests/conftest.py installs it"),
+    ("docs/RESULTS.md", r"pvfh-experiment sweep examples/share-contacts/sweep\.toml", f"{SLOW}: 240 runs"),
     ("docs/PLUGINS.md", r"pvfh-orchestrate --policy sharecontacts --set comms\.range_m=3\.0 --inproc$", RUN),
     ("docs/PLUGINS.md", r"pvfh-experiment sweep examples/share-contacts/sweep\.toml", f"{SLOW}: 240 runs"),
     ("docs/PLUGINS.md", r"pytest examples/share-contacts/tests", "the suite runs them (pyproject's testpaths)"),
