@@ -35,6 +35,8 @@ COMMANDS: list[tuple[str, str, str]] = [
     ("README.md", r"pvfh-orchestrate --scenario sec3 --policy stress$", RUN),
     ("README.md", r"pvfh-orchestrate --robots 10 --policy pvfh --kill 3@20 --kill 7@60$", RUN),
     ("README.md", r"pvfh-orchestrate --robots 10 --policy-map 0-4=pvfh,5-9=stress$", RUN),
+    ("README.md", r"pvfh-orchestrate --inproc --policy sharecontacts --set comms\.range_m=3\.0$", RUN),
+    ("README.md", r"pvfh-experiment sweep examples/share-contacts/sweep\.toml", f"{SLOW}: 240 runs (docs/RESULTS.md)"),
     ("README.md", r"pvfh-orchestrate --sites 3 --robots 150", f"{SLOW}: 150 robot processes (tests/test_sites.py)"),
     ("README.md", r"pvfh-orchestrate .* --view", f"{SERVES}: it waits for a client (tests/test_view.py)"),
     ("README.md", r"pvfh-view runs/<run-id>", f"{SERVES}; a placeholder run id (tests/test_view.py)"),
