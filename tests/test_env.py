@@ -247,3 +247,19 @@ def test_policy_params_at_the_configs_own_values_are_the_inproc_run(policy: str,
     while env.agents:
         env.step(dict.fromkeys(env.agents, other))
     assert env.engine.coverage.ratio != result.final_coverage
+
+
+def test_knobs_that_break_the_policy_contract_lose_the_robot_as_a_run_does() -> None:
+    # stress at the top of its knobs' ranges steps A(N) x d_Ray past the field's diagonal after a
+    # contact: a robot process would be lost with the policy and the value named; so is the agent here
+    env = parallel_env("sim2", robots=3, max_steps=200, action="policy_params", policy="stress")
+    env.reset(seed=1)
+    top = {a: env.action_space(a).high for a in env.possible_agents}
+    reasons: dict[str, str] = {}
+    while env.agents and not reasons:
+        _, _, terms, _, infos = env.step({a: top[a] for a in env.agents})
+        reasons = {a: i["lost_reason"] for a, i in infos.items() if "lost_reason" in i}
+        assert all(terms[a] and infos[a]["lost"] for a in reasons)
+    assert reasons, "no move outside the contract in 200 steps"
+    (agent, why), *_ = reasons.items()
+    assert why.startswith("bad move: policy stress returned distance_m=") and agent not in env.agents

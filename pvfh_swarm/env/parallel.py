@@ -25,6 +25,7 @@ from gymnasium.spaces import Box
 from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
+from pvfh_swarm.agent.brain import BadMoveError
 from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.env.actions import make_actions
 from pvfh_swarm.env.observation import observation_bounds, observe
@@ -119,17 +120,23 @@ class SwarmEnv(ParallelEnv[str, Obs, NDArray[np.float64]]):  # type: ignore[misc
         if not self.agents:
             raise RuntimeError("the run is over: reset the environment")
         commands = {}
+        bad: dict[int, str] = {}
         for agent, action in actions.items():
             robot = self._ids.get(agent)
             if robot is None or robot not in engine.live:
                 continue  # a finished agent's action: PettingZoo's convention is to ignore it
-            cmd = self.actions.command(self.feedback[robot], action)
+            try:
+                cmd = self.actions.command(self.feedback[robot], action)
+            except BadMoveError as exc:  # knobs that make its policy break the contract: lost, as a robot is
+                bad[robot] = str(exc)
+                continue
             if cmd.distance <= engine.limit_m:  # the world node drops a longer one: the robot stays
                 commands[robot] = cmd
         before, movers = engine.coverage.ratio, list(engine.live)
         outcome = engine.resolve(commands)
         faults = self.config.faults
         lost = faults.losses_at(self.config.seed, engine.step, engine.live) if faults.active else []
+        lost = [*lost, *(r for r in sorted(bad) if r in engine.live and r not in lost)]
         for robot in lost:
             engine.remove(robot)  # after the step, as the world node applies a planned loss
         rewards_by_id = self.reward_fn(StepView(engine, outcome, before, movers))
@@ -142,6 +149,8 @@ class SwarmEnv(ParallelEnv[str, Obs, NDArray[np.float64]]):  # type: ignore[misc
         truncs = {a: truncated and not terms[a] for a in names}
         for robot in lost:
             infos[self.possible_agents[robot]]["lost"] = True
+            if robot in bad:
+                infos[self.possible_agents[robot]]["lost_reason"] = f"bad move: {bad[robot]}"
         self.agents = [] if over else [self.possible_agents[r] for r in engine.live]
         return obs, rewards, terms, truncs, infos
 
