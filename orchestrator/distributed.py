@@ -153,6 +153,10 @@ def run_distributed(
             result = run.execute(spec.robots - transport.boards, on_tick, mirror)
         finally:
             run.close()
+        if stop and result.failed is None:  # a signal after the world's result, while the run wound down:
+            # it was asked to stop, and says so (a sweep must not take the signal for a finished job)
+            tick = run.observer.tick if run.observer is not None else None
+            result = failed_result(spec, scenario, f"interrupted by {stop[0]}", tick)
         result = msgspec.structs.replace(result, timings=run.timings(started_at), log=str(path))
         runlog.finish(result)
     return result

@@ -231,3 +231,31 @@ def test_the_observer_waits_for_final_answers_the_finishing_event_overtook() -> 
     # a command for a robot outside the run is recorded, never counted
     observer.on_sample(keys.command(run, 5), encode(Command(robot=5, step=8, heading=0.0, distance=1.0, avoid=False)))
     assert not observer.wait_answers(8, 3, 0.05)
+
+
+@pytest.mark.usefixtures("no_leftover_processes")
+@pytest.mark.timeout(240)
+def test_a_signal_while_the_run_winds_down_reports_it_interrupted(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # a SIGINT after the world printed its result used to be swallowed (the run reported success),
+    # so a sweep interrupted then went on and exited 0
+    import os
+    import signal
+
+    from pvfh_swarm.orchestrator import distributed
+
+    close = distributed._Run.close
+
+    def close_after_a_signal(self: distributed._Run) -> None:
+        os.kill(os.getpid(), signal.SIGINT)  # caught by the run's own handler: it only notes it
+        close(self)
+
+    monkeypatch.setattr(distributed._Run, "close", close_after_a_signal)
+    config = RunConfig.from_scenario("sim2", run_id="wind-down", robots=2, max_steps=3)
+    result = runner.run(config, Zenoh(), tmp_path)
+    assert result.failed == "interrupted by SIGINT"
+    import pvfh_swarm
+
+    logged = pvfh_swarm.read_log(str(tmp_path / "wind-down.mcap"))
+    assert logged.result is not None and logged.result.failed == "interrupted by SIGINT"
