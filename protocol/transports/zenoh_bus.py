@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import atexit
 import json
+import logging
 import os
 import socket
 import threading
@@ -368,7 +369,10 @@ class ZenohBus(Bus):
             self._timers.stop()
             with self._lock:
                 self._publishers.clear()
-            self._session.close()  # type: ignore[no-untyped-call]  # zenoh's stub lacks '-> None'
+            try:
+                self._session.close()  # type: ignore[no-untyped-call]  # zenoh's stub lacks '-> None'
+            except zenoh.ZError as exc:  # a router busy with a thousand peers: the session is gone all the same
+                logging.getLogger("pvfh_swarm.bus").warning("closing the Zenoh session: %s", exc)
 
 
 def _close_if_alive(bus: weakref.ref[ZenohBus]) -> None:
