@@ -8,7 +8,6 @@ their link. Skipped, with the reason, where namespaces cannot be created.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -16,6 +15,7 @@ from pathlib import Path
 
 import _netns_helpers as nh
 import pytest
+from _mesh import Procs
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = "netns"
@@ -29,43 +29,6 @@ pytestmark = [
     pytest.mark.timeout(90),
     pytest.mark.skipif(_why_not is not None, reason=f"network namespaces unavailable: {_why_not}"),
 ]
-
-
-class Procs:
-    """Every process a test started (killed and reaped in `close`), with their output."""
-
-    def __init__(self) -> None:
-        self.procs: dict[str, subprocess.Popen[str]] = {}
-        self.out: dict[str, nh.Lines] = {}
-        self.err: dict[str, nh.Lines] = {}
-
-    def start(self, name: str, netns: str, argv: list[str]) -> subprocess.Popen[str]:
-        proc = subprocess.Popen(
-            nh.netns_argv(netns, argv),
-            cwd=ROOT,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        self.procs[name] = proc
-        self.out[name] = nh.Lines(proc.stdout)
-        self.err[name] = nh.Lines(proc.stderr)
-        return proc
-
-    def close(self) -> None:
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.kill()
-        for proc in self.procs.values():
-            proc.wait(timeout=10)
-        for lines in (*self.out.values(), *self.err.values()):
-            lines.join()
-        for proc in self.procs.values():
-            for stream in (proc.stdout, proc.stderr):
-                if stream is not None:
-                    stream.close()
 
 
 @pytest.fixture
@@ -111,7 +74,7 @@ def start_world(procs: Procs, topo: nh.Topology, max_steps: int) -> None:
         "--join-timeout",
         "30",
     ]
-    procs.start("world", topo.base, argv)
+    procs.start("world", argv, topo.base)
     if procs.err["world"].wait(lambda line: "waiting for robots" in line, 30) is None:
         pytest.fail(f"the world did not come up: {procs.err['world'].text()}")
 
@@ -135,7 +98,7 @@ def start_agents(procs: Procs, topo: nh.Topology) -> None:
                 "--join-timeout",
                 "20",
             ]
-            procs.start(f"agent{robot}", board.netns, argv)
+            procs.start(f"agent{robot}", argv, board.netns)
 
 
 def world_result(procs: Procs, timeout_s: float) -> dict[str, object]:
@@ -170,7 +133,7 @@ def test_cut_board_link_loses_its_robots(topology: nh.Topology, procs: Procs) ->
     max_steps = 400
     start_world(procs, topology, max_steps=max_steps)
     observer = [sys.executable, str(Path(nh.__file__)), "observe", "--connect", f"tcp/127.0.0.1:{PORT}"]
-    procs.start("observer", topology.base, [*observer, "--run-id", RUN])
+    procs.start("observer", [*observer, "--run-id", RUN], topology.base)
     assert procs.out["observer"].wait(lambda line: line == "observing", 20), procs.err["observer"].text()
     start_agents(procs, topology)
     cut_at = 50
