@@ -107,7 +107,7 @@ def proc_cpu_ms(pid: int) -> float:
 
 def joined_agents(agents: int, policy: str, env: dict[str, str], timeout_s: float = 60.0) -> list[dict[str, float]]:
     """Start `agents` real agent processes one at a time against a tiny world; measure each once joined."""
-    from pvfh_swarm.config.loader import read_scenario_text
+    from pvfh_swarm.config.record import RunConfig
     from pvfh_swarm.protocol import keys
     from pvfh_swarm.protocol.codec import encode
     from pvfh_swarm.protocol.messages import NO_ROBOT, Event, Feedback, RunInfo
@@ -115,8 +115,8 @@ def joined_agents(agents: int, policy: str, env: dict[str, str], timeout_s: floa
 
     run = "bench-agent-start"
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    text, _ = read_scenario_text("sim2")
-    info = encode(RunInfo(run, 1, text, 100, tuple(range(agents)), policy))
+    config = RunConfig.from_scenario("sim2", run_id=run, robots=agents, policy=policy, max_steps=100)
+    info = encode(RunInfo(run_id=run, config=config.to_msgpack()))
     joined: dict[int, threading.Event] = {i: threading.Event() for i in range(agents)}
     procs: list[subprocess.Popen[bytes]] = []
     figures: list[dict[str, float]] = []

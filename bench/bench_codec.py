@@ -30,6 +30,7 @@ from collections.abc import Callable
 
 import msgspec
 
+from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.protocol import codec
 from pvfh_swarm.protocol.messages import NO_ROBOT, Command, Contact, Event, Feedback, Message, Pose, RunInfo, Tick
 
@@ -50,7 +51,6 @@ def timing_us(call: Callable[[], object], samples: int, inner: int) -> float:
 def samples() -> dict[str, Message]:
     """One message of every kind, sized as a 10-robot run on sim2 sends them."""
     contact = Contact(x=4.9, y=10.0, bearing=1.2, d_star=0.05, nx=-1.0, ny=0.0)
-    scenario = "\n".join(f"# line {i} of a scenario file\nkey_{i} = {i}.5" for i in range(60))
     return {
         "pose": Pose(robot=3, step=120, x=4.85, y=9.95, heading=1.2),
         "command": Command(robot=3, step=121, heading=2.5, distance=0.8, avoid=False),
@@ -64,12 +64,9 @@ def samples() -> dict[str, Message]:
         "event": Event(step=120, name="deadline_missed", robot=NO_ROBOT, detail="", value=2000.0),
         "run_info": RunInfo(
             run_id="bench-1",
-            seed=42,
-            scenario_toml=scenario,
-            max_steps=200,
-            robots=tuple(range(10)),
-            policy="pvfh",
-            params=(("pvfh.sectors", "36"),),
+            config=RunConfig.from_scenario(
+                "sim2", run_id="bench-1", seed=42, max_steps=200, robots=10, overrides=["pvfh.sectors=36"]
+            ).to_msgpack(),
         ),
     }
 
