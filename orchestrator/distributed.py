@@ -37,6 +37,8 @@ from pvfh_swarm.orchestrator.runs import LOOPBACK, OnTick, Zenoh, failed_result
 from pvfh_swarm.orchestrator.sites import MAX_SITES, Sites, make_sites, router_users, site_name, wait_routers
 from pvfh_swarm.orchestrator.view.foxglove import fan_out
 from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.codec import encode
+from pvfh_swarm.protocol.messages import Event
 from pvfh_swarm.protocol.transports.security import (
     RECORDER_USER,
     Credentials,
@@ -182,6 +184,7 @@ class _Run:
         self.runlog, self.children, self.stop = runlog, children, stop
         self.bus: ZenohBus | None = None
         self.observer: RunObserver | None = None
+        self.launcher: ProcessLauncher | None = None
 
     def gave_up(self) -> bool:
         """Whether the world has exited or a signal came."""
@@ -211,7 +214,8 @@ class _Run:
         observer = self.observer = RunObserver(
             spec.run_id, self.runlog.write, fan_out(self.runlog.mirror.on_message, mirror), robots=spec.robots
         )
-        launcher = ProcessLauncher(children, lambda r: agent_argv(spec, r, self.connect(r), self.transport, creds))
+        argv_of = lambda r: agent_argv(spec, r, self.connect(r), self.transport, creds)  # noqa: E731
+        launcher = self.launcher = ProcessLauncher(children, argv_of, on_exit=self._report_exit)
         injector = FaultInjector(spec, launcher, observer.record)
         observer.follow(injector, on_tick)
         observer.attach(self.bus)
@@ -247,6 +251,16 @@ class _Run:
         children.wait_all(self.nodes(), EXIT_GRACE_S)
         return result
 
+    def _report_exit(self, robot: int, how: str) -> None:
+        """Tell the world that robot `robot`'s agent process ended by itself (`robot_exited`): it need not
+        wait out the robot's grace for a process that cannot come back. Once the run has ended, nobody."""
+        bus, observer = self.bus, self.observer
+        if bus is None or observer is None or self.stop or observer.finals or observer.results or bus.closed:
+            return
+        _LOG.info("robot %d's agent process ended (%s)", robot, how)
+        event = Event(step=observer.step, name="robot_exited", robot=robot, detail=f"agent process {how}")
+        bus.publish(keys.orchestrator_event(self.spec.run_id), encode(event))
+
     def _start_routers(self, creds: Credentials | None) -> None:
         """With sites, start each further site's router (they mesh with the world's as it comes up)."""
         if self.transport.sites <= 1:
@@ -274,6 +288,8 @@ class _Run:
 
     def close(self) -> None:
         """Disconnect (the recorder's token leaves: the world stops lingering) and reap every child."""
+        if self.launcher is not None:
+            self.launcher.close()
         if self.bus is not None:
             self.bus.close()
         if not self.stop:  # the agents follow the world by themselves; a signal means now

@@ -4,14 +4,18 @@
 the run's `.log` file (through this process for the world, so its stdout
 result line and its last error lines are kept; straight to the file for agents,
 which tag their own lines), kills on purpose, waits, and leaves none behind.
-`ProcessLauncher` is the fault injector's hands on real processes.
+`ProcessLauncher` is the fault injector's hands on real processes, and its
+`ExitWatcher` says at once when an agent process ends without being told to
+(the world then loses that robot without waiting out its grace).
 """
 
 from __future__ import annotations
 
 import collections
 import contextlib
+import logging
 import os
+import select
 import signal
 import subprocess
 import threading
@@ -19,6 +23,8 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import IO
+
+_LOG = logging.getLogger("pvfh_swarm.orchestrator")
 
 EXIT_GRACE_S = 10.0
 """How long children get to exit by themselves before SIGTERM, then SIGKILL."""
@@ -135,21 +141,32 @@ class ProcessLauncher:
     Args:
         children: The run's children (the world is child "world").
         argv: The command line of robot `r`'s agent.
+        on_exit: Called (on the watcher's thread) with a robot id and how its agent process
+            ended, when the current process of that robot ends without `kill_agent`: a crash,
+            or a kill from outside. None: nobody is told.
     """
 
-    def __init__(self, children: Children, argv: Callable[[int], list[str]]) -> None:
+    def __init__(
+        self, children: Children, argv: Callable[[int], list[str]], on_exit: Callable[[int, str], None] | None = None
+    ) -> None:
         self.children = children
         self.argv = argv
         self.current: dict[int, str] = {}
         self._generation: dict[int, int] = {}
+        self.watcher = ExitWatcher(self._exited) if on_exit is not None else None
+        self._on_exit = on_exit
+        self._lock = threading.Lock()
 
     def start_agent(self, robot: int) -> None:
         """Start (or restart) robot `robot`'s process."""
         gen = self._generation.get(robot, -1) + 1
         self._generation[robot] = gen
         name = f"agent{robot}" if gen == 0 else f"agent{robot}.{gen}"
-        self.current[robot] = name
-        self.children.start(name, self.argv(robot), pipe=False)
+        with self._lock:
+            self.current[robot] = name
+        proc = self.children.start(name, self.argv(robot), pipe=False)
+        if self.watcher is not None:
+            self.watcher.watch(proc.pid, (robot, name))
 
     def exited(self) -> int:
         """How many agent processes started here have ended (those no longer count as starting)."""
@@ -157,7 +174,8 @@ class ProcessLauncher:
 
     def kill_agent(self, robot: int) -> bool:
         """SIGKILL robot `robot`'s process and reap it (so a replacement never overlaps it)."""
-        name = self.current.pop(robot, None)
+        with self._lock:
+            name = self.current.pop(robot, None)
         if name is None:
             return False  # not one of ours (an agent on a board)
         self.children.kill(name)
@@ -166,6 +184,101 @@ class ProcessLauncher:
     def kill_world(self) -> None:
         """SIGKILL the world process."""
         self.children.kill("world")
+
+    def close(self) -> None:
+        """Stop watching (the run is over: its agents' exits are news to nobody)."""
+        if self.watcher is not None:
+            self.watcher.close()
+
+    def _exited(self, who: tuple[int, str]) -> None:
+        robot, name = who
+        with self._lock:
+            if self.current.get(robot) != name:
+                return  # killed on purpose, or replaced: not news
+            del self.current[robot]
+        proc = self.children.procs[name]
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(1.0)  # its pidfd is readable: it has ended, this reaps it
+        code = proc.returncode
+        how = f"killed by {signal.Signals(-code).name}" if code is not None and code < 0 else f"exit code {code}"
+        assert self._on_exit is not None
+        self._on_exit(robot, how)
+
+
+class ExitWatcher:
+    """One thread that learns of a process's end the moment it happens (a pidfd each, one epoll).
+
+    Linux's `pidfd_open` makes a process's end readable on a file descriptor, so
+    a thousand agents cost one thread and no polling interval (epoll takes new
+    descriptors while it waits). Without them (another OS) nothing is watched, and
+    the world finds a dead agent by its token alone.
+    """
+
+    def __init__(self, on_exit: Callable[[tuple[int, str]], None]) -> None:
+        self._on_exit = on_exit
+        self._epoll = select.epoll() if hasattr(select, "epoll") and hasattr(os, "pidfd_open") else None
+        self._fds: dict[int, tuple[int, str]] = {}
+        self._wake_r, self._wake_w = os.pipe()
+        if self._epoll is not None:
+            self._epoll.register(self._wake_r, select.EPOLLIN)
+        self._lock = threading.Lock()
+        self._closed = False
+        self._thread: threading.Thread | None = None
+
+    def watch(self, pid: int, who: tuple[int, str]) -> None:
+        """Call `on_exit(who)` once process `pid` (a child of ours) has ended."""
+        if self._epoll is None:
+            return
+        try:
+            fd = os.pidfd_open(pid)
+        except OSError:  # gone already, or pidfds not permitted here
+            return
+        with self._lock:
+            if self._closed:
+                os.close(fd)
+                return
+            self._fds[fd] = who
+            self._epoll.register(fd, select.EPOLLIN)
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, daemon=True, name="exit-watcher")
+                self._thread.start()
+
+    def _run(self) -> None:
+        assert self._epoll is not None
+        while True:
+            try:
+                ready = [fd for fd, _ in self._epoll.poll()]
+            except (OSError, ValueError):  # closed under it: a join that timed out
+                return
+            if self._wake_r in ready:
+                return
+            for fd in ready:
+                with self._lock:
+                    who = self._fds.pop(fd, None)
+                    if who is not None:
+                        self._epoll.unregister(fd)
+                        os.close(fd)
+                if who is not None:
+                    try:
+                        self._on_exit(who)
+                    except Exception:  # a report that fails must not stop the watching
+                        _LOG.exception("reporting the end of %s failed", who[1])
+
+    def close(self) -> None:
+        """Stop the thread and close every descriptor."""
+        with self._lock:
+            self._closed = True
+        os.write(self._wake_w, b"x")
+        if self._thread is not None:
+            self._thread.join(5.0)
+        with self._lock:
+            for fd in self._fds:
+                os.close(fd)
+            self._fds.clear()
+            if self._epoll is not None:
+                self._epoll.close()
+        os.close(self._wake_r)
+        os.close(self._wake_w)
 
 
 @contextmanager

@@ -11,7 +11,7 @@ Layout (`<run>` is the run id, `<id>` a robot id, 0..N-1):
     pvfh/<run>/world/end            world -> agents  Event: run_finished / run_failed only (also on world/event)
     pvfh/<run>/world/result         world -> all     RunResult, once, just before the finishing event
     pvfh/<run>/world/run            world queryable  RunInfo for joining agents
-    pvfh/<run>/orchestrator/event   orchestrator     Event (robot_killed, world_killed), log only
+    pvfh/<run>/orchestrator/event   orchestrator     Event: robot_exited -> world; robot_killed, world_killed log only
     pvfh/<run>/alive/robot/<id>     agent token      liveliness: the robot is up
     pvfh/<run>/alive/world          world token      liveliness: the world is up
     pvfh/<run>/alive/recorder       recorder token   liveliness: the recorder is listening

@@ -66,6 +66,7 @@ EVENT_NAMES: Final = frozenset(
         "robot_lost",
         "robot_respawned",
         "robot_killed",
+        "robot_exited",
         "world_killed",
         "deadline_missed",
         "message_dropped",

@@ -30,8 +30,8 @@ def spec(
     )
 
 
-def run_distributed(config: RunConfig, path: Path) -> RunResult:
-    return run(config, Zenoh(), path)
+def run_distributed(config: RunConfig, path: Path, transport: Zenoh | None = None) -> RunResult:
+    return run(config, transport or Zenoh(), path)
 
 
 def events(path: Path) -> list[tuple[int, Event]]:
@@ -85,15 +85,25 @@ def test_two_kills_are_two_losses_and_the_run_finishes(tmp_path: Path) -> None:
         kill_ms = (killed[robot] - t) / 1e6
         assert 0 <= kill_ms < 2000, f"robot {robot}: {kill_ms:.1f} ms from robot_lost to SIGKILL"
         assert m.step == {3: 20, 7: 60}[robot] and m.detail.startswith("fault injection")
+    assert [m for _, m in evs if m.name == "robot_exited"] == []  # killed on purpose: not news to the world
 
 
-def test_an_agent_killed_from_outside_is_lost_by_liveliness(tmp_path: Path) -> None:
-    """An unplanned death (SIGKILL by someone else): the world notices its token leave within milliseconds."""
+@pytest.mark.parametrize(
+    "transport",
+    [Zenoh(), Zenoh(secure=True), Zenoh(sites=2, lease_ms=60_000)],
+    ids=["plain", "secure", "two-sites-long-lease"],
+)
+def test_an_agent_killed_from_outside_is_lost_at_once(tmp_path: Path, transport: Zenoh) -> None:
+    """An unplanned death (SIGKILL by someone else): the orchestrator sees its child end and tells the world
+    (`robot_exited`, which the recorder's user may publish under `--secure`), which loses it at once instead
+    of waiting out the token's grace (one lease: a minute in the mesh case, where robot 1 is on the second
+    site's router and a lost token alone could be a failover)."""
     import threading
 
     s = spec("outside", 3, 3000, ("coverage.target_ratio=1.0",))  # long enough that the kill lands first
     box: list[object] = []
-    t = threading.Thread(target=lambda: box.append(run_distributed(s, tmp_path / "o.mcap")), daemon=True)
+    path = tmp_path / "o.mcap"
+    t = threading.Thread(target=lambda: box.append(run_distributed(s, path, transport)), daemon=True)
     t.start()
     deadline = time.monotonic() + 60
     victim = None
@@ -113,9 +123,12 @@ def test_an_agent_killed_from_outside_is_lost_by_liveliness(tmp_path: Path) -> N
     os.kill(victim, signal.SIGKILL)
     t.join(120)
     assert box and box[0].failed is None  # type: ignore[attr-defined]
-    lost = [m for _, m in events(tmp_path / "o.mcap") if m.name == "robot_lost"]
-    assert [(m.robot, m.detail) for m in lost] == [(1, "liveliness")]
+    evs = [m for _, m in events(tmp_path / "o.mcap")]
+    lost = [m for m in evs if m.name == "robot_lost"]
+    assert [(m.robot, m.detail) for m in lost] == [(1, "exited: agent process killed by SIGKILL")]
     assert 0 <= lost[0].value < 2000
+    (exited,) = [m for m in evs if m.name == "robot_exited"]  # the orchestrator's report is in the log
+    assert exited.robot == 1 and exited.step <= lost[0].step
 
 
 def test_respawned_robot_rejoins_at_its_last_pose(tmp_path: Path) -> None:

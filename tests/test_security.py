@@ -235,6 +235,7 @@ def test_robot_cannot_publish_on_another_robots_keys(router: SecureRouter) -> No
         keys.contact(RUN, 0),  # only the world sends feedback
         keys.world_event(RUN),
         keys.tick(RUN),
+        keys.orchestrator_event(RUN),  # only the recorder's user says that a robot's process ended
     ]
     for round_ in range(3):
         for key in forbidden:

@@ -24,6 +24,7 @@ from test_world_node import RUN, SCENARIO, FakeRobot, World
 from pvfh_swarm.config.faults import NO_FAULTS, FaultPlan
 from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.protocol import codec, keys
+from pvfh_swarm.protocol.messages import Event
 from pvfh_swarm.protocol.transports.memory import InMemoryNetwork
 from pvfh_swarm.world.node import WorldNode
 
@@ -198,3 +199,48 @@ def test_a_planned_loss_of_an_away_robot_is_its_one_loss() -> None:
     assert [(e.robot, e.step) for e in lost] == [(1, 1)] and lost[0].detail.startswith("fault injection"), lost
     result = w.node.result
     assert result is not None and result.failed is None and result.losses == 1 and result.steps_run == 5
+
+
+def _exited(net: InMemoryNetwork, robot: int, at_s: float, name: str = "robot_exited") -> None:
+    """The orchestrator's session says, at `at_s`, that robot `robot`'s agent process ended."""
+    orchestrator = net.bus()
+    ev = Event(step=0, name=name, robot=robot, detail="agent process killed by SIGKILL")
+    orchestrator.call_later(at_s, lambda: orchestrator.publish(keys.orchestrator_event(RUN), codec.encode(ev)))
+
+
+def test_an_ended_process_is_lost_at_once_not_after_its_grace() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    flaky = Flaky(net, 1, leave_s=0.25)  # its token goes at 0.25 and never comes back
+    w = world([FakeRobot(net, 0), flaky], net, grace_s=5.0)
+    _exited(net, 1, 0.27)  # the orchestrator saw its child end: no failover can bring it back
+    w.run()
+    (lost,) = w.named("robot_lost")
+    assert (lost.robot, lost.step) == (1, 3)
+    assert lost.detail == "exited: agent process killed by SIGKILL"
+    assert lost.value == pytest.approx(50.0)  # silent since its step-3 command at 0.2, as a token loss says
+    assert w.tick_time(4) == pytest.approx(0.4)  # at its pace, as if nobody had gone: not after the grace (5.25)
+    result = w.node.result
+    assert result is not None and result.failed is None and result.robots_lost == (1,)
+    assert result.missed_deadlines == 0
+
+
+def test_an_ended_process_whose_token_is_still_there_is_lost_too() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, grace_s=5.0)
+    _exited(net, 1, 0.25)  # the report came before the token's deletion (the router has not seen the close yet)
+    w.run()
+    (lost,) = w.named("robot_lost")
+    assert (lost.robot, lost.step, lost.detail) == (1, 3, "exited: agent process killed by SIGKILL")
+
+
+def test_other_orchestrator_events_and_garbage_lose_nobody() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, grace_s=5.0)
+    _exited(net, 1, 0.25, name="robot_killed")  # the log's, not a report of an end
+    rogue = net.bus()
+    rogue.call_later(0.26, lambda: rogue.publish(keys.orchestrator_event(RUN), b"\xc1garbage"))
+    _exited(net, 7, 0.27)  # not one of the run's robots
+    w.run()
+    assert w.named("robot_lost") == []
+    result = w.node.result
+    assert result is not None and result.failed is None and result.steps_run == 10 and result.robots_lost == ()

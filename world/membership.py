@@ -13,7 +13,7 @@ from enum import Enum
 from typing import TYPE_CHECKING
 
 from pvfh_swarm.protocol import keys
-from pvfh_swarm.protocol.codec import encode
+from pvfh_swarm.protocol.codec import DecodeError, decoder, encode
 from pvfh_swarm.protocol.messages import Event
 
 if TYPE_CHECKING:
@@ -80,6 +80,39 @@ def on_leave(node: WorldNode, key: str) -> None:
             step, grace = node.engine.step, node.grace_s
             _LOG.info("robot %d's token went at step %d: lost unless back within %s s", robot, step, grace)
             node.bus.call_later(node.grace_s, lambda: node._locked(node._grace_over, robot, now))
+
+
+EXITED_DETAIL = "exited"
+"""`robot_lost` detail of a robot whose agent process the orchestrator saw end (`robot_exited`)."""
+_EVENT = decoder(Event)
+
+
+def on_orchestrator_event(node: WorldNode, key: str, payload: bytes) -> None:
+    """The orchestrator saw a robot's agent process end (`robot_exited`): lose it now, grace or not.
+
+    A process that has ended cannot fail over, so waiting out its grace would only hold
+    the step. Anything else on the key (`robot_killed`, `world_killed`) is the log's.
+    """
+    del key
+    try:
+        ev = _EVENT.decode(payload)
+    except DecodeError:
+        return  # not the orchestrator's (whose events always decode): its log keeps it, nothing else does
+    if ev.name != "robot_exited":
+        return
+    with node._lock:
+        robot = ev.robot
+        if node.phase is not Phase.RUNNING or robot not in node.engine.live:
+            return  # lost already (by its token's grace, its plan or a bad move), or not one of ours
+        _LOG.info("robot %d: %s", robot, ev.detail)
+        if robot in node._away:
+            _, silent_ms = node._away.pop(robot)
+        else:
+            now = node.bus.now()
+            silent_ms = (now - node._last_seen_s.get(robot, now)) * 1000.0
+        node._lose(robot, silent_ms, f"{EXITED_DETAIL}: {ev.detail}"[:500])
+        if node._ready(node.bus.now()):
+            node._advance()
 
 
 def lose(node: WorldNode, robot: int, value: float, detail: str) -> None:

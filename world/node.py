@@ -158,6 +158,7 @@ class WorldNode:
             bus.serve(keys.run_info(run), lambda: info),
             bus.subscribe(keys.all_commands(run), self._on_command),
             bus.watch_tokens(keys.alive_robots(run), self._on_join, self._on_leave),
+            bus.subscribe(keys.orchestrator_event(run), self._on_orchestrator_event),
         ]
         for extra in sorted(self.wait_for):
             self._handles.append(bus.watch_tokens(extra, self._on_join, self._on_leave))
@@ -276,6 +277,7 @@ class WorldNode:
 
     _on_join = membership.on_join
     _on_leave = membership.on_leave
+    _on_orchestrator_event = membership.on_orchestrator_event
     _lose = membership.lose
     _grace_over = membership.grace_over
     _reconnected = membership.reconnected

@@ -178,6 +178,7 @@ _EVENT_LEVEL = {
     "message_dropped": LOG_WARNING,
     "robot_lost": LOG_WARNING,
     "robot_killed": LOG_WARNING,
+    "robot_exited": LOG_WARNING,
     "world_killed": LOG_ERROR,
     "run_failed": LOG_ERROR,
 }

@@ -5,8 +5,8 @@ user name and password (Zenoh's `transport/auth/usrpwd`, checked against a
 dictionary file) and filters every message through an access-control list
 (Zenoh's `access_control`) that denies everything by default. Each robot's
 user may publish only its own keys and declare only its own liveliness
-token; the recorder's user may listen to the whole run. See docs/SECURITY.md
-for the threat model.
+token; the recorder's user may listen to the whole run and publish the
+orchestrator's events. See docs/SECURITY.md for the threat model.
 
 Verified with eclipse-zenoh 1.10.2 (tests/test_security.py): a client with a
 wrong password, an unknown user or no credentials is refused at `open`
@@ -16,14 +16,12 @@ replies in both directions. The world's own (in-process) session is not a
 transport face of its router, so the ACL never filters it.
 
 Identification: an ACL subject is a user name, which Zenoh only knows for
-clients that authenticated with usrpwd. (Subjects by network interface or by
-TLS certificate common name also exist in Zenoh; interfaces do not tell two
-robots on one board apart, and certificates need a PKI, see docs/SECURITY.md.)
+clients that authenticated with usrpwd (subjects by interface cannot tell two
+robots on a board apart; by TLS certificate they need a PKI: docs/SECURITY.md).
 
-Files (all written 0600, in a 0700 directory): `<user>.password` (the
-password, one line), `<user>.json5` (a client Zenoh config with the user and
-password, usable as `--config`), and `router.dict` (`user:password` lines,
-the router's `dictionary_file`).
+Files (all 0600, in a 0700 directory): `<user>.password` (one line),
+`<user>.json5` (a client Zenoh config with user and password, usable as
+`--config`), `router.dict` (`user:password` lines, the `dictionary_file`).
 """
 
 from __future__ import annotations
@@ -52,8 +50,7 @@ DICTIONARY_FILE = "router.dict"
 PASSWORD_SUFFIX = ".password"
 CLIENT_CONFIG_SUFFIX = ".json5"
 USER_NAME_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-")
-PASSWORD_BYTES = 24
-"""Entropy of a generated password (bytes; 32 URL-safe characters)."""
+PASSWORD_BYTES = 24  # entropy of a generated password (bytes; 32 URL-safe characters)
 
 
 class CredentialError(ValueError):
@@ -262,15 +259,18 @@ def observer_rules(run: str, user: str) -> list[JsonObject]:
 
     Ingress: subscribe to and watch tokens under `pvfh/<run>/**`, query the
     RunInfo, declare its own token `pvfh/<run>/alive/<user>`. Egress: every
-    put, token and reply of the run. It may not publish anything.
+    put, token and reply of the run. It publishes nothing but, as the recorder
+    (the orchestrator), its events (`robot_exited`: an agent process ended).
     """
     everything = keys.everything(run)
     own_token = f"{keys.ROOT}/{keys.check_run_id(run)}/alive/{check_user(user)}"
+    events = [_rule(f"{user}-put", "ingress", ["put"], [keys.orchestrator_event(run)])] if user == RECORDER_USER else []
     return [
         _rule(f"{user}-sub", "ingress", ["declare_subscriber", "declare_liveliness_subscriber"], [everything]),
         _rule(f"{user}-query", "ingress", ["query", "liveliness_query"], [everything]),
         _rule(f"{user}-token", "ingress", ["liveliness_token"], [own_token]),
         _rule(f"{user}-recv", "egress", ["put", "liveliness_token", "reply"], [everything]),
+        *events,
     ]
 
 
