@@ -48,7 +48,8 @@ __all__ = [
 ]
 
 DEFAULT_STEP_DEADLINE_S = 2.0
-"""How long the world waits for every live agent each step: long enough that a loaded 2-core machine never misses."""
+"""How long the world waits for every live agent each step, from the feedback and from each answer since (a quiet
+time: a big swarm is waited for while it answers): long enough that a loaded 2-core machine never misses."""
 MAX_STEP_DEADLINE_S = 3600.0
 """Longest step deadline (an hour: a robot that silent is lost anyway)."""
 MAX_STEP_PERIOD_S = 60.0
@@ -77,7 +78,7 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
         robots: Number of robots (ids 0..robots-1).
         max_steps: Step cap.
         faults: Robots (and the world) lost on purpose.
-        step_deadline_s: How long the world waits for every live agent each step.
+        step_deadline_s: How long the world waits for every live agent each step (from the last answer).
         step_period_s: The least wall time between two steps (0: as fast as the robots answer).
         groups: A mixed run's groups (`config.groups`), every robot in exactly one; unset for one
             policy (left out of the record's JSON, so a run of one policy logs what it always did).

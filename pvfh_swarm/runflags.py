@@ -41,7 +41,9 @@ Param = Annotated[
     list[str] | None,
     typer.Option("--set", help="Scenario override section.key=value (TOML value), repeatable."),
 ]
-StepDeadline = Annotated[float, typer.Option(help="Seconds the world waits for every live agent's command each step.")]
+StepDeadline = Annotated[
+    float, typer.Option(help="Seconds the world waits for each live agent's command a step, anew after each answer.")
+]
 StepPeriod = Annotated[
     float | None,
     typer.Option(help="Least seconds between two steps (default 0; with --view 0.1: a watchable pace)."),

@@ -49,6 +49,7 @@ class FakeRobot:
     Attributes:
         silent: Steps it never answers (it gets their feedback, repeats included, and says nothing).
         ignore_first: Steps whose first feedback it drops (it answers the repeat).
+        late: Steps it answers this many virtual seconds after their first feedback (a slow machine).
         seen: (virtual time, step, executed, x) of every feedback it got.
     """
 
@@ -56,6 +57,7 @@ class FakeRobot:
     robot: int
     silent: set[int] = field(default_factory=set)
     ignore_first: set[int] = field(default_factory=set)
+    late: dict[int, float] = field(default_factory=dict)
     seen: list[tuple[float, int, bool, float]] = field(default_factory=list)
     bus: InMemoryBus | None = None
     handles: list[Handle] = field(default_factory=list)
@@ -74,8 +76,13 @@ class FakeRobot:
             return
         if step in self.ignore_first and sum(1 for s in self.seen if s[1] == fb.step) == 1:
             return
-        cmd = Command(robot=self.robot, step=step, heading=0.0, distance=0.5, avoid=False)
-        self.bus.publish(keys.command(RUN, self.robot), encode(cmd))
+        cmd = encode(Command(robot=self.robot, step=step, heading=0.0, distance=0.5, avoid=False))
+        if step in self.late:
+            if sum(1 for s in self.seen if s[1] == fb.step) == 1:
+                bus = self.bus
+                bus.call_later(self.late[step], lambda: bus.publish(keys.command(RUN, self.robot), cmd))
+            return
+        self.bus.publish(keys.command(RUN, self.robot), cmd)
 
     def feedback_times(self, step: int) -> list[float]:
         return [t for t, s, _, _ in self.seen if s == step]
@@ -188,3 +195,23 @@ def test_every_step_a_robot_misses_is_counted() -> None:
     assert w.node.missed == 3
     assert w.node.result is not None and w.node.result.missed_deadlines == 3
     assert [w.tick_time(s) for s in (1, 2, 3, 4)] == pytest.approx([2.0, 2.0, 4.0, 4.0])
+
+
+def test_a_swarm_still_answering_is_waited_for_past_the_deadline_and_misses_nothing() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    # Step 2's answers come at 1.5 s and 3.0 s: the last is past one deadline from the feedback,
+    # but within one deadline of the answer before it (a big swarm on a busy machine).
+    w = world([FakeRobot(net, 0, late={2: 1.5}), FakeRobot(net, 1, late={2: 3.0})], net)
+    w.run()
+    assert w.tick_time(2) == pytest.approx(3.0)
+    assert w.node.missed == 0 and w.named("deadline_missed") == []
+    assert w.node.result is not None and w.node.result.missed_deadlines == 0
+
+
+def test_a_silent_robot_holds_the_step_one_deadline_past_the_last_answer() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0, late={2: 1.5}), FakeRobot(net, 1, silent={2})], net)
+    w.run()
+    assert w.tick_time(2) == pytest.approx(1.5 + DEADLINE_S)
+    assert [(e.step, e.robot) for e in w.named("deadline_missed")] == [(2, 1)]
+    assert w.node.result is not None and w.node.result.missed_deadlines == 1

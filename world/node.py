@@ -5,7 +5,11 @@ tokens and any awaited observer) -> running (one lockstep step after another)
 -> done (the result published). Each step: feedback goes to every live robot on
 its `contact` key; once every live robot's command for the next step has
 arrived, or the step deadline passes (a robot that misses it stays still for
-that step, logged as `deadline_missed`), the engine resolves the step.
+that step, logged as `deadline_missed`), the engine resolves the step. The
+deadline is a quiet time: `step_deadline_s` from the feedback, and from each
+command that came in since, so that a swarm too big for its machine to answer
+within one deadline is waited for while it answers, and a step with a robot
+that never answers closes one deadline after the last answer.
 Feedback not answered within `resend_after_s` is sent again (at least once), or
 within `RESEND_SLACK` times the time half the swarm took to answer the last
 step, if longer (at most half the deadline): a big swarm on a busy machine
@@ -73,6 +77,7 @@ class _Pending:
     step: int = 0
     commands: dict[int, Command] = field(default_factory=dict)
     deadline_s: float = 0.0
+    """When the step closes without the robots that have not answered: a deadline after the last answer."""
     resend_s: float = 0.0
     half_s: float | None = None
     """When half the live robots had answered, from the feedback."""
@@ -255,6 +260,7 @@ class WorldNode:
                 if msg.robot in self.engine.live and msg.robot not in self._pending.commands:
                     p = self._pending
                     p.commands[msg.robot] = msg
+                    p.deadline_s = max(p.deadline_s, self.bus.now() + self.step_deadline_s)  # the swarm still answers
                     if p.half_s is None and 2 * len(p.commands) >= len(self.engine.live):
                         p.half_s = self.bus.now() - self._last_publish_s
                     if self._ready(self.bus.now()):
