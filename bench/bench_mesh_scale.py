@@ -18,7 +18,8 @@ meshed, the robots spread over them; `orchestrator/sites.py`). Per run:
 - `missed_deadlines`, and `repeats`: feedback the world sent more than once (counted
   in the run's MCAP log), which must stay near 0 as the swarm grows: the world
   repeats a step's feedback no sooner than 4 x the time half the swarm took to
-  answer the last step (`world.node.RESEND_SLACK`).
+  answer the last step (`world.node.RESEND_SLACK`), counted anew from each answer.
+  `missed_deadlines` must be 0: the deadline too is counted anew from each answer.
 
 A 1,000-robot run (issue 22) is `nice -n 10 python bench/bench_mesh_scale.py
 --robots 1000 --steps 30`: about 17 GB of PSS; decide before running it on a

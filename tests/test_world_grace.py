@@ -179,10 +179,10 @@ def test_the_repeat_waits_longer_for_a_swarm_that_answers_slowly() -> None:
     w.node.step_period_s = 0.0  # unpaced: each step goes out when the last answer is in
     w.run()
     # Feedback 2 goes out at 0.6 (two steps of 0.3); robot 0 answers it at 0.9, robot 1 does not; its
-    # repeats come at 1.6 and 2.6 (it sees each 0.3 s late), then the deadline, 2 s after the last
-    # answer (2.9), closes the step.
-    assert quiet.feedback_times(2) == pytest.approx([0.9, 1.9, 2.9])
-    assert w.node.resent == 2
+    # repeat comes 1.0 s after that last answer, at 1.9 (it sees it 0.3 s late), then the deadline,
+    # 2 s after the last answer (2.9), closes the step.
+    assert quiet.feedback_times(2) == pytest.approx([0.9, 2.2])
+    assert w.node.resent == 1
     assert [(e.step, e.robot) for e in w.named("deadline_missed")] == [(3, 1)]
 
 

@@ -215,3 +215,14 @@ def test_a_silent_robot_holds_the_step_one_deadline_past_the_last_answer() -> No
     assert w.tick_time(2) == pytest.approx(1.5 + DEADLINE_S)
     assert [(e.step, e.robot) for e in w.named("deadline_missed")] == [(2, 1)]
     assert w.node.result is not None and w.node.result.missed_deadlines == 1
+
+
+def test_no_repeat_goes_to_a_robot_while_the_swarm_still_answers() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    # Robot 1 answers at 0.8 s, past the 0.5 s repeat interval from the feedback, but within it of
+    # robot 0's answer at 0.4 s: its feedback was not lost, the swarm is slow, so nothing is repeated.
+    slow = FakeRobot(net, 1, late={2: 0.8})
+    w = world([FakeRobot(net, 0, late={2: 0.4}), slow], net)
+    w.run()
+    assert slow.feedback_times(1) == [0.0]
+    assert w.node.resent == 0 and w.tick_time(2) == pytest.approx(0.8)

@@ -12,8 +12,9 @@ within one deadline is waited for while it answers, and a step with a robot
 that never answers closes one deadline after the last answer.
 Feedback not answered within `resend_after_s` is sent again (at least once), or
 within `RESEND_SLACK` times the time half the swarm took to answer the last
-step, if longer (at most half the deadline): a big swarm on a busy machine
-answers slowly, and repeating to its tail then would only add load.
+step, if longer (at most half the deadline), counted anew from each answer as
+the deadline is: a big swarm on a busy machine answers slowly, and repeating to
+its tail while it still answers would only add load.
 A robot whose token goes away is away for a grace (`grace_s`, the world
 process's Zenoh lease): back within it, with no step closed without its
 command meanwhile, it was never lost (a failover to another router; logged
@@ -260,10 +261,11 @@ class WorldNode:
                 if msg.robot in self.engine.live and msg.robot not in self._pending.commands:
                     p = self._pending
                     p.commands[msg.robot] = msg
-                    p.deadline_s = max(p.deadline_s, self.bus.now() + self.step_deadline_s)  # the swarm still answers
+                    now = self.bus.now()  # the swarm still answers: wait, and repeat to nobody yet
+                    p.deadline_s, p.resend_s = max(p.deadline_s, now + self.step_deadline_s), now + self._resend_delay()
                     if p.half_s is None and 2 * len(p.commands) >= len(self.engine.live):
-                        p.half_s = self.bus.now() - self._last_publish_s
-                    if self._ready(self.bus.now()):
+                        p.half_s = now - self._last_publish_s
+                    if self._ready(now):
                         self._advance()
                 return  # a repeat of a command already taken is not an error
             if msg.step == pending - 1:
