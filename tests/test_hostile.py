@@ -94,7 +94,7 @@ def test_a_forged_run_finished_is_not_the_result(tmp_path: Path) -> None:
         bus.publish(keys.world_result(run), encode(msgspec.structs.replace(fake, steps_run=tick.step)))
         bus.publish(keys.world_event(run), forged)  # what observers and the orchestrator follow
         bus.publish(keys.world_end(run), forged)  # what the agents follow
-        return True
+        return tick.step >= 14  # ten ticks: one forgery missed the orchestrator once in 10 runs under busy loops
 
     t = attacker(endpoint, run, forge)
     result = run_distributed(s, tmp_path / "f.mcap", listen=endpoint)
