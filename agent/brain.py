@@ -17,16 +17,20 @@ from pvfh_swarm.agent.policies import PolicyBase, make_policy
 from pvfh_swarm.agent.rng import RandomStream
 from pvfh_swarm.agent.walk import TWO_PI, Message, MetropolisWalk, Move, RobotState
 from pvfh_swarm.config.scenario import CommsConfig, Scenario
-from pvfh_swarm.protocol.messages import EVENT_NAMES, MAX_STR_CHARS, Command, Event, Feedback, Pose, Received
+from pvfh_swarm.protocol.messages import EVENT_NAMES, MAX_STR_CHARS, Answer, Command, Event, Feedback, Pose, Received
 
 
 @dataclass(frozen=True, slots=True)
 class Reply:
-    """What a robot sends after a step's feedback."""
+    """What a robot sends after a step's feedback: its events, then its pose and command as one `Answer`."""
 
     pose: Pose
     command: Command
     events: tuple[Event, ...]
+
+    def answer(self) -> Answer:
+        """The pose and the command as the one message the agent publishes."""
+        return Answer.of(self.pose, self.command)
 
 
 class BadMoveError(ValueError):

@@ -2,13 +2,13 @@
 
 Lifecycle: joining (ask the world's queryable for RunInfo until it answers,
 build the brain, subscribe to its feedback and the world's events, declare its
-liveliness token) -> running (each feedback -> pose, events, command, decided
-on the transport's callback thread: the shortest path from feedback to
-command) -> stopped (the run finished, the world disappeared, it could not
+liveliness token) -> running (each feedback -> events, then one answer, its
+pose and its command, decided on the transport's callback thread: the shortest
+path from feedback to command) -> stopped (the run finished, the world disappeared, it could not
 join, or it was told to stop).
 
 Feedback for the next step is taken; a repeat of the last one is answered by
-repeating the last command (the world's at-least-once delivery). Feedback for
+repeating the last answer (the world's at-least-once delivery). Feedback for
 any other step is dropped, unless the very same payload comes twice: that is
 the world repeating a step this robot missed (e.g. after a burst of forged
 feedback moved it on), and the robot resynchronises to it. A `run_finished` or
@@ -20,7 +20,7 @@ away without one stops the robot as failed, unless it is back within
 `END_GRACE_S`: the robot's session failed over to another router of a mesh
 (`pvfh-agent --connect A,B`), which takes milliseconds. A policy move outside
 the contract (docs/PLUGINS.md) is sent as a `robot_lost` event in place of the
-command, once, and the robot stops. What it drops is logged at most 10 lines
+answer, on the same key, once, and the robot stops. What it drops is logged at most 10 lines
 every 10 s (`RateLimitedLog`), so that a flood of forged payloads cannot fill a disk.
 
 No blocking, no clock of its own: timers are the bus's, so the same node runs
@@ -112,15 +112,14 @@ class AgentNode:
         self._join_deadline_s = 0.0
         self._world_seen = False
         self._last_step = -1
-        self._last_command: bytes | None = None
+        self._last_answer: bytes | None = None
         self._stray: tuple[int, bytes] | None = None
         self._gave_up = False
         self._drop_log = RateLimitedLog(_LOG, logging.INFO, bus.now)  # a flood of forged feedback: a line an interval
         self._finishing: tuple[str, int] | None = None
         self._world_gone = False
         self._world_leaves = 0
-        self._pose_key = keys.pose(self.run, robot)
-        self._command_key = keys.command(self.run, robot)
+        self._pose_key = keys.pose(self.run, robot)  # its answers: pose and command, one publication a step
         self._event_key = keys.robot_event(self.run, robot)
 
     # -- lifecycle ---------------------------------------------------------------
@@ -225,8 +224,8 @@ class AgentNode:
         with self._lock:
             if self.brain is None or self.phase is not Phase.RUNNING or self._gave_up:
                 return
-            if fb.step == self._last_step and self._last_command is not None:
-                self.bus.publish(self._command_key, self._last_command)  # the world did not get it
+            if fb.step == self._last_step and self._last_answer is not None:
+                self.bus.publish(self._pose_key, self._last_answer)  # the world did not get it
                 return
             if self._last_step >= 0 and fb.step != self._last_step + 1:
                 if self._stray != (fb.step, payload):
@@ -241,7 +240,7 @@ class AgentNode:
             self._last_step = fb.step
             try:
                 reply = self.brain.on_feedback(fb)
-                pose, events, command = encode(reply.pose), [encode(e) for e in reply.events], encode(reply.command)
+                events, answer = [encode(e) for e in reply.events], encode(reply.answer())
             except BadMoveError as exc:
                 self._give_up(fb.step, str(exc))
                 return
@@ -253,23 +252,22 @@ class AgentNode:
                 self._stop(f"policy {self.brain.policy_name} raised at step {fb.step}", EXIT_FAILED)
                 return
             publish = self.bus.publish
-            publish(self._pose_key, pose)
-            for ev in events:
+            for ev in events:  # before the answer: the world may close the step on it
                 publish(self._event_key, ev)
-            self._last_command = command
-            publish(self._command_key, command)
+            self._last_answer = answer
+            publish(self._pose_key, answer)
 
     def _give_up(self, step: int, reason: str) -> None:
         """The policy's move broke the contract: tell the world this robot is lost, once, and stop (lock held).
 
-        The `robot_lost` Event goes in place of the command, on the command key (the one key the world
+        The `robot_lost` Event goes in place of the answer, on the pose key (the one key the world
         listens to); the robot stops after `END_GRACE_S`, so that the world has it before the token goes.
         """
         self._gave_up = True
         _LOG.error("robot %d lost at step %d: %s", self.robot, step, reason)
         lost = Event(step=step, name="robot_lost", robot=self.robot, detail=reason[:500])
         with contextlib.suppress(BusClosedError):
-            self.bus.publish(self._command_key, encode(lost))
+            self.bus.publish(self._pose_key, encode(lost))
             self.bus.call_later(END_GRACE_S, lambda: self.stop(f"lost: {reason}", EXIT_FAILED))
 
     def _on_world_event(self, key: str, payload: bytes) -> None:

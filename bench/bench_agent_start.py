@@ -129,7 +129,7 @@ def joined_agents(agents: int, policy: str, env: dict[str, str], timeout_s: floa
     answered: set[int] = set()
     all_answered = threading.Event()
 
-    def on_command(key: str, payload: bytes) -> None:
+    def on_command(key: str, payload: bytes) -> None:  # an answer (its pose and its command)
         robot = keys.robot_of(key)
         if robot is not None:
             answered.add(robot)
@@ -140,7 +140,7 @@ def joined_agents(agents: int, policy: str, env: dict[str, str], timeout_s: floa
         world.serve(keys.run_info(run), lambda: info)
         token = world.declare_token(keys.alive_world(run))
         world.watch_tokens(keys.alive_robots(run), on_join, lambda _key: None)
-        world.subscribe(keys.all_commands(run), on_command)
+        world.subscribe(keys.all_poses(run), on_command)  # answers: pose and command
         try:
             for robot in range(agents):
                 argv = [sys.executable, "-m", "pvfh_swarm.agent.cli", "--id", str(robot)]

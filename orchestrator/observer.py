@@ -8,8 +8,9 @@ it listens, and fails the run if it goes). It writes every payload as it came
 and decodes only what it acts on: ticks (progress, fault injection, the
 Foxglove mirror), feedback (the mirror) and the world's events (fault
 injection, and the finishing event, kept to be checked against the world's own
-result); of the commands it keeps each robot's last payload, decoded only at the
-end to wait for the answers the world closed the run on. A write that fails
+result); of the answers (a robot's pose and its next command, on its pose key) it
+keeps each robot's last payload, decoded only at the end to wait for the answers the
+world closed the run on. A write that fails
 ends the run: the observer reports it once, and the runner stops everything.
 """
 
@@ -68,8 +69,9 @@ _FOLLOWED: dict[keys.Kind, TypedDecoder[Any]] = {
 
 
 def _command_step(payload: bytes) -> int | None:
+    """The step of the command in an answer (its pose's step + 1), None for anything else."""
     try:
-        return codec.COMMAND.decode(payload).step
+        return codec.ANSWER.decode(payload).step + 1
     except DecodeError:
         return None
 
@@ -119,7 +121,7 @@ class RunObserver:
         run: The run id.
         write: Where payloads go (None: nowhere).
         mirror: Gets every decoded tick, feedback and world event (the Foxglove channels).
-        robots: The run's robot ids are `range(robots)`: each one's last command is
+        robots: The run's robot ids are `range(robots)`: each one's last answer is
             kept (undecoded) for `wait_answers`; 0 keeps none.
     """
 
@@ -145,7 +147,7 @@ class RunObserver:
         self._lock = threading.Lock()
         self._final_seen = threading.Condition(self._lock)
         self._answers: dict[int, bytes] = {}
-        """Each robot's last command payload, as it came."""
+        """Each robot's last payload on its pose key (its answer), as it came."""
         self._awaiting_answers = False
 
     def follow(self, follower: Follower | None, on_tick: OnTick | None = None) -> None:
@@ -190,12 +192,12 @@ class RunObserver:
             return final()
 
     def wait_answers(self, step: int, count: int, timeout_s: float) -> bool:
-        """Wait until `count` robots' last recorded commands are for `step`.
+        """Wait until `count` robots' last recorded answers carry commands for `step`.
 
         The world closes a run on the answers to its final feedback, and its
         finishing event can reach this observer before the last of them does:
-        the world's router hands a command to the world's own callback (which
-        publishes the event) before it forwards the same command to this
+        the world's router hands an answer to the world's own callback (which
+        publishes the event) before it forwards the same answer to this
         client. The world's event says how many answers it took (its `value`).
         """
 
@@ -235,7 +237,7 @@ class RunObserver:
         parsed = keys.parse(key)
         if parsed is None:
             return
-        if parsed.kind is keys.Kind.COMMAND:
+        if parsed.kind is keys.Kind.POSE:
             robot = parsed.robot
             if robot is not None and 0 <= robot < self.robots:
                 self._answers[robot] = payload

@@ -47,6 +47,7 @@ from pvfh_swarm.protocol.messages import (
     MESSAGE_TYPES,
     PROTOCOL_VERSION,
     RUN_ID_FIELD_PATTERN,
+    Answer,
     Command,
     Event,
     Feedback,
@@ -60,7 +61,7 @@ from pvfh_swarm.protocol.messages import (
 VERSION_KEY: Final = "v"
 KIND_KEY: Final = "k"
 
-M = TypeVar("M", Pose, Command, Feedback, Tick, Event, RunInfo, RunResult)
+M = TypeVar("M", Pose, Command, Answer, Feedback, Tick, Event, RunInfo, RunResult)
 Payload = bytes | bytearray | memoryview
 
 
@@ -217,6 +218,7 @@ def decoder(cls: type[M]) -> TypedDecoder[M]:
 
 POSE: Final = decoder(Pose)
 COMMAND: Final = decoder(Command)
+ANSWER: Final = decoder(Answer)
 FEEDBACK: Final = decoder(Feedback)
 TICK: Final = decoder(Tick)
 EVENT: Final = decoder(Event)
@@ -431,6 +433,7 @@ def _top_level_keys(data: bytes) -> list[Any]:
 
 
 __all__ = [
+    "ANSWER",
     "COMMAND",
     "EVENT",
     "FEEDBACK",

@@ -2,8 +2,7 @@
 
 Layout (`<run>` is the run id, `<id>` a robot id, 0..N-1):
 
-    pvfh/<run>/robot/<id>/pose      agent -> all     Pose after every step
-    pvfh/<run>/robot/<id>/cmd       agent -> world   Command for the next step
+    pvfh/<run>/robot/<id>/pose      agent -> world   Answer after every feedback: its pose and its next command
     pvfh/<run>/robot/<id>/contact   world -> agent   Feedback (pose, contact) after a step
     pvfh/<run>/robot/<id>/event     agent -> all     Event (e.g. pvfh_reset)
     pvfh/<run>/world/step           world -> all     Tick after every step
@@ -16,6 +15,10 @@ Layout (`<run>` is the run id, `<id>` a robot id, 0..N-1):
     pvfh/<run>/alive/world          world token      liveliness: the world is up
     pvfh/<run>/alive/recorder       recorder token   liveliness: the recorder is listening
     pvfh/<run>/alive/router/<name>  router token     liveliness: a mesh router (`pvfh-router`) is up
+
+Protocol versions 2-3 had a robot publish a Pose on `pose` and a Command on `cmd`
+(`pvfh/<run>/robot/<id>/cmd`); logs recorded then still hold those keys, which `parse`
+still names (`Kind.COMMAND`). Nothing publishes on `cmd` since version 4.
 """
 
 from __future__ import annotations
@@ -50,12 +53,12 @@ def _robot(run: str, robot: int) -> str:
 
 
 def pose(run: str, robot: int) -> str:
-    """Key on which robot `robot` publishes its Pose."""
+    """Key on which robot `robot` publishes its Answer (its pose and its command), the world listens."""
     return f"{_robot(run, robot)}/pose"
 
 
 def command(run: str, robot: int) -> str:
-    """Key on which robot `robot` publishes its Command."""
+    """Key of robot `robot`'s Command in protocol versions 2-3 (in old logs); unused since version 4."""
     return f"{_robot(run, robot)}/cmd"
 
 
@@ -69,13 +72,8 @@ def robot_event(run: str, robot: int) -> str:
     return f"{_robot(run, robot)}/event"
 
 
-def all_commands(run: str) -> str:
-    """Wildcard over every robot's Command key (the world subscribes to it)."""
-    return f"{ROOT}/{check_run_id(run)}/robot/*/cmd"
-
-
 def all_poses(run: str) -> str:
-    """Wildcard over every robot's Pose key."""
+    """Wildcard over every robot's pose key, on which its Answers come (the world subscribes to it)."""
     return f"{ROOT}/{check_run_id(run)}/robot/*/pose"
 
 

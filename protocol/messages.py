@@ -26,12 +26,14 @@ from msgspec import UNSET, Meta, Struct, UnsetType
 
 from pvfh_swarm.protocol.keys import RUN_ID_PATTERN
 
-PROTOCOL_VERSION: Final = 3
+PROTOCOL_VERSION: Final = 4
 """Wire version carried in every payload; a payload of another version is rejected."""
 OLDEST_READ_VERSION: Final = 2
 """The oldest version still read for the kinds whose fields have not changed since (pose, command,
-feedback, tick, event): logs written before version 3 stay readable. RunInfo and RunResult are
-version 3 only."""
+feedback, tick, event): logs written before version 4 stay readable. `Pose` and `Command` are no
+longer published since version 4 (an `Answer` carries both); RunResult is read from version 3;
+RunInfo and Answer are version 4 only (an agent and a world of different versions cannot run
+together: the RunInfo of the other version is refused)."""
 
 NO_ROBOT: Final = -1
 """Robot id used by events that concern no single robot."""
@@ -162,6 +164,18 @@ class MessageBase(Struct, frozen=True, forbid_unknown_fields=True, tag_field="k"
     v: Version = PROTOCOL_VERSION
 
 
+def _current_only(msg: MessageBase) -> None:
+    """Refuse a message of a kind that changed in this version, labelled with an older one."""
+    if msg.v != PROTOCOL_VERSION:
+        raise ValueError(f"unsupported protocol version {msg.v} (expected {PROTOCOL_VERSION})")
+
+
+def _since(msg: MessageBase, oldest: int) -> None:
+    """Refuse a message of a kind whose fields changed in version `oldest`, labelled with an older one."""
+    if msg.v < oldest:
+        raise ValueError(f"unsupported protocol version {msg.v} (expected {oldest} to {PROTOCOL_VERSION})")
+
+
 class Pose(MessageBase, tag="pose", frozen=True):
     """A robot's pose after a step: published by the agent (key `pose`)."""
 
@@ -198,6 +212,73 @@ class Command(MessageBase, tag="command", frozen=True):
 
     OPTIONAL: ClassVar[tuple[str, ...]] = ("broadcast",)
     """Fields left out of the payload while unset (the codec counts the map's keys with this)."""
+
+
+class Answer(MessageBase, tag="answer", frozen=True):
+    """A robot's answer to a step's feedback: its pose after step k and its move for step k+1 (key `pose`).
+
+    One publication each way per robot and step (since version 4): the pose and the command of
+    versions 2-3, which travelled apart on the `pose` and `cmd` keys, in one flat map.
+
+    Attributes:
+        robot: Robot id.
+        step: The step the pose is after (k, the feedback's step); the move is for step k+1.
+        x: Position after step k (m), as the world reported it.
+        y: Position after step k (m).
+        heading: Heading of the last executed move (rad), as the world reported it.
+        move_heading: Commanded heading for step k+1 (rad).
+        distance: Commanded distance for step k+1 (m), >= 0; 0 means stay.
+        avoid: True for an avoidance move (executed as commanded, no Metropolis test).
+        broadcast: Bytes for the robots in range (a scenario's ``[comms]``); unset (and absent
+            from the payload) when none.
+    """
+
+    KIND: ClassVar[str] = "answer"
+    robot: RobotId
+    step: StepNumber
+    x: Finite
+    y: Finite
+    heading: Finite
+    move_heading: Finite
+    distance: NonNegative
+    avoid: bool
+    broadcast: Annotated[bytes, Meta(max_length=MAX_BROADCAST_BYTES)] | UnsetType = UNSET
+
+    OPTIONAL: ClassVar[tuple[str, ...]] = ("broadcast",)
+    """Fields left out of the payload while unset (the codec counts the map's keys with this)."""
+
+    def __post_init__(self) -> None:
+        _current_only(self)
+
+    @classmethod
+    def of(cls, pose: Pose, command: Command) -> "Answer":
+        """The answer that carries `pose` (after step k) and `command` (for step k+1)."""
+        return cls(
+            robot=pose.robot,
+            step=pose.step,
+            x=pose.x,
+            y=pose.y,
+            heading=pose.heading,
+            move_heading=command.heading,
+            distance=command.distance,
+            avoid=command.avoid,
+            broadcast=command.broadcast,
+        )
+
+    def pose(self) -> Pose:
+        """The pose it carries (after step `step`)."""
+        return Pose(robot=self.robot, step=self.step, x=self.x, y=self.y, heading=self.heading)
+
+    def command(self) -> Command:
+        """The command it carries (for step `step` + 1), as the world's engine takes it."""
+        return Command(
+            robot=self.robot,
+            step=self.step + 1,
+            heading=self.move_heading,
+            distance=self.distance,
+            avoid=self.avoid,
+            broadcast=self.broadcast,
+        )
 
 
 class Feedback(MessageBase, tag="feedback", frozen=True):
@@ -270,12 +351,6 @@ class Event(MessageBase, tag="event", frozen=True):
     value: Finite = 0.0
 
 
-def _current_only(msg: MessageBase) -> None:
-    """Refuse a message of a kind that changed in this version, labelled with an older one."""
-    if msg.v != PROTOCOL_VERSION:
-        raise ValueError(f"unsupported protocol version {msg.v} (expected {PROTOCOL_VERSION})")
-
-
 class RunInfo(MessageBase, tag="run_info", frozen=True):
     """What an agent needs to join a run: served by the world (key `world/run`).
 
@@ -346,7 +421,7 @@ class RunResult(MessageBase, tag="result", frozen=True, eq=False):
     log: Text | None = None
 
     def __post_init__(self) -> None:
-        _current_only(self)
+        _since(self, 3)
 
     def _key(self) -> tuple[object, ...]:
         return tuple(getattr(self, f) for f in self.__struct_fields__ if f not in ("timings", "log"))
@@ -360,8 +435,8 @@ class RunResult(MessageBase, tag="result", frozen=True, eq=False):
     __hash__ = None  # type: ignore[assignment]  # robot_steps is a dict
 
 
-Message = Pose | Command | Feedback | Tick | Event | RunInfo | RunResult
-MESSAGE_TYPES: Final[tuple[type[Message], ...]] = (Pose, Command, Feedback, Tick, Event, RunInfo, RunResult)
+Message = Pose | Command | Answer | Feedback | Tick | Event | RunInfo | RunResult
+MESSAGE_TYPES: Final[tuple[type[Message], ...]] = (Pose, Command, Answer, Feedback, Tick, Event, RunInfo, RunResult)
 KINDS: Final[dict[str, type[Message]]] = {cls.KIND: cls for cls in MESSAGE_TYPES}
 
 for _cls in MESSAGE_TYPES:

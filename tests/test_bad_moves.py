@@ -26,7 +26,7 @@ from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.orchestrator.view.channels import LOG_WARNING, event_level
 from pvfh_swarm.protocol import codec, keys
 from pvfh_swarm.protocol.codec import encode
-from pvfh_swarm.protocol.messages import Command, Event, Feedback
+from pvfh_swarm.protocol.messages import Answer, Event, Feedback
 from pvfh_swarm.protocol.transports.memory import InMemoryNetwork
 from pvfh_swarm.world.node import WorldNode
 
@@ -152,10 +152,10 @@ def test_the_world_refuses_an_out_of_range_command_visibly_and_a_flood_is_one_li
     seen: list[Event] = []
     hostile.subscribe(keys.world_event("far"), lambda key, payload: seen.append(codec.EVENT.decode(payload)))
     world.open()
-    far = encode(Command(robot=0, step=1, heading=0.0, distance=1e9, avoid=False))
+    far = encode(Answer(robot=0, step=0, x=1.0, y=1.0, heading=0.0, move_heading=0.0, distance=1e9, avoid=False))
     with caplog.at_level(logging.INFO, logger="pvfh_swarm.world"):
         for _ in range(1000):
-            hostile.publish(keys.command("far", 0), far)
+            hostile.publish(keys.pose("far", 0), far)
         net.run(max_virtual_s=0.1)
     dropped = [e for e in seen if e.name == "message_dropped"]
     assert dropped and "command distance 1000000000.0 m outside [0, " in dropped[0].detail

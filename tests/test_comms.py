@@ -32,7 +32,7 @@ from pvfh_swarm.orchestrator.log.reader import read_log
 from pvfh_swarm.orchestrator.runner import InProc, Zenoh
 from pvfh_swarm.policy import Move
 from pvfh_swarm.protocol.codec import DecodeError, decode
-from pvfh_swarm.protocol.messages import Command, Event, Feedback
+from pvfh_swarm.protocol.messages import Answer, Command, Event, Feedback
 from pvfh_swarm.world.engine import WorldEngine
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(400)]
@@ -269,8 +269,8 @@ class Talk:
                 continue
             if isinstance(msg, Feedback):
                 self._add(self.feedback[msg.robot], msg)
-            elif isinstance(msg, Command):
-                self._add(self.commands[msg.robot], msg)
+            elif isinstance(msg, Answer):
+                self._add(self.commands[msg.robot], msg.command())
             elif isinstance(msg, Event) and msg.name == "broadcast_dropped":
                 drops.append(msg)
         self.drops = sorted(drops, key=lambda e: (e.step, e.robot, e.detail))

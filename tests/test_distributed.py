@@ -26,7 +26,17 @@ from pvfh_swarm.orchestrator.observer import RunObserver
 from pvfh_swarm.orchestrator.runner import InProc, Zenoh
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
-from pvfh_swarm.protocol.messages import PROTOCOL_VERSION, Command, Event, Feedback, Message, Pose, RunResult, Tick
+from pvfh_swarm.protocol.messages import (
+    PROTOCOL_VERSION,
+    Answer,
+    Command,
+    Event,
+    Feedback,
+    Message,
+    Pose,
+    RunResult,
+    Tick,
+)
 from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(240)]
@@ -35,6 +45,11 @@ pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.time
 def spec(scenario: str, policy: str, seed: int, run_id: str, **kw: object) -> RunConfig:
     """A run of a shipped scenario (the tests' run records are `RunConfig.from_scenario`'s)."""
     return RunConfig.from_scenario(scenario, run_id=run_id, policy=policy, seed=seed, **kw)  # type: ignore[arg-type]
+
+
+def answer(robot: int, step: int, distance: float = 1.0) -> Answer:
+    """Robot `robot`'s answer to the feedback of `step`: a pose and a move for step + 1."""
+    return Answer(robot=robot, step=step, x=1.0, y=1.0, heading=0.0, move_heading=0.0, distance=distance, avoid=False)
 
 
 def decoded(path: Path) -> Iterator[tuple[str, Message]]:
@@ -49,10 +64,10 @@ def decoded(path: Path) -> Iterator[tuple[str, Message]]:
 
 
 def trajectories(path: Path) -> dict[str, list[object]]:
-    """Per key, the decoded pose/command/feedback/tick sequence of a log."""
+    """Per key, the decoded answer/feedback/tick sequence of a log."""
     out: dict[str, list[object]] = defaultdict(list)
     for topic, msg in decoded(path):
-        if isinstance(msg, Pose | Command | Feedback | Tick):
+        if isinstance(msg, Answer | Feedback | Tick):
             # keys differ only by run id: normalise it away
             out[topic.split("/", 2)[2]].append(msg)
     return out
@@ -97,26 +112,18 @@ def test_malformed_payloads_are_dropped_and_the_run_is_unchanged(tmp_path: Path)
         b"",
         b"\xc1",  # never valid msgpack
         b"\x93\x01\x02",  # truncated array
-        msgpack.packb({"v": PROTOCOL_VERSION, "k": "command"}),  # missing fields
-        msgpack.packb({"v": 99, "k": "command", "robot": 0}),  # unknown version
+        msgpack.packb({"v": PROTOCOL_VERSION, "k": "answer"}),  # missing fields
+        msgpack.packb({"v": 99, "k": "answer", "robot": 0}),  # unknown version
         msgpack.packb({"v": PROTOCOL_VERSION, "k": "teleport", "robot": 0}),  # unknown kind
-        encode(Pose(robot=1, step=1, x=1.0, y=1.0, heading=0.0)),  # pose on robot 0's keys
-        encode(Command(robot=0, step=10**6, heading=0.0, distance=1.0, avoid=False)),  # far future
-        encode(Command(robot=0, step=1, heading=0.0, distance=1e9, avoid=False)),  # too far
-        msgpack.packb(
-            {
-                "v": PROTOCOL_VERSION,
-                "k": "command",
-                "robot": 0,
-                "step": 1,
-                "heading": float("nan"),
-                "distance": 1.0,
-                "avoid": False,
-            }
-        ),
+        encode(answer(1, 1)),  # robot 1's answer on robot 0's keys
+        encode(Pose(robot=0, step=1, x=1.0, y=1.0, heading=0.0)),  # a pose alone (protocol 3)
+        encode(Command(robot=0, step=2, heading=0.0, distance=1.0, avoid=False)),  # a command alone (protocol 3)
+        encode(answer(0, 10**6)),  # far future
+        encode(answer(0, 0, distance=1e9)),  # too far
+        msgpack.packb({**msgpack.unpackb(encode(answer(0, 0))), "move_heading": float("nan")}),
         b"\x00" * 2_000_000,  # over the size limit
     ]
-    targets = [keys.command(run, 0), keys.pose(run, 0), keys.robot_event(run, 0), keys.command(run, 999)]
+    targets = [keys.command(run, 0), keys.pose(run, 0), keys.robot_event(run, 0), keys.pose(run, 999)]
     done = threading.Event()
     sent = [0]
 
@@ -215,22 +222,24 @@ def test_the_observer_waits_for_final_answers_the_finishing_event_overtook() -> 
         run_id=run, scenario="sim2", policy="pvfh", seed=1, measure="coverage", success=False, steps=None,
         robot_steps={}, final_coverage=0.1, steps_run=7, robots=2,
     )  # fmt: skip
-    observer.on_sample(keys.command(run, 0), encode(Command(robot=0, step=8, heading=0.0, distance=1.0, avoid=False)))
+    observer.on_sample(keys.pose(run, 0), encode(answer(0, 7)))
     observer.on_sample(keys.world_result(run), encode(result))
     observer.on_sample(keys.world_event(run), encode(end))
     assert observer.wait_final(result, 1.0) == end
     assert not observer.wait_answers(8, 2, 0.05)  # robot 1's answer is still on its way
-    late = encode(Command(robot=1, step=8, heading=0.0, distance=1.0, avoid=False))
-    timer = threading.Timer(0.1, observer.on_sample, (keys.command(run, 1), late))
+    late = encode(answer(1, 7))
+    timer = threading.Timer(0.1, observer.on_sample, (keys.pose(run, 1), late))
     timer.start()
     try:
         assert observer.wait_answers(8, 2, 10.0)
     finally:
         timer.join()
-    assert got[-1] == keys.command(run, 1)
-    # a command for a robot outside the run is recorded, never counted
-    observer.on_sample(keys.command(run, 5), encode(Command(robot=5, step=8, heading=0.0, distance=1.0, avoid=False)))
+    assert got[-1] == keys.pose(run, 1)
+    # an answer for a robot outside the run is recorded, never counted; a protocol-3 command neither
+    observer.on_sample(keys.pose(run, 5), encode(answer(5, 7)))
+    observer.on_sample(keys.command(run, 0), encode(Command(robot=0, step=9, heading=0.0, distance=1.0, avoid=False)))
     assert not observer.wait_answers(8, 3, 0.05)
+    assert observer.wait_answers(8, 2, 0.05)
 
 
 @pytest.mark.usefixtures("no_leftover_processes")

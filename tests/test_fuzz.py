@@ -21,7 +21,7 @@ from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.orchestrator.runner import InProc, Zenoh, run
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
-from pvfh_swarm.protocol.messages import KINDS, PROTOCOL_VERSION, Command, Event, Feedback, Pose
+from pvfh_swarm.protocol.messages import KINDS, PROTOCOL_VERSION, Answer, Command, Event, Feedback, Pose
 from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(300)]
@@ -35,9 +35,8 @@ wild = st.one_of(
     st.none(),
     st.lists(st.integers(min_value=-(2**63), max_value=2**63 - 1), max_size=5),
 )
-field_names = st.sampled_from(
-    ["robot", "step", "x", "y", "heading", "distance", "avoid", "name", "detail", "value", "contact", "live", "zzz"]
-)
+_MOVE_FIELDS = ["robot", "step", "x", "y", "heading", "move_heading", "distance", "avoid"]
+field_names = st.sampled_from([*_MOVE_FIELDS, "name", "detail", "value", "contact", "live", "zzz"])
 
 
 @st.composite
@@ -57,25 +56,22 @@ def mutated(draw: st.DrawFn) -> bytes:
 @st.composite
 def bad_valid(draw: st.DrawFn) -> bytes:
     """Real messages with one field out of its limits (unknown robot, NaN, huge numbers...)."""
-    choice = draw(st.integers(0, 3))
+    choice = draw(st.integers(0, 4))
     if choice == 0:
-        return encode(Command(robot=draw(st.integers(4, 2**31 - 1)), step=1, heading=0.0, distance=1.0, avoid=False))
+        return encode(_answer(robot=draw(st.integers(4, 2**31 - 1)), step=0))
     if choice == 1:
-        return encode(
-            Command(robot=0, step=draw(st.integers(2**20, 2**31 - 1)), heading=0.0, distance=1.0, avoid=False)
-        )
+        return encode(_answer(robot=0, step=draw(st.integers(2**20, 2**31 - 1))))
     if choice == 2:
-        raw = {
-            "v": PROTOCOL_VERSION,
-            "k": "command",
-            "robot": 0,
-            "step": 1,
-            "heading": draw(st.sampled_from([math.nan, math.inf])),
-            "distance": 1.0,
-            "avoid": False,
-        }
+        raw = msgpack.unpackb(encode(_answer(robot=0, step=0)))
+        raw[draw(st.sampled_from(["heading", "move_heading", "x"]))] = draw(st.sampled_from([math.nan, math.inf]))
         return msgpack.packb(raw)
+    if choice == 3:  # protocol 3's command: not an answer
+        return encode(Command(robot=0, step=1, heading=0.0, distance=1.0, avoid=False))
     return encode(Pose(robot=draw(st.integers(4, 2**31 - 1)), step=1, x=1e308, y=-1e308, heading=0.0))
+
+
+def _answer(robot: int, step: int) -> Answer:
+    return Answer(robot=robot, step=step, x=1.0, y=1.0, heading=0.0, move_heading=0.0, distance=1.0, avoid=False)
 
 
 payloads = st.one_of(st.binary(max_size=300), mutated(), bad_valid())
@@ -107,10 +103,10 @@ def test_fuzzed_run_is_unchanged(tmp_path_factory: pytest.TempPathFactory, corpu
     s = RunConfig.from_scenario("sim2", run_id=run_id, policy="stress", seed=11, robots=4, max_steps=30)
     calm = run(s, InProc(), tmp / "calm.mcap")
     targets = [
-        keys.command(run_id, 0),  # world
-        keys.pose(run_id, 1),  # world
+        keys.pose(run_id, 0),  # world
+        keys.command(run_id, 1),  # nobody's since protocol 4 (recorded only)
         keys.robot_event(run_id, 2),  # world
-        keys.command(run_id, 77),  # world, an unknown robot
+        keys.pose(run_id, 77),  # world, an unknown robot
         keys.contact(run_id, 0),  # agent 0
         keys.world_event(run_id),  # every agent
     ]
@@ -144,5 +140,5 @@ def test_fuzzed_run_is_unchanged(tmp_path_factory: pytest.TempPathFactory, corpu
     assert "Traceback" not in text
     # The flood arrived: it was sent, and the world dropped some of it on each of its own keys.
     assert sent[0] >= len(targets)
-    for key in (keys.command(run_id, 0), keys.command(run_id, 77)):
+    for key in (keys.pose(run_id, 0), keys.pose(run_id, 77)):
         assert f"dropped message on {key}" in text, key

@@ -129,9 +129,9 @@ def test_a_burst_of_forged_feedback_keeps_a_robot_out_for_at_most_a_deadline(tmp
     t.join(30)
     assert result.failed is None and result.steps_run == 60 and result.robots_lost == ()
     text = (tmp_path / "b.log").read_text()
-    # The burst landed: robot 3 took forged steps, so the world dropped its commands as from
-    # the future, until it resynchronised to the world's repeat of the real feedback.
-    assert f"dropped message on {keys.command(run, 3)}: command for step" in text
+    # The burst landed: robot 3 took forged steps, so the world dropped its answers' commands as
+    # from the future, until it resynchronised to the world's repeat of the real feedback.
+    assert f"dropped message on {keys.pose(run, 3)}: command for step" in text
     assert "from the future" in text and "resynchronised" in text
     # Out of step for the repeat interval (0.5 s), within the deadline: at most one miss, its.
     missed = [e for e in events(tmp_path / "b.mcap") if e.name == "deadline_missed"]

@@ -11,7 +11,7 @@ from pvfh_swarm.config.policies import BUILTIN_POLICIES as POLICY_NAMES
 from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.orchestrator.inproc import run_inproc
 from pvfh_swarm.protocol.codec import decode
-from pvfh_swarm.protocol.messages import Command, Event, Feedback, Message, Pose, Tick
+from pvfh_swarm.protocol.messages import Answer, Event, Feedback, Message, Tick
 from pvfh_swarm.world.geometry import Geometry
 from pvfh_swarm.world.result import RunResult
 
@@ -34,7 +34,7 @@ def test_every_policy_runs_to_the_cap(scenario: str, policy: str, make_config: M
     assert result.steps_run == spec.max_steps
     scen = scenario_of(spec)
     geo = Geometry(scen.field, scen.obstacles)
-    poses = [m for _, m in msgs if isinstance(m, Pose)]
+    poses = [m for _, m in msgs if isinstance(m, Answer)]
     assert len(poses) == spec.robots * (spec.max_steps + 1)
     for p in poses:
         assert geo.is_free(p.x, p.y), p
@@ -47,29 +47,34 @@ def test_same_seed_same_messages_other_seed_other_messages(make_config: MakeConf
     b, rb = collect(make_config("sim2", policy="pvfh", seed=5, max_steps=60))
     assert a == b and ra == rb
     c, _ = collect(make_config("sim2", policy="pvfh", seed=6, max_steps=60))
-    assert [m for _, m in a if isinstance(m, Pose)] != [m for _, m in c if isinstance(m, Pose)]
+    assert [m for _, m in a if isinstance(m, Answer)] != [m for _, m in c if isinstance(m, Answer)]
 
 
 def test_robots_draw_different_streams(make_config: MakeConfig) -> None:
     msgs, _ = collect(make_config("sim2", policy="none", max_steps=5))
-    first = [m for _, m in msgs if isinstance(m, Command) and m.step == 1]
+    first = [m.command() for _, m in msgs if isinstance(m, Answer) and m.step == 0]
     assert len({(c.heading, c.distance) for c in first}) == len(first) == 10
 
 
-def test_each_step_carries_feedback_pose_and_command_per_robot(make_config: MakeConfig) -> None:
+def test_each_step_carries_feedback_and_one_answer_per_robot(make_config: MakeConfig) -> None:
+    """Per robot and step one publication each way: its feedback down, one answer (pose and command) up."""
     spec = make_config(
         "sim2", policy="stress", max_steps=3, overrides=("coverage.target_ratio=1.0",), run_id="t-sim2-stress-1"
     )
     msgs, _ = collect(spec)
     for step in range(4):
         fb = [m for _, m in msgs if isinstance(m, Feedback) and m.step == step]
-        po = [m for _, m in msgs if isinstance(m, Pose) and m.step == step]
-        cm = [m for _, m in msgs if isinstance(m, Command) and m.step == step + 1]
+        po = [m.pose() for _, m in msgs if isinstance(m, Answer) and m.step == step]
+        cm = [m.command() for _, m in msgs if isinstance(m, Answer) and m.step == step]
         assert [m.robot for m in fb] == [m.robot for m in po] == [m.robot for m in cm] == list(range(10))
+        assert {c.step for c in cm} == {step + 1}
         for f, p in zip(fb, po, strict=True):
             assert (f.x, f.y, f.heading) == (p.x, p.y, p.heading)
     keys = {k for k, _ in msgs}
     assert "pvfh/t-sim2-stress-1/robot/3/pose" in keys
+    assert not [k for k in keys if k.endswith("/cmd")]  # protocol 4: no command key
+    robot_keys = [k for k, m in msgs if "/robot/" in k and not isinstance(m, Event)]
+    assert len(robot_keys) == 2 * 10 * 4  # 4 steps' feedback (0..3) and 4 answers, per robot
     assert "pvfh/t-sim2-stress-1/robot/3/contact" in keys
     assert "pvfh/t-sim2-stress-1/world/step" in keys
 
@@ -120,6 +125,6 @@ def test_a_policy_that_raises_stops_its_robot_and_the_world_loses_it(
 def test_run_finished_counts_the_answers_to_the_final_feedback(make_config: MakeConfig) -> None:
     msgs, r = collect(make_config("sim2", policy="none", max_steps=4, overrides=("coverage.target_ratio=1.0",)))
     (end,) = [m for k, m in msgs if isinstance(m, Event) and m.name == "run_finished" and k.endswith("world/event")]
-    final = [m for _, m in msgs if isinstance(m, Command) and m.step == end.step + 1]
+    final = [m for _, m in msgs if isinstance(m, Answer) and m.step == end.step]
     assert end.step == r.steps_run == 4
     assert end.value == len(final) == 10

@@ -45,7 +45,7 @@ from pvfh_swarm.orchestrator import runner
 from pvfh_swarm.orchestrator.runner import InProc, Zenoh
 from pvfh_swarm.policy import Contact, Move, PolicyBase, RandomStream, Range, RobotState
 from pvfh_swarm.protocol import keys
-from pvfh_swarm.protocol.messages import Command, Feedback
+from pvfh_swarm.protocol.messages import Answer, Feedback
 from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
 EXAMPLE = PluginEntry("wallfollow", "pvfh-wallfollow", "pvfh_wallfollow:WallFollower")
@@ -310,7 +310,7 @@ def test_a_plugin_run_over_zenoh_equals_the_same_run_in_process(tmp_path: Path) 
         dedup = [m for i, m in enumerate(tb[key]) if i == 0 or m != tb[key][i - 1]]  # at-least-once feedback
         assert ta[key] == dedup, key
     # the plugin really decided: 0.5 m avoidance steps, four per contact, are its signature
-    commands = [m for ms in ta.values() for m in ms if isinstance(m, Command)]
+    commands = [m.command() for ms in ta.values() for m in ms if isinstance(m, Answer)]
     contacts = [m for ms in ta.values() for m in ms if isinstance(m, Feedback) and m.contact is not None]
     following = [c for c in commands if c.avoid]
     assert contacts and following and all(c.distance == 0.5 for c in following)
@@ -353,7 +353,8 @@ def test_a_board_runs_the_plugin_by_name_beside_builtin_robots(tmp_path: Path) -
     assert "joined run board with policy wallfollow" in err, err[-2000:]
     joined = [e.robot for e in events(tmp_path / "b.mcap") if e.name == "robot_joined"]
     assert sorted(joined) == [0, 1, 2]
-    board_commands = {m.step for m in trajectories(tmp_path / "b.mcap")["robot/2/cmd"] if isinstance(m, Command)}
+    answers = trajectories(tmp_path / "b.mcap")["robot/2/pose"]
+    board_commands = {m.command().step for m in answers if isinstance(m, Answer)}
     assert board_commands >= set(range(1, 16)), sorted(board_commands)
 
 

@@ -62,7 +62,7 @@ def test_a_garbage_flood_on_a_run_is_a_burst_of_lines_and_a_count(
             flooded.append(codec.TICK.decode(payload).step)
             for _ in range(FLOOD):
                 hostile.publish(keys.contact(config.run_id, 0), b"\xc1garbage")
-                hostile.publish(keys.command(config.run_id, 1), b"\xc1garbage")
+                hostile.publish(keys.pose(config.run_id, 1), b"\xc1garbage")
 
     hostile.subscribe(keys.tick(config.run_id), flood)
     with caplog.at_level(logging.INFO, logger="pvfh_swarm"):

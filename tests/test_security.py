@@ -25,7 +25,7 @@ import zenoh
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.bus import query_wait
 from pvfh_swarm.protocol.codec import encode
-from pvfh_swarm.protocol.messages import Command
+from pvfh_swarm.protocol.messages import Answer
 from pvfh_swarm.protocol.transports import security
 from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
 
@@ -182,8 +182,8 @@ def test_access_control_is_default_deny_and_consistent() -> None:
     for policy in acl["policies"]:  # type: ignore[attr-defined]
         assert set(policy["rules"]) <= set(rules) and set(policy["subjects"]) <= set(subjects)
     assert all(r["permission"] == "allow" for r in rules.values())
-    # Robot 1's ingress puts are exactly its own three keys.
-    assert rules["robot1-put"]["key_exprs"] == [keys.pose(RUN, 1), keys.command(RUN, 1), keys.robot_event(RUN, 1)]
+    # Robot 1's ingress puts are exactly its own two keys (protocol 4: its answers on pose, no cmd).
+    assert rules["robot1-put"]["key_exprs"] == [keys.pose(RUN, 1), keys.robot_event(RUN, 1)]
     assert rules["robot1-token"]["key_exprs"] == [keys.alive_robot(RUN, 1)]
     # The settings render as one JSON5 document Zenoh accepts.
     text = security.settings_json5({"access_control": json.dumps(acl)})
@@ -231,6 +231,7 @@ def test_robot_cannot_publish_on_another_robots_keys(router: SecureRouter) -> No
     forbidden = [
         keys.pose(RUN, 1),
         keys.command(RUN, 1),
+        keys.command(RUN, 0),  # its own of protocol 3: nothing puts there since 4
         keys.robot_event(RUN, 1),
         keys.contact(RUN, 0),  # only the world sends feedback
         keys.world_event(RUN),
@@ -241,10 +242,8 @@ def test_robot_cannot_publish_on_another_robots_keys(router: SecureRouter) -> No
             robot0.publish(key, b"spoof")
         robot0.publish(keys.pose(RUN, 0), b"own-%d" % round_)
         assert got.wait_for(has(keys.pose(RUN, 0), b"own-%d" % round_)), got.keys()
-    robot0.publish(keys.command(RUN, 0), b"cmd")
     robot0.publish(keys.robot_event(RUN, 0), b"ev")
     assert got.wait_for(has(keys.robot_event(RUN, 0), b"ev")), got.keys()
-    assert got.wait_for(has(keys.command(RUN, 0), b"cmd"))
     assert not [k for k, p in got.items if p == b"spoof"], got.items
 
 
@@ -295,35 +294,36 @@ def test_robot_cannot_eavesdrop_on_another_robot(router: SecureRouter) -> None:
 
 
 def _outbox_probe(router: SecureRouter) -> tuple[ZenohBus, ZenohBus, Inbox, Inbox]:
-    """Robot 1 talking on its own outbox (its command key) as the world hears it; robot 0 listening in on it."""
+    """Robot 1 talking on its own outbox (its pose key: its answers) as the world hears it; robot 0 listening in."""
     world = Inbox()
-    router.bus.subscribe(keys.all_commands(RUN), world.add)
+    router.bus.subscribe(keys.all_poses(RUN), world.add)
     robot0, robot1 = router.client("robot0"), router.client("robot1")
     eaves = Inbox()
-    robot0.subscribe(keys.command(RUN, 1), eaves.add)  # another robot's outbox: hear it out of range
-    robot0.subscribe(keys.all_commands(RUN), eaves.add)
+    robot0.subscribe(keys.pose(RUN, 1), eaves.add)  # another robot's outbox: hear it out of range
+    robot0.subscribe(keys.all_poses(RUN), eaves.add)
     robot0.subscribe(keys.contact(RUN, 0), eaves.add)  # its own inbox (its feedback), declared last
     until_heard(lambda p: router.bus.publish(keys.contact(RUN, 0), p), eaves, keys.contact(RUN, 0))
-    until_heard(lambda p: robot1.publish(keys.command(RUN, 1), p), world, keys.command(RUN, 1))
+    until_heard(lambda p: robot1.publish(keys.pose(RUN, 1), p), world, keys.pose(RUN, 1))
     return robot0, robot1, world, eaves
 
 
 def _said(robot: int, payload: bytes) -> bytes:
-    return encode(Command(robot=robot, step=1, heading=0.0, distance=0.0, avoid=True, broadcast=payload))
+    move = {"move_heading": 0.0, "distance": 0.0, "avoid": True, "broadcast": payload}
+    return encode(Answer(robot=robot, step=0, x=1.0, y=1.0, heading=0.0, **move))
 
 
 def test_robot_puts_only_its_own_outbox_and_hears_only_its_own_inbox(router: SecureRouter) -> None:
-    """Robot-to-robot messages ride in a robot's command (docs/SECURITY.md): robot 1's credentials cannot put a
-    broadcast on robot 0's command key (speak as robot 0), and robot 0's cannot subscribe to robot 1's (hear it
+    """Robot-to-robot messages ride in a robot's answer (docs/SECURITY.md): robot 1's credentials cannot put a
+    broadcast on robot 0's pose key (speak as robot 0), and robot 0's cannot subscribe to robot 1's (hear it
     whatever the range); messages reach a robot only in its own feedback, from the world."""
     _, robot1, world, eaves = _outbox_probe(router)
     for i in range(3):
-        robot1.publish(keys.command(RUN, 0), _said(0, b"spoof"))  # robot 0's outbox
-        robot1.publish(keys.command(RUN, 1), _said(1, b"mine-%d" % i))
-        assert world.wait_for(has(keys.command(RUN, 1), _said(1, b"mine-%d" % i))), world.keys()
+        robot1.publish(keys.pose(RUN, 0), _said(0, b"spoof"))  # robot 0's outbox
+        robot1.publish(keys.pose(RUN, 1), _said(1, b"mine-%d" % i))
+        assert world.wait_for(has(keys.pose(RUN, 1), _said(1, b"mine-%d" % i))), world.keys()
         router.bus.publish(keys.contact(RUN, 0), b"after-%d" % i)  # the world's own feedback to robot 0, later
         assert eaves.wait_for(has(keys.contact(RUN, 0), b"after-%d" % i)), eaves.items
-    assert not [k for k, _ in world.items if k == keys.command(RUN, 0)], world.items
+    assert not [k for k, _ in world.items if k == keys.pose(RUN, 0)], world.items
     assert {k for k, _ in eaves.items} == {keys.contact(RUN, 0)}, eaves.items
 
 
@@ -332,11 +332,11 @@ def test_control_without_acl_a_robot_hears_anothers_outbox(tmp_path: Path) -> No
     router = SecureRouter(tmp_path, acl=False)
     try:
         _, robot1, world, eaves = _outbox_probe(router)
-        robot1.publish(keys.command(RUN, 0), _said(0, b"spoof"))
-        robot1.publish(keys.command(RUN, 1), _said(1, b"mine"))
-        assert world.wait_for(has(keys.command(RUN, 1), _said(1, b"mine")))
-        assert world.wait_for(has(keys.command(RUN, 0), _said(0, b"spoof")))
-        assert eaves.wait_for(has(keys.command(RUN, 1), _said(1, b"mine")))
+        robot1.publish(keys.pose(RUN, 0), _said(0, b"spoof"))
+        robot1.publish(keys.pose(RUN, 1), _said(1, b"mine"))
+        assert world.wait_for(has(keys.pose(RUN, 1), _said(1, b"mine")))
+        assert world.wait_for(has(keys.pose(RUN, 0), _said(0, b"spoof")))
+        assert eaves.wait_for(has(keys.pose(RUN, 1), _said(1, b"mine")))
     finally:
         router.close()
 

@@ -18,7 +18,7 @@ from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.protocol import codec, keys
 from pvfh_swarm.protocol.bus import Handle
 from pvfh_swarm.protocol.codec import encode
-from pvfh_swarm.protocol.messages import Command, Event, Feedback, Tick
+from pvfh_swarm.protocol.messages import Answer, Event, Feedback, Tick
 from pvfh_swarm.protocol.transports.memory import InMemoryBus, InMemoryNetwork
 from pvfh_swarm.world.node import WorldNode
 
@@ -74,8 +74,17 @@ class FakeRobot:
             return
         if step in self.ignore_first and sum(1 for s in self.seen if s[1] == fb.step) == 1:
             return
-        cmd = Command(robot=self.robot, step=step, heading=0.0, distance=0.5, avoid=False)
-        self.bus.publish(keys.command(RUN, self.robot), encode(cmd))
+        answer = Answer(
+            robot=self.robot,
+            step=fb.step,
+            x=fb.x,
+            y=fb.y,
+            heading=fb.heading,
+            move_heading=0.0,
+            distance=0.5,
+            avoid=False,
+        )
+        self.bus.publish(keys.pose(RUN, self.robot), encode(answer))
 
     def feedback_times(self, step: int) -> list[float]:
         return [t for t, s, _, _ in self.seen if s == step]

@@ -1,9 +1,10 @@
-"""What the world takes from a robot's command key: a command, or the robot's own word that it is lost.
+"""What the world takes from a robot's pose key: its answer's command, or the robot's own word that it is lost.
 
-Every payload is checked before the world acts on it: it must decode as a `Command` (or as a
-`robot_lost` `Event`: an agent whose policy made a move outside the contract says so in place of
+Every payload is checked before the world acts on it: it must decode as an `Answer` (the robot's
+pose and its command for the next step, protocol version 4; the command is what the world takes)
+or as a `robot_lost` `Event`: an agent whose policy made a move outside the contract says so in place of
 its command, docs/PLUGINS.md), the robot in its key must be one of the run's, the message's robot
-that one, and a command's distance at most the world's limit (the field's diagonal). Anything else
+that one, and the command's distance at most the world's limit (the field's diagonal). Anything else
 is refused, never silently: counted, published as a `message_dropped` event (a warning in the
 live view and the log; at most `MAX_DROP_EVENTS_PER_STEP` a step) and logged at warning level,
 at most a few lines an interval (`RateLimitedLog`) so that a flood cannot fill a disk.
@@ -29,7 +30,7 @@ MAX_DROP_EVENTS_PER_STEP = 20
 
 
 class Intake:
-    """The checks on what arrives on the robots' command keys, and the count of what they refused.
+    """The checks on what arrives on the robots' pose keys, and the count of what they refused.
 
     Args:
         bus: The world's bus (its clock, for the log's intervals and the robots' last-seen times).
@@ -70,11 +71,11 @@ class Intake:
             self.publish_event(Event(step=step, name="message_dropped", detail=f"{key}: {reason}"[:500]))
 
     def take(self, key: str, payload: bytes, step: int) -> Command | Event | None:
-        """The command in `payload`, or a robot's `robot_lost` Event; None if it was refused (dropped)."""
+        """The command in the answer in `payload`, or a robot's `robot_lost` Event; None if it was refused (dropped)."""
         try:
-            msg: Command | Event = codec.COMMAND.decode(payload)
+            msg: Command | Event = codec.ANSWER.decode(payload).command()
         except DecodeError as exc:
-            try:  # only a payload that is no command is tried as the robot's own loss
+            try:  # only a payload that is no answer is tried as the robot's own loss
                 msg = codec.EVENT.decode(payload)
             except DecodeError:
                 self.drop(key, str(exc), step)
@@ -82,7 +83,7 @@ class Intake:
         if not self._from_its_robot(key, msg, step):
             return None
         if isinstance(msg, Event) and msg.name != "robot_lost":
-            self.drop(key, f"event {msg.name!r} on a command key (only robot_lost)", step)
+            self.drop(key, f"event {msg.name!r} on a pose key (only robot_lost)", step)
             return None
         if isinstance(msg, Command) and not msg.distance <= self.limit_m:
             self.drop(key, f"command distance {msg.distance!r} m outside [0, {self.limit_m:.3f}] m", step)

@@ -16,9 +16,10 @@ command meanwhile, it was never lost (a failover to another router; logged
 `robot_joined`, detail `reconnected`); otherwise it is lost (`robot_lost`), and
 with `respawn` one that comes back rejoins at its last pose. A robot is lost too
 when it says so in place of its command (its policy made a move outside the
-contract; what the command keys may carry is `world/intake.py`'s). The world listens
-to commands only: poses and a robot's own events are for observers (the
-recorder logs them as they came).
+contract; what the pose keys may carry is `world/intake.py`'s). The world listens
+to the robots' answers only (each a robot's pose and its command for the next step, one
+message on its pose key; the world takes the command): a robot's own events are for
+observers (the recorder logs them as they came).
 Planned losses (`FaultPlan`) are applied at their step, and with `respawn`
 the world waits at the next step for the replacement.
 If an awaited observer (the recorder of the orchestrator that started the run)
@@ -156,7 +157,7 @@ class WorldNode:
         info = encode(self.info)
         self._handles += [
             bus.serve(keys.run_info(run), lambda: info),
-            bus.subscribe(keys.all_commands(run), self._on_command),
+            bus.subscribe(keys.all_poses(run), self._on_command),  # answers: a pose and the next command
             bus.watch_tokens(keys.alive_robots(run), self._on_join, self._on_leave),
         ]
         for extra in sorted(self.wait_for):
@@ -238,7 +239,7 @@ class WorldNode:
 
     @property
     def dropped(self) -> int:
-        """Messages refused on the command keys since the start."""
+        """Messages refused on the pose keys (the robots' answers) since the start."""
         return self._intake.dropped
 
     def _on_command(self, key: str, payload: bytes) -> None:

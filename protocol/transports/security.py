@@ -222,13 +222,14 @@ def _rule(rule_id: str, flow: str, messages: Sequence[str], key_exprs: Sequence[
 def robot_rules(run: str, robot: int) -> list[JsonObject]:
     """The ACL rules of robot `robot`'s user: exactly what an agent does, nothing more.
 
-    Ingress (from the agent): put on its own pose/cmd/event keys; its own
-    liveliness token; subscribe to its own contact key and the world's
+    Ingress (from the agent): put on its own pose key (its answers: pose and command) and
+    event key; its own liveliness token; subscribe to its own contact key and the world's
     events; watch the world's token; query the world's RunInfo. Egress (to
     the agent): what those declarations bring back.
 
-    Robot-to-robot messages (``[comms]``) need no rule: its outbox is its own `cmd`, its inbox
-    its own `contact`; letting it subscribe to another's `cmd` would defeat the range.
+    Robot-to-robot messages (``[comms]``) need no rule: its outbox is its own `pose` key (the
+    answer's broadcast), its inbox its own `contact`; letting it subscribe to another's `pose`
+    would defeat the range.
     """
     rid = f"robot{robot}"
     return [
@@ -236,7 +237,7 @@ def robot_rules(run: str, robot: int) -> list[JsonObject]:
             f"{rid}-put",
             "ingress",
             ["put"],
-            [keys.pose(run, robot), keys.command(run, robot), keys.robot_event(run, robot)],
+            [keys.pose(run, robot), keys.robot_event(run, robot)],
         ),
         _rule(f"{rid}-token", "ingress", ["liveliness_token"], [keys.alive_robot(run, robot)]),
         _rule(
@@ -248,7 +249,7 @@ def robot_rules(run: str, robot: int) -> list[JsonObject]:
         _rule(f"{rid}-watch", "ingress", ["declare_liveliness_subscriber"], [keys.alive_world(run)]),
         _rule(f"{rid}-query", "ingress", ["query"], [keys.run_info(run)]),
         # Writer-side filtering: a client publisher sends only while it knows of a matching
-        # subscriber, so the run's subscriptions (the world's `robot/*/cmd`, the recorder's
+        # subscriber, so the run's subscriptions (the world's `robot/*/pose`, the recorder's
         # `**`, ...) must be declared to the robot. It learns that they exist, nothing more.
         _rule(f"{rid}-see-subs", "egress", ["declare_subscriber"], [keys.everything(run)]),
         _rule(f"{rid}-recv", "egress", ["put"], [keys.contact(run, robot), keys.world_event(run), keys.world_end(run)]),

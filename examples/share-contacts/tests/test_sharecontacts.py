@@ -16,7 +16,7 @@ from pvfh_sharecontacts import ShareConfig, ShareContacts, pack_points, unpack_p
 from pvfh_swarm.orchestrator.log.reader import read_log
 from pvfh_swarm.policy import Contact, Message, MetropolisWalk, RandomStream, RobotState, WalkConfig
 from pvfh_swarm.protocol.codec import DecodeError, decode
-from pvfh_swarm.protocol.messages import Command, Feedback
+from pvfh_swarm.protocol.messages import Answer, Feedback
 from pvfh_swarm.testing import check_policy
 
 
@@ -62,7 +62,7 @@ def test_a_run_with_comms_carries_the_points(tmp_path: Path) -> None:
             msg = decode(rec.payload)
         except DecodeError:
             continue
-        if isinstance(msg, Command) and msg.broadcast:
+        if isinstance(msg, Answer) and msg.broadcast:
             said += 1
             assert unpack_points(msg.broadcast)
         elif isinstance(msg, Feedback) and msg.inbox:
