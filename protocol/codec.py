@@ -7,25 +7,22 @@ travel as arrays. Any msgpack reader can read a payload; `msgspec` reads it
 straight into the message Struct, and the field constraints of
 `protocol.messages` are the validation.
 
-On top of what msgspec checks, the top-level map must hold each key exactly
-once (msgspec would fill in a missing defaulted field, and lets a repeated key
-win over the first): the map's length, read from its header, must be the kind's
-field count plus one. So `v` and every defaulted field are required on the
-wire, except in the one case docs/PROTOCOL.md names (a repeated key standing in
-for a missing defaulted one), but a kind's `OPTIONAL` field, absent while unset.
+On top of what msgspec checks, the top-level map must hold each key exactly once (msgspec
+would fill in a missing defaulted field, and lets a repeated key win over the first): the
+map's length, read from its header, must be the kind's field count plus one. So `v` and every
+defaulted field are required on the wire, except in the one case docs/PROTOCOL.md names (a
+repeated key standing in for a missing defaulted one), but a kind's `OPTIONAL` field, absent while unset.
 
-Conversion at the boundary (STYLE principle 3): `encode` accepts numpy scalars
-and arrays (anything with `.tolist()`, so numpy itself is never imported) and
-lists for tuple fields; decoding returns plain Python values (tuples, floats
-even where the wire carries an int). `encode` decodes what it wrote with the
-kind's typed decoder, so a message that encodes also decodes, and a bad message
-fails at the sender with `EncodeError` rather than at the receiver.
+Conversion at the boundary (STYLE principle 3): `encode` accepts numpy scalars and arrays
+(anything with `.tolist()`, so numpy itself is never imported) and lists for tuple fields;
+decoding returns plain Python values (tuples, floats even where the wire carries an int).
+`encode` decodes what it wrote with the kind's typed decoder, so a message that encodes also
+decodes, and a bad message fails at the sender with `EncodeError` rather than at the receiver.
 
 Decoding never raises anything but `DecodeError`, whose message names the field
-(`"feedback.contact.d_star: expected a finite float"`). The payload's size is
-checked before it is read; msgspec checks an array's length before its items
-and never builds what the type does not expect, so a hostile payload costs no
-more than a valid one of the same size.
+(`"feedback.contact.d_star: expected a finite float"`). The payload's size is checked before
+it is read; msgspec checks an array's length before its items and never builds what the type
+does not expect, so a hostile payload costs no more than a valid one of the same size.
 """
 
 from __future__ import annotations

@@ -39,7 +39,9 @@ from pvfh_swarm.protocol.messages import (
     MAX_INBOX,
     MESSAGE_TYPES,
     NO_ROBOT,
+    OLDEST_READ_VERSION,
     PROTOCOL_VERSION,
+    Answer,
     Command,
     Contact,
     Event,
@@ -107,6 +109,7 @@ def samples() -> list[Message]:
     return [
         Pose(robot=3, step=7, x=1.5, y=2.5, heading=-1.0),
         Command(robot=3, step=8, heading=0.25, distance=1.2, avoid=False),
+        Answer(robot=3, step=7, x=1.5, y=2.5, heading=-1.0, move_heading=0.25, distance=1.2, avoid=False),
         Feedback(
             robot=3, step=7, x=1.5, y=2.5, heading=0.1, centre_x=10.0, centre_y=10.0, executed=True, contact=contact
         ),
@@ -132,7 +135,7 @@ def samples() -> list[Message]:
     ]
 
 
-POSE, COMMAND, FEEDBACK, TICK, EVENT, RUN_INFO, RESULT = range(7)  # indexes into samples()
+POSE, COMMAND, ANSWER, FEEDBACK, TICK, EVENT, RUN_INFO, RESULT = range(8)  # indexes into samples()
 
 
 def fields_of(cls: type[msgspec.Struct]) -> tuple[str, ...]:
@@ -176,13 +179,23 @@ def test_every_kind_has_a_sample() -> None:
 
 
 def test_kinds_are_the_wire_tags() -> None:
-    assert set(KINDS) == {"pose", "command", "feedback", "tick", "event", "run_info", "result"}
+    assert set(KINDS) == {"pose", "command", "answer", "feedback", "tick", "event", "run_info", "result"}
     for kind, cls in KINDS.items():
         config = cls.__struct_config__
         assert (cls.KIND, config.tag, config.tag_field) == (kind, kind, "k")
         assert config.frozen and config.forbid_unknown_fields
     assert Contact.__struct_config__.tag is None and Contact.__struct_config__.forbid_unknown_fields
     assert Contact not in MESSAGE_TYPES
+
+
+def test_an_answer_is_a_pose_and_the_next_command() -> None:
+    """An answer carries the pose after step k and the command for step k+1, field for field (version 4)."""
+    pose, cmd, answer = samples()[POSE], samples()[COMMAND], samples()[ANSWER]
+    assert Answer.of(pose, cmd) == answer and answer.pose() == pose and answer.command() == cmd
+    said = msgspec.structs.replace(cmd, broadcast=b"hi")
+    assert Answer.of(pose, said).broadcast == b"hi" and Answer.of(pose, said).command() == said
+    decoded = codec.ANSWER.decode(encode(answer))
+    assert decoded.command() == cmd and decoded.pose() == pose
 
 
 def test_messages_are_frozen_values() -> None:
@@ -227,7 +240,12 @@ def test_optional_fields_travel_only_when_set() -> None:
     assert Command.OPTIONAL == ("broadcast",) and Feedback.OPTIONAL == ("inbox",)
     assert cmd.broadcast is msgspec.UNSET and fb.inbox is msgspec.UNSET
     before = pack({"k": "command", "robot": 3, "step": 8, "heading": 0.25, "distance": 1.2, "avoid": False, "v": V})
-    assert encode(cmd) == before  # the payload of a command as version 3 always wrote it
+    assert encode(cmd) == before  # the payload of a command as version 3 always wrote it (but for `v`)
+    answer = samples()[ANSWER]
+    assert Answer.OPTIONAL == ("broadcast",) and answer.broadcast is msgspec.UNSET
+    assert list(wire(answer)) == ["k", "robot", "step", "x", "y", "heading", "move_heading", "distance", "avoid", "v"]
+    loud = msgspec.structs.replace(answer, broadcast=b"\x00hi")
+    assert list(wire(loud))[-2:] == ["broadcast", "v"] and codec.ANSWER.decode(encode(loud)) == loud
     said = msgspec.structs.replace(cmd, broadcast=b"\x00hi")
     assert list(wire(said)) == ["k", "robot", "step", "heading", "distance", "avoid", "broadcast", "v"]
     assert wire(said)["broadcast"] == b"\x00hi" and decode(encode(said)) == said
@@ -414,15 +432,25 @@ def test_rejects_other_versions() -> None:
     raw = wire(samples()[POSE])
     del raw["v"]
     rejects(pack(raw), "pose: missing protocol version 'v'")
-    for version in (1, 4, 0, -1, True, "3", 3.0, None, [3]):
+    for version in (1, 5, 0, -1, True, "3", 3.0, None, [3]):
         raw["v"] = version
         rejects(pack(raw), f"pose: unsupported protocol version {version!r} (expected {PROTOCOL_VERSION})")
-    raw["v"] = 2  # the kinds unchanged since version 2 read as it wrote them (old logs)
-    assert decode(pack(raw)) == msgspec.structs.replace(samples()[POSE], v=2)
-    for index in (RUN_INFO, RESULT):  # changed in version 3: only that
-        new = wire(samples()[index])
-        new["v"] = 2
-        rejects(pack(new), f"unsupported protocol version 2 (expected {PROTOCOL_VERSION})")
+    assert OLDEST_READ_VERSION == 2
+    for old_version in (2, 3):  # the kinds unchanged since version 2 read as it wrote them (old logs)
+        for index in (POSE, COMMAND, FEEDBACK, TICK, EVENT):
+            raw = wire(samples()[index])
+            raw["v"] = old_version
+            assert decode(pack(raw)) == msgspec.structs.replace(samples()[index], v=old_version)
+    result = wire(samples()[RESULT])
+    result["v"] = 3  # changed in version 3, read from then on (old logs)
+    assert decode(pack(result)) == msgspec.structs.replace(samples()[RESULT], v=3)
+    result["v"] = 2
+    rejects(pack(result), "result: unsupported protocol version 2 (expected 3 to 4)")
+    for index in (RUN_INFO, ANSWER):  # this version only: an agent and a world of two versions do not run together
+        for old_version in (2, 3):
+            new = wire(samples()[index])
+            new["v"] = old_version
+            rejects(pack(new), f"unsupported protocol version {old_version} (expected {PROTOCOL_VERSION})")
     # A payload exactly as version 1 wrote it: the envelope first, then the fields.
     old = pack({"v": 1, "k": "pose", "robot": 3, "step": 7, "x": 1.5, "y": 2.5, "heading": -1.0})
     rejects(old, f"pose: unsupported protocol version 1 (expected {PROTOCOL_VERSION})")
@@ -516,6 +544,17 @@ def test_defaulted_fields_are_still_required_on_the_wire() -> None:
         (COMMAND, "distance", math.inf, "command.distance: expected a finite float"),
         (COMMAND, "avoid", 1, "command.avoid: expected bool, got int"),
         (COMMAND, "avoid", None, "command.avoid: expected bool, got nil"),
+        (ANSWER, "x", math.nan, "answer.x: expected a finite float"),
+        (ANSWER, "heading", math.inf, "answer.heading: expected a finite float"),
+        (ANSWER, "move_heading", math.nan, "answer.move_heading: expected a finite float"),
+        (ANSWER, "move_heading", "0", "answer.move_heading: expected float, got str"),
+        (ANSWER, "distance", -0.001, "answer.distance: expected float >= 0.0"),
+        (ANSWER, "distance", math.inf, "answer.distance: expected a finite float"),
+        (ANSWER, "avoid", 1, "answer.avoid: expected bool, got int"),
+        (ANSWER, "robot", -1, "answer.robot: expected int >= 0"),
+        (ANSWER, "step", 2**31, "answer.step: expected int <= 2147483647"),
+        (ANSWER, "broadcast", "text", "answer.broadcast: expected bytes, got str"),
+        (ANSWER, "broadcast", b"x" * (MAX_BROADCAST_BYTES + 1), "answer.broadcast: expected bytes of length <= 1024"),
         (FEEDBACK, "executed", "yes", "feedback.executed: expected bool, got str"),
         (FEEDBACK, "contact", {"x": {}}, "feedback.contact.x: expected float, got a map"),
         (FEEDBACK, "contact", 0, "feedback.contact: expected a map or nil, got int"),
@@ -622,7 +661,16 @@ def test_limits_at_the_edges_are_accepted() -> None:
 
 
 def test_one_typed_decoder_per_kind() -> None:
-    constants = [codec.POSE, codec.COMMAND, codec.FEEDBACK, codec.TICK, codec.EVENT, codec.RUN_INFO, codec.RESULT]
+    constants = [
+        codec.POSE,
+        codec.COMMAND,
+        codec.ANSWER,
+        codec.FEEDBACK,
+        codec.TICK,
+        codec.EVENT,
+        codec.RUN_INFO,
+        codec.RESULT,
+    ]
     for cls, constant in zip(MESSAGE_TYPES, constants, strict=True):
         assert codec.decoder(cls) is constant and constant.cls is cls
     with pytest.raises(TypeError, match="not a message kind"):

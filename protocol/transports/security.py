@@ -219,14 +219,12 @@ def _rule(rule_id: str, flow: str, messages: Sequence[str], key_exprs: Sequence[
 def robot_rules(run: str, robot: int) -> list[JsonObject]:
     """The ACL rules of robot `robot`'s user: exactly what an agent does, nothing more.
 
-    Ingress (from the agent): put on its own pose key (its answers: pose and command) and
-    event key; its own liveliness token; subscribe to its own contact key and the world's
-    events; watch the world's token; query the world's RunInfo. Egress (to
-    the agent): what those declarations bring back.
+    Ingress (from the agent): put on its own pose key (its answers) and event key; its own
+    liveliness token; subscribe to its own contact key and the world's events; watch the
+    world's token; query the world's RunInfo. Egress (to the agent): what those bring back.
 
-    Robot-to-robot messages (``[comms]``) need no rule: its outbox is its own `pose` key (the
-    answer's broadcast), its inbox its own `contact`; letting it subscribe to another's `pose`
-    would defeat the range.
+    Robot-to-robot messages (``[comms]``) need no rule: its outbox is its own `pose` (the
+    answer's broadcast), its inbox its own `contact`; another's `pose` would defeat the range.
     """
     rid = f"robot{robot}"
     return [
