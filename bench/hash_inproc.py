@@ -1,6 +1,6 @@
 """Fingerprints of in-process runs: a sha256 of every (key, payload) a run's bus carried, and of its result.
 
-    python bench/hash_inproc.py [--save FILE | --check FILE] [--seeds 2] [--results]
+    python bench/hash_inproc.py [--save FILE | --check FILE] [--seeds 2] [--results | --physics]
 
 Runs sim1, sim2 and sec3 under every built-in policy, seeds 1..`--seeds`
 (30 runs by default), plus a few bigger swarms (sim2 with 100 and 400 robots)
@@ -11,6 +11,15 @@ wall time). `--save` writes the fingerprints as JSON; `--check` compares them
 with a saved file and exits 1 naming every run that differs. Used to show that
 a change to the bus, the scheduler or the engine leaves the physics and the
 messages byte for byte as they were.
+
+Across a protocol version the payloads differ byte for byte (each carries `v`).
+`--results` compares the results' measures only; `--physics` every message's
+content: the world's payloads (feedback, ticks, world events, the result) in bus
+order and each robot's poses, commands and events in its own order, all read as
+plain msgpack maps without `v`, a version-4 `answer` split into the pose and the
+command that versions 2-3 sent apart. It imports nothing of the protocol's
+messages, so the same script fingerprints an older tree's runs (run it with that
+tree's venv).
 """
 
 from __future__ import annotations
@@ -19,8 +28,11 @@ import argparse
 import hashlib
 import json
 import sys
+from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
+import msgpack
 import msgspec
 
 from pvfh_swarm.config.faults import FaultPlan, KillPlan
@@ -35,6 +47,46 @@ _MAX_STEPS = 200
 
 RESULT_FIELDS = ("success", "steps", "robot_steps", "final_coverage", "steps_run", "robots_lost")
 """What `--results` keeps of a result: the measures, which a change to the wire format leaves alone."""
+
+
+_POSE_FIELDS = ("robot", "step", "x", "y", "heading")
+_ANSWER_MOVE = {"move_heading": "heading", "distance": "distance", "avoid": "avoid", "broadcast": "broadcast"}
+
+
+def _contents(payload: bytes) -> list[dict[str, Any]]:
+    """A payload as wire-version-free maps (no `v`, no wall-time `timings`); an answer as its pose and command."""
+    try:
+        raw = msgpack.unpackb(payload, strict_map_key=False)
+    except Exception:
+        return [{"undecodable": payload}]
+    if not isinstance(raw, dict):
+        return [{"not_a_map": raw}]
+    raw = {k: v for k, v in raw.items() if k not in ("v", "timings")}
+    if raw.get("k") != "answer":
+        return [raw]
+    pose = {"k": "pose", **{f: raw[f] for f in _POSE_FIELDS}}
+    command = {"k": "command", "robot": raw["robot"], "step": raw["step"] + 1}
+    command.update({new: raw[old] for old, new in _ANSWER_MOVE.items() if old in raw})
+    return [pose, command]
+
+
+def physics(config: RunConfig) -> str:
+    """sha256 (hex) of what a run's messages say, whatever the wire version (see the module's doc)."""
+    world: list[Any] = []
+    robots: dict[str, list[Any]] = defaultdict(list)
+
+    def write(key: str, payload: bytes, _log_ns: int) -> None:
+        where = key.split("/", 2)[2]  # the key without its run id
+        if not where.startswith("robot/") or where.endswith("/contact"):
+            world.append((where, _contents(payload)))
+            return
+        for msg in _contents(payload):
+            robots[f"{where.split('/')[1]}/{msg.get('k')}"].append(msg)
+
+    result = run_inproc(config, write)
+    said = {f: getattr(result, f) for f in result.__struct_fields__ if f not in ("v", "timings")}
+    text = repr((world, sorted(robots.items()), said))
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def fingerprint(config: RunConfig, results_only: bool = False) -> str:
@@ -84,9 +136,15 @@ def main(argv: list[str] | None = None) -> int:
     group.add_argument("--save", type=Path, help="write the fingerprints to this JSON file")
     group.add_argument("--check", type=Path, help="compare the fingerprints with this JSON file")
     ap.add_argument("--seeds", type=int, default=2, help="seeds per scenario and policy (default 2)")
-    ap.add_argument("--results", action="store_true", help="hash the results' measures only (across wire versions)")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--results", action="store_true", help="hash the results' measures only (across wire versions)")
+    mode.add_argument("--physics", action="store_true", help="hash what the messages say (across wire versions)")
     args = ap.parse_args(argv)
-    got = {config.run_id: fingerprint(config, args.results) for config in configs(args.seeds)}
+    runs = configs(args.seeds)
+    if args.physics:
+        got = {config.run_id: physics(config) for config in runs}
+    else:
+        got = {config.run_id: fingerprint(config, args.results) for config in runs}
     if args.save is not None:
         args.save.write_text(json.dumps(got, indent=1) + "\n")
     if args.check is None:
