@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
 import msgspec
+import numpy as np
 import pytest
 
 from pvfh_swarm.analysis.reading import read_run
@@ -20,10 +22,12 @@ from pvfh_swarm.orchestrator.log.format import (
     result_record,
 )
 from pvfh_swarm.orchestrator.log.reader import read_log
+from pvfh_swarm.orchestrator.runner import InProc, run
 from pvfh_swarm.protocol.messages import PROTOCOL_VERSION
 
 DATA = Path(__file__).parent / "data"
-"""Logs committed as the previous format wrote them (format 2: before the run record), to be read for good."""
+"""Logs committed as earlier versions wrote them, to be read for good: format 2 (before the run record) and
+protocol 3 (`old-protocol-v3.mcap`: a robot's pose and its command as two messages on two keys)."""
 
 
 def _config() -> RunConfig:
@@ -84,7 +88,7 @@ def test_a_result_of_600_robots_reaching_the_goal_fits() -> None:
 def test_a_log_of_the_previous_format_reads(name: str, expected: dict[str, object]) -> None:
     """Logs written before the run record (committed as written) read into the same rows as then."""
     log = read_run_log(DATA / name)
-    assert log.run.format == "2" and not log.truncated and log.result is not None
+    assert log.run.format == "2" and log.run.protocol_version == 2 and not log.truncated and log.result is not None
     assert log.config.scenario_toml == read_log(DATA / name).attachments["scenario.toml"].decode()
     scenario_of(log.config)  # the run record it stood for rebuilds its scenario
     row = read_run(DATA / name)[0]
@@ -94,3 +98,26 @@ def test_a_log_of_the_previous_format_reads(name: str, expected: dict[str, objec
     if name == "old-format-v2.mcap":
         assert row.variant == "pvfh.spread_deg=30,robots=3,max_steps=12" and row.seed == 4
         assert json.loads(json.dumps(row.overrides)) == ["pvfh.spread_deg=30"]
+
+
+def test_a_log_of_protocol_3_reads_as_then_and_as_the_same_run_logged_now(tmp_path: Path) -> None:
+    """A log of protocol 3 (a robot's pose on `pose`, its command on `cmd`; committed as written) reads into
+    the row the analyser of protocol 3 gave (its digest the one it recorded), and into the rows and long
+    table of the same run logged now, when one answer a robot and step carries both (protocol 4)."""
+    old = DATA / "old-protocol-v3.mcap"
+    log = read_run_log(old)
+    assert log.run.format == "3" and log.run.protocol_version == 3 and log.result is not None
+    assert log.run.digest == read_log(old).metadata[RUN_METADATA]["digest"] == "54e575c316c8e4dffa827a54d8420561"
+    leaves = {m.topic.rsplit("/", 1)[1] for m in read_log(old).messages}
+    assert {"pose", "cmd"} <= leaves  # the old wire, as it was
+    row, table, _ = read_run(old)
+    assert (row.steps_run, row.final_coverage, row.robots_lost, row.failure) == (12, 0.05596514745308311, 1, None)
+    now = tmp_path / "now.mcap"
+    run(log.config.replace(run_id="now"), InProc(), now)
+    assert "cmd" not in {m.topic.rsplit("/", 1)[1] for m in read_log(now).messages}
+    new_row, new_table, _ = read_run(now)
+    assert read_run_log(now).run.protocol_version == PROTOCOL_VERSION and new_row.digest != row.digest
+    same = {"run_id": "now", "path": str(now), "digest": new_row.digest}
+    assert dataclasses.replace(row, **same) == new_row  # type: ignore[arg-type]
+    for name, column in table.columns().items():
+        np.testing.assert_array_equal(column, new_table.columns()[name], err_msg=name)

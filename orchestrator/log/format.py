@@ -53,7 +53,7 @@ class LogFormatError(ValueError):
     """A metadata record that is missing a field or holds one that does not parse."""
 
 
-def run_digest(config: RunConfig, package_version: str) -> str:
+def run_digest(config: RunConfig, package_version: str, protocol_version: int = PROTOCOL_VERSION) -> str:
     """What a run was, as a hex digest: its run record and the package and protocol versions.
 
     The record is taken whole (`RunConfig.to_msgpack`: the scenario text, the overrides,
@@ -64,7 +64,7 @@ def run_digest(config: RunConfig, package_version: str) -> str:
     """
     record = msgspec.structs.replace(config, run_id="", source="").to_msgpack()
     h = hashlib.sha256(record)
-    h.update(f"\0{package_version}\0{PROTOCOL_VERSION}".encode())
+    h.update(f"\0{package_version}\0{protocol_version}".encode())
     return h.hexdigest()[:DIGEST_CHARS]
 
 
@@ -79,6 +79,7 @@ class LoggedRun:
         target_ratio: Coverage ratio a coverage run aims for.
         package_version: The pvfh-swarm version that ran it ("" in old logs).
         format: The log format ("2": before the run record; "3").
+        protocol_version: The wire version it ran with (format 2 did not record it: 2).
     """
 
     config: RunConfig
@@ -87,11 +88,12 @@ class LoggedRun:
     target_ratio: float
     package_version: str = ""
     format: str = LOG_FORMAT
+    protocol_version: int = PROTOCOL_VERSION
 
     @property
     def digest(self) -> str:
-        """What the run was (`run_digest`), as this process computes it from the record."""
-        return run_digest(self.config, self.package_version)
+        """What the run was (`run_digest`), computed from the record and the versions it ran with."""
+        return run_digest(self.config, self.package_version, self.protocol_version)
 
     @property
     def run_id(self) -> str:
@@ -142,7 +144,7 @@ class LoggedRun:
             "measure": self.measure,
             "target_ratio": repr(self.target_ratio),
             "package_version": self.package_version,
-            "protocol_version": str(PROTOCOL_VERSION),
+            "protocol_version": str(self.protocol_version),
             "digest": self.digest,
         }
 
@@ -164,6 +166,7 @@ class LoggedRun:
                 target_ratio=float(_field(record, "target_ratio")),
                 package_version=record.get("package_version", ""),
                 format=record.get("format", LOG_FORMAT),
+                protocol_version=int(_field(record, "protocol_version")),
             )
         except (ConfigError, ValueError) as exc:
             raise LogFormatError(f"{RUN_METADATA}: {exc}") from None
@@ -206,6 +209,7 @@ def _from_format2(record: Mapping[str, str], scenario_text: bytes | None) -> Log
             target_ratio=float(record["target_ratio"]),
             package_version=record.get("package_version", ""),
             format="2",
+            protocol_version=2,
         )
     except (ConfigError, ValueError, UnicodeDecodeError) as exc:
         raise LogFormatError(f"{RUN_METADATA}: {exc}") from None
