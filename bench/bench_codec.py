@@ -32,7 +32,18 @@ import msgspec
 
 from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.protocol import codec
-from pvfh_swarm.protocol.messages import NO_ROBOT, Command, Contact, Event, Feedback, Message, Pose, RunInfo, Tick
+from pvfh_swarm.protocol.messages import (
+    NO_ROBOT,
+    Answer,
+    Command,
+    Contact,
+    Event,
+    Feedback,
+    Message,
+    Pose,
+    RunInfo,
+    Tick,
+)
 
 
 def timing_us(call: Callable[[], object], samples: int, inner: int) -> float:
@@ -49,11 +60,15 @@ def timing_us(call: Callable[[], object], samples: int, inner: int) -> float:
 
 
 def samples() -> dict[str, Message]:
-    """One message of every kind, sized as a 10-robot run on sim2 sends them."""
+    """One message of every kind, sized as a 10-robot run on sim2 sends them (pose and command: as protocol
+    versions 2-3 sent them, read in old logs; the answer that carries both since version 4)."""
     contact = Contact(x=4.9, y=10.0, bearing=1.2, d_star=0.05, nx=-1.0, ny=0.0)
+    pose = Pose(robot=3, step=120, x=4.85, y=9.95, heading=1.2)
+    command = Command(robot=3, step=121, heading=2.5, distance=0.8, avoid=False)
     return {
-        "pose": Pose(robot=3, step=120, x=4.85, y=9.95, heading=1.2),
-        "command": Command(robot=3, step=121, heading=2.5, distance=0.8, avoid=False),
+        "pose": pose,
+        "command": command,
+        "answer": Answer.of(pose, command),
         "feedback": Feedback(
             robot=3, step=120, x=4.85, y=9.95, heading=1.2, centre_x=10.0, centre_y=10.0, executed=True, contact=contact
         ),
