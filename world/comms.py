@@ -1,6 +1,6 @@
 """Robot-to-robot messages, delivered by the world at the step boundary.
 
-A robot broadcasts with its command for step k (`Command.broadcast`). Once the
+A robot broadcasts with its command for step k (`Command.broadcast`, from its answer). Once the
 world has resolved step k it knows where every robot is; it delivers each
 broadcast, in the feedback for step k (`Feedback.inbox`), to every other live
 robot within `comms.range_m` of the sender, and with `comms.line_of_sight` only
