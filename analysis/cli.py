@@ -108,7 +108,7 @@ def analyze(
         figures: Whether to draw the figures.
         parquet: Whether to write the Parquet tables.
         console: Where progress, failed and skipped runs are reported (stderr by default).
-        mix_versions: Group runs of different package versions together (by default a
+        mix_versions: Group runs of different package or protocol versions together (by default a
             folder of several versions has the version in each run's variant).
 
     Returns:
@@ -206,7 +206,7 @@ def main_command(
         bool, typer.Option("--parquet", help="Also write runs.parquet (one row per run) and steps.parquet.")
     ] = False,
     mix_versions: Annotated[
-        bool, typer.Option("--mix-versions", help="Group runs of different pvfh-swarm versions together.")
+        bool, typer.Option("--mix-versions", help="Group runs of different pvfh-swarm or protocol versions together.")
     ] = False,
     log_level: commands.LogLevelOption = "warning",
     version: commands.VersionOption = False,

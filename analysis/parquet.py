@@ -64,6 +64,7 @@ RUNS_SCHEMA = pa.schema(
         ("faults", pa.string()),  # the fault plan as flags, "" for none
         ("pace_s", pa.float64()),
         ("package_version", pa.string()),
+        ("protocol_version", pa.int64()),  # the wire version the run ran with
         ("digest", pa.string()),  # the run record's (but its id) and the versions': one digest, one sample
         ("duplicate_of", pa.string()),  # the log this run repeats (same digest), null for a first run
         ("path", pa.string()),
@@ -135,6 +136,7 @@ def _run_values(r: RunRow) -> dict[str, Any]:
         "faults": r.faults,
         "pace_s": r.pace_s,
         "package_version": r.package_version,
+        "protocol_version": r.protocol_version,
         "digest": r.digest,
         "duplicate_of": r.duplicate_of,
         "path": r.path,

@@ -345,6 +345,7 @@ def _parameters(meta: LoggedRun, base: Scenario | None) -> dict[str, Any]:
         "faults": _faults(meta),
         "pace_s": float(meta.config.step_period_s),
         "package_version": meta.package_version,
+        "protocol_version": meta.protocol_version,
         "digest": meta.digest,
     }
 

@@ -77,6 +77,7 @@ class RunRow:
         faults: The run's fault plan as flags (``kill=3@20,world@50 chaos=0.1 respawn``), "" for none.
         pace_s: Its pace (``step_period_s``; 0: as fast as it goes).
         package_version: The pvfh-swarm version that ran it.
+        protocol_version: The wire protocol version it ran with (0: not known).
         digest: What the run was (`run_digest`: its run record but the id, and the versions):
             two logs of one digest are one sample run twice.
         duplicate_of: The log of the first run of the same digest, when this one repeats it
@@ -112,6 +113,7 @@ class RunRow:
     faults: str = ""
     pace_s: float = 0.0
     package_version: str = ""
+    protocol_version: int = 0
     digest: str = ""
     duplicate_of: str | None = None
     groups: tuple[Group, ...] = ()

@@ -98,3 +98,21 @@ def test_of_repeats_a_finished_one_is_counted(tmp_path: Path, failed_first: bool
     assert len(kept) == 1 and kept[0].success and not kept[0].failed
     (group,) = summarize(rows)
     assert (group.runs, group.failed_runs, group.successes, group.duplicates) == (1, 0, 1, 1)
+
+
+def test_runs_of_two_protocol_versions_are_not_grouped_together_unless_asked(tmp_path: Path) -> None:
+    # A protocol-3 log (committed as written) and the same record and seed run now: two digests, so not
+    # a repeat; counted as two samples of one group, the one run would count twice.
+    from pvfh_swarm.orchestrator.log.format import read_run_log
+    from pvfh_swarm.protocol.messages import PROTOCOL_VERSION
+
+    old = Path(__file__).parent / "data" / "old-protocol-v3.mcap"
+    now = tmp_path / "now.mcap"
+    run(read_run_log(old).config.replace(run_id="now"), InProc(), now)
+    rows = load_dataset([old, now]).runs
+    assert [r.protocol_version for r in rows] == [3, PROTOCOL_VERSION]
+    assert all(r.duplicate_of is None for r in rows) and rows[0].digest != rows[1].digest
+    assert [r.variant.rsplit(",", 1)[-1] for r in rows] == ["protocol=3", f"protocol={PROTOCOL_VERSION}"]
+    assert [g.runs for g in summarize(rows)] == [1, 1]
+    (group,) = summarize(load_dataset([old, now], mix_versions=True).runs)
+    assert group.runs == 2

@@ -117,7 +117,7 @@ def test_a_log_of_protocol_3_reads_as_then_and_as_the_same_run_logged_now(tmp_pa
     assert "cmd" not in {m.topic.rsplit("/", 1)[1] for m in read_log(now).messages}
     new_row, new_table, _ = read_run(now)
     assert read_run_log(now).run.protocol_version == PROTOCOL_VERSION and new_row.digest != row.digest
-    same = {"run_id": "now", "path": str(now), "digest": new_row.digest}
+    same = {"run_id": "now", "path": str(now), "digest": new_row.digest, "protocol_version": PROTOCOL_VERSION}
     assert dataclasses.replace(row, **same) == new_row  # type: ignore[arg-type]
     for name, column in table.columns().items():
         np.testing.assert_array_equal(column, new_table.columns()[name], err_msg=name)

@@ -40,7 +40,7 @@ max_steps = 250
 """,
     "zenoh": """
 name = "cutz"
-runs = 3
+runs = 4
 inproc = false
 scenarios = ["sim1"]
 policies = ["stress"]
@@ -167,7 +167,9 @@ def test_a_signal_mid_sweep_leaves_only_whole_logs_and_the_resumed_sweep_equals_
     tag = secrets.token_hex(8)
     env = dict(os.environ, **{TAG: tag})
     all_jobs = spec_jobs(load_spec(str(spec)))
-    when = (0, 1.0) if kind == "zenoh" else (100_000, 0.0)  # a short distributed log is written at its end
+    # A short distributed log is written at its end: the signal goes 1 s into the third run, which can be over
+    # by then on a quiet machine, so there is a fourth.
+    when = (0, 1.0) if kind == "zenoh" else (100_000, 0.0)
     code, err, stopped_s = _interrupt(_cmd(spec, out, jobs), env, out / "logs", sig, group, *when)
     assert code == 128 + sig.value, err
     assert err.strip().splitlines()[-1].startswith(f"error: interrupted ({sig.name}); the logs in"), err
