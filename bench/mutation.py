@@ -43,6 +43,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -151,7 +152,7 @@ def session_config(module: str, tests: Sequence[str], table: dict[str, object]) 
         f"module-path = {json.dumps(module)}",
         f"timeout = {float(table.get('timeout-s', 120.0))!r}",
         "excluded-modules = []",
-        f"test-command = {json.dumps(' '.join(command))}",
+        f"test-command = {json.dumps(shlex.join(command))}",  # cosmic-ray splits it with shlex
         "",
         "[cosmic-ray.distributor]",
         'name = "local"',
@@ -243,7 +244,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     assert isinstance(modules, dict)
     if args.list:
         for module, tests in modules.items():
-            print(f"{module}: {' '.join(tests)}")
+            print(f"{module}: {shlex.join(tests)}")
         return 0
     unknown = [m for m in args.module if m not in modules]
     if unknown:
