@@ -54,12 +54,12 @@ def hit(bearing_deg: float, x: float, y: float = 5.0, d_star: float = 0.05) -> C
     return Contact(x=x, y=y, bearing=math.radians(bearing_deg), d_star=d_star, nx=-1.0, ny=0.0)
 
 
-def only_sector_2_open(scope: str) -> ProbabilisticVFH:
-    """n = 4 with K = 1 (decay kernel, d* = 0): sectors 0, 1 and 3 used up, H = [0, 0, 1, 0]."""
+def only_sector_open(scope: str, k: int = 2) -> ProbabilisticVFH:
+    """n = 4 with K = 1 (decay kernel, d* = 0): every sector but k used up, e.g. H = [0, 0, 1, 0]."""
     pol = ProbabilisticVFH(WIDE, PvfhConfig(sectors=4, kernel="decay", scope=scope))  # type: ignore[arg-type]
-    for bearing in (0.1, math.pi / 2 + 0.1, 1.5 * math.pi + 0.1):
-        pol.update(bearing, 0.0)
-    assert pol.h == [0.0, 0.0, 1.0, 0.0] and pol.resets == 0
+    for other in sorted({0, 1, 2, 3} - {k}):
+        pol.update(other * math.pi / 2 + 0.1, 0.0)
+    assert pol.h == [1.0 if i == k else 0.0 for i in range(4)] and pol.resets == 0
     return pol
 
 
@@ -86,6 +86,30 @@ def test_eq4_without_a_spread_wears_down_one_sector_and_a_narrow_cone_the_same()
         assert [k for k, v in enumerate(pol.h) if v != 1.0] == [4], spread
 
 
+def test_eq4_cone_includes_a_sector_whose_centre_is_exactly_spread_away() -> None:
+    # n = 4 (90 deg sectors), K = 1: a bearing of 45 deg (sector 0's centre) with a 90 deg
+    # spread reaches the centres at 135 and 315 deg exactly ("within" includes the bound),
+    # not 225 deg (180 away).
+    pol = ProbabilisticVFH(WIDE, PvfhConfig(sectors=4, spread_deg=90.0, kernel="decay"))
+    assert pol.sectors_hit(math.pi / 4) == [0, 1, 3]
+    pol.update(math.pi / 4, 0.0)
+    assert pol.h == [0.0, 0.0, 1.0, 0.0]
+    # A bearing on the edge between sectors 3 and 0 is 45 deg from both their centres.
+    edge = ProbabilisticVFH(WIDE, PvfhConfig(sectors=4, spread_deg=45.0))
+    assert edge.sectors_hit(0.0) == [0, 3]
+
+
+def test_eq4_a_bearing_just_below_2pi_wears_down_the_last_sector() -> None:
+    # Sector k spans [k, k+1) * 2 pi / n: the largest float below 2 pi is in sector n - 1,
+    # though with n = 12 its quotient by the width rounds up to 12.0.
+    below = math.nextafter(2.0 * math.pi, 0.0)
+    for n in (3, 12, 36):
+        pol = ProbabilisticVFH(WIDE, PvfhConfig(sectors=n, kernel="decay"))
+        assert pol.sector_of(below) == n - 1
+        pol.update(below, 0.0)
+        assert [k for k, v in enumerate(pol.h) if v != 1.0] == [n - 1], n
+
+
 def test_an_unknown_contact_updates_the_cone_and_avoids_along_p() -> None:
     pol = ProbabilisticVFH(WIDE, PvfhConfig(sectors=36, spread_deg=12.0))
     move = pol.decide(at(), hit(45.0, x=6.0), scripted(0.0, u_len(1.5)))
@@ -97,11 +121,25 @@ def test_an_unknown_contact_updates_the_cone_and_avoids_along_p() -> None:
     assert pol.sample_heading(scripted(0.1)) == pytest.approx(math.radians(63.0))
 
 
+def test_eq5_p_is_the_ratios_of_h_however_small_its_values() -> None:
+    # Eq. 5 by hand: H = [1, 3, 0, -1] * 1e-200, sum 3e-200: H / sum H = [1/3, 1, 0, -1/3];
+    # the negative one set to 0 and renormalised: [1/4, 3/4, 0, 0], as at any scale.
+    pol = ProbabilisticVFH(WIDE, PvfhConfig(sectors=4))
+    pol.h = [1e-200, 3e-200, 0.0, -1e-200]
+    assert pol.probabilities() == pytest.approx([0.25, 0.75, 0.0, 0.0])
+
+
+def test_a_heading_can_be_drawn_from_the_last_sector_alone() -> None:
+    pol = only_sector_open("always", k=3)
+    # The CDF is [0, 0, 0, 1]: u = 0.5 is half way into sector 3: (3 + 0.5) * 90 deg.
+    assert pol.sample_heading(scripted(0.5)) == pytest.approx(math.radians(315.0))
+
+
 # ------------------------------------------------------------------ the scope
 
 
 def test_scope_always_draws_exploration_headings_from_p() -> None:
-    pol = only_sector_2_open("always")
+    pol = only_sector_open("always")
     move = pol.decide(at(), None, scripted(0.25, u_len(1.0), 0.0))
     # The whole CDF is sector 2's: u = 0.25 is a quarter into it: (2 + 0.25) * 90 deg.
     assert move.heading_rad == pytest.approx(math.radians(202.5))
@@ -109,7 +147,7 @@ def test_scope_always_draws_exploration_headings_from_p() -> None:
 
 
 def test_scope_on_contact_explores_with_the_base_walks_uniform_heading() -> None:
-    pol = only_sector_2_open("on_contact")
+    pol = only_sector_open("on_contact")
     move = pol.decide(at(), None, scripted(0.25, u_len(1.0), 0.0))
     assert move.heading_rad == pytest.approx(math.radians(90.0))  # 2 pi u, the histogram unused
     # ... but the step after an unknown contact is drawn from p under either scope.
@@ -137,6 +175,13 @@ def test_reset_once_sum_h_reaches_exactly_zero() -> None:
     assert (pol.h, pol.resets) == ([1.0, 1.0], 1)
     assert pol.probabilities() == [0.5, 0.5]
     assert [(e.name, e.detail) for e in pol.drain_events()] == [("pvfh_reset", "histogram reset #1")]
+
+
+def test_reset_once_sum_h_reaches_exactly_zero_with_a_sector_still_open() -> None:
+    pol = ProbabilisticVFH(WIDE, PvfhConfig(sectors=2, kernel="decay"))
+    pol.update(0.1, 0.0)
+    pol.update(0.2, 0.0)  # K = 1 twice on sector 0: H = [-1, 1], sum H = 0 though H1 = 1
+    assert (pol.h, pol.resets) == ([1.0, 1.0], 1)
 
 
 def test_reset_when_the_sum_goes_below_zero_with_a_sector_still_open() -> None:
