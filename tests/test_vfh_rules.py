@@ -3,8 +3,9 @@
 test_policies.py checks the density, the smoothing and the sector search over
 random inputs; these check what mutation testing found no test to look at: the
 angle between two bearings across 0, the last sector of the density (a bearing
-just below 2 pi included), the minimum-density sector at any scale of density,
-and the swarm centre's bearing taken from the robot (not from the origin).
+just below 2 pi included), a point outside the window before one inside, a
+density of exactly 1, the minimum-density sector at any scale of density, and
+the swarm centre's bearing taken from the robot (not from the origin).
 """
 
 from __future__ import annotations
@@ -43,6 +44,22 @@ def test_vfh_density_of_a_point_in_the_last_sector() -> None:
     pol.map.record(5.0 + 1.5 * math.cos(math.radians(357.5)), 5.0 + 1.5 * math.sin(math.radians(357.5)))
     h = pol.density(5.0, 5.0)  # 357.5 deg is sector 71 ([355, 360)), m = 1 - 1.5/3
     assert h[71] == pytest.approx(0.5) and sum(h) == pytest.approx(0.5)
+
+
+def test_vfh_density_skips_a_point_outside_the_window_and_goes_on() -> None:
+    pol = ConventionalVFH(WALK, VfhConfig(sectors=72, window_m=3.0))
+    pol.map.record(5.0, 9.0)  # 4 m north: outside the window, recorded first
+    pol.map.record(5.0, 3.5)  # 1.5 m south: sector 54 ([270, 275) deg), m = 1 - 1.5/3
+    h = pol.density(5.0, 5.0)
+    assert h[54] == pytest.approx(0.5) and sum(h) == pytest.approx(0.5)
+
+
+def test_vfh_smoothing_of_a_density_of_exactly_one() -> None:
+    pol = ConventionalVFH(WALK, VfhConfig(sectors=12, smoothing_l=3))
+    h = [0.0] * 12
+    h[5] = 1.0
+    # weights 1, 2, 3, 2, 1 over sectors 3..7, divided by 2l + 1 = 7
+    assert pol.smooth(h) == pytest.approx([0.0] * 3 + [1 / 7, 2 / 7, 3 / 7, 2 / 7, 1 / 7] + [0.0] * 4)
 
 
 def test_vfh_density_of_a_bearing_just_below_2pi_is_the_last_sectors() -> None:
