@@ -4,8 +4,9 @@ test_policies.py checks the density, the smoothing and the sector search over
 random inputs; these check what mutation testing found no test to look at: the
 angle between two bearings across 0, the last sector of the density (a bearing
 just below 2 pi included), a point outside the window before one inside, a
-density of exactly 1, the minimum-density sector at any scale of density, and
-the swarm centre's bearing taken from the robot (not from the origin).
+density of exactly 1, the minimum-density sector at any scale of density, ties
+from the last sector or on a sector's edge, and the swarm centre's bearing
+taken from the robot (not from the origin).
 """
 
 from __future__ import annotations
@@ -78,6 +79,15 @@ def test_vfh_minimum_density_sector_is_free_at_any_scale() -> None:
     pol = ConventionalVFH(WALK, VfhConfig(sectors=4))
     assert pol.choose_sector([2e4, 3e4, 2e4, 3e4], math.radians(80.0)) == 0
     assert pol.choose_sector([3e4, 3e4, 2e4, 3e4], math.radians(80.0)) == 2
+
+
+def test_vfh_ties_go_to_the_lowest_index_from_any_goal_sector() -> None:
+    pol = ConventionalVFH(WALK, VfhConfig(sectors=4))  # centres 45, 135, 225, 315 deg
+    # Goal 180 deg (the edge of sectors 1 and 2, both blocked): the free sectors 0 and 3
+    # are both 135 deg away, so 0 wins, though 3 is one step from the goal's sector 2, 0 two.
+    assert pol.choose_sector([0.0, 1.0, 1.0, 0.0], math.radians(180.0)) == 0
+    # Goal 315 deg (the centre of the last sector, blocked): sectors 0 and 2 are both 90 deg away.
+    assert pol.choose_sector([0.0, 0.0, 0.0, 1.0], math.radians(315.0)) == 0
 
 
 def test_vfh_goal_is_the_bearing_of_the_swarm_centre_from_the_robot() -> None:
