@@ -185,3 +185,16 @@ def test_a_full_disk_at_start_is_a_failed_line_not_a_traceback(
     line = orchestrate.out.strip()  # type: ignore[attr-defined]
     assert code == 1 and "FAILED" in line and "No space left on device" in line, (line, err)
     assert "Traceback" not in err and not list(out.glob("*.mcap"))
+
+
+def test_sites_from_one_to_the_robot_count_are_accepted(tmp_path: Path) -> None:
+    from pvfh_swarm.orchestrator.plan import Flags, prepare
+    from pvfh_swarm.orchestrator.runs import Zenoh
+
+    for sites in (1, 2, 4):  # --sites is 1..min(64, robots)
+        plan = prepare(Flags(robots=4, sites=sites, max_steps=2, out=tmp_path / "runs"))
+        assert isinstance(plan.transport, Zenoh) and plan.transport.sites == sites
+    for sites in (0, 5):
+        with pytest.raises(ValueError, match=f"--sites {sites}: expected 1..4"):
+            prepare(Flags(robots=4, sites=sites, max_steps=2, out=tmp_path / "runs"))
+    assert not (tmp_path / "runs").exists()
