@@ -191,6 +191,8 @@ def test_sites_from_one_to_the_robot_count_are_accepted(tmp_path: Path) -> None:
     from pvfh_swarm.orchestrator.plan import Flags, prepare
     from pvfh_swarm.orchestrator.runs import Zenoh
 
+    default = prepare(Flags(robots=4, max_steps=2, out=tmp_path / "runs")).transport
+    assert isinstance(default, Zenoh) and default.sites == 1  # one router, the world's
     for sites in (1, 2, 4):  # --sites is 1..min(64, robots)
         plan = prepare(Flags(robots=4, sites=sites, max_steps=2, out=tmp_path / "runs"))
         assert isinstance(plan.transport, Zenoh) and plan.transport.sites == sites
@@ -198,3 +200,13 @@ def test_sites_from_one_to_the_robot_count_are_accepted(tmp_path: Path) -> None:
         with pytest.raises(ValueError, match=f"--sites {sites}: expected 1..4"):
             prepare(Flags(robots=4, sites=sites, max_steps=2, out=tmp_path / "runs"))
     assert not (tmp_path / "runs").exists()
+
+
+def test_listen_ports_1_to_65535_are_accepted_and_0_or_65536_refused() -> None:
+    from pvfh_swarm.orchestrator.plan import check_listen
+
+    for port in (1, 65535):  # udp: the range is checked, nothing is bound
+        check_listen(f"udp/127.0.0.1:{port}")
+    for port in (0, 65536):
+        with pytest.raises(ValueError, match=r"with a port in 1\.\.65535"):
+            check_listen(f"udp/127.0.0.1:{port}")
