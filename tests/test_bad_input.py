@@ -210,3 +210,14 @@ def test_listen_ports_1_to_65535_are_accepted_and_0_or_65536_refused() -> None:
     for port in (0, 65536):
         with pytest.raises(ValueError, match=r"with a port in 1\.\.65535"):
             check_listen(f"udp/127.0.0.1:{port}")
+
+
+def test_runs_above_100000_and_a_seed_past_the_limit_are_refused_naming_the_bound() -> None:
+    from pvfh_swarm.orchestrator.plan import Flags, prepare
+    from pvfh_swarm.protocol.messages import SEED_LIMIT
+
+    with pytest.raises(ValueError, match=r"^--runs 100001: expected 1\.\.100000$"):
+        prepare(Flags(runs=100_001, max_steps=2))
+    # runs 2 from seed s use seeds s and s + 1: the last seed allowed is SEED_LIMIT - 2
+    with pytest.raises(ValueError, match=rf"expected an integer in \[0, {SEED_LIMIT - 2}\] \(with --runs\)"):
+        prepare(Flags(seed=SEED_LIMIT, runs=2, max_steps=2))
