@@ -221,3 +221,21 @@ def test_runs_above_100000_and_a_seed_past_the_limit_are_refused_naming_the_boun
     # runs 2 from seed s use seeds s and s + 1: the last seed allowed is SEED_LIMIT - 2
     with pytest.raises(ValueError, match=rf"expected an integer in \[0, {SEED_LIMIT - 2}\] \(with --runs\)"):
         prepare(Flags(seed=SEED_LIMIT, runs=2, max_steps=2))
+
+
+def test_endpoint_is_loopback_by_its_host_with_or_without_options() -> None:
+    from pvfh_swarm.orchestrator.plan import endpoint_is_loopback
+
+    assert endpoint_is_loopback("tcp/127.0.0.1:7447") and endpoint_is_loopback("tcp/[::1]:7447")
+    assert endpoint_is_loopback("tcp/127.0.0.1:7447#iface=lo")  # Zenoh's options after '#' are not the host
+    assert not endpoint_is_loopback("tcp/0.0.0.0:7447")
+    assert not endpoint_is_loopback("tcp/example.org:7447")  # a name: not known to be loopback
+
+
+def test_a_kill_of_a_robot_whose_agent_runs_elsewhere_is_refused() -> None:
+    from pvfh_swarm.orchestrator.plan import Flags, prepare
+
+    # 4 robots, 1 external agent: robot 3's (the highest id) runs elsewhere, robot 2's here.
+    prepare(Flags(robots=4, external_agents=1, kill=["2@5"], max_steps=10))
+    with pytest.raises(ValueError, match=r"^--kill 3@5: robot 3's agent runs elsewhere"):
+        prepare(Flags(robots=4, external_agents=1, kill=["3@5"], max_steps=10))
