@@ -212,7 +212,7 @@ def test_listen_ports_1_to_65535_are_accepted_and_0_or_65536_refused() -> None:
             check_listen(f"udp/127.0.0.1:{port}")
 
 
-def test_runs_above_100000_and_a_seed_past_the_limit_are_refused_naming_the_bound() -> None:
+def test_runs_above_100000_and_a_seed_past_the_limit_are_refused_and_run_ids_numbered() -> None:
     from pvfh_swarm.orchestrator.plan import Flags, prepare
     from pvfh_swarm.protocol.messages import SEED_LIMIT
 
@@ -221,6 +221,10 @@ def test_runs_above_100000_and_a_seed_past_the_limit_are_refused_naming_the_boun
     # runs 2 from seed s use seeds s and s + 1: the last seed allowed is SEED_LIMIT - 2
     with pytest.raises(ValueError, match=rf"expected an integer in \[0, {SEED_LIMIT - 2}\] \(with --runs\)"):
         prepare(Flags(seed=SEED_LIMIT, runs=2, max_steps=2))
+    prepare(Flags(seed=SEED_LIMIT - 2, runs=2, max_steps=2))
+    # a --run-id with --runs 2 names the runs id-0 and id-1; with one run it is the id
+    assert prepare(Flags(run_id="trial", runs=2, max_steps=2)).run_ids == ("trial-0", "trial-1")
+    assert prepare(Flags(run_id="trial", max_steps=2)).run_ids == ("trial",)
 
 
 def test_endpoint_is_loopback_by_its_host_with_or_without_options() -> None:
