@@ -222,6 +222,7 @@ def test_runs_above_100000_and_a_seed_past_the_limit_are_refused_and_run_ids_num
     with pytest.raises(ValueError, match=rf"expected an integer in \[0, {SEED_LIMIT - 2}\] \(with --runs\)"):
         prepare(Flags(seed=SEED_LIMIT, runs=2, max_steps=2))
     prepare(Flags(seed=SEED_LIMIT - 2, runs=2, max_steps=2))
+    prepare(Flags(seed=0, max_steps=2))  # seeds start at 0
     # a --run-id with --runs 2 names the runs id-0 and id-1; with one run it is the id
     assert prepare(Flags(run_id="trial", runs=2, max_steps=2)).run_ids == ("trial-0", "trial-1")
     assert prepare(Flags(run_id="trial", max_steps=2)).run_ids == ("trial",)
