@@ -185,3 +185,62 @@ def test_a_full_disk_at_start_is_a_failed_line_not_a_traceback(
     line = orchestrate.out.strip()  # type: ignore[attr-defined]
     assert code == 1 and "FAILED" in line and "No space left on device" in line, (line, err)
     assert "Traceback" not in err and not list(out.glob("*.mcap"))
+
+
+def test_sites_from_one_to_the_robot_count_are_accepted(tmp_path: Path) -> None:
+    from pvfh_swarm.orchestrator.plan import Flags, prepare
+    from pvfh_swarm.orchestrator.runs import Zenoh
+
+    default = prepare(Flags(robots=4, max_steps=2, out=tmp_path / "runs")).transport
+    assert isinstance(default, Zenoh) and default.sites == 1  # one router, the world's
+    for sites in (1, 2, 4):  # --sites is 1..min(64, robots)
+        plan = prepare(Flags(robots=4, sites=sites, max_steps=2, out=tmp_path / "runs"))
+        assert isinstance(plan.transport, Zenoh) and plan.transport.sites == sites
+    for sites in (0, 5):
+        with pytest.raises(ValueError, match=f"--sites {sites}: expected 1..4"):
+            prepare(Flags(robots=4, sites=sites, max_steps=2, out=tmp_path / "runs"))
+    assert not (tmp_path / "runs").exists()
+
+
+def test_listen_ports_1_to_65535_are_accepted_and_0_or_65536_refused() -> None:
+    from pvfh_swarm.orchestrator.plan import check_listen
+
+    for port in (1, 65535):  # udp: the range is checked, nothing is bound
+        check_listen(f"udp/127.0.0.1:{port}")
+    for port in (0, 65536):
+        with pytest.raises(ValueError, match=r"with a port in 1\.\.65535"):
+            check_listen(f"udp/127.0.0.1:{port}")
+
+
+def test_runs_above_100000_and_a_seed_past_the_limit_are_refused_and_run_ids_numbered() -> None:
+    from pvfh_swarm.orchestrator.plan import Flags, prepare
+    from pvfh_swarm.protocol.messages import SEED_LIMIT
+
+    with pytest.raises(ValueError, match=r"^--runs 100001: expected 1\.\.100000$"):
+        prepare(Flags(runs=100_001, max_steps=2))
+    # runs 2 from seed s use seeds s and s + 1: the last seed allowed is SEED_LIMIT - 2
+    with pytest.raises(ValueError, match=rf"expected an integer in \[0, {SEED_LIMIT - 2}\] \(with --runs\)"):
+        prepare(Flags(seed=SEED_LIMIT, runs=2, max_steps=2))
+    prepare(Flags(seed=SEED_LIMIT - 2, runs=2, max_steps=2))
+    prepare(Flags(seed=0, max_steps=2))  # seeds start at 0
+    # a --run-id with --runs 2 names the runs id-0 and id-1; with one run it is the id
+    assert prepare(Flags(run_id="trial", runs=2, max_steps=2)).run_ids == ("trial-0", "trial-1")
+    assert prepare(Flags(run_id="trial", max_steps=2)).run_ids == ("trial",)
+
+
+def test_endpoint_is_loopback_by_its_host_with_or_without_options() -> None:
+    from pvfh_swarm.orchestrator.plan import endpoint_is_loopback
+
+    assert endpoint_is_loopback("tcp/127.0.0.1:7447") and endpoint_is_loopback("tcp/[::1]:7447")
+    assert endpoint_is_loopback("tcp/127.0.0.1:7447#iface=lo")  # Zenoh's options after '#' are not the host
+    assert not endpoint_is_loopback("tcp/0.0.0.0:7447")
+    assert not endpoint_is_loopback("tcp/example.org:7447")  # a name: not known to be loopback
+
+
+def test_a_kill_of_a_robot_whose_agent_runs_elsewhere_is_refused() -> None:
+    from pvfh_swarm.orchestrator.plan import Flags, prepare
+
+    # 4 robots, 1 external agent: robot 3's (the highest id) runs elsewhere, robot 2's here.
+    prepare(Flags(robots=4, external_agents=1, kill=["2@5"], max_steps=10))
+    with pytest.raises(ValueError, match=r"^--kill 3@5: robot 3's agent runs elsewhere"):
+        prepare(Flags(robots=4, external_agents=1, kill=["3@5"], max_steps=10))
