@@ -202,7 +202,7 @@ class _Run:
         argv = world_argv(spec, self.listen, self.transport, creds)
         world = children.start("world", argv, stdin=spec.to_json().decode())
         self._start_routers(creds)
-        self.bus = _connect(self.endpoint, security, self.gave_up)
+        self.bus = _connect(self.endpoint, security, self.gave_up, spec.run_id)
         ready = threading.Event()
         if self.bus is not None:
             self.bus.watch_tokens(keys.alive_world(spec.run_id), lambda _k: ready.set(), lambda _k: None)
@@ -334,8 +334,11 @@ def start_agents(
         handle.close()
 
 
-def _connect(endpoint: str, security: dict[str, str], gave_up: Callable[[], bool]) -> ZenohBus | None:
-    """A Zenoh client of the world's router, retried while the world lives; None if it never answered."""
+def _connect(endpoint: str, security: dict[str, str], gave_up: Callable[[], bool], run: str) -> ZenohBus | None:
+    """A Zenoh client of the world's router, retried while the world lives; None if it never answered.
+
+    Its publisher of the orchestrator's events is declared at once, long before an agent may end: one
+    declared at its first put can miss the world's subscription (`ZenohBus.declare_publisher`)."""
     import zenoh
 
     from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, zenoh_config
@@ -344,9 +347,11 @@ def _connect(endpoint: str, security: dict[str, str], gave_up: Callable[[], bool
     deadline = time.monotonic() + START_TIMEOUT_S
     while time.monotonic() < deadline and not gave_up():
         try:
-            return ZenohBus(conf)
+            bus = ZenohBus(conf)
         except zenoh.ZError:  # nothing listens there yet
             continue
+        bus.declare_publisher(keys.orchestrator_event(run))
+        return bus
     return None
 
 

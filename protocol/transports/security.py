@@ -258,12 +258,13 @@ def observer_rules(run: str, user: str) -> list[JsonObject]:
 
     Ingress: subscribe to and watch tokens under `pvfh/<run>/**`, query the
     RunInfo, declare its own token `pvfh/<run>/alive/<user>`. Egress: every
-    put, token and reply of the run. It publishes nothing but, as the recorder
-    (the orchestrator), its events (`robot_exited`: an agent process ended).
+    put, token and reply of the run. The recorder (the orchestrator) publishes its events (`robot_exited`),
+    seeing the world's subscription to them (a publisher sends only to those it knows); others nothing.
     """
-    everything = keys.everything(run)
+    everything, ev = keys.everything(run), [keys.orchestrator_event(run)]
     own_token = f"{keys.ROOT}/{keys.check_run_id(run)}/alive/{check_user(user)}"
-    events = [_rule(f"{user}-put", "ingress", ["put"], [keys.orchestrator_event(run)])] if user == RECORDER_USER else []
+    events = [_rule(f"{user}-put", "ingress", ["put"], ev), _rule(f"{user}-subs", "egress", ["declare_subscriber"], ev)]
+    events = events if user == RECORDER_USER else []
     return [
         _rule(f"{user}-sub", "ingress", ["declare_subscriber", "declare_liveliness_subscriber"], [everything]),
         _rule(f"{user}-query", "ingress", ["query", "liveliness_query"], [everything]),

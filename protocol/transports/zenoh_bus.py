@@ -263,7 +263,14 @@ class ZenohBus(Bus):
         """Whether `close()` has been called."""
         return self._handles.closed
 
-    def _publisher(self, key: str) -> zenoh.Publisher:
+    def declare_publisher(self, key: str) -> zenoh.Publisher:
+        """Declare the publisher of `key` now, not at its first publish.
+
+        A Zenoh publisher filters on the writer's side: it sends to the subscribers it knows of, which it
+        learns from its router after its declaration (under `--secure`, only those the ACL lets it see).
+        A key whose one rare message matters (the orchestrator's `robot_exited`) is declared ahead, so
+        that whether that message goes out does not depend on how far the declaration has got.
+        """
         with self._lock:
             self._handles.check_open()
             publisher = self._publishers.get(key)
@@ -280,7 +287,7 @@ class ZenohBus(Bus):
         """See `Bus.publish`. The first publish on a key declares its publisher."""
         publisher = self._publishers.get(key)
         if publisher is None:
-            publisher = self._publisher(key)
+            publisher = self.declare_publisher(key)
         self._handles.check_open()
         publisher.put(payload)
 
