@@ -132,8 +132,29 @@ def test_a_taken_listen_port_is_refused_naming_it(tmp_path: Path, capsys: pytest
         holder.listen()
         port = holder.getsockname()[1]
         code, err = orchestrate(["--out", str(tmp_path / "r"), "--listen", f"tcp/127.0.0.1:{port}"], capsys)
-    assert code == 2 and f"--listen tcp/127.0.0.1:{port}" in err and "in use" in err, err
+    # The reason as the check words it, not the OS's ("Address already in use" would say less).
+    assert code == 2 and f"--listen tcp/127.0.0.1:{port}" in err and "in use by another process" in err, err
     assert not (tmp_path / "r").exists()
+
+
+def test_a_listen_port_in_time_wait_is_not_refused() -> None:
+    """A port that a run's router just closed (its side closed first: TIME_WAIT) is free for the next router,
+    which binds with SO_REUSEADDR as the last one did (Linux lets both such sockets share it); the check binds
+    the same way, so it does not refuse the port of the run before."""
+    from pvfh_swarm.orchestrator.plan import check_listen
+
+    with socket.socket() as server:
+        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as a Zenoh router's listener
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        port = server.getsockname()[1]
+        with socket.create_connection(("127.0.0.1", port)) as client:
+            accepted, _ = server.accept()
+            accepted.close()  # the listening side closes first: its end of the connection goes to TIME_WAIT
+            client.recv(1)  # the close has arrived
+    with socket.socket() as plain, pytest.raises(OSError):  # the control: without SO_REUSEADDR it is taken
+        plain.bind(("127.0.0.1", port))
+    check_listen(f"tcp/127.0.0.1:{port}")
 
 
 def test_the_result_line_names_the_real_coverage_target(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -244,3 +265,30 @@ def test_a_kill_of_a_robot_whose_agent_runs_elsewhere_is_refused() -> None:
     prepare(Flags(robots=4, external_agents=1, kill=["2@5"], max_steps=10))
     with pytest.raises(ValueError, match=r"^--kill 3@5: robot 3's agent runs elsewhere"):
         prepare(Flags(robots=4, external_agents=1, kill=["3@5"], max_steps=10))
+
+
+def test_flags_default_to_what_the_command_defaults_to() -> None:
+    """`Flags` is built from the command's parameters (`Flags.of`) and directly (the API, these tests): a
+    default of its own that drifted from the command's would plan another run than the command does."""
+    import dataclasses
+    import inspect
+
+    from pvfh_swarm.orchestrator.cli import orchestrate as command
+    from pvfh_swarm.orchestrator.plan import Flags
+
+    params = inspect.signature(command).parameters
+    for f in dataclasses.fields(Flags):
+        assert f.name in params, f.name
+        assert f.default == params[f.name].default, f.name
+
+
+def test_the_pace_is_a_tenth_of_a_second_with_view_and_none_without(tmp_path: Path) -> None:
+    """The README's flag table: `--step-period` 0, or 0.1 s with `--view` (ten steps a second); a given one wins."""
+    from pvfh_swarm.orchestrator.plan import Flags, prepare
+    from pvfh_swarm.protocol.transports.zenoh_bus import free_tcp_port
+
+    def pace(**flags: object) -> float:
+        return prepare(Flags(max_steps=2, out=tmp_path / "runs", **flags)).base.step_period_s  # type: ignore[arg-type]
+
+    view = free_tcp_port()
+    assert (pace(), pace(view=view), pace(view=view, step_period=0.5), pace(step_period=0.25)) == (0.0, 0.1, 0.5, 0.25)
