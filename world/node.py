@@ -81,6 +81,8 @@ class _Pending:
     deadline_s: float = 0.0
     """When the step closes without the robots that have not answered: a deadline after the last answer."""
     resend_s: float = 0.0
+    every_s: float = 0.0
+    """The step's repeat interval (`WorldNode._resend_delay`, fixed when its feedback goes out)."""
     half_s: float | None = None
     """When half the live robots had answered, from the feedback."""
 
@@ -238,7 +240,7 @@ class WorldNode:
                 if r not in p.commands and payload is not None:
                     self.resent += 1
                     self.bus.publish(self._contact_keys[r], payload)
-            p.resend_s = now + self._resend_delay()
+            p.resend_s = now + p.every_s
         wake = min(p.deadline_s, p.resend_s, self._respawn_deadline_s if self._respawn else math.inf)
         self._set_timer(max(0.0, wake - now), self._on_step_timer)
 
@@ -263,7 +265,7 @@ class WorldNode:
                     p = self._pending
                     p.commands[msg.robot] = msg
                     now = self.bus.now()  # the swarm still answers: wait, and repeat to nobody yet
-                    p.deadline_s, p.resend_s = max(p.deadline_s, now + self.step_deadline_s), now + self._resend_delay()
+                    p.deadline_s, p.resend_s = max(p.deadline_s, now + self.step_deadline_s), now + p.every_s
                     if p.half_s is None and 2 * len(p.commands) >= len(self.engine.live):
                         p.half_s = now - self._last_publish_s
                     if self._ready(now):
@@ -378,7 +380,7 @@ class WorldNode:
         now = self._last_publish_s = self.bus.now()
         p = self._pending
         p.deadline_s = now + self.step_deadline_s
-        resend_s = self._resend_delay()
+        resend_s = p.every_s = self._resend_delay()
         p.resend_s = now + resend_s
         if not self.engine.live:
             self._finish("every robot was lost")
