@@ -4,7 +4,8 @@ Order of events: start the world with the run record on its standard input
 (its embedded Zenoh router listens on a loopback port, or `--listen`), connect the observer (a Zenoh client) as soon as
 the router answers, and wait for the world's liveliness token: that is the
 world ready (a world that exits first fails the run with its own last error
-line). The observer then subscribes to every key and declares the recorder's
+line). The observer then subscribes to the run's keys (the robots' traffic comes in the
+world's step records) and declares the recorder's
 token, which the world waits for; the agents start (fresh interpreters, never
 a fork of a process holding a session). The run ends when the world process
 exits: its result is the JSON line it printed on stdout, the channel of the

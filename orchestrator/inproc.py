@@ -91,7 +91,8 @@ def run_inproc(
     scen = scenario if scenario is not None else scenario_of(spec)
     net = InMemoryNetwork(virtual_time=True)
     world_bus = net.bus()
-    world = WorldNode(world_bus, spec, wait_for=[keys.alive_recorder(spec.run_id)], scenario=scen)
+    recording = write is not None or mirror is not None  # the observer then takes the robots' traffic from the world
+    world = WorldNode(world_bus, spec, wait_for=[keys.alive_recorder(spec.run_id)], scenario=scen, record=recording)
     launcher = MemoryLauncher(net, spec, world_bus)
     observer = RunObserver(spec.run_id, write, mirror)
     injector = FaultInjector(spec, launcher, observer.record)
@@ -105,6 +106,8 @@ def run_inproc(
             for robot in range(spec.robots):
                 launcher.start_agent(robot)
             net.run(until=lambda: world.done.is_set() or observer.failed.is_set() or bool(stop))
+            if world.done.is_set():  # what the world published last (its record, result, end) still on its way
+                net.run(max_virtual_s=0.0)
     finally:
         launcher.close()
         observer_bus.close()

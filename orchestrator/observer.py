@@ -3,8 +3,11 @@
 `RunLog` is a run's MCAP file: the run's metadata and scenario first, every
 payload that crosses the bus as it arrives, the Foxglove channels, the result
 last. `RunObserver` is the bus client that fills it: it subscribes to every
-key of the run and declares the recorder's token (the world starts only once
-it listens, and fails the run if it goes). It writes every payload as it came
+key of the run but the robots' pose and contact keys, whose payloads the world
+hands it in one StepRecord a step (protocol/record.py; each entry written under
+its own key and the world's time, as if heard), and declares the recorder's
+token (the world starts only once it listens, and fails the run if it goes).
+It writes every payload as it came
 and decodes only what it acts on: ticks (progress, fault injection, the
 Foxglove mirror), feedback (the mirror) and the world's events (fault
 injection, and the finishing event, kept to be checked against the world's own
@@ -42,6 +45,7 @@ from pvfh_swarm.protocol import codec, keys
 from pvfh_swarm.protocol.bus import Bus, Handle
 from pvfh_swarm.protocol.codec import DecodeError, TypedDecoder, encode
 from pvfh_swarm.protocol.messages import Event, Message, RunResult, Tick
+from pvfh_swarm.protocol.record import RecordError, decode_record
 
 _LOG = logging.getLogger("pvfh_swarm.orchestrator")
 
@@ -158,7 +162,7 @@ class RunObserver:
         """Subscribe to the run's keys (all of them if it records or mirrors) and declare the recorder's token."""
         run = self.run
         if self.write is not None or self.mirror is not None:
-            handles = [bus.subscribe(keys.everything(run), self.on_sample)]
+            handles = [bus.subscribe(key, self.on_sample) for key in keys.recorded(run)]
         else:  # only what progress and fault injection follow
             handles = [
                 bus.subscribe(keys.tick(run), self.on_sample),
@@ -231,10 +235,24 @@ class RunObserver:
                 self.failed.set()
 
     def on_sample(self, key: str, payload: bytes) -> None:
-        """One payload from the bus (called on a bus thread)."""
-        now = time.time_ns()
-        self._write(key, payload, now)
+        """One payload from the bus (called on a bus thread); a world's StepRecord, entry by entry."""
         parsed = keys.parse(key)
+        if parsed is not None and parsed.kind is keys.Kind.WORLD_RECORD:
+            try:
+                entries, refused = decode_record(payload, self.run)
+            except RecordError as exc:
+                _LOG.warning("%s: recorded as it came", exc)
+                self._write(key, payload, time.time_ns())
+                return
+            if refused:
+                _LOG.warning("a step record held %d entries on no robot's pose or contact key: left out", refused)
+            for entry_key, at_ns, entry in entries:
+                self._take(entry_key, entry, at_ns, keys.parse(entry_key))
+            return
+        self._take(key, payload, time.time_ns(), parsed)
+
+    def _take(self, key: str, payload: bytes, now: int, parsed: keys.Parsed | None) -> None:
+        self._write(key, payload, now)
         if parsed is None:
             return
         if parsed.kind is keys.Kind.POSE:

@@ -9,6 +9,7 @@ Layout (`<run>` is the run id, `<id>` a robot id, 0..N-1):
     pvfh/<run>/world/event          world -> all     Event (joins, losses, misses, drops, the end)
     pvfh/<run>/world/end            world -> agents  Event: run_finished / run_failed only (also on world/event)
     pvfh/<run>/world/result         world -> all     RunResult, once, just before the finishing event
+    pvfh/<run>/world/record         world -> recorder StepRecord: the pose and contact payloads of a step
     pvfh/<run>/world/run            world queryable  RunInfo for joining agents
     pvfh/<run>/orchestrator/event   orchestrator     Event: robot_exited -> world; robot_killed, world_killed log only
     pvfh/<run>/alive/robot/<id>     agent token      liveliness: the robot is up
@@ -102,6 +103,11 @@ def world_result(run: str) -> str:
     return f"{ROOT}/{check_run_id(run)}/world/result"
 
 
+def world_record(run: str) -> str:
+    """Key of the world's StepRecords (protocol/record.py): the robots' traffic, for the recorder."""
+    return f"{ROOT}/{check_run_id(run)}/world/record"
+
+
 def orchestrator_event(run: str) -> str:
     """Key of the orchestrator's own Events (fault injection), written to the log."""
     return f"{ROOT}/{check_run_id(run)}/orchestrator/event"
@@ -161,8 +167,17 @@ def alive_all(run: str) -> str:
 
 
 def everything(run: str) -> str:
-    """Wildcard over every key of a run (what the recorder subscribes to)."""
+    """Wildcard over every key of a run (what a live viewer subscribes to)."""
     return f"{ROOT}/{check_run_id(run)}/**"
+
+
+def recorded(run: str) -> tuple[str, ...]:
+    """What the recorder subscribes to: every key of a run but the robots' pose and contact keys.
+
+    Those come to it in the world's StepRecords (protocol/record.py), not a second time from the router.
+    """
+    base = f"{ROOT}/{check_run_id(run)}"
+    return (f"{base}/world/**", f"{base}/robot/*/event", f"{base}/orchestrator/**")
 
 
 def robot_of(key: str) -> int | None:
@@ -185,6 +200,7 @@ class Kind(Enum):
     WORLD_EVENT = "world_event"
     WORLD_END = "world_end"
     WORLD_RESULT = "world_result"
+    WORLD_RECORD = "world_record"
     RUN_INFO = "run"
     ORCHESTRATOR_EVENT = "orchestrator_event"
     ALIVE = "alive"
@@ -206,6 +222,7 @@ _WORLD_LEAVES = {
     "event": Kind.WORLD_EVENT,
     "end": Kind.WORLD_END,
     "result": Kind.WORLD_RESULT,
+    "record": Kind.WORLD_RECORD,
     "run": Kind.RUN_INFO,
 }
 

@@ -119,12 +119,12 @@ class World:
         return [e for e in self.events if e.name == name]
 
 
-def world(robots: list[FakeRobot], net: InMemoryNetwork, max_steps: int = 3) -> World:
+def world(robots: list[FakeRobot], net: InMemoryNetwork, max_steps: int = 3, record: bool = False) -> World:
     """The world as `orchestrator.inproc.run_inproc` builds it, a recorder token, and the robots started."""
     text = SCENARIO.format(max_steps=max_steps)
     config = RunConfig.from_text(text, "open.toml", run_id=RUN, policy="none", seed=7, step_deadline_s=DEADLINE_S)
     world_bus = net.bus()
-    node = WorldNode(world_bus, config, wait_for=[keys.alive_recorder(RUN)], resend_after_s=RESEND_S)
+    node = WorldNode(world_bus, config, wait_for=[keys.alive_recorder(RUN)], resend_after_s=RESEND_S, record=record)
     w = World(net, node, robots)
     observer = net.bus()
     observer.subscribe(keys.world_event(RUN), lambda _k, p: w.events.append(codec.EVENT.decode(p)))

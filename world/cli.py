@@ -53,7 +53,13 @@ _Listen = Annotated[list[str] | None, typer.Option(help=f"Endpoint to listen on 
 _Connect = Annotated[list[str] | None, typer.Option(help="Router endpoint to connect to instead.")]
 _Config = Annotated[str | None, typer.Option(help="Zenoh JSON5 config file (overrides defaults).")]
 _JoinTimeout = Annotated[float, typer.Option(help="Seconds to wait for every robot to join.", min=0.1)]
-_WaitRecorder = Annotated[bool, typer.Option(help="Also wait for the recorder's liveliness token.")]
+_WaitRecorder = Annotated[
+    bool,
+    typer.Option(
+        help="Also wait for the recorder's liveliness token, and hand it the robots' pose and contact"
+        " payloads as one record a step (on world/record)."
+    ),
+]
 
 
 @app.command()
@@ -104,7 +110,7 @@ def world(
     bus = _open_bus(record, listen, connect, config, lease_ms, secure, credentials_dir)
     wait_for = [keys.alive_recorder(record.run_id)] if wait_recorder else []
     # a robot whose token goes has one lease to come back (through another router) before it is lost
-    node = WorldNode(bus, record, join_timeout_s=join_timeout, wait_for=wait_for, scenario=scen, grace_s=bus.lease_s)
+    node = WorldNode(bus, record, join_timeout, wait_for, scenario=scen, grace_s=bus.lease_s, record=wait_recorder)
     about = f"{record.scenario}, {record.robots} robots, policy {record.policy}, seed {record.seed}"
     raise typer.Exit(_serve(node, bus, about))
 

@@ -147,7 +147,7 @@ def reconnected(node: WorldNode, robot: int) -> None:
     payload, p = node._sent.get(robot), node._pending
     if payload is not None and robot not in p.commands and math.isfinite(p.deadline_s):  # its feedback is out
         node.resent += 1  # the feedback may have gone while it was away: repeat it now, not at the next resend
-        node.bus.publish(node._contact_keys[robot], payload)
+        node._send(node._contact_keys[robot], payload)
 
 
 def rejoin(node: WorldNode, robot: int) -> None:
@@ -160,6 +160,6 @@ def rejoin(node: WorldNode, robot: int) -> None:
     node._event(Event(step=node.engine.step, name="robot_respawned", robot=robot))
     payload = encode(node.engine.feedback_for(robot, executed=False))
     node._sent[robot] = payload
-    node.bus.publish(node._contact_keys[robot], payload)
+    node._send(node._contact_keys[robot], payload)
     p = node._pending
     p.deadline_s = max(p.deadline_s, node.bus.now() + node.step_deadline_s)  # time to answer

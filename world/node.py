@@ -28,7 +28,9 @@ observers (the recorder logs them as they came).
 Planned losses (`FaultPlan`) are applied at their step, and with `respawn`
 the world waits at the next step for the replacement.
 If an awaited observer (the recorder of the orchestrator that started the run)
-leaves, the run fails: no run goes on without anyone to record it.
+leaves, the run fails: no run goes on without anyone to record it. With `record` the world
+hands it the robots' pose and contact traffic in StepRecords (protocol/record.py), flushed
+before each publication of its own: the router does not deliver those to it again.
 
 Nothing here blocks or reads a clock of its own: every handler runs on a bus
 thread (a Zenoh callback, a timer, or the one thread of a virtual-time
@@ -53,6 +55,7 @@ from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.bus import Bus, BusClosedError, Handle
 from pvfh_swarm.protocol.codec import encode
 from pvfh_swarm.protocol.messages import Command, Event, RunInfo, Tick
+from pvfh_swarm.protocol.record import RecordBuffer
 from pvfh_swarm.world import membership
 from pvfh_swarm.world.engine import StepOutcome, WorldEngine
 from pvfh_swarm.world.intake import Intake
@@ -102,6 +105,7 @@ class WorldNode:
         grace_s: A robot whose token goes is lost only if it is not back within this, or if a
             step closes without its command before then (docs/PROTOCOL.md, "Membership").
         scenario: `scenario_of(config)`, if the caller has it already.
+        record: Hand the robots' traffic to the recorder in StepRecords (protocol/record.py).
     """
 
     def __init__(
@@ -113,6 +117,7 @@ class WorldNode:
         resend_after_s: float = DEFAULT_RESEND_AFTER_S,
         scenario: Scenario | None = None,
         grace_s: float = DEFAULT_GRACE_S,
+        record: bool = False,
     ) -> None:
         self.bus = bus
         self.config = config
@@ -156,6 +161,8 @@ class WorldNode:
         self._respawn_deadline_s = 0.0
         self._final = False
         self._contact_keys = {r: keys.contact(self.run, r) for r in robots}
+        world_record = keys.world_record(self.run)
+        self._record = RecordBuffer(lambda p: bus.publish(world_record, p)) if record else None
 
     # -- lifecycle ---------------------------------------------------------------
 
@@ -239,7 +246,7 @@ class WorldNode:
                 payload = self._sent.get(r)
                 if r not in p.commands and payload is not None:
                     self.resent += 1
-                    self.bus.publish(self._contact_keys[r], payload)
+                    self._send(self._contact_keys[r], payload)
             p.resend_s = now + p.every_s
         wake = min(p.deadline_s, p.resend_s, self._respawn_deadline_s if self._respawn else math.inf)
         self._set_timer(max(0.0, wake - now), self._on_step_timer)
@@ -253,6 +260,8 @@ class WorldNode:
 
     def _on_command(self, key: str, payload: bytes) -> None:
         with self._lock:
+            if self._record is not None:
+                self._record.add(key, payload)
             msg = self._intake.take(key, payload, self.engine.step)
             if msg is None or self.phase is not Phase.RUNNING:
                 return  # refused; or before the start, or the answers to the final feedback after the end
@@ -365,14 +374,16 @@ class WorldNode:
     def _publish(self, outcome: StepOutcome) -> None:
         """Send the step's feedback, events and tick; arm the step timer."""
         sent = {}
-        publish, contact = self.bus.publish, self._contact_keys
+        send = self._send if self._record is not None else self.bus.publish
+        contact = self._contact_keys
         for fb in outcome.feedbacks:
             sent[fb.robot] = payload = encode(fb)
-            publish(contact[fb.robot], payload)
+            send(contact[fb.robot], payload)
         self._sent = sent
         for ev in outcome.events:
             self._event(ev)
-        publish(keys.tick(self.run), encode(outcome.tick))
+        self._flush_record()
+        self.bus.publish(keys.tick(self.run), encode(outcome.tick))
         if self._halt_step is not None and self.engine.step >= self._halt_step:
             self._halt()
             return
@@ -387,18 +398,30 @@ class WorldNode:
             return
         self._set_timer(min(self.step_deadline_s, resend_s), self._on_step_timer)
 
+    def _send(self, key: str, payload: bytes) -> None:
+        self.bus.publish(key, payload)
+        if self._record is not None:
+            self._record.add(key, payload)
+
     def _resend_delay(self) -> float:
         """How long a step's feedback waits for an answer before it is repeated (scales with the swarm's answers)."""
         return max(self.resend_after_s, min(RESEND_SLACK * self._answer_s, self.step_deadline_s / 2))
 
     def _event(self, ev: Event) -> None:
+        self._flush_record()
         self.bus.publish(keys.world_event(self.run), encode(ev))
+
+    def _flush_record(self) -> None:
+        """Before each publication of its own, the world hands the recorder the robots' traffic: a log's order."""
+        if self._record is not None:
+            self._record.flush()
 
     def _halt(self) -> None:
         """Stop dead at the planned step of its own death (`--kill world@STEP`): no more feedback, no result;
         the orchestrator kills it on seeing this step's tick, the log's last (lock held)."""
         self.phase = Phase.HALTED
         self._cancel_timer()
+        self._flush_record()
         _LOG.info("halted at step %d: --kill world@%s", self.engine.step, self._halt_step)
         self.halted.set()
 
@@ -414,6 +437,7 @@ class WorldNode:
         name = "run_finished" if failed is None else "run_failed"
         # value: how many answers to the final feedback the world took (a recorder waits for as many)
         answers = len(self._pending.commands) if self._final and failed is None else 0
+        self._flush_record()  # the answers the run closed on, before the result
         self.bus.publish(keys.world_result(self.run), encode(result))  # before the end: observers wait for it
         detail = "" if failed is None else reason(failed)[:500]
         end = encode(Event(step=engine.step, name=name, detail=detail, value=float(answers)))

@@ -1,4 +1,4 @@
-"""MCAP recorder: every payload that crosses the bus, written to disk as it arrives.
+"""MCAP recorder: every payload the observer hands it, written to disk as it arrives.
 
 One MCAP channel per key expression (topic = the key). Bus payloads are msgpack, so a
 channel created on first sight of a key has message encoding `MESSAGE_ENCODING` and no

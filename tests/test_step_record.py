@@ -1,0 +1,188 @@
+"""The world's step record: the robots' traffic handed to the recorder once, logged as if heard.
+
+The world publishes what came in on the robots' pose keys and went out on their
+contact keys as one StepRecord before each publication of its own; the
+observer writes every entry under its own key and the world's time and never
+the record itself. Checked here: the record's codec and its refusals, the
+world's records against what its robots sent and got (in virtual time, with a
+forged answer among them), the log's order, and the observer's side.
+"""
+
+from __future__ import annotations
+
+import msgspec
+import pytest
+from test_world_node import RUN, FakeRobot, world
+
+from pvfh_swarm.orchestrator.observer import RunObserver
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.codec import encode
+from pvfh_swarm.protocol.messages import Answer, Feedback
+from pvfh_swarm.protocol.record import (
+    FLUSH_BYTES,
+    MAX_ENTRIES,
+    RECORD_VERSION,
+    RecordBuffer,
+    RecordError,
+    decode_record,
+)
+from pvfh_swarm.protocol.transports.memory import InMemoryNetwork
+
+
+def _clock(start: int = 1_000) -> object:
+    now = [start]
+
+    def tick() -> int:
+        now[0] += 1
+        return now[0]
+
+    return tick
+
+
+def test_a_record_round_trips_its_entries_in_order_with_their_times() -> None:
+    sent: list[bytes] = []
+    buf = RecordBuffer(sent.append, clock=_clock())  # type: ignore[arg-type]
+    buf.add(keys.pose(RUN, 0), b"a0")
+    buf.add(keys.contact(RUN, 1), b"f1")
+    assert sent == []  # nothing goes before the flush
+    buf.flush()
+    buf.flush()  # nothing kept: nothing published
+    (payload,) = sent
+    assert decode_record(payload, RUN) == ([(keys.pose(RUN, 0), 1001, b"a0"), (keys.contact(RUN, 1), 1002, b"f1")], 0)
+    assert msgspec.msgpack.decode(payload)[0] == RECORD_VERSION == 1
+
+
+def test_a_full_record_goes_before_the_step_ends() -> None:
+    sent: list[bytes] = []
+    buf = RecordBuffer(sent.append)
+    for i in range(MAX_ENTRIES + 1):
+        buf.add(keys.pose(RUN, i), b"x")
+    assert [len(decode_record(p, RUN)[0]) for p in sent] == [MAX_ENTRIES]
+    buf.add(keys.pose(RUN, 0), b"y" * FLUSH_BYTES)  # one big payload: out at once, with the one kept
+    assert [len(decode_record(p, RUN)[0]) for p in sent] == [MAX_ENTRIES, 2]
+
+
+@pytest.mark.parametrize(
+    ("record", "why"),
+    [
+        ([2, [[keys.pose(RUN, 0), 1, b"a"]]], "record version 2"),
+        ([1, [[keys.pose(RUN, 0), "soon", b"a"]]], "not a step record"),
+        ([1, [[keys.pose(RUN, 0), 1, b"a"]] * (MAX_ENTRIES + 1)], "not a step record"),
+        ([1, [[keys.pose(RUN, 0), 1, b"a"]], "extra"], "not a step record"),
+    ],
+)
+def test_a_record_that_is_not_one_is_refused(record: list[object], why: str) -> None:
+    with pytest.raises(RecordError, match=why):
+        decode_record(msgspec.msgpack.encode(record), RUN)
+
+
+@pytest.mark.parametrize(
+    "key",
+    [
+        keys.pose("other-run", 0),
+        keys.tick(RUN),
+        keys.robot_event(RUN, 0),
+        f"pvfh/{RUN}/robot/abc/pose",  # what the world's robot/*/pose subscription also hears
+        f"pvfh/{RUN}/robot/{'9' * 300}/pose",
+    ],
+)
+def test_an_entry_on_no_robots_pose_or_contact_key_is_left_out_and_counted(key: str) -> None:
+    good = [keys.pose(RUN, 0), 1, b"a"]
+    payload = msgspec.msgpack.encode([1, [good, [key, 2, b"forged"], good]])
+    assert decode_record(payload, RUN) == ([tuple(good), tuple(good)], 1)
+
+
+def test_garbage_is_refused() -> None:
+    with pytest.raises(RecordError, match="not a step record"):
+        decode_record(b"\xc1 not msgpack", RUN)
+
+
+def _records(net: InMemoryNetwork) -> tuple[list[list[tuple[str, int, bytes]]], list[tuple[str, bytes]]]:
+    """Every record the world publishes (decoded), and the world's own publications, in bus order."""
+    records: list[list[tuple[str, int, bytes]]] = []
+    order: list[tuple[str, bytes]] = []
+    bus = net.bus()
+
+    def on_world(key: str, payload: bytes) -> None:
+        if key == keys.world_record(RUN):
+            entries, refused = decode_record(payload, RUN)
+            assert refused == 0
+            records.append(list(entries))
+            order.extend((k, p) for k, _, p in entries)
+        else:
+            order.append((key, payload))
+
+    bus.subscribe(f"pvfh/{RUN}/world/**", on_world)
+    return records, order
+
+
+def _heard(net: InMemoryNetwork) -> list[tuple[str, bytes]]:
+    """Everything on the robots' pose and contact keys, as a recorder subscribed to them would hear it."""
+    heard: list[tuple[str, bytes]] = []
+    bus = net.bus()
+    for pattern in (f"pvfh/{RUN}/robot/*/pose", f"pvfh/{RUN}/robot/*/contact"):
+        bus.subscribe(pattern, lambda k, p: heard.append((k, p)))
+    return heard
+
+
+def test_the_world_records_every_answer_it_took_and_feedback_it_sent_a_forged_one_too() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    records, order = _records(net)
+    heard = _heard(net)
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1, silent={2})], net, max_steps=3, record=True)
+    forger = net.bus()
+    forged = encode(Answer(robot=0, step=99, x=0.0, y=0.0, heading=0.0, move_heading=0.0, distance=0.1, avoid=False))
+    forger.call_later(0.1, lambda: forger.publish(keys.pose(RUN, 0), forged))
+    w.run()
+    net.run(max_virtual_s=0.0)
+    entries = [(k, p) for rec in records for k, _, p in rec]
+    assert sorted(entries) == sorted(heard)  # the same payloads, each once
+    assert (keys.pose(RUN, 0), forged) in entries  # refused by the world, recorded all the same
+    assert sum(k == keys.contact(RUN, 1) for k, _ in entries) > 4  # robot 1's repeats (silent at step 2)
+    # In bus order, each tick comes after its step's feedback to both robots and before any later step's.
+    ticks = [i for i, (k, _) in enumerate(order) if k == keys.tick(RUN)]
+    assert len(ticks) == 4
+    for step, at in enumerate(ticks):
+        assert msgspec.msgpack.decode(order[at][1])["step"] == step
+        fed = [(k, msgspec.msgpack.decode(p)["step"]) for k, p in order[:at] if k.endswith("/contact")]
+        assert {(keys.contact(RUN, r), step) for r in (0, 1)} <= set(fed)
+        assert max(s for _, s in fed) == step
+    times = [t for rec in records for _, t, _ in rec]
+    assert times == sorted(times)
+
+
+def test_a_world_without_a_recorder_records_nothing() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    records, _ = _records(net)
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, max_steps=2)
+    w.run()
+    assert records == []
+
+
+def test_the_observer_writes_each_entry_under_its_key_and_time_and_never_the_record() -> None:
+    written: list[tuple[str, bytes, int]] = []
+    seen: list[object] = []
+    observer = RunObserver(RUN, lambda k, p, t: written.append((k, p, t)), lambda m, t: seen.append((m, t)), robots=2)
+    answer = encode(Answer(robot=1, step=4, x=1.0, y=2.0, heading=0.0, move_heading=0.5, distance=1.0, avoid=False))
+    feedback = Feedback(
+        robot=0, step=4, x=1.0, y=1.0, heading=0.0, centre_x=2.0, centre_y=2.0, executed=True, contact=None
+    )
+    fb = encode(feedback)
+    sent: list[bytes] = []
+    buf = RecordBuffer(sent.append, clock=_clock(5_000))  # type: ignore[arg-type]
+    buf.add(keys.pose(RUN, 1), answer)
+    buf.add(keys.contact(RUN, 0), fb)
+    buf.flush()
+    observer.on_sample(keys.world_record(RUN), sent[0])
+    assert written == [(keys.pose(RUN, 1), answer, 5001), (keys.contact(RUN, 0), fb, 5002)]
+    assert observer.wait_answers(5, 1, timeout_s=0.0)  # robot 1's answer carries its command for step 5
+    assert seen == [(feedback, 5002)]  # the mirror (the Foxglove channels) gets it at the world's time too
+
+
+def test_the_observer_writes_a_record_it_cannot_read_as_it_came() -> None:
+    written: list[tuple[str, bytes, int]] = []
+    observer = RunObserver(RUN, lambda k, p, t: written.append((k, p, t)))
+    bad = msgspec.msgpack.encode([1, [[keys.tick(RUN), 1, b"forged tick"]], "and more"])
+    observer.on_sample(keys.world_record(RUN), bad)
+    assert [(k, p) for k, p, _ in written] == [(keys.world_record(RUN), bad)]
+    assert observer.tick is None  # its entry was not taken as a tick
