@@ -61,6 +61,7 @@ from pvfh_swarm.world.engine import StepOutcome, WorldEngine
 from pvfh_swarm.world.intake import Intake
 from pvfh_swarm.world.membership import Phase
 from pvfh_swarm.world.result import RunResult, reason, result_of
+from pvfh_swarm.world.timer import NodeTimer
 
 _LOG = logging.getLogger("pvfh_swarm.world")
 
@@ -148,7 +149,7 @@ class WorldNode:
         self._lock = threading.Lock()
         self._handles: list[Handle] = []
         self._token: Handle | None = None
-        self._timer: Handle | None = None
+        self._timer = NodeTimer(bus, self._lock)
         self._joined: set[int] = set()
         self._present: set[str] = set()
         self._intake = Intake(bus, self.expected, self.engine.limit_m, self._event)
@@ -181,7 +182,7 @@ class WorldNode:
         self._token = bus.declare_token(keys.alive_world(run))
         self._handles.append(self._token)
         with self._lock:
-            self._set_timer(self.join_timeout_s, self._on_join_timeout)
+            self._timer.set(self.join_timeout_s, self._on_join_timeout)
 
     def stop(self, reason: str = "stopped") -> None:
         """Fail the run with `reason` as soon as a bus thread can (safe from a signal handler)."""
@@ -191,7 +192,7 @@ class WorldNode:
     def close(self) -> None:
         """Undeclare everything this node declared (the bus stays open)."""
         with self._lock:
-            self._cancel_timer()
+            self._timer.cancel()
         for h in reversed(self._handles):
             h.close()
         self._handles.clear()
@@ -205,26 +206,7 @@ class WorldNode:
         with self._lock:
             fn(*args)
 
-    # -- timers ------------------------------------------------------------------
-
-    def _set_timer(self, delay_s: float, fn: Callable[[], None]) -> None:
-        """The one timer of the node: a new one replaces (cancels) the last (lock held)."""
-        self._cancel_timer()
-        handle: list[Handle] = []
-
-        def fire() -> None:
-            with self._lock:
-                if self._timer is handle[0]:  # not replaced while it waited for the lock
-                    self._timer = None
-                    fn()
-
-        handle.append(self.bus.call_later(delay_s, fire))
-        self._timer = handle[0]
-
-    def _cancel_timer(self) -> None:
-        if self._timer is not None:
-            self._timer.close()  # never waits: a firing timer may be waiting for our lock
-            self._timer = None
+    # -- timers (one at a time: world/timer.py) ---------------------------------
 
     def _on_join_timeout(self) -> None:
         if self.phase is Phase.JOINING:
@@ -249,7 +231,7 @@ class WorldNode:
                     self._send(self._contact_keys[r], payload)
             p.resend_s = now + p.every_s
         wake = min(p.deadline_s, p.resend_s, self._respawn_deadline_s if self._respawn else math.inf)
-        self._set_timer(max(0.0, wake - now), self._on_step_timer)
+        self._timer.set(max(0.0, wake - now), self._on_step_timer)
 
     # -- bus callbacks -----------------------------------------------------------
 
@@ -367,7 +349,7 @@ class WorldNode:
                     self._respawn_deadline_s = self.bus.now() + self.join_timeout_s
         wait_s = self._last_publish_s + self.step_period_s - self.bus.now()
         if wait_s > 0:  # paced: the next feedback goes out when the period is over
-            self._set_timer(wait_s, lambda: self._publish(outcome))
+            self._timer.set(wait_s, lambda: self._publish(outcome))
             return
         self._publish(outcome)
 
@@ -396,7 +378,7 @@ class WorldNode:
         if not self.engine.live:
             self._finish("every robot was lost")
             return
-        self._set_timer(min(self.step_deadline_s, resend_s), self._on_step_timer)
+        self._timer.keep_or_set(min(self.step_deadline_s, resend_s), self._on_step_timer)
 
     def _send(self, key: str, payload: bytes) -> None:
         self.bus.publish(key, payload)
@@ -420,7 +402,7 @@ class WorldNode:
         """Stop dead at the planned step of its own death (`--kill world@STEP`): no more feedback, no result;
         the orchestrator kills it on seeing this step's tick, the log's last (lock held)."""
         self.phase = Phase.HALTED
-        self._cancel_timer()
+        self._timer.cancel()
         self._flush_record()
         _LOG.info("halted at step %d: --kill world@%s", self.engine.step, self._halt_step)
         self.halted.set()
@@ -430,7 +412,7 @@ class WorldNode:
         if self.phase in (Phase.DONE, Phase.HALTED):
             return
         self.phase = Phase.DONE
-        self._cancel_timer()
+        self._timer.cancel()
         engine = self.engine
         result = result_of(self.run, self.config.policy, self.config.seed, engine, self.missed, failed)
         self.result = result
