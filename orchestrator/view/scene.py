@@ -322,7 +322,8 @@ class SceneBuilder:
         if tick is None:
             return []
         frames = [] if self.map_sent else [self.map_frame(ns)]
-        poses = [_pose(fb.x, fb.y, fb.heading) for r, fb in sorted(self.latest.items()) if r in tick.live]
+        live = set(tick.live)  # a tuple: `in` it for every robot would be quadratic in the swarm
+        poses = [_pose(fb.x, fb.y, fb.heading) for r, fb in sorted(self.latest.items()) if r in live]
         frames.append(Frame(ROBOTS_TOPIC, ns, {"timestamp": _time(ns), "frame_id": FRAME_ID, "poses": poses}))
         centre = {
             "pose": _pose(tick.centre_x, tick.centre_y, z=0.2),
