@@ -167,9 +167,10 @@ def test_a_signal_mid_sweep_leaves_only_whole_logs_and_the_resumed_sweep_equals_
     tag = secrets.token_hex(8)
     env = dict(os.environ, **{TAG: tag})
     all_jobs = spec_jobs(load_spec(str(spec)))
-    # A short distributed log is written at its end: the signal goes 1 s into the third run, which can be over
-    # by then on a quiet machine, so there is a fourth.
-    when = (0, 1.0) if kind == "zenoh" else (100_000, 0.0)
+    # A distributed run's partial log past 20,000 bytes has had a 32 KiB chunk of its steps written (its
+    # header, run record and scenario are a few KB): the signal lands while it steps. (A fixed 1 s into
+    # the run missed it once the step record made these 25-step runs shorter than that.)
+    when = (20_000, 0.0) if kind == "zenoh" else (100_000, 0.0)
     code, err, stopped_s = _interrupt(_cmd(spec, out, jobs), env, out / "logs", sig, group, *when)
     assert code == 128 + sig.value, err
     assert err.strip().splitlines()[-1].startswith(f"error: interrupted ({sig.name}); the logs in"), err
