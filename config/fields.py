@@ -1,6 +1,9 @@
-"""TOML tables into frozen dataclasses: one validator for every config section.
+"""TOML tables into frozen config classes: one validator for every config section.
 
-`from_table(cls, table, where)` builds `cls` from a parsed TOML table, field by
+A config class is a frozen msgspec Struct (the built-in sections and policies:
+created in C, which keeps a robot process's start short) or a frozen dataclass
+(a plugin's `Config`, docs/PLUGINS.md); `config_fields` and `replace_config` take
+either. `from_table(cls, table, where)` builds `cls` from a parsed TOML table, field by
 field from the class's type hints. Unknown keys are errors (a typo must never
 fall back to a default), numbers must be finite, and a field annotated
 `Annotated[T, Range(...)]` must lie in its range. Every error is a
@@ -214,8 +217,27 @@ def convert(value: object, tp: Any, where: Where) -> Any:
     raise TypeError(f"no TOML conversion for {tp!r} at {where.name()}")
 
 
+def config_fields(cls: type[Any]) -> list[tuple[str, bool]]:
+    """(name, whether it has a default) of each field of config class `cls`, in order."""
+    names: tuple[str, ...] | None = getattr(cls, "__struct_fields__", None)
+    if names is not None:  # a msgspec Struct: its defaults are those of its last fields
+        required = len(names) - len(cls.__struct_defaults__)
+        return [(name, i >= required) for i, name in enumerate(names)]
+    missing = dataclasses.MISSING
+    return [(f.name, f.default is not missing or f.default_factory is not missing) for f in dataclasses.fields(cls)]
+
+
+def replace_config(config: T, **changes: Any) -> T:
+    """A copy of config object `config` (a Struct or a dataclass) with `changes`."""
+    if hasattr(config, "__struct_fields__"):
+        import msgspec
+
+        return msgspec.structs.replace(config, **changes)  # type: ignore[type-var]
+    return dataclasses.replace(config, **changes)  # type: ignore[type-var]
+
+
 def from_table(cls: type[T], table: object, where: Where) -> T:
-    """Build the frozen dataclass `cls` from a TOML table, naming any bad field.
+    """Build the frozen config class `cls` from a TOML table, naming any bad field.
 
     Fields are converted by their type hints (`convert`); keys the class does not
     have are errors.
@@ -223,13 +245,14 @@ def from_table(cls: type[T], table: object, where: Where) -> T:
     if not isinstance(table, dict):
         raise where.error("a table", table)
     hints = typing.get_type_hints(cls, include_extras=True)
-    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    fields = config_fields(cls)
+    names = [name for name, _ in fields]
     unknown = sorted(set(table) - set(names))
     if unknown:
         raise where.child(unknown[0]).error("one of the known keys " + ", ".join(names))
-    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
-        if f.name not in table and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise where.child(f.name).error("this key to be present")
+    for name, has_default in fields:
+        if name not in table and not has_default:
+            raise where.child(name).error("this key to be present")
     kwargs = {k: convert(v, hints[k], where.child(k)) for k, v in table.items()}
     return cls(**kwargs)
 

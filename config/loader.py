@@ -11,13 +11,12 @@ the field, and every policy table, plugins' included (`pvfh_swarm.config.policie
 from __future__ import annotations
 
 import copy
-import dataclasses
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
-from pvfh_swarm.config.fields import CONVERTERS, ConfigError, Where, convert, from_table, number, point
+from pvfh_swarm.config.fields import CONVERTERS, ConfigError, Where, convert, from_table, number, point, replace_config
 from pvfh_swarm.config.scenario import (
     MAX_COORD_M,
     MAX_GRID_CELLS,
@@ -427,7 +426,7 @@ def with_robots(s: Scenario, robots: int) -> Scenario:
     """
     if not 1 <= robots <= MAX_ROBOTS:
         raise ConfigError(f"--robots must be in [1, {MAX_ROBOTS}], got {robots}")
-    out = dataclasses.replace(s, robots=robots)
+    out = replace_config(s, robots=robots)
     try:
         labels = _labels(tomllib.loads(s.text))
     except tomllib.TOMLDecodeError:  # a scenario built by hand, not from its text

@@ -1,4 +1,6 @@
-"""Policy names and configs: one frozen dataclass per policy, read from the scenario table named after it.
+"""Policy names and configs: one frozen config class per policy, read from the scenario table named after it.
+
+A built-in policy's config is a msgspec Struct, a plugin's a frozen dataclass (docs/PLUGINS.md).
 
 Defaults are docs/MODEL.md's; each number carries its valid range. This is
 the config layer: world, orchestrator and agents all validate a scenario's
@@ -22,10 +24,11 @@ import dataclasses
 import functools
 import typing
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
-from pvfh_swarm.config.fields import ConfigError, Range, Where, check_config, convert
+from msgspec import Struct
+
+from pvfh_swarm.config.fields import ConfigError, Range, Where, check_config, config_fields, convert
 from pvfh_swarm.config.scenario import MAX_LENGTH_M
 
 POLICY_BASE_MODULE = "pvfh_swarm.agent.policies.base"
@@ -36,18 +39,15 @@ Distance = Annotated[float, Range(ge=0.0, le=MAX_LENGTH_M)]
 Sectors = Annotated[int, Range(ge=1, le=3600)]
 
 
-@dataclass(frozen=True, slots=True)
-class NoneConfig:
+class NoneConfig(Struct, frozen=True):
     """`none` has no parameters."""
 
 
-@dataclass(frozen=True, slots=True)
-class BackstepConfig:
+class BackstepConfig(Struct, frozen=True):
     """`backstep` has no parameters."""
 
 
-@dataclass(frozen=True, slots=True)
-class StressConfig:
+class StressConfig(Struct, frozen=True):
     """Parameters of the stress-based policy (TOML table `[stress]`)."""
 
     a: Annotated[float, Range(ge=0.0, le=1000.0)] = 0.5
@@ -64,8 +64,7 @@ class StressConfig:
     """Contact-free steps after which every counter and p reset."""
 
 
-@dataclass(frozen=True, slots=True)
-class VfhConfig:
+class VfhConfig(Struct, frozen=True):
     """Parameters of the conventional VFH (TOML table `[vfh]`)."""
 
     sectors: Sectors = 72
@@ -78,8 +77,7 @@ class VfhConfig:
     """Contacts within this of a recorded point raise its certainty instead."""
 
 
-@dataclass(frozen=True, slots=True)
-class PvfhConfig:
+class PvfhConfig(Struct, frozen=True):
     """Parameters of p-VFH (TOML table `[pvfh]`)."""
 
     sectors: Sectors = 36
@@ -98,17 +96,15 @@ class PvfhConfig:
     """Length scale of the "decay" kernel."""
 
 
-@dataclass(frozen=True, slots=True)
-class NoConfig:
+class NoConfig(Struct, frozen=True):
     """The config of a plugin that sets no `Config`: no parameters."""
 
 
-@dataclass(frozen=True, slots=True)
-class PolicyConfigSpec:
+class PolicyConfigSpec(Struct, frozen=True):
     """A policy's config: its class, the scenario table it is read from (None: no table), its package.
 
     Attributes:
-        config: The frozen dataclass the policy is built with.
+        config: The config class the policy is built with (a Struct; a plugin's frozen dataclass).
         section: The scenario table holding its fields (None: the policy has none).
         package: The distribution a plugin comes from; None for a built-in.
     """
@@ -152,8 +148,7 @@ class PluginError(ConfigError):
         self.problem = problem
 
 
-@dataclass(frozen=True, slots=True)
-class PluginEntry:
+class PluginEntry(Struct, frozen=True):
     """An installed plugin's entry point, not loaded.
 
     Attributes:
@@ -167,8 +162,7 @@ class PluginEntry:
     value: str
 
 
-@dataclass(frozen=True, slots=True)
-class Plugin:
+class Plugin(Struct, frozen=True):
     """A policy plugin, loaded and checked: a `PolicyBase` subclass, built as `cls(walk, config)`.
 
     Attributes:
@@ -377,7 +371,7 @@ def policy_config(name: str, policy_params: Mapping[str, Mapping[str, Any]], whe
     if spec.package is None:
         return check_config(spec.config, table, spec.section, where)
     base = where if where is not None else Where("<scenario>", "")
-    if table and not dataclasses.fields(spec.config):
+    if table and not config_fields(spec.config):
         expected = f"no keys: policy plugin {name!r} (package {spec.package}) has no parameters"
         raise base.child(name).child(sorted(table)[0]).error(expected)
     try:

@@ -29,7 +29,7 @@ import msgspec
 from msgspec import UNSET, Meta, Struct, UnsetType
 
 from pvfh_swarm.config.faults import NO_FAULTS, FaultPlan
-from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.fields import ConfigError, replace_config
 from pvfh_swarm.config.groups import Group, check_groups, group_of, parse_policy_map, policy_label
 from pvfh_swarm.config.overrides import Override, parse_overrides
 from pvfh_swarm.config.scenario import MAX_ROBOTS, MAX_STEPS, Scenario
@@ -314,7 +314,6 @@ def scenario_of(
 
 @functools.lru_cache(maxsize=8)
 def _scenario_of(config: RunConfig, foreign_tables: bool, sized: bool, group: Group | None) -> Scenario:
-    import dataclasses
 
     from pvfh_swarm.config.fields import Where
     from pvfh_swarm.config.loader import check_placement, parse_scenario
@@ -324,10 +323,10 @@ def _scenario_of(config: RunConfig, foreign_tables: bool, sized: bool, group: Gr
     if not sized:
         return s
     if config.robots != s.robots:
-        s = dataclasses.replace(s, robots=config.robots)
+        s = replace_config(s, robots=config.robots)
         check_placement(s, config.robots, Where(s.source, s.text))
     if config.max_steps != s.max_steps:
-        s = dataclasses.replace(s, max_steps=config.max_steps)
+        s = replace_config(s, max_steps=config.max_steps)
     return s
 
 

@@ -13,11 +13,12 @@ Standard library plus the wire's limits: world and robot processes alike load th
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated, Any, Literal
+
+import msgspec
+from msgspec import Struct
 
 from pvfh_swarm.config.fields import Range
 from pvfh_swarm.protocol.messages import MAX_BROADCAST_BYTES, MAX_INBOX, MAX_ITEMS
@@ -50,8 +51,7 @@ Step = Annotated[int, Range(ge=0, le=MAX_STEPS)]
 """A step number."""
 
 
-@dataclass(frozen=True, slots=True)
-class FieldConfig:
+class FieldConfig(Struct, frozen=True):
     """The field: a walled rectangle with its origin at the lower-left corner."""
 
     width_m: Length = 20.0
@@ -62,8 +62,7 @@ class FieldConfig:
     """0: robots are points and never collide with each other (the paper); > 0: discs that stop short of each other."""
 
 
-@dataclass(frozen=True, slots=True)
-class CoverageConfig:
+class CoverageConfig(Struct, frozen=True):
     """The coverage grid (docs/MODEL.md)."""
 
     cell_m: Length = 0.25
@@ -72,8 +71,7 @@ class CoverageConfig:
     """Coverage ratio at which a `coverage` scenario counts as done."""
 
 
-@dataclass(frozen=True, slots=True)
-class Waypoint:
+class Waypoint(Struct, frozen=True):
     """From `step` on, the swarm centre is at (x_m, y_m)."""
 
     step: Step
@@ -81,8 +79,7 @@ class Waypoint:
     y_m: Coord
 
 
-@dataclass(frozen=True, slots=True)
-class CentreConfig:
+class CentreConfig(Struct, frozen=True):
     """The swarm centre (the LED marker the robots see)."""
 
     x_m: Coord = 10.0
@@ -98,8 +95,7 @@ class CentreConfig:
         return x, y
 
 
-@dataclass(frozen=True, slots=True)
-class GoalConfig:
+class GoalConfig(Struct, frozen=True):
     """The target area: a circle (`kind = "circle"`) or a rectangle (`"rect"`)."""
 
     kind: Literal["circle", "rect"] = "circle"
@@ -118,8 +114,7 @@ class GoalConfig:
         return self.x_min_m <= x <= self.x_max_m and self.y_min_m <= y <= self.y_max_m
 
 
-@dataclass(frozen=True, slots=True)
-class StartConfig:
+class StartConfig(Struct, frozen=True):
     """Start positions: `positions` if given, else N robots evenly on a ring."""
 
     x_m: Coord = 10.0
@@ -142,8 +137,7 @@ class StartConfig:
         ]
 
 
-@dataclass(frozen=True, slots=True)
-class WalkConfig:
+class WalkConfig(Struct, frozen=True):
     """The Metropolis exploration walk around the swarm centre (docs/MODEL.md)."""
 
     step_sigma_m: Length = 1.0
@@ -158,8 +152,7 @@ class WalkConfig:
     """A rejected candidate is redrawn up to this many times, then the robot stays."""
 
 
-@dataclass(frozen=True, slots=True)
-class CommsConfig:
+class CommsConfig(Struct, frozen=True):
     """Robot-to-robot messages (table ``[comms]``; without it robots cannot broadcast).
 
     A robot's broadcast (`Move.broadcast`) goes with its command for a step; once the
@@ -177,8 +170,7 @@ class CommsConfig:
     """Most messages a robot receives per step: the nearest (ties: lower sender id); the rest are dropped."""
 
 
-@dataclass(frozen=True, slots=True)
-class Circle:
+class Circle(Struct, frozen=True):
     """A circular obstacle."""
 
     x_m: Coord
@@ -186,8 +178,7 @@ class Circle:
     radius_m: Length
 
 
-@dataclass(frozen=True, slots=True)
-class Polygon:
+class Polygon(Struct, frozen=True):
     """A simple polygon obstacle, vertices in order (either orientation)."""
 
     points: tuple[tuple[float, float], ...]
@@ -197,8 +188,7 @@ _QUARTER_TURNS = {0.0: (1.0, 0.0), 90.0: (0.0, 1.0), 180.0: (-1.0, 0.0), 270.0: 
 """Exact unit vectors of the axis directions, so that an axis-aligned U has exactly the vertices written out."""
 
 
-@dataclass(frozen=True, slots=True)
-class UShape:
+class UShape(Struct, frozen=True):
     """A U-shaped obstacle (TOML ``kind = "u"``): two arms and a closed end, one wall thickness.
 
     The loader expands it into the `Polygon` the world handles (`polygon`); it is
@@ -259,8 +249,7 @@ class UShape:
 Obstacle = Circle | Polygon
 
 
-@dataclass(frozen=True, slots=True)
-class Scenario:
+class Scenario(Struct, frozen=True):
     """A whole scenario, validated."""
 
     name: str
@@ -275,7 +264,7 @@ class Scenario:
     start: StartConfig = StartConfig()
     walk: WalkConfig = WalkConfig()
     obstacles: tuple[Obstacle, ...] = ()
-    policy_params: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
+    policy_params: Mapping[str, Mapping[str, Any]] = msgspec.field(default_factory=dict)
     groups: tuple[Group, ...] = ()
     """The ``[[groups]]`` tables: a policy per group of robots (the run record resolves them)."""
     comms: CommsConfig | None = None
@@ -286,7 +275,7 @@ class Scenario:
 
     def with_obstacles(self, obstacles: tuple[Obstacle, ...]) -> Scenario:
         """A copy with other obstacles (e.g. none, for calibration)."""
-        return dataclasses.replace(self, obstacles=obstacles)
+        return msgspec.structs.replace(self, obstacles=obstacles)
 
     @property
     def command_limit_m(self) -> float:

@@ -12,7 +12,6 @@ Two action kinds:
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import typing
 from collections.abc import Sequence
@@ -24,7 +23,7 @@ from numpy.typing import NDArray
 
 from pvfh_swarm.agent.brain import RobotBrain
 from pvfh_swarm.agent.walk import TWO_PI, wrap_angle
-from pvfh_swarm.config.fields import Range
+from pvfh_swarm.config.fields import Range, replace_config
 from pvfh_swarm.config.policies import BUILTIN_CONFIGS
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.protocol.messages import Command, Feedback
@@ -106,7 +105,7 @@ class PolicyParamActions:
             raise ValueError(f"robot_{fb.robot}: action {action!r} is not finite")
         brain = self.brains[fb.robot]
         policy: Any = brain.policy
-        policy.config = dataclasses.replace(policy.config, **dict(zip(self.fields, values.tolist(), strict=True)))
+        policy.config = replace_config(policy.config, **dict(zip(self.fields, values.tolist(), strict=True)))
         return brain.on_feedback(fb).command
 
 
