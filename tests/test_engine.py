@@ -14,6 +14,7 @@ only (the neighbours' centres are 1 m away).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -103,8 +104,8 @@ def test_a_robot_without_a_command_stays_keeps_its_heading_and_is_marked_not_exe
     engine = WorldEngine(box())
     engine.start()
     engine.resolve({0: cmd(0, 1, 0.0, 5.0), 1: cmd(1, 1, math.pi / 2, 2.0)})
-    # Robot 0 sends nothing; robot 1's command is for another step (stale): both stay.
-    out = engine.resolve({1: cmd(1, 1, 0.0, 1.0)})
+    # Robot 0's command is for a later step (early), robot 1's for an earlier one (stale): both stay.
+    out = engine.resolve({0: cmd(0, 3, math.pi, 1.0), 1: cmd(1, 1, 0.0, 1.0)})
     f0, f1 = out.feedbacks
     assert (f0.x, f0.y, f0.executed, f0.contact, f0.heading) == (pytest.approx(5.9), 5.5, False, None, 0.0)
     assert (f1.x, f1.y, f1.executed, f1.contact) == (5.5, pytest.approx(4.5), False, None)
@@ -165,6 +166,8 @@ def test_the_step_cap_ends_the_run() -> None:
     assert not engine.done
     engine.resolve({})
     assert engine.done and engine.step == 2 and engine.goal_step == {}
+    engine.resolve({})  # a step past the cap (the engine does not refuse it): the run stays over
+    assert engine.done and engine.step == 3
 
 
 def test_coverage_measure_fires_once_at_the_target() -> None:
@@ -218,3 +221,89 @@ def test_the_wall_stops_a_robot_and_the_command_limit_is_the_diagonal() -> None:
         nx=pytest.approx(0.0, abs=1e-12),  # type: ignore[arg-type]
         ny=pytest.approx(1.0),  # type: ignore[arg-type]
     )
+
+
+def box_with(starts: list[tuple[float, float]], radius: float = 0.0, waypoints: str = "[[2, 1.0, 9.0]]") -> Scenario:
+    """The box map with two other starts, a robot radius, other centre waypoints."""
+    text = BOX_MAP.format(max_steps=10)
+    for old, new in (
+        ("positions = [[2.5, 5.5], [5.5, 2.5]]", f"positions = {[list(p) for p in starts]}"),
+        ("stop_margin_m = 0.1\n", f"stop_margin_m = 0.1\nrobot_radius_m = {radius}\n"),
+        ("waypoints = [[2, 1.0, 9.0]]", f"waypoints = {waypoints}"),
+    ):
+        assert old in text
+        text = text.replace(old, new)
+    return parse_scenario(text, "box.toml")
+
+
+def test_point_robots_pass_through_each_other() -> None:
+    # Radius 0 (the paper's point robots): a head-on swap, each ends exactly where the other began.
+    engine = WorldEngine(box_with([(2.5, 2.5), (4.5, 2.5)]))
+    engine.start()
+    f0, f1 = engine.resolve({0: cmd(0, 1, 0.0, 2.0), 1: cmd(1, 1, math.pi, 2.0)}).feedbacks
+    assert (f0.x, f0.y, f0.contact) == (pytest.approx(4.5), pytest.approx(2.5), None)
+    assert (f1.x, f1.y, f1.contact) == (pytest.approx(2.5), pytest.approx(2.5), None)
+    assert engine.coverage.ratio == pytest.approx(3 / FREE)  # the two starts' cells and (3.5, 2.5)
+
+
+def test_robots_with_a_body_meet_head_on_north_south_and_sense_each_other_that_way() -> None:
+    # Radius 1 m, starts 5 m apart on x = 2.5, each 3 m toward the other: they close at 6 m a step and
+    # stop when 2 r + margin = 2.1 m apart, after 2.9 / 6 of the step: each has gone 1.45 m.
+    engine = WorldEngine(box_with([(2.5, 2.5), (2.5, 7.5)], radius=1.0))
+    engine.start()
+    f0, f1 = engine.resolve({0: cmd(0, 1, math.pi / 2, 3.0), 1: cmd(1, 1, 3 * math.pi / 2, 3.0)}).feedbacks
+    assert (f0.x, f0.y, f1.x, f1.y) == pytest.approx((2.5, 3.95, 2.5, 6.05))
+    c0, c1 = f0.contact, f1.contact
+    assert c0 is not None and c1 is not None and (c0.robot, c1.robot) == (1, 0)
+    # Each senses the other straight ahead: robot 0 north (pi/2), robot 1 south (3 pi/2); the hit point
+    # on the circle of 2 r around the other's centre, the normal from the other toward it.
+    assert (c0.bearing, c0.x, c0.y, c0.nx, c0.ny, c0.d_star) == pytest.approx((math.pi / 2, 2.5, 4.05, 0, -1, 0.1))
+    assert (c1.bearing, c1.x, c1.y, c1.nx, c1.ny, c1.d_star) == pytest.approx((3 * math.pi / 2, 2.5, 5.95, 0, 1, 0.1))
+
+
+def test_the_heading_is_0_until_a_robot_moves_and_then_that_of_its_last_move() -> None:
+    engine = WorldEngine(box())
+    assert [f.heading for f in engine.start().feedbacks] == [0.0, 0.0]
+    out = engine.resolve({1: cmd(1, 1, math.pi / 2, 0.5)})  # a move shorter than a metre turns it too
+    assert [f.heading for f in out.feedbacks] == [0.0, pytest.approx(math.pi / 2)]
+    # A robot that joins the run new (not one of the engine's at the start) has heading 0 too.
+    engine = WorldEngine(box(), robots=[0])
+    engine.start()
+    engine.add(1, 1.5, 1.5)
+    out = engine.resolve({})
+    assert [(f.robot, f.x, f.y, f.heading, f.executed) for f in out.feedbacks] == [
+        (0, 2.5, 5.5, 0.0, False),
+        (1, 1.5, 1.5, 0.0, False),
+    ]
+
+
+def test_a_half_given_position_is_no_position_to_join_at() -> None:
+    # x without y: the default applies (where it was last seen), and a robot never seen has none.
+    with pytest.raises(ValueError, match="robot 1 has no known pose"):
+        WorldEngine(box(), robots=[0]).add(1, 3.0)
+
+
+def test_coverage_past_the_target_in_one_step_reaches_it() -> None:
+    text = BOX_MAP.format(max_steps=10).replace('measure = "goal"', 'measure = "coverage"')
+    engine = WorldEngine(parse_scenario(text.replace("target_ratio = 0.9", "target_ratio = 0.03"), "box.toml"))
+    assert engine.start().tick.coverage == pytest.approx(2 / FREE)  # 0.0204 < 0.03
+    # Robot 1 north 2 m: (5.5, 3.5) and (5.5, 4.5) make 4 of 98 = 0.0408, past 0.03 in one step.
+    out = engine.resolve({1: cmd(1, 1, math.pi / 2, 2.0)})
+    assert out.events == (Event(step=1, name="coverage_reached", value=pytest.approx(4 / FREE)),)
+    assert engine.coverage_step == 1 and engine.done
+
+
+def test_the_centre_handed_on_is_the_next_steps_from_the_start_on() -> None:
+    waypoints = "[[1, 1.0, 9.0], [2, 2.0, 8.0]]"
+    out = WorldEngine(box_with([(2.5, 5.5), (5.5, 2.5)], waypoints=waypoints)).start()
+    assert (out.tick.centre_x, out.tick.centre_y) == (1.0, 9.0)  # step 1's, not step 0's (5, 5)
+    assert {(f.centre_x, f.centre_y) for f in out.feedbacks} == {(1.0, 9.0)}
+    # The same when the first call is a step (start() leaves nothing the step needs).
+    out = WorldEngine(box_with([(2.5, 5.5), (5.5, 2.5)], waypoints=waypoints)).resolve({})
+    assert (out.tick.centre_x, out.tick.centre_y) == (2.0, 8.0)
+
+
+def test_a_step_outcome_cannot_be_changed() -> None:
+    out = WorldEngine(box()).start()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        out.events = ()  # type: ignore[misc]
