@@ -241,7 +241,9 @@ class WorldNode:
                     self.resent += 1
                     self.bus.publish(self._contact_keys[r], payload)
             p.resend_s = now + p.every_s
-        wake = min(p.deadline_s, p.resend_s, self._respawn_deadline_s if self._respawn else math.inf)
+        # While a replacement is awaited the step closes no sooner than its wait ends: a step deadline
+        # passed meanwhile would wake this timer again at once, and again (a busy loop till then).
+        wake = min(p.resend_s, self._respawn_deadline_s if self._respawn else p.deadline_s)
         self._set_timer(max(0.0, wake - now), self._on_step_timer)
 
     # -- bus callbacks -----------------------------------------------------------

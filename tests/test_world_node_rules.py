@@ -1,0 +1,193 @@
+"""The world node's other rules, in virtual time: when a run starts, joins that never come, the
+commands it drops and how it words them, a robot that says it is lost, planned losses and the
+world's own planned death, a loss that leaves a lost robot's command behind.
+
+The hand-written robots and the observer are tests/test_world_node.py's (`FakeRobot`, `World`);
+the run is its two robots on an open 20 m field, 0.5 m east a step, a 2 s deadline. What each
+test expects follows from the script alone, to the microsecond of virtual time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pytest
+from test_world_grace import Flaky
+from test_world_node import DEADLINE_S, RESEND_S, RUN, SCENARIO, FakeRobot, World
+
+from pvfh_swarm.config.faults import FAULT_DETAIL, NO_FAULTS, WORLD, FaultPlan, KillPlan
+from pvfh_swarm.config.record import RunConfig
+from pvfh_swarm.protocol import codec, keys
+from pvfh_swarm.protocol.codec import encode
+from pvfh_swarm.protocol.messages import Answer, Event
+from pvfh_swarm.protocol.transports.memory import InMemoryNetwork
+from pvfh_swarm.world.node import WorldNode
+
+
+def world(
+    robots: list[FakeRobot],
+    net: InMemoryNetwork,
+    *,
+    max_steps: int = 3,
+    faults: FaultPlan = NO_FAULTS,
+    starts_at: dict[int, float] | None = None,
+    observer_at: float | None = 0.0,
+    **node_args: float,
+) -> World:
+    """`test_world_node.world`, with robots that start late (`starts_at`), a late or absent observer."""
+    text = SCENARIO.format(max_steps=max_steps)
+    config = RunConfig.from_text(
+        text, "open.toml", run_id=RUN, policy="none", seed=7, step_deadline_s=DEADLINE_S, faults=faults
+    )
+    node = WorldNode(net.bus(), config, wait_for=[keys.alive_recorder(RUN)], resend_after_s=RESEND_S, **node_args)
+    w = World(net, node, robots)
+    observer = net.bus()
+    observer.subscribe(keys.world_event(RUN), lambda _k, p: w.events.append(codec.EVENT.decode(p)))
+    observer.subscribe(keys.tick(RUN), lambda _k, p: w.ticks.append((observer.now(), codec.TICK.decode(p))))
+    if observer_at is not None:
+        observer.call_later(observer_at, lambda: observer.declare_token(keys.alive_recorder(RUN)))
+    node.open()
+    for r in robots:
+        at = (starts_at or {}).get(r.robot)
+        if at is None:
+            r.start()
+        else:
+            observer.call_later(at, r.start)
+    return w
+
+
+def test_the_run_starts_once_every_robot_has_joined_not_at_the_first() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    late = FakeRobot(net, 1)
+    w = world([FakeRobot(net, 0), late], net, starts_at={1: 5.0})
+    w.run()
+    assert w.tick_time(0) == 5.0  # step 0's feedback goes out when robot 1 is there
+    assert late.feedback_times(0) == [5.0]
+    assert w.named("deadline_missed") == [] and w.node.missed == 0
+
+
+def test_the_run_starts_once_the_observer_is_there_too() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, observer_at=3.0)
+    w.run()
+    assert w.tick_time(0) == 3.0
+
+
+def test_a_robot_that_never_joins_fails_the_run_after_the_default_60_s() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0)], net)  # robot 1 never comes
+    w.run()
+    result = w.node.result
+    assert result is not None and result.failed == "join timeout: robots [1] did not join within 60.0 s"
+    assert net.now() == 60.0 and w.ticks == []
+
+
+def test_an_observer_that_never_comes_fails_the_run_naming_it() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, observer_at=None, join_timeout_s=10.0)
+    w.run()
+    result = w.node.result
+    recorder = keys.alive_recorder(RUN)
+    assert result is not None and result.failed == f"join timeout: observers [{recorder!r}] did not join within 10.0 s"
+
+
+@dataclass
+class Offbeat(FakeRobot):
+    """A robot that, with its answer to step `at`'s feedback, sends answers for the steps `at + d` too."""
+
+    at: int = 2
+    offsets: tuple[int, ...] = ()
+
+    def _on_feedback(self, key: str, payload: bytes) -> None:
+        fb = codec.FEEDBACK.decode(payload)
+        if fb.step == self.at and self.bus is not None:
+            for d in self.offsets:
+                extra = Answer(
+                    robot=self.robot, step=fb.step + d, x=fb.x, y=fb.y, heading=0.0, move_heading=0.0, distance=0.5,
+                    avoid=False,
+                )  # fmt: skip
+                self.bus.publish(keys.pose(RUN, self.robot), encode(extra))
+        super()._on_feedback(key, payload)
+
+
+def dropped(w: World) -> list[str]:
+    return [e.detail.split(": ", 1)[1] for e in w.named("message_dropped")]
+
+
+def test_a_command_for_a_later_step_or_one_two_steps_old_is_dropped_and_said_to_be() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    # At step 2's feedback (the world waits for step 3) robot 1 also answers for steps 3 (step 4's
+    # command: from the future), 0 (step 1's: stale) and 1 (step 2's: the step just resolved, ignored).
+    w = world([FakeRobot(net, 0), Offbeat(net, 1, offsets=(1, -2, -1))], net)
+    w.run()
+    assert dropped(w) == [
+        "command for step 4 is from the future (waiting for step 3)",
+        "command for step 1 is stale (waiting for step 3)",
+    ]
+    assert w.node.dropped == 2 and w.node.missed == 0
+
+
+@dataclass
+class SaysLost(FakeRobot):
+    """A robot that answers step `at`'s feedback with its own `robot_lost` event (a bad move)."""
+
+    at: int = 1
+    detail: str = "heading nan"
+
+    def _on_feedback(self, key: str, payload: bytes) -> None:
+        fb = codec.FEEDBACK.decode(payload)
+        if fb.step != self.at or self.bus is None:
+            super()._on_feedback(key, payload)
+            return
+        self.seen.append((self.bus.now(), fb.step, fb.executed, fb.x))
+        ev = Event(step=fb.step, name="robot_lost", robot=self.robot, detail=self.detail)
+        self.bus.publish(keys.pose(RUN, self.robot), encode(ev))
+
+
+def test_a_robot_that_says_it_is_lost_is_lost_at_once_and_the_step_closes_without_waiting() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0), SaysLost(net, 1, detail="x" * 600)], net)
+    w.run()
+    (lost,) = w.named("robot_lost")
+    assert (lost.step, lost.robot, lost.value) == (1, 1, 0.0)  # 0 ms: it said so itself
+    assert lost.detail == ("bad move: " + "x" * 600)[:500]
+    # Robot 0 had answered step 1's feedback: step 2 closes at once, not at the deadline.
+    assert w.tick_time(2) == 0.0 and w.node.missed == 0
+    assert [t.live for _, t in w.ticks] == [(0, 1), (0, 1), (0,), (0,)]
+
+
+def test_a_planned_loss_is_0_ms_and_named_a_fault() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, faults=FaultPlan(kills=(KillPlan(1, 1),)))
+    w.run()
+    (lost,) = w.named("robot_lost")
+    assert (lost.step, lost.robot, lost.value, lost.detail) == (1, 1, 0.0, f"{FAULT_DETAIL} at step 1")
+
+
+@pytest.mark.timeout(30)  # the defect this found re-armed a zero timer at one virtual instant: a hang, not a failure
+def test_with_respawn_the_next_step_waits_the_join_timeout_for_the_replacement() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    plan = FaultPlan(kills=(KillPlan(1, 1),), respawn=True)
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, faults=plan, join_timeout_s=10.0)
+    w.run()  # no replacement comes: step 2 closes when the wait for it is over, 10 s after step 1
+    assert w.tick_time(1) == 0.0 and w.tick_time(2) == 10.0
+    assert w.node.missed == 0 and w.node.result is not None and w.node.result.failed is None
+
+
+def test_the_world_halts_at_its_planned_step_not_before() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, faults=FaultPlan(kills=(KillPlan(WORLD, 2),)))
+    assert net.run(until=w.node.halted.is_set, max_virtual_s=600.0)
+    assert [t.step for _, t in w.ticks] == [0, 1, 2]
+    assert w.node.result is None and not w.node.done.is_set()
+
+
+def test_a_lost_robots_command_does_not_stand_in_for_a_live_robots() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    # Robot 1 answers step 1's feedback at once and its token goes at 0.5 s (grace 0: lost then);
+    # robot 0 answers at 1.0 s. The step closes on robot 0's answer, not on robot 1's leftover one.
+    gone = Flaky(net, 1, leave_s=0.5)
+    w = world([FakeRobot(net, 0, late={2: 1.0}), gone], net)
+    w.run()
+    assert w.tick_time(2) == pytest.approx(1.0)
+    assert w.named("deadline_missed") == [] and w.node.missed == 0
