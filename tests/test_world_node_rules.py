@@ -9,10 +9,12 @@ test expects follows from the script alone, to the microsecond of virtual time.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import pytest
 from test_world_grace import Flaky
+from test_world_grace import world as grace_world
 from test_world_node import DEADLINE_S, RESEND_S, RUN, SCENARIO, FakeRobot, World
 
 from pvfh_swarm.config.faults import FAULT_DETAIL, NO_FAULTS, WORLD, FaultPlan, KillPlan
@@ -32,20 +34,28 @@ def world(
     faults: FaultPlan = NO_FAULTS,
     starts_at: dict[int, float] | None = None,
     observer_at: float | None = 0.0,
+    observer_leaves_at: float | None = None,
+    resend_after_s: float | None = RESEND_S,
     **node_args: float,
 ) -> World:
-    """`test_world_node.world`, with robots that start late (`starts_at`), a late or absent observer."""
+    """`test_world_node.world`, with robots that start late (`starts_at`), a late, leaving or absent
+    observer, the node's default repeat interval (`resend_after_s` None)."""
     text = SCENARIO.format(max_steps=max_steps)
     config = RunConfig.from_text(
         text, "open.toml", run_id=RUN, policy="none", seed=7, step_deadline_s=DEADLINE_S, faults=faults
     )
-    node = WorldNode(net.bus(), config, wait_for=[keys.alive_recorder(RUN)], resend_after_s=RESEND_S, **node_args)
+    if resend_after_s is not None:
+        node_args["resend_after_s"] = resend_after_s
+    node = WorldNode(net.bus(), config, wait_for=[keys.alive_recorder(RUN)], **node_args)
     w = World(net, node, robots)
     observer = net.bus()
     observer.subscribe(keys.world_event(RUN), lambda _k, p: w.events.append(codec.EVENT.decode(p)))
     observer.subscribe(keys.tick(RUN), lambda _k, p: w.ticks.append((observer.now(), codec.TICK.decode(p))))
     if observer_at is not None:
-        observer.call_later(observer_at, lambda: observer.declare_token(keys.alive_recorder(RUN)))
+        token = []
+        observer.call_later(observer_at, lambda: token.append(observer.declare_token(keys.alive_recorder(RUN))))
+        if observer_leaves_at is not None:
+            observer.call_later(observer_leaves_at, lambda: token.pop().close())
     node.open()
     for r in robots:
         at = (starts_at or {}).get(r.robot)
@@ -89,6 +99,7 @@ def test_an_observer_that_never_comes_fails_the_run_naming_it() -> None:
     result = w.node.result
     recorder = keys.alive_recorder(RUN)
     assert result is not None and result.failed == f"join timeout: observers [{recorder!r}] did not join within 10.0 s"
+    assert w.node.present()  # the robots still hold their tokens (the world process lingers for them)
 
 
 @dataclass
@@ -162,6 +173,10 @@ def test_a_planned_loss_is_0_ms_and_named_a_fault() -> None:
     w.run()
     (lost,) = w.named("robot_lost")
     assert (lost.step, lost.robot, lost.value, lost.detail) == (1, 1, 0.0, f"{FAULT_DETAIL} at step 1")
+    # Lost once step 1 is resolved: step 1's tick and feedback leave it out; without respawn no wait.
+    assert [t.live for _, t in w.ticks] == [(0, 1), (0,), (0,), (0,)]
+    assert [s for _, s, _, _ in w.robots[1].seen] == [0]
+    assert w.tick_time(2) == 0.0
 
 
 @pytest.mark.timeout(30)  # the defect this found re-armed a zero timer at one virtual instant: a hang, not a failure
@@ -191,3 +206,91 @@ def test_a_lost_robots_command_does_not_stand_in_for_a_live_robots() -> None:
     w.run()
     assert w.tick_time(2) == pytest.approx(1.0)
     assert w.named("deadline_missed") == [] and w.node.missed == 0
+    assert w.ticks[2][1].live == (0,)  # lost when its token went: the node's default grace is 0
+
+
+def test_by_default_feedback_is_repeated_after_half_a_second_and_the_first_step_too() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    quiet = FakeRobot(net, 1, silent={1})  # never answers step 0's feedback (the start)
+    w = world([FakeRobot(net, 0), quiet], net, resend_after_s=None)  # the node's default repeat interval
+    w.run()
+    assert quiet.feedback_times(0) == pytest.approx([0.0, 0.5, 1.0, 1.5])
+    assert w.node.resent == 3
+
+
+def test_an_answer_resets_the_repeat_so_a_robot_answering_within_it_of_the_last_gets_none() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    # Step 2's answers at 0.1 and 0.55 s: robot 1's repeat would be due 0.5 s after robot 0's answer (0.6).
+    slow = FakeRobot(net, 1, late={2: 0.55})
+    w = world([FakeRobot(net, 0, late={2: 0.1}), slow], net)
+    w.run()
+    assert slow.feedback_times(1) == [0.0] and w.node.resent == 0
+    assert w.tick_time(2) == pytest.approx(0.55)
+
+
+def flush(w: World) -> None:
+    """Deliver what the world published as it finished (the run stops when the result is set)."""
+    w.net.run(max_virtual_s=0.0)
+
+
+def test_run_finished_says_how_many_answers_to_the_final_feedback_came_and_run_started_is_step_0() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net)
+    w.run()
+    flush(w)
+    (started,) = w.named("run_started")
+    (finished,) = w.named("run_finished")
+    assert (started.step, finished.step, finished.value) == (0, 3, 2.0)
+
+
+def test_a_run_that_fails_counts_no_answers_even_after_its_final_feedback() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    # The final feedback (step 3) is out at 0; robot 0 answers it at once, robot 1 at 1 s; the
+    # recorder leaves at 0.5 s: the run fails, and its end counts no answers (nothing to wait for).
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1, late={4: 1.0})], net, observer_leaves_at=0.5)
+    w.run()
+    flush(w)
+    (failed,) = w.named("run_failed")
+    assert failed.value == 0.0 and failed.detail.endswith("left: nobody records the run any more")
+
+
+def test_a_stopped_run_fails_with_its_reason_and_the_event_carries_500_characters_of_it() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0, silent={2}), FakeRobot(net, 1)], net)
+    net.bus().call_later(1.0, lambda: w.node.stop("x" * 600))
+    w.run()
+    flush(w)
+    assert w.node.result is not None and w.node.result.failed == "x" * 600
+    (failed,) = w.named("run_failed")
+    assert failed.detail == "x" * 500 and failed.value == 0.0 and net.now() == 1.0
+
+
+def test_close_takes_back_the_worlds_subscriptions() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net)
+    w.run()
+    garbage = net.bus()
+    garbage.publish(keys.pose(RUN, 0), b"not an answer")
+    flush(w)
+    assert w.node.dropped == 1  # still listening: the garbage is refused
+    w.node.close()
+    garbage.publish(keys.pose(RUN, 0), b"not an answer")
+    flush(w)
+    assert w.node.dropped == 1  # nobody listens any more
+
+
+def test_the_log_names_the_step_an_away_robot_missed(caplog: pytest.LogCaptureFixture) -> None:
+    # test_world_grace's case: robot 1 goes at 0.25 s (grace 5 s); step 4 closes at its deadline without it.
+    net = InMemoryNetwork(virtual_time=True)
+    w = grace_world([FakeRobot(net, 0), Flaky(net, 1, leave_s=0.25, back_s=2.5)], net, grace_s=5.0)
+    with caplog.at_level(logging.INFO, logger="pvfh_swarm.world"):
+        w.run()
+    assert "robot 1 away since 0.250 s: missed step 4 while away" in caplog.messages
+    assert "run_finished at step 10" in caplog.messages
+
+
+def test_the_log_gives_a_failed_runs_reason(caplog: pytest.LogCaptureFixture) -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    with caplog.at_level(logging.INFO, logger="pvfh_swarm.world"):
+        world([FakeRobot(net, 0)], net, join_timeout_s=1.0).run()
+    assert "run_failed at step 0: join timeout: robots [1] did not join within 1.0 s" in caplog.messages
