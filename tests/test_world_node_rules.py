@@ -41,6 +41,8 @@ def world(
     """`test_world_node.world`, with robots that start late (`starts_at`), a late, leaving or absent
     observer, the node's default repeat interval (`resend_after_s` None)."""
     text = SCENARIO.format(max_steps=max_steps)
+    if len(robots) == 3:  # a third start, 5 m east of the second
+        text = text.replace("robots = 2", "robots = 3").replace("[10.0, 5.0]]", "[10.0, 5.0], [15.0, 5.0]]")
     config = RunConfig.from_text(
         text, "open.toml", run_id=RUN, policy="none", seed=7, step_deadline_s=DEADLINE_S, faults=faults
     )
@@ -294,3 +296,16 @@ def test_the_log_gives_a_failed_runs_reason(caplog: pytest.LogCaptureFixture) ->
     with caplog.at_level(logging.INFO, logger="pvfh_swarm.world"):
         world([FakeRobot(net, 0)], net, join_timeout_s=1.0).run()
     assert "run_failed at step 0: join timeout: robots [1] did not join within 1.0 s" in caplog.messages
+
+
+def test_the_repeat_interval_is_slack_times_the_time_two_of_three_robots_took_to_answer() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    # Step 0's feedback is answered at 0.1, 0.2 and 0.3 s: half the swarm (2 of 3) took 0.2 s, so
+    # step 1's feedback (out at 0.3) is repeated every max(0.5, min(4 x 0.2, 2 / 2)) = 0.8 s to the
+    # robot that does not answer it, from the others' answers at 0.3: at 1.1 and 1.9; the step
+    # closes at its deadline, 2 s after the last answer (2.3).
+    quiet = FakeRobot(net, 2, late={1: 0.3}, silent={2})
+    w = world([FakeRobot(net, 0, late={1: 0.1}), FakeRobot(net, 1, late={1: 0.2}), quiet], net)
+    w.run()
+    assert quiet.feedback_times(1) == pytest.approx([0.3, 1.1, 1.9])
+    assert w.tick_time(2) == pytest.approx(2.3)
