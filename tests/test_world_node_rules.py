@@ -36,11 +36,14 @@ def world(
     observer_at: float | None = 0.0,
     observer_leaves_at: float | None = None,
     resend_after_s: float | None = RESEND_S,
+    goal: str | None = None,
     **node_args: float,
 ) -> World:
     """`test_world_node.world`, with robots that start late (`starts_at`), a late, leaving or absent
-    observer, the node's default repeat interval (`resend_after_s` None)."""
+    observer, the node's default repeat interval (`resend_after_s` None), another `[goal]`."""
     text = SCENARIO.format(max_steps=max_steps)
+    if goal is not None:
+        text = text.replace("x_m = 18.0\ny_m = 18.0\nradius_m = 1.0", goal)
     if len(robots) == 3:  # a third start, 5 m east of the second
         text = text.replace("robots = 2", "robots = 3").replace("[10.0, 5.0]]", "[10.0, 5.0], [15.0, 5.0]]")
     config = RunConfig.from_text(
@@ -182,12 +185,16 @@ def test_a_planned_loss_is_0_ms_and_named_a_fault() -> None:
 
 
 @pytest.mark.timeout(30)  # the defect this found re-armed a zero timer at one virtual instant: a hang, not a failure
-def test_with_respawn_the_next_step_waits_the_join_timeout_for_the_replacement() -> None:
+def test_with_respawn_the_next_step_waits_the_join_timeout_for_the_replacement(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
     net = InMemoryNetwork(virtual_time=True)
     plan = FaultPlan(kills=(KillPlan(1, 1),), respawn=True)
     w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, faults=plan, join_timeout_s=10.0)
-    w.run()  # no replacement comes: step 2 closes when the wait for it is over, 10 s after step 1
+    with caplog.at_level(logging.INFO, logger="pvfh_swarm.world"):
+        w.run()  # no replacement comes: step 2 closes when the wait for it is over, 10 s after step 1
     assert w.tick_time(1) == 0.0 and w.tick_time(2) == 10.0
+    assert "robot 1 was not respawned within 10.0 s" in caplog.messages
     assert w.node.missed == 0 and w.node.result is not None and w.node.result.failed is None
 
 
@@ -195,6 +202,7 @@ def test_the_world_halts_at_its_planned_step_not_before() -> None:
     net = InMemoryNetwork(virtual_time=True)
     w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, faults=FaultPlan(kills=(KillPlan(WORLD, 2),)))
     assert net.run(until=w.node.halted.is_set, max_virtual_s=600.0)
+    flush(w)
     assert [t.step for _, t in w.ticks] == [0, 1, 2]
     assert w.node.result is None and not w.node.done.is_set()
 
@@ -309,3 +317,80 @@ def test_the_repeat_interval_is_slack_times_the_time_two_of_three_robots_took_to
     w.run()
     assert quiet.feedback_times(1) == pytest.approx([0.3, 1.1, 1.9])
     assert w.tick_time(2) == pytest.approx(2.3)
+
+
+@pytest.mark.timeout(30)  # a step deadline passed during the wait must not leave the timer re-armed at once
+def test_a_step_waiting_for_a_replacement_closes_when_the_wait_ends_and_counts_the_silent_robot() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    plan = FaultPlan(kills=(KillPlan(1, 1),), respawn=True)
+    w = world([FakeRobot(net, 0, silent={2}), FakeRobot(net, 1)], net, faults=plan, join_timeout_s=10.0)
+    w.run()  # robot 0 does not answer step 1's feedback either: the step closes at 10 s without it
+    assert w.tick_time(2) == 10.0
+    assert [(e.step, e.robot) for e in w.named("deadline_missed")] == [(2, 0)]
+
+
+def test_the_engines_events_go_out_with_their_step() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    # The goal moved to (6, 5), radius 1.2: robot 0 starts in it (1 m from its centre), robot 1 never gets there.
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, goal="x_m = 6.0\ny_m = 5.0\nradius_m = 1.2")
+    w.run()
+    flush(w)
+    assert [(e.step, e.robot) for e in w.named("goal_reached")] == [(0, 0)]
+
+
+def test_the_worlds_token_goes_when_the_run_ends() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    seen: list[str] = []
+    watcher = net.bus()
+    watcher.watch_tokens(keys.alive_world(RUN), lambda _k: seen.append("up"), lambda _k: seen.append("gone"))
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net)
+    w.run()
+    flush(w)
+    assert seen == ["up", "gone"]  # the agents stop on this, not on an event (which could be forged)
+
+
+@dataclass
+class Twice(FakeRobot):
+    """A robot that sends each answer again `again_s` later (a repeat of a command already taken)."""
+
+    again_s: float = 1.5
+
+    def _on_feedback(self, key: str, payload: bytes) -> None:
+        assert self.bus is not None
+        super()._on_feedback(key, payload)
+        fb = codec.FEEDBACK.decode(payload)
+        answer = Answer(
+            robot=self.robot, step=fb.step, x=fb.x, y=fb.y, heading=0.0, move_heading=0.0, distance=0.5, avoid=False
+        )
+        bus, pose = self.bus, keys.pose(RUN, self.robot)
+        bus.call_later(self.again_s, lambda: bus.publish(pose, encode(answer)))
+
+
+def test_a_repeated_answer_is_not_a_new_one_and_does_not_move_the_deadline() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([Twice(net, 0), FakeRobot(net, 1, silent={2})], net)
+    w.run()  # step 2: robot 0 answers at 0 and again at 1.5; the step closes 2 s after the first
+    assert w.tick_time(2) == pytest.approx(DEADLINE_S)
+    assert w.named("message_dropped") == []  # a repeat is no error either
+
+
+def test_half_the_swarm_is_the_first_of_two_answers_timed_from_that_steps_feedback() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    # Step 1 closes at its deadline (2.0: robot 0 is silent); step 1's feedback goes out then, and is
+    # answered 0.2 and 0.4 s later: half the swarm (1 of 2) took 0.2 s. Step 2's feedback (2.4) is
+    # repeated to robot 1, which does not answer it, every max(0.5, min(4 x 0.2, 1)) = 0.8 s.
+    quiet = FakeRobot(net, 1, late={2: 0.4}, silent={3})
+    w = world([FakeRobot(net, 0, silent={1}, late={2: 0.2}), quiet], net)
+    w.run()
+    assert quiet.feedback_times(2) == pytest.approx([2.4, 3.2, 4.0])
+
+
+def test_feedback_that_goes_out_late_in_the_run_is_repeated_on_time_too() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    # Step 1 closes at 2.0 (robot 0 silent), step 2 at once; step 2's feedback (2.0) is answered by
+    # nobody: it is repeated to both every 0.5 s from when it went out, until the deadline (4.0).
+    robots = [FakeRobot(net, 0, silent={1, 3}), FakeRobot(net, 1, silent={3})]
+    w = world(robots, net)
+    w.run()
+    assert [r.feedback_times(2) for r in robots] == [pytest.approx([2.0, 2.5, 3.0, 3.5])] * 2
+    assert w.node.resent == 3 + 6  # step 0's feedback to robot 0, then step 2's to both
