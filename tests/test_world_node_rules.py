@@ -22,7 +22,7 @@ from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.protocol import codec, keys
 from pvfh_swarm.protocol.codec import encode
 from pvfh_swarm.protocol.messages import Answer, Event
-from pvfh_swarm.protocol.transports.memory import InMemoryNetwork
+from pvfh_swarm.protocol.transports.memory import InMemoryBus, InMemoryNetwork
 from pvfh_swarm.world.node import WorldNode
 
 
@@ -37,23 +37,28 @@ def world(
     observer_leaves_at: float | None = None,
     resend_after_s: float | None = RESEND_S,
     goal: str | None = None,
+    deadline_s: float = DEADLINE_S,
+    buses: list[InMemoryBus] | None = None,
     **node_args: float,
 ) -> World:
     """`test_world_node.world`, with robots that start late (`starts_at`), a late, leaving or absent
-    observer, the node's default repeat interval (`resend_after_s` None), another `[goal]`."""
+    observer, the node's default repeat interval (`resend_after_s` None), another `[goal]`; `buses`
+    collects the buses it opens (a real-time network's must be closed)."""
     text = SCENARIO.format(max_steps=max_steps)
     if goal is not None:
         text = text.replace("x_m = 18.0\ny_m = 18.0\nradius_m = 1.0", goal)
     if len(robots) == 3:  # a third start, 5 m east of the second
         text = text.replace("robots = 2", "robots = 3").replace("[10.0, 5.0]]", "[10.0, 5.0], [15.0, 5.0]]")
     config = RunConfig.from_text(
-        text, "open.toml", run_id=RUN, policy="none", seed=7, step_deadline_s=DEADLINE_S, faults=faults
+        text, "open.toml", run_id=RUN, policy="none", seed=7, step_deadline_s=deadline_s, faults=faults
     )
     if resend_after_s is not None:
         node_args["resend_after_s"] = resend_after_s
     node = WorldNode(net.bus(), config, wait_for=[keys.alive_recorder(RUN)], **node_args)
     w = World(net, node, robots)
     observer = net.bus()
+    if buses is not None:
+        buses += [node.bus, observer]  # the robots' are theirs
     observer.subscribe(keys.world_event(RUN), lambda _k, p: w.events.append(codec.EVENT.decode(p)))
     observer.subscribe(keys.tick(RUN), lambda _k, p: w.ticks.append((observer.now(), codec.TICK.decode(p))))
     if observer_at is not None:
@@ -394,3 +399,53 @@ def test_feedback_that_goes_out_late_in_the_run_is_repeated_on_time_too() -> Non
     w.run()
     assert [r.feedback_times(2) for r in robots] == [pytest.approx([2.0, 2.5, 3.0, 3.5])] * 2
     assert w.node.resent == 3 + 6  # step 0's feedback to robot 0, then step 2's to both
+
+
+@pytest.mark.timeout(30)  # the mutants this catches spin the step timer at one virtual instant
+def test_a_repeat_interval_longer_than_the_deadline_repeats_no_sooner_during_a_respawn_wait() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    # A 0.4 s deadline, the default 0.5 s repeat (longer); robot 1 is lost by plan at step 1 and a
+    # replacement awaited for 10 s, which holds step 2 open past its deadline; robot 0 does not
+    # answer step 1's feedback (out at 0): it is repeated every 0.5 s, the first at 0.5, not at 0.4.
+    plan = FaultPlan(kills=(KillPlan(1, 1),), respawn=True)
+    silent = FakeRobot(net, 0, silent={2})
+    robots = [silent, FakeRobot(net, 1)]
+    w = world(robots, net, faults=plan, join_timeout_s=10.0, deadline_s=0.4, resend_after_s=None)
+    w.run()
+    assert silent.feedback_times(1)[:3] == pytest.approx([0.0, 0.5, 1.0])
+    assert w.tick_time(2) == 10.0
+
+
+def real_time_world(robots: list[FakeRobot], net: InMemoryNetwork, **args: object) -> tuple[World, list[InMemoryBus]]:
+    buses: list[InMemoryBus] = []
+    return world(robots, net, max_steps=2, buses=buses, **args), buses  # type: ignore[arg-type]
+
+
+def close(w: World, buses: list[InMemoryBus]) -> None:
+    w.node.close()
+    for bus in [*buses, *(r.bus for r in w.robots if r.bus is not None)]:
+        bus.close()
+
+
+def test_on_a_real_time_bus_a_timer_that_fires_late_still_repeats_feedback() -> None:
+    # Real time: a timer runs a little after it is due, never exactly at it (virtual time is exact).
+    net = InMemoryNetwork()
+    w, buses = real_time_world(
+        [FakeRobot(net, 0), FakeRobot(net, 1, silent={2})], net, deadline_s=0.3, resend_after_s=0.05
+    )
+    try:
+        assert w.node.done.wait(10.0)
+        assert w.node.resent >= 1 and w.node.missed == 1  # repeats every 0.05 s, then the 0.3 s deadline
+    finally:
+        close(w, buses)
+
+
+def test_on_a_real_time_bus_a_respawn_wait_ends_though_its_timer_fires_late() -> None:
+    net = InMemoryNetwork()
+    plan = FaultPlan(kills=(KillPlan(1, 1),), respawn=True)
+    w, buses = real_time_world([FakeRobot(net, 0), FakeRobot(net, 1)], net, faults=plan, join_timeout_s=0.3)
+    try:
+        assert w.node.done.wait(10.0)  # no replacement comes: step 2 closes 0.3 s after step 1
+        assert w.node.result is not None and w.node.result.failed is None and w.node.missed == 0
+    finally:
+        close(w, buses)
