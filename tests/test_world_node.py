@@ -236,3 +236,10 @@ def test_no_repeat_goes_to_a_robot_while_the_swarm_still_answers() -> None:
     w.run()
     assert slow.feedback_times(1) == [0.0]
     assert w.node.resent == 0 and w.tick_time(2) == pytest.approx(0.8)
+
+
+@pytest.mark.parametrize("resend_s", [0.0, -0.5, float("nan")])
+def test_a_repeat_interval_that_is_not_positive_is_refused(resend_s: float) -> None:
+    config = RunConfig.from_text(SCENARIO.format(max_steps=2), "open.toml", run_id=RUN, policy="none", seed=7)
+    with pytest.raises(ValueError, match="resend_after_s must be > 0 s"):
+        WorldNode(InMemoryNetwork(virtual_time=True).bus(), config, resend_after_s=resend_s)

@@ -195,7 +195,9 @@ class WorldEngine:
             commands: Robot id to its command for step `self.step + 1`. A live
                 robot without one stays still (`executed` False in its
                 feedback). Commands must already be validated (finite numbers,
-                0 <= distance <= `command_limit_m`); others are ignored.
+                0 <= distance <= `command_limit_m`): the engine does not check
+                them (the world's intake does). A command for another step, or
+                of a robot that is not live, is ignored.
 
         Returns:
             Feedback for every live robot, the tick, and measure events.

@@ -129,6 +129,8 @@ class WorldNode:
         self.expected = frozenset(robots)
         self.step_deadline_s = config.step_deadline_s
         self.join_timeout_s = join_timeout_s
+        if not resend_after_s > 0.0:  # 0 would repeat at once, for ever (the step timer would spin)
+            raise ValueError(f"resend_after_s must be > 0 s, got {resend_after_s!r}")
         self.resend_after_s = resend_after_s
         self.grace_s = grace_s
         self.faults = config.faults
