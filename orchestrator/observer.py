@@ -31,6 +31,7 @@ from typing import Any, Protocol, Self
 from pvfh_swarm import package_version
 from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.config.scenario import Scenario
+from pvfh_swarm.logs import RateLimitedLog
 from pvfh_swarm.orchestrator.log.format import (
     RESULT_METADATA,
     SCENARIO_ATTACHMENT,
@@ -153,6 +154,8 @@ class RunObserver:
         self._answers: dict[int, bytes] = {}
         """Each robot's last payload on its pose key (its answer), as it came."""
         self._awaiting_answers = False
+        self._record_log = RateLimitedLog(_LOG, logging.WARNING, time.monotonic)
+        """Step records not taken whole (a forger's flood costs a few lines an interval, not one a record)."""
 
     def follow(self, follower: Follower | None, on_tick: OnTick | None = None) -> None:
         """Hand ticks and world events to `follower`, and ticks to `on_tick` too (progress)."""
@@ -241,11 +244,12 @@ class RunObserver:
             try:
                 entries, refused = decode_record(payload, self.run)
             except RecordError as exc:
-                _LOG.warning("%s: recorded as it came", exc)
+                self._record_log.log("%s: recorded as it came", exc)
                 self._write(key, payload, time.time_ns())
                 return
             if refused:
-                _LOG.warning("a step record held %d entries on no robot's pose or contact key: left out", refused)
+                what = "a step record held %d entries on no robot's pose or contact key: left out"
+                self._record_log.log(what, refused)
             for entry_key, at_ns, entry in entries:
                 self._take(entry_key, entry, at_ns, keys.parse(entry_key))
             return

@@ -186,3 +186,12 @@ def test_the_observer_writes_a_record_it_cannot_read_as_it_came() -> None:
     observer.on_sample(keys.world_record(RUN), bad)
     assert [(k, p) for k, p, _ in written] == [(keys.world_record(RUN), bad)]
     assert observer.tick is None  # its entry was not taken as a tick
+
+
+def test_a_flood_of_records_it_cannot_take_whole_costs_a_few_log_lines(caplog: pytest.LogCaptureFixture) -> None:
+    observer = RunObserver(RUN, lambda k, p, t: None)
+    forged = msgspec.msgpack.encode([1, [[f"pvfh/{RUN}/robot/abc/pose", 1, b"x"]]])
+    with caplog.at_level("WARNING", logger="pvfh_swarm.orchestrator"):
+        for _ in range(1000):
+            observer.on_sample(keys.world_record(RUN), forged)
+    assert 1 <= len(caplog.records) <= 10
