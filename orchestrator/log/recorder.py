@@ -27,8 +27,9 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Self, cast
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
+from pvfh_swarm.orchestrator.log.fastwriter import FastWriter
 from pvfh_swarm.orchestrator.log.format import RUN_METADATA
 
 MESSAGE_ENCODING = "msgpack"
@@ -125,7 +126,7 @@ class McapRecorder:
         self._failure: OSError | None = None
         self._file = _WriteThroughFile(self._path)
         try:
-            self._writer = Writer(
+            self._writer = FastWriter(
                 cast(IO[bytes], self._file),  # duck-typed: write, tell, flush, close
                 chunk_size=chunk_size,
                 compression=CompressionType.NONE,

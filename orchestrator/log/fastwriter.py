@@ -1,0 +1,101 @@
+"""`mcap`'s Writer with a faster message path: the same bytes, a fifth of the Python per message.
+
+`mcap.writer.Writer.add_message` spends some 25 Python calls on one message: a
+`Message` dataclass, the statistics, the chunk's index entry, then the record
+written field by field (a `struct.pack` per field, a length placeholder sought
+back and patched). A recorder writes two messages per robot and step, so that
+path was most of a log's cost (docs/PERFORMANCE.md). `FastWriter.add_message`
+does the same bookkeeping on the Writer's own state and writes the record with
+one `struct.pack` of its fixed fields (and a chunk's message indexes with one
+per index, not two per message): the file is byte for byte the one the
+stock Writer makes (`tests/test_fastwriter.py` checks it against the stock
+Writer, so an `mcap` release that changes what a message writes fails there).
+
+It relies on the Writer's private state (the statistics, the chunk builder and
+its `BytesIO`), so it is taken only with the `mcap` releases it was checked
+against (`CHECKED_MCAP`) and a chunked Writer; any other takes the stock path,
+slower and the same.
+"""
+
+from __future__ import annotations
+
+import io
+import itertools
+import struct
+from typing import Any
+
+import mcap
+from mcap.data_stream import RecordBuilder
+from mcap.records import MessageIndex
+from mcap.writer import Writer
+
+CHECKED_MCAP = ("1.6.",)
+"""Version prefixes of the `mcap` releases whose Writer internals the fast path was checked against."""
+
+_MESSAGE = struct.Struct("<BQHIQQ")
+"""A Message record's opcode, length and fixed fields: channel id, sequence, log and publish time."""
+_MESSAGE_OPCODE = 0x05
+_MESSAGE_FIXED = 2 + 4 + 8 + 8
+"""Bytes of a Message record's content before its data."""
+_INDEX = struct.Struct("<BQHI")
+"""A Message Index record's opcode, length, channel id and the byte length of its entries."""
+_INDEX_OPCODE = 0x07
+
+
+class _MessageIndex(MessageIndex):
+    """A chunk's index of one channel, written with two `struct.pack` calls instead of two per entry."""
+
+    def write(self, stream: RecordBuilder) -> None:
+        entries = len(self.records) * 16
+        stream.write(_INDEX.pack(_INDEX_OPCODE, 2 + 4 + entries, self.channel_id, entries))
+        stream.write(struct.pack(f"<{2 * len(self.records)}Q", *itertools.chain.from_iterable(self.records)))
+
+
+class FastWriter(Writer):
+    """An `mcap.writer.Writer` whose `add_message` is the stock one's bytes by a shorter path."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        chunk = getattr(self, "_Writer__chunk_builder", None)
+        buffer = getattr(getattr(chunk, "record_writer", None), "_buffer", None)
+        fast = (
+            str(getattr(mcap, "__version__", "")).startswith(CHECKED_MCAP)
+            and hasattr(self, "_Writer__statistics")
+            and hasattr(self, "_Writer__chunk_size")
+            and callable(getattr(self, "_Writer__finalize_chunk", None))
+            and type(buffer) is io.BytesIO
+            and isinstance(getattr(chunk, "message_indices", None), dict)
+        )
+        self.fast = fast
+        """Whether `add_message` takes the short path (False: the stock one)."""
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        """See `mcap.writer.Writer.add_message`: the same record, index entry and statistics."""
+        if not self.fast:
+            super().add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        stats = self._Writer__statistics  # type: ignore[attr-defined]
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        chunk = self._Writer__chunk_builder  # type: ignore[attr-defined]
+        if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+            chunk.message_start_time = log_time
+        if log_time > chunk.message_end_time:
+            chunk.message_end_time = log_time
+        buffer: io.BytesIO = chunk.record_writer._buffer
+        offset = buffer.tell()
+        index = chunk.message_indices.get(channel_id)
+        if index is None:
+            index = chunk.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
+        index.records.append((log_time, offset))
+        chunk.num_messages += 1
+        size = len(data)
+        fixed = _MESSAGE.pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + size, channel_id, sequence, log_time, publish_time)
+        buffer.write(fixed)
+        buffer.write(data)
+        if offset + _MESSAGE.size + size > self._Writer__chunk_size:  # type: ignore[attr-defined]
+            self._Writer__finalize_chunk()  # type: ignore[attr-defined]

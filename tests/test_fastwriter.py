@@ -1,0 +1,80 @@
+"""The recorder's `FastWriter` writes the very bytes `mcap`'s stock Writer writes, by its shorter message path."""
+
+from __future__ import annotations
+
+import io
+import random
+
+import mcap
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from pvfh_swarm.orchestrator.log.fastwriter import CHECKED_MCAP, FastWriter
+
+
+def _write(cls: type[Writer], ops: list[tuple], chunk_size: int) -> bytes:
+    out = io.BytesIO()
+    w = cls(out, chunk_size=chunk_size, compression=CompressionType.NONE)
+    w.start(profile="pvfh", library="test")
+    schema = w.register_schema("s", "jsonschema", b"{}")
+    channels = [w.register_channel(topic=f"t{i}", message_encoding="msgpack", schema_id=0) for i in range(3)]
+    channels.append(w.register_channel(topic="json", message_encoding="json", schema_id=schema))
+    for op in ops:
+        if op[0] == "message":
+            _, ch, log_time, data, publish_time, sequence = op
+            w.add_message(channels[ch], log_time, data, publish_time, sequence)
+        elif op[0] == "metadata":
+            w.add_metadata(op[1], {"k": op[1]})
+        else:
+            w.add_attachment(create_time=op[1], log_time=op[1], name="a", media_type="text/plain", data=b"x" * op[1])
+    w.finish()  # type: ignore[no-untyped-call]
+    return out.getvalue()
+
+
+def _ops(seed: int, n: int) -> list[tuple]:
+    """Messages of every size on four channels, log times that go back, repeat and start at 0; some metadata."""
+    rng = random.Random(seed)
+    ops: list[tuple] = []
+    t = 0
+    for _ in range(n):
+        roll = rng.random()
+        if roll < 0.02:
+            ops.append(("metadata", f"m{len(ops)}"))
+        elif roll < 0.03:
+            ops.append(("attachment", rng.randrange(50)))
+        else:
+            t = max(0, t + rng.choice((-3, 0, 0, 1, 5, 1000)))
+            data = rng.randbytes(rng.choice((0, 1, 100, 131, 3000, 40_000)))
+            ops.append(("message", rng.randrange(4), t, data, t + rng.randrange(2), rng.randrange(3)))
+    return ops
+
+
+@pytest.mark.parametrize(("seed", "chunk_size"), [(1, 32 * 1024), (2, 1024), (3, 1), (4, 1 << 20)])
+def test_the_fast_writer_writes_the_stock_writers_bytes(seed: int, chunk_size: int) -> None:
+    ops = _ops(seed, 600)
+    fast = _write(FastWriter, ops, chunk_size)
+    assert fast == _write(Writer, ops, chunk_size)
+    messages = [(m.channel_id, m.log_time, m.data) for _, _, m in make_reader(io.BytesIO(fast)).iter_messages()]
+    assert len(messages) == sum(op[0] == "message" for op in ops)
+
+
+def test_the_fast_path_is_taken_exactly_with_the_checked_mcap_releases() -> None:
+    """Another release takes the stock path (correct, slower) until the tests above are run against it."""
+    checked = str(mcap.__version__).startswith(CHECKED_MCAP)
+    assert FastWriter(io.BytesIO(), compression=CompressionType.NONE).fast == checked
+
+
+def test_a_writer_without_chunks_takes_the_stock_path_and_writes_its_bytes() -> None:
+    ops = _ops(5, 100)
+    out_fast, out_stock = io.BytesIO(), io.BytesIO()
+    for cls, out in ((FastWriter, out_fast), (Writer, out_stock)):
+        w = cls(out, use_chunking=False, compression=CompressionType.NONE)
+        w.start(profile="p", library="l")
+        ch = w.register_channel(topic="t", message_encoding="msgpack", schema_id=0)
+        for op in ops:
+            if op[0] == "message":
+                w.add_message(ch, op[2], op[3], op[4], op[5])
+        w.finish()  # type: ignore[no-untyped-call]
+    assert out_fast.getvalue() == out_stock.getvalue()
+    assert not FastWriter(io.BytesIO(), use_chunking=False, compression=CompressionType.NONE).fast
