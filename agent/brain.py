@@ -9,9 +9,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
-from msgspec import UNSET
+from msgspec import UNSET, Struct
 
 from pvfh_swarm.agent.policies import PolicyBase, make_policy
 from pvfh_swarm.agent.rng import RandomStream
@@ -20,8 +19,7 @@ from pvfh_swarm.config.scenario import CommsConfig, Scenario
 from pvfh_swarm.protocol.messages import EVENT_NAMES, MAX_STR_CHARS, Answer, Command, Event, Feedback, Pose, Received
 
 
-@dataclass(frozen=True, slots=True)
-class Reply:
+class Reply(Struct, frozen=True):
     """What a robot sends after a step's feedback: its events, then its pose and command as one `Answer`."""
 
     pose: Pose

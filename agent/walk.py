@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+
+import msgspec
 
 from pvfh_swarm.agent.rng import RandomStream
 from pvfh_swarm.config.scenario import WalkConfig
@@ -28,8 +29,7 @@ def wrap_angle(angle_rad: float) -> float:
     return 0.0 if a >= TWO_PI else a
 
 
-@dataclass(frozen=True, slots=True)
-class Move:
+class Move(msgspec.Struct, frozen=True):
     """A policy's decision for one step.
 
     Attributes:
@@ -49,8 +49,7 @@ class Move:
     broadcast: bytes | None = None
 
 
-@dataclass(frozen=True, slots=True)
-class Message:
+class Message(msgspec.Struct, frozen=True):
     """A message from another robot in range, as its policy sees it (`RobotState.inbox`).
 
     Attributes:
@@ -66,8 +65,7 @@ class Message:
     payload: bytes
 
 
-@dataclass(frozen=True, slots=True)
-class RobotState:
+class RobotState(msgspec.Struct, frozen=True):
     """What a robot knows of itself when it decides its next step.
 
     Attributes:

@@ -16,24 +16,27 @@ Pure standard library: robot processes load this too.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import re
 import types
 import typing
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import Any, Literal, TypeVar
 
+import msgspec
+
 T = TypeVar("T")
+
+
+_NOTHING: Any = object()
+"""`Where.error`'s "no value found" (None is a value one can find)."""
 
 
 class ConfigError(ValueError):
     """A config (scenario file, override or policy table) that cannot be used; says where and why."""
 
 
-@dataclass(frozen=True, slots=True)
-class Range:
+class Range(msgspec.Struct, frozen=True):
     """Bounds of a number field, used as `Annotated[float, Range(gt=0.0)]`.
 
     Attributes:
@@ -61,8 +64,7 @@ class Range:
         return "a number " + " and ".join(f"{op} {bound:g}" for op, bound, _ in bounds if bound is not None)
 
 
-@dataclass(slots=True)
-class Where:
+class Where(msgspec.Struct):
     """Where a value came from (source, TOML text, dotted path), for error messages.
 
     Attributes:
@@ -77,9 +79,9 @@ class Where:
 
     source: str
     text: str
-    path: list[str] = field(default_factory=list)
+    path: list[str] = msgspec.field(default_factory=list)
     overrides: tuple[str, ...] = ()
-    labels: Mapping[str, str] = field(default_factory=dict)
+    labels: Mapping[str, str] = msgspec.field(default_factory=dict)
 
     def child(self, key: str | int) -> Where:
         """The location of `key` inside this one."""
@@ -109,7 +111,7 @@ class Where:
                 return found
         return ""
 
-    def error(self, expected: str, got: object = dataclasses.MISSING) -> ConfigError:
+    def error(self, expected: str, got: object = _NOTHING) -> ConfigError:
         """A ConfigError saying what was expected here (and what was found)."""
         item = self.override()
         if item is not None:
@@ -119,7 +121,7 @@ class Where:
             at = f"{self.source}" + (f", line {line}" if line else "")
         label = self.label()
         labelled = f" (obstacle {label!r})" if label and self.path[0] == "obstacles" else ""
-        got_s = "" if got is dataclasses.MISSING else f", got {got!r}"
+        got_s = "" if got is _NOTHING else f", got {got!r}"
         return ConfigError(f"{at}: field '{self.name()}'{labelled}: expected {expected}{got_s}")
 
 
@@ -223,6 +225,8 @@ def config_fields(cls: type[Any]) -> list[tuple[str, bool]]:
     if names is not None:  # a msgspec Struct: its defaults are those of its last fields
         required = len(names) - len(cls.__struct_defaults__)
         return [(name, i >= required) for i, name in enumerate(names)]
+    import dataclasses  # a plugin's Config (the built-in ones are Structs: a robot never imports it)
+
     missing = dataclasses.MISSING
     return [(f.name, f.default is not missing or f.default_factory is not missing) for f in dataclasses.fields(cls)]
 
@@ -230,9 +234,9 @@ def config_fields(cls: type[Any]) -> list[tuple[str, bool]]:
 def replace_config(config: T, **changes: Any) -> T:
     """A copy of config object `config` (a Struct or a dataclass) with `changes`."""
     if hasattr(config, "__struct_fields__"):
-        import msgspec
-
         return msgspec.structs.replace(config, **changes)  # type: ignore[type-var]
+    import dataclasses
+
     return dataclasses.replace(config, **changes)  # type: ignore[type-var]
 
 

@@ -20,7 +20,6 @@ only when it is named.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import typing
 from collections.abc import Iterable, Mapping, Sequence
@@ -274,6 +273,8 @@ def _plugin_config(cls: type[Any], name: str, package: str) -> type[Any]:
     config = getattr(cls, "Config", None)
     if config is None:
         return NoConfig
+    import dataclasses  # only for a plugin's Config: a robot of the built-in policies never imports it
+
     params = getattr(config, "__dataclass_params__", None)  # what @dataclass(frozen=...) was given
     if not (isinstance(config, type) and dataclasses.is_dataclass(config)) or params is None or not params.frozen:
         raise PluginError(name, package, f"its Config must be a frozen dataclass, got {config!r}")

@@ -26,8 +26,9 @@ from __future__ import annotations
 
 import functools
 import re
-from dataclasses import dataclass
 from enum import Enum
+
+import msgspec
 
 ROOT = "pvfh"
 MAX_RUN_ID_CHARS = 64
@@ -206,8 +207,7 @@ class Kind(Enum):
     ALIVE = "alive"
 
 
-@dataclass(frozen=True, slots=True)
-class Parsed:
+class Parsed(msgspec.Struct, frozen=True):
     """A run's concrete key, taken apart."""
 
     run: str

@@ -13,8 +13,12 @@ import textwrap
 
 import pytest
 
-HEAVY = ("numpy", "typer", "click", "rich", "matplotlib", "mcap")
-"""What no robot process may load: not needed to decide a step, and tens of ms and MB each."""
+HEAVY = ("numpy", "typer", "click", "rich", "matplotlib", "mcap", "dataclasses")
+"""What no robot process may load: not needed to decide a step, and milliseconds to tens of ms and MB each.
+
+`dataclasses`: ~1.5 ms for the module and ~0.5 ms for each class it makes (its methods are compiled
+at import, one `exec` each); the robot's own classes are msgspec Structs, made in C.
+"""
 
 PROBE = textwrap.dedent(
     """

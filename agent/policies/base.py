@@ -9,16 +9,16 @@ typed, frozen config whose defaults are docs/MODEL.md's.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import ClassVar, Protocol
+
+import msgspec
 
 from pvfh_swarm.agent.rng import RandomStream
 from pvfh_swarm.agent.walk import MetropolisWalk, Move, RobotState, wrap_angle
 from pvfh_swarm.protocol.messages import Contact
 
 
-@dataclass(frozen=True, slots=True)
-class PolicyEvent:
+class PolicyEvent(msgspec.Struct, frozen=True):
     """Something a policy wants logged (e.g. p-VFH's histogram reset)."""
 
     name: str
