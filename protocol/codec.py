@@ -32,6 +32,7 @@ from collections.abc import Callable
 from typing import Any, Final, Generic, TypeVar
 
 import msgspec
+from msgspec import UNSET
 
 from pvfh_swarm.protocol.messages import (
     EVENT_NAME_PATTERN,
@@ -166,13 +167,14 @@ class TypedDecoder(Generic[M]):
         cls: The message class decoded.
     """
 
-    __slots__ = ("_count", "_decode", "_header", "cls")
+    __slots__ = ("_count", "_decode", "_header", "_optional", "cls")
 
     def __init__(self, cls: type[M]) -> None:
         self.cls: type[M] = cls
         self._decode: Callable[[bytes], M] = msgspec.msgpack.Decoder(cls).decode
         self._count = _field_count(cls)
         self._header = 0x80 | self._count  # the fixmap byte `encode` writes (< 16 keys; else `_map_len` decides)
+        self._optional: str | None = cls.OPTIONAL[0] if cls.OPTIONAL else None
 
     def decode(self, payload: Payload) -> M:
         """The message in `payload`.
@@ -190,7 +192,9 @@ class TypedDecoder(Generic[M]):
             msg = self._decode(data)
         except (msgspec.MsgspecError, RecursionError) as exc:
             raise DecodeError(_explain(exc, data, self.cls)) from None
-        if data[0] != self._header and not _counted(data, msg, self._count):
+        optional = self._optional
+        header = self._header if optional is None or getattr(msg, optional) is not UNSET else self._header - 1
+        if data[0] != header and not _counted(data, msg, self._count):
             raise DecodeError(_miscounted(data, self.cls))
         return msg
 
@@ -243,15 +247,19 @@ def decode(payload: Payload) -> Message:
     except (msgspec.MsgspecError, RecursionError) as exc:
         raise DecodeError(_explain(exc, data, None)) from None
     cls = type(msg)
-    if data[0] != _HEADERS[cls] and not _counted(data, msg, _field_count(cls)):
+    header = _HEADERS[cls] - (bool(cls.OPTIONAL) and getattr(msg, cls.OPTIONAL[0]) is UNSET)
+    if data[0] != header and not _counted(data, msg, _field_count(cls)):
         raise DecodeError(_miscounted(data, cls))
     return msg
 
 
 def _counted(data: bytes, msg: Message, count: int) -> bool:
-    """Whether the map in `data` has `count` keys, or one fewer with `msg`'s optional field unset."""
-    n = _map_len(data)
-    return n == count or (n == count - 1 and bool(msg.OPTIONAL) and getattr(msg, msg.OPTIONAL[0]) is msgspec.UNSET)
+    """Whether the map in `data` has `count` keys, or, with `msg`'s optional field unset, one fewer.
+
+    Exactly one fewer: `count` keys with the optional field unset hold a repeated key in its place.
+    """
+    unset = bool(msg.OPTIONAL) and getattr(msg, msg.OPTIONAL[0]) is UNSET
+    return _map_len(data) == count - unset
 
 
 # --------------------------------------------------------------------------- error messages

@@ -496,6 +496,21 @@ def test_rejects_repeated_fields() -> None:
     rejects(raw_map(*without_y, ("x", 2.0)), "pose: field 'x' appears twice")
 
 
+@pytest.mark.parametrize("repeated", ["x", "k", "v", "step"])
+def test_a_key_repeated_in_place_of_the_absent_optional_field_is_refused(repeated: str) -> None:
+    """A feedback without `inbox` has one key fewer than its fields: a map of all of them repeats one."""
+    feedback = list(wire(samples()[FEEDBACK]).items())
+    assert "inbox" not in dict(feedback)
+    again = (repeated, dict(feedback)[repeated])
+    for data in (raw_map(*feedback, again), raw_map(again, *feedback)):
+        rejects(data, f"feedback: field {repeated!r} appears twice")
+        with pytest.raises(DecodeError, match=f"field '{repeated}' appears twice"):
+            codec.FEEDBACK.decode(data)
+    answer = [(key, value) for key, value in wire(samples()[ANSWER]).items() if key != "broadcast"]
+    with pytest.raises(DecodeError, match="field 'x' appears twice"):
+        codec.ANSWER.decode(raw_map(*answer, ("x", 9.0)))
+
+
 def test_what_the_map_length_check_does_not_see() -> None:
     # Documented in docs/PROTOCOL.md: a repeated key is caught by the length of the top-level map
     # only. Inside the nested contact, msgspec (like msgpack-python's dict) keeps the last value;
