@@ -9,6 +9,10 @@ with PYTHONDONTWRITEBYTECODE unset), so what is timed is loading, not compiling.
   `python -X importtime -c "import pvfh_swarm.agent.cli"`, median of `--runs`
   fresh interpreters (interpreter start and `site` not included; zenoh is
   imported later, once the flags are good: `zenoh_import_ms` on its own).
+- `zenoh_msgspec_import_ms`: `import zenoh, msgspec` alone (the two
+  cumulatives), in fresh interpreters alternating with the entry module's;
+  `agent_import_ratio`: the pairwise median of entry module / that, the
+  figure issue 19 sets (<= 2).
 - `agent_import_ms_without_numpy`: the same minus numpy's cumulative share in
   each run, while the wire codec still imports numpy (an estimate: modules that
   numpy happened to import first, and that others need too, are subtracted).
@@ -23,7 +27,8 @@ with PYTHONDONTWRITEBYTECODE unset), so what is timed is loading, not compiling.
   started one at a time, so this is a lone agent's start, not contention.
 
 Prints `name: value unit` lines, or one JSON object with --json (notes on
-stderr). Targets (issue 9): agent_import_ms <= 60, rss_mb_per_agent <= 32.
+stderr). Targets: agent_import_ms <= 60, rss_mb_per_agent <= 32 (issue 9),
+agent_import_ratio <= 2 (issue 19).
 """
 
 from __future__ import annotations
@@ -41,7 +46,7 @@ from pathlib import Path
 HEAVY = ("numpy", "typer", "click", "rich", "matplotlib", "mcap", "msgpack")
 """Reported if the entry module loads them (msgpack too: the msgspec codec will not need it)."""
 
-TARGETS = {"agent_import_ms": 60.0, "rss_mb_per_agent": 32.0}
+TARGETS = {"agent_import_ms": 60.0, "rss_mb_per_agent": 32.0, "agent_import_ratio": 2.0}
 
 
 def bytecode_env() -> dict[str, str]:
@@ -193,12 +198,13 @@ def main(argv: list[str] | None = None) -> int:
     heavy = heavy_modules_loaded(env)
     note(f"heavy modules loaded by `import pvfh_swarm.agent.cli`: {', '.join(heavy) or 'none'}")
 
-    entry, without_numpy, numpy_ms = [], [], []
+    entry, without_numpy, numpy_ms, bare = [], [], [], []
     for _ in range(args.runs):
         t = importtime_ms("import pvfh_swarm.agent.cli", ("pvfh_swarm.agent.cli", "numpy"), env)
         entry.append(t["pvfh_swarm.agent.cli"])
         numpy_ms.append(t.get("numpy", 0.0))
         without_numpy.append(entry[-1] - numpy_ms[-1])
+        bare.append(sum(importtime_ms("import zenoh, msgspec", ("zenoh", "msgspec"), env).values()))
     zenoh_ms = [importtime_ms("import zenoh", ("zenoh",), env)["zenoh"] for _ in range(args.runs)]
     agents = joined_agents(args.agents, args.policy, env)
 
@@ -207,6 +213,8 @@ def main(argv: list[str] | None = None) -> int:
         "agent_import_ms_without_numpy": statistics.median(without_numpy),
         "numpy_import_ms": statistics.median(numpy_ms),
         "zenoh_import_ms": statistics.median(zenoh_ms),
+        "zenoh_msgspec_import_ms": statistics.median(bare),
+        "agent_import_ratio": statistics.median(e / b for e, b in zip(entry, bare, strict=True)),
         "rss_mb_per_agent": statistics.median(a["rss"] for a in agents),
         "pss_mb_per_agent": statistics.median(a["pss"] for a in agents),
         "agent_cpu_ms_to_joined": statistics.median(a["cpu_ms"] for a in agents),
@@ -220,7 +228,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(out))
     else:
         for key, value in out.items():
-            print(f"{key}: {value:.1f} {'MB' if key.endswith('_mb_per_agent') else 'ms'}")
+            unit = "MB" if key.endswith("_mb_per_agent") else "" if key.endswith("_ratio") else "ms"
+            print(f"{key}: {value:.2f} {unit}".rstrip())
     return 0
 
 
