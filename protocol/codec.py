@@ -55,6 +55,7 @@ from pvfh_swarm.protocol.messages import (
     RunResult,
     Tick,
 )
+from pvfh_swarm.protocol.wire import map_len, top_level_keys
 
 VERSION_KEY: Final = "v"
 KIND_KEY: Final = "k"
@@ -167,14 +168,13 @@ class TypedDecoder(Generic[M]):
         cls: The message class decoded.
     """
 
-    __slots__ = ("_count", "_decode", "_header", "_optional", "cls")
+    __slots__ = ("_count", "_decode", "_header", "cls")
 
     def __init__(self, cls: type[M]) -> None:
         self.cls: type[M] = cls
         self._decode: Callable[[bytes], M] = msgspec.msgpack.Decoder(cls).decode
         self._count = _field_count(cls)
         self._header = 0x80 | self._count  # the fixmap byte `encode` writes (< 16 keys; else `_map_len` decides)
-        self._optional: str | None = cls.OPTIONAL[0] if cls.OPTIONAL else None
 
     def decode(self, payload: Payload) -> M:
         """The message in `payload`.
@@ -192,9 +192,7 @@ class TypedDecoder(Generic[M]):
             msg = self._decode(data)
         except (msgspec.MsgspecError, RecursionError) as exc:
             raise DecodeError(_explain(exc, data, self.cls)) from None
-        optional = self._optional
-        header = self._header if optional is None or getattr(msg, optional) is not UNSET else self._header - 1
-        if data[0] != header and not _counted(data, msg, self._count):
+        if data[0] != self._header - _unset(msg) and not _counted(data, msg, self._count):
             raise DecodeError(_miscounted(data, self.cls))
         return msg
 
@@ -247,19 +245,19 @@ def decode(payload: Payload) -> Message:
     except (msgspec.MsgspecError, RecursionError) as exc:
         raise DecodeError(_explain(exc, data, None)) from None
     cls = type(msg)
-    header = _HEADERS[cls] - (bool(cls.OPTIONAL) and getattr(msg, cls.OPTIONAL[0]) is UNSET)
-    if data[0] != header and not _counted(data, msg, _field_count(cls)):
+    if data[0] != _HEADERS[cls] - _unset(msg) and not _counted(data, msg, _field_count(cls)):
         raise DecodeError(_miscounted(data, cls))
     return msg
 
 
-def _counted(data: bytes, msg: Message, count: int) -> bool:
-    """Whether the map in `data` has `count` keys, or, with `msg`'s optional field unset, one fewer.
+def _unset(msg: Message) -> int:
+    """1 if `msg`'s optional field is unset (absent from its map: one key fewer), else 0."""
+    return int(bool(msg.OPTIONAL) and getattr(msg, msg.OPTIONAL[0]) is UNSET)
 
-    Exactly one fewer: `count` keys with the optional field unset hold a repeated key in its place.
-    """
-    unset = bool(msg.OPTIONAL) and getattr(msg, msg.OPTIONAL[0]) is UNSET
-    return _map_len(data) == count - unset
+
+def _counted(data: bytes, msg: Message, count: int) -> bool:
+    """Whether the map in `data` has `count` keys less `_unset(msg)` (any more: a key repeated in its place)."""
+    return map_len(data) == count - _unset(msg)
 
 
 # --------------------------------------------------------------------------- error messages
@@ -348,7 +346,7 @@ def _explain(exc: Exception, data: bytes, expected: type[Message] | None) -> str
 def _miscounted(data: bytes, cls: type[Message]) -> str:
     """Why the map in `data` does not hold each of `cls`'s keys exactly once."""
     try:
-        keys = _top_level_keys(data)
+        keys = top_level_keys(data)
     except (IndexError, KeyError, ValueError, msgspec.MsgspecError):
         return f"{cls.KIND}: the map does not hold each field exactly once"
     seen: set[Any] = set()
@@ -367,74 +365,6 @@ def _miscounted(data: bytes, cls: type[Message]) -> str:
     if missing == [KIND_KEY]:
         return f"{cls.KIND}: missing kind {KIND_KEY!r}"
     return f"{cls.KIND}: missing field(s) {', '.join(map(repr, missing))}"
-
-
-# msgspec has parsed the whole payload before these run, so it is well-formed msgpack.
-_SIZED: Final[dict[int, tuple[int, int]]] = {
-    # type byte: (bytes of the length that follows, bytes after the length before the data)
-    0xC4: (1, 0), 0xC5: (2, 0), 0xC6: (4, 0),  # bin 8/16/32
-    0xC7: (1, 1), 0xC8: (2, 1), 0xC9: (4, 1),  # ext 8/16/32 (one type byte)
-    0xD9: (1, 0), 0xDA: (2, 0), 0xDB: (4, 0),  # str 8/16/32
-}  # fmt: skip
-_FIXED: Final[dict[int, int]] = {
-    0xC0: 1, 0xC2: 1, 0xC3: 1,  # nil, false, true
-    0xCA: 5, 0xCB: 9,  # float 32/64
-    0xCC: 2, 0xCD: 3, 0xCE: 5, 0xCF: 9, 0xD0: 2, 0xD1: 3, 0xD2: 5, 0xD3: 9,  # (u)int 8..64
-    0xD4: 3, 0xD5: 4, 0xD6: 6, 0xD7: 10, 0xD8: 18,  # fixext 1..16
-}  # fmt: skip
-_CONTAINERS: Final[dict[int, tuple[int, int]]] = {
-    # type byte: (bytes of the item count, objects per item)
-    0xDC: (2, 1), 0xDD: (4, 1), 0xDE: (2, 2), 0xDF: (4, 2),  # array 16/32, map 16/32
-}  # fmt: skip
-
-
-def _map_len(data: bytes) -> int:
-    """The pair count in the header of the msgpack map `data`."""
-    first = data[0]
-    if 0x80 <= first <= 0x8F:
-        return first & 0x0F
-    width = 2 if first == 0xDE else 4
-    return int.from_bytes(data[1 : 1 + width], "big")
-
-
-def _skip(data: bytes, pos: int) -> int:
-    """The offset just past the msgpack object that starts at `pos` (iterative: no recursion)."""
-    pending = 1
-    while pending:
-        pending -= 1
-        first = data[pos]
-        if first <= 0x7F or first >= 0xE0:  # positive / negative fixint
-            pos += 1
-        elif first <= 0x8F:  # fixmap
-            pending += 2 * (first & 0x0F)
-            pos += 1
-        elif first <= 0x9F:  # fixarray
-            pending += first & 0x0F
-            pos += 1
-        elif first <= 0xBF:  # fixstr
-            pos += 1 + (first & 0x1F)
-        elif first in _FIXED:
-            pos += _FIXED[first]
-        elif first in _SIZED:
-            width, extra = _SIZED[first]
-            pos += 1 + width + extra + int.from_bytes(data[pos + 1 : pos + 1 + width], "big")
-        else:
-            width, per_item = _CONTAINERS[first]  # KeyError: 0xC1, never valid
-            pending += per_item * int.from_bytes(data[pos + 1 : pos + 1 + width], "big")
-            pos += 1 + width
-    return pos
-
-
-def _top_level_keys(data: bytes) -> list[Any]:
-    """The keys of the msgpack map `data`, in order, repeats kept."""
-    first = data[0]
-    pos = 1 if first <= 0x8F else 3 if first == 0xDE else 5
-    keys = []
-    for _ in range(_map_len(data)):
-        end = _skip(data, pos)
-        keys.append(_UNTYPED.decode(data[pos:end]))
-        pos = _skip(data, end)
-    return keys
 
 
 __all__ = [
