@@ -168,6 +168,52 @@ def test_grid_rule_for_fields_that_are_not_a_multiple_of_the_cell() -> None:
         grid(field=FieldConfig(width_m=0.4, height_m=2.0))
 
 
+def test_a_field_one_cell_wide_or_high_is_a_grid_and_its_last_open_cell_can_be_covered() -> None:
+    """One whole cell along a side is a grid (only none is refused), and one open cell is covered like many."""
+    for width, height, shape in ((1.0, 1.0, (1, 1)), (2.0, 0.5, (4, 1)), (0.5, 2.0, (1, 4))):
+        g = grid(field=FieldConfig(width_m=width, height_m=height), coverage=CoverageConfig(cell_m=width / shape[0]))
+        assert (g.nx, g.ny) == shape and g.free_count == shape[0] * shape[1]
+    g = grid(field=FieldConfig(width_m=1.0, height_m=1.0), coverage=CoverageConfig(cell_m=1.0, radius_m=0.5))
+    mark(g, (0.5, 0.5, 0.5, 0.5))  # the one cell's centre: the window holds one open cell
+    assert cells(g) == {(0, 0)} and g.ratio == 1.0
+    g = grid(coverage=CoverageConfig(cell_m=0.5, radius_m=0.3))
+    mark(g, *((0.25, y, 1.75, y) for y in (0.25, 0.75, 1.25)), (0.25, 1.75, 1.25, 1.75))
+    assert g.covered_count == 15  # all but (3, 3): 0.5 m beyond the last segment's end, 0.5 m above row 2's
+    mark(g, (1.75, 1.75, 1.75, 1.75))
+    assert g.covered_count == 16 and g.ratio == 1.0
+
+
+def test_a_window_that_needs_its_spare_cell_for_rounding_still_holds_the_cell_at_the_radius() -> None:
+    """Found by a search against the brute force: 0.3 m cells, r = 0.3 m, a 4.2 m segment ending at (5.25, 2.55).
+
+    The cell centred at (5.55, 2.55) is 0.3 m from the end (up to rounding, on the radius), the last cell of
+    the segment's box window only by the window's cell to spare for rounding in where it starts.
+    """
+    g = grid(field=FieldConfig(width_m=8.0, height_m=8.0), coverage=CoverageConfig(cell_m=0.3, radius_m=0.3))
+    segment = (5.25 - 14 * 0.3, 2.55, 5.25, 2.55)
+    mark(g, segment)
+    expected = brute_force_numpy(g, [segment])
+    assert expected[8, 18]  # row 8, column 18: centre (5.55, 2.55)
+    assert np.array_equal(g.covered, expected)
+
+
+def test_a_band_window_that_needs_its_spare_cell_for_rounding_still_holds_the_cell_at_the_radius() -> None:
+    """Found by a search against the brute force: 0.3 m cells, r = 0.3 / sqrt(2), a 45 degree segment.
+
+    Seven robots on one line make a call of over 4096 window cells, so each window is the band along the
+    segment, r sqrt(2) (here one cell) either side of its line. The cell centred at (3.45, 7.35) is r from
+    the line, on the band's edge: in the band only by its cell to spare for rounding.
+    """
+    g = grid(
+        field=FieldConfig(width_m=8.0, height_m=8.0), coverage=CoverageConfig(cell_m=0.3, radius_m=0.3 / math.sqrt(2.0))
+    )
+    segment = (-0.75, 11.5 * 0.3, 5.55, 9.75)
+    mark(g, *[segment] * 7)
+    expected = brute_force_numpy(g, [segment])
+    assert expected[24, 11]  # row 24, column 11: centre (3.45, 7.35)
+    assert np.array_equal(g.covered, expected)
+
+
 def test_sim2_grid() -> None:
     g = CoverageGrid(SIM2.field, SIM2.coverage, SIM2.obstacles)
     assert (g.nx, g.ny) == (80, 80)

@@ -1,0 +1,51 @@
+"""The edges of `world.geometry` that mutation testing found unguarded, each against a hand value.
+
+Two bounds the property tests over the 20 m maps never reach: the edge of the
+band within which a robot counts as touching a surface (a strict bound), and a
+hit so far along its path that the tie allowance of 1e-12 m is below one ulp.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from test_geometry import FIELD, MARGIN, cast_one, close
+
+from pvfh_swarm.config.scenario import FieldConfig
+from pvfh_swarm.world.geometry import Geometry
+
+
+def test_a_robot_at_the_edge_of_a_walls_touching_band_is_not_touching_it() -> None:
+    """The west wall's touching test is near - |e| x > 0 (world/surfaces.py), strictly.
+
+    near = 1e-9 |e| (the tolerance) + 64 eps |e| (|a| + width + height) (the rounding
+    slack), |e| = 20 m, a = (0, 0): at x = near / |e| the test is exactly 0, so a
+    robot there heading north along the wall slides along it; one ulp nearer it
+    touches the wall and, heading along it, stays.
+    """
+    width, height = FIELD.width_m, FIELD.height_m
+    edge = height
+    near = 1e-9 * edge + 64.0 * np.finfo(np.float64).eps * edge * (0.0 + width + height)
+    bound = near / edge
+    geo = Geometry(FIELD, ())
+    r = cast_one(geo, bound, 5.0, math.pi / 2, 5.0)
+    assert not r.hit and close(r.end, (bound, 10.0))
+    nearer = float(np.nextafter(bound, 0.0))
+    r = cast_one(geo, nearer, 5.0, math.pi / 2, 5.0)
+    assert r.hit and r.end == (nearer, 5.0) and r.d_star == 0.0 and close(r.normal, (1.0, 0.0))
+
+
+def test_a_wall_met_kilometres_away_is_reported_whichever_way_the_contacts_are_worked_out() -> None:
+    """A 20 km field: the east wall 19 990 m on, where s_min + 1e-12 rounds to s_min (ulp 3.6e-12)."""
+    field = FieldConfig(width_m=20_000.0, height_m=20.0)
+    for few_hits in (0, 4):  # the numpy contacts and the plain-Python ones
+        geo = Geometry(field, ())
+        geo._few_hits = few_hits
+        moves = geo.move(np.array([10.0]), np.array([10.0]), np.array([0.0]), np.array([30_000.0]))
+        assert moves.hits == [0]
+        hit_x, hit_y, d_star, normal_x, normal_y = moves.contacts[0]
+        assert (hit_x, hit_y, d_star, normal_x, normal_y) == (20_000.0, 10.0, MARGIN, -1.0, 0.0)
+        assert moves.end_m[:, 0].tolist() == [20_000.0 - MARGIN, 10.0]
+    r = cast_one(Geometry(field, ()), 10.0, 10.0, 0.0, 30_000.0)
+    assert r.hit and r.at == (20_000.0, 10.0) and r.normal == (-1.0, 0.0) and r.d_star == MARGIN
