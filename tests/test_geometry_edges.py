@@ -10,9 +10,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from test_geometry import FIELD, MARGIN, cast_one, close
+from test_geometry import FIELD, MARGIN, SQUARE, cast_one, close
 
-from pvfh_swarm.config.scenario import FieldConfig
+from pvfh_swarm.config.scenario import FieldConfig, Polygon
 from pvfh_swarm.world.geometry import Geometry
 
 
@@ -49,3 +49,28 @@ def test_a_wall_met_kilometres_away_is_reported_whichever_way_the_contacts_are_w
         assert moves.end_m[:, 0].tolist() == [20_000.0 - MARGIN, 10.0]
     r = cast_one(Geometry(field, ()), 10.0, 10.0, 0.0, 30_000.0)
     assert r.hit and r.at == (20_000.0, 10.0) and r.normal == (-1.0, 0.0) and r.d_star == MARGIN
+
+
+def test_a_surface_met_just_behind_the_start_is_met_at_the_start_not_before_it() -> None:
+    """A robot a hair outside the square's corner (4, 4), heading 45 degrees into the square.
+
+    It is 1.2e-9 m left of the left face (beyond that face's touching band, 1.0007e-9 m) and
+    1e-10 m above the bottom face's line, within the tolerance behind it: the bottom face
+    counts as met, at s = 0 (the path length is never negative), so the robot stays, d* = 0
+    and the hit point is its start; and with distance 0 it neither moves nor hits.
+    """
+    geo = Geometry(FIELD, (SQUARE,))
+    start = (4.0 - 1.2e-9, 4.0 + 1e-10)
+    assert geo.is_free(*start)
+    r = cast_one(geo, *start, math.pi / 4, 1.0)
+    assert r.hit and r.end == start and r.at == start and r.d_star == 0.0
+    assert close(r.normal, (0.0, -1.0))
+    r = cast_one(geo, *start, math.pi / 4, 0.0)
+    assert not r.hit and r.end == start
+
+
+def test_is_free_refuses_a_point_beyond_any_wall() -> None:
+    geo = Geometry(FIELD, (Polygon(((1.0, 1.0), (2.0, 1.0), (2.0, 2.0))),))
+    assert geo.is_free(10.0, 10.0)
+    for x, y in ((25.0, 10.0), (10.0, 25.0), (-5.0, 10.0), (10.0, -5.0), (20.0, 10.0), (10.0, 20.0)):
+        assert not geo.is_free(x, y), (x, y)
