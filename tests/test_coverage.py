@@ -130,6 +130,13 @@ def test_obstacle_cells_are_not_free_and_never_count() -> None:
     assert not (g.covered & ~g.free).any()
 
 
+def test_a_grid_with_no_free_cell_has_a_ratio_of_0() -> None:
+    g = grid(obstacles=(Circle(1.0, 1.0, 5.0),))  # every centre strictly inside
+    assert g.free_count == 0 and g.covered_count == 0 and g.ratio == 0.0
+    mark(g, (0.0, 0.0, 2.0, 2.0))
+    assert g.covered_count == 0 and g.ratio == 0.0
+
+
 def test_circle_obstacle_blocks_the_centres_strictly_inside() -> None:
     g = grid(obstacles=(Circle(1.0, 1.0, 0.36),))  # the four centres around (1, 1) are 0.354 away
     assert g.free_count == 12

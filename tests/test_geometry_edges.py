@@ -74,3 +74,36 @@ def test_is_free_refuses_a_point_beyond_any_wall() -> None:
     assert geo.is_free(10.0, 10.0)
     for x, y in ((25.0, 10.0), (10.0, 25.0), (-5.0, 10.0), (10.0, -5.0), (20.0, 10.0), (10.0, 20.0)):
         assert not geo.is_free(x, y), (x, y)
+
+
+def test_an_edge_exactly_at_the_parallel_bound_is_skipped_and_its_neighbour_reports_the_vertex() -> None:
+    """A path through the square's corner (4, 4) at 2.5e-10 rad: |e| sin = 2 x 2.5e-10 = PARALLEL_M exactly.
+
+    world/surfaces.py skips an edge when |e| sin(angle to the path) is at most PARALLEL_M, so the
+    bottom face is skipped and the left face, met at the same point, reports the vertex with its
+    normal (-1, 0). The start puts both faces' path lengths on the same double (1.0000000827 m), so
+    a bottom face let in would win the tie as the earlier edge and report (0, -1).
+    """
+    heading = 2.5e-10
+    assert math.sin(heading) == heading and math.cos(heading) == 1.0
+    start = (2.999999917259629, 4.0 - 2.5e-10)
+    r = cast_one(Geometry(FIELD, (SQUARE,)), *start, heading, 5.0)
+    assert r.hit and close(r.at, (4.0, 4.0)) and r.normal == (-1.0, 0.0)
+    assert close(r.end, (4.0 - MARGIN, 4.0))
+
+
+def test_a_face_met_within_the_tie_of_one_touched_at_the_start_shares_the_tie() -> None:
+    """A robot a hair outside the square's corner (4, 4): the left face touched, the bottom face met 6e-16 m on.
+
+    1.0007e-9 m left of the left face it is within that face's touching band (1e-9 m plus its
+    rounding slack, 7.1e-13) but beyond the bottom face's end by more than that face's band (its
+    slack is 6.8e-13), so the bottom face is not touched; one ulp below its line and heading 45
+    degrees into the square, it meets it 6.3e-16 m on. Both are met at the start (within 1e-12 m),
+    so the tie goes to the first surface in order, the bottom face: its normal (0, -1).
+    """
+    geo = Geometry(FIELD, (SQUARE,))
+    start = (3.9999999989993, float(np.nextafter(4.0, 0.0)))
+    assert geo.is_free(*start)
+    r = cast_one(geo, *start, math.pi / 4, 1.0)
+    assert r.hit and r.end == start and r.d_star == 0.0
+    assert r.normal == (0.0, -1.0)
