@@ -190,6 +190,46 @@ def test_a_field_one_cell_wide_or_high_is_a_grid_and_its_last_open_cell_can_be_c
     assert g.covered_count == 16 and g.ratio == 1.0
 
 
+def test_segments_far_outside_the_field_cover_nothing() -> None:
+    g = grid()  # 2 m x 2 m
+    mark(g, (100.0, 100.0, 100.0, 103.0), (-50.0, 1.0, -50.0, 1.0), (1.0, 40.0, 4.0, 44.0), (30.0, -30.0, 31.0, -30.0))
+    assert g.covered_count == 0
+    mark(g, (-100.0, 1.0, 100.0, 1.0))  # across it: each row within 0.5 m of y = 1
+    assert cells(g) == {(i, j) for i in range(4) for j in (1, 2)}
+
+
+def test_a_band_window_holds_the_cells_at_its_lower_edge() -> None:
+    """A 45 degree segment through cell corners, r = sqrt(0.125) = 0.5 sqrt(0.5) on 0.5 m cells.
+
+    The cells beside the diagonal are r from it (up to rounding, covered: 40 cells, not the 12
+    on it), the ones below it on the lower edge of each column's band, r sqrt(2) = 0.5 m below
+    the line. Twenty robots on the line make a call of over 4096 window cells: band windows.
+    """
+    g = grid(
+        field=FieldConfig(width_m=8.0, height_m=8.0), coverage=CoverageConfig(cell_m=0.5, radius_m=math.sqrt(0.125))
+    )
+    segment = (1.0, 1.0, 7.0, 7.0)
+    mark(g, *[segment] * 20)
+    expected = brute_force_numpy(g, [segment])
+    assert int(expected.sum()) == 40 and expected[2, 3] and expected[3, 2]
+    assert np.array_equal(g.covered, expected)
+
+
+def test_a_radius_large_against_the_field() -> None:
+    """Radii of 5 and 10 m on a 20 m field of 0.25 m cells: band windows as wide as the grid.
+
+    A 45 degree segment's band is r sqrt(2) = 7.07 m either side of its line (cells 5 m
+    from it are that far across); a horizontal one with r = 10 m covers every row from
+    y = 0.125 to 19.875 at the columns of its extent, a window of the whole grid's height.
+    """
+    field = FieldConfig(width_m=20.0, height_m=20.0)
+    for radius, segment in ((5.0, (5.0, 5.0, 15.0, 15.0)), (10.0, (5.0, 10.0, 15.0, 10.0))):
+        g = grid(field=field, coverage=CoverageConfig(cell_m=0.25, radius_m=radius))
+        mark(g, segment)
+        assert np.array_equal(g.covered, brute_force_numpy(g, [segment]))
+    assert g.covered[:, 20:60].all() and g.covered[79, 40]
+
+
 def test_a_window_that_needs_its_spare_cell_for_rounding_still_holds_the_cell_at_the_radius() -> None:
     """Found by a search against the brute force: 0.3 m cells, r = 0.3 m, a 4.2 m segment ending at (5.25, 2.55).
 

@@ -72,7 +72,7 @@ def test_a_surface_met_just_behind_the_start_is_met_at_the_start_not_before_it()
 def test_is_free_refuses_a_point_beyond_any_wall() -> None:
     geo = Geometry(FIELD, (Polygon(((1.0, 1.0), (2.0, 1.0), (2.0, 2.0))),))
     assert geo.is_free(10.0, 10.0)
-    for x, y in ((25.0, 10.0), (10.0, 25.0), (-5.0, 10.0), (10.0, -5.0), (20.0, 10.0), (10.0, 20.0)):
+    for x, y in ((25.0, 10.0), (10.0, 25.0), (-5.0, 10.0), (10.0, -5.0), (20.0, 10.0), (10.0, 20.0), (10.0, 0.0)):
         assert not geo.is_free(x, y), (x, y)
 
 
@@ -107,3 +107,14 @@ def test_a_face_met_within_the_tie_of_one_touched_at_the_start_shares_the_tie() 
     r = cast_one(geo, *start, math.pi / 4, 1.0)
     assert r.hit and r.end == start and r.d_star == 0.0
     assert r.normal == (0.0, -1.0)
+
+
+def test_batches_of_any_size_in_turn_each_get_their_own_answer() -> None:
+    """One robot, then nine (as many as there are features), then two: each robot east to the wall at x = 20."""
+    geo = Geometry(FIELD, ())
+    for n in (1, 9, 2, 9):
+        ys = np.arange(1.0, n + 1.0)
+        c = geo.cast(np.full(n, 1.0), ys, np.zeros(n), np.full(n, 30.0))
+        assert c.hit.tolist() == [True] * n
+        assert c.end_x_m.tolist() == [20.0 - MARGIN] * n and c.end_y_m.tolist() == ys.tolist()
+        assert c.hit_x_m.tolist() == [20.0] * n and c.normal_x.tolist() == [-1.0] * n
