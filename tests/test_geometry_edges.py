@@ -7,12 +7,14 @@ hit so far along its path that the tie allowance of 1e-12 m is below one ulp.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
+import pytest
 from test_geometry import FIELD, MARGIN, SQUARE, cast_one, close
 
-from pvfh_swarm.config.scenario import FieldConfig, Polygon
+from pvfh_swarm.config.scenario import Circle, FieldConfig, Polygon
 from pvfh_swarm.world.geometry import Geometry
 
 
@@ -118,3 +120,24 @@ def test_batches_of_any_size_in_turn_each_get_their_own_answer() -> None:
         assert c.hit.tolist() == [True] * n
         assert c.end_x_m.tolist() == [20.0 - MARGIN] * n and c.end_y_m.tolist() == ys.tolist()
         assert c.hit_x_m.tolist() == [20.0] * n and c.normal_x.tolist() == [-1.0] * n
+
+
+def test_a_wall_just_beyond_an_obstacle_does_not_take_its_normal() -> None:
+    """A rock 0.8 m short of the east wall: the rock's normal, not the wall's (ties are within 1e-12 m).
+
+    From (10, 10.24) heading east, the rock of radius 0.4 at (19.5, 10) is met at
+    x = 19.5 - sqrt(0.16 - 0.0576) = 19.18, normal ((19.18 - 19.5) / 0.4, 0.24 / 0.4) = (-0.8, 0.6).
+    """
+    geo = Geometry(FIELD, (Circle(19.5, 10.0, 0.4),))
+    r = cast_one(geo, 10.0, 10.24, 0.0, 20.0)
+    assert r.hit and close(r.at, (19.18, 10.24)) and close(r.normal, (-0.8, 0.6))
+    for few_hits in (0, 4):
+        geo._few_hits = few_hits
+        moves = geo.move(np.array([10.0]), np.array([10.24]), np.array([0.0]), np.array([20.0]))
+        assert close(moves.contacts[0][3:5], (-0.8, 0.6))
+
+
+def test_moves_cannot_be_changed() -> None:
+    moves = Geometry(FIELD, ()).move(np.array([1.0]), np.array([1.0]), np.array([0.0]), np.array([1.0]))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        moves.hits = [0]  # type: ignore[misc]
