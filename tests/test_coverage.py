@@ -177,6 +177,9 @@ def test_grid_rule_for_fields_that_are_not_a_multiple_of_the_cell() -> None:
 
 def test_a_field_one_cell_wide_or_high_is_a_grid_and_its_last_open_cell_can_be_covered() -> None:
     """One whole cell along a side is a grid (only none is refused), and one open cell is covered like many."""
+    for width, height in ((0.4, 2.0), (2.0, 0.4)):
+        with pytest.raises(ValueError, match="does not fit"):
+            grid(field=FieldConfig(width_m=width, height_m=height))
     for width, height, shape in ((1.0, 1.0, (1, 1)), (2.0, 0.5, (4, 1)), (0.5, 2.0, (1, 4))):
         g = grid(field=FieldConfig(width_m=width, height_m=height), coverage=CoverageConfig(cell_m=width / shape[0]))
         assert (g.nx, g.ny) == shape and g.free_count == shape[0] * shape[1]
@@ -220,10 +223,12 @@ def test_a_radius_large_against_the_field() -> None:
 
     A 45 degree segment's band is r sqrt(2) = 7.07 m either side of its line (cells 5 m
     from it are that far across); a horizontal one with r = 10 m covers every row from
-    y = 0.125 to 19.875 at the columns of its extent, a window of the whole grid's height.
+    y = 0.125 to 19.875 at the columns of its extent, a window of the whole grid's height; one
+    8 m above the field, the top eight rows.
     """
     field = FieldConfig(width_m=20.0, height_m=20.0)
-    for radius, segment in ((5.0, (5.0, 5.0, 15.0, 15.0)), (10.0, (5.0, 10.0, 15.0, 10.0))):
+    cases = ((5.0, (5.0, 5.0, 15.0, 15.0)), (10.0, (5.0, 28.0, 15.0, 28.0)), (10.0, (5.0, 10.0, 15.0, 10.0)))
+    for radius, segment in cases:
         g = grid(field=field, coverage=CoverageConfig(cell_m=0.25, radius_m=radius))
         mark(g, segment)
         assert np.array_equal(g.covered, brute_force_numpy(g, [segment]))
@@ -241,6 +246,20 @@ def test_a_window_that_needs_its_spare_cell_for_rounding_still_holds_the_cell_at
     mark(g, segment)
     expected = brute_force_numpy(g, [segment])
     assert expected[8, 18]  # row 8, column 18: centre (5.55, 2.55)
+    assert np.array_equal(g.covered, expected)
+
+
+def test_a_point_on_a_cell_edge_covers_the_cells_either_side_at_the_radius() -> None:
+    """Found by a search against the brute force: 0.35 m cells, r = 0.175 m, a point on the edge between two.
+
+    The point (14 x 0.35, 10.5 x 0.35) is r from the centres of cells (13, 10) and (14, 10), up to
+    rounding (both covered). Its window is (0 + 2 r) / cell = 1 cell across, plus the cells to spare.
+    """
+    g = grid(field=FieldConfig(width_m=6.0, height_m=6.0), coverage=CoverageConfig(cell_m=0.35, radius_m=0.175))
+    point = (14 * 0.35, 10.5 * 0.35, 14 * 0.35, 10.5 * 0.35)
+    mark(g, point)
+    expected = brute_force_numpy(g, [point])
+    assert expected[10, 13] and expected[10, 14]
     assert np.array_equal(g.covered, expected)
 
 
