@@ -201,6 +201,22 @@ def test_segments_far_outside_the_field_cover_nothing() -> None:
     assert cells(g) == {(i, j) for i in range(4) for j in (1, 2)}
 
 
+def test_a_band_half_a_cell_wide_still_holds_the_cell_at_the_radius() -> None:
+    """Found by a search against the brute force: 0.35 m cells, r = sqrt(0.35^2 / 8), so r sqrt(2) = 0.175 m.
+
+    The band either side of this -45 degree segment is half a cell; the cell centred at (2.975, 1.225)
+    is r from the line (covered, up to rounding) and in the band only by its cell to spare for
+    rounding. Twenty robots on the line make a call of band windows.
+    """
+    radius = math.sqrt(0.35 * 0.35 / 8)
+    g = grid(field=FieldConfig(width_m=8.0, height_m=8.0), coverage=CoverageConfig(cell_m=0.35, radius_m=radius))
+    segment = (-0.17499999999999982, 12 * 0.35, 12 * 0.35 - 0.175, 0.0)
+    mark(g, *[segment] * 20)
+    expected = brute_force_numpy(g, [segment])
+    assert expected[3, 8]  # row 3, column 8
+    assert np.array_equal(g.covered, expected)
+
+
 def test_a_band_window_holds_the_cells_at_its_lower_edge() -> None:
     """A 45 degree segment through cell corners, r = sqrt(0.125) = 0.5 sqrt(0.5) on 0.5 m cells.
 
@@ -224,10 +240,15 @@ def test_a_radius_large_against_the_field() -> None:
     A 45 degree segment's band is r sqrt(2) = 7.07 m either side of its line (cells 5 m
     from it are that far across); a horizontal one with r = 10 m covers every row from
     y = 0.125 to 19.875 at the columns of its extent, a window of the whole grid's height; one
-    8 m above the field, the top eight rows.
+    8 m above the field, the top eight rows; one 15 m past the east wall, none.
     """
     field = FieldConfig(width_m=20.0, height_m=20.0)
-    cases = ((5.0, (5.0, 5.0, 15.0, 15.0)), (10.0, (5.0, 28.0, 15.0, 28.0)), (10.0, (5.0, 10.0, 15.0, 10.0)))
+    cases = (
+        (5.0, (5.0, 5.0, 15.0, 15.0)),
+        (10.0, (5.0, 28.0, 15.0, 28.0)),
+        (10.0, (35.0, 10.0, 45.0, 10.0)),
+        (10.0, (5.0, 10.0, 15.0, 10.0)),
+    )
     for radius, segment in cases:
         g = grid(field=field, coverage=CoverageConfig(cell_m=0.25, radius_m=radius))
         mark(g, segment)
