@@ -130,6 +130,13 @@ def test_obstacle_cells_are_not_free_and_never_count() -> None:
     assert not (g.covered & ~g.free).any()
 
 
+def test_a_grid_with_no_free_cell_has_a_ratio_of_0() -> None:
+    g = grid(obstacles=(Circle(1.0, 1.0, 5.0),))  # every centre strictly inside
+    assert g.free_count == 0 and g.covered_count == 0 and g.ratio == 0.0
+    mark(g, (0.0, 0.0, 2.0, 2.0))
+    assert g.covered_count == 0 and g.ratio == 0.0
+
+
 def test_circle_obstacle_blocks_the_centres_strictly_inside() -> None:
     g = grid(obstacles=(Circle(1.0, 1.0, 0.36),))  # the four centres around (1, 1) are 0.354 away
     assert g.free_count == 12
@@ -166,6 +173,132 @@ def test_grid_rule_for_fields_that_are_not_a_multiple_of_the_cell() -> None:
     assert (g.nx, g.ny) == (4, 2)
     with pytest.raises(ValueError, match="does not fit"):
         grid(field=FieldConfig(width_m=0.4, height_m=2.0))
+
+
+def test_a_field_one_cell_wide_or_high_is_a_grid_and_its_last_open_cell_can_be_covered() -> None:
+    """One whole cell along a side is a grid (only none is refused), and one open cell is covered like many."""
+    for width, height in ((0.4, 2.0), (2.0, 0.4)):
+        with pytest.raises(ValueError, match="does not fit"):
+            grid(field=FieldConfig(width_m=width, height_m=height))
+    for width, height, shape in ((1.0, 1.0, (1, 1)), (2.0, 0.5, (4, 1)), (0.5, 2.0, (1, 4))):
+        g = grid(field=FieldConfig(width_m=width, height_m=height), coverage=CoverageConfig(cell_m=width / shape[0]))
+        assert (g.nx, g.ny) == shape and g.free_count == shape[0] * shape[1]
+    g = grid(field=FieldConfig(width_m=1.0, height_m=1.0), coverage=CoverageConfig(cell_m=1.0, radius_m=0.5))
+    mark(g, (0.5, 0.5, 0.5, 0.5))  # the one cell's centre: the window holds one open cell
+    assert cells(g) == {(0, 0)} and g.ratio == 1.0
+    g = grid(coverage=CoverageConfig(cell_m=0.5, radius_m=0.3))
+    mark(g, *((0.25, y, 1.75, y) for y in (0.25, 0.75, 1.25)), (0.25, 1.75, 1.25, 1.75))
+    assert g.covered_count == 15  # all but (3, 3): 0.5 m beyond the last segment's end, 0.5 m above row 2's
+    mark(g, (1.75, 1.75, 1.75, 1.75))
+    assert g.covered_count == 16 and g.ratio == 1.0
+
+
+def test_segments_far_outside_the_field_cover_nothing() -> None:
+    g = grid()  # 2 m x 2 m
+    mark(g, (100.0, 100.0, 100.0, 103.0), (-50.0, 1.0, -50.0, 1.0), (1.0, 40.0, 4.0, 44.0), (30.0, -30.0, 31.0, -30.0))
+    assert g.covered_count == 0
+    mark(g, (-100.0, 1.0, 100.0, 1.0))  # across it: each row within 0.5 m of y = 1
+    assert cells(g) == {(i, j) for i in range(4) for j in (1, 2)}
+
+
+def test_a_band_half_a_cell_wide_still_holds_the_cell_at_the_radius() -> None:
+    """Found by a search against the brute force: 0.35 m cells, r = sqrt(0.35^2 / 8), so r sqrt(2) = 0.175 m.
+
+    The band either side of this -45 degree segment is half a cell; the cell centred at (2.975, 1.225)
+    is r from the line (covered, up to rounding) and in the band only by its cell to spare for
+    rounding. Twenty robots on the line make a call of band windows.
+    """
+    radius = math.sqrt(0.35 * 0.35 / 8)
+    g = grid(field=FieldConfig(width_m=8.0, height_m=8.0), coverage=CoverageConfig(cell_m=0.35, radius_m=radius))
+    segment = (-0.17499999999999982, 12 * 0.35, 12 * 0.35 - 0.175, 0.0)
+    mark(g, *[segment] * 20)
+    expected = brute_force_numpy(g, [segment])
+    assert expected[3, 8]  # row 3, column 8
+    assert np.array_equal(g.covered, expected)
+
+
+def test_a_band_window_holds_the_cells_at_its_lower_edge() -> None:
+    """A 45 degree segment through cell corners, r = sqrt(0.125) = 0.5 sqrt(0.5) on 0.5 m cells.
+
+    The cells beside the diagonal are r from it (up to rounding, covered: 40 cells, not the 12
+    on it), the ones below it on the lower edge of each column's band, r sqrt(2) = 0.5 m below
+    the line. Twenty robots on the line make a call of over 4096 window cells: band windows.
+    """
+    g = grid(
+        field=FieldConfig(width_m=8.0, height_m=8.0), coverage=CoverageConfig(cell_m=0.5, radius_m=math.sqrt(0.125))
+    )
+    segment = (1.0, 1.0, 7.0, 7.0)
+    mark(g, *[segment] * 20)
+    expected = brute_force_numpy(g, [segment])
+    assert int(expected.sum()) == 40 and expected[2, 3] and expected[3, 2]
+    assert np.array_equal(g.covered, expected)
+
+
+def test_a_radius_large_against_the_field() -> None:
+    """Radii of 5 and 10 m on a 20 m field of 0.25 m cells: band windows as wide as the grid.
+
+    A 45 degree segment's band is r sqrt(2) = 7.07 m either side of its line (cells 5 m
+    from it are that far across); a horizontal one with r = 10 m covers every row from
+    y = 0.125 to 19.875 at the columns of its extent, a window of the whole grid's height; one
+    8 m above the field, the top eight rows; one 15 m past the east wall, none.
+    """
+    field = FieldConfig(width_m=20.0, height_m=20.0)
+    cases = (
+        (5.0, (5.0, 5.0, 15.0, 15.0)),
+        (10.0, (5.0, 28.0, 15.0, 28.0)),
+        (10.0, (35.0, 10.0, 45.0, 10.0)),
+        (10.0, (5.0, 10.0, 15.0, 10.0)),
+    )
+    for radius, segment in cases:
+        g = grid(field=field, coverage=CoverageConfig(cell_m=0.25, radius_m=radius))
+        mark(g, segment)
+        assert np.array_equal(g.covered, brute_force_numpy(g, [segment]))
+    assert g.covered[:, 20:60].all() and g.covered[79, 40]
+
+
+def test_a_window_that_needs_its_spare_cell_for_rounding_still_holds_the_cell_at_the_radius() -> None:
+    """Found by a search against the brute force: 0.3 m cells, r = 0.3 m, a 4.2 m segment ending at (5.25, 2.55).
+
+    The cell centred at (5.55, 2.55) is 0.3 m from the end (up to rounding, on the radius), the last cell of
+    the segment's box window only by the window's cell to spare for rounding in where it starts.
+    """
+    g = grid(field=FieldConfig(width_m=8.0, height_m=8.0), coverage=CoverageConfig(cell_m=0.3, radius_m=0.3))
+    segment = (5.25 - 14 * 0.3, 2.55, 5.25, 2.55)
+    mark(g, segment)
+    expected = brute_force_numpy(g, [segment])
+    assert expected[8, 18]  # row 8, column 18: centre (5.55, 2.55)
+    assert np.array_equal(g.covered, expected)
+
+
+def test_a_point_on_a_cell_edge_covers_the_cells_either_side_at_the_radius() -> None:
+    """Found by a search against the brute force: 0.35 m cells, r = 0.175 m, a point on the edge between two.
+
+    The point (14 x 0.35, 10.5 x 0.35) is r from the centres of cells (13, 10) and (14, 10), up to
+    rounding (both covered). Its window is (0 + 2 r) / cell = 1 cell across, plus the cells to spare.
+    """
+    g = grid(field=FieldConfig(width_m=6.0, height_m=6.0), coverage=CoverageConfig(cell_m=0.35, radius_m=0.175))
+    point = (14 * 0.35, 10.5 * 0.35, 14 * 0.35, 10.5 * 0.35)
+    mark(g, point)
+    expected = brute_force_numpy(g, [point])
+    assert expected[10, 13] and expected[10, 14]
+    assert np.array_equal(g.covered, expected)
+
+
+def test_a_band_window_that_needs_its_spare_cell_for_rounding_still_holds_the_cell_at_the_radius() -> None:
+    """Found by a search against the brute force: 0.3 m cells, r = 0.3 / sqrt(2), a 45 degree segment.
+
+    Seven robots on one line make a call of over 4096 window cells, so each window is the band along the
+    segment, r sqrt(2) (here one cell) either side of its line. The cell centred at (3.45, 7.35) is r from
+    the line, on the band's edge: in the band only by its cell to spare for rounding.
+    """
+    g = grid(
+        field=FieldConfig(width_m=8.0, height_m=8.0), coverage=CoverageConfig(cell_m=0.3, radius_m=0.3 / math.sqrt(2.0))
+    )
+    segment = (-0.75, 11.5 * 0.3, 5.55, 9.75)
+    mark(g, *[segment] * 7)
+    expected = brute_force_numpy(g, [segment])
+    assert expected[24, 11]  # row 24, column 11: centre (3.45, 7.35)
+    assert np.array_equal(g.covered, expected)
 
 
 def test_sim2_grid() -> None:
