@@ -53,6 +53,7 @@ class Flags:
     step_deadline: float = DEFAULT_STEP_DEADLINE_S
     step_period: float | None = None
     view: int | None = None
+    view_wait: float = 60.0
     listen: str | None = None
     kill: list[str] | None = None
     chaos: float = 0.0
@@ -159,6 +160,8 @@ def _check_runtime(flags: Flags, base: RunConfig) -> None:
     if flags.inproc and given:
         raise ValueError(f"{', '.join(given)}: need the distributed runtime (not --inproc)")
     runflags.check_lease_ms(flags.lease_ms)
+    if not flags.view_wait >= 0.0:  # nan too
+        raise ValueError(f"--view-wait {flags.view_wait}: expected seconds, at least 0 (0: no wait)")
     if flags.secure and flags.insecure:
         raise ValueError("--secure and --insecure: choose one")
     if flags.credentials_dir is not None and not flags.secure:
@@ -192,7 +195,7 @@ def _host_port(endpoint: str) -> tuple[str, int | None]:
     if not sep:
         raise ValueError(f"--listen {endpoint!r}: expected PROTOCOL/HOST:PORT, e.g. tcp/127.0.0.1:7447")
     host, _, port = address.rpartition(":")
-    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+    if not host or not (port.isascii() and port.isdigit()) or not 0 < int(port) < 65536:  # int() takes '²' no
         raise ValueError(f"--listen {endpoint!r}: expected PROTOCOL/HOST:PORT with a port in 1..65535")
     return host, int(port)
 

@@ -65,6 +65,15 @@ def orchestrate(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[in
         (["--inproc", "--secure"], "--secure"),
         (["--secure", "--insecure"], "--insecure"),
         (["--listen", "tcp/127.0.0.1"], "--listen"),
+        (["--listen", "tcp/:7447"], "--listen"),
+        (["--listen", "tcp/127.0.0.1:7²"], "--listen"),  # a digit to str.isdigit, not to int()
+        (["--inproc", "--sites", "2"], "--sites"),
+        (["--view-wait", "-1"], "--view-wait"),
+        (["--view-wait", "nan"], "--view-wait"),
+        (["--view", "-1", "--max-steps", "0"], "--view"),  # the port is checked first, before the plan
+        (["--view", "65536", "--max-steps", "0"], "--view"),
+        (["--view", "0", "--max-steps", "0"], "--max-steps"),  # 0 (any free port) and 65535 are ports
+        (["--view", "65535", "--max-steps", "0"], "--max-steps"),
         (["--external-agents", "2", "--chaos", "0.1"], "--chaos"),
         (["--robots", "0"], "--robots"),
         (["--bogus"], "--bogus"),
@@ -174,6 +183,9 @@ def test_listening_off_loopback_turns_security_on_unless_insecure() -> None:
     assert not prepare(Flags(listen=f"tcp/0.0.0.0:{port}", insecure=True, max_steps=2)).transport.secure
     assert not prepare(Flags(listen=f"tcp/127.0.0.1:{port}", max_steps=2)).transport.secure
     assert not prepare(Flags(listen=f"tcp/localhost:{port}", max_steps=2)).transport.secure
+    # --secure asked for is kept whatever the address (on loopback too), with no note
+    asked = prepare(Flags(listen=f"tcp/127.0.0.1:{port}", secure=True, max_steps=2))
+    assert asked.transport.secure and asked.notes == []
 
 
 def test_a_taken_view_port_is_refused_before_out_is_made(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -228,9 +240,12 @@ def test_listen_ports_1_to_65535_are_accepted_and_0_or_65536_refused() -> None:
 
     for port in (1, 65535):  # udp: the range is checked, nothing is bound
         check_listen(f"udp/127.0.0.1:{port}")
-    for port in (0, 65536):
+    for port in (0, 65536, 70000):
         with pytest.raises(ValueError, match=r"with a port in 1\.\.65535"):
             check_listen(f"udp/127.0.0.1:{port}")
+    for bad in ("udp/:7447", "udp/127.0.0.1:port", "udp/127.0.0.1:", "udp/127.0.0.1:¹"):
+        with pytest.raises(ValueError, match=rf"^--listen '{bad}': expected PROTOCOL/HOST:PORT with a port in"):
+            check_listen(bad)
 
 
 def test_runs_above_100000_and_a_seed_past_the_limit_are_refused_and_run_ids_numbered() -> None:
@@ -239,11 +254,14 @@ def test_runs_above_100000_and_a_seed_past_the_limit_are_refused_and_run_ids_num
 
     with pytest.raises(ValueError, match=r"^--runs 100001: expected 1\.\.100000$"):
         prepare(Flags(runs=100_001, max_steps=2))
+    assert len(prepare(Flags(runs=100_000, max_steps=2)).run_ids) == 100_000  # the most is allowed
     # runs 2 from seed s use seeds s and s + 1: the last seed allowed is SEED_LIMIT - 2
     with pytest.raises(ValueError, match=rf"expected an integer in \[0, {SEED_LIMIT - 2}\] \(with --runs\)"):
         prepare(Flags(seed=SEED_LIMIT, runs=2, max_steps=2))
     prepare(Flags(seed=SEED_LIMIT - 2, runs=2, max_steps=2))
     prepare(Flags(seed=0, max_steps=2))  # seeds start at 0
+    with pytest.raises(ValueError, match=rf"^--seed -1: expected an integer in \[0, {SEED_LIMIT - 1}\]"):
+        prepare(Flags(seed=-1, max_steps=2))  # the API's Flags; the command's --seed refuses it first
     # a --run-id with --runs 2 names the runs id-0 and id-1; with one run it is the id
     assert prepare(Flags(run_id="trial", runs=2, max_steps=2)).run_ids == ("trial-0", "trial-1")
     assert prepare(Flags(run_id="trial", max_steps=2)).run_ids == ("trial",)
@@ -280,6 +298,8 @@ def test_flags_default_to_what_the_command_defaults_to() -> None:
     for f in dataclasses.fields(Flags):
         assert f.name in params, f.name
         assert f.default == params[f.name].default, f.name
+    with pytest.raises(dataclasses.FrozenInstanceError):  # as parsed: a plan is made of them, not changed after
+        Flags().seed = 2  # type: ignore[misc]
 
 
 def test_the_pace_is_a_tenth_of_a_second_with_view_and_none_without(tmp_path: Path) -> None:
