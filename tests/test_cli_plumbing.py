@@ -15,6 +15,8 @@ import json
 import os
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -207,3 +209,50 @@ def test_agents_with_a_connect_timeout_of_inf_wait_for_the_world_and_join(timeou
     assert json.loads(out.decode().strip().splitlines()[-1])["steps_run"] == 3
     for a, text in zip(agents, agent_errs, strict=True):
         assert a.returncode == 0 and "Traceback" not in text and f"joined run {run_id}" in text, text[-2000:]
+
+
+@pytest.mark.usefixtures("no_leftover_processes")
+@pytest.mark.timeout(120)
+def test_each_result_line_goes_out_when_its_run_ends_and_python_m_is_the_command(tmp_path: Path) -> None:
+    """With --runs 2 into a pipe, run 0's line comes while run 1 (20 steps paced at 0.05 s) still runs, JSON or
+    text; `python -m pvfh_swarm.orchestrator.cli` is the same command (the text one runs that way)."""
+    flags = ["--inproc", "--robots", "3", "--max-steps", "20", "--step-period", "0.05", "--runs", "2", "--no-progress"]
+    argvs = {
+        "json": [*command("pvfh-orchestrate"), *flags, "--out", str(tmp_path / "j"), "--json"],
+        "text": [sys.executable, "-m", "pvfh_swarm.orchestrator.cli", *flags, "--out", str(tmp_path / "t")],
+    }
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PVFH_")}
+    lines: dict[str, list[tuple[float, str]]] = {kind: [] for kind in argvs}
+
+    def read(kind: str, proc: subprocess.Popen[str]) -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines[kind].append((time.monotonic(), line))
+
+    procs = {
+        k: subprocess.Popen(a, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        for k, a in argvs.items()
+    }
+    readers = [threading.Thread(target=read, args=item, daemon=True) for item in procs.items()]
+    try:
+        for reader in readers:
+            reader.start()
+        for proc in procs.values():
+            assert proc.wait(60) == 0, proc.communicate()[1][-3000:]
+        for reader in readers:
+            reader.join(10)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate()
+    for kind, got in lines.items():
+        assert len(got) == 2, (kind, got)
+        assert all(line.startswith("{") if kind == "json" else "  [log " in line for _, line in got), got
+        assert got[1][0] - got[0][0] >= 0.5, (kind, got)  # run 1 takes at least 20 x 0.05 s after run 0's line
+
+
+def test_python_m_refuses_bad_input_as_the_console_script_does() -> None:
+    done = run([sys.executable, "-m", "pvfh_swarm.orchestrator.cli", "--robots", "0"], timeout_s=60)
+    assert done.returncode == 2 and done.stderr.splitlines() == [done.stderr.strip()] != [""], done.stderr
+    assert done.stderr.startswith("error: ") and "--robots" in done.stderr, done.stderr
