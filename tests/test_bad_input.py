@@ -7,6 +7,8 @@ exit 0 or a traceback; each is refused by `pvfh-orchestrate` itself, in process
 
 from __future__ import annotations
 
+import dataclasses
+import re
 import socket
 from pathlib import Path
 
@@ -68,6 +70,8 @@ def orchestrate(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[in
         (["--listen", "tcp/:7447"], "--listen"),
         (["--listen", "tcp/127.0.0.1:7²"], "--listen"),  # a digit to str.isdigit, not to int()
         (["--inproc", "--sites", "2"], "--sites"),
+        (["--runs", "0"], "--runs"),
+        (["--policy-map", "0-1=pvfh,2-9=astar"], "--policy-map 'astar'"),
         (["--view-wait", "-1"], "--view-wait"),
         (["--view-wait", "nan"], "--view-wait"),
         (["--view", "-1", "--max-steps", "0"], "--view"),  # the port is checked first, before the plan
@@ -274,6 +278,35 @@ def test_endpoint_is_loopback_by_its_host_with_or_without_options() -> None:
     assert endpoint_is_loopback("tcp/127.0.0.1:7447#iface=lo")  # Zenoh's options after '#' are not the host
     assert not endpoint_is_loopback("tcp/0.0.0.0:7447")
     assert not endpoint_is_loopback("tcp/example.org:7447")  # a name: not known to be loopback
+
+
+def test_external_agents_from_0_to_every_robot_and_credentials_only_with_secure(tmp_path: Path) -> None:
+    from pvfh_swarm.orchestrator.plan import Flags, prepare
+
+    out = tmp_path / "runs"
+    assert prepare(Flags(robots=2, external_agents=2, max_steps=2, out=out)).transport.boards == 2  # all elsewhere
+    for bad in (-1, 3):  # the API's Flags; the command's option refuses -1 itself
+        with pytest.raises(ValueError, match=rf"^--external-agents {bad}: expected 0\.\.2 \(the robot count\)$"):
+            prepare(Flags(robots=2, external_agents=bad, max_steps=2, out=out))
+    creds = tmp_path / "creds"
+    assert prepare(Flags(secure=True, credentials_dir=creds, max_steps=2, out=out)).transport.credentials_dir == creds
+    with pytest.raises(ValueError, match=r"^--credentials-dir is only used with --secure$"):
+        prepare(Flags(credentials_dir=creds, max_steps=2, out=out))
+    with pytest.raises(dataclasses.FrozenInstanceError):  # a plan, once checked, is not changed
+        prepare(Flags(max_steps=2, out=out)).run_ids = ("other",)  # type: ignore[misc]
+    assert not out.exists() and not creds.exists()
+
+
+def test_a_listen_address_that_cannot_be_bound_is_refused_with_the_reason() -> None:
+    """Only EADDRINUSE is "in use by another process"; any other failure to bind is said as the OS says it."""
+    from pvfh_swarm.orchestrator.plan import check_listen
+
+    for endpoint, why in [
+        ("tcp/192.0.2.1:7447", "Cannot assign requested address"),  # EADDRNOTAVAIL (99): not this machine's
+        ("tcp/::1:7447", "Address family for hostname not supported"),  # an IPv6 address unbracketed: gaierror (< 0)
+    ]:
+        with pytest.raises(ValueError, match=rf"^--listen {re.escape(endpoint)}: cannot listen there \({why}\)$"):
+            check_listen(endpoint)
 
 
 def test_a_kill_of_a_robot_whose_agent_runs_elsewhere_is_refused() -> None:

@@ -50,6 +50,7 @@ from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, ze
 
 EXAMPLE = PluginEntry("wallfollow", "pvfh-wallfollow", "pvfh_wallfollow:WallFollower")
 BIN = Path(sys.executable).parent
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def command(tool: str, *args: str) -> list[str]:
@@ -444,6 +445,13 @@ BROKEN_MODULES = {
             Config = GapConfig
 
 
+        class CannotBuild(PolicyBase):  # loads and checks out, but its constructor fails
+            name: ClassVar[str] = "cannotbuild"
+
+            def __init__(self, walk, config):
+                raise RuntimeError("needs a lidar")
+
+
         class NoParams(PolicyBase):  # fine: a plugin without a Config
             name: ClassVar[str] = "noparams"
 
@@ -473,8 +481,11 @@ def broken_env(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
         "notapolicy": "pvfh_broken_plugins.shapes:NotAPolicy",
         "badconfig": "pvfh_broken_plugins.shapes:BadConfig",
         "noparams": "pvfh_broken_plugins.shapes:NoParams",
+        "cannotbuild": "pvfh_broken_plugins.shapes:CannotBuild",
     }
-    return {"PYTHONPATH": str(_install(tmp_path_factory.mktemp("broken"), BROKEN, BROKEN_MODULES, eps))}
+    site = _install(tmp_path_factory.mktemp("broken"), BROKEN, BROKEN_MODULES, eps)
+    # after the folder, the PYTHONPATH already set (bench/mutation.py's import tree of the mutated copy)
+    return {"PYTHONPATH": os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")]))}
 
 
 @pytest.fixture(scope="module")
@@ -519,6 +530,26 @@ def test_a_broken_plugin_exits_2_naming_it_and_its_package_in_every_command(
         _refused(run(argv, broken_env), f"policy plugin {policy!r}", f"package {BROKEN}", problem)
 
 
+def test_a_broken_plugin_in_a_policy_map_or_a_scenario_group_is_refused_naming_where(
+    broken_env: dict[str, str], tmp_path: Path
+) -> None:
+    """The record checks that each group's policy loads; the command also builds it, naming the map or the group."""
+    base = ["--robots", "2", "--max-steps", "2", "--inproc", "--out", str(tmp_path / "runs")]
+    built = "cannot be built as pvfh_broken_plugins.shapes.CannotBuild(walk, config): RuntimeError: needs a lidar"
+    mixed = run(command("pvfh-orchestrate", *base, "--policy-map", "0=vfh,1=cannotbuild"), broken_env)
+    _refused(mixed, "--policy-map: policy plugin 'cannotbuild'", f"package {BROKEN}", built)
+    text = (ROOT / "config" / "scenarios" / "sim1.toml").read_text().replace("robots = 1", "robots = 2")
+    text = text.replace("positions = [[", "positions = [[1.0, 1.0], [")
+    scenario = tmp_path / "groups.toml"
+    scenario.write_text(
+        text
+        + '\n[[groups]]\nids = "0"\npolicy = "vfh"\n\n[[groups]]\nname = "odd"\nids = "1"\npolicy = "cannotbuild"\n'
+    )
+    grouped = run(command("pvfh-orchestrate", *base, "--scenario", str(scenario)), broken_env)
+    _refused(grouped, "groups (odd): policy plugin 'cannotbuild'", f"package {BROKEN}", built)
+    assert not (tmp_path / "runs").exists()
+
+
 def test_a_broken_plugin_named_by_a_scenario_table_exits_2_naming_it(broken_env: dict[str, str]) -> None:
     for argv in _each_cli("vfh", "--set", "brokenimport.speed=1")[:2]:  # the agent takes no --set
         _refused(run(argv, broken_env), "table 'brokenimport'", f"package {BROKEN}", "cannot import")
@@ -551,7 +582,7 @@ def test_a_plugin_without_config_runs_beside_broken_ones_and_refuses_a_table(bro
             "--max-steps",
             "3",
             "--out",
-            str(Path(broken_env["PYTHONPATH"]).parent / "runs"),
+            str(Path(broken_env["PYTHONPATH"].split(os.pathsep)[0]).parent / "runs"),
         ),
         broken_env,
     )
