@@ -35,7 +35,9 @@ VIEW_PORT = 8765
 
 
 def _stamp() -> str:
-    return time.strftime("%Y%m%dT%H%M%S", time.gmtime()) + f"{time.time_ns() % 1_000_000_000 // 1_000_000:03d}"
+    """Now, UTC, to the millisecond: one reading of the clock (two could straddle a second)."""
+    ns = time.time_ns()
+    return time.strftime("%Y%m%dT%H%M%S", time.gmtime(ns // 1_000_000_000)) + f"{ns % 1_000_000_000 // 1_000_000:03d}"
 
 
 # The command's own options; those that define a run (and secure its router) are declared once in

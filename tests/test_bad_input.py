@@ -220,7 +220,7 @@ def test_a_full_disk_at_start_is_a_failed_line_not_a_traceback(
     out = tmp_path / "runs"
     code, err = orchestrate(["--out", str(out), "--inproc", "--max-steps", "3", "--run-id", "full"], capsys)
     line = orchestrate.out.strip()  # type: ignore[attr-defined]
-    assert code == 1 and "FAILED" in line and "No space left on device" in line, (line, err)
+    assert code == 1 and "FAILED" in line and "cannot be written: No space left on device" in line, (line, err)
     assert "Traceback" not in err and not list(out.glob("*.mcap"))
 
 
@@ -265,7 +265,7 @@ def test_runs_above_100000_and_a_seed_past_the_limit_are_refused_and_run_ids_num
     prepare(Flags(seed=SEED_LIMIT - 2, runs=2, max_steps=2))
     prepare(Flags(seed=0, max_steps=2))  # seeds start at 0
     with pytest.raises(ValueError, match=rf"^--seed -1: expected an integer in \[0, {SEED_LIMIT - 1}\]"):
-        prepare(Flags(seed=-1, max_steps=2))  # the API's Flags; the command's --seed refuses it first
+        prepare(Flags(seed=-1, max_steps=2))  # (the record refuses it too, without the "(with --runs)")
     # a --run-id with --runs 2 names the runs id-0 and id-1; with one run it is the id
     assert prepare(Flags(run_id="trial", runs=2, max_steps=2)).run_ids == ("trial-0", "trial-1")
     assert prepare(Flags(run_id="trial", max_steps=2)).run_ids == ("trial",)

@@ -221,7 +221,8 @@ def test_each_result_line_goes_out_when_its_run_ends_and_python_m_is_the_command
         "json": [*command("pvfh-orchestrate"), *flags, "--out", str(tmp_path / "j"), "--json"],
         "text": [sys.executable, "-m", "pvfh_swarm.orchestrator.cli", *flags, "--out", str(tmp_path / "t")],
     }
-    env = {k: v for k, v in os.environ.items() if not k.startswith("PVFH_")}
+    # PYTHONUNBUFFERED (set in some shells and CI) would flush every line whatever the command does
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PVFH_") and k != "PYTHONUNBUFFERED"}
     lines: dict[str, list[tuple[float, str]]] = {kind: [] for kind in argvs}
 
     def read(kind: str, proc: subprocess.Popen[str]) -> None:

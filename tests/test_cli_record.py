@@ -220,7 +220,7 @@ def test_with_view_a_run_waits_up_to_view_wait_for_a_client(tmp_path: Path, caps
 
     port, seen = free_tcp_port(), threading.Event()
 
-    def client() -> None:  # connects as soon as the view listens, subscribes, leaves at the run's first frame
+    def client() -> None:  # connects as soon as the view listens, subscribes to a channel, leaves at its first frame
         deadline = time.monotonic() + 30
         viewer = None
         while viewer is None and time.monotonic() < deadline:
@@ -232,7 +232,7 @@ def test_with_view_a_run_waits_up_to_view_wait_for_a_client(tmp_path: Path, caps
             return
         try:
             viewer.wait_for(lambda: len(viewer.channels) > 0, 20)
-            viewer.subscribe([c["topic"] for c in viewer.channels.values()])
+            viewer.subscribe([next(iter(viewer.channels.values()))["topic"]])  # one channel is a client too
             seen.set()
             viewer.wait_for(lambda: bool(viewer.messages), 10)
         finally:
