@@ -45,11 +45,11 @@ class KillPlan(Struct, frozen=True, forbid_unknown_fields=True):
         """
         who, sep, when = text.partition("@")
         who, when = who.strip(), when.strip()
-        if not sep or not when.isdigit() or int(when) < 1:
+        if not sep or not (when.isascii() and when.isdigit()) or int(when) < 1:  # int() refuses '²'
             raise ConfigError(f"--kill {text!r}: expected ROBOT@STEP or world@STEP with STEP >= 1, e.g. 3@20")
         if who == "world":
             return cls(WORLD, int(when))
-        if not who.isdigit():
+        if not (who.isascii() and who.isdigit()):
             raise ConfigError(f"--kill {text!r}: the robot must be a robot id (0, 1, ...) or 'world'")
         return cls(int(who), int(when))
 

@@ -65,6 +65,11 @@ def ids_text(ids: Iterable[int]) -> str:
     return ",".join(out)
 
 
+def _digits(text: str) -> bool:
+    """ASCII digits only: `str.isdigit` also takes '²', which int() refuses."""
+    return text.isascii() and text.isdigit()
+
+
 def parse_ids(value: object, what: str) -> tuple[int, ...]:
     """Robot ids from ``"0-4"``, ``"0-4,7"``, ``3`` or ``[0, 1, 2]``, ascending (`what` names them in errors).
 
@@ -79,7 +84,7 @@ def parse_ids(value: object, what: str) -> tuple[int, ...]:
         ids = []
         for part in value.split(","):
             lo, sep, hi = part.strip().partition("-")
-            if not lo.strip().isdigit() or (sep and not hi.strip().isdigit()):
+            if not _digits(lo.strip()) or (sep and not _digits(hi.strip())):
                 raise ConfigError(f"{what} {value!r}: expected robot ids like 0-4 or 0-4,7")
             a, b = int(lo), int(hi) if sep else int(lo)
             if b < a or b - a >= MAX_ITEMS:

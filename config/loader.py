@@ -345,7 +345,7 @@ def _check_spacing(positions: Sequence[tuple[float, float]], radius: float, wher
 
 def _index(item: str, name: str, items: list[Any], part: str) -> int:
     """`part` as an index into the array `items` (named `name`), or an error naming the override."""
-    if not part.isdigit() or int(part) >= len(items):
+    if not (part.isascii() and part.isdigit()) or int(part) >= len(items):  # int() refuses '²'
         raise ConfigError(
             f"override {item!r}: '{name}' is an array of {len(items)} entries; expected an index below {len(items)}"
         )

@@ -71,6 +71,10 @@ def orchestrate(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[in
         (["--listen", "tcp/127.0.0.1:7²"], "--listen"),  # a digit to str.isdigit, not to int()
         (["--inproc", "--sites", "2"], "--sites"),
         (["--runs", "0"], "--runs"),
+        (["--kill", "1@²"], "--kill"),  # digits to str.isdigit, not to int()
+        (["--kill", "²@3"], "--kill"),
+        (["--policy-map", "0-²=pvfh"], "--policy-map"),
+        (["--set", "obstacles.².depth_m=5"], "override 'obstacles."),
         (["--policy-map", "0-1=pvfh,2-9=astar"], "--policy-map 'astar'"),
         (["--view-wait", "-1"], "--view-wait"),
         (["--view-wait", "nan"], "--view-wait"),
