@@ -180,11 +180,16 @@ def recorded(run: str) -> tuple[str, ...]:
     return (f"{base}/world/**", f"{base}/robot/*/event", f"{base}/orchestrator/**")
 
 
+def _is_id(part: str) -> bool:
+    """A robot id in a key: ASCII digits (`str.isdigit` also takes '²', which int() refuses)."""
+    return part.isascii() and part.isdigit()
+
+
 def robot_of(key: str) -> int | None:
     """The robot id in a `.../robot/<id>/...` or `.../alive/robot/<id>` key, else None."""
     parts = key.split("/")
     for i, part in enumerate(parts[:-1]):
-        if part == "robot" and parts[i + 1].isdigit():
+        if part == "robot" and _is_id(parts[i + 1]):
             return int(parts[i + 1])
     return None
 
@@ -234,13 +239,13 @@ def parse(key: str) -> Parsed | None:
     if len(parts) < 3 or parts[0] != ROOT or not RUN_ID_PATTERN.fullmatch(parts[1]):
         return None
     run, area, rest = parts[1], parts[2], parts[3:]
-    if area == "robot" and len(rest) == 2 and rest[0].isdigit() and rest[1] in _ROBOT_LEAVES:
+    if area == "robot" and len(rest) == 2 and _is_id(rest[0]) and rest[1] in _ROBOT_LEAVES:
         return Parsed(run, _ROBOT_LEAVES[rest[1]], int(rest[0]))
     if area == "world" and len(rest) == 1 and rest[0] in _WORLD_LEAVES:
         return Parsed(run, _WORLD_LEAVES[rest[0]])
     if area == "orchestrator" and rest == ["event"]:
         return Parsed(run, Kind.ORCHESTRATOR_EVENT)
-    if area == "alive" and rest[:1] == ["robot"] and len(rest) == 2 and rest[1].isdigit():
+    if area == "alive" and rest[:1] == ["robot"] and len(rest) == 2 and _is_id(rest[1]):
         return Parsed(run, Kind.ALIVE, int(rest[1]))
     if area == "alive" and len(rest) == 1 and rest[0] in ("world", "recorder"):
         return Parsed(run, Kind.ALIVE)
