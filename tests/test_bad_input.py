@@ -320,6 +320,11 @@ def test_a_kill_of_a_robot_whose_agent_runs_elsewhere_is_refused() -> None:
     prepare(Flags(robots=4, external_agents=1, kill=["2@5"], max_steps=10))
     with pytest.raises(ValueError, match=r"^--kill 3@5: robot 3's agent runs elsewhere"):
         prepare(Flags(robots=4, external_agents=1, kill=["3@5"], max_steps=10))
+    # 2 external agents: robots 2 and 3 run elsewhere, both refused, not only the lowest of them
+    prepare(Flags(robots=4, external_agents=2, kill=["1@5"], max_steps=10))
+    for robot in (2, 3):
+        with pytest.raises(ValueError, match=rf"^--kill {robot}@5: robot {robot}'s agent runs elsewhere"):
+            prepare(Flags(robots=4, external_agents=2, kill=[f"{robot}@5"], max_steps=10))
 
 
 def test_flags_default_to_what_the_command_defaults_to() -> None:
