@@ -7,6 +7,8 @@ exit 0 or a traceback; each is refused by `pvfh-orchestrate` itself, in process
 
 from __future__ import annotations
 
+import dataclasses
+import re
 import socket
 from pathlib import Path
 
@@ -65,6 +67,21 @@ def orchestrate(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[in
         (["--inproc", "--secure"], "--secure"),
         (["--secure", "--insecure"], "--insecure"),
         (["--listen", "tcp/127.0.0.1"], "--listen"),
+        (["--listen", "tcp/:7447"], "--listen"),
+        (["--listen", "tcp/127.0.0.1:7²"], "--listen"),  # a digit to str.isdigit, not to int()
+        (["--inproc", "--sites", "2"], "--sites"),
+        (["--runs", "0"], "--runs"),
+        (["--kill", "1@²"], "--kill"),  # digits to str.isdigit, not to int()
+        (["--kill", "²@3"], "--kill"),
+        (["--policy-map", "0-²=pvfh"], "--policy-map"),
+        (["--set", "obstacles.².depth_m=5"], "override 'obstacles."),
+        (["--policy-map", "0-1=pvfh,2-9=astar"], "--policy-map 'astar'"),
+        (["--view-wait", "-1"], "--view-wait"),
+        (["--view-wait", "nan"], "--view-wait"),
+        (["--view", "-1", "--max-steps", "0"], "--view"),  # the port is checked first, before the plan
+        (["--view", "65536", "--max-steps", "0"], "--view"),
+        (["--view", "0", "--max-steps", "0"], "--max-steps"),  # 0 (any free port) and 65535 are ports
+        (["--view", "65535", "--max-steps", "0"], "--max-steps"),
         (["--external-agents", "2", "--chaos", "0.1"], "--chaos"),
         (["--robots", "0"], "--robots"),
         (["--bogus"], "--bogus"),
@@ -174,6 +191,9 @@ def test_listening_off_loopback_turns_security_on_unless_insecure() -> None:
     assert not prepare(Flags(listen=f"tcp/0.0.0.0:{port}", insecure=True, max_steps=2)).transport.secure
     assert not prepare(Flags(listen=f"tcp/127.0.0.1:{port}", max_steps=2)).transport.secure
     assert not prepare(Flags(listen=f"tcp/localhost:{port}", max_steps=2)).transport.secure
+    # --secure asked for is kept whatever the address (on loopback too), with no note
+    asked = prepare(Flags(listen=f"tcp/127.0.0.1:{port}", secure=True, max_steps=2))
+    assert asked.transport.secure and asked.notes == []
 
 
 def test_a_taken_view_port_is_refused_before_out_is_made(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -204,7 +224,7 @@ def test_a_full_disk_at_start_is_a_failed_line_not_a_traceback(
     out = tmp_path / "runs"
     code, err = orchestrate(["--out", str(out), "--inproc", "--max-steps", "3", "--run-id", "full"], capsys)
     line = orchestrate.out.strip()  # type: ignore[attr-defined]
-    assert code == 1 and "FAILED" in line and "No space left on device" in line, (line, err)
+    assert code == 1 and "FAILED" in line and "cannot be written: No space left on device" in line, (line, err)
     assert "Traceback" not in err and not list(out.glob("*.mcap"))
 
 
@@ -228,9 +248,12 @@ def test_listen_ports_1_to_65535_are_accepted_and_0_or_65536_refused() -> None:
 
     for port in (1, 65535):  # udp: the range is checked, nothing is bound
         check_listen(f"udp/127.0.0.1:{port}")
-    for port in (0, 65536):
+    for port in (0, 65536, 70000):
         with pytest.raises(ValueError, match=r"with a port in 1\.\.65535"):
             check_listen(f"udp/127.0.0.1:{port}")
+    for bad in ("udp/:7447", "udp/127.0.0.1:port", "udp/127.0.0.1:", "udp/127.0.0.1:¹"):
+        with pytest.raises(ValueError, match=rf"^--listen '{bad}': expected PROTOCOL/HOST:PORT with a port in"):
+            check_listen(bad)
 
 
 def test_runs_above_100000_and_a_seed_past_the_limit_are_refused_and_run_ids_numbered() -> None:
@@ -239,11 +262,14 @@ def test_runs_above_100000_and_a_seed_past_the_limit_are_refused_and_run_ids_num
 
     with pytest.raises(ValueError, match=r"^--runs 100001: expected 1\.\.100000$"):
         prepare(Flags(runs=100_001, max_steps=2))
+    assert len(prepare(Flags(runs=100_000, max_steps=2)).run_ids) == 100_000  # the most is allowed
     # runs 2 from seed s use seeds s and s + 1: the last seed allowed is SEED_LIMIT - 2
     with pytest.raises(ValueError, match=rf"expected an integer in \[0, {SEED_LIMIT - 2}\] \(with --runs\)"):
         prepare(Flags(seed=SEED_LIMIT, runs=2, max_steps=2))
     prepare(Flags(seed=SEED_LIMIT - 2, runs=2, max_steps=2))
     prepare(Flags(seed=0, max_steps=2))  # seeds start at 0
+    with pytest.raises(ValueError, match=rf"^--seed -1: expected an integer in \[0, {SEED_LIMIT - 1}\]"):
+        prepare(Flags(seed=-1, max_steps=2))  # (the record refuses it too, without the "(with --runs)")
     # a --run-id with --runs 2 names the runs id-0 and id-1; with one run it is the id
     assert prepare(Flags(run_id="trial", runs=2, max_steps=2)).run_ids == ("trial-0", "trial-1")
     assert prepare(Flags(run_id="trial", max_steps=2)).run_ids == ("trial",)
@@ -258,6 +284,35 @@ def test_endpoint_is_loopback_by_its_host_with_or_without_options() -> None:
     assert not endpoint_is_loopback("tcp/example.org:7447")  # a name: not known to be loopback
 
 
+def test_external_agents_from_0_to_every_robot_and_credentials_only_with_secure(tmp_path: Path) -> None:
+    from pvfh_swarm.orchestrator.plan import Flags, prepare
+
+    out = tmp_path / "runs"
+    assert prepare(Flags(robots=2, external_agents=2, max_steps=2, out=out)).transport.boards == 2  # all elsewhere
+    for bad in (-1, 3):  # the API's Flags; the command's option refuses -1 itself
+        with pytest.raises(ValueError, match=rf"^--external-agents {bad}: expected 0\.\.2 \(the robot count\)$"):
+            prepare(Flags(robots=2, external_agents=bad, max_steps=2, out=out))
+    creds = tmp_path / "creds"
+    assert prepare(Flags(secure=True, credentials_dir=creds, max_steps=2, out=out)).transport.credentials_dir == creds
+    with pytest.raises(ValueError, match=r"^--credentials-dir is only used with --secure$"):
+        prepare(Flags(credentials_dir=creds, max_steps=2, out=out))
+    with pytest.raises(dataclasses.FrozenInstanceError):  # a plan, once checked, is not changed
+        prepare(Flags(max_steps=2, out=out)).run_ids = ("other",)  # type: ignore[misc]
+    assert not out.exists() and not creds.exists()
+
+
+def test_a_listen_address_that_cannot_be_bound_is_refused_with_the_reason() -> None:
+    """Only EADDRINUSE is "in use by another process"; any other failure to bind is said as the OS says it."""
+    from pvfh_swarm.orchestrator.plan import check_listen
+
+    for endpoint, why in [
+        ("tcp/192.0.2.1:7447", "Cannot assign requested address"),  # EADDRNOTAVAIL (99): not this machine's
+        ("tcp/::1:7447", "Address family for hostname not supported"),  # an IPv6 address unbracketed: gaierror (< 0)
+    ]:
+        with pytest.raises(ValueError, match=rf"^--listen {re.escape(endpoint)}: cannot listen there \({why}\)$"):
+            check_listen(endpoint)
+
+
 def test_a_kill_of_a_robot_whose_agent_runs_elsewhere_is_refused() -> None:
     from pvfh_swarm.orchestrator.plan import Flags, prepare
 
@@ -265,6 +320,11 @@ def test_a_kill_of_a_robot_whose_agent_runs_elsewhere_is_refused() -> None:
     prepare(Flags(robots=4, external_agents=1, kill=["2@5"], max_steps=10))
     with pytest.raises(ValueError, match=r"^--kill 3@5: robot 3's agent runs elsewhere"):
         prepare(Flags(robots=4, external_agents=1, kill=["3@5"], max_steps=10))
+    # 2 external agents: robots 2 and 3 run elsewhere, both refused, not only the lowest of them
+    prepare(Flags(robots=4, external_agents=2, kill=["1@5"], max_steps=10))
+    for robot in (2, 3):
+        with pytest.raises(ValueError, match=rf"^--kill {robot}@5: robot {robot}'s agent runs elsewhere"):
+            prepare(Flags(robots=4, external_agents=2, kill=[f"{robot}@5"], max_steps=10))
 
 
 def test_flags_default_to_what_the_command_defaults_to() -> None:
@@ -280,6 +340,8 @@ def test_flags_default_to_what_the_command_defaults_to() -> None:
     for f in dataclasses.fields(Flags):
         assert f.name in params, f.name
         assert f.default == params[f.name].default, f.name
+    with pytest.raises(dataclasses.FrozenInstanceError):  # as parsed: a plan is made of them, not changed after
+        Flags().seed = 2  # type: ignore[misc]
 
 
 def test_the_pace_is_a_tenth_of_a_second_with_view_and_none_without(tmp_path: Path) -> None:
