@@ -255,8 +255,9 @@ def _mixed(config: RunConfig, groups: tuple[Group, ...], label: str) -> RunConfi
     from pvfh_swarm.config.policies import check_policy_name
 
     check_groups(groups, config.robots, label)
-    for g in groups:
-        check_policy_name(g.policy, label)
+    for i, g in enumerate(groups):  # a file's group is named by where it is: its index and robots
+        where = label if label != "groups" else f"{config.source}: groups[{i}] (robots {g.ids_text}) policy"
+        check_policy_name(g.policy, where)
         if g.overrides:
             scenario_of(config, group=g)  # its overrides apply
     if len(groups) == 1 and not groups[0].overrides:

@@ -108,6 +108,22 @@ def test_bad_policy_maps_exit_2_naming_what_is_wrong(
     assert not out.exists()
 
 
+def test_a_scenario_groups_unknown_policy_is_refused_naming_the_group_and_the_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    scenario = tmp_path / "mixed.toml"
+    text = (Path(__file__).resolve().parents[1] / "config" / "scenarios" / "sec3.toml").read_text()
+    groups = '[[groups]]\nids = "0-3"\npolicy = "pvfh"\n\n[[groups]]\nids = "4-6"\npolicy = "astar"\n'
+    scenario.write_text(f"{text}\n{groups}")
+    out = tmp_path / "runs"
+    with pytest.raises(SystemExit) as info:
+        commands.run(app, "pvfh-orchestrate", ["--scenario", str(scenario), "--out", str(out), "--inproc"])
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert info.value.code == 2 and len(lines) == 1, lines
+    assert "mixed.toml: groups[1] (robots 4-6) policy 'astar': expected one of" in lines[0], lines
+    assert not out.exists()
+
+
 def test_each_robot_of_a_mixed_run_moves_as_in_a_run_of_its_policy(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
