@@ -320,7 +320,7 @@ def reread_scenarios() -> None:
 def _lookup(data: Any, key: str) -> Any:
     node = data
     for part in key.split("."):
-        if isinstance(node, list) and part.isdigit() and int(part) < len(node):
+        if isinstance(node, list) and part.isascii() and part.isdigit() and int(part) < len(node):
             node = node[int(part)]
         elif isinstance(node, dict) and part in node:
             node = node[part]

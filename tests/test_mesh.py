@@ -89,12 +89,27 @@ def test_router_bad_flags_exit_2_with_one_line() -> None:
         (["--run-id", "x/y"], "run id"),
         (["--secure"], "--secure and --credentials-dir go together"),
         (["--lease-ms", "0"], "--lease-ms"),
+        (["--lease-ms", "\u00b2"], "--lease-ms: '\u00b2' must be an integer >= 1"),
         (["--listen", "tcp/127.0.0.1:notaport"], "cannot open router"),
     ):
         proc = subprocess.run([*argv, *bad], capture_output=True, text=True, timeout=30)
         assert proc.returncode == 2, (bad, proc.stderr)
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("error: ") and says in lines[0], (bad, proc.stderr)
+
+
+def test_a_secure_routers_robots_are_the_robot_ids_of_ascii_digits(tmp_path: Path) -> None:
+    """A password file `robot\u00b2.password` (a digit to str.isdigit, not to int()) is no robot's: no crash."""
+    from pvfh_swarm.protocol.transports.router import secure_settings
+    from pvfh_swarm.protocol.transports.security import RECORDER_USER, generate_credentials
+
+    creds_dir = tmp_path / "creds"
+    generate_credentials(creds_dir, range(2), extra_users=(RECORDER_USER, "router-r1"))
+    odd = creds_dir / "robot\u00b2.password"
+    odd.write_text("secret\n")
+    odd.chmod(0o600)
+    settings = secure_settings("mesh-odd", "r1", creds_dir)
+    assert "robot1" in settings["access_control"] and "robot\u00b2" not in settings["access_control"]
 
 
 def test_secure_mesh_same_rights_whichever_router(procs: m.Procs, tmp_path: Path) -> None:

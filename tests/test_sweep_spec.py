@@ -143,6 +143,15 @@ def test_a_grid_point_that_breaks_the_scenario_is_named() -> None:
         check_jobs(spec, spec_jobs(spec))
 
 
+def test_a_grid_key_index_of_non_ascii_digits_is_no_value_not_a_crash() -> None:
+    """'²' is a digit to str.isdigit and not to int(): the key holds nothing, as any other key the file lacks."""
+    base = Job("p", "sim1", "pvfh", 1)
+    assert grid_values(base, ("obstacles.\u00b2.depth_m", "obstacles.0.depth_m")) == {
+        "obstacles.\u00b2.depth_m": None,
+        "obstacles.0.depth_m": 5.5,
+    }
+
+
 def test_grid_columns_hold_the_grid_value_or_the_scenario_files() -> None:
     base = Job("p", "sim1", "pvfh", 1)
     deep = Job("p", "sim1", "pvfh", 1, ("obstacles.0.depth_m=7.0", "pvfh.scope=on_contact"))
