@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import msgspec
@@ -51,32 +52,64 @@ def spec(run_id: str, robots: int, max_steps: int, **kw: object) -> RunConfig:
 
 
 def run_distributed(
-    config: RunConfig, path: Path, listen: str | None = None, on_tick: OnTick | None = None
+    config: RunConfig, path: Path, listen: str | None = None, on_tick: OnTick | None = None, boards: int = 0
 ) -> RunResult:
-    return run(config, Zenoh(listen=listen), path, on_tick=on_tick)
+    return run(config, Zenoh(listen=listen, boards=boards), path, on_tick=on_tick)
 
 
 def run_logged(config: RunConfig, path: Path, on_tick: OnTick | None = None) -> RunResult:
     return run(config, InProc(), path, on_tick=on_tick)
 
 
-def attacker(endpoint: str, run: str, act: Callable[[ZenohBus, Tick], bool]) -> threading.Thread:
-    """A client on the bus that calls `act(bus, tick)` for each tick until it returns True."""
+def attacker(endpoint: str, run: str, act: Callable[[ZenohBus, Tick], bool], robot: int, board: Path) -> Attack:
+    """A client on the bus that calls `act(bus, tick)` for each tick until it returns True.
+
+    It also starts robot `robot`, the run's last, as a board would be (the run is started
+    with `boards=1`), once it is itself on the bus and the world is up: the run cannot start,
+    nor end, before the attack can land, however late a loaded machine connects it.
+    The board's stderr goes to `board`.
+    """
+    attack = Attack(threading.Thread(daemon=True), threading.Event(), [])
 
     def main() -> None:
         with ZenohBus(zenoh_config("client", connect=[endpoint], connect_timeout_ms=30_000)) as bus:
-            done = threading.Event()
 
             def on_tick(_key: str, payload: bytes) -> None:
-                if not done.is_set() and act(bus, decode(payload)):  # type: ignore[arg-type]
-                    done.set()
+                if not attack.done.is_set() and act(bus, decode(payload)):  # type: ignore[arg-type]
+                    attack.done.set()
 
             bus.subscribe(keys.tick(run), on_tick)
-            done.wait(120)
+            world_up = threading.Event()  # declared after the subscription, on the same link: in place
+            bus.watch_tokens(keys.alive_world(run), lambda _k: world_up.set(), lambda _k: None)
+            if not world_up.wait(60):
+                return
+            argv = [sys.executable, "-m", "pvfh_swarm.agent.cli", "--id", str(robot), "--connect", endpoint]
+            argv += ["--run-id", run]
+            with board.open("w") as err:
+                attack.boards.append(subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=err))
+            attack.done.wait(120)
 
-    t = threading.Thread(target=main, daemon=True)
-    t.start()
-    return t
+    attack.thread = threading.Thread(target=main, daemon=True)
+    attack.thread.start()
+    return attack
+
+
+@dataclass
+class Attack:
+    thread: threading.Thread
+    done: threading.Event
+    boards: list[subprocess.Popen[bytes]]
+
+    def end(self) -> None:
+        """Wait for the attacker, then for its board (which ends with the run), killing what lingers."""
+        self.thread.join(30)
+        for p in self.boards:
+            try:
+                p.wait(30)
+            finally:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
 
 
 def test_a_forged_run_finished_is_not_the_result(tmp_path: Path) -> None:
@@ -96,9 +129,12 @@ def test_a_forged_run_finished_is_not_the_result(tmp_path: Path) -> None:
         bus.publish(keys.world_end(run), forged)  # what the agents follow
         return tick.step >= 14  # ten ticks: one forgery missed the orchestrator once in 10 runs under busy loops
 
-    t = attacker(endpoint, run, forge)
-    result = run_distributed(s, tmp_path / "f.mcap", listen=endpoint)
-    t.join(30)
+    attack = attacker(endpoint, run, forge, 3, tmp_path / "board.log")
+    try:
+        result = run_distributed(s, tmp_path / "f.mcap", listen=endpoint, boards=1)
+    finally:
+        attack.end()
+    assert attack.done.is_set(), "the forgery never went out"
     assert result.failed is None and result.steps_run == 300 and not result.success
     text = (tmp_path / "f.log").read_text()
     assert "ignored a run_finished" in text and "ignored a result" in text
@@ -124,15 +160,18 @@ def test_a_burst_of_forged_feedback_keeps_a_robot_out_for_at_most_a_deadline(tmp
             bus.publish(keys.contact(run, 3), encode(fb))
         return True
 
-    t = attacker(endpoint, run, burst)
-    result = run_distributed(s, tmp_path / "b.mcap", listen=endpoint)
-    t.join(30)
+    attack = attacker(endpoint, run, burst, 3, tmp_path / "board.log")
+    try:
+        result = run_distributed(s, tmp_path / "b.mcap", listen=endpoint, boards=1)
+    finally:
+        attack.end()
+    assert attack.done.is_set(), "the burst never went out"
     assert result.failed is None and result.steps_run == 60 and result.robots_lost == ()
-    text = (tmp_path / "b.log").read_text()
+    text, board = (tmp_path / "b.log").read_text(), (tmp_path / "board.log").read_text()
     # The burst landed: robot 3 took forged steps, so the world dropped its answers' commands as
     # from the future, until it resynchronised to the world's repeat of the real feedback.
     assert f"dropped message on {keys.pose(run, 3)}: command for step" in text
-    assert "from the future" in text and "resynchronised" in text
+    assert "from the future" in text and "resynchronised" in board, board[-2000:]
     # Out of step for the repeat interval (0.5 s), within the deadline: at most one miss, its.
     missed = [e for e in events(tmp_path / "b.mcap") if e.name == "deadline_missed"]
     assert result.missed_deadlines <= 1, result
