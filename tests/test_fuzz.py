@@ -10,10 +10,10 @@ is for (docs/SECURITY.md), so the corpus leaves them out and says so.
 from __future__ import annotations
 
 import math
-import threading
 
 import msgpack
 import pytest
+from _attack import attacker
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
@@ -21,8 +21,8 @@ from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.orchestrator.runner import InProc, Zenoh, run
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
-from pvfh_swarm.protocol.messages import KINDS, PROTOCOL_VERSION, Answer, Command, Event, Feedback, Pose
-from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.protocol.messages import KINDS, PROTOCOL_VERSION, Answer, Command, Event, Feedback, Pose, Tick
+from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(300)]
 
@@ -110,35 +110,26 @@ def test_fuzzed_run_is_unchanged(tmp_path_factory: pytest.TempPathFactory, corpu
         keys.contact(run_id, 0),  # agent 0
         keys.world_event(run_id),  # every agent
     ]
-    stop = threading.Event()
     sent = [0]
 
-    def flood() -> None:
-        with ZenohBus(zenoh_config("client", connect=[endpoint], connect_timeout_ms=30_000)) as bus:
-            ticking = threading.Event()
-            bus.subscribe(keys.tick(run_id), lambda _k, _p: ticking.set())
-            if not ticking.wait(60):
-                return
-            for payload in corpus:
-                for key in targets:
-                    if stop.is_set():
-                        return
-                    bus.publish(key, payload)
-                    sent[0] += 1
+    def flood(bus: ZenohBus, _tick: Tick) -> bool:  # at the first tick, with the run going on
+        for payload in corpus:
+            for key in targets:
+                bus.publish(key, payload)
+                sent[0] += 1
+        return True
 
-    t = threading.Thread(target=flood, daemon=True)
-    t.start()
+    attack = attacker(endpoint, run_id, flood, 3, tmp / "board.log")  # robot 3 is started once it is on
     try:
         # Paced (0.05 s a step, which changes no outcome) so that the flood lands while the run goes on.
-        r = run(s.replace(step_period_s=0.05), Zenoh(listen=endpoint), tmp / "f.mcap")
+        r = run(s.replace(step_period_s=0.05), Zenoh(listen=endpoint, boards=1), tmp / "f.mcap")
     finally:
-        stop.set()
-        t.join(30)
+        attack.end()
     assert r.failed is None and r.missed_deadlines == 0
     assert (r.steps_run, r.final_coverage, r.robots_lost) == (calm.steps_run, calm.final_coverage, ())
     text = (tmp / "f.log").read_text()
     assert "Traceback" not in text
     # The flood arrived: it was sent, and the world dropped some of it on each of its own keys.
-    assert sent[0] >= len(targets)
+    assert attack.done.is_set() and sent[0] == len(corpus) * len(targets) > 0, "the flood never went out"
     for key in (keys.pose(run_id, 0), keys.pose(run_id, 77)):
         assert f"dropped message on {key}" in text, key

@@ -13,14 +13,13 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import msgspec
 import pytest
+from _attack import attacker
 from test_distributed import events
 
 from pvfh_swarm.analysis.reading import read_run
@@ -30,9 +29,9 @@ from pvfh_swarm.orchestrator.log.reader import read_log
 from pvfh_swarm.orchestrator.runner import InProc, Zenoh, run
 from pvfh_swarm.orchestrator.runs import OnTick, failed_result
 from pvfh_swarm.protocol import keys
-from pvfh_swarm.protocol.codec import decode, encode
+from pvfh_swarm.protocol.codec import encode
 from pvfh_swarm.protocol.messages import Event, Feedback, RunResult, Tick
-from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port
 
 pytestmark = [pytest.mark.usefixtures("no_leftover_processes"), pytest.mark.timeout(240)]
 
@@ -59,57 +58,6 @@ def run_distributed(
 
 def run_logged(config: RunConfig, path: Path, on_tick: OnTick | None = None) -> RunResult:
     return run(config, InProc(), path, on_tick=on_tick)
-
-
-def attacker(endpoint: str, run: str, act: Callable[[ZenohBus, Tick], bool], robot: int, board: Path) -> Attack:
-    """A client on the bus that calls `act(bus, tick)` for each tick until it returns True.
-
-    It also starts robot `robot`, the run's last, as a board would be (the run is started
-    with `boards=1`), once it is itself on the bus and the world is up: the run cannot start,
-    nor end, before the attack can land, however late a loaded machine connects it.
-    The board's stderr goes to `board`.
-    """
-    attack = Attack(threading.Thread(daemon=True), threading.Event(), [])
-
-    def main() -> None:
-        with ZenohBus(zenoh_config("client", connect=[endpoint], connect_timeout_ms=30_000)) as bus:
-
-            def on_tick(_key: str, payload: bytes) -> None:
-                if not attack.done.is_set() and act(bus, decode(payload)):  # type: ignore[arg-type]
-                    attack.done.set()
-
-            bus.subscribe(keys.tick(run), on_tick)
-            world_up = threading.Event()  # declared after the subscription, on the same link: in place
-            bus.watch_tokens(keys.alive_world(run), lambda _k: world_up.set(), lambda _k: None)
-            if not world_up.wait(60):
-                return
-            argv = [sys.executable, "-m", "pvfh_swarm.agent.cli", "--id", str(robot), "--connect", endpoint]
-            argv += ["--run-id", run]
-            with board.open("w") as err:
-                attack.boards.append(subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=err))
-            attack.done.wait(120)
-
-    attack.thread = threading.Thread(target=main, daemon=True)
-    attack.thread.start()
-    return attack
-
-
-@dataclass
-class Attack:
-    thread: threading.Thread
-    done: threading.Event
-    boards: list[subprocess.Popen[bytes]]
-
-    def end(self) -> None:
-        """Wait for the attacker, then for its board (which ends with the run), killing what lingers."""
-        self.thread.join(30)
-        for p in self.boards:
-            try:
-                p.wait(30)
-            finally:
-                if p.poll() is None:
-                    p.kill()
-                    p.wait()
 
 
 def test_a_forged_run_finished_is_not_the_result(tmp_path: Path) -> None:
