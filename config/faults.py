@@ -21,6 +21,7 @@ from typing import Annotated
 from msgspec import Meta, Struct
 
 from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.protocol.keys import ascii_int
 
 WORLD = -1
 """KillPlan target meaning the world process."""
@@ -44,14 +45,14 @@ class KillPlan(Struct, frozen=True, forbid_unknown_fields=True):
             ConfigError: naming the flag value.
         """
         who, sep, when = text.partition("@")
-        who, when = who.strip(), when.strip()
-        if not sep or not (when.isascii() and when.isdigit()) or int(when) < 1:  # int() refuses '²'
+        step, robot = ascii_int(when.strip()), ascii_int(who.strip())
+        if not sep or step is None or step < 1:
             raise ConfigError(f"--kill {text!r}: expected ROBOT@STEP or world@STEP with STEP >= 1, e.g. 3@20")
-        if who == "world":
-            return cls(WORLD, int(when))
-        if not (who.isascii() and who.isdigit()):
+        if who.strip() == "world":
+            return cls(WORLD, step)
+        if robot is None:
             raise ConfigError(f"--kill {text!r}: the robot must be a robot id (0, 1, ...) or 'world'")
-        return cls(int(who), int(when))
+        return cls(robot, step)
 
     def flag(self) -> str:
         """The `--kill` value that parses back into this plan."""

@@ -25,6 +25,8 @@ from typing import Any, Literal, TypeVar
 
 import msgspec
 
+from pvfh_swarm.protocol.keys import ascii_int
+
 T = TypeVar("T")
 
 
@@ -91,7 +93,7 @@ class Where(msgspec.Struct):
         """The dotted field name, e.g. `obstacles[1].points[2][1]`."""
         out = ""
         for part in self.path:
-            out += f"[{part}]" if part.isdigit() else (f".{part}" if out else part)
+            out += f"[{part}]" if ascii_int(part) is not None else (f".{part}" if out else part)
         return out or "<top level>"
 
     def override(self) -> str | None:
@@ -135,8 +137,9 @@ def find_line(text: str, path: Sequence[str]) -> int | None:
     keys = list(path)
     for depth in range(len(keys), 0, -1):  # the longest table header matching a prefix of the path
         head = keys[:depth]
-        if head[-1].isdigit():
-            index, name = int(head[-1]), ".".join(head[:-1])
+        index = ascii_int(head[-1])  # a user's key may be '²' (isdigit, and not int)
+        if index is not None:
+            name = ".".join(head[:-1])
             pattern = re.compile(r"^\s*\[\[\s*" + re.escape(name) + r"\s*\]\]")
             hits = [i for i, ln in enumerate(lines) if pattern.match(ln)]
             if index < len(hits):

@@ -19,6 +19,7 @@ from msgspec import Meta, Struct
 
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.overrides import Override, parse_overrides
+from pvfh_swarm.protocol.keys import ascii_int
 from pvfh_swarm.protocol.messages import MAX_ITEMS, MAX_STR_CHARS
 
 MAX_GROUPS = 256
@@ -65,11 +66,6 @@ def ids_text(ids: Iterable[int]) -> str:
     return ",".join(out)
 
 
-def _digits(text: str) -> bool:
-    """ASCII digits only: `str.isdigit` also takes '²', which int() refuses."""
-    return text.isascii() and text.isdigit()
-
-
 def parse_ids(value: object, what: str) -> tuple[int, ...]:
     """Robot ids from ``"0-4"``, ``"0-4,7"``, ``3`` or ``[0, 1, 2]``, ascending (`what` names them in errors).
 
@@ -84,9 +80,9 @@ def parse_ids(value: object, what: str) -> tuple[int, ...]:
         ids = []
         for part in value.split(","):
             lo, sep, hi = part.strip().partition("-")
-            if not _digits(lo.strip()) or (sep and not _digits(hi.strip())):
+            a, b = ascii_int(lo.strip()), ascii_int(hi.strip()) if sep else ascii_int(lo.strip())
+            if a is None or b is None:
                 raise ConfigError(f"{what} {value!r}: expected robot ids like 0-4 or 0-4,7")
-            a, b = int(lo), int(hi) if sep else int(lo)
             if b < a or b - a >= MAX_ITEMS:
                 raise ConfigError(f"{what} {value!r}: the range {part.strip()} runs backwards or is too long")
             ids += range(a, b + 1)

@@ -41,6 +41,7 @@ from pvfh_swarm.config.scenario import (
     polygon_area2,
     self_intersection,
 )
+from pvfh_swarm.protocol.keys import MAX_DIGITS, ascii_int
 
 if TYPE_CHECKING:
     from pvfh_swarm.config.groups import Group
@@ -246,6 +247,8 @@ def _read_toml(text: str, source: str, overrides: Sequence[str | Override]) -> d
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    except ValueError:  # what tomllib lets through from int(): a number of more digits than Python reads
+        raise ConfigError(f"{source}: not valid TOML: an integer of more than {MAX_DIGITS} digits") from None
     for item in overrides:
         apply_override(data, item)
     return data
@@ -345,11 +348,12 @@ def _check_spacing(positions: Sequence[tuple[float, float]], radius: float, wher
 
 def _index(item: str, name: str, items: list[Any], part: str) -> int:
     """`part` as an index into the array `items` (named `name`), or an error naming the override."""
-    if not (part.isascii() and part.isdigit()) or int(part) >= len(items):  # int() refuses '²'
+    index = ascii_int(part)
+    if index is None or index >= len(items):
         raise ConfigError(
             f"override {item!r}: '{name}' is an array of {len(items)} entries; expected an index below {len(items)}"
         )
-    return int(part)
+    return index
 
 
 def apply_override(data: dict[str, Any], override: str | Override) -> None:
@@ -429,7 +433,7 @@ def with_robots(s: Scenario, robots: int) -> Scenario:
     out = replace_config(s, robots=robots)
     try:
         labels = _labels(tomllib.loads(s.text))
-    except tomllib.TOMLDecodeError:  # a scenario built by hand, not from its text
+    except (tomllib.TOMLDecodeError, ValueError):  # a scenario built by hand, not from its text
         labels = {}
     check_placement(out, robots, Where(s.source, s.text, labels=labels))
     return out

@@ -40,6 +40,7 @@ from pvfh_swarm.experiments.spec import (
     override_text,
 )
 from pvfh_swarm.orchestrator.log.format import RESULT_METADATA, RUN_METADATA, result_from_record, run_digest
+from pvfh_swarm.protocol.keys import ascii_int
 
 RUNNER_CRASHES = (
     "interrupted by ",
@@ -320,8 +321,9 @@ def reread_scenarios() -> None:
 def _lookup(data: Any, key: str) -> Any:
     node = data
     for part in key.split("."):
-        if isinstance(node, list) and part.isascii() and part.isdigit() and int(part) < len(node):
-            node = node[int(part)]
+        index = ascii_int(part) if isinstance(node, list) else None
+        if index is not None and index < len(node):
+            node = node[index]
         elif isinstance(node, dict) and part in node:
             node = node[part]
         else:

@@ -194,10 +194,11 @@ def _host_port(endpoint: str) -> tuple[str, int | None]:
     _, sep, address = locator.partition("/")
     if not sep:
         raise ValueError(f"--listen {endpoint!r}: expected PROTOCOL/HOST:PORT, e.g. tcp/127.0.0.1:7447")
-    host, _, port = address.rpartition(":")
-    if not host or not (port.isascii() and port.isdigit()) or not 0 < int(port) < 65536:  # int() takes '²' no
+    host, _, text = address.rpartition(":")
+    port = keys.ascii_int(text)
+    if not host or port is None or not 0 < port < 65536:
         raise ValueError(f"--listen {endpoint!r}: expected PROTOCOL/HOST:PORT with a port in 1..65535")
-    return host, int(port)
+    return host, port
 
 
 def check_listen(endpoint: str) -> None:

@@ -181,17 +181,33 @@ def recorded(run: str) -> tuple[str, ...]:
     return (f"{base}/world/**", f"{base}/robot/*/event", f"{base}/orchestrator/**")
 
 
-def _is_id(part: str) -> bool:
-    """A robot id in a key: ASCII digits (`str.isdigit` also takes '²', which int() refuses)."""
-    return part.isascii() and part.isdigit()
+MAX_DIGITS = 4300
+"""The most digits `ascii_int` reads: Python's own limit for `int(str)` (`sys.get_int_max_str_digits`)."""
+
+
+def ascii_int(text: str) -> int | None:
+    """`text` as a non-negative integer if it is ASCII digits only, else None.
+
+    What `int()` takes and this does not: a sign, spaces, underscores, digits
+    such as '٣' (and '²', which `str.isdigit` takes and `int()` refuses), and
+    more than MAX_DIGITS digits (where `int()` raises ValueError). A user's
+    text and a hostile key alike: None, never an exception.
+    """
+    return int(text) if text.isascii() and text.isdigit() and len(text) <= MAX_DIGITS else None
+
+
+def _robot_id(part: str) -> int | None:
+    """A robot id in a key, as `robot` spells it: ASCII digits without a leading zero ('7', not '007')."""
+    robot = ascii_int(part)
+    return robot if robot is not None and (part[0] != "0" or part == "0") else None
 
 
 def robot_of(key: str) -> int | None:
     """The robot id in a `.../robot/<id>/...` or `.../alive/robot/<id>` key, else None."""
     parts = key.split("/")
     for i, part in enumerate(parts[:-1]):
-        if part == "robot" and _is_id(parts[i + 1]):
-            return int(parts[i + 1])
+        if part == "robot" and (robot := _robot_id(parts[i + 1])) is not None:
+            return robot
     return None
 
 
@@ -239,14 +255,14 @@ def parse(key: str) -> Parsed | None:
     if len(parts) < 3 or parts[0] != ROOT or not RUN_ID_PATTERN.fullmatch(parts[1]):
         return None
     run, area, rest = parts[1], parts[2], parts[3:]
-    if area == "robot" and len(rest) == 2 and _is_id(rest[0]) and rest[1] in _ROBOT_LEAVES:
-        return Parsed(run, _ROBOT_LEAVES[rest[1]], int(rest[0]))
+    if area == "robot" and len(rest) == 2 and rest[1] in _ROBOT_LEAVES and (robot := _robot_id(rest[0])) is not None:
+        return Parsed(run, _ROBOT_LEAVES[rest[1]], robot)
     if area == "world" and len(rest) == 1 and rest[0] in _WORLD_LEAVES:
         return Parsed(run, _WORLD_LEAVES[rest[0]])
     if area == "orchestrator" and rest == ["event"]:
         return Parsed(run, Kind.ORCHESTRATOR_EVENT)
-    if area == "alive" and rest[:1] == ["robot"] and len(rest) == 2 and _is_id(rest[1]):
-        return Parsed(run, Kind.ALIVE, int(rest[1]))
+    if area == "alive" and rest[:1] == ["robot"] and len(rest) == 2 and (robot := _robot_id(rest[1])) is not None:
+        return Parsed(run, Kind.ALIVE, robot)
     if area == "alive" and len(rest) == 1 and rest[0] in ("world", "recorder"):
         return Parsed(run, Kind.ALIVE)
     return None

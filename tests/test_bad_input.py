@@ -73,6 +73,10 @@ def orchestrate(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[in
         (["--runs", "0"], "--runs"),
         (["--kill", "1@²"], "--kill"),  # digits to str.isdigit, not to int()
         (["--kill", "²@3"], "--kill"),
+        (["--kill", "1@" + "9" * 5000], "--kill"),  # more digits than int() reads: its ValueError named nothing
+        (["--kill", "9" * 5000 + "@3"], "--kill"),
+        (["--listen", "tcp/127.0.0.1:" + "9" * 5000], "--listen"),
+        (["--policy-map", "0-" + "9" * 5000 + "=pvfh"], "--policy-map"),
         (["--policy-map", "0-²=pvfh"], "--policy-map"),
         (["--set", "obstacles.².depth_m=5"], "override 'obstacles."),
         (["--policy-map", "0-1=pvfh,2-9=astar"], "--policy-map 'astar'"),
@@ -112,6 +116,26 @@ def test_bad_scenario_files_exit_2_naming_field_and_line(
     scenario.write_text(text)
     code, err = orchestrate(["--scenario", str(scenario), "--out", str(tmp_path / "runs"), "--inproc"], capsys)
     assert code == 2 and "mine.toml, line 10" in err and named in err, err
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize(
+    ("text", "named"),
+    [
+        (SELF_CROSSING.replace("max_steps = 5", "max_steps = 1" + "0" * 5000), "mine.toml: not valid TOML: an integer"),
+        (SELF_CROSSING + '"\u00b2" = 1\n', "mine.toml, line 8: field 'obstacles[0].\u00b2'"),
+    ],
+)
+def test_scenario_files_with_what_int_cannot_read_exit_2_naming_the_file(
+    text: str, named: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A 5,001-digit number (tomllib lets int()'s ValueError through), a key '²' (str.isdigit takes it as an
+    index, int() does not): the file named, not int()'s own message."""
+    scenario = tmp_path / "mine.toml"
+    scenario.write_text(text)
+    code, err = orchestrate(["--scenario", str(scenario), "--out", str(tmp_path / "runs"), "--inproc"], capsys)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1 and named in lines[0], err
     assert not (tmp_path / "runs").exists()
 
 

@@ -51,6 +51,7 @@ def test_the_issue_example_parses_into_its_cells_in_order(tmp_path: Path) -> Non
     [
         (("runs = 2", "runs = 2\nseeds = 3"), "seeds: unknown key"),
         (("runs = 2", "runs = 0"), "runs: expected an integer >= 1"),
+        (("runs = 2", "runs = 1" + "0" * 5000), "not valid TOML: an integer of more than"),  # int()'s ValueError
         (('policies = ["backstep", "pvfh"]', "policies = []"), "policies: expected a non-empty list"),
         (('policies = ["backstep", "pvfh"]', 'policies = ["pvfh", "pvfh"]'), "policies: 'pvfh' is listed twice"),
         (('policies = ["backstep", "pvfh"]', 'policies = ["pvfh", "greedy"]'), "policies[1]: "),
@@ -143,11 +144,13 @@ def test_a_grid_point_that_breaks_the_scenario_is_named() -> None:
         check_jobs(spec, spec_jobs(spec))
 
 
-def test_a_grid_key_index_of_non_ascii_digits_is_no_value_not_a_crash() -> None:
-    """'²' is a digit to str.isdigit and not to int(): the key holds nothing, as any other key the file lacks."""
+@pytest.mark.parametrize("index", ["\u00b2", "9" * 5000])
+def test_a_grid_key_index_int_cannot_read_is_no_value_not_a_crash(index: str) -> None:
+    """'²' is a digit to str.isdigit and not to int(), 5,000 digits more than int() reads: the key
+    holds nothing, as any other key the file lacks."""
     base = Job("p", "sim1", "pvfh", 1)
-    assert grid_values(base, ("obstacles.\u00b2.depth_m", "obstacles.0.depth_m")) == {
-        "obstacles.\u00b2.depth_m": None,
+    assert grid_values(base, (f"obstacles.{index}.depth_m", "obstacles.0.depth_m")) == {
+        f"obstacles.{index}.depth_m": None,
         "obstacles.0.depth_m": 5.5,
     }
 

@@ -280,18 +280,26 @@ def test_a_stopped_run_fails_with_its_reason_and_the_event_carries_500_character
     assert failed.detail == "x" * 500 and failed.value == 0.0 and net.now() == 1.0
 
 
-def test_a_robot_id_of_digits_int_refuses_in_a_key_is_dropped_like_any_foreign_key(
-    caplog: pytest.LogCaptureFixture,
+@pytest.mark.parametrize(
+    "robot",
+    [
+        "\u00b2",  # a digit to str.isdigit, not to int()
+        "9" * 5000,  # more digits than int() reads: ValueError
+        "00",  # robot 0 spelled as no key of the run spells it
+    ],
+)
+def test_a_robot_id_that_is_no_robot_of_the_key_layout_is_dropped_like_any_foreign_key(
+    caplog: pytest.LogCaptureFixture, robot: str
 ) -> None:
-    """`pvfh/RUN/robot/²/pose` and `pvfh/RUN/alive/robot/²` ('²' is a digit to str.isdigit, not to int()): an
-    answer on the one is dropped as naming no robot of the run, the token on the other ignored; no traceback."""
+    """`pvfh/RUN/robot/<id>/pose` and `pvfh/RUN/alive/robot/<id>` with such an id: an answer on the one is
+    dropped as naming no robot of the run, the token on the other ignored; no traceback."""
     net = InMemoryNetwork(virtual_time=True)
     w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net)
     hostile = net.bus()
     answer = Answer(robot=0, step=0, x=5.0, y=5.0, heading=0.0, move_heading=0.0, distance=0.5, avoid=False)
-    pose = keys.pose(RUN, 0).replace("/robot/0/", "/robot/\u00b2/")
+    pose = keys.pose(RUN, 0).replace("/robot/0/", f"/robot/{robot}/")
     hostile.call_later(0.5, lambda: hostile.publish(pose, encode(answer)))
-    hostile.call_later(0.6, lambda: hostile.declare_token(keys.alive_robot(RUN, 0).replace("/0", "/\u00b2")))
+    hostile.call_later(0.6, lambda: hostile.declare_token(keys.alive_robot(RUN, 0).replace("/0", f"/{robot}")))
     with caplog.at_level(logging.INFO):
         w.run()
         flush(w)

@@ -103,8 +103,8 @@ def secure_settings(run: str, name: str, credentials_dir: Path) -> dict[str, str
     user = router_user(name)
     if user not in creds.users:
         raise CredentialError(f"{credentials_dir}: no {user}.password (the credentials of router {name!r})")
-    robots = [int(u[5:]) for u in creds.users if u.startswith("robot") and u[5:].isascii() and u[5:].isdigit()]
-    robots = [r for r in robots if robot_user(r) in creds.users]  # robot<id> exactly (no robot007)
+    ids = [keys.ascii_int(u[5:]) for u in creds.users if u.startswith("robot")]
+    robots = [r for r in ids if r is not None and robot_user(r) in creds.users]  # robot<id> exactly (no robot007)
     settings = router_security_config(run, robots, creds.dictionary_file)
     settings.update(client_security_config(user, creds.password_file(user)))
     settings["id"] = json.dumps(router_zid(run, name))  # how the routers it does not log in to know it
@@ -137,9 +137,10 @@ class Router:
 
 
 def _lease(text: str) -> int:
-    if not (text.isascii() and text.isdigit()) or int(text) < 1:  # isdigit alone takes '²', which int() refuses
+    lease = keys.ascii_int(text)
+    if lease is None or lease < 1:
         raise argparse.ArgumentTypeError(f"{text!r} must be an integer >= 1")
-    return int(text)
+    return lease
 
 
 def build_parser() -> argparse.ArgumentParser:
