@@ -239,16 +239,20 @@ def obstacle_name(where: Where, index: int) -> str:
     return f"obstacle {label!r} (obstacles[{index}])" if label else f"obstacles[{index}]"
 
 
+def toml_problem(exc: ValueError) -> str:
+    """What `tomllib.loads` raised, said: its TOMLDecodeError, or the ValueError it lets through
+    from int() (a number of more than MAX_DIGITS digits), whose advice is for programmers."""
+    return str(exc) if isinstance(exc, tomllib.TOMLDecodeError) else f"an integer of more than {MAX_DIGITS} digits"
+
+
 def _read_toml(text: str, source: str, overrides: Sequence[str | Override]) -> dict[str, Any]:
     """The TOML table of `text` (at most MAX_SCENARIO_BYTES) with the overrides applied."""
     if len(text.encode("utf-8")) > MAX_SCENARIO_BYTES:
         raise ConfigError(f"{source}: a scenario file of at most {MAX_SCENARIO_BYTES // 1024} KiB expected")
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    except ValueError:  # what tomllib lets through from int(): a number of more digits than Python reads
-        raise ConfigError(f"{source}: not valid TOML: an integer of more than {MAX_DIGITS} digits") from None
+    except ValueError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {toml_problem(exc)}") from None
     for item in overrides:
         apply_override(data, item)
     return data

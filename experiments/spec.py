@@ -29,8 +29,7 @@ from typing import Any, Literal
 
 from pvfh_swarm.agent.policies import check_policy
 from pvfh_swarm.config.fields import ConfigError
-from pvfh_swarm.config.loader import SHIPPED
-from pvfh_swarm.protocol.keys import MAX_DIGITS
+from pvfh_swarm.config.loader import SHIPPED, toml_problem
 
 Scalar = str | int | float | bool
 """A grid value: what a TOML override value can be (arrays of these too)."""
@@ -376,10 +375,8 @@ def parse_spec(text: str, source: str = "<string>", base: Path | None = None) ->
     """
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(f"spec {source}: not valid TOML: {exc}") from None
-    except ValueError:  # what tomllib lets through from int(): a number of more digits than Python reads
-        raise SpecError(f"spec {source}: not valid TOML: an integer of more than {MAX_DIGITS} digits") from None
+    except ValueError as exc:  # TOMLDecodeError, or int()'s own, which tomllib lets through
+        raise SpecError(f"spec {source}: not valid TOML: {toml_problem(exc)}") from None
     unknown = sorted(set(data) - set(TOP_KEYS) - set(PART_KEYS))
     if unknown:
         known = ", ".join((*TOP_KEYS, *PART_KEYS[1:]))
