@@ -11,7 +11,6 @@ of milliseconds and `--help` or a bad flag costs no transport at all.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import os
@@ -19,6 +18,8 @@ import signal
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
+
+import msgspec
 
 from pvfh_swarm import logs
 from pvfh_swarm.agent.node import DEFAULT_JOIN_TIMEOUT_S, EXIT_NOT_JOINED, AgentNode
@@ -214,7 +215,7 @@ def _session_config(args: argparse.Namespace, endpoints: list[str]) -> Any:
 
 def _user_of(conf: Any) -> str | None:
     """The user name a Zenoh config logs in with (`transport/auth/usrpwd/user`), or None."""
-    user = json.loads(conf.get_json("transport/auth/usrpwd/user"))
+    user = msgspec.json.decode(conf.get_json("transport/auth/usrpwd/user"))
     return user if isinstance(user, str) and user else None
 
 

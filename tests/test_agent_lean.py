@@ -13,16 +13,18 @@ import textwrap
 
 import pytest
 
-HEAVY = ("numpy", "typer", "click", "rich", "matplotlib", "mcap", "dataclasses")
+HEAVY = ("numpy", "typer", "click", "rich", "matplotlib", "mcap", "dataclasses", "json", "socket")
 """What no robot process may load: not needed to decide a step, and milliseconds to tens of ms and MB each.
 
 `dataclasses`: ~1.5 ms for the module and ~0.5 ms for each class it makes (its methods are compiled
-at import, one `exec` each); the robot's own classes are msgspec Structs, made in C.
+at import, one `exec` each); the robot's own classes are msgspec Structs, made in C. `json` (~0.1 MB)
+and `socket` (~0.25 MB, with select, selectors and array): msgspec.json reads and writes Zenoh's
+config values, and only tests and benches look for a free port.
 """
 
 PROBE = textwrap.dedent(
     """
-    import importlib.abc, json, sys
+    import importlib.abc, sys
 
     HEAVY = set(sys.argv[1].split(","))
     importers = {}
@@ -55,10 +57,16 @@ PROBE = textwrap.dedent(
         brain = RobotBrain(1, policy, scenario, 7)
         for step, contact in enumerate((None, hit, hit, None)):
             brain.on_feedback(Feedback(1, step, 1.0, 1.0, 0.0, 5.0, 5.0, True, contact))
+    zenoh_at_entry = "zenoh" in sys.modules
+    # What the agent imports once its flags are good: the transport, and its session's config.
+    from pvfh_swarm.protocol.transports.zenoh_bus import zenoh_config
+    zenoh_config("client", connect=["tcp/127.0.0.1:7447"], lease_ms=1000, connect_timeout_ms=-1)
+    loaded = sorted(m for m in HEAVY if m in sys.modules)
+    import json  # itself one of HEAVY: only now
     print(json.dumps({
-        "loaded": sorted(m for m in HEAVY if m in sys.modules),
+        "loaded": loaded,
         "importers": {k: sorted(v) for k, v in importers.items()},
-        "zenoh": "zenoh" in sys.modules,
+        "zenoh": zenoh_at_entry,
     }))
     """
 )
@@ -66,7 +74,7 @@ PROBE = textwrap.dedent(
 
 @pytest.fixture(scope="module")
 def probe() -> dict[str, object]:
-    """What a fresh interpreter loads for the agent entry module and every built-in brain."""
+    """What a fresh interpreter loads for the agent entry module, every built-in brain and the transport."""
     done = subprocess.run(
         [sys.executable, "-c", PROBE, ",".join(HEAVY)], capture_output=True, text=True, timeout=120, check=False
     )

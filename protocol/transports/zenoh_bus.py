@@ -34,17 +34,15 @@ link after `transport/link/tx/queue/congestion_control/block/wait_before_close`)
 from __future__ import annotations
 
 import atexit
-import json
 import logging
 import os
-import socket
 import threading
 import time
 import weakref
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import Literal
 
+import msgspec
 import zenoh
 
 from pvfh_swarm.protocol.bus import (
@@ -90,8 +88,7 @@ SWARM_PROFILE: Mapping[Mode, Mapping[str, object]] = {
 """The large-swarm settings every session starts from (a config file's own values win)."""
 
 
-@dataclass(frozen=True, slots=True)
-class PublisherQos:
+class PublisherQos(msgspec.Struct, frozen=True):
     """The QoS every publisher of a `ZenohBus` is declared with.
 
     Attributes:
@@ -102,9 +99,8 @@ class PublisherQos:
     """
 
     express: bool = False
-    # zenoh's enums are unhashable, which dataclasses take for mutable: hence the factories.
-    priority: zenoh.Priority = field(default_factory=lambda: zenoh.Priority.REAL_TIME)
-    congestion_control: zenoh.CongestionControl = field(default_factory=lambda: zenoh.CongestionControl.BLOCK)
+    priority: zenoh.Priority = zenoh.Priority.REAL_TIME
+    congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK
 
 
 DEFAULT_QOS = PublisherQos()
@@ -113,6 +109,8 @@ DEFAULT_QOS = PublisherQos()
 
 def free_tcp_port() -> int:
     """A TCP port on 127.0.0.1 that was free a moment ago (for tests and benches)."""
+    import socket  # not at the top: no robot process needs it (~0.25 MB)
+
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind(("127.0.0.1", 0))
         port: int = sock.getsockname()[1]
@@ -222,7 +220,7 @@ def _filler(conf: zenoh.Config, *, from_file: bool) -> Callable[..., None]:
     def put(path: str, value: object, *, raw: bool = False) -> None:
         if from_file and conf.get_json(path) != unset.get_json(path):
             return  # the file set it
-        conf.insert_json5(path, value if raw else json.dumps(value))
+        conf.insert_json5(path, value if raw else msgspec.json.encode(value).decode())
 
     return put
 
@@ -240,7 +238,7 @@ class ZenohBus(Bus):
 
     def __init__(self, config: zenoh.Config, *, qos: PublisherQos = DEFAULT_QOS) -> None:
         self.qos = qos
-        self.lease_s = float(json.loads(config.get_json("transport/link/tx/lease"))) / 1000.0
+        self.lease_s = float(msgspec.json.decode(config.get_json("transport/link/tx/lease"))) / 1000.0
         """The session's link lease (s): a flag's, a config file's or Zenoh's default."""
         self._session = zenoh.open(config)
         self._handles = HandleSet()
