@@ -238,5 +238,5 @@ def check_out(out: Path, run_ids: list[str], overwrite: bool) -> None:
     for rid in run_ids:
         for suffix in (".mcap", ".log"):
             existing = out / f"{rid}{suffix}"
-            if existing.exists() and not overwrite:
+            if os.path.lexists(existing) and not overwrite:  # a dangling symlink is a name taken too
                 raise ValueError(f"--run-id {rid}: {existing} exists (give --overwrite to replace it)")

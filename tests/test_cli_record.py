@@ -24,6 +24,7 @@ import typer.main
 from pvfh_swarm import commands
 from pvfh_swarm.config.faults import KillPlan
 from pvfh_swarm.config.record import DEFAULT_STEP_DEADLINE_S
+from pvfh_swarm.orchestrator import plan
 from pvfh_swarm.orchestrator.cli import app
 from pvfh_swarm.orchestrator.log.format import read_run_log
 from pvfh_swarm.protocol.transports.zenoh_bus import free_tcp_port
@@ -174,12 +175,31 @@ def test_a_note_then_an_out_that_cannot_be_made_exits_2_with_nothing_started(
     ]
 
 
-def test_a_log_that_appears_after_the_check_fails_its_run_not_the_command(
+def test_a_dangling_symlink_in_the_logs_place_is_refused_before_anything_starts(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """The log is created exclusively when the run starts: a name taken after `--out` was checked (here a dangling
-    symlink, which the check does not see as a file) is that run's FAILED line, "not started", exit 1."""
+    """`late.mcap` pointing nowhere is a name taken all the same: refused with --out's check, exit 2."""
     (tmp_path / "late.mcap").symlink_to(tmp_path / "nowhere")
+    code, out, err = orchestrate(
+        ["--inproc", "--robots", "3", "--max-steps", "4", "--out", str(tmp_path), "--run-id", "late"], capsys
+    )
+    assert (code, out) == (2, ""), err
+    assert err == f"error: --run-id late: {tmp_path / 'late.mcap'} exists (give --overwrite to replace it)\n"
+    assert (tmp_path / "late.mcap").is_symlink() and sorted(p.name for p in tmp_path.iterdir()) == ["late.mcap"]
+
+
+def test_a_log_that_appears_after_the_check_fails_its_run_not_the_command(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The log is created exclusively when the run starts: a name taken after `--out` was checked (here by
+    another process, between the check and the run) is that run's FAILED line, "not started", exit 1."""
+    checked = plan.check_out
+
+    def check_then_taken(out: Path, run_ids: list[str], overwrite: bool) -> None:
+        checked(out, run_ids, overwrite)
+        (tmp_path / "late.mcap").write_bytes(b"another run's")
+
+    monkeypatch.setattr(plan, "check_out", check_then_taken)
     code, out, err = orchestrate(
         ["--inproc", "--robots", "3", "--max-steps", "4", "--out", str(tmp_path), "--run-id", "late"], capsys
     )
