@@ -17,6 +17,7 @@ from pathlib import Path
 
 import msgpack
 import pytest
+from _attack import attacker
 
 from pvfh_swarm.config.faults import FaultPlan, KillPlan
 from pvfh_swarm.config.record import RunConfig
@@ -124,27 +125,23 @@ def test_malformed_payloads_are_dropped_and_the_run_is_unchanged(tmp_path: Path)
         b"\x00" * 2_000_000,  # over the size limit
     ]
     targets = [keys.command(run, 0), keys.pose(run, 0), keys.robot_event(run, 0), keys.pose(run, 999)]
-    done = threading.Event()
     sent = [0]
 
-    def inject() -> None:
-        with ZenohBus(zenoh_config("client", connect=[endpoint], connect_timeout_ms=20_000)) as bus:
-            started = threading.Event()
-            bus.subscribe(keys.tick(run), lambda _k, _p: started.set())
-            if not started.wait(60):
-                return
-            for _ in range(3):
-                for key in targets:
-                    for g in garbage:
-                        bus.publish(key, g)
-                        sent[0] += 1
-            done.set()
+    def inject(bus: ZenohBus, _tick: Tick) -> bool:  # at the first tick, with the run going on
+        for _ in range(3):
+            for key in targets:
+                for g in garbage:
+                    bus.publish(key, g)
+                    sent[0] += 1
+        return True
 
-    t = threading.Thread(target=inject, daemon=True)
-    t.start()
-    rb = runner.run(b, Zenoh(listen=endpoint), tmp_path / "b.mcap")
-    t.join(30)
-    assert done.is_set() and sent[0] > 0
+    # its last robot started by the injector once it is on the bus: a 40-step run cannot be over before it
+    attack = attacker(endpoint, run, inject, b.robots - 1, tmp_path / "board.log")
+    try:
+        rb = runner.run(b, Zenoh(listen=endpoint, boards=1), tmp_path / "b.mcap")
+    finally:
+        attack.end()
+    assert attack.done.is_set() and sent[0] == 3 * len(targets) * len(garbage), "the garbage never went out"
     assert rb.failed is None and rb.missed_deadlines == 0
     drops = [e for e in events(tmp_path / "b.mcap") if e.name == "message_dropped"]
     assert drops, "no message_dropped event"
