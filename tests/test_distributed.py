@@ -17,7 +17,7 @@ from pathlib import Path
 
 import msgpack
 import pytest
-from _attack import attacker
+from _attack import run_attacked
 
 from pvfh_swarm.config.faults import FaultPlan, KillPlan
 from pvfh_swarm.config.record import RunConfig
@@ -136,12 +136,8 @@ def test_malformed_payloads_are_dropped_and_the_run_is_unchanged(tmp_path: Path)
         return True
 
     # its last robot started by the injector once it is on the bus: a 40-step run cannot be over before it
-    attack = attacker(endpoint, run, inject, b.robots - 1, tmp_path / "board.log")
-    try:
-        rb = runner.run(b, Zenoh(listen=endpoint, boards=1), tmp_path / "b.mcap")
-    finally:
-        attack.end()
-    assert attack.done.is_set() and sent[0] == 3 * len(targets) * len(garbage), "the garbage never went out"
+    rb, _ = run_attacked(b, inject, tmp_path / "b.mcap", endpoint)
+    assert sent[0] == 3 * len(targets) * len(garbage), "the garbage never went out whole"
     assert rb.failed is None and rb.missed_deadlines == 0
     drops = [e for e in events(tmp_path / "b.mcap") if e.name == "message_dropped"]
     assert drops, "no message_dropped event"

@@ -13,12 +13,12 @@ import math
 
 import msgpack
 import pytest
-from _attack import attacker
+from _attack import run_attacked
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from pvfh_swarm.config.record import RunConfig
-from pvfh_swarm.orchestrator.runner import InProc, Zenoh, run
+from pvfh_swarm.orchestrator.runner import InProc, run
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decode, encode
 from pvfh_swarm.protocol.messages import KINDS, PROTOCOL_VERSION, Answer, Command, Event, Feedback, Pose, Tick
@@ -119,17 +119,13 @@ def test_fuzzed_run_is_unchanged(tmp_path_factory: pytest.TempPathFactory, corpu
                 sent[0] += 1
         return True
 
-    attack = attacker(endpoint, run_id, flood, 3, tmp / "board.log")  # robot 3 is started once it is on
-    try:
-        # Paced (0.05 s a step, which changes no outcome) so that the flood lands while the run goes on.
-        r = run(s.replace(step_period_s=0.05), Zenoh(listen=endpoint, boards=1), tmp / "f.mcap")
-    finally:
-        attack.end()
+    # Paced (0.05 s a step, which changes no outcome) so that the flood lands while the run goes on.
+    r, _ = run_attacked(s.replace(step_period_s=0.05), flood, tmp / "f.mcap", endpoint)
     assert r.failed is None and r.missed_deadlines == 0
     assert (r.steps_run, r.final_coverage, r.robots_lost) == (calm.steps_run, calm.final_coverage, ())
     text = (tmp / "f.log").read_text()
     assert "Traceback" not in text
     # The flood arrived: it was sent, and the world dropped some of it on each of its own keys.
-    assert attack.done.is_set() and sent[0] == len(corpus) * len(targets) > 0, "the flood never went out"
+    assert sent[0] == len(corpus) * len(targets) > 0, "the flood never went out whole"
     for key in (keys.pose(run_id, 0), keys.pose(run_id, 77)):
         assert f"dropped message on {key}" in text, key

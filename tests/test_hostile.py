@@ -19,7 +19,7 @@ from pathlib import Path
 
 import msgspec
 import pytest
-from _attack import attacker
+from _attack import run_attacked
 from test_distributed import events
 
 from pvfh_swarm.analysis.reading import read_run
@@ -51,9 +51,9 @@ def spec(run_id: str, robots: int, max_steps: int, **kw: object) -> RunConfig:
 
 
 def run_distributed(
-    config: RunConfig, path: Path, listen: str | None = None, on_tick: OnTick | None = None, boards: int = 0
+    config: RunConfig, path: Path, listen: str | None = None, on_tick: OnTick | None = None
 ) -> RunResult:
-    return run(config, Zenoh(listen=listen, boards=boards), path, on_tick=on_tick)
+    return run(config, Zenoh(listen=listen), path, on_tick=on_tick)
 
 
 def run_logged(config: RunConfig, path: Path, on_tick: OnTick | None = None) -> RunResult:
@@ -77,12 +77,7 @@ def test_a_forged_run_finished_is_not_the_result(tmp_path: Path) -> None:
         bus.publish(keys.world_end(run), forged)  # what the agents follow
         return tick.step >= 14  # ten ticks: one forgery missed the orchestrator once in 10 runs under busy loops
 
-    attack = attacker(endpoint, run, forge, 3, tmp_path / "board.log")
-    try:
-        result = run_distributed(s, tmp_path / "f.mcap", listen=endpoint, boards=1)
-    finally:
-        attack.end()
-    assert attack.done.is_set(), "the forgery never went out"
+    result, _ = run_attacked(s, forge, tmp_path / "f.mcap", endpoint)
     assert result.failed is None and result.steps_run == 300 and not result.success
     text = (tmp_path / "f.log").read_text()
     assert "ignored a run_finished" in text and "ignored a result" in text
@@ -108,14 +103,9 @@ def test_a_burst_of_forged_feedback_keeps_a_robot_out_for_at_most_a_deadline(tmp
             bus.publish(keys.contact(run, 3), encode(fb))
         return True
 
-    attack = attacker(endpoint, run, burst, 3, tmp_path / "board.log")
-    try:
-        result = run_distributed(s, tmp_path / "b.mcap", listen=endpoint, boards=1)
-    finally:
-        attack.end()
-    assert attack.done.is_set(), "the burst never went out"
+    result, board_log = run_attacked(s, burst, tmp_path / "b.mcap", endpoint)
     assert result.failed is None and result.steps_run == 60 and result.robots_lost == ()
-    text, board = (tmp_path / "b.log").read_text(), (tmp_path / "board.log").read_text()
+    text, board = (tmp_path / "b.log").read_text(), board_log.read_text()
     # The burst landed: robot 3 took forged steps, so the world dropped its answers' commands as
     # from the future, until it resynchronised to the world's repeat of the real feedback.
     assert f"dropped message on {keys.pose(run, 3)}: command for step" in text
