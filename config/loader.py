@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from pvfh_swarm.config.fields import CONVERTERS, ConfigError, Where, convert, from_table, number, point, replace_config
+from pvfh_swarm.config.overrides import TooDeep, load_toml
 from pvfh_swarm.config.scenario import (
     MAX_COORD_M,
     MAX_GRID_CELLS,
@@ -240,9 +241,10 @@ def obstacle_name(where: Where, index: int) -> str:
 
 
 def toml_problem(exc: ValueError) -> str:
-    """What `tomllib.loads` raised, said: its TOMLDecodeError, or the ValueError it lets through
-    from int() (a number of more than MAX_DIGITS digits), whose advice is for programmers."""
-    return str(exc) if isinstance(exc, tomllib.TOMLDecodeError) else f"an integer of more than {MAX_DIGITS} digits"
+    """What `load_toml` raised, said: tomllib's TOMLDecodeError, TooDeep, or the ValueError tomllib lets
+    through from int() (a number of more than MAX_DIGITS digits), whose advice is for programmers."""
+    known = isinstance(exc, tomllib.TOMLDecodeError | TooDeep)
+    return str(exc) if known else f"an integer of more than {MAX_DIGITS} digits"
 
 
 def _read_toml(text: str, source: str, overrides: Sequence[str | Override]) -> dict[str, Any]:
@@ -250,7 +252,7 @@ def _read_toml(text: str, source: str, overrides: Sequence[str | Override]) -> d
     if len(text.encode("utf-8")) > MAX_SCENARIO_BYTES:
         raise ConfigError(f"{source}: a scenario file of at most {MAX_SCENARIO_BYTES // 1024} KiB expected")
     try:
-        data = tomllib.loads(text)
+        data = load_toml(text)
     except ValueError as exc:
         raise ConfigError(f"{source}: not valid TOML: {toml_problem(exc)}") from None
     for item in overrides:

@@ -15,6 +15,36 @@ from msgspec import Meta, Struct
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.protocol.messages import MAX_STR_CHARS
 
+MAX_DEPTH = 32
+"""Most levels of tables and arrays a TOML document may nest (a scenario's point is 5: the file, obstacles,
+an obstacle, its points, the point); deeper ones would take Python's recursion limit (tomllib's, or the
+checks' after it) and end in a RecursionError."""
+
+
+class TooDeep(ValueError):
+    """A TOML document nested more than MAX_DEPTH levels."""
+
+
+def load_toml(text: str) -> dict[str, Any]:
+    """`tomllib.loads(text)`, refusing a document nested more than MAX_DEPTH levels.
+
+    Raises:
+        TooDeep: nested too deep.
+        ValueError: tomllib's TOMLDecodeError, or int()'s ValueError it lets through.
+    """
+    too_deep = TooDeep(f"values nested more than {MAX_DEPTH} deep")
+    try:
+        data = tomllib.loads(text)
+    except RecursionError:
+        raise too_deep from None
+    level: list[Any] = [data]
+    for _ in range(MAX_DEPTH):
+        level = [v for c in level for v in (c.values() if isinstance(c, dict) else c) if isinstance(v, dict | list)]
+    if level:
+        raise too_deep
+    return data
+
+
 OverrideValue = str | int | float | bool | list[Any] | dict[str, Any]
 """A TOML value an override may set (no dates: they do not round-trip through JSON)."""
 
@@ -53,7 +83,9 @@ class Override(Struct, frozen=True, forbid_unknown_fields=True):
         if len(item) > MAX_STR_CHARS:
             raise ConfigError(f"--set {item[:40]!r}...: an override of at most {MAX_STR_CHARS} characters expected")
         try:
-            value: Any = tomllib.loads(f"v = {raw.strip()}")["v"]
+            value: Any = load_toml(f"v = {raw.strip()}")["v"]
+        except TooDeep as exc:
+            raise ConfigError(f"--set {item[:40]!r}...: {exc}") from None
         except tomllib.TOMLDecodeError:
             value = raw.strip()
         if not _plain(value):

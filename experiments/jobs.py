@@ -16,7 +16,6 @@ from __future__ import annotations
 import copy
 import hashlib
 import re
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -28,6 +27,7 @@ from mcap.reader import make_reader
 
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.loader import SHIPPED, apply_override, read_scenario_text
+from pvfh_swarm.config.overrides import load_toml
 from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.experiments.spec import (
@@ -309,7 +309,7 @@ def log_complete(path: Path) -> bool:
 @lru_cache(maxsize=256)
 def _file_data(scenario: str) -> dict[str, Any]:
     text, _ = read_scenario_text(scenario)
-    return tomllib.loads(text)
+    return load_toml(text)
 
 
 def reread_scenarios() -> None:

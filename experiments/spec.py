@@ -20,7 +20,6 @@ from __future__ import annotations
 import itertools
 import math
 import re
-import tomllib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -30,6 +29,7 @@ from typing import Any, Literal
 from pvfh_swarm.agent.policies import check_policy
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.loader import SHIPPED, toml_problem
+from pvfh_swarm.config.overrides import load_toml
 
 Scalar = str | int | float | bool
 """A grid value: what a TOML override value can be (arrays of these too)."""
@@ -374,8 +374,8 @@ def parse_spec(text: str, source: str = "<string>", base: Path | None = None) ->
         SpecError: naming the key that is wrong.
     """
     try:
-        data = tomllib.loads(text)
-    except ValueError as exc:  # TOMLDecodeError, or int()'s own, which tomllib lets through
+        data = load_toml(text)
+    except ValueError as exc:  # TOMLDecodeError, TooDeep, or int()'s own, which tomllib lets through
         raise SpecError(f"spec {source}: not valid TOML: {toml_problem(exc)}") from None
     unknown = sorted(set(data) - set(TOP_KEYS) - set(PART_KEYS))
     if unknown:

@@ -90,6 +90,7 @@ def orchestrate(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[in
         (["--robots", "0"], "--robots"),
         (["--bogus"], "--bogus"),
         (["--set", "description=" + "x" * 5000], "--set"),
+        (["--set", "walk.step_max_m=" + "[" * 600 + "]" * 600], "--set 'walk.step_max_m=[[[[["),  # RecursionError
         (["--seed", "18446744073709551616"], "--seed"),
         (["--seed", "18446744073709551615", "--runs", "2"], "--seed"),
         (["--seed", "-1"], "--seed"),
@@ -124,13 +125,14 @@ def test_bad_scenario_files_exit_2_naming_field_and_line(
     [
         (SELF_CROSSING.replace("max_steps = 5", "max_steps = 1" + "0" * 5000), "mine.toml: not valid TOML: an integer"),
         (SELF_CROSSING + '"\u00b2" = 1\n', "mine.toml, line 8: field 'obstacles[0].\u00b2'"),
+        (SELF_CROSSING + "z = " + "[" * 600 + "]" * 600 + "\n", "mine.toml: not valid TOML: values nested more"),
     ],
 )
 def test_scenario_files_with_what_int_cannot_read_exit_2_naming_the_file(
     text: str, named: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """A 5,001-digit number (tomllib lets int()'s ValueError through), a key '²' (str.isdigit takes it as an
-    index, int() does not): the file named, not int()'s own message."""
+    index, int() does not), arrays 600 deep (tomllib's RecursionError): the file named, not Python's message."""
     scenario = tmp_path / "mine.toml"
     scenario.write_text(text)
     code, err = orchestrate(["--scenario", str(scenario), "--out", str(tmp_path / "runs"), "--inproc"], capsys)

@@ -61,6 +61,8 @@ def test_the_issue_example_parses_into_its_cells_in_order(tmp_path: Path) -> Non
         (("inproc = true", "inproc = 1"), "inproc: expected true or false"),
         (("[grid]", 'points = [{ "pvfh.scope" = "always" }]\n[grid]'), "points: give either grid or points"),
         (('name = "trap-depth"', 'name = "a b"'), "name: expected a name"),
+        (("[3.0, 5.0]", "[" + "[" * 300 + "]" * 300 + "]"), "not valid TOML: values nested more than 32 deep"),
+        (("[3.0, 5.0]", "[" + "[" * 600 + "]" * 600 + "]"), "not valid TOML: values nested more than 32 deep"),
     ],
 )
 def test_a_bad_spec_is_refused_naming_the_key(edit: tuple[str, str], named: str) -> None:
