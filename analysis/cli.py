@@ -2,8 +2,9 @@
 
 Thin: find the logs, call `analyze`, print the Markdown table. Every MCAP file
 under the paths is read (truncated ones salvaged and flagged); a corrupt file
-inside a folder is reported and skipped. A path that does not exist, a folder
-without any MCAP file, or a named file that is not an MCAP log is a usage
+inside a folder is reported and skipped. A path that does not exist (or is no
+file or folder: a named pipe), a folder without any MCAP file, a named file
+that is not an MCAP log or an ``--out`` that cannot be a folder is a usage
 error (exit code 2), as is ending up with no readable log at all, or a missing
 ``[analysis]`` extra (``pip install 'pvfh-swarm[analysis]'``).
 
@@ -66,15 +67,21 @@ def find_logs(paths: Sequence[Path]) -> list[Path]:
     """Every MCAP file under `paths`, checked the way the CLI promises.
 
     Raises:
-        UsageError: A path does not exist, a folder holds no ``*.mcap`` file, or a
-            named file does not start with the MCAP magic.
+        UsageError: A path does not exist or is neither a file nor a folder, a folder holds no
+            ``*.mcap`` file, or a named file does not start with the MCAP magic.
     """
     if not paths:
         raise UsageError("no paths given")
     found: list[Path] = []
     for p in paths:
-        if not p.exists():
+        try:
+            there = p.exists()
+        except OSError as exc:  # a name longer than the filesystem's (ENAMETOOLONG)
+            raise UsageError(f"{p}: cannot be read: {exc.strerror or exc}") from None
+        if not there:
             raise UsageError(f"{p}: no such file or folder")
+        if not p.is_dir() and not p.is_file():  # a named pipe, a socket, a device: no log to read
+            raise UsageError(f"{p}: not a file or folder")
         logs = list(iter_logs([p]))
         if p.is_dir() and not logs:
             raise UsageError(f"{p}: no MCAP files (*.mcap) in this folder")
@@ -115,12 +122,16 @@ def analyze(
         The analysis.
 
     Raises:
-        UsageError: See `find_logs`; also when no log could be read, or a module of the
+        UsageError: See `find_logs`; also when `out` cannot be a folder, no log could be read, or a module of the
             ``[analysis]`` extra is missing (`MissingExtra`).
     """
     require_analysis_extra([STATISTICS] + [FIGURES] * figures + [PARQUET] * parquet)
     console = console or Console(stderr=True, soft_wrap=True)
     logs = find_logs(paths)
+    try:
+        commands.check_folder(out)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
 
     def say(text: str) -> None:
         console.print(text, markup=False, highlight=False)

@@ -406,7 +406,11 @@ def read_scenario_text(name_or_path: str | Path) -> tuple[str, str]:
         path = shipped_path(text_name)
     else:
         path = Path(text_name)
-        if not path.is_file():
+        try:
+            found = path.is_file()
+        except OSError as exc:  # a name longer than the filesystem's (ENAMETOOLONG)
+            raise ConfigError(f"scenario {text_name!r}: cannot read: {exc.strerror or exc}") from None
+        if not found:
             raise ConfigError(
                 f"scenario {text_name!r}: no such file, and not a shipped scenario ({', '.join(SHIPPED)})"
             )

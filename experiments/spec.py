@@ -285,12 +285,11 @@ def _points(value: object, source: str, path: str) -> tuple[GridPoint, ...]:
 
 def _scenario(ref: str, base: Path | None) -> str:
     """A shipped name as it is; a path made absolute (relative to the spec's folder)."""
-    if ref in SHIPPED:
+    try:  # a NUL byte (ValueError), a symlink loop, an unknown ~user (RuntimeError): as given, for the check to name
+        path = Path(ref).expanduser()
+        return ref if ref in SHIPPED else str((path if path.is_absolute() or base is None else base / path).resolve())
+    except (ValueError, RuntimeError):
         return ref
-    path = Path(ref).expanduser()
-    if not path.is_absolute() and base is not None:
-        path = base / path
-    return str(path.resolve())
 
 
 def _part(table: Mapping[str, Any], defaults: Mapping[str, Any], source: str, path: str, base: Path | None) -> Part:

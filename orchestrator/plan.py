@@ -21,7 +21,7 @@ import socket
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from pvfh_swarm import runflags
+from pvfh_swarm import commands, runflags
 from pvfh_swarm.agent.policies import check_policy
 from pvfh_swarm.config.record import DEFAULT_STEP_DEADLINE_S, RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario
@@ -226,15 +226,7 @@ def check_out(out: Path, run_ids: list[str], overwrite: bool) -> None:
     Raises:
         ValueError: naming the folder or the log.
     """
-    probe = out
-    while not probe.exists():
-        if probe.parent == probe:
-            break
-        probe = probe.parent
-    if probe.exists() and not probe.is_dir():
-        raise ValueError(f"--out {out}: {probe} is not a folder")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise ValueError(f"--out {out}: {probe} is not writable")
+    commands.check_folder(out)
     for rid in run_ids:
         for suffix in (".mcap", ".log"):
             existing = out / f"{rid}{suffix}"

@@ -4,12 +4,15 @@
 value out of range, a missing option) prints one line, `error: ...` naming the
 flag, and exits 2, as every other bad input does; typer's own boxed message is
 for humans at a terminal, not for scripts reading stderr. `version_option` and
-`log_level_option` are the options every command takes.
+`log_level_option` are the options every command takes; `check_folder`, the
+check of an output folder before anything is read or made.
 """
 
 from __future__ import annotations
 
+import os
 import sys
+from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
 import typer
@@ -60,3 +63,21 @@ def check_log_level(level: str) -> str:
     if level not in logs.LEVELS:
         raise ValueError(f"--log-level {level!r}: expected one of {', '.join(logs.LEVELS)}")
     return level
+
+
+def check_folder(out: Path, flag: str = "--out") -> None:
+    """`out` must be (or be creatable as) a writable folder; nothing is made.
+
+    Raises:
+        ValueError: naming the flag and the folder, or the part of its path that is in the way.
+    """
+    probe = out
+    try:
+        while not probe.exists() and probe.parent != probe:
+            probe = probe.parent
+    except OSError as exc:  # a name longer than the filesystem's (ENAMETOOLONG)
+        raise ValueError(f"{flag} {out}: {exc.strerror or exc}") from None
+    if not probe.is_dir():
+        raise ValueError(f"{flag} {out}: {probe} is not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"{flag} {out}: {probe} is not writable")

@@ -111,6 +111,32 @@ def test_cli_errors_exit_2_with_a_message(tmp_path: Path) -> None:
     assert res.exit_code == 2 and "no such file" in res.output
 
 
+@pytest.mark.parametrize(
+    ("path", "out", "named"),
+    [
+        ("fifo", "o", "fifo: not a file or folder"),  # a named pipe: no log can be read from one
+        ("x" * 300, "o", "x: cannot be read: File name too long"),  # ENAMETOOLONG from exists()
+        ("logs", "afile", "--out {tmp}/afile: {tmp}/afile is not a folder"),
+        ("logs", "afile/o", "--out {tmp}/afile/o: {tmp}/afile is not a folder"),
+        ("logs", "x" * 300, "x: File name too long"),
+    ],
+)
+def test_a_path_or_out_that_cannot_be_used_is_refused_before_anything_is_written(
+    tmp_path: Path, path: str, out: str, named: str
+) -> None:
+    """Refused before a log is read (exit 2, one line, nothing made), not a traceback or a folder half-written."""
+    os.mkfifo(tmp_path / "fifo")
+    (tmp_path / "afile").write_text("a file")
+    (tmp_path / "logs").mkdir()
+    write_goal_log(tmp_path / "logs" / "a.mcap", spec("sim1", "pvfh", 1, 30), 10, 10)
+    before = sorted(tmp_path.rglob("*"))
+    res = CliRunner().invoke(analyze_app, [str(tmp_path / path), "--out", str(tmp_path / out), "--no-figures"])
+    lines = res.stderr.strip().splitlines()
+    assert res.exit_code == 2 and len(lines) == 1, (res.output, res.exception)
+    assert lines[0].startswith("error: ") and named.format(tmp=tmp_path) in lines[0], lines
+    assert sorted(tmp_path.rglob("*")) == before
+
+
 def test_cli_skips_a_corrupt_file_and_marks_the_failed_run(hand_logs: Path, tmp_path: Path) -> None:
     (hand_logs / "zz-corrupt.mcap").write_bytes(b"garbage, not an mcap file")
     out = tmp_path / "o"

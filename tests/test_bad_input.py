@@ -96,6 +96,8 @@ def orchestrate(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[in
         (["--seed", "-1"], "--seed"),
         (["--step-period", "nan"], "--step-period"),
         (["--max-steps", "0"], "--max-steps"),
+        (["--out", "x" * 300], "File name too long"),  # ENAMETOOLONG from Path.exists(): was a traceback
+        (["--scenario", "x" * 300], "scenario 'xxx"),
     ],
 )
 def test_bad_flags_exit_2_naming_the_flag_and_create_nothing(

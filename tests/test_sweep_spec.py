@@ -178,6 +178,8 @@ def test_grid_columns_hold_the_grid_value_or_the_scenario_files() -> None:
         (ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ""), ["--executor", "ray"], "--executor 'ray'"),
         (ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ""), ["--executor", "dask"], "needs --scheduler"),
         (ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ""), ["--scheduler", "tcp://x:1"], "is for --executor dask"),
+        (ISSUE_EXAMPLE.replace('"maps/my_map.toml"', '"a\\u0000b.toml"'), [], "scenario 'a\\x00b.toml'"),  # resolve()
+        (ISSUE_EXAMPLE.replace('"maps/my_map.toml"', '"~nosuchuser/a.toml"'), [], "scenario '~nosuchuser/a.toml'"),
     ],
 )
 def test_the_sweep_command_exits_2_before_making_any_folder(
