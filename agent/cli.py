@@ -24,7 +24,7 @@ import msgspec
 from pvfh_swarm import logs
 from pvfh_swarm.agent.node import DEFAULT_JOIN_TIMEOUT_S, EXIT_NOT_JOINED, AgentNode
 from pvfh_swarm.agent.policies import check_policy
-from pvfh_swarm.argv import EXIT_USAGE, UsageParser, VersionAction
+from pvfh_swarm.argv import EXIT_USAGE, UsageParser, VersionAction, not_utf8
 from pvfh_swarm.protocol import keys
 
 _LOG = logging.getLogger("pvfh_swarm.agent")
@@ -115,7 +115,12 @@ def connect_endpoints(flags: Sequence[str] | None, env: str) -> list[str]:
     A Zenoh client opens its session to the first endpoint that answers and, when that
     router goes, reopens it to the first of the list that answers then: list the local
     router (the site's) first and the other sites' routers after it.
+
+    Raises:
+        ValueError: `PVFH_CONNECT` (used) is not UTF-8 text (the flags are checked as parsed).
     """
+    if not flags and not_utf8([env]) is not None:
+        raise ValueError(f"PVFH_CONNECT {env!r}: not UTF-8 text (a byte the locale cannot decode)")
     given = [e.strip() for value in (flags or [env]) for e in value.split(",") if e.strip()]
     return given or [DEFAULT_CONNECT]
 
@@ -138,8 +143,8 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus
 
-    endpoints = connect_endpoints(args.connect, os.environ.get("PVFH_CONNECT", ""))
     try:
+        endpoints = connect_endpoints(args.connect, os.environ.get("PVFH_CONNECT", ""))
         conf = _session_config(args, endpoints)
     except (OSError, ValueError) as exc:  # bad credentials or config file (CredentialError is a ValueError)
         print(f"error: {exc}", file=sys.stderr)

@@ -18,12 +18,18 @@ from typing import Annotated, Any, NoReturn
 import typer
 
 from pvfh_swarm import logs, package_version
+from pvfh_swarm.argv import not_utf8
 
 
 def run(app: typer.Typer, prog: str, argv: list[str] | None = None) -> NoReturn:
-    """Run `app` as `prog`; usage errors become one line and exit 2."""
+    """Run `app` as `prog`; usage errors (an argument that is not UTF-8 text too) become one line and exit 2."""
+    args = sys.argv[1:] if argv is None else argv
+    problem = not_utf8(args)
+    if problem is not None:
+        print(f"error: {problem} (see {prog} --help)", file=sys.stderr)
+        sys.exit(2)
     try:
-        code: Any = app(argv, prog_name=prog, standalone_mode=False)
+        code: Any = app(args, prog_name=prog, standalone_mode=False)
     except (typer.Abort, KeyboardInterrupt):
         print("error: interrupted (SIGINT)", file=sys.stderr)
         sys.exit(130)

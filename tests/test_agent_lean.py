@@ -135,6 +135,7 @@ def test_help_names_every_flag_and_the_exit_codes() -> None:
         (("--id", "1", "--run-id", "a/b"), "run id"),
         (("--id", "1", "--user", "robot1"), "--password-file"),
         (("--id", "1", "--config", "/nonexistent/board.json5"), "/nonexistent/board.json5"),
+        (("--id", "1", "--connect", "tcp/\udcff:7447"), "--connect 'tcp/\\udcff:7447': not UTF-8"),  # a byte 0xff
     ],
 )
 def test_bad_flags_exit_2_with_one_line_naming_the_flag(args: tuple[str, ...], named: str) -> None:

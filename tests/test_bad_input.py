@@ -98,6 +98,9 @@ def orchestrate(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[in
         (["--max-steps", "0"], "--max-steps"),
         (["--out", "x" * 300], "File name too long"),  # ENAMETOOLONG from Path.exists(): was a traceback
         (["--scenario", "x" * 300], "scenario 'xxx"),
+        (["--set", "name=\udcff"], "--set 'name=\\udcff': not UTF-8"),  # byte 0xff: a traceback after the checks
+        (["--out", "\udcff"], "--out '\\udcff': not UTF-8"),  # the run went ahead, then its result did not encode
+        (["--listen", "tcp/\udcff:7447"], "--listen 'tcp/\\udcff:7447': not UTF-8"),  # TypeError from bind()
     ],
 )
 def test_bad_flags_exit_2_naming_the_flag_and_create_nothing(

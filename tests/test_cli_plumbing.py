@@ -141,6 +141,16 @@ def test_the_agent_takes_its_endpoint_and_run_id_from_the_environment() -> None:
 
 @pytest.mark.usefixtures("no_leftover_processes")
 @pytest.mark.timeout(200)
+def test_the_agent_refuses_a_pvfh_connect_that_is_not_utf8() -> None:
+    """A byte the locale cannot decode (0xff) in PVFH_CONNECT: named, not the codec's message."""
+    argv = [*command("pvfh-agent"), "--id", "0", "--connect-timeout", "0"]
+    done = run(argv, {"PVFH_CONNECT": "tcp/\udcff:7447"}, 60)
+    assert done.returncode == 2 and done.stderr.startswith("error: PVFH_CONNECT 'tcp/\\udcff:7447': not UTF-8")
+    assert len(done.stderr.splitlines()) == 1, done.stderr
+
+
+@pytest.mark.usefixtures("no_leftover_processes")
+@pytest.mark.timeout(200)
 def test_an_agent_joins_a_run_with_nothing_but_the_environment(tmp_path: Path) -> None:
     endpoint, run_id = f"tcp/127.0.0.1:{free_tcp_port()}", "envjoin"
     argv = [*command("pvfh-orchestrate"), "--scenario", "sim1", "--max-steps", "3", "--external-agents", "1"]

@@ -75,6 +75,22 @@ def test_a_sweep_with_a_failed_job_runs_the_others_then_exits_1(tmp_path: Path) 
     assert "skipping 2 of 2 jobs" in again.stdout
 
 
+def test_a_spec_or_out_path_not_utf8_is_refused_before_any_job_runs(tmp_path: Path) -> None:
+    """Bytes the locale cannot decode (0xff) in SPEC or --out: refused naming it, no job run, nothing made (the
+    spec's job used to run, then its path broke the analysis; --out's job failed, then 'no log of this spec')."""
+    spec, odd_spec, odd_out = tmp_path / "s.toml", tmp_path / "s\udcff.toml", tmp_path / "o\udcff"
+    for path in (spec, odd_spec):
+        path.write_text(SPEC.replace('"raiser", ', ""), encoding="utf-8")
+    for args, named in (
+        ([str(odd_spec), "--out", str(tmp_path / "out")], f"{str(odd_spec)!r}: not UTF-8"),
+        ([str(spec), "--out", str(odd_out)], f"--out {str(odd_out)!r}: not UTF-8"),
+    ):
+        done = _run("sweep", *args, "--no-figures", cwd=tmp_path)
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode == 2 and len(lines) == 1 and named in lines[0], done.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([spec.name, odd_spec.name])
+
+
 @pytest.mark.parametrize(
     ("args", "named"),
     [

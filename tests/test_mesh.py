@@ -91,6 +91,7 @@ def test_router_bad_flags_exit_2_with_one_line() -> None:
         (["--lease-ms", "0"], "--lease-ms"),
         (["--lease-ms", "\u00b2"], "--lease-ms: '\u00b2' must be an integer >= 1"),
         (["--listen", "tcp/127.0.0.1:notaport"], "cannot open router"),
+        (["--listen", "tcp/\udcff:7447"], "--listen 'tcp/\\udcff:7447': not UTF-8"),  # was the codec's message
     ):
         proc = subprocess.run([*argv, *bad], capture_output=True, text=True, timeout=30)
         assert proc.returncode == 2, (bad, proc.stderr)
