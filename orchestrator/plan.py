@@ -196,7 +196,8 @@ def _host_port(endpoint: str) -> tuple[str, int | None]:
         raise ValueError(f"--listen {endpoint!r}: expected PROTOCOL/HOST:PORT, e.g. tcp/127.0.0.1:7447")
     host, _, text = address.rpartition(":")
     port = keys.ascii_int(text)
-    if not host or port is None or not 0 < port < 65536:
+    inner = host[1:-1] if host.startswith("[") and host.endswith("]") else host  # '[::1', '[]': bound, then
+    if not inner or "[" in inner or "]" in inner or port is None or not 0 < port < 65536:  # refused by Zenoh
         raise ValueError(f"--listen {endpoint!r}: expected PROTOCOL/HOST:PORT with a port in 1..65535")
     return host, port
 

@@ -69,6 +69,9 @@ def orchestrate(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[in
         (["--listen", "tcp/127.0.0.1"], "--listen"),
         (["--listen", "tcp/:7447"], "--listen"),
         (["--listen", "tcp/127.0.0.1:7²"], "--listen"),  # a digit to str.isdigit, not to int()
+        (["--listen", "tcp/[::1:7447"], "--listen 'tcp/[::1:7447'"),  # bound as [::1]; the router then refused it
+        (["--listen", "tcp/[::1]]:7447"], "--listen 'tcp/[::1]]:7447'"),
+        (["--listen", "tcp/[]:7447"], "--listen 'tcp/[]:7447'"),  # bound as every address
         (["--inproc", "--sites", "2"], "--sites"),
         (["--runs", "0"], "--runs"),
         (["--kill", "1@²"], "--kill"),  # digits to str.isdigit, not to int()
