@@ -404,6 +404,22 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
         assert result.stderr.startswith("error:") and len(result.stderr.strip().splitlines()) == 1, result.stderr
 
 
+@pytest.mark.timeout(60)
+def test_a_log_that_is_no_file_is_refused_not_waited_on(tmp_path: Path) -> None:
+    """A named pipe as LOG: refused naming it (opening it used to wait for a writer, for ever); a folder too."""
+    from typer.testing import CliRunner
+
+    from pvfh_swarm.orchestrator.view.cli import app
+
+    os.mkfifo(tmp_path / "pipe.mcap")
+    (tmp_path / "folder.mcap").mkdir()
+    for name in ("pipe.mcap", "folder.mcap"):
+        result = CliRunner().invoke(app, [str(tmp_path / name), "--port", "0"])
+        lines = result.stderr.strip().splitlines()
+        assert result.exit_code == 2 and len(lines) == 1, (name, result.output)
+        assert lines[0] == f"error: {tmp_path / name}: not a file (a run's MCAP log is one)", lines
+
+
 def test_the_layout_shows_the_scene_topics() -> None:
     layout = json.loads(layout_path().read_text())
     panels = layout["configById"]

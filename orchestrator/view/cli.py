@@ -118,6 +118,8 @@ def _replay(path: Path, port: int, host: str) -> None:
     from pvfh_swarm.orchestrator.view.replay import ReplayError, ReplayLog, ReplayServer
 
     try:
+        if path.exists() and not path.is_file():  # a named pipe: opening it would wait for a writer
+            raise ReplayError(f"{path}: not a file (a run's MCAP log is one)")
         log = ReplayLog.load(path)
     except (ReplayError, OSError) as exc:
         raise _fail(2, str(exc)) from None  # both name the file
