@@ -46,6 +46,7 @@ from typing import Any, Protocol
 import msgspec
 
 from pvfh_swarm.experiments.jobs import RUNNER_CRASHES, Job
+from pvfh_swarm.protocol.keys import ascii_int
 from pvfh_swarm.world.result import RunResult
 
 MAX_JOB_RETRIES = 3
@@ -379,9 +380,12 @@ def _probe(address: str, timeout_s: float) -> None:
     m = re.fullmatch(r"tcp://\[?([^\]]+?)\]?:(\d+)", address)
     if m is None:
         return
+    port = ascii_int(m.group(2))  # not int(): 5,000 digits are its ValueError, '٣' a digit it reads
     try:
-        socket.create_connection((m.group(1), int(m.group(2))), timeout=timeout_s).close()
-    except OSError as exc:
+        if port is None or not 0 < port < 65536:
+            raise OSError("expected a port in 1..65535")
+        socket.create_connection((m.group(1), port), timeout=timeout_s).close()
+    except (OSError, UnicodeError) as exc:  # UnicodeError: a host the idna codec refuses (a label of 64+)
         raise OSError(f"--scheduler {address}: cannot connect: {exc}") from None
 
 

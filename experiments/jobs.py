@@ -220,9 +220,9 @@ def parse_shard(text: str) -> tuple[int, int]:
         ValueError: naming what is wrong.
     """
     m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
-    if m is None:
+    k, n = (None, None) if m is None else (ascii_int(m.group(1)), ascii_int(m.group(2)))  # not int(): see keys
+    if k is None or n is None:
         raise ValueError(f"--shard {text!r}: expected K/M, e.g. 1/4")
-    k, n = int(m.group(1)), int(m.group(2))
     if not 1 <= k <= n:
         raise ValueError(f"--shard {text!r}: need 1 <= K <= M")
     return k, n

@@ -175,6 +175,7 @@ def test_grid_columns_hold_the_grid_value_or_the_scenario_files() -> None:
         (ISSUE_EXAMPLE.replace("runs = 2", "runs = 2\nseedz = 1"), [], "seedz: unknown key"),
         (ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ', "sim2"'), [], "grid key 'obstacles.0.depth_m'"),
         (ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ""), ["--shard", "3/2"], "--shard '3/2'"),
+        (ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ""), ["--shard", "1/" + "2" * 5000], "--shard '1/222"),  # int()
         (ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ""), ["--executor", "ray"], "--executor 'ray'"),
         (ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ""), ["--executor", "dask"], "needs --scheduler"),
         (ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ""), ["--scheduler", "tcp://x:1"], "is for --executor dask"),
@@ -204,6 +205,10 @@ def test_a_missing_spec_and_an_unreachable_scheduler_exit_2(tmp_path: Path) -> N
     args = ["sweep", str(spec), "--out", str(tmp_path / "o"), "--executor", "dask", "--scheduler", "tcp://127.0.0.1:9"]
     unreachable = runner.invoke(app, args)
     assert unreachable.exit_code == 2 and "--scheduler tcp://127.0.0.1:9: cannot connect" in unreachable.stderr
+    for scheduler in ("tcp://127.0.0.1:" + "9" * 5000, "tcp://" + "a" * 64 + ":8786"):  # int()'s, idna's ValueError
+        args[-1] = scheduler
+        refused = runner.invoke(app, args)
+        assert refused.exit_code == 2 and refused.stderr.startswith(f"error: --scheduler {scheduler}: cannot connect")
     assert not (tmp_path / "o").exists()
 
 
