@@ -40,13 +40,15 @@ FOREVER_S = 1e9
 
 
 def _number(kind: Callable[[str], float], what: str, low: float) -> Callable[[str], Any]:
-    """An argparse type: `kind(text)`, finite or +inf, and >= `low`."""
+    """An argparse type: `kind(text)` (an int as `keys.ascii_int` reads it), finite or +inf, and >= `low`."""
 
     def parse(text: str) -> float:
         try:
-            value = kind(text)
+            value = kind(text) if kind is not int else keys.ascii_int(text)  # int() takes '٣', '1_0', ' +1'
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+            value = None
+        if value is None:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}")
         if math.isnan(value) or value < low:
             raise argparse.ArgumentTypeError(f"{text!r} must be >= {low}")
         return value

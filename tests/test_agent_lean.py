@@ -127,6 +127,9 @@ def test_help_names_every_flag_and_the_exit_codes() -> None:
         ((), "--id"),
         (("--id", "-1"), "--id"),
         (("--id", "three"), "--id"),
+        (("--id", "\u0663", "--connect-timeout", "0"), "--id: '\u0663' is not an integer"),  # int() reads robot 3
+        (("--id", "1_0", "--connect-timeout", "0"), "--id: '1_0' is not an integer"),  # int() reads robot 10
+        (("--id", "1", "--lease-ms", "1_000", "--connect-timeout", "0"), "--lease-ms: '1_000' is not an integer"),
         (("--id", "1", "--join-timeout", "0"), "--join-timeout"),
         (("--id", "1", "--join-timeout", "nan"), "--join-timeout"),
         (("--id", "1", "--lease-ms", "0"), "--lease-ms"),
