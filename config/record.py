@@ -196,6 +196,9 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
             step_period_s=float(step_period_s),
         )
         base = scenario_of(draft, sized=False)
+        if len(base.name) > MAX_STR_CHARS:  # the record's `scenario`: refused when it is decoded (`replace`)
+            most = f"expected a string of at most {MAX_STR_CHARS} characters, got {len(base.name)}"
+            raise ConfigError(f"{source}: field 'name': {most}")
         config = msgspec.structs.replace(
             draft,
             scenario=base.name,

@@ -32,6 +32,7 @@ points = [[10.0, 10.0], [16.0, 14.0], [16.0, 10.0], [10.0, 13.0]]
 HUGE_VERTICES = SELF_CROSSING.replace(
     "[[10.0, 10.0], [16.0, 14.0], [16.0, 10.0], [10.0, 13.0]]", "[[-1e308, -1e308], [1e308, -1e308], [0.0, 1e308]]"
 )
+NO_OBSTACLE = SELF_CROSSING.split("[[obstacles]]")[0]
 
 
 def orchestrate(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
@@ -134,13 +135,15 @@ def test_bad_scenario_files_exit_2_naming_field_and_line(
         (SELF_CROSSING.replace("max_steps = 5", "max_steps = 1" + "0" * 5000), "mine.toml: not valid TOML: an integer"),
         (SELF_CROSSING + '"\u00b2" = 1\n', "mine.toml, line 8: field 'obstacles[0].\u00b2'"),
         (SELF_CROSSING + "z = " + "[" * 600 + "]" * 600 + "\n", "mine.toml: not valid TOML: values nested more"),
+        (NO_OBSTACLE.replace("bowtie", "n" * 5000), "mine.toml: field 'name': expected a string of"),  # a traceback
     ],
 )
 def test_scenario_files_with_what_int_cannot_read_exit_2_naming_the_file(
     text: str, named: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """A 5,001-digit number (tomllib lets int()'s ValueError through), a key '²' (str.isdigit takes it as an
-    index, int() does not), arrays 600 deep (tomllib's RecursionError): the file named, not Python's message."""
+    index, int() does not), arrays 600 deep (tomllib's RecursionError), a name longer than the run record holds
+    (its check at the first run's record, after every other): the file named, not Python's message."""
     scenario = tmp_path / "mine.toml"
     scenario.write_text(text)
     code, err = orchestrate(["--scenario", str(scenario), "--out", str(tmp_path / "runs"), "--inproc"], capsys)
