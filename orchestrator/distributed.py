@@ -69,7 +69,7 @@ CONNECT_ATTEMPT_MS = 250
 
 def world_argv(spec: RunConfig, listen: str, transport: Zenoh, creds: Credentials | None) -> list[str]:
     """The world process's command line for `spec` (the run record itself goes to its standard input)."""
-    argv = [sys.executable, "-m", "pvfh_swarm.world.cli", "--run-config", "-", "--run-id", spec.run_id]
+    argv = [sys.executable, "-m", "pvfh_swarm.world.cli", "--run-config", "-", f"--run-id={spec.run_id}"]  # '-x' too
     argv += ["--listen", listen]
     join_s = join_timeout_s(spec.robots) if transport.join_timeout_s is None else transport.join_timeout_s
     argv += ["--wait-recorder", "--join-timeout", repr(join_s)]
@@ -92,7 +92,7 @@ def join_timeout_s(robots: int) -> float:
 def agent_argv(spec: RunConfig, robot: int, endpoint: str, transport: Zenoh, creds: Credentials | None) -> list[str]:
     """An agent process's command line."""
     argv = [sys.executable, "-m", "pvfh_swarm.agent.cli", "--id", str(robot), "--connect", endpoint]
-    argv += ["--run-id", spec.run_id]
+    argv += [f"--run-id={spec.run_id}"]  # one argument: an id may start with '-' (a scenario named "")
     if transport.lease_ms is not None:
         argv += ["--lease-ms", str(transport.lease_ms)]
     if creds is not None:

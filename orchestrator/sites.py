@@ -63,7 +63,7 @@ class Sites:
     def router_argv(self, site: int, run: str, lease_ms: int | None, creds: Credentials | None) -> list[str]:
         """Site `site`'s router: its endpoint, meshed with the world's and every earlier site's."""
         argv = [sys.executable, "-m", "pvfh_swarm.protocol.transports.router", "--name", site_name(site)]
-        argv += ["--run-id", run, "--listen", self.endpoints[site], "--connect", ",".join(self.endpoints[:site])]
+        argv += [f"--run-id={run}", "--listen", self.endpoints[site], "--connect", ",".join(self.endpoints[:site])]
         if lease_ms is not None:
             argv += ["--lease-ms", str(lease_ms)]
         if creds is not None:

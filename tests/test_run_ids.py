@@ -69,3 +69,19 @@ def test_any_scenario_name_keeps_seed_and_time_in_the_run_id(tmp_path: Path, nam
     assert len(logs) == 3
     assert sorted(read_run_log(p).config.seed for p in logs) == [1, 2, 3]
     assert all(read_run_log(p).config.run_id == p.stem for p in logs)
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("argv", [["--scenario", "EMPTY"], ["--run-id=-dash"]])
+def test_a_run_id_that_starts_with_a_dash_reaches_every_process_as_itself(tmp_path: Path, argv: list[str]) -> None:
+    """A scenario named "" makes the id '-pvfh-s1-...', and '--run-id=-dash' is one: each process is given it as
+    '--run-id=ID' (as '--run-id', ID the agents' argparse took it for a flag, so none joined: FAILED after 60 s)."""
+    empty = tmp_path / "empty.toml"
+    empty.write_text(re.sub(r"^name = .*$", 'name = ""', read_scenario_text("sim2")[0], count=1, flags=re.M))
+    argv = [str(empty) if a == "EMPTY" else a for a in argv]
+    out = tmp_path / "out"
+    command = [*ORCHESTRATE[:-1], *argv, "--robots", "2", "--sites", "2", "--max-steps", "2", "--out", str(out)]
+    done = subprocess.run([*command, "--no-progress"], capture_output=True, text=True, timeout=200, check=False)
+    assert done.returncode == 0, (done.stdout, done.stderr[-2000:])
+    (log,) = out.glob("*.mcap")
+    assert log.stem.startswith("-") and read_run_log(log).result.steps_run == 2  # type: ignore[union-attr]
