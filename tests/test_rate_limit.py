@@ -11,6 +11,7 @@ from pvfh_swarm.agent.node import AgentNode
 from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.logs import RateLimitedLog
 from pvfh_swarm.protocol import codec, keys
+from pvfh_swarm.protocol.messages import RunInfo
 from pvfh_swarm.protocol.transports.memory import InMemoryNetwork
 from pvfh_swarm.world.node import WorldNode
 
@@ -79,3 +80,23 @@ def test_a_garbage_flood_on_a_run_is_a_burst_of_lines_and_a_count(
         assert counts == [f"({FLOOD - 10} more lines like the last were left out in 10 s)"], logger
     for bus in [*buses, world_bus, hostile]:
         bus.close()
+
+
+def test_a_run_info_whose_scenario_is_nested_too_deep_stops_the_agent_not_its_callback(
+    make_config: Callable[..., RunConfig],
+) -> None:
+    """A forged RunInfo on the bus (any peer may serve world/run) whose scenario nests arrays 600 deep: the
+    agent stops, 'unusable RunInfo', exit 2; tomllib's RecursionError used to escape its query callback."""
+    import msgspec
+
+    config = make_config("sim2", robots=1, max_steps=5)
+    forged = msgspec.structs.replace(config, scenario_toml=config.scenario_toml + "z = " + "[" * 600 + "]" * 600)
+    net = InMemoryNetwork(virtual_time=True)
+    world_bus, bus = net.bus(), net.bus()
+    info = codec.encode(RunInfo(run_id=config.run_id, config=forged.to_msgpack()))
+    world_bus.serve(keys.run_info(config.run_id), lambda: info)
+    agent = AgentNode(bus, config.run_id, 0, on_stop=bus.close)
+    agent.start()
+    net.run(until=agent.stopped.is_set, max_virtual_s=10)
+    assert agent.exit_code == 2 and "unusable RunInfo" in agent.reason and "nested more than 32 deep" in agent.reason
+    world_bus.close()
