@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import stat
 import subprocess
 import sys
@@ -171,6 +172,20 @@ def test_password_file_readable_by_others_is_refused(tmp_path: Path) -> None:
     p.write_text("a:b\n")
     with pytest.raises(security.CredentialError):
         security.read_password(p)
+
+
+def test_a_password_file_not_utf8_or_out_of_reach_is_refused_naming_it(tmp_path: Path) -> None:
+    """Bytes that are not UTF-8 (UnicodeDecodeError: 'utf-8' codec can't decode byte 0xff, no file named) and
+    a symlink loop (a bare OSError) are CredentialErrors naming the file, as the agent prints them."""
+    p = tmp_path / "board.password"
+    p.write_bytes(b"\xff\xfe\n")
+    os.chmod(p, 0o600)
+    with pytest.raises(security.CredentialError, match=f"^{re.escape(str(p))}: a password may .* is UTF-8 text$"):
+        security.read_password(p)
+    loop = tmp_path / "loop.password"
+    loop.symlink_to(loop)
+    with pytest.raises(security.CredentialError, match=f"^{re.escape(str(loop))}: Too many levels of symbolic links$"):
+        security.read_password(loop)
 
 
 def test_access_control_is_default_deny_and_consistent() -> None:

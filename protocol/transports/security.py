@@ -26,7 +26,6 @@ Files (all 0600, in a 0700 directory): `<user>.password` (one line),
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
@@ -97,8 +96,7 @@ def check_user(user: str) -> str:
 def _write_private(path: Path, text: str) -> None:
     """Write `text` to `path` so that it is never readable by anyone but the owner."""
     tmp = path.with_name(f".{path.name}.tmp")
-    with contextlib.suppress(FileNotFoundError):
-        tmp.unlink()
+    tmp.unlink(missing_ok=True)
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     with os.fdopen(fd, "w", encoding="utf-8") as f:
         f.write(text)
@@ -110,8 +108,9 @@ def check_private(path: Path) -> None:
     """Raise CredentialError unless `path` is a regular file readable by its owner only."""
     try:
         st = path.stat()
-    except FileNotFoundError:
-        raise CredentialError(f"{path}: no such file") from None
+    except OSError as exc:  # also a symlink loop, a name too long, a file where a folder should be
+        why = "no such file" if isinstance(exc, FileNotFoundError) else exc.strerror
+        raise CredentialError(f"{path}: {why}") from None
     if not stat.S_ISREG(st.st_mode):
         raise CredentialError(f"{path}: not a regular file")
     if st.st_mode & 0o077:
@@ -126,12 +125,12 @@ def read_password(path: str | os.PathLike[str]) -> str:
     """
     p = Path(path)
     check_private(p)
-    lines = p.read_text(encoding="utf-8").splitlines()
+    lines = p.read_bytes().decode("utf-8", "replace").splitlines()  # a byte not UTF-8 is U+FFFD, refused below
     password = lines[0].strip() if lines else ""
     if not password:
         raise CredentialError(f"{p}: empty password file")
-    if ":" in password or any(c.isspace() for c in password):
-        raise CredentialError(f"{p}: a password may contain neither ':' nor whitespace")
+    if ":" in password or "\ufffd" in password or any(c.isspace() for c in password):
+        raise CredentialError(f"{p}: a password may contain neither ':' nor whitespace, and is UTF-8 text")
     return password
 
 
