@@ -57,7 +57,7 @@ def run_processes(run_id: str) -> dict[str, list[int]]:
         if not entry.name.isdigit():
             continue
         cmd = _cmdline(entry.name)
-        if run_id.encode() not in cmd:
+        if f"--run-id={run_id}".encode() not in cmd and run_id.encode() not in cmd:  # the orchestrator's, the tests'
             continue
         if b"pvfh_swarm.agent.cli" in cmd:
             out["agent"].append(int(entry.name))

@@ -38,7 +38,8 @@ def agent_rss_mb(run_id: str) -> list[float]:
             continue
         try:
             cmd = (entry / "cmdline").read_bytes().split(b"\0")
-            if b"pvfh_swarm.agent.cli" not in cmd or run_id.encode() not in cmd:
+            ours = f"--run-id={run_id}".encode() in cmd or run_id.encode() in cmd  # the orchestrator gives --run-id=ID
+            if b"pvfh_swarm.agent.cli" not in cmd or not ours:
                 continue
             for line in (entry / "status").read_text().splitlines():
                 if line.startswith("VmRSS:"):

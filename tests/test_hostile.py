@@ -196,7 +196,8 @@ def _run_processes(run: str) -> list[int]:
                 state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
             except OSError:
                 continue
-            if run.encode() in cmd and b"--run-id" in cmd and state != "Z" and int(entry.name) != os.getpid():
+            ours = f"--run-id={run}".encode() in cmd or (run.encode() in cmd and b"--run-id" in cmd)
+            if ours and state != "Z" and int(entry.name) != os.getpid():  # the children get --run-id=ID
                 out.append(int(entry.name))
     return out
 

@@ -65,8 +65,8 @@ def site_of(robot: int) -> int:
     return robot * 3 // ROBOTS
 
 
-def start_mesh(procs: m.Procs, topo: nh.Bridged, run: str) -> tuple[list[str], nh.Lines]:
-    """World + R0 at site 0, a router at sites 1 and 2, an observer on R0, every agent; the endpoints."""
+def start_mesh(procs: m.Procs, topo: nh.Bridged, run: str) -> tuple[str, nh.Lines]:
+    """World + R0 at site 0, a router at sites 1 and 2, an observer on R0, every agent; site 2's router's id."""
     eps = [f"tcp/{s.address}:{PORT}" for s in topo.sites]
     base, s1, s2 = topo.sites
     m.start_world(
@@ -74,13 +74,21 @@ def start_mesh(procs: m.Procs, topo: nh.Bridged, run: str) -> tuple[list[str], n
         "--step-period", str(PERIOD_S), "--join-timeout", "240",
     )  # fmt: skip
     m.start_router(procs, "site1", run, f"tcp/0.0.0.0:{PORT}", [eps[0]], s1.netns)
-    m.start_router(procs, "site2", run, f"tcp/0.0.0.0:{PORT}", [eps[0], eps[1]], s2.netns)
+    site2 = m.start_router(procs, "site2", run, f"tcp/0.0.0.0:{PORT}", [eps[0], eps[1]], s2.netns)
     observer = m.start_observer(procs, run, f"tcp/127.0.0.1:{PORT}", base.netns)
     for robot in range(ROBOTS):
         site = site_of(robot)
         connect = [eps[(site + k) % 3] for k in range(3)]  # its own router first, then the next sites'
         m.start_agent(procs, robot, run, connect, topo.sites[site].netns, "--join-timeout", "240")
-    return eps, observer
+    return site2, observer
+
+
+def through(procs: m.Procs, zid: str) -> set[int]:
+    """The robots whose session opened through router `zid` (each agent logs its router at the start).
+
+    Mostly its own site's; but an agent whose own router was slow to answer at its start (a loaded
+    machine) opened through the next one on its list, and another site's robot may be among them."""
+    return {r for r in range(ROBOTS) if f"session open through router {zid}" in procs.err[f"agent{r}"].text()}
 
 
 def inproc_result(run: str) -> dict[str, object]:
@@ -109,20 +117,20 @@ def test_a_rovers_router_killed_its_robots_fail_over(sites: nh.Bridged, procs: m
     """SIGKILL of site 2's router at step 10: its robots come back through another site within the grace
     (one lease), or are lost; nobody else misses a deadline, and the run finishes."""
     run = "sites3-kill"
-    _, observer = start_mesh(procs, sites, run)
+    site2, observer = start_mesh(procs, sites, run)
     m.wait_step(observer, KILL_AT, 300)
+    behind = through(procs, site2)  # mostly site 2's robots (see `through`)
     procs.procs["site2"].kill()  # by its pid: `ip netns exec` execs the router
     result = m.world_result(procs, 240)
     assert result["failed"] is None and result["steps_run"] == STEPS, result
-    behind = {r for r in range(ROBOTS) if site_of(r) == 2}
+    assert len(behind) >= ROBOTS // 6, behind  # at least half of site 2's own robots were through it
     world_log = procs.err["world"].text()
     lost = set(result["robots_lost"])  # type: ignore[call-overload]
-    # The log says what happened: whose token went (site 2's robots whose session was through its router:
-    # an agent that found its own router slow to answer at its start opened through the next one), and
-    # of those, who came back within the grace and who was lost.
+    # The log says what happened: whose token went (the robots whose session was through its router),
+    # and of those, who came back within the grace and who was lost.
     went = {r for r in range(ROBOTS) if f"robot {r}'s token went at step" in world_log}
     back = {r for r in range(ROBOTS) if f"robot {r} reconnected at step" in world_log}
-    assert went <= behind and len(went) >= len(behind) // 2, (went, world_log[-3000:])
+    assert went <= behind and len(went) >= len(behind) // 2, (sorted(went - behind), world_log[-3000:])
     assert back | lost == went and not back & lost, world_log[-3000:]
     assert back, "no robot failed over within the grace"
     assert [r for r in missed(observer) if r not in behind] == [], observer.text()[-3000:]
@@ -132,11 +140,13 @@ def test_a_rovers_cable_pulled_costs_only_its_robots(sites: nh.Bridged, procs: m
     """`ip link set down` on site 2's link at step 10: its robots still reach their router, which reaches
     no one; after one lease the world has no token of theirs, they are lost, the others go on."""
     run = "sites3-cut"
-    _, observer = start_mesh(procs, sites, run)
+    site2, observer = start_mesh(procs, sites, run)
     m.wait_step(observer, KILL_AT, 300)
     sites.sites[2].cut()
     result = m.world_result(procs, 240)
-    behind = {r for r in range(ROBOTS) if site_of(r) == 2}
+    # site 2's robots (cut off whichever router they opened through) and any other site's that opened
+    # through site 2's router (see `through`)
+    behind = {r for r in range(ROBOTS) if site_of(r) == 2} | through(procs, site2)
     assert result["failed"] is None and result["steps_run"] == STEPS, result
     assert set(result["robots_lost"]) == behind, result  # type: ignore[call-overload]
     world_log = procs.err["world"].text()
