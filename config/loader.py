@@ -443,7 +443,7 @@ def with_robots(s: Scenario, robots: int) -> Scenario:
     out = replace_config(s, robots=robots)
     try:
         labels = _labels(tomllib.loads(s.text))
-    except (tomllib.TOMLDecodeError, ValueError):  # a scenario built by hand, not from its text
+    except ValueError:  # TOMLDecodeError or int()'s: a scenario built by hand, not from its text
         labels = {}
     check_placement(out, robots, Where(s.source, s.text, labels=labels))
     return out
