@@ -10,8 +10,10 @@ damaged, nothing failed.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -47,6 +49,16 @@ def _holder(out: Path) -> str:
     return lock.read_text(encoding="ascii").strip() if lock.is_file() else ""
 
 
+def _first_line(proc: subprocess.Popen[str], timeout_s: float) -> str:
+    """The first line `proc` writes on stdout, read with a deadline (a thread: readline has none)."""
+    got: list[str] = []
+    reader = threading.Thread(target=lambda: got.append(proc.stdout.readline() if proc.stdout else ""), daemon=True)
+    reader.start()
+    reader.join(timeout_s)
+    assert got, f"no line from pid {proc.pid} in {timeout_s} s"
+    return got[0]
+
+
 def test_a_second_sweep_into_one_out_is_refused_and_one_with_wait_starts_when_the_first_ends(tmp_path: Path) -> None:
     spec = tmp_path / "locked.toml"
     spec.write_text(SPEC, encoding="utf-8")
@@ -59,14 +71,18 @@ def test_a_second_sweep_into_one_out_is_refused_and_one_with_wait_starts_when_th
             assert time.monotonic() < deadline
             time.sleep(0.02)
         assert first.poll() is None, first.communicate()
+        os.kill(first.pid, signal.SIGSTOP)  # the first holds the lock, and cannot end, until the waiter waits
         before = sorted(p.name for p in (out / "logs").iterdir()) if (out / "logs").exists() else []
         refused = subprocess.run(_cmd(spec, out), capture_output=True, text=True, timeout=120, check=False)
         assert refused.returncode == 2, refused.stderr
         lines = refused.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith(f"error: --out {out}: another sweep (pid {first.pid})"), lines
         assert "--wait" in lines[0] and refused.stdout == ""
-        assert first.poll() is None, "the first sweep ended before the second was refused: nothing was tested"
         waiter = subprocess.Popen(_cmd(spec, out, "--wait"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        waited = _first_line(waiter, 120)
+        assert waited == f"waiting for the sweep (pid {first.pid}) writing into {out} to end\n", waited
+        assert waiter.poll() is None  # it waits: it has not started, nor given up
+        os.kill(first.pid, signal.SIGCONT)
         out1, err1 = first.communicate(timeout=300)
         assert first.returncode == 0, err1
         out3, err3 = waiter.communicate(timeout=300)
@@ -74,11 +90,11 @@ def test_a_second_sweep_into_one_out_is_refused_and_one_with_wait_starts_when_th
     finally:
         for p in (first, waiter):
             if p is not None and p.poll() is None:
+                os.kill(p.pid, signal.SIGCONT)
                 p.kill()
                 p.communicate()
     jobs = spec_jobs(load_spec(str(spec)))
     assert len(before) < len(jobs)  # the refusal came mid-sweep
-    assert f"waiting for the sweep (pid {first.pid}) writing into {out} to end" in out3
     assert f"skipping {len(jobs)} of {len(jobs)} jobs" in out3 and "[1/" not in out3
     assert [line for line in out1.splitlines() if line.startswith("[")] != []
     logs = out / "logs"
