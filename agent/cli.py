@@ -24,7 +24,16 @@ import msgspec
 from pvfh_swarm import logs
 from pvfh_swarm.agent.node import DEFAULT_JOIN_TIMEOUT_S, EXIT_NOT_JOINED, AgentNode
 from pvfh_swarm.agent.policies import check_policy
-from pvfh_swarm.argv import EXIT_USAGE, UsageParser, VersionAction, not_utf8
+from pvfh_swarm.argv import (
+    EXIT_USAGE,
+    MAX_LEASE_MS,
+    MIN_LEASE_MS,
+    UsageParser,
+    VersionAction,
+    check_endpoints,
+    lease_ms,
+    not_utf8,
+)
 from pvfh_swarm.protocol import keys
 
 _LOG = logging.getLogger("pvfh_swarm.agent")
@@ -93,7 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="Seconds to keep trying to reach the world's router; inf (or 1e9 and more) retries forever "
         "(default: %(default)s).",
     )
-    ap.add_argument("--lease-ms", type=_number(int, "an integer", 1), metavar="MS", help="Zenoh transport lease (ms).")
+    ap.add_argument(
+        "--lease-ms", type=lease_ms, metavar="MS", help=f"Zenoh transport lease (ms, {MIN_LEASE_MS}..{MAX_LEASE_MS})."
+    )
     ap.add_argument("--user", help="Zenoh user name (a --secure world), e.g. robot3.")
     ap.add_argument("--password-file", metavar="FILE", help="File holding the user's password (mode 0600).")
     ap.add_argument(
@@ -119,12 +130,13 @@ def connect_endpoints(flags: Sequence[str] | None, env: str) -> list[str]:
     router (the site's) first and the other sites' routers after it.
 
     Raises:
-        ValueError: `PVFH_CONNECT` (used) is not UTF-8 text (the flags are checked as parsed).
+        ValueError: `PVFH_CONNECT` (used) is not UTF-8 text (the flags are checked as parsed), or an
+            endpoint is not PROTOCOL/ADDRESS or has a port out of 1..65535 (`argv.endpoint_problem`).
     """
     if not flags and not_utf8([env]) is not None:
         raise ValueError(f"PVFH_CONNECT {env!r}: not UTF-8 text (a byte the locale cannot decode)")
     given = [e.strip() for value in (flags or [env]) for e in value.split(",") if e.strip()]
-    return given or [DEFAULT_CONNECT]
+    return check_endpoints("--connect" if flags else "PVFH_CONNECT", given, listen=False) or [DEFAULT_CONNECT]
 
 
 def run(args: argparse.Namespace) -> int:

@@ -16,6 +16,13 @@ from typing import Any, NoReturn
 EXIT_USAGE = 2
 """The exit code of a usage error."""
 
+MIN_LEASE_MS = 100
+"""The shortest Zenoh lease a command takes (`--lease-ms`): a shorter one drops healthy links."""
+MAX_LEASE_MS = 3_600_000
+"""The longest (an hour): a link silent for longer is not coming back, and a lost robot must be seen."""
+HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+"""The Zenoh link protocols whose address is HOST:PORT (others, e.g. unixsock-stream/PATH, Zenoh checks)."""
+
 
 def not_utf8(args: Sequence[str]) -> str | None:
     """What is wrong with the first of `args` that is not UTF-8 text, None when each is.
@@ -31,6 +38,48 @@ def not_utf8(args: Sequence[str]) -> str | None:
             flag = f"{args[i - 1]} " if i and args[i - 1].startswith("-") and not arg.startswith("-") else ""
             return f"{flag}{arg!r}: not UTF-8 text (a byte the locale cannot decode)"
     return None
+
+
+def lease_ms(text: str) -> int:
+    """An argparse type for `--lease-ms`: ASCII digits, milliseconds in [MIN_LEASE_MS, MAX_LEASE_MS]."""
+    from pvfh_swarm.protocol.keys import ascii_int
+
+    value = ascii_int(text)
+    if value is None or not MIN_LEASE_MS <= value <= MAX_LEASE_MS:
+        raise argparse.ArgumentTypeError(f"{text[:40]!r} must be milliseconds in [{MIN_LEASE_MS}, {MAX_LEASE_MS}]")
+    return value
+
+
+def endpoint_problem(endpoint: str, *, listen: bool) -> str | None:
+    """What is wrong with a Zenoh endpoint, or None if nothing this side of Zenoh can tell.
+
+    An endpoint is PROTOCOL/ADDRESS (then `?metadata`, `#config`); for tcp, udp, tls, quic
+    and ws the address is HOST:PORT (an IPv6 host in brackets), the port 1..65535, or 0 to
+    listen on any free one. Zenoh refuses a bad port only when it listens: to connect, it
+    retries it for ever (a router) or until its timeout (an agent), naming no flag.
+    """
+    proto, sep, address = endpoint.split("#", 1)[0].split("?", 1)[0].partition("/")
+    if not sep or not proto or not address:
+        return "expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"
+    if proto not in HOST_PORT_PROTOCOLS:
+        return None
+    from pvfh_swarm.protocol.keys import ascii_int
+
+    host, colon, digits = address.rpartition(":")
+    port, low = ascii_int(digits), 0 if listen else 1
+    inner = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if not colon or not inner or "[" in inner or "]" in inner or port is None or not low <= port <= 65535:
+        return f"expected {proto}/HOST:PORT with a port in {low}..65535"
+    return None
+
+
+def check_endpoints(flag: str, endpoints: Sequence[str], *, listen: bool) -> list[str]:
+    """`endpoints` if each is usable (`endpoint_problem`), else ValueError naming `flag` and the endpoint."""
+    for endpoint in endpoints:
+        problem = endpoint_problem(endpoint, listen=listen)
+        if problem is not None:
+            raise ValueError(f"{flag} {endpoint[:200]!r}: {problem}")
+    return list(endpoints)
 
 
 class UsageParser(argparse.ArgumentParser):

@@ -15,6 +15,7 @@ from typing import Annotated
 
 import typer
 
+from pvfh_swarm.argv import MAX_LEASE_MS, MIN_LEASE_MS
 from pvfh_swarm.config.faults import FaultPlan, KillPlan
 from pvfh_swarm.config.policies import BUILTIN_POLICIES
 from pvfh_swarm.config.record import DEFAULT_STEP_DEADLINE_S, RunConfig
@@ -76,14 +77,11 @@ CredentialsDir = Annotated[
     typer.Option(help="With --secure: the credentials folder (router.dict, <user>.password)."),
 ]
 
-MAX_LEASE_MS = 3_600_000
-"""Longest Zenoh lease (an hour)."""
-
 
 def check_lease_ms(lease_ms: int | None) -> int | None:
-    """`lease_ms` if it is None or in [100, MAX_LEASE_MS], else ValueError naming the flag."""
-    if lease_ms is not None and not 100 <= lease_ms <= MAX_LEASE_MS:
-        raise ValueError(f"--lease-ms {lease_ms}: expected milliseconds in [100, {MAX_LEASE_MS}]")
+    """`lease_ms` if it is None or in [MIN_LEASE_MS, MAX_LEASE_MS], else ValueError naming the flag."""
+    if lease_ms is not None and not MIN_LEASE_MS <= lease_ms <= MAX_LEASE_MS:
+        raise ValueError(f"--lease-ms {lease_ms}: expected milliseconds in [{MIN_LEASE_MS}, {MAX_LEASE_MS}]")
     return lease_ms
 
 

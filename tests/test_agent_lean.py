@@ -129,7 +129,13 @@ def test_help_names_every_flag_and_the_exit_codes() -> None:
         (("--id", "three"), "--id"),
         (("--id", "\u0663", "--connect-timeout", "0"), "--id: '\u0663' is not an integer"),  # int() reads robot 3
         (("--id", "1_0", "--connect-timeout", "0"), "--id: '1_0' is not an integer"),  # int() reads robot 10
-        (("--id", "1", "--lease-ms", "1_000", "--connect-timeout", "0"), "--lease-ms: '1_000' is not an integer"),
+        (("--id", "1", "--lease-ms", "1_000", "--connect-timeout", "0"), "--lease-ms: '1_000' must be milliseconds"),
+        (("--id", "1", "--lease-ms", "99"), "--lease-ms: '99' must be milliseconds in [100, 3600000]"),
+        (("--id", "1", "--lease-ms", "3600001"), "--lease-ms: '3600001' must be milliseconds in [100, 3600000]"),
+        # A port Zenoh cannot connect to was tried until the connect timeout (a minute), then "Timeout!".
+        (("--id", "1", "--connect", "tcp/127.0.0.1:99999"), "--connect 'tcp/127.0.0.1:99999': expected tcp/HOST:PORT"),
+        (("--id", "1", "--connect", "tcp/127.0.0.1:0"), "with a port in 1..65535"),
+        (("--id", "1", "--connect", "tcp/a:1,127.0.0.1:7447"), "--connect '127.0.0.1:7447': expected PROTOCOL/ADDRESS"),
         (("--id", "1", "--join-timeout", "0"), "--join-timeout"),
         (("--id", "1", "--join-timeout", "nan"), "--join-timeout"),
         (("--id", "1", "--lease-ms", "0"), "--lease-ms"),

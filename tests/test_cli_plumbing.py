@@ -33,7 +33,8 @@ COMPARED = ("success", "steps", "robot_steps", "final_coverage", "steps_run", "m
 def command(name: str) -> list[str]:
     """The console script `name` of this environment (or its module, if the script is not installed)."""
     exe = Path(sys.executable).with_name(name)
-    module = {"pvfh-orchestrate": "pvfh_swarm.orchestrator.cli", "pvfh-agent": "pvfh_swarm.agent.cli"}[name]
+    module = {"pvfh-orchestrate": "orchestrator", "pvfh-agent": "agent", "pvfh-world": "world"}[name]
+    module = f"pvfh_swarm.{module}.cli"
     return [str(exe)] if exe.exists() else [sys.executable, "-m", module]
 
 
@@ -137,6 +138,24 @@ def test_the_agent_takes_its_endpoint_and_run_id_from_the_environment() -> None:
     assert done.returncode == 2 and f"error: cannot connect to the world at ['{nobody}']" in done.stderr
     done = run([*argv, "--connect", nobody], {"PVFH_RUN_ID": "no spaces allowed"}, 60)
     assert done.returncode == 2 and "no spaces allowed" in done.stderr and done.stderr.startswith("error: ")
+
+
+@pytest.mark.usefixtures("no_leftover_processes")
+@pytest.mark.parametrize(
+    ("argv", "env", "says"),
+    [
+        (["pvfh-agent", "--id", "0"], {"PVFH_CONNECT": "tcp/127.0.0.1:65536"}, "PVFH_CONNECT 'tcp/127.0.0.1:65536'"),
+        (["pvfh-world", "--connect", "tcp/127.0.0.1:99999"], {}, "--connect 'tcp/127.0.0.1:99999': expected tcp/"),
+        (["pvfh-world", "--listen", "udp/127.0.0.1"], {}, "--listen 'udp/127.0.0.1': expected udp/HOST:PORT"),
+        (["pvfh-world", "--lease-ms", "3600001"], {}, "--lease-ms 3600001: expected milliseconds in [100, 3600000]"),
+    ],
+    ids=["agent-env-port", "world-connect-port", "world-listen-no-port", "world-lease"],
+)
+def test_an_endpoint_zenoh_cannot_reach_is_refused_naming_it(argv: list[str], env: dict[str, str], says: str) -> None:
+    """A port out of 1..65535 to connect to: the agent tried it for its whole connect timeout, the world for ever."""
+    done = run([*command(argv[0]), *argv[1:]], env, 60)
+    assert done.returncode == 2 and done.stderr.startswith(f"error: {says}"), done.stderr[-2000:]
+    assert len(done.stderr.splitlines()) == 1 and done.stdout == ""
 
 
 @pytest.mark.usefixtures("no_leftover_processes")

@@ -89,8 +89,13 @@ def test_router_bad_flags_exit_2_with_one_line() -> None:
         (["--run-id", "x/y"], "run id"),
         (["--secure"], "--secure and --credentials-dir go together"),
         (["--lease-ms", "0"], "--lease-ms"),
-        (["--lease-ms", "\u00b2"], "--lease-ms: '\u00b2' must be an integer >= 1"),
-        (["--listen", "tcp/127.0.0.1:notaport"], "cannot open router"),
+        (["--lease-ms", "\u00b2"], "--lease-ms: '\u00b2' must be milliseconds in [100, 3600000]"),
+        (["--lease-ms", "3600001"], "--lease-ms: '3600001' must be milliseconds"),  # was taken
+        (["--listen", "tcp/127.0.0.1:notaport"], "--listen 'tcp/127.0.0.1:notaport': expected tcp/HOST:PORT"),
+        (["--listen", "tcp/127.0.0.1:70000"], "with a port in 0..65535"),
+        # A port Zenoh cannot connect to: the router came up and retried it for ever.
+        (["--listen", "tcp/127.0.0.1:0", "--connect", "tcp/127.0.0.1:99999"], "--connect 'tcp/127.0.0.1:99999'"),
+        (["--connect", "[::1]:7447"], "--connect '[::1]:7447': expected PROTOCOL/ADDRESS"),
         (["--listen", "tcp/\udcff:7447"], "--listen 'tcp/\\udcff:7447': not UTF-8"),  # was the codec's message
     ):
         proc = subprocess.run([*argv, *bad], capture_output=True, text=True, timeout=30)

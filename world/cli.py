@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from pvfh_swarm import commands, logs, runflags
+from pvfh_swarm.argv import check_endpoints
 from pvfh_swarm.config.record import RunConfig, read_config, scenario_of
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.world.node import DEFAULT_JOIN_TIMEOUT_S, WorldNode
@@ -93,6 +94,8 @@ def world(
     try:
         logs.configure("world", commands.check_log_level(log_level))
         runflags.check_lease_ms(lease_ms)
+        check_endpoints("--listen", listen or [], listen=True)
+        check_endpoints("--connect", connect or [], listen=False)
         if run_config is not None:
             record = read_config(run_config)
             if run_id not in ("run", record.run_id):  # the id is on the command line too, for ps and the tests

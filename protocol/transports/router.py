@@ -31,7 +31,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from pvfh_swarm.argv import EXIT_USAGE, UsageParser, VersionAction
+from pvfh_swarm.argv import (
+    EXIT_USAGE,
+    MAX_LEASE_MS,
+    MIN_LEASE_MS,
+    UsageParser,
+    VersionAction,
+    check_endpoints,
+    lease_ms,
+)
 from pvfh_swarm.protocol import keys
 
 if TYPE_CHECKING:
@@ -136,13 +144,6 @@ class Router:
         self.close()
 
 
-def _lease(text: str) -> int:
-    lease = keys.ascii_int(text)
-    if lease is None or lease < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be an integer >= 1")
-    return lease
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The flags of `pvfh-router`."""
     ap = UsageParser(prog="pvfh-router", description=(__doc__ or "").split("\n\n")[0], allow_abbrev=False)
@@ -165,7 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="Run id of its liveliness token and, with --secure, of its ACL (default: $PVFH_RUN_ID or run).",
     )
     ap.add_argument("--config", metavar="FILE", help="Zenoh JSON5 config file (wins over the flags).")
-    ap.add_argument("--lease-ms", type=_lease, metavar="MS", help="Zenoh transport lease (ms).")
+    ap.add_argument(
+        "--lease-ms", type=lease_ms, metavar="MS", help=f"Zenoh transport lease (ms, {MIN_LEASE_MS}..{MAX_LEASE_MS})."
+    )
     ap.add_argument("--secure", action="store_true", help="User/password authentication and the run's ACL.")
     ap.add_argument("--credentials-dir", type=Path, metavar="DIR", help="With --secure: the run's credentials.")
     ap.add_argument("--version", action=VersionAction, help="Print the version and the protocol version, then exit.")
@@ -178,8 +181,8 @@ def open_router(args: argparse.Namespace) -> Router:
     keys.check_name(args.name)
     if args.secure != (args.credentials_dir is not None):
         raise ValueError("--secure and --credentials-dir go together")
-    listen = split_endpoints(args.listen) or [DEFAULT_LISTEN]
-    connect = split_endpoints(args.connect)
+    listen = check_endpoints("--listen", split_endpoints(args.listen), listen=True) or [DEFAULT_LISTEN]
+    connect = check_endpoints("--connect", split_endpoints(args.connect), listen=False)
     security = secure_settings(args.run_id, args.name, args.credentials_dir) if args.secure else None
     conf = router_config(listen, connect, lease_ms=args.lease_ms, config_file=args.config, security=security)
     try:
