@@ -26,6 +26,7 @@ from pvfh_swarm.agent.node import DEFAULT_JOIN_TIMEOUT_S, EXIT_NOT_JOINED, Agent
 from pvfh_swarm.agent.policies import check_policy
 from pvfh_swarm.argv import (
     EXIT_USAGE,
+    FOREVER_S,
     MAX_LEASE_MS,
     MIN_LEASE_MS,
     UsageParser,
@@ -44,8 +45,6 @@ EXIT_FINISHED, EXIT_FAILED = 0, 1
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 DEFAULT_CONNECT_TIMEOUT_S = 5.0
 """How long an agent keeps trying to open its session (a router busy with a swarm's start, or not up yet)."""
-FOREVER_S = 1e9
-"""A `--connect-timeout` of this or more (~31 years; `inf` too) retries forever (Zenoh's -1)."""
 
 
 def _number(kind: Callable[[str], float], what: str, low: float) -> Callable[[str], Any]:

@@ -18,6 +18,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
 from pvfh_swarm import commands, logs, runflags
+from pvfh_swarm.argv import FOREVER_S
 from pvfh_swarm.config.record import DEFAULT_STEP_DEADLINE_S, RunConfig
 from pvfh_swarm.orchestrator.plan import Flags, Plan, prepare
 from pvfh_swarm.orchestrator.runs import OnTick, failed_result, make_run_id
@@ -78,7 +79,10 @@ _View = Annotated[
 ]
 _ViewWait = Annotated[
     float,
-    typer.Option(help="With --view: seconds to wait for a Foxglove client before the run starts (0: none)."),
+    typer.Option(
+        help="With --view: seconds to wait for a Foxglove client before the run starts (0: none; inf, or 1e9 "
+        "and more: until one comes)."
+    ),
 ]
 _JsonOut = Annotated[bool, typer.Option("--json", help="Print the results as JSON lines.")]
 _Progress = Annotated[bool, typer.Option(help="Show a progress bar.")]
@@ -202,7 +206,10 @@ def _start_view(scenario: Scenario, port: int | None, wait_s: float) -> LiveView
         raise typer.Exit(2) from None
     print(f"Foxglove live view: {live.url}", file=sys.stderr)
     print(f"  (WebSocket {live.ws_url}; layout {layout_path()})", file=sys.stderr, flush=True)
-    if wait_s > 0:
+    if wait_s >= FOREVER_S:
+        print(f"waiting for a Foxglove client, for as long as it takes (--view-wait {wait_s:g})", file=sys.stderr)
+        live.subscriptions.wait(lambda subs: subs.count > 0, None)
+    elif wait_s > 0:
         print(f"waiting up to {wait_s:g} s for a Foxglove client (--view-wait)", file=sys.stderr)
         live.subscriptions.wait(lambda subs: subs.count > 0, wait_s)
     return live

@@ -16,6 +16,9 @@ from typing import Any, NoReturn
 EXIT_USAGE = 2
 """The exit code of a usage error."""
 
+FOREVER_S = 1e9
+"""A wait of this or more (~31 years; `inf` too) is for ever: `pvfh-agent --connect-timeout`,
+`pvfh-orchestrate --view-wait` (a lock's timeout must fit the platform's time_t)."""
 MIN_LEASE_MS = 100
 """The shortest Zenoh lease a command takes (`--lease-ms`): a shorter one drops healthy links."""
 MAX_LEASE_MS = 3_600_000

@@ -258,13 +258,18 @@ def test_with_view_a_run_waits_up_to_view_wait_for_a_client(tmp_path: Path, caps
         finally:
             viewer.close()
 
-    thread = threading.Thread(target=client, daemon=True)
-    thread.start()
-    t0 = time.time_ns()
-    code, _, err = orchestrate([*argv, "--run-id", "watched", "--view", str(port), "--view-wait", "15"], capsys)
-    thread.join(30)
-    assert code == 0 and seen.is_set(), err
-    assert started_after_s("watched", t0) < 10  # it started on the subscription, not at the end of the 15 s
+    for wait in ("15", "inf"):  # inf: until a client comes (it was an OverflowError from the lock's timeout)
+        seen.clear()
+        thread = threading.Thread(target=client, daemon=True)
+        thread.start()
+        t0 = time.time_ns()
+        code, _, err = orchestrate(
+            [*argv, "--run-id", f"watched-{wait}", "--view", str(port), "--view-wait", wait], capsys
+        )
+        thread.join(30)
+        assert code == 0 and seen.is_set(), err
+        assert started_after_s(f"watched-{wait}", t0) < 10  # it started on the subscription, not at the end
+    assert "waiting for a Foxglove client, for as long as it takes (--view-wait inf)" in err.splitlines(), err
 
 
 def test_a_bare_view_is_port_8765_as_the_readme_says_and_only_before_a_double_dash() -> None:

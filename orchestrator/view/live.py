@@ -215,8 +215,8 @@ class Subscriptions:
         if self._on_change is not None:
             self._on_change(channel.topic, False)
 
-    def wait(self, predicate: Any, timeout_s: float) -> bool:
-        """Wait up to `timeout_s` until `predicate(self)` holds; return whether it does."""
+    def wait(self, predicate: Any, timeout_s: float | None) -> bool:
+        """Wait up to `timeout_s` (None: for ever) until `predicate(self)` holds; return whether it does."""
         with self._cond:
             return bool(self._cond.wait_for(lambda: predicate(self), timeout_s))
 
