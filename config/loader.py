@@ -11,6 +11,7 @@ the field, and every policy table, plugins' included (`pvfh_swarm.config.policie
 from __future__ import annotations
 
 import copy
+import stat
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -395,6 +396,15 @@ def shipped_path(name: str) -> Path:
     return Path(__file__).with_name("scenarios") / f"{name}.toml"
 
 
+def _not_a_file(path: Path) -> str:
+    """Why `path`, which is not a regular file, cannot be a scenario (a FIFO would block the read for ever)."""
+    try:
+        mode = path.stat().st_mode
+    except OSError:  # missing, a dangling symlink, a symlink loop
+        return "no such file"
+    return "a folder, not a file" if stat.S_ISDIR(mode) else "not a regular file (a pipe, a socket or a device)"
+
+
 def read_scenario_text(name_or_path: str | Path) -> tuple[str, str]:
     """The TOML text of a shipped scenario (by name) or a file (by path), and its source label.
 
@@ -412,7 +422,7 @@ def read_scenario_text(name_or_path: str | Path) -> tuple[str, str]:
             raise ConfigError(f"scenario {text_name!r}: cannot read: {exc.strerror or exc}") from None
         if not found:
             raise ConfigError(
-                f"scenario {text_name!r}: no such file, and not a shipped scenario ({', '.join(SHIPPED)})"
+                f"scenario {text_name!r}: {_not_a_file(path)}, and not a shipped scenario ({', '.join(SHIPPED)})"
             )
     try:
         if path.stat().st_size > MAX_SCENARIO_BYTES:

@@ -8,6 +8,7 @@ exit 0 or a traceback; each is refused by `pvfh-orchestrate` itself, in process
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
 import socket
 from pathlib import Path
@@ -391,3 +392,21 @@ def test_the_pace_is_a_tenth_of_a_second_with_view_and_none_without(tmp_path: Pa
 
     view = free_tcp_port()
     assert (pace(), pace(view=view), pace(view=view, step_period=0.5), pace(step_period=0.25)) == (0.0, 0.1, 0.5, 0.25)
+
+
+def test_a_scenario_that_is_a_folder_or_a_pipe_is_refused_saying_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A folder or a FIFO named as the scenario was 'no such file' (it is there); a FIFO is not opened (it blocks)."""
+    (tmp_path / "maps.toml").mkdir()
+    os.mkfifo(tmp_path / "pipe.toml")
+    (tmp_path / "dangling.toml").symlink_to(tmp_path / "nowhere.toml")
+    for name, says in (
+        ("maps.toml", "a folder, not a file"),
+        ("pipe.toml", "not a regular file (a pipe, a socket or a device)"),
+        ("dangling.toml", "no such file"),
+    ):
+        path = str(tmp_path / name)
+        code, err = orchestrate(["--scenario", path, "--out", str(tmp_path / "runs"), "--inproc"], capsys)
+        assert code == 2 and err == f"error: scenario {path!r}: {says}, and not a shipped scenario (sec3, sim1, sim2)\n"
+    assert not (tmp_path / "runs").exists()
