@@ -400,7 +400,7 @@ def _not_a_file(path: Path) -> str:
     """Why `path`, which is not a regular file, cannot be a scenario (a FIFO would block the read for ever)."""
     try:
         mode = path.stat().st_mode
-    except OSError:  # missing, a dangling symlink, a symlink loop
+    except (OSError, ValueError):  # missing, a dangling symlink, a loop; a NUL in the name (ValueError)
         return "no such file"
     return "a folder, not a file" if stat.S_ISDIR(mode) else "not a regular file (a pipe, a socket or a device)"
 
