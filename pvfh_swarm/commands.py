@@ -10,6 +10,7 @@ check of an output folder before anything is read or made.
 
 from __future__ import annotations
 
+import copy
 import os
 import sys
 from pathlib import Path
@@ -19,6 +20,7 @@ import typer
 
 from pvfh_swarm import logs, package_version
 from pvfh_swarm.argv import not_utf8
+from pvfh_swarm.protocol.keys import ascii_int
 
 
 def run(app: typer.Typer, prog: str, argv: list[str] | None = None) -> NoReturn:
@@ -28,8 +30,10 @@ def run(app: typer.Typer, prog: str, argv: list[str] | None = None) -> NoReturn:
     if problem is not None:
         print(f"error: {problem} (see {prog} --help)", file=sys.stderr)
         sys.exit(2)
+    command = typer.main.get_command(app)
+    _read_ints_as_digits(command)
     try:
-        code: Any = app(args, prog_name=prog, standalone_mode=False)
+        code: Any = command.main(args, prog_name=prog, standalone_mode=False)
     except (typer.Abort, KeyboardInterrupt):
         print("error: interrupted (SIGINT)", file=sys.stderr)
         sys.exit(130)
@@ -42,6 +46,33 @@ def run(app: typer.Typer, prog: str, argv: list[str] | None = None) -> NoReturn:
             sys.exit(2)
         raise
     sys.exit(code if isinstance(code, int) else 0)
+
+
+def _int_of(value: object) -> int:
+    """An int option's value: an int, or an optional '-' then ASCII digits (ValueError otherwise)."""
+    if isinstance(value, int):
+        return value
+    text = str(value)
+    digits = ascii_int(text[1:] if text.startswith("-") else text)
+    if digits is None:
+        raise ValueError(text)
+    return -digits if text.startswith("-") else digits
+
+
+def _read_ints_as_digits(command: Any) -> None:
+    """Every int option and argument of `command` (and its subcommands) read as ASCII digits.
+
+    click reads them with int(), which takes '٣' (an Arabic-Indic three), '1_0' and ' +3': a
+    slip of the keyboard ran `--robots 1_0` as 10 robots. What int() refuses stays refused.
+    """
+    for param in command.params:
+        kind = param.type
+        if getattr(kind, "_number_class", None) is int:  # click's INT and IntRange (typer vendors click)
+            kind = copy.copy(kind)
+            kind._number_class = _int_of  # type: ignore[attr-defined]  # what their convert() calls
+            param.type = kind
+    for sub in getattr(command, "commands", {}).values():
+        _read_ints_as_digits(sub)
 
 
 def _print_version(value: bool) -> None:

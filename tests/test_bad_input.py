@@ -106,6 +106,12 @@ def orchestrate(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[in
         (["--set", "name=\udcff"], "--set 'name=\\udcff': not UTF-8"),  # byte 0xff: a traceback after the checks
         (["--out", "\udcff"], "--out '\\udcff': not UTF-8"),  # the run went ahead, then its result did not encode
         (["--listen", "tcp/\udcff:7447"], "--listen 'tcp/\\udcff:7447': not UTF-8"),  # TypeError from bind()
+        # int() reads these: 1_0 robots ran as 10, '\u0663' (Arabic-Indic) as 3, ' +2' as 2
+        (["--robots", "1_0"], "Invalid value for '--robots': '1_0' is not a valid integer"),
+        (["--robots", "\u0663"], "Invalid value for '--robots'"),
+        (["--runs", " +2"], "Invalid value for '--runs'"),
+        (["--seed", "\uff17"], "Invalid value for '--seed'"),  # a fullwidth 7
+        (["--max-steps", "1_000"], "Invalid value for '--max-steps'"),
     ],
 )
 def test_bad_flags_exit_2_naming_the_flag_and_create_nothing(

@@ -33,7 +33,10 @@ COMPARED = ("success", "steps", "robot_steps", "final_coverage", "steps_run", "m
 def command(name: str) -> list[str]:
     """The console script `name` of this environment (or its module, if the script is not installed)."""
     exe = Path(sys.executable).with_name(name)
-    module = {"pvfh-orchestrate": "orchestrator", "pvfh-agent": "agent", "pvfh-world": "world"}[name]
+    module = {
+        "pvfh-orchestrate": "orchestrator", "pvfh-agent": "agent", "pvfh-world": "world",
+        "pvfh-experiment": "experiments", "pvfh-view": "orchestrator.view",
+    }[name]  # fmt: skip
     module = f"pvfh_swarm.{module}.cli"
     return [str(exe)] if exe.exists() else [sys.executable, "-m", module]
 
@@ -155,6 +158,26 @@ def test_an_endpoint_zenoh_cannot_reach_is_refused_naming_it(argv: list[str], en
     """A port out of 1..65535 to connect to: the agent tried it for its whole connect timeout, the world for ever."""
     done = run([*command(argv[0]), *argv[1:]], env, 60)
     assert done.returncode == 2 and done.stderr.startswith(f"error: {says}"), done.stderr[-2000:]
+    assert len(done.stderr.splitlines()) == 1 and done.stdout == ""
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["pvfh-world", "--robots", "1_0"],
+        ["pvfh-world", "--seed", "\u0663"],
+        ["pvfh-experiment", "sweep", "trap", "--dry-run", "--jobs", "\u0663"],
+        ["pvfh-experiment", "sweep", "trap", "--dry-run", "--runs", "1_0"],
+        ["pvfh-view", "--port", " +9000", "runs/none"],
+    ],
+    ids=["world-robots", "world-seed", "experiment-jobs", "experiment-runs", "view-port"],
+)
+def test_every_desktop_command_reads_integers_as_ascii_digits(argv: list[str]) -> None:
+    """click reads an int option with int(), which takes '1_0' as 10, '\u0663' (Arabic-Indic) as 3, ' +9000'."""
+    done = run([*command(argv[0]), *argv[1:]], {}, 60)
+    flag = next(a for a in argv if a.startswith("--") and a != "--dry-run")
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert done.stderr.startswith(f"error: Invalid value for '{flag}': "), done.stderr[-2000:]
     assert len(done.stderr.splitlines()) == 1 and done.stdout == ""
 
 
