@@ -31,6 +31,7 @@ from pvfh_swarm.argv import (
     MIN_LEASE_MS,
     UsageParser,
     VersionAction,
+    ascii_float,
     check_endpoints,
     lease_ms,
     not_utf8,
@@ -47,14 +48,12 @@ DEFAULT_CONNECT_TIMEOUT_S = 5.0
 """How long an agent keeps trying to open its session (a router busy with a swarm's start, or not up yet)."""
 
 
-def _number(kind: Callable[[str], float], what: str, low: float) -> Callable[[str], Any]:
-    """An argparse type: `kind(text)` (an int as `keys.ascii_int` reads it), finite or +inf, and >= `low`."""
+def _number(kind: type[int] | type[float], what: str, low: float) -> Callable[[str], Any]:
+    """An argparse type: an int as `keys.ascii_int` reads it, a float as `argv.ascii_float` does (int() and
+    float() take '٣', '1_0', ' +1'), finite or +inf, and >= `low`."""
 
     def parse(text: str) -> float:
-        try:
-            value = kind(text) if kind is not int else keys.ascii_int(text)  # int() takes '٣', '1_0', ' +1'
-        except ValueError:
-            value = None
+        value = keys.ascii_int(text) if kind is int else ascii_float(text)
         if value is None:
             raise argparse.ArgumentTypeError(f"{text!r} is not {what}")
         if math.isnan(value) or value < low:

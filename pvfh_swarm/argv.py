@@ -43,6 +43,21 @@ def not_utf8(args: Sequence[str]) -> str | None:
     return None
 
 
+def ascii_float(text: str) -> float | None:
+    """`text` as a float if it is ASCII without spaces or underscores, else None.
+
+    float() also takes '٣' (an Arabic-Indic three) as 3.0, '0_1' as 1.0 and ' 2 ' as 2.0: a typo
+    must not become another value. 'inf', 'nan' and exponents are float()'s own (each flag's
+    range says which it takes).
+    """
+    if not text.isascii() or "_" in text or text != text.strip():
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        return None
+
+
 def lease_ms(text: str) -> int:
     """An argparse type for `--lease-ms`: ASCII digits, milliseconds in [MIN_LEASE_MS, MAX_LEASE_MS]."""
     from pvfh_swarm.protocol.keys import ascii_int

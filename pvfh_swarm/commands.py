@@ -19,7 +19,7 @@ from typing import Annotated, Any, NoReturn
 import typer
 
 from pvfh_swarm import logs, package_version
-from pvfh_swarm.argv import not_utf8
+from pvfh_swarm.argv import ascii_float, not_utf8
 from pvfh_swarm.protocol.keys import ascii_int
 
 
@@ -31,7 +31,7 @@ def run(app: typer.Typer, prog: str, argv: list[str] | None = None) -> NoReturn:
         print(f"error: {problem} (see {prog} --help)", file=sys.stderr)
         sys.exit(2)
     command = typer.main.get_command(app)
-    _read_ints_as_digits(command)
+    _read_numbers_as_ascii(command)
     try:
         code: Any = command.main(args, prog_name=prog, standalone_mode=False)
     except (typer.Abort, KeyboardInterrupt):
@@ -59,20 +59,35 @@ def _int_of(value: object) -> int:
     return -digits if text.startswith("-") else digits
 
 
-def _read_ints_as_digits(command: Any) -> None:
-    """Every int option and argument of `command` (and its subcommands) read as ASCII digits.
+def _float_of(value: object) -> float:
+    """A float option's value: a number, or text `argv.ascii_float` reads (ValueError otherwise)."""
+    if isinstance(value, int | float):
+        return float(value)
+    number = ascii_float(str(value))
+    if number is None:
+        raise ValueError(value)
+    return number
 
-    click reads them with int(), which takes '٣' (an Arabic-Indic three), '1_0' and ' +3': a
-    slip of the keyboard ran `--robots 1_0` as 10 robots. What int() refuses stays refused.
+
+_READERS: dict[type, Any] = {int: _int_of, float: _float_of}
+
+
+def _read_numbers_as_ascii(command: Any) -> None:
+    """Every int and float option and argument of `command` (and its subcommands) read as ASCII.
+
+    click reads them with int() and float(), which take '٣' (an Arabic-Indic three), '1_0' and
+    ' +3': a slip of the keyboard ran `--robots 1_0` as 10 robots, `--chaos 0_1` as a rate of 1.
+    What int() and float() refuse stays refused.
     """
     for param in command.params:
         kind = param.type
-        if getattr(kind, "_number_class", None) is int:  # click's INT and IntRange (typer vendors click)
+        reader = _READERS.get(getattr(kind, "_number_class", str))  # click's INT, FLOAT and their ranges
+        if reader is not None:  # (typer vendors click: found by what their convert() calls)
             kind = copy.copy(kind)
-            kind._number_class = _int_of  # type: ignore[attr-defined]  # what their convert() calls
+            kind._number_class = reader
             param.type = kind
     for sub in getattr(command, "commands", {}).values():
-        _read_ints_as_digits(sub)
+        _read_numbers_as_ascii(sub)
 
 
 def _print_version(value: bool) -> None:

@@ -138,6 +138,8 @@ def test_help_names_every_flag_and_the_exit_codes() -> None:
         (("--id", "1", "--connect", "tcp/a:1,127.0.0.1:7447"), "--connect '127.0.0.1:7447': expected PROTOCOL/ADDRESS"),
         (("--id", "1", "--join-timeout", "0"), "--join-timeout"),
         (("--id", "1", "--join-timeout", "nan"), "--join-timeout"),
+        (("--id", "1", "--join-timeout", "\u0663"), "--join-timeout: '\u0663' is not a number"),  # float(): 3.0
+        (("--id", "1", "--connect-timeout", "1_0"), "--connect-timeout: '1_0' is not a number"),  # float(): 10.0
         (("--id", "1", "--lease-ms", "0"), "--lease-ms"),
         (("--id", "1", "--bogus"), "--bogus"),
         (("--id", "1", "--policy", "astar"), "--policy"),

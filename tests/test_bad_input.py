@@ -112,6 +112,9 @@ def orchestrate(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[in
         (["--runs", " +2"], "Invalid value for '--runs'"),
         (["--seed", "\uff17"], "Invalid value for '--seed'"),  # a fullwidth 7
         (["--max-steps", "1_000"], "Invalid value for '--max-steps'"),
+        (["--chaos", "0_1"], "Invalid value for '--chaos': '0_1' is not a valid float"),  # float(): a rate of 1.0
+        (["--step-deadline", "\u0663"], "Invalid value for '--step-deadline'"),  # float(): 3.0 s
+        (["--view-wait", " 5"], "Invalid value for '--view-wait'"),
     ],
 )
 def test_bad_flags_exit_2_naming_the_flag_and_create_nothing(

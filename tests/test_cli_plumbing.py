@@ -166,14 +166,15 @@ def test_an_endpoint_zenoh_cannot_reach_is_refused_naming_it(argv: list[str], en
     [
         ["pvfh-world", "--robots", "1_0"],
         ["pvfh-world", "--seed", "\u0663"],
+        ["pvfh-world", "--step-deadline", "0_5"],
         ["pvfh-experiment", "sweep", "trap", "--dry-run", "--jobs", "\u0663"],
         ["pvfh-experiment", "sweep", "trap", "--dry-run", "--runs", "1_0"],
         ["pvfh-view", "--port", " +9000", "runs/none"],
     ],
-    ids=["world-robots", "world-seed", "experiment-jobs", "experiment-runs", "view-port"],
+    ids=["world-robots", "world-seed", "world-deadline", "experiment-jobs", "experiment-runs", "view-port"],
 )
-def test_every_desktop_command_reads_integers_as_ascii_digits(argv: list[str]) -> None:
-    """click reads an int option with int(), which takes '1_0' as 10, '\u0663' (Arabic-Indic) as 3, ' +9000'."""
+def test_every_desktop_command_reads_numbers_as_ascii(argv: list[str]) -> None:
+    """click reads a number with int() or float(), which take '1_0' as 10, '\u0663' (Arabic-Indic) as 3, ' +9000'."""
     done = run([*command(argv[0]), *argv[1:]], {}, 60)
     flag = next(a for a in argv if a.startswith("--") and a != "--dry-run")
     assert done.returncode == 2, done.stderr[-2000:]
