@@ -82,7 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
         f"fails over to the next when its router goes (default: $PVFH_CONNECT, or {DEFAULT_CONNECT}).",
     )
     ap.add_argument(
-        "--run-id", default=os.environ.get("PVFH_RUN_ID", "run"), help="Run id to join (default: $PVFH_RUN_ID or run)."
+        "--run-id",
+        default=os.environ.get("PVFH_RUN_ID") or "run",  # set but empty: unset, as click reads it
+        help="Run id to join (default: $PVFH_RUN_ID or run).",
     )
     ap.add_argument("--config", metavar="FILE", help="Zenoh JSON5 config file (overrides defaults).")
     ap.add_argument(
@@ -108,7 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--log-level",
         choices=logs.LEVELS,
-        default=os.environ.get("PVFH_LOG_LEVEL", "info"),
+        default=os.environ.get("PVFH_LOG_LEVEL") or "info",  # set but empty: unset, as click reads it
         help="Least severe log lines to write (default: $PVFH_LOG_LEVEL or info).",
     )
     ap.add_argument("--version", action=VersionAction, help="Print the version and the protocol version, then exit.")

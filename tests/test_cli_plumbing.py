@@ -134,6 +134,36 @@ def test_the_agent_refuses_a_bad_log_level_from_the_environment() -> None:
     assert len(done.stderr.splitlines()) == 1
 
 
+@pytest.mark.usefixtures("no_leftover_processes")
+def test_an_empty_variable_is_an_unset_one_for_every_command(tmp_path: Path) -> None:
+    """`PVFH_LOG_LEVEL= cmd` clears it, as click reads an empty variable: the agent refused '' as a level and
+    a run id, and the router came up for run '' (a key no run has); the orchestrator ran at its default."""
+    empty = {"PVFH_LOG_LEVEL": "", "PVFH_RUN_ID": "", "PVFH_CONNECT": ""}
+    nobody = f"tcp/127.0.0.1:{free_tcp_port()}"
+    done = run([*command("pvfh-agent"), "--id", "0", "--connect", nobody, "--connect-timeout", "0"], empty, 60)
+    assert done.returncode == 2 and done.stderr.startswith(f"error: cannot connect to the world at ['{nobody}']")
+    argv = [*command("pvfh-orchestrate"), *QUICK, "--max-steps", "2", "--out", str(tmp_path), "--no-progress"]
+    done = run(argv, empty)
+    assert done.returncode == 0 and "[orchestrator] run started" not in done.stderr, done.stderr[-2000:]
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = [sys.executable, "-m", "pvfh_swarm.protocol.transports.router", "--listen", endpoint]
+    env = {**{k: v for k, v in os.environ.items() if not k.startswith("PVFH_")}, **empty}
+    proc = subprocess.Popen(router, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().startswith("router router up ("), proc.stderr
+        with ZenohBus(zenoh_config("client", connect=[endpoint])) as bus:
+            seen: list[str] = []
+            handle = bus.watch_tokens(keys.alive_routers("run"), seen.append, lambda _k: None)
+            deadline = time.monotonic() + 30
+            while not seen and time.monotonic() < deadline:
+                time.sleep(0.05)
+            handle.close()
+        assert seen == [keys.alive_router("run", "router")]  # the default run's, not run ''
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=30)
+
+
 def test_the_agent_takes_its_endpoint_and_run_id_from_the_environment() -> None:
     nobody = f"tcp/127.0.0.1:{free_tcp_port()}"  # nothing listens there
     argv = [*command("pvfh-agent"), "--id", "0", "--connect-timeout", "0"]

@@ -162,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--run-id",
-        default=os.environ.get("PVFH_RUN_ID", "run"),
+        default=os.environ.get("PVFH_RUN_ID") or "run",  # set but empty: unset, as click reads it
         help="Run id of its liveliness token and, with --secure, of its ACL (default: $PVFH_RUN_ID or run).",
     )
     ap.add_argument("--config", metavar="FILE", help="Zenoh JSON5 config file (wins over the flags).")
