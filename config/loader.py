@@ -10,7 +10,6 @@ the field, and every policy table, plugins' included (`pvfh_swarm.config.policie
 
 from __future__ import annotations
 
-import copy
 import stat
 import tomllib
 from collections.abc import Sequence
@@ -18,7 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from pvfh_swarm.config.fields import CONVERTERS, ConfigError, Where, convert, from_table, number, point, replace_config
-from pvfh_swarm.config.overrides import TooDeep, load_toml
+from pvfh_swarm.config.overrides import TooDeep, apply_override, load_toml
 from pvfh_swarm.config.scenario import (
     MAX_COORD_M,
     MAX_GRID_CELLS,
@@ -43,7 +42,7 @@ from pvfh_swarm.config.scenario import (
     polygon_area2,
     self_intersection,
 )
-from pvfh_swarm.protocol.keys import MAX_DIGITS, ascii_int
+from pvfh_swarm.protocol.keys import MAX_DIGITS
 
 if TYPE_CHECKING:
     from pvfh_swarm.config.groups import Group
@@ -351,43 +350,6 @@ def _check_spacing(positions: Sequence[tuple[float, float]], radius: float, wher
                 f"robots at least 2 * field.robot_radius_m = {2.0 * radius:g} m apart; "
                 f"robots {i} and {j} start {float(gap[close[0]]):.3f} m apart"
             )
-
-
-def _index(item: str, name: str, items: list[Any], part: str) -> int:
-    """`part` as an index into the array `items` (named `name`), or an error naming the override."""
-    index = ascii_int(part)
-    if index is None or index >= len(items):
-        raise ConfigError(
-            f"override {item!r}: '{name}' is an array of {len(items)} entries; expected an index below {len(items)}"
-        )
-    return index
-
-
-def apply_override(data: dict[str, Any], override: str | Override) -> None:
-    """Apply one override (an `Override`, or its "section.key=value" text) to parsed TOML `data` in place.
-
-    A part of the path that meets an array is an index into it:
-    ``obstacles.0.depth_m=7.0`` sets `depth_m` of the first ``[[obstacles]]`` table.
-
-    Raises:
-        ConfigError: not of the form section.key=value, a path through a non-table, or
-            an index that is not one of the array's.
-    """
-    from pvfh_swarm.config.overrides import Override
-
-    parsed = override if isinstance(override, Override) else Override.parse(override)
-    item, parts, value = parsed.text, parsed.path, copy.deepcopy(parsed.value)
-    node: dict[str, Any] | list[Any] = data
-    name = "<top level>"
-    for p in parts[:-1]:
-        child = node[_index(item, name, node, p)] if isinstance(node, list) else node.setdefault(p, {})
-        if not isinstance(child, dict | list):
-            raise ConfigError(f"override {item!r}: '{p}' is not a table")
-        node, name = child, p
-    if isinstance(node, list):
-        node[_index(item, name, node, parts[-1])] = value
-    else:
-        node[parts[-1]] = value
 
 
 def shipped_path(name: str) -> Path:

@@ -5,6 +5,7 @@ Pure standard library plus msgspec, which robot processes load anyway.
 
 from __future__ import annotations
 
+import copy
 import tomllib
 from collections.abc import Iterable, Mapping
 from typing import Annotated, Any
@@ -13,6 +14,7 @@ import msgspec
 from msgspec import Meta, Struct
 
 from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.protocol.keys import ascii_int
 from pvfh_swarm.protocol.messages import MAX_STR_CHARS
 
 MAX_DEPTH = 32
@@ -129,3 +131,38 @@ def _toml(value: Any) -> str:
     if isinstance(value, dict):
         return "{" + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + "}"
     return repr(value)
+
+
+def _index(item: str, name: str, items: list[Any], part: str) -> int:
+    """`part` as an index into the array `items` (named `name`), or an error naming the override."""
+    index = ascii_int(part)
+    if index is None or index >= len(items):
+        raise ConfigError(
+            f"override {item!r}: '{name}' is an array of {len(items)} entries; expected an index below {len(items)}"
+        )
+    return index
+
+
+def apply_override(data: dict[str, Any], override: str | Override) -> None:
+    """Apply one override (an `Override`, or its "section.key=value" text) to parsed TOML `data` in place.
+
+    A part of the path that meets an array is an index into it:
+    ``obstacles.0.depth_m=7.0`` sets `depth_m` of the first ``[[obstacles]]`` table.
+
+    Raises:
+        ConfigError: not of the form section.key=value, a path through a non-table, or
+            an index that is not one of the array's.
+    """
+    parsed = override if isinstance(override, Override) else Override.parse(override)
+    item, parts, value = parsed.text, parsed.path, copy.deepcopy(parsed.value)
+    node: dict[str, Any] | list[Any] = data
+    name = "<top level>"
+    for p in parts[:-1]:
+        child = node[_index(item, name, node, p)] if isinstance(node, list) else node.setdefault(p, {})
+        if not isinstance(child, dict | list):
+            raise ConfigError(f"override {item!r}: '{p}' is not a table")
+        node, name = child, p
+    if isinstance(node, list):
+        node[_index(item, name, node, parts[-1])] = value
+    else:
+        node[parts[-1]] = value

@@ -26,8 +26,8 @@ import msgspec
 from mcap.reader import make_reader
 
 from pvfh_swarm.config.fields import ConfigError
-from pvfh_swarm.config.loader import SHIPPED, apply_override, read_scenario_text
-from pvfh_swarm.config.overrides import load_toml
+from pvfh_swarm.config.loader import SHIPPED, read_scenario_text
+from pvfh_swarm.config.overrides import apply_override, load_toml
 from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.experiments.spec import (

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from pvfh_swarm.config.loader import apply_override
+from pvfh_swarm.config.overrides import apply_override
 from pvfh_swarm.experiments.cli import app
 from pvfh_swarm.experiments.jobs import Job, check_jobs, grid_columns, grid_values, spec_jobs
 from pvfh_swarm.experiments.spec import SpecError, load_spec, override_text, parse_spec
