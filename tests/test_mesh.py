@@ -118,6 +118,23 @@ def test_a_secure_routers_robots_are_the_robot_ids_of_ascii_digits(tmp_path: Pat
     assert "robot1" in settings["access_control"] and "robot\u00b2" not in settings["access_control"]
 
 
+def test_a_secure_router_refuses_a_dictionary_that_is_not_utf8_naming_it(tmp_path: Path) -> None:
+    """A byte 0xff in router.dict: the codec's "'utf-8' codec can't decode byte 0xff" named no file and no flag."""
+    import subprocess
+
+    from pvfh_swarm.protocol.transports.security import RECORDER_USER, generate_credentials
+
+    creds = generate_credentials(tmp_path / "creds", range(2), extra_users=(RECORDER_USER, "router-r1"))
+    creds.dictionary_file.write_bytes(b"robot0:\xff\xfe\n")
+    argv = [sys.executable, "-m", "pvfh_swarm.protocol.transports.router", "--name", "r1", "--run-id", "mesh-dict"]
+    argv += ["--secure", "--credentials-dir", str(creds.directory), "--listen", "tcp/127.0.0.1:0"]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert (
+        proc.stderr == f"error: {creds.dictionary_file}: not UTF-8 text (byte 7); a dictionary is user:password lines\n"
+    )
+
+
 def test_secure_mesh_same_rights_whichever_router(procs: m.Procs, tmp_path: Path) -> None:
     """--secure on the world and on a `pvfh-router`: robots on R1 join and finish; the ACL of R1 is the world's."""
     import zenoh

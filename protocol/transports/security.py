@@ -206,13 +206,7 @@ JsonObject = dict[str, object]
 
 
 def _rule(rule_id: str, flow: str, messages: Sequence[str], key_exprs: Sequence[str]) -> JsonObject:
-    return {
-        "id": rule_id,
-        "permission": "allow",
-        "flows": [flow],
-        "messages": list(messages),
-        "key_exprs": list(key_exprs),
-    }
+    return dict(id=rule_id, permission="allow", flows=[flow], messages=list(messages), key_exprs=list(key_exprs))
 
 
 def robot_rules(run: str, robot: int) -> list[JsonObject]:
@@ -308,10 +302,14 @@ def router_zid(run: str, name: str) -> str:
 
 
 def dictionary_users(path: str | os.PathLike[str]) -> list[str]:
-    """The user names of a `user:password` dictionary file (checked to be private)."""
+    """The user names of a `user:password` dictionary file (checked to be private; CredentialError if not UTF-8)."""
     p = Path(path)
     check_private(p)
-    return [line.split(":", 1)[0] for line in p.read_text(encoding="utf-8").splitlines() if ":" in line]
+    try:
+        text = p.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise CredentialError(f"{p}: not UTF-8 text (byte {exc.start}); a dictionary is user:password lines") from None
+    return [line.split(":", 1)[0] for line in text.splitlines() if ":" in line]
 
 
 def access_control(
