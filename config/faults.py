@@ -21,7 +21,7 @@ from typing import Annotated
 from msgspec import Meta, Struct
 
 from pvfh_swarm.config.fields import ConfigError
-from pvfh_swarm.protocol.keys import ascii_int
+from pvfh_swarm.protocol.keys import ascii_int, shown
 
 WORLD = -1
 """KillPlan target meaning the world process."""
@@ -47,11 +47,11 @@ class KillPlan(Struct, frozen=True, forbid_unknown_fields=True):
         who, sep, when = text.partition("@")
         step, robot = ascii_int(when.strip()), ascii_int(who.strip())
         if not sep or step is None or step < 1:
-            raise ConfigError(f"--kill {text!r}: expected ROBOT@STEP or world@STEP with STEP >= 1, e.g. 3@20")
+            raise ConfigError(f"--kill {shown(text)}: expected ROBOT@STEP or world@STEP with STEP >= 1, e.g. 3@20")
         if who.strip() == "world":
             return cls(WORLD, step)
         if robot is None:
-            raise ConfigError(f"--kill {text!r}: the robot must be a robot id (0, 1, ...) or 'world'")
+            raise ConfigError(f"--kill {shown(text)}: the robot must be a robot id (0, 1, ...) or 'world'")
         return cls(robot, step)
 
     def flag(self) -> str:

@@ -19,7 +19,7 @@ from msgspec import Meta, Struct
 
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.overrides import Override, parse_overrides
-from pvfh_swarm.protocol.keys import ascii_int
+from pvfh_swarm.protocol.keys import ascii_int, shown
 from pvfh_swarm.protocol.messages import MAX_ITEMS, MAX_STR_CHARS
 
 MAX_GROUPS = 256
@@ -82,14 +82,14 @@ def parse_ids(value: object, what: str) -> tuple[int, ...]:
             lo, sep, hi = part.strip().partition("-")
             a, b = ascii_int(lo.strip()), ascii_int(hi.strip()) if sep else ascii_int(lo.strip())
             if a is None or b is None:
-                raise ConfigError(f"{what} {value!r}: expected robot ids like 0-4 or 0-4,7")
+                raise ConfigError(f"{what} {shown(value)}: expected robot ids like 0-4 or 0-4,7")
             if b < a or b - a >= MAX_ITEMS:
-                raise ConfigError(f"{what} {value!r}: the range {part.strip()} runs backwards or is too long")
+                raise ConfigError(f"{what} {shown(value)}: the range {shown(part.strip())} runs backwards or is too long")
             ids += range(a, b + 1)
     else:
-        raise ConfigError(f'{what} {value!r}: expected robot ids like "0-4" or an array of integers')
+        raise ConfigError(f'{what} {shown(value)}: expected robot ids like "0-4" or an array of integers')
     if not ids or min(ids) < 0 or len(set(ids)) != len(ids) or len(ids) > MAX_ITEMS:
-        raise ConfigError(f"{what} {value!r}: expected distinct non-negative robot ids")
+        raise ConfigError(f"{what} {shown(value)}: expected distinct non-negative robot ids")
     return tuple(sorted(ids))
 
 
@@ -103,7 +103,7 @@ def parse_policy_map(text: str) -> tuple[Group, ...]:
     for item in text.split(","):
         ids, sep, policy = item.partition("=")
         if not sep or not ids.strip() or not policy.strip():
-            raise ConfigError(f"--policy-map {text!r}: expected IDS=POLICY,..., e.g. 0-4=pvfh,5-9=stress")
+            raise ConfigError(f"--policy-map {shown(text)}: expected IDS=POLICY,..., e.g. 0-4=pvfh,5-9=stress")
         by_policy.setdefault(policy.strip(), []).extend(parse_ids(ids.strip(), "--policy-map"))
     return tuple(Group(p, tuple(sorted(ids)), p) for p, ids in by_policy.items())
 

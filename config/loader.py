@@ -42,7 +42,7 @@ from pvfh_swarm.config.scenario import (
     polygon_area2,
     self_intersection,
 )
-from pvfh_swarm.protocol.keys import MAX_DIGITS
+from pvfh_swarm.protocol.keys import MAX_DIGITS, shown
 
 if TYPE_CHECKING:
     from pvfh_swarm.config.groups import Group
@@ -381,10 +381,10 @@ def read_scenario_text(name_or_path: str | Path) -> tuple[str, str]:
         try:
             found = path.is_file()
         except OSError as exc:  # a name longer than the filesystem's (ENAMETOOLONG)
-            raise ConfigError(f"scenario {text_name!r}: cannot read: {exc.strerror or exc}") from None
+            raise ConfigError(f"scenario {shown(text_name)}: cannot read: {exc.strerror or exc}") from None
         if not found:
             raise ConfigError(
-                f"scenario {text_name!r}: {_not_a_file(path)}, and not a shipped scenario ({', '.join(SHIPPED)})"
+                f"scenario {shown(text_name)}: {_not_a_file(path)}, and not a shipped scenario ({', '.join(SHIPPED)})"
             )
     try:
         if path.stat().st_size > MAX_SCENARIO_BYTES:

@@ -29,6 +29,7 @@ from msgspec import Struct
 
 from pvfh_swarm.config.fields import ConfigError, Range, Where, check_config, config_fields, convert
 from pvfh_swarm.config.scenario import MAX_LENGTH_M
+from pvfh_swarm.protocol.keys import shown
 
 POLICY_BASE_MODULE = "pvfh_swarm.agent.policies.base"
 """Where the agent layer defines `PolicyBase`, every policy's base class (checked by `check_plugin`)."""
@@ -334,7 +335,7 @@ def policy_spec(name: str, flag: str | None = None) -> PolicyConfigSpec:
     except PluginError as exc:
         raise PluginError(exc.plugin, exc.package, exc.problem, flag or "") from None
     except ConfigError as exc:
-        raise ConfigError(f"{flag or 'policy'} {name!r}: {exc}") from None
+        raise ConfigError(f"{flag or 'policy'} {shown(name)}: {exc}") from None
     return PolicyConfigSpec(plugin.config, name, plugin.package)
 
 

@@ -41,10 +41,21 @@ class InvalidKey(ValueError):
     """A run id or robot id that cannot be part of a key expression."""
 
 
+SHOWN_CHARS = 100
+"""An error line quotes at most this much of what it refuses (`shown`)."""
+
+
+def shown(text: object) -> str:
+    """`text` as an error line quotes it: its repr, or that of its first SHOWN_CHARS characters and its length."""
+    if not isinstance(text, str) or len(text) <= SHOWN_CHARS:
+        return repr(text)[: 4 * SHOWN_CHARS]
+    return f"{text[:SHOWN_CHARS]!r}... ({len(text)} characters)"
+
+
 def check_run_id(run: str) -> str:
     """Return `run` if it is a valid run id (1-64 of A-Z a-z 0-9 _ -), else raise."""
     if not isinstance(run, str) or not RUN_ID_PATTERN.fullmatch(run):
-        raise InvalidKey(f"run id {run!r} must be 1-64 characters of A-Z, a-z, 0-9, '_' or '-'")
+        raise InvalidKey(f"run id {shown(run)} must be 1-64 characters of A-Z, a-z, 0-9, '_' or '-'")
     return run
 
 
@@ -148,7 +159,7 @@ NAME_PATTERN = re.compile(r"[A-Za-z0-9_-]{1,64}")
 def check_name(name: str) -> str:
     """Return `name` if it is a valid router name (1-64 of A-Z a-z 0-9 _ -), else raise."""
     if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
-        raise InvalidKey(f"router name {name!r} must be 1-64 characters of A-Z, a-z, 0-9, '_' or '-'")
+        raise InvalidKey(f"router name {shown(name)} must be 1-64 characters of A-Z, a-z, 0-9, '_' or '-'")
     return name
 
 

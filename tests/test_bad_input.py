@@ -419,3 +419,25 @@ def test_a_scenario_that_is_a_folder_or_a_pipe_is_refused_saying_so(
         code, err = orchestrate(["--scenario", path, "--out", str(tmp_path / "runs"), "--inproc"], capsys)
         assert code == 2 and err == f"error: scenario {path!r}: {says}, and not a shipped scenario (sec3, sim1, sim2)\n"
     assert not (tmp_path / "runs").exists()
+
+
+LONG = "9" * 5000
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (["--kill", f"{LONG}@3"], f"error: --kill '{'9' * 100}'... (5002 characters): the robot must be"),
+        (["--policy-map", f"0-{LONG}=pvfh"], f"error: --policy-map '0-{'9' * 98}'... (5002 characters): expected"),
+        (["--run-id", LONG], f"error: run id '{'9' * 100}'... (5000 characters) must be 1-64 characters"),
+        (["--scenario", LONG], f"error: scenario '{'9' * 100}'... (5000 characters): cannot read"),
+        (["--policy", LONG], f"error: --policy '{'9' * 100}'... (5000 characters): expected one of"),
+    ],
+    ids=["kill", "policy-map", "run-id", "scenario", "policy"],
+)
+def test_a_long_value_is_quoted_in_part_and_its_length_said(
+    args: list[str], says: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A 5,000-character value was echoed whole: one line, but one of 5,000 characters."""
+    code, err = orchestrate(["--out", str(tmp_path / "runs"), "--inproc", *args], capsys)
+    assert code == 2 and err.startswith(says) and len(err) < 400 and err.count("\n") == 1, err[:600]
