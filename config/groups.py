@@ -84,7 +84,8 @@ def parse_ids(value: object, what: str) -> tuple[int, ...]:
             if a is None or b is None:
                 raise ConfigError(f"{what} {shown(value)}: expected robot ids like 0-4 or 0-4,7")
             if b < a or b - a >= MAX_ITEMS:
-                raise ConfigError(f"{what} {shown(value)}: the range {shown(part.strip())} runs backwards or is too long")
+                what = f"{what} {shown(value)}: the range {shown(part.strip())}"
+                raise ConfigError(f"{what} runs backwards or is too long")
             ids += range(a, b + 1)
     else:
         raise ConfigError(f'{what} {shown(value)}: expected robot ids like "0-4" or an array of integers')
