@@ -61,6 +61,8 @@ START_TIMEOUT_S = 60.0
 """Bound on the world coming up."""
 FINAL_WAIT_S = 5.0
 """How long the observer waits for the world's finishing event after the world printed its result."""
+END_NEWS_WAIT_S = 1.0
+"""How long an agent's exit with 0 or 1 waits for the world's end to be seen before it is reported."""
 START_WINDOW = max(4, 4 * (os.cpu_count() or 1))
 """Agents started but not yet joined at any moment (see `start_agents`)."""
 CONNECT_ATTEMPT_MS = 250
@@ -254,9 +256,16 @@ class _Run:
 
     def _report_exit(self, robot: int, how: str) -> None:
         """Tell the world that robot `robot`'s agent process ended by itself (`robot_exited`): it need not
-        wait out the robot's grace for a process that cannot come back. Once the run has ended, nobody."""
+        wait out the robot's grace for a process that cannot come back. Once the run has ended, nobody.
+
+        An agent that exits with 0 or 1 may be one that the world's end stopped (run_finished, run_failed):
+        it heard the end on the same bus, and can be faster than this process, so the end is waited for
+        (`END_NEWS_WAIT_S`) before the exit is taken for news (it was logged as a `robot_exited` after the end).
+        """
         bus, observer = self.bus, self.observer
-        if bus is None or observer is None or self.stop or observer.finals or observer.results or bus.closed:
+        if bus is None or observer is None or self.stop or bus.closed:
+            return
+        if observer.wait_ended(END_NEWS_WAIT_S if how in ("exit code 0", "exit code 1") else 0.0):
             return
         _LOG.info("robot %d's agent process ended (%s)", robot, how)
         event = Event(step=observer.step, name="robot_exited", robot=robot, detail=f"agent process {how}")

@@ -185,6 +185,11 @@ class RunObserver:
         last = self.last_tick_at if self.last_tick_at is not None else now
         return {"join_s": first - started_at, "stepping_s": last - first, "wall_s": now - started_at}
 
+    def wait_ended(self, timeout_s: float) -> bool:
+        """Wait up to `timeout_s` until the world's result or finishing event has been seen; whether it has."""
+        with self._lock:
+            return self._final_seen.wait_for(lambda: bool(self.finals or self.results), timeout_s)
+
     def wait_final(self, result: RunResult, timeout_s: float) -> Event | None:
         """Wait until the world's own `result` and then its finishing event have been recorded; that event."""
 

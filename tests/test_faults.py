@@ -250,3 +250,57 @@ def test_result_json_on_stdout(tmp_path: Path) -> None:
     assert done.returncode == 0, done.stderr
     row = json.loads(done.stdout.strip().splitlines()[-1])
     assert row["steps_run"] == 5 and row["robots"] == 2 and Path(row["log"]).exists()
+
+
+class _Published:
+    """A bus that only keeps what is published (what `_report_exit` needs of one)."""
+
+    closed = False
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, Event]] = []
+
+    def publish(self, key: str, payload: bytes) -> None:
+        message = decode(payload)
+        assert isinstance(message, Event)
+        self.sent.append((key, message))
+
+
+def test_an_agent_the_worlds_end_stopped_is_no_news_even_when_it_ends_before_the_end_is_heard() -> None:
+    """An agent stops on the world's end (exit 0, or 1 for run_failed) and can end before this process has
+    taken the same end off the bus: it was reported as `robot_exited`, after run_finished, in the log
+    (a CI run under load). A SIGKILL is news at once; an exit 0 that no end follows, after the wait."""
+    import threading
+
+    from pvfh_swarm.orchestrator.distributed import END_NEWS_WAIT_S, _Run
+    from pvfh_swarm.orchestrator.observer import RunObserver
+    from pvfh_swarm.protocol import keys
+    from pvfh_swarm.protocol.codec import encode
+
+    def reporter() -> tuple[_Run, _Published, RunObserver]:
+        run = object.__new__(_Run)
+        run.spec, run.stop = spec("exits", 3, 10), []
+        run.bus, run.observer = _Published(), RunObserver("exits", robots=3)  # type: ignore[assignment]
+        return run, run.bus, run.observer  # type: ignore[return-value]
+
+    end = encode(Event(step=10, name="run_finished", value=3.0))
+    run, bus, observer = reporter()
+    later = threading.Timer(0.3, observer.on_sample, (keys.world_event("exits"), end))
+    later.start()
+    t0 = time.monotonic()
+    run._report_exit(0, "exit code 0")  # the end is heard 0.3 s after the agent's exit
+    later.join()
+    assert bus.sent == [] and 0.25 < time.monotonic() - t0 < END_NEWS_WAIT_S
+    run._report_exit(2, "killed by SIGKILL")  # after the end: nobody's news
+    assert bus.sent == []
+
+    run, bus, observer = reporter()
+    t0 = time.monotonic()
+    run._report_exit(1, "killed by SIGKILL")
+    assert time.monotonic() - t0 < 0.5 * END_NEWS_WAIT_S  # a kill is not an end: at once
+    run._report_exit(0, "exit code 0")  # no end follows: e.g. a SIGTERM mid-run
+    assert time.monotonic() - t0 >= END_NEWS_WAIT_S
+    assert [(k, m.name, m.robot, m.detail) for k, m in bus.sent] == [
+        (keys.orchestrator_event("exits"), "robot_exited", 1, "agent process killed by SIGKILL"),
+        (keys.orchestrator_event("exits"), "robot_exited", 0, "agent process exit code 0"),
+    ]
