@@ -7,7 +7,8 @@ project's two-core machines every test runs with the cores taken, then runs
 `python -m pytest -q -p no:cacheprovider` (and any arguments after `--`) in
 this checkout up to `--rounds` times, stopping at the first round that fails.
 Prints one line per round (its pytest summary line and minutes) and, at the
-end, how many rounds passed in a row; exit 0 only if every round passed. The
+end, how many rounds passed in a row; a round that fails has its whole output
+kept in a temporary file (its path printed). Exit 0 only if every round passed. The
 busy loops are stopped by their pid when it ends, however it ends. It takes
 the machine for hours (a round is 10-15 minutes here): not part of CI.
 """
@@ -16,8 +17,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -47,7 +50,12 @@ def soak(rounds: int, busy: int, pytest_args: list[str], say: Callable[..., None
             say(f"round {n}: {'passed' if run.returncode == 0 else 'FAILED'}: {line} ({minutes:.1f} min)", flush=True)
             if run.returncode != 0:
                 failed = [line for line in run.stdout.splitlines() if line.startswith(("FAILED", "ERROR"))]
+                fd, kept = tempfile.mkstemp(prefix=f"soak-round{n}-", suffix=".txt")
+                with os.fdopen(fd, "w", encoding="utf-8") as f:
+                    f.write(run.stdout + run.stderr)
                 say("\n".join(failed) or run.stdout[-4000:])
+                say(f"the round's whole output: {kept}")
+                done[-1]["output"] = kept
                 break
     finally:
         for p in spinners:

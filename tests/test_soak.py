@@ -56,3 +56,6 @@ def test_rounds_run_beside_busy_loops_and_stop_at_the_first_failure(tmp_path: Pa
     done = soak.soak(3, 2, [str(bad)], say=lambda *a, **_k: said.append(" ".join(map(str, a))))
     assert [r["returncode"] for r in done] == [1], done
     assert "1 failed" in str(done[0]["summary"]) and any("FAILED" in line and "test_fails" in line for line in said)
+    kept = Path(str(done[0]["output"]))
+    assert "assert False" in kept.read_text(encoding="utf-8") and f"the round's whole output: {kept}" in said
+    kept.unlink()
