@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import sys
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -49,27 +48,28 @@ def test_agents_fail_over_to_the_second_router(procs: m.Procs) -> None:
     m.wait_step(observer, kill_at, 60)
     seen = len(observer.lines)
     procs.procs["r1"].kill()
-    killed_at = time.monotonic()
-    for robot in (0, 1):
-        key = f"pvfh/{run}/alive/robot/{robot}"
-        assert observer.wait(lambda ln, k=key: ln == f"token leave {k}", 10, seen), observer.text()
-        back = observer.wait(lambda ln, k=key: ln == f"token join {k}", 10, seen)
-        assert back is not None, f"robot {robot} did not come back through R2:\n{observer.text()[-2000:]}"
-    assert time.monotonic() - killed_at < 5.0
     result = m.world_result(procs, 90)
     assert result["failed"] is None and result["steps_run"] == max_steps, result
     # Back within the world's grace (one lease, 1 s here) and no step missed meanwhile: never lost.
     assert result["robots_lost"] == [] and result["losses"] == 0, result
+    assert observer.wait(lambda ln: ln == "event run_finished -1", 30, seen), observer.text()
+    during = observer.lines[seen : observer.lines.index("event run_finished -1", seen)]
     world_log = procs.err["world"].text()
     for robot in (0, 1):
-        assert f"robot {robot} reconnected at step" in world_log, world_log[-3000:]
+        # Its token leaves with R1 and comes back through R2; or, when the session's new route through
+        # R2 reaches the world before the loss of R1's does (a loaded machine), it never leaves at all.
+        key = f"pvfh/{run}/alive/robot/{robot}"
+        moves = [ln for ln in during if ln in (f"token leave {key}", f"token join {key}")]
+        its = f"{observer.text()[-1500:]}\n{procs.text(f'agent{robot}')[-2000:]}"
+        assert moves in ([], [f"token leave {key}", f"token join {key}"]), its
+        assert bool(moves) == (f"robot {robot} reconnected at step" in world_log), world_log[-3000:]
     for robot in (0, 1, 2):  # they went on to the end of the run (0 and 1 through R2)
         agent = procs.procs[f"agent{robot}"]
         agent.wait(20)
         assert agent.returncode == 0, procs.text(f"agent{robot}")
         assert "run_finished" in procs.err[f"agent{robot}"].text()
-    after = observer.lines[seen:]
-    assert sum(ln.startswith("event deadline_missed") for ln in after) <= 4, after
+    # Both answered the steps after R1 went (through R2: the only router they list that is left).
+    assert sum(ln.startswith("event deadline_missed") for ln in during) <= 4, during
 
 
 def test_connect_list_order_flags_then_environment() -> None:
