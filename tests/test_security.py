@@ -517,7 +517,9 @@ def test_agent_process_impersonating_another_robot_never_joins(tmp_path: Path) -
     The impostor says why and exits 2 before it opens a session (before, it joined a session whose
     every message the router dropped, and exited 1 after ~89 s with no reason, past its --join-timeout).
     """
-    argv, creds, endpoint = secure_world(tmp_path, 2, "--join-timeout", "3", "--max-steps", "5")
+    # The world fails the run once robot 1 has not joined within its timeout; robot 0's agent must join
+    # before that, which took over 3 s in a fresh-clone CI run beside the busy-loop soak: 15 s.
+    argv, creds, endpoint = secure_world(tmp_path, 2, "--join-timeout", "15", "--max-steps", "5")
     robot0_conf = creds.client_config_file("robot0")
     procs = [start(argv)]
     try:
