@@ -23,6 +23,7 @@ from pathlib import Path
 
 from pvfh_swarm import commands, runflags
 from pvfh_swarm.agent.policies import check_policy
+from pvfh_swarm.argv import HOST_PORT_PROTOCOLS, endpoint_problem
 from pvfh_swarm.config.record import DEFAULT_STEP_DEADLINE_S, RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator.runs import InProc, Transport, Zenoh
@@ -189,17 +190,21 @@ def endpoint_is_loopback(endpoint: str) -> bool:
         return False  # a name, or 0.0.0.0-like wildcards are not loopback
 
 
-def _host_port(endpoint: str) -> tuple[str, int | None]:
-    locator = endpoint.split("#", 1)[0]
-    _, sep, address = locator.partition("/")
-    if not sep:
-        raise ValueError(f"--listen {endpoint!r}: expected PROTOCOL/HOST:PORT, e.g. tcp/127.0.0.1:7447")
-    host, _, text = address.rpartition(":")
-    port = keys.ascii_int(text)
-    inner = host[1:-1] if host.startswith("[") and host.endswith("]") else host  # '[::1', '[]': bound, then
-    if not inner or "[" in inner or "]" in inner or port is None or not 0 < port < 65536:  # refused by Zenoh
-        raise ValueError(f"--listen {endpoint!r}: expected PROTOCOL/HOST:PORT with a port in 1..65535")
-    return host, port
+def _host_port(endpoint: str) -> tuple[str, int]:
+    """The HOST and PORT of the orchestrator's `--listen` (the agents and sites connect to that port).
+
+    The address is checked as every command checks one (`argv.endpoint_problem`), as an
+    endpoint to connect to (its port in 1..65535: port 0 would leave the agents nowhere to
+    connect), and it must be HOST:PORT (tcp, udp, tls, quic or ws).
+    """
+    proto = endpoint.partition("/")[0]
+    problem = endpoint_problem(endpoint, listen=False)
+    if problem is None and proto not in HOST_PORT_PROTOCOLS:
+        problem = f"expected a HOST:PORT endpoint ({', '.join(HOST_PORT_PROTOCOLS)}), e.g. tcp/127.0.0.1:7447"
+    if problem is not None:
+        raise ValueError(f"--listen {keys.shown(endpoint)}: {problem}")
+    host, _, port = endpoint.split("#", 1)[0].split("?", 1)[0].partition("/")[2].rpartition(":")
+    return host, int(port)
 
 
 def check_listen(endpoint: str) -> None:

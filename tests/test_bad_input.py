@@ -299,8 +299,12 @@ def test_listen_ports_1_to_65535_are_accepted_and_0_or_65536_refused() -> None:
         with pytest.raises(ValueError, match=r"with a port in 1\.\.65535"):
             check_listen(f"udp/127.0.0.1:{port}")
     for bad in ("udp/:7447", "udp/127.0.0.1:port", "udp/127.0.0.1:", "udp/127.0.0.1:¹"):
-        with pytest.raises(ValueError, match=rf"^--listen '{bad}': expected PROTOCOL/HOST:PORT with a port in"):
+        with pytest.raises(ValueError, match=rf"^--listen '{bad}': expected udp/HOST:PORT with a port in 1\.\.65535$"):
             check_listen(bad)
+    with pytest.raises(ValueError, match=r"^--listen 'tcp7447': expected PROTOCOL/ADDRESS, e\.g\. tcp/"):
+        check_listen("tcp7447")
+    with pytest.raises(ValueError, match=r"^--listen 'unixsock-stream/x\.sock': expected a HOST:PORT endpoint \(tcp,"):
+        check_listen("unixsock-stream/x.sock")  # the agents and sites are told a port to connect to
 
 
 def test_runs_above_100000_and_a_seed_past_the_limit_are_refused_and_run_ids_numbered() -> None:
