@@ -139,14 +139,13 @@ def find_line(text: str, path: Sequence[str]) -> int | None:
         head = keys[:depth]
         index = ascii_int(head[-1])  # a user's key may be '²' (isdigit, and not int)
         if index is not None:
-            name = ".".join(head[:-1])
-            pattern = re.compile(r"^\s*\[\[\s*" + re.escape(name) + r"\s*\]\]")
+            pattern = re.compile(r"^\s*\[\[\s*" + _dotted(head[:-1]) + r"\s*\]\]")
             hits = [i for i, ln in enumerate(lines) if pattern.match(ln)]
             if index < len(hits):
                 start, table = hits[index], head
                 break
         else:
-            pattern = re.compile(r"^\s*\[\s*" + re.escape(".".join(head)) + r"\s*\]")
+            pattern = re.compile(r"^\s*\[\s*" + _dotted(head) + r"\s*\]")
             hits = [i for i, ln in enumerate(lines) if pattern.match(ln)]
             if hits:
                 start, table = hits[0], head
@@ -154,13 +153,24 @@ def find_line(text: str, path: Sequence[str]) -> int | None:
     rest = keys[len(table) :]
     if not rest:
         return start + 1 if table else None
-    key_pattern = re.compile(r"^\s*" + re.escape(rest[0]) + r"\s*=")
+    key_pattern = re.compile(r"^\s*" + _key(rest[0]) + r"\s*=")
     for i in range(start + (1 if table else 0), len(lines)):
         if re.match(r"^\s*\[", lines[i]) and (not table or i > start):
             break
         if key_pattern.match(lines[i]):
             return i + 1
     return start + 1 if table else None
+
+
+def _key(name: str) -> str:
+    """A regular expression for the TOML key `name` as written: bare, "quoted" or 'literal'."""
+    bare = re.escape(name)
+    return f"(?:{bare}|\"{bare}\"|'{bare}')"
+
+
+def _dotted(names: Sequence[str]) -> str:
+    """A regular expression for the dotted TOML key `names` (each part as `_key` writes it)."""
+    return r"\s*\.\s*".join(_key(name) for name in names)
 
 
 def number(value: object, where: Where, *, integer: bool = False) -> float | int:

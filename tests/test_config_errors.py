@@ -56,6 +56,17 @@ def test_an_error_in_the_file_itself_still_names_the_file_and_line_under_overrid
         parse_scenario(text, "t.toml", ["walk.sigma_r_m=2.0"])
 
 
+@pytest.mark.parametrize(
+    ("table", "key"),
+    [("[start]", "radius_m"), ("[start]", '"radius_m"'), ("[start]", "'radius_m'"), ('[ "start" ]', '"radius_m"')],
+)
+def test_an_error_names_the_line_of_a_quoted_key_as_of_a_bare_one(table: str, key: str) -> None:
+    # TOML reads "radius_m" and radius_m as one key: the error is at its line (10), not at the table's (7).
+    text = LABELLED.format(radius="1.0").replace("[start]", table).replace("radius_m = 1.0", f"{key} = -2.0", 1)
+    with pytest.raises(ConfigError, match=r"^t\.toml, line 10: field 'start\.radius_m': expected a number >= 0"):
+        parse_scenario(text, "t.toml")
+
+
 def test_obstacle_errors_name_the_label() -> None:
     with pytest.raises(ConfigError, match=r"obstacles\[0\]\.radius_m' \(obstacle 'boulder'\): expected a number > 0"):
         parse_scenario(LABELLED.format(radius="0.0"), "t.toml")
