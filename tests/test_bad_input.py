@@ -143,7 +143,7 @@ def test_bad_scenario_files_exit_2_naming_field_and_line(
     ("text", "named"),
     [
         (SELF_CROSSING.replace("max_steps = 5", "max_steps = 1" + "0" * 5000), "mine.toml: not valid TOML: an integer"),
-        (SELF_CROSSING + '"\u00b2" = 1\n', "mine.toml, line 8: field 'obstacles[0].\u00b2'"),
+        (SELF_CROSSING + '"\u00b2" = 1\n', "mine.toml, line 11: field 'obstacles[0].\u00b2'"),
         (SELF_CROSSING + "z = " + "[" * 600 + "]" * 600 + "\n", "mine.toml: not valid TOML: values nested more"),
         (NO_OBSTACLE.replace("bowtie", "n" * 5000), "mine.toml: field 'name': expected a string of"),  # a traceback
     ],
