@@ -93,7 +93,7 @@ def markdown_groups(runs: Sequence[RunRow]) -> str:
     cells: dict[tuple[str, str, str, str, str], list[tuple[int, list[int]]]] = {}
     coverage = {(r.scenario, r.policy, r.variant) for r in runs if r.measure == "coverage"}
     for r in runs:
-        if r.failed:
+        if not r.counted:  # failed, or a repeat of a log counted already
             continue
         for g in r.groups:
             got = [r.robot_steps[i] for i in g.ids if i in r.robot_steps]

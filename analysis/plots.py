@@ -231,12 +231,31 @@ def plot_steps(summary: Sequence[SummaryRow], stem: Path, title: str = "") -> li
     return _save(fig, stem)
 
 
+def figure_runs(dataset: Dataset) -> tuple[dict[str, str], dict[str, dict[str, list[int]]]]:
+    """The runs the maps and curves draw: per scenario, the variant chosen and, by policy, its runs by seed.
+
+    The variant is the base ("") or, where a scenario has none (e.g. a capped test sweep), its
+    most common one; a run is drawn if it is a sample of the summary (`RunRow.counted`: not
+    failed, not a repeat of a log already drawn) and its scenario could be rebuilt.
+    """
+    variants: dict[str, Counter[str]] = {}
+    for r in dataset.runs:
+        if r.counted:
+            variants.setdefault(r.scenario, Counter())[r.variant] += 1
+    chosen = {scen: "" if "" in c else c.most_common(1)[0][0] for scen, c in variants.items()}
+    by_scenario: dict[str, dict[str, list[int]]] = {}
+    for r in sorted(dataset.runs, key=lambda r: (r.seed, r.run_id)):
+        if r.counted and r.variant == chosen[r.scenario] and r.run in dataset.scenarios:
+            by_scenario.setdefault(r.scenario, {}).setdefault(r.policy, []).append(r.run)
+    return chosen, by_scenario
+
+
 def write_figures(dataset: Dataset, summary: Sequence[SummaryRow], out: Path) -> list[Path]:
     """Every figure for `dataset`, into `out`; per scenario only its base runs (variant "") go into the maps.
 
     Per scenario: trajectories (the lowest-seed run of each policy), coverage maps and
-    coverage curves, of the runs that did not fail; over all scenarios: the steps
-    distribution (variants included).
+    coverage curves, of the runs `figure_runs` chooses (each sample once); over all
+    scenarios: the steps distribution of the summary (variants included).
 
     Args:
         dataset: The runs and the long table.
@@ -247,15 +266,7 @@ def write_figures(dataset: Dataset, summary: Sequence[SummaryRow], out: Path) ->
         The files written.
     """
     written: list[Path] = []
-    variants: dict[str, Counter[str]] = {}
-    for r in dataset.runs:
-        variants.setdefault(r.scenario, Counter())[r.variant] += 1
-    # The base runs of a scenario, or (e.g. a capped test sweep) its most common variant.
-    chosen = {scen: "" if "" in c else c.most_common(1)[0][0] for scen, c in variants.items()}
-    by_scenario: dict[str, dict[str, list[int]]] = {}
-    for r in sorted(dataset.runs, key=lambda r: (r.seed, r.run_id)):
-        if r.variant == chosen[r.scenario] and r.run in dataset.scenarios and not r.failed:
-            by_scenario.setdefault(r.scenario, {}).setdefault(r.policy, []).append(r.run)
+    chosen, by_scenario = figure_runs(dataset)
     order = {s.key: i for i, s in enumerate(summary)}
     for scen, policies in sorted(by_scenario.items()):
         ranked = sorted(policies.items(), key=lambda kv: order.get((scen, kv[0], chosen[scen]), 99))

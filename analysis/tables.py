@@ -133,6 +133,11 @@ class RunRow:
         return self.failure is not None
 
     @property
+    def counted(self) -> bool:
+        """A sample of the summary, the tables and the figures: a finished run that repeats no other log."""
+        return self.failure is None and self.duplicate_of is None
+
+    @property
     def key(self) -> tuple[str, str, str]:
         """The summary group: (scenario, policy, variant)."""
         return (self.scenario, self.policy, self.variant)

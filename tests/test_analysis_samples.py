@@ -116,3 +116,21 @@ def test_runs_of_two_protocol_versions_are_not_grouped_together_unless_asked(tmp
     assert [g.runs for g in summarize(rows)] == [1, 1]
     (group,) = summarize(load_dataset([old, now], mix_versions=True).runs)
     assert group.runs == 2
+
+
+def test_a_repeated_mixed_run_is_one_sample_in_the_groups_table_and_the_figures(tmp_path: Path) -> None:
+    # The summary counted a repeat once, but the groups table and the maps and curves drew it again.
+    from pvfh_swarm.analysis.export import markdown_groups
+    from pvfh_swarm.analysis.plots import figure_runs
+
+    mixed = "0-3=pvfh,4-6=stress"
+    for i in range(2):
+        config = RunConfig.from_scenario("sec3", run_id=f"mixed-{i}", policy_map=mixed, seed=3, max_steps=12)
+        assert run(config, InProc(), tmp_path).log is not None
+    data = load_dataset(sorted(tmp_path.glob("*.mcap")))
+    assert [r.duplicate_of is None for r in data.runs] == [True, False]
+    rows = [line.split(" | ") for line in markdown_groups(data.runs).splitlines()[2:]]
+    assert [(row[3], row[5]) for row in rows] == [("pvfh", "1"), ("stress", "1")]  # (group, runs)
+    assert [row[6].split("/")[1] for row in rows] == ["4", "3"]  # robots over one run, not two
+    chosen, drawn = figure_runs(data)
+    assert chosen == {"sec3": "max_steps=12"} and drawn == {"sec3": {mixed: [0]}}
