@@ -41,7 +41,7 @@ import msgspec
 import numpy as np
 
 from pvfh_swarm.analysis.errors import AnalysisError
-from pvfh_swarm.analysis.samples import mark_samples
+from pvfh_swarm.analysis.samples import mark_samples, scenario_digest
 from pvfh_swarm.analysis.tables import SOURCE_EVENT, SOURCE_METADATA, SOURCE_RECOMPUTED, Dataset, LongTable, RunRow
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.record import DEFAULT_STEP_DEADLINE_S, scenario_of
@@ -347,6 +347,7 @@ def _parameters(meta: LoggedRun, base: Scenario | None) -> dict[str, Any]:
         "package_version": meta.package_version,
         "protocol_version": meta.protocol_version,
         "digest": meta.digest,
+        "scenario_digest": scenario_digest(meta.config.scenario_toml),
     }
 
 

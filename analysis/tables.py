@@ -82,6 +82,8 @@ class RunRow:
             two logs of one digest are one sample run twice.
         duplicate_of: The log of the first run of the same digest, when this one repeats it
             (left out of the summary: each run counts once).
+        scenario_digest: What its scenario file said (`samples.scenario_digest`: its values, not
+            its comments or layout): runs of two versions of one scenario file are not grouped together.
         groups: A mixed run's groups (its record's `groups`; `policy` is then their label), () for one policy.
     """
 
@@ -117,6 +119,7 @@ class RunRow:
     digest: str = ""
     duplicate_of: str | None = None
     groups: tuple[Group, ...] = ()
+    scenario_digest: str = ""
 
     def group_names(self) -> list[str]:
         """Each robot's group name, by id (the policy's name in a run of one policy)."""

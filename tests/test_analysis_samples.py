@@ -134,3 +134,27 @@ def test_a_repeated_mixed_run_is_one_sample_in_the_groups_table_and_the_figures(
     assert [row[6].split("/")[1] for row in rows] == ["4", "3"]  # robots over one run, not two
     chosen, drawn = figure_runs(data)
     assert chosen == {"sec3": "max_steps=12"} and drawn == {"sec3": {mixed: [0]}}
+
+
+def test_runs_of_an_edited_scenario_file_are_not_grouped_with_the_runs_before_the_edit(tmp_path: Path) -> None:
+    # The group key was the scenario's name: a recalibrated walk, rerun into the same folder, pooled with the
+    # runs before it (its digest differs, so it was no repeat either), and its maps were drawn on the old map.
+    from pvfh_swarm.config.loader import shipped_path
+
+    shipped = shipped_path("sim2").read_text(encoding="utf-8")
+    commented = tmp_path / "commented.toml"
+    prose = shipped.replace('description = "', 'description = "edited: ')
+    commented.write_text("# only a comment and the prose are new\n" + prose)
+    edited = tmp_path / "edited.toml"
+    edited.write_text(shipped.replace("sigma_r_m = 4.5", "sigma_r_m = 2.0"))
+    logs = tmp_path / "runs"
+    for seed, scenario in ((1, "sim2"), (2, str(commented)), (3, str(edited))):
+        config = RunConfig.from_scenario(scenario, run_id=f"s{seed}", policy="stress", seed=seed, max_steps=30)
+        assert config.scenario == "sim2"
+        run(config, InProc(), logs)
+    rows = {r.seed: r for r in load_dataset(sorted(logs.glob("*.mcap"))).runs}
+    assert rows[1].scenario_digest == rows[2].scenario_digest != rows[3].scenario_digest
+    assert rows[1].variant == rows[2].variant == f"{CAP},scenario={rows[1].scenario_digest}" != rows[3].variant
+    assert sorted(g.runs for g in summarize(list(rows.values()))) == [1, 2]
+    # one version of the file in the folder: no mark at all (the paper's runs keep their variants)
+    assert [r.variant for r in load_dataset(sorted(logs.glob("s[12].mcap"))).runs] == [CAP, CAP]
