@@ -8,7 +8,12 @@ Fisher on successes, Mann-Whitney on robots reached per run). Its verdict is one
 `VERDICTS`: "supported" (our ordering is the paper's and the test is significant at
 `ALPHA`), "same direction, not significant", "contradicted" (the opposite ordering,
 significant) and "opposite direction, not significant"; "not testable" when a group
-it needs has no data. An ordering alone never reads as a confirmation.
+it needs has no data. An ordering alone never reads as a confirmation. Our ordering is
+of the means of steps (the paper's figure) or, in sec3, of the share of robots that
+reached over each group's finished runs; a significant test is read the way its ranks
+go, which can be against the means (the evidence then says so). In a slowest claim,
+a group that never met the measure is slower than any run that did, and is tested on
+successes (Fisher); a group a ranking leaves out is named in the evidence.
 """
 
 from __future__ import annotations
@@ -133,36 +138,91 @@ def _ours(s: SummaryRow) -> str:
     return f"{ms}{ci}, {_rate(s)} ({s.successes}/{s.finished}{_failed(s)})"
 
 
-def _p(a: SummaryRow, b: SummaryRow) -> tuple[float | None, str]:
-    """The Mann-Whitney p-value of `a`'s steps against `b`'s, and how the evidence states it."""
+def _p(a: SummaryRow, b: SummaryRow, lowest: bool) -> tuple[float | None, int, str]:
+    """The Mann-Whitney p-value of `a`'s steps against `b`'s, which way its ranks lean (1: `a` lower if
+    `lowest`, else higher; -1: the other way; 0: even), and how the evidence states it."""
     if not a.steps or not b.steps:
-        return None, "p n/a"
+        return None, 0, "p n/a"
     mw = mann_whitney_u(a.steps, b.steps)
     sig = "significant" if mw.p_value < ALPHA else "not significant"
-    return mw.p_value, f"Mann-Whitney p = {mw.p_value:.3g} vs {b.policy}, {sig} at {ALPHA}"
+    return (
+        mw.p_value,
+        _lean(mw.u, len(a.steps) * len(b.steps), not lowest),
+        (f"Mann-Whitney p = {mw.p_value:.3g} vs {b.policy}, {sig} at {ALPHA}"),
+    )
+
+
+def _lean(u: float, pairs: int, higher: bool) -> int:
+    """Which way a U statistic leans: 1 if the first sample tends higher (`higher`) or lower, -1 the other way."""
+    side = (u > pairs / 2) - (u < pairs / 2)  # U counts the pairs in which the first sample is larger
+    return side if higher else -side
+
+
+def _decided(ordered: bool, lean: int, p_value: float | None) -> tuple[bool, str]:
+    """Whether a claim agrees, and a note if our ordering and the test's ranks disagree: a significant test
+    is read the way it goes (a rank test can be significant against the order of the means), else our
+    ordering is."""
+    significant = p_value is not None and not math.isnan(p_value) and p_value < ALPHA
+    note = "; the test's ranks go the other way from our ordering" if lean and (lean > 0) != ordered else ""
+    return (lean > 0 if significant else ordered), note
+
+
+def _left_out(base: Mapping[str, SummaryRow], policies: Sequence[str], ranked: Sequence[str]) -> str:
+    """The evidence's note on the groups a step ranking could not hold: no runs, or no run that met the measure."""
+    missing = [p for p in policies if p not in base]
+    empty = [f"{p} (0/{base[p].finished})" for p in policies if p in base and p not in ranked]
+    parts = (
+        "no runs: " + ", ".join(missing) if missing else "",
+        "no successful runs: " + ", ".join(empty) if empty else "",
+    )
+    return "; ".join(part for part in parts if part)
 
 
 def _extreme(base: Mapping[str, SummaryRow], policy: str, policies: Sequence[str], lowest: bool, claim: str) -> Finding:
     have = {p: base[p] for p in policies if p in base and base[p].steps_mean is not None}
+    never = [p for p in policies if p in base and base[p].finished and not base[p].successes]
+    if not lowest and never:
+        return _never_met(base, policy, policies, have, never, claim)
     if policy not in have or len(have) < 2:
-        missing = [p for p in policies if p not in base]
-        empty = [p for p in policies if p in base and p not in have]
-        why = "; ".join(
-            part
-            for part in (
-                "no runs: " + ", ".join(missing) if missing else "",
-                "no successful runs: " + ", ".join(empty) if empty else "",
-            )
-            if part
-        )
-        return Finding(claim, "not testable", why)
+        return Finding(claim, "not testable", _left_out(base, policies, list(have)))
     means = {p: float(s.steps_mean) for p, s in have.items() if s.steps_mean is not None}
     ranked = sorted(means, key=lambda p: means[p], reverse=not lowest)
-    ok = ranked[0] == policy and all(means[p] != means[policy] for p in ranked[1:])
+    ordered = ranked[0] == policy and all(means[p] != means[policy] for p in ranked[1:])
     runner = ranked[1] if ranked[0] == policy else ranked[0]
-    p_value, test = _p(have[policy], have[runner])
-    evidence = ", ".join(f"{p} {means[p]:.1f}" for p in ranked) + f"; {test}"
+    p_value, lean, test = _p(have[policy], have[runner], lowest)
+    ok, note = _decided(ordered, lean, p_value)
+    left = _left_out(base, policies, ranked)
+    evidence = ", ".join(f"{p} {means[p]:.1f}" for p in ranked) + f"; {test}{note}" + (f"; {left}" if left else "")
     return Finding(claim, verdict(ok, p_value), "ours (mean steps): " + evidence)
+
+
+def _never_met(
+    base: Mapping[str, SummaryRow],
+    policy: str,
+    policies: Sequence[str],
+    have: Mapping[str, SummaryRow],
+    never: Sequence[str],
+    claim: str,
+) -> Finding:
+    """A slowest claim where a group never met the measure: slower than any run that did, so the
+    slowest, tested against the claimed group on successes (Fisher), there being no steps to rank."""
+    if policy not in base or not base[policy].finished:
+        return Finding(claim, "not testable", _left_out(base, policies, list(have)) or f"no finished runs: {policy}")
+    others = [p for p in never if p != policy]
+    slowest_ranked = sorted(have, key=lambda p: float(have[p].steps_mean or 0.0), reverse=True)
+    rival = others[0] if others else (slowest_ranked[0] if slowest_ranked else None)
+    if rival is None:
+        return Finding(claim, "not testable", f"no other finished group than {policy}")
+    a, b = base[policy], base[rival]
+    fisher_p = fisher_exact(a.successes, a.finished - a.successes, b.successes, b.finished - b.successes)
+    means = ", ".join(f"{p} {float(have[p].steps_mean or 0.0):.1f}" for p in slowest_ranked)
+    evidence = (
+        "never met the measure (slower than any run that did): "
+        + ", ".join(f"{p} (0/{base[p].finished})" for p in never)
+        + (f"; ours (mean steps): {means}" if means else "")
+        + f"; Fisher p = {fisher_p:.3g} vs {rival} on successes"
+    )
+    return Finding(claim, verdict(policy in never and not others, fisher_p), evidence)
 
 
 def findings(summary: Sequence[SummaryRow]) -> list[Finding]:
@@ -198,12 +258,17 @@ def findings(summary: Sequence[SummaryRow]) -> list[Finding]:
     claim = "stress beats none in sec3 (5/7 robots against 1/7)"
     if "stress" in sec3 and "none" in sec3:
         st, no = sec3["stress"], sec3["none"]
-        ok = st.robots_reached > no.robots_reached
+        # the share of robots that reached, over each group's own finished runs (not the totals: a group
+        # with runs that failed has fewer), as the test compares robots per finished run
+        ordered = st.robots_reached * no.robots_total > no.robots_reached * st.robots_total
         ev = f"ours: stress {st.robots_reached}/{st.robots_total}, none {no.robots_reached}/{no.robots_total} robots"
-        p_value = None
+        ok, p_value = ordered, None
         if st.reached_counts and no.reached_counts:
-            p_value = mann_whitney_u(st.reached_counts, no.reached_counts).p_value
-            ev += f"; Mann-Whitney on robots per run p = {p_value:.3g}"
+            mw = mann_whitney_u(st.reached_counts, no.reached_counts)
+            lean = _lean(mw.u, len(st.reached_counts) * len(no.reached_counts), higher=True)
+            ok, note = _decided(ordered, lean, mw.p_value)
+            p_value = mw.p_value
+            ev += f"; Mann-Whitney on robots per run p = {p_value:.3g}{note}"
         out.append(Finding(claim, verdict(ok, p_value), ev))
     else:
         out.append(Finding(claim, "not testable", "no sec3 runs of both stress and none"))

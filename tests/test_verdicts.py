@@ -8,7 +8,10 @@ confirmation, fails here.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import statistics
+from pathlib import Path
 
 import pytest
 import scipy.stats
@@ -139,3 +142,65 @@ def test_slowest_claim_is_decided_against_the_runner_up() -> None:
 
 def test_missing_groups_are_not_testable() -> None:
     assert {f.verdict for f in findings([])} == {"not testable"}
+
+
+def test_a_rank_test_significant_against_the_means_is_read_the_way_it_goes() -> None:
+    # vfh's mean (34.5) is below pvfh's (41.6, one run near the cap), but 9 of pvfh's 10 runs beat every vfh
+    # run: the Mann-Whitney p is significant for pvfh, so the claim that vfh needs fewest is contradicted.
+    vfh, pvfh = tuple(range(30, 40)), (*range(10, 19), 290)
+    assert statistics.fmean(vfh) < statistics.fmean(pvfh)
+    f = finding([row("sim1", "vfh", steps=vfh), row("sim1", "pvfh", steps=pvfh)], "VFH needs the fewest steps")
+    assert mw_p(vfh, pvfh) < ALPHA and f.verdict == "contradicted", f
+    assert "the test's ranks go the other way from our ordering" in f.evidence
+    # the same runs, claimed for pvfh: its mean is not the lowest, its ranks are, significantly
+    summary = [row("sim2", "vfh", steps=vfh), row("sim2", "pvfh", steps=pvfh)]
+    assert finding(summary, "p-VFH needs the fewest steps").verdict == "supported"
+    # ranks exactly even (p = 1): no note, our ordering decides
+    even = finding([row("sim2", "pvfh", steps=(1, 4)), row("sim2", "stress", steps=(3, 3))], "p-VFH needs")
+    assert even.verdict == "same direction, not significant" and "other way" not in even.evidence, even
+
+
+def test_sec3_compares_robots_per_finished_run_not_totals_over_different_numbers_of_runs() -> None:
+    # none: 2 finished runs of 3/7 (8 failed); stress: 10 finished runs of 1/7. More robots in total for
+    # stress (10 against 6), a far smaller share (14% against 43%), and the test significant for none.
+    stress = row("sec3", "stress", reached=(1,) * 10)
+    none = dataclasses.replace(row("sec3", "none", reached=(3, 3)), failed_runs=8)
+    f = finding([stress, none], "stress beats none in sec3")
+    assert mw_p((1,) * 10, (3, 3)) < ALPHA and f.verdict == "contradicted", f
+    # not significant: the order is our share, 11/70 (16%) against 3/14 (21%), not the totals 11 against 3
+    stress = row("sec3", "stress", reached=(1,) * 9 + (2,))
+    none = dataclasses.replace(row("sec3", "none", reached=(1, 2)), failed_runs=8)
+    f = finding([stress, none], "stress beats none in sec3")
+    assert mw_p((1,) * 9 + (2,), (1, 2)) >= ALPHA and f.verdict == "opposite direction, not significant", f
+
+
+def test_a_group_that_never_met_the_measure_is_the_slowest_and_named() -> None:
+    never = row("sim2", "stress", steps=())
+    summary = [
+        row("sim2", "backstep", steps=FAST),
+        never,
+        row("sim2", "vfh", steps=SLOWEST),
+        row("sim2", "pvfh", steps=SLOW),
+    ]
+    f = finding(summary, "VFH is slowest in sim2")
+    fisher = scipy.stats.fisher_exact([[10, 0], [0, 10]]).pvalue
+    assert f.verdict == "contradicted" and f"Fisher p = {fisher:.3g} vs stress" in f.evidence, f
+    assert "never met the measure (slower than any run that did): stress (0/10)" in f.evidence
+    summary = [row("sim2", "backstep", steps=FAST), row("sim2", "vfh", steps=()), row("sim2", "pvfh", steps=SLOW)]
+    assert finding(summary, "VFH is slowest in sim2").verdict == "supported"  # vfh never did, on 0/10 vs 10/10
+    # for a fewest-steps claim, a group with no success is not a contender, but is named
+    fastest = finding([*summary[:1], never, *summary[1:]], "Back step is fastest in sim2")
+    assert "no successful runs: stress (0/10), vfh (0/10)" in fastest.evidence, fastest
+
+
+def test_the_findings_in_results_md_are_the_report_of_its_committed_table() -> None:
+    # docs/RESULTS.md is generated; its findings must be what this analyser says of docs/results/table.json
+    docs = Path(__file__).resolve().parent.parent / "docs"
+    rows = []
+    for d in json.loads((docs / "results" / "table.json").read_text(encoding="utf-8")):
+        rows.append(SummaryRow(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}))
+    text = (docs / "RESULTS.md").read_text(encoding="utf-8")
+    got = findings(rows)
+    assert len(got) == 6
+    for f in got:
+        assert f"- **{f.claim}**: {f.verdict}. {f.evidence}." in text, f
