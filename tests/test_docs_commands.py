@@ -53,7 +53,7 @@ COMMANDS: list[tuple[str, str, str]] = [
     ("docs/DEPLOY.md", r"sudo ", "needs root (tests/test_netns.py, skipped elsewhere)"),
     ("docs/DEPLOY.md", r"dask (scheduler|worker)", SERVES),
     ("docs/DEPLOY.md", r"pvfh-experiment sweep trap --out /data/trap", f"{REMOTE}: a Dask cluster"),
-    ("docs/DEPLOY.md", r"\. /shared/|pvfh-experiment sweep trap --out /shared", "a SLURM job script"),
+    ("docs/DEPLOY.md", r"\. /shared/|pvfh-experiment sweep trap --out \"?/shared", "a SLURM job script"),
     ("docs/DEPLOY.md", r"array=\$\(sbatch|sbatch ", "needs SLURM"),
     ("docs/EXPERIMENTS.md", r"pvfh-experiment sweep trap --out /tmp/trap", f"{SLOW}: 8000 runs"),
     ("docs/EXPERIMENTS.md", r"pvfh-experiment sweep trap --dry-run \| head$", RUN),

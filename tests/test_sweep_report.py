@@ -124,3 +124,29 @@ def test_a_sweep_writes_its_parquet_tables_and_report(tmp_path: Path) -> None:
     tail = report.split("## Phase map", 1)[1]
     assert (out / "REPORT.md").read_text().split("## Phase map", 1)[1] == tail  # same logs, same sections
     assert pl.read_parquet(out / "runs.parquet").equals(runs)
+
+
+@pytest.mark.timeout(240)
+def test_shards_in_folders_of_their_own_gathered_into_one_are_complete_there(tmp_path: Path) -> None:
+    # docs/DEPLOY.md's SLURM recipe: one --out per array task (a sweep locks its --out, so tasks sharing
+    # one would be refused), then their logs in one folder, where the sweep runs nothing and analyses all.
+    import shutil
+
+    spec = tmp_path / "tiny.toml"
+    spec.write_text(
+        'name = "tiny"\nruns = 2\ninproc = true\nscenarios = ["sim1"]\nmax_steps = 20\n\n'
+        '[[parts]]\nname = "one"\npolicies = ["pvfh", "backstep"]\n'
+    )
+    runner = CliRunner()
+    for k in (1, 2):
+        args = ["sweep", str(spec), "--out", str(tmp_path / f"shard-{k}"), "--shard", f"{k}/2", "--no-analyze"]
+        done = runner.invoke(app, [*args, "--jobs", "1"])
+        assert done.exit_code == 0, done.output
+    gathered = tmp_path / "all" / "logs"
+    gathered.mkdir(parents=True)
+    for log in sorted(tmp_path.glob("shard-*/logs/*")):
+        shutil.copy2(log, gathered / log.name)
+    done = runner.invoke(app, ["sweep", str(spec), "--out", str(tmp_path / "all"), "--jobs", "1", "--no-figures"])
+    assert done.exit_code == 0, done.output
+    assert "skipping 4 of 4 jobs" in done.stdout
+    assert pl.read_parquet(tmp_path / "all" / "runs.parquet").height == 4
