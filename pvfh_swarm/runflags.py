@@ -26,7 +26,7 @@ Policy = Annotated[
     str | None,
     typer.Option(
         help=f"Obstacle-avoidance policy of every robot: {', '.join(BUILTIN_POLICIES)}, or an installed plugin's"
-        " name (default: pvfh, or the scenario's [[groups]])."
+        " name (default: pvfh, or the scenario's \\[\\[groups]])."  # rich would take [groups] for markup
     ),
 ]
 PolicyMap = Annotated[
@@ -36,7 +36,7 @@ PolicyMap = Annotated[
         " (every robot in one group; instead of --policy)."
     ),
 ]
-Seed = Annotated[int, typer.Option(help="Run seed (with --runs, run k uses seed + k).")]
+Seed = Annotated[int, typer.Option(help="Run seed (pvfh-orchestrate --runs K: run k uses seed + k).")]
 MaxSteps = Annotated[int | None, typer.Option(help="Step cap (default: the scenario's).")]
 Param = Annotated[
     list[str] | None,
@@ -47,7 +47,7 @@ StepDeadline = Annotated[
 ]
 StepPeriod = Annotated[
     float | None,
-    typer.Option(help="Least seconds between two steps (default 0; with --view 0.1: a watchable pace)."),
+    typer.Option(help="Least seconds between two steps (default 0; pvfh-orchestrate --view: 0.1, a watchable pace)."),
 ]
 Kill = Annotated[
     list[str] | None,

@@ -8,6 +8,7 @@ over Zenoh, with built-ins and the example plugin in one swarm.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from collections import defaultdict
@@ -249,3 +250,11 @@ def test_the_readme_mixed_swarm_runs_over_zenoh_and_the_analyser_reports_the_gro
     assert an.returncode == 0, an.stderr[-3000:]
     for group in ("pvfh", "stress"):
         assert f"| sim2 | 0-4=pvfh,5-9=stress | max_steps=15 | {group} | {group} | 1 | - | - |" in an.stdout, an.stdout
+
+
+@pytest.mark.parametrize("module", ["pvfh_swarm.orchestrator.cli", "pvfh_swarm.world.cli"])
+def test_the_help_names_the_scenario_groups_table(module: str) -> None:
+    # rich read "[groups]" as markup and printed "the scenario's []"
+    env = {**os.environ, "COLUMNS": "300"}
+    done = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, env=env, timeout=60)
+    assert done.returncode == 0 and "or the scenario's [[groups]])" in done.stdout, done.stdout
