@@ -222,10 +222,17 @@ def _variant(meta: LoggedRun, scenario: Scenario | None) -> str:
     if faults := _faults(meta):
         parts.append(faults)
     if config.step_period_s > 0:
-        parts.append(f"pace={config.step_period_s:g}s")
+        parts.append(f"pace={_number(config.step_period_s)}s")
     if config.step_deadline_s != DEFAULT_STEP_DEADLINE_S:
-        parts.append(f"deadline={config.step_deadline_s:g}s")
+        parts.append(f"deadline={_number(config.step_deadline_s)}s")
     return ",".join(parts)
+
+
+def _number(x: float) -> str:
+    """`x` as a variant names it: short (`0.5`, `1e-05`), but never one label for two values (`:g` keeps six
+    digits, and two paces of 0.001000001 and 0.001 s would have been one group)."""
+    short = f"{x:g}"
+    return short if float(short) == x else repr(x)
 
 
 def _faults(meta: LoggedRun) -> str:
@@ -235,7 +242,7 @@ def _faults(meta: LoggedRun) -> str:
     if plan.kills:
         parts.append("kill=" + "+".join(k.flag() for k in plan.kills))
     if plan.chaos_rate > 0:
-        parts.append(f"chaos={plan.chaos_rate:g}")
+        parts.append(f"chaos={_number(plan.chaos_rate)}")
     if plan.respawn and plan.active:
         parts.append("respawn")
     return " ".join(parts)

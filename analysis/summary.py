@@ -125,7 +125,8 @@ class PairwiseRow:
         method: "exact", "normal" or "" when not computed.
         success: Successes/finished runs of `policy`.
         success_reference: Successes/finished runs of the reference.
-        success_p: Fisher's exact two-sided p-value on the success counts.
+        success_p: Fisher's exact two-sided p-value on the success counts (None if a group has no finished
+            run: a table with an empty row tests nothing, and its p = 1 would read as no difference).
         u_reached: Mann-Whitney U of the per-run robots-reached counts (multi-robot goal scenarios).
         p_reached: Its two-sided p-value.
     """
@@ -143,7 +144,7 @@ class PairwiseRow:
     method: str
     success: str
     success_reference: str
-    success_p: float
+    success_p: float | None
     u_reached: float | None = None
     p_reached: float | None = None
 
@@ -231,6 +232,13 @@ def reference_for(row: SummaryRow, by_key: Mapping[tuple[str, str, str], Summary
     return None
 
 
+def _fisher(s: SummaryRow, ref: SummaryRow) -> float | None:
+    """Fisher's p on (successes, failures) of two groups' finished runs; None if either has none."""
+    if not s.finished or not ref.finished:
+        return None
+    return fisher_exact(s.successes, s.finished - s.successes, ref.successes, ref.finished - ref.successes)
+
+
 def _pairwise_row(s: SummaryRow, ref: SummaryRow) -> PairwiseRow:
     mw = mann_whitney_u(s.steps, ref.steps) if s.steps and ref.steps else None
     multi = s.measure == "goal" and s.robots > 1 and s.reached_counts and ref.reached_counts
@@ -249,7 +257,7 @@ def _pairwise_row(s: SummaryRow, ref: SummaryRow) -> PairwiseRow:
         method=mw.method if mw else "",
         success=f"{s.successes}/{s.finished}",
         success_reference=f"{ref.successes}/{ref.finished}",
-        success_p=fisher_exact(s.successes, s.finished - s.successes, ref.successes, ref.finished - ref.successes),
+        success_p=_fisher(s, ref),
         u_reached=mw_reached.u if mw_reached else None,
         p_reached=mw_reached.p_value if mw_reached else None,
     )

@@ -62,14 +62,16 @@ def test_pace_and_deadline_are_variants(tmp_path: Path) -> None:
     _run(logs, "plain")
     _run(logs, "paced", step_period_s=0.001)
     _run(logs, "deadline", step_deadline_s=0.5)
+    _run(logs, "paced-near", step_period_s=0.001000001)  # six digits of it are 0.001's: not one group
     rows = {r.run_id: r for r in load_dataset(sorted(logs.glob("*.mcap"))).runs}
-    assert (rows["plain"].variant, rows["paced"].variant, rows["deadline"].variant) == (
+    assert (rows["plain"].variant, rows["paced"].variant, rows["deadline"].variant, rows["paced-near"].variant) == (
         CAP,
         f"{CAP},pace=0.001s",
         f"{CAP},deadline=0.5s",
+        f"{CAP},pace=0.001000001s",
     )
     assert rows["paced"].pace_s == 0.001 and all(r.duplicate_of is None for r in rows.values())
-    assert len(summarize(list(rows.values()))) == 3
+    assert len(summarize(list(rows.values()))) == 4
 
 
 def test_runs_of_two_package_versions_are_not_grouped_together_unless_asked(tmp_path: Path) -> None:

@@ -186,12 +186,14 @@ def test_robots_reached_is_tested_for_a_swarm_of_two() -> None:
 
 def test_a_swarm_with_no_finished_run_has_no_robots_reached_test() -> None:
     # Every vfh run failed: there is no per-run count to test (and no Mann-Whitney on an
-    # empty sample, which would raise), but Fisher's table still has the reference's row.
+    # empty sample, which would raise), and no Fisher either: its table's vfh row is empty,
+    # and p = 1 (what scipy gives it) would read as "no difference" in pairwise.md.
     ref = [run_row("pvfh", s, 40, scenario="sim2", robots=7) for s in range(3)]
     failed = [run_row("vfh", s, None, scenario="sim2", robots=7, failure="join timeout") for s in range(2)]
     t = pairwise_of(ref + failed)["vfh"]
-    assert (t.u, t.u_reached, t.p_reached) == (None, None, None)
-    assert t.success_p == pytest.approx(stats.fisher_exact([[0, 0], [3, 0]]).pvalue)
+    assert stats.fisher_exact([[0, 0], [3, 0]]).pvalue == 1.0
+    assert (t.u, t.u_reached, t.p_reached, t.success_p) == (None, None, None, None)
+    assert t.success == "0/0"
 
 
 def test_robots_reached_is_not_tested_for_a_single_robot() -> None:
