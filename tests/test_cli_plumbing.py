@@ -340,3 +340,30 @@ def test_python_m_refuses_bad_input_as_the_console_script_does() -> None:
     done = run([sys.executable, "-m", "pvfh_swarm.orchestrator.cli", "--robots", "0"], timeout_s=60)
     assert done.returncode == 2 and done.stderr.splitlines() == [done.stderr.strip()] != [""], done.stderr
     assert done.stderr.startswith("error: ") and "--robots" in done.stderr, done.stderr
+
+
+@pytest.mark.usefixtures("no_leftover_processes")
+@pytest.mark.timeout(200)
+def test_a_world_halted_by_its_own_plan_and_not_killed_exits_3() -> None:
+    """README's exit codes: `pvfh-world --kill world@STEP` halts at that step for whoever planned it to kill
+    it (the orchestrator); nobody does here, so after `HALT_GRACE_S` it exits by itself with 3."""
+    from pvfh_swarm.world.cli import EXIT_HALTED, HALT_GRACE_S
+
+    endpoint, run_id = f"tcp/127.0.0.1:{free_tcp_port()}", "halted"
+    base = {k: v for k, v in os.environ.items() if not k.startswith("PVFH_")}
+    world_argv = [sys.executable, "-m", "pvfh_swarm.world.cli", "--run-id", run_id, "--robots", "1"]
+    world_argv += ["--max-steps", "50", "--kill", "world@2", "--listen", endpoint]
+    agent_argv = [*command("pvfh-agent"), "--id", "0", "--connect", endpoint, "--run-id", run_id]
+    agent_argv += ["--connect-timeout", "60"]
+    world = subprocess.Popen(world_argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=base)
+    agent = subprocess.Popen(agent_argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=base)
+    try:
+        _, err = world.communicate(timeout=120)
+    finally:
+        for p in (world, agent):
+            if p.poll() is None:
+                p.kill()
+            p.wait()
+    text = err.decode()
+    assert world.returncode == EXIT_HALTED == 3, text[-3000:]
+    assert f"halted at step 2 by --kill world@STEP and not killed within {HALT_GRACE_S} s" in text, text[-3000:]
