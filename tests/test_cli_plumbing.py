@@ -49,6 +49,14 @@ def run(
     return subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s, env=full_env, check=False)
 
 
+def stop(*procs: subprocess.Popen[bytes]) -> None:
+    """Kill (by its pid) each of `procs` still running, and reap it."""
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+        p.wait()
+
+
 def orchestrate(tmp_path: Path, *flags: str, env: dict[str, str] | None = None) -> list[dict[str, Any]]:
     done = run([*command("pvfh-orchestrate"), "--out", str(tmp_path), "--json", "--no-progress", *flags], env)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -241,10 +249,7 @@ def test_an_agent_joins_a_run_with_nothing_but_the_environment(tmp_path: Path) -
         out, err = world.communicate(timeout=150)
         _, agent_err = agent.communicate(timeout=60)
     finally:
-        for p in (world, agent):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        stop(world, agent)
     assert world.returncode == 0, err.decode()[-3000:]
     row = json.loads(out.decode().strip().splitlines()[-1])
     assert (row["failed"], row["steps_run"], row["missed_deadlines"]) == (None, 3, 0)
@@ -284,10 +289,7 @@ def test_agents_with_a_connect_timeout_of_inf_wait_for_the_world_and_join(timeou
         out, err = world.communicate(timeout=120)
         agent_errs = [a.communicate(timeout=60)[1].decode() for a in agents]
     finally:
-        for p in [*agents, *([world] if world is not None else [])]:
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        stop(*agents, *([world] if world is not None else []))
     assert world.returncode == 0, err.decode()[-3000:]
     assert json.loads(out.decode().strip().splitlines()[-1])["steps_run"] == 3
     for a, text in zip(agents, agent_errs, strict=True):
@@ -360,10 +362,7 @@ def test_a_world_halted_by_its_own_plan_and_not_killed_exits_3() -> None:
     try:
         _, err = world.communicate(timeout=120)
     finally:
-        for p in (world, agent):
-            if p.poll() is None:
-                p.kill()
-            p.wait()
+        stop(world, agent)
     text = err.decode()
     assert world.returncode == EXIT_HALTED == 3, text[-3000:]
     assert f"halted at step 2 by --kill world@STEP and not killed within {HALT_GRACE_S} s" in text, text[-3000:]
