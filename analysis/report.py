@@ -1,19 +1,10 @@
 """REPORT.md: our table beside the paper's Table I, the findings checked, ablation, sweep, figures.
 
 Every verdict in the report is computed from the summary and pairwise tables here
-(`findings`), never written by hand. A claim orders two groups (the one the paper
-names against the one that decides it: the runner-up when ours agree, the group
-that beats it when they do not) and has a test of that pair (Mann-Whitney on steps,
-Fisher on successes, Mann-Whitney on robots reached per run). Its verdict is one of
-`VERDICTS`: "supported" (our ordering is the paper's and the test is significant at
-`ALPHA`), "same direction, not significant", "contradicted" (the opposite ordering,
-significant) and "opposite direction, not significant"; "not testable" when a group
-it needs has no data. An ordering alone never reads as a confirmation. Our ordering is
-of the means of steps (the paper's figure) or, in sec3, of the share of robots that
-reached over each group's finished runs; a significant test is read the way its ranks
-go, which can be against the means (the evidence then says so). In a slowest claim,
-a group that never met the measure is slower than any run that did, and is tested on
-successes (Fisher); a group a ranking leaves out is named in the evidence.
+(`findings`), never written by hand, by the rules of `analysis.claims`: the claimed
+group's ordering among the others and its test against each (Mann-Whitney on steps,
+Fisher on successes, Mann-Whitney on robots reached per run), read into one of
+`VERDICTS`. An ordering alone never reads as a confirmation.
 """
 
 from __future__ import annotations
@@ -23,6 +14,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from pvfh_swarm.analysis.claims import ALPHA, VERDICTS, Finding, reached_claim, steps_claim, verdict
 from pvfh_swarm.analysis.cli import Analysis
 from pvfh_swarm.analysis.export import markdown_pairwise, markdown_table
 from pvfh_swarm.analysis.stats import fisher_exact, mann_whitney_u
@@ -48,29 +40,6 @@ ABSTRACT_NOTE = (
     "below test both statements against our runs."
 )
 
-ALPHA = 0.05
-"""The significance level of every verdict."""
-
-VERDICTS = (
-    "supported",
-    "same direction, not significant",
-    "contradicted",
-    "opposite direction, not significant",
-    "not testable",
-)
-"""Every verdict a finding can have."""
-
-
-def verdict(agrees: bool, p_value: float | None, alpha: float = ALPHA) -> str:
-    """A claim's verdict from whether our ordering is the paper's and the p-value of the deciding test.
-
-    A p-value that could not be computed (None or NaN) counts as not significant.
-    """
-    significant = p_value is not None and not math.isnan(p_value) and p_value < alpha
-    if agrees:
-        return VERDICTS[0] if significant else VERDICTS[1]
-    return VERDICTS[2] if significant else VERDICTS[3]
-
 
 @dataclass(frozen=True, slots=True)
 class ReportContext:
@@ -95,21 +64,6 @@ class ReportContext:
     skipped: int
     failed: int
     sweep_delta_m: float
-
-
-@dataclass(frozen=True, slots=True)
-class Finding:
-    """One of the paper's claims, checked against our numbers.
-
-    Attributes:
-        claim: The claim, as the paper makes it.
-        verdict: One of `VERDICTS`.
-        evidence: Our numbers behind the verdict.
-    """
-
-    claim: str
-    verdict: str
-    evidence: str
 
 
 def _fmt(x: float | None, digits: int = 1) -> str:
@@ -138,93 +92,6 @@ def _ours(s: SummaryRow) -> str:
     return f"{ms}{ci}, {_rate(s)} ({s.successes}/{s.finished}{_failed(s)})"
 
 
-def _p(a: SummaryRow, b: SummaryRow, lowest: bool) -> tuple[float | None, int, str]:
-    """The Mann-Whitney p-value of `a`'s steps against `b`'s, which way its ranks lean (1: `a` lower if
-    `lowest`, else higher; -1: the other way; 0: even), and how the evidence states it."""
-    if not a.steps or not b.steps:
-        return None, 0, "p n/a"
-    mw = mann_whitney_u(a.steps, b.steps)
-    sig = "significant" if mw.p_value < ALPHA else "not significant"
-    return (
-        mw.p_value,
-        _lean(mw.u, len(a.steps) * len(b.steps), not lowest),
-        (f"Mann-Whitney p = {mw.p_value:.3g} vs {b.policy}, {sig} at {ALPHA}"),
-    )
-
-
-def _lean(u: float, pairs: int, higher: bool) -> int:
-    """Which way a U statistic leans: 1 if the first sample tends higher (`higher`) or lower, -1 the other way."""
-    side = (u > pairs / 2) - (u < pairs / 2)  # U counts the pairs in which the first sample is larger
-    return side if higher else -side
-
-
-def _decided(ordered: bool, lean: int, p_value: float | None) -> tuple[bool, str]:
-    """Whether a claim agrees, and a note if our ordering and the test's ranks disagree: a significant test
-    is read the way it goes (a rank test can be significant against the order of the means), else our
-    ordering is."""
-    significant = p_value is not None and not math.isnan(p_value) and p_value < ALPHA
-    note = "; the test's ranks go the other way from our ordering" if lean and (lean > 0) != ordered else ""
-    return (lean > 0 if significant else ordered), note
-
-
-def _left_out(base: Mapping[str, SummaryRow], policies: Sequence[str], ranked: Sequence[str]) -> str:
-    """The evidence's note on the groups a step ranking could not hold: no runs, or no run that met the measure."""
-    missing = [p for p in policies if p not in base]
-    empty = [f"{p} (0/{base[p].finished})" for p in policies if p in base and p not in ranked]
-    parts = (
-        "no runs: " + ", ".join(missing) if missing else "",
-        "no successful runs: " + ", ".join(empty) if empty else "",
-    )
-    return "; ".join(part for part in parts if part)
-
-
-def _extreme(base: Mapping[str, SummaryRow], policy: str, policies: Sequence[str], lowest: bool, claim: str) -> Finding:
-    have = {p: base[p] for p in policies if p in base and base[p].steps_mean is not None}
-    never = [p for p in policies if p in base and base[p].finished and not base[p].successes]
-    if not lowest and never:
-        return _never_met(base, policy, policies, have, never, claim)
-    if policy not in have or len(have) < 2:
-        return Finding(claim, "not testable", _left_out(base, policies, list(have)))
-    means = {p: float(s.steps_mean) for p, s in have.items() if s.steps_mean is not None}
-    ranked = sorted(means, key=lambda p: means[p], reverse=not lowest)
-    ordered = ranked[0] == policy and all(means[p] != means[policy] for p in ranked[1:])
-    runner = ranked[1] if ranked[0] == policy else ranked[0]
-    p_value, lean, test = _p(have[policy], have[runner], lowest)
-    ok, note = _decided(ordered, lean, p_value)
-    left = _left_out(base, policies, ranked)
-    evidence = ", ".join(f"{p} {means[p]:.1f}" for p in ranked) + f"; {test}{note}" + (f"; {left}" if left else "")
-    return Finding(claim, verdict(ok, p_value), "ours (mean steps): " + evidence)
-
-
-def _never_met(
-    base: Mapping[str, SummaryRow],
-    policy: str,
-    policies: Sequence[str],
-    have: Mapping[str, SummaryRow],
-    never: Sequence[str],
-    claim: str,
-) -> Finding:
-    """A slowest claim where a group never met the measure: slower than any run that did, so the
-    slowest, tested against the claimed group on successes (Fisher), there being no steps to rank."""
-    if policy not in base or not base[policy].finished:
-        return Finding(claim, "not testable", _left_out(base, policies, list(have)) or f"no finished runs: {policy}")
-    others = [p for p in never if p != policy]
-    slowest_ranked = sorted(have, key=lambda p: float(have[p].steps_mean or 0.0), reverse=True)
-    rival = others[0] if others else (slowest_ranked[0] if slowest_ranked else None)
-    if rival is None:
-        return Finding(claim, "not testable", f"no other finished group than {policy}")
-    a, b = base[policy], base[rival]
-    fisher_p = fisher_exact(a.successes, a.finished - a.successes, b.successes, b.finished - b.successes)
-    means = ", ".join(f"{p} {float(have[p].steps_mean or 0.0):.1f}" for p in slowest_ranked)
-    evidence = (
-        "never met the measure (slower than any run that did): "
-        + ", ".join(f"{p} (0/{base[p].finished})" for p in never)
-        + (f"; ours (mean steps): {means}" if means else "")
-        + f"; Fisher p = {fisher_p:.3g} vs {rival} on successes"
-    )
-    return Finding(claim, verdict(policy in never and not others, fisher_p), evidence)
-
-
 def findings(summary: Sequence[SummaryRow]) -> list[Finding]:
     """The paper's claims (Table I, Sec. III, the abstract), each checked against `summary`'s base runs."""
     base: dict[str, dict[str, SummaryRow]] = {}
@@ -250,26 +117,14 @@ def findings(summary: Sequence[SummaryRow]) -> list[Finding]:
         out.append(Finding(claim, "not testable", "no finished sim1 runs of p-VFH and another policy"))
 
     four = ("backstep", "stress", "vfh", "pvfh")
-    out.append(_extreme(sim1, "vfh", four, True, "VFH needs the fewest steps in sim1 (Table I: 67.83)"))
-    out.append(_extreme(sim2, "backstep", four, True, "Back step is fastest in sim2 (Table I: 142.7)"))
-    out.append(_extreme(sim2, "vfh", four, False, "VFH is slowest in sim2 (Table I: 188.2)"))
-    out.append(_extreme(sim2, "pvfh", four, True, "p-VFH needs the fewest steps to 80% coverage (abstract)"))
+    out.append(steps_claim(sim1, "vfh", four, True, "VFH needs the fewest steps in sim1 (Table I: 67.83)"))
+    out.append(steps_claim(sim2, "backstep", four, True, "Back step is fastest in sim2 (Table I: 142.7)"))
+    out.append(steps_claim(sim2, "vfh", four, False, "VFH is slowest in sim2 (Table I: 188.2)"))
+    out.append(steps_claim(sim2, "pvfh", four, True, "p-VFH needs the fewest steps to 80% coverage (abstract)"))
 
     claim = "stress beats none in sec3 (5/7 robots against 1/7)"
     if "stress" in sec3 and "none" in sec3:
-        st, no = sec3["stress"], sec3["none"]
-        # the share of robots that reached, over each group's own finished runs (not the totals: a group
-        # with runs that failed has fewer), as the test compares robots per finished run
-        ordered = st.robots_reached * no.robots_total > no.robots_reached * st.robots_total
-        ev = f"ours: stress {st.robots_reached}/{st.robots_total}, none {no.robots_reached}/{no.robots_total} robots"
-        ok, p_value = ordered, None
-        if st.reached_counts and no.reached_counts:
-            mw = mann_whitney_u(st.reached_counts, no.reached_counts)
-            lean = _lean(mw.u, len(st.reached_counts) * len(no.reached_counts), higher=True)
-            ok, note = _decided(ordered, lean, mw.p_value)
-            p_value = mw.p_value
-            ev += f"; Mann-Whitney on robots per run p = {p_value:.3g}{note}"
-        out.append(Finding(claim, verdict(ok, p_value), ev))
+        out.append(reached_claim(sec3["stress"], sec3["none"], claim))
     else:
         out.append(Finding(claim, "not testable", "no sec3 runs of both stress and none"))
     return out
@@ -415,3 +270,6 @@ def write_report(analysis: Analysis, out: Path, ctx: ReportContext) -> Path:
     path = out / "REPORT.md"
     path.write_text("\n".join(lines), encoding="utf-8")
     return path
+
+
+__all__ = ["ALPHA", "VERDICTS", "Finding", "ReportContext", "findings", "verdict", "write_report"]

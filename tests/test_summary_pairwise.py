@@ -194,6 +194,10 @@ def test_a_swarm_with_no_finished_run_has_no_robots_reached_test() -> None:
     assert stats.fisher_exact([[0, 0], [3, 0]]).pvalue == 1.0
     assert (t.u, t.u_reached, t.p_reached, t.success_p) == (None, None, None, None)
     assert t.success == "0/0"
+    # the other way round: every run of the reference failed
+    ref = [run_row("pvfh", s, None, scenario="sim2", robots=7, failure="join timeout") for s in range(2)]
+    t = pairwise_of(ref + [run_row("vfh", s, 40, scenario="sim2", robots=7) for s in range(3)])["vfh"]
+    assert (t.success_reference, t.success_p) == ("0/0", None)
 
 
 def test_robots_reached_is_not_tested_for_a_single_robot() -> None:

@@ -174,23 +174,71 @@ def test_sec3_compares_robots_per_finished_run_not_totals_over_different_numbers
     assert mw_p((1,) * 9 + (2,), (1, 2)) >= ALPHA and f.verdict == "opposite direction, not significant", f
 
 
-def test_a_group_that_never_met_the_measure_is_the_slowest_and_named() -> None:
+def fisher_p(a: int, b: int, n: int = 10) -> float:
+    """scipy's two-sided Fisher p of a/n against b/n successes."""
+    return float(scipy.stats.fisher_exact([[a, n - a], [b, n - b]]).pvalue)
+
+
+def test_a_group_that_never_met_the_measure_is_slower_than_any_that_did() -> None:
     never = row("sim2", "stress", steps=())
-    summary = [
-        row("sim2", "backstep", steps=FAST),
-        never,
-        row("sim2", "vfh", steps=SLOWEST),
-        row("sim2", "pvfh", steps=SLOW),
-    ]
-    f = finding(summary, "VFH is slowest in sim2")
-    fisher = scipy.stats.fisher_exact([[10, 0], [0, 10]]).pvalue
-    assert f.verdict == "contradicted" and f"Fisher p = {fisher:.3g} vs stress" in f.evidence, f
-    assert "never met the measure (slower than any run that did): stress (0/10)" in f.evidence
+    summary = [row("sim2", "backstep", steps=FAST), never, row("sim2", "vfh", steps=SLOWEST)]
+    f = finding([*summary, row("sim2", "pvfh", steps=SLOW)], "VFH is slowest in sim2")
+    assert f.verdict == "contradicted" and f"Fisher p = {fisher_p(10, 0):.3g} on successes vs stress" in f.evidence, f
+    assert "stress never (0/10)" in f.evidence
     summary = [row("sim2", "backstep", steps=FAST), row("sim2", "vfh", steps=()), row("sim2", "pvfh", steps=SLOW)]
     assert finding(summary, "VFH is slowest in sim2").verdict == "supported"  # vfh never did, on 0/10 vs 10/10
-    # for a fewest-steps claim, a group with no success is not a contender, but is named
-    fastest = finding([*summary[:1], never, *summary[1:]], "Back step is fastest in sim2")
-    assert "no successful runs: stress (0/10), vfh (0/10)" in fastest.evidence, fastest
+    # a fewest-steps claim of a group that never met the measure: it is the slowest, tested on successes
+    fastest = finding([*summary, dataclasses.replace(never, policy="stress")], "VFH needs the fewest steps")
+    assert fastest.verdict == "not testable"  # (sim1's claim: these are sim2 rows)
+    sim1 = [dataclasses.replace(r, scenario="sim1") for r in summary]
+    f = finding(sim1, "VFH needs the fewest steps in sim1")
+    assert f.verdict == "contradicted" and f"Fisher p = {fisher_p(0, 10):.3g} on successes" in f.evidence, f
+
+
+def test_the_deciding_rival_is_any_group_whose_test_goes_against_the_claim() -> None:
+    # stress is the runner-up by means, and backstep beats it; but pvfh's ranks beat backstep's significantly
+    backstep, stress, pvfh = tuple(range(10, 20)), tuple(range(30, 40)), (5,) * 9 + (500,)
+    assert statistics.fmean(backstep) < statistics.fmean(stress) < statistics.fmean(pvfh)
+    summary = [
+        row("sim2", "backstep", steps=backstep),
+        row("sim2", "stress", steps=stress),
+        row("sim2", "pvfh", steps=pvfh),
+    ]
+    f = finding(summary, "Back step is fastest in sim2")
+    assert f.verdict == "contradicted" and f"p = {mw_p(backstep, pvfh):.3g} vs pvfh" in f.evidence, f
+    # supported only when every test is significant the claim's way: the weakest is cited
+    summary = [row("sim2", "backstep", steps=FAST), row("sim2", "stress", steps=NEAR), row("sim2", "pvfh", steps=SLOW)]
+    f = finding(summary, "Back step is fastest in sim2")
+    assert f.verdict == "same direction, not significant" and f"p = {mw_p(FAST, NEAR):.3g} vs stress" in f.evidence
+
+
+def test_the_slowest_of_a_never_met_claim_is_tested_against_the_group_nearest_it() -> None:
+    # vfh never met it; backstep did 9 times in 10 (mean 278), stress once (mean 100): stress decides (p = 1)
+    def rate(policy: str, successes: int, at: int) -> SummaryRow:
+        return dataclasses.replace(row("sim2", policy, steps=(at,) * successes), runs=10, success_rate=successes / 10)
+
+    summary = [rate("backstep", 9, 278), rate("stress", 1, 100), rate("pvfh", 2, 150), row("sim2", "vfh", steps=())]
+    f = finding(summary, "VFH is slowest in sim2")
+    assert f.verdict == "same direction, not significant", f
+    assert f"Fisher p = {fisher_p(0, 1):.3g} on successes vs stress" in f.evidence
+    # two groups that never did: tied slowest, so not the claimed group alone
+    summary = [row("sim2", "backstep", steps=FAST), row("sim2", "stress", steps=()), row("sim2", "vfh", steps=())]
+    f = finding(summary, "VFH is slowest in sim2")
+    assert f.verdict == "opposite direction, not significant" and "stress never (0/10), vfh never (0/10)" in f.evidence
+
+
+def test_a_group_with_no_finished_run_is_named_and_not_ranked() -> None:
+    failed = dataclasses.replace(row("sim2", "vfh", steps=()), failed_runs=10, success_rate=None)
+    summary = [row("sim2", "backstep", steps=FAST), row("sim2", "stress", steps=SLOW), failed]
+    f = finding(summary, "Back step is fastest in sim2")
+    assert f.verdict == "supported" and "no finished runs: vfh" in f.evidence and "vfh never" not in f.evidence, f
+    assert finding(summary, "VFH is slowest in sim2").verdict == "not testable"
+    # sec3 with every run of one group failed: nothing to test, either way round
+    stress = row("sec3", "stress", reached=(1,) * 10)
+    none = dataclasses.replace(row("sec3", "none"), measure="goal", robots=7, failed_runs=10, success_rate=None)
+    for pair in ([stress, none], [none, stress]):
+        f = finding(pair, "stress beats none in sec3")
+        assert f.verdict == "not testable" and "no finished runs: none" in f.evidence, f
 
 
 def test_the_findings_in_results_md_are_the_report_of_its_committed_table() -> None:

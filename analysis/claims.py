@@ -1,0 +1,154 @@
+"""The verdict of one of the paper's claims on our runs: an ordering and the tests that decide it.
+
+A claim orders groups (policies of one scenario's base runs). Our ordering is of the
+means of steps (the paper's figure), a group that never met the measure counting as
+slower than any run that did, or, in sec3, of the share of robots that reached over
+each group's own finished runs. The claimed group is tested against every other
+group: Mann-Whitney on the steps of two groups that both met the measure, Fisher on
+successes where one never did (there are no steps to rank), Mann-Whitney on robots per
+run in sec3. The claim is "supported" when every test is significant at `ALPHA` the
+claim's way, "contradicted" when one is significant against it, and otherwise "same
+direction" or "opposite direction, not significant" by our ordering (the weakest test
+cited). A significant test is read the way its ranks go, which can be against the
+order of the means (the evidence then says so). An ordering alone never reads as a
+confirmation; a group that has no finished run, or no runs, is named, not ranked.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+from pvfh_swarm.analysis.stats import fisher_exact, mann_whitney_u
+from pvfh_swarm.analysis.summary import SummaryRow
+
+ALPHA = 0.05
+"""The significance level of every verdict."""
+
+VERDICTS = (
+    "supported",
+    "same direction, not significant",
+    "contradicted",
+    "opposite direction, not significant",
+    "not testable",
+)
+"""Every verdict a finding can have."""
+
+
+def verdict(agrees: bool, p_value: float | None, alpha: float = ALPHA) -> str:
+    """A claim's verdict from whether our ordering is the paper's and the p-value of the deciding test.
+
+    A p-value that could not be computed (None or NaN) counts as not significant.
+    """
+    if agrees:
+        return VERDICTS[0] if _significant(p_value, alpha) else VERDICTS[1]
+    return VERDICTS[2] if _significant(p_value, alpha) else VERDICTS[3]
+
+
+def _significant(p_value: float | None, alpha: float = ALPHA) -> bool:
+    return p_value is not None and not math.isnan(p_value) and p_value < alpha
+
+
+@dataclass(frozen=True, slots=True)
+class Finding:
+    """One of the paper's claims, checked against our numbers.
+
+    Attributes:
+        claim: The claim, as the paper makes it.
+        verdict: One of `VERDICTS`.
+        evidence: Our numbers behind the verdict.
+    """
+
+    claim: str
+    verdict: str
+    evidence: str
+
+
+@dataclass(frozen=True, slots=True)
+class Test:
+    """The claimed group against one other: the p-value, which way it leans (1: the claim's way, -1:
+    against it, 0: even) and how the evidence states it."""
+
+    p_value: float
+    lean: int
+    text: str
+
+
+def _lean(u: float, pairs: int, higher: bool) -> int:
+    """Which way a U statistic leans: 1 if the first sample tends higher (`higher`) or lower, -1 the other way."""
+    side = (u > pairs / 2) - (u < pairs / 2)  # U counts the pairs in which the first sample is larger
+    return side if higher else -side
+
+
+def _sign(x: float) -> int:
+    return (x > 0) - (x < 0)
+
+
+def step_test(a: SummaryRow, b: SummaryRow, lowest: bool) -> Test:
+    """`a` against `b` on steps: Mann-Whitney if both met the measure, else Fisher on successes."""
+    if a.steps and b.steps:
+        mw = mann_whitney_u(a.steps, b.steps)
+        return Test(
+            mw.p_value, _lean(mw.u, len(a.steps) * len(b.steps), not lowest), f"Mann-Whitney p = {mw.p_value:.3g}"
+        )
+    p = fisher_exact(a.successes, a.finished - a.successes, b.successes, b.finished - b.successes)
+    faster = _sign(a.successes * b.finished - b.successes * a.finished)  # a higher rate: a is faster
+    return Test(p, faster if lowest else -faster, f"Fisher p = {p:.3g} on successes")
+
+
+def decide(claim: str, ordered: bool, tests: Mapping[str, Test], ours: str, left: str = "") -> Finding:
+    """The finding from our ordering and the claimed group's test against each other group (in the order
+    of our ranking): any test significant against the claim decides it; else the weakest one does."""
+    against = [name for name, t in tests.items() if _significant(t.p_value) and t.lean < 0]
+    name = min(against, key=lambda n: tests[n].p_value) if against else max(tests, key=lambda n: tests[n].p_value)
+    t = tests[name]
+    agrees = (t.lean > 0) if _significant(t.p_value) else ordered
+    sig = "significant" if _significant(t.p_value) else "not significant"
+    evidence = f"{ours}; {t.text} vs {name}, {sig} at {ALPHA}"
+    if t.lean and (t.lean > 0) != ordered:
+        evidence += "; the test's ranks go the other way from our ordering"
+    if len(tests) > 1:
+        evidence += " (each: " + ", ".join(f"{n} {tests[n].p_value:.3g}" for n in tests) + ")"
+    return Finding(claim, verdict(agrees, t.p_value), evidence + (f"; {left}" if left else ""))
+
+
+def left_out(base: Mapping[str, SummaryRow], policies: Sequence[str]) -> str:
+    """The evidence's note on the groups a claim cannot rank: no runs, or no finished run."""
+    missing = [p for p in policies if p not in base]
+    unfinished = [p for p in policies if p in base and not base[p].finished]
+    parts = ("no runs: " + ", ".join(missing) if missing else "", "no finished runs: " + ", ".join(unfinished))
+    return "; ".join(part for part in parts if part and not part.endswith(": "))
+
+
+def steps_claim(
+    base: Mapping[str, SummaryRow], policy: str, policies: Sequence[str], lowest: bool, claim: str
+) -> Finding:
+    """The claim that `policy` needs the fewest steps (`lowest`) or the most, among `policies`' base runs."""
+    have = {p: base[p] for p in policies if p in base and base[p].finished}
+    left = left_out(base, policies)
+    if policy not in have or len(have) < 2:
+        return Finding(claim, "not testable", left)
+    key = {p: float(s.steps_mean) if s.steps_mean is not None else math.inf for p, s in have.items()}
+    ranked = sorted(have, key=lambda p: key[p], reverse=not lowest)
+    ordered = ranked[0] == policy and all(key[p] != key[policy] for p in ranked[1:])
+    means = ", ".join(f"{p} {key[p]:.1f}" if key[p] < math.inf else f"{p} never (0/{have[p].finished})" for p in ranked)
+    tests = {p: step_test(have[policy], have[p], lowest) for p in ranked if p != policy}
+    return decide(claim, ordered, tests, f"ours (mean steps; never: did not meet the measure): {means}", left)
+
+
+def reached_claim(st: SummaryRow, no: SummaryRow, claim: str) -> Finding:
+    """The claim that `st` gets more robots to the goal than `no`: the share over each one's finished runs, and
+    Mann-Whitney on robots per finished run."""
+    ev = f"ours: {st.policy} {st.robots_reached}/{st.robots_total}, {no.policy} "
+    ev += f"{no.robots_reached}/{no.robots_total} robots"
+    if not st.reached_counts or not no.reached_counts:
+        unfinished = ", ".join(s.policy for s in (st, no) if not s.reached_counts)
+        return Finding(claim, "not testable", f"{ev}; no finished runs: {unfinished}")
+    # the shares, not the totals: a group with runs that failed has fewer finished ones
+    ordered = st.robots_reached * no.robots_total > no.robots_reached * st.robots_total
+    mw = mann_whitney_u(st.reached_counts, no.reached_counts)
+    lean = _lean(mw.u, len(st.reached_counts) * len(no.reached_counts), higher=True)
+    return decide(
+        claim, ordered, {no.policy: Test(mw.p_value, lean, f"Mann-Whitney on robots per run p = {mw.p_value:.3g}")}, ev
+    )
