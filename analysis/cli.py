@@ -115,8 +115,9 @@ def analyze(
         figures: Whether to draw the figures.
         parquet: Whether to write the Parquet tables.
         console: Where progress, failed and skipped runs are reported (stderr by default).
-        mix_versions: Group runs of different package or protocol versions together (by default a
-            folder of several versions has the version in each run's variant).
+        mix_versions: Group runs of different package or protocol versions, or of one scenario file before
+            and after an edit, together (by default a folder of several versions has the version in each
+            run's variant).
 
     Returns:
         The analysis.
@@ -217,7 +218,11 @@ def main_command(
         bool, typer.Option("--parquet", help="Also write runs.parquet (one row per run) and steps.parquet.")
     ] = False,
     mix_versions: Annotated[
-        bool, typer.Option("--mix-versions", help="Group runs of different pvfh-swarm or protocol versions together.")
+        bool,
+        typer.Option(
+            "--mix-versions",
+            help="Group runs of different pvfh-swarm or protocol versions, or of edited scenario files, together.",
+        ),
     ] = False,
     log_level: commands.LogLevelOption = "warning",
     version: commands.VersionOption = False,

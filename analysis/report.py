@@ -127,7 +127,33 @@ def findings(summary: Sequence[SummaryRow]) -> list[Finding]:
         out.append(reached_claim(sec3["stress"], sec3["none"], claim))
     else:
         out.append(Finding(claim, "not testable", "no sec3 runs of both stress and none"))
-    return out
+    apart = _versions_apart(summary, base)
+    return [
+        Finding(f.claim, "not testable", apart[scen]) if scen in apart else f
+        for f, scen in zip(out, SCENARIOS, strict=True)
+    ]
+
+
+SCENARIOS = ("sim1", "sim1", "sim2", "sim2", "sim2", "sec3")
+"""The scenario of each of `findings`' claims, in order."""
+
+VERSION_TAGS = ("scenario=", "version=", "protocol=")
+"""The parts of a variant that only say which version of the scenario file or package a run is of."""
+
+
+def _versions_apart(summary: Sequence[SummaryRow], base: Mapping[str, Mapping[str, SummaryRow]]) -> dict[str, str]:
+    """Per scenario with no base runs but runs of several versions kept apart (`analysis.samples`), why its
+    claims are not testable: the folder mixes versions, and no one of them is the base."""
+    tagged: dict[str, set[str]] = {}
+    for s in summary:
+        if s.variant and all(part.startswith(VERSION_TAGS) for part in s.variant.split(",")):
+            tagged.setdefault(s.scenario, set()).add(s.variant)
+    return {
+        scen: f"its runs are of {len(variants)} versions, kept apart ({'; '.join(sorted(variants))}): analyse one "
+        "version's logs, or give --mix-versions to pool them"
+        for scen, variants in tagged.items()
+        if scen not in base
+    }
 
 
 def _reading(variant: str) -> tuple[str, str]:

@@ -10,7 +10,7 @@ logged under both is two logs, not a repeat), has each run's version in its
 variant, so that no group mixes them (unless asked). So has a run of a scenario name
 whose file said something else in another run of the folder (an edited map, a
 recalibrated walk): `scenario=` and eight hex digits of what its file said
-(`scenario_digest`), always, as its map and its numbers are another scenario's.
+(`scenario_digest`), as its map and its numbers are another scenario's (unless asked too).
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ def mark_samples(rows: Sequence[RunRow], mix_versions: bool = False) -> list[Run
         change: dict[str, object] = {}
         if r.digest and first[r.digest] != r.path:
             change["duplicate_of"] = first[r.digest]
-        edited = len(texts[r.scenario]) > 1  # two versions of one scenario file: never one group
+        edited = len(texts[r.scenario]) > 1 and not mix_versions  # two versions of one scenario file
         if packages or protocols or edited:
             package = f"version={r.package_version or '?'}" if packages else ""
             protocol = f"protocol={r.protocol_version or '?'}" if protocols else ""
@@ -51,18 +51,32 @@ def mark_samples(rows: Sequence[RunRow], mix_versions: bool = False) -> list[Run
     return out
 
 
+PROSE_KEYS = ("description", "label")
+"""Scenario keys that name or describe and change nothing a run does: left out of `scenario_digest`."""
+
+
 def scenario_digest(text: str) -> str:
-    """Eight hex digits of what a scenario file says: its TOML values (not its comments, order, layout or
-    `description`, which is prose).
+    """Eight hex digits of what a scenario file says: its TOML values as numbers (`20` and `20.0`, `-0.0`
+    and `0.0` are one value), not its comments, order, layout or prose (`PROSE_KEYS`).
 
     Text that is not TOML (an analysed log's record is checked, so only a crafted one) is hashed as it is.
     """
     try:
-        values = {k: v for k, v in tomllib.loads(text).items() if k != "description"}
-        canonical = json.dumps(values, sort_keys=True, default=str)
+        canonical = json.dumps(_values(tomllib.loads(text)), sort_keys=True, default=str)
     except (tomllib.TOMLDecodeError, ValueError, TypeError):
         canonical = text
     return hashlib.sha256(canonical.encode("utf-8", "surrogatepass")).hexdigest()[:8]
+
+
+def _values(value: object) -> object:
+    """A parsed TOML value with its prose left out and every number a float (bool stays bool)."""
+    if isinstance(value, dict):
+        return {k: _values(v) for k, v in value.items() if k not in PROSE_KEYS}
+    if isinstance(value, list):
+        return [_values(v) for v in value]
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value) + 0.0  # + 0.0: -0.0 is 0.0
+    return value
 
 
 __all__ = ["mark_samples", "scenario_digest"]

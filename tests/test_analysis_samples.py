@@ -145,8 +145,11 @@ def test_runs_of_an_edited_scenario_file_are_not_grouped_with_the_runs_before_th
 
     shipped = shipped_path("sim2").read_text(encoding="utf-8")
     commented = tmp_path / "commented.toml"
-    prose = shipped.replace('description = "', 'description = "edited: ')
-    commented.write_text("# only a comment and the prose are new\n" + prose)
+    prose = shipped.replace('description = "', 'description = "edited: ').replace('label = "rock A', 'label = "rock a')
+    assert prose.count("width_m = 20.0") == 1
+    commented.write_text(
+        "# only a comment, the prose and 20.0 as 20 are new\n" + prose.replace("width_m = 20.0", "width_m = 20")
+    )
     edited = tmp_path / "edited.toml"
     edited.write_text(shipped.replace("sigma_r_m = 4.5", "sigma_r_m = 2.0"))
     logs = tmp_path / "runs"
@@ -157,6 +160,10 @@ def test_runs_of_an_edited_scenario_file_are_not_grouped_with_the_runs_before_th
     rows = {r.seed: r for r in load_dataset(sorted(logs.glob("*.mcap"))).runs}
     assert rows[1].scenario_digest == rows[2].scenario_digest != rows[3].scenario_digest
     assert rows[1].variant == rows[2].variant == f"{CAP},scenario={rows[1].scenario_digest}" != rows[3].variant
-    assert sorted(g.runs for g in summarize(list(rows.values()))) == [1, 2]
+    summary = summarize(list(rows.values()))
+    assert sorted(g.runs for g in summary) == [1, 2]
+    # asked to: one group of three
+    pooled = load_dataset(sorted(logs.glob("*.mcap")), mix_versions=True).runs
+    assert [r.variant for r in pooled] == [CAP] * 3 and [g.runs for g in summarize(pooled)] == [3]
     # one version of the file in the folder: no mark at all (the paper's runs keep their variants)
     assert [r.variant for r in load_dataset(sorted(logs.glob("s[12].mcap"))).runs] == [CAP, CAP]

@@ -252,3 +252,17 @@ def test_the_findings_in_results_md_are_the_report_of_its_committed_table() -> N
     assert len(got) == 6
     for f in got:
         assert f"- **{f.claim}**: {f.verdict}. {f.evidence}." in text, f
+
+
+def test_claims_on_a_folder_of_two_versions_of_a_scenario_say_why_they_are_not_tested() -> None:
+    # every run of sim2 carries its file's version (analysis.samples): none is the base, and "no runs" was a lie
+    summary = [
+        dataclasses.replace(row("sim2", p, steps=FAST), variant=v)
+        for p in ("backstep", "stress", "vfh", "pvfh")
+        for v in ("scenario=aaaa0000", "scenario=bbbb1111")
+    ]
+    sim2 = [f for f in findings(summary) if "sim2" in f.claim or "abstract" in f.claim]
+    assert len(sim2) == 3 and all(f.verdict == "not testable" for f in sim2)
+    why = "its runs are of 2 versions, kept apart (scenario=aaaa0000; scenario=bbbb1111): analyse one version's logs"
+    assert all(f.evidence.startswith(why) for f in sim2), sim2
+    assert all("versions" not in f.evidence for f in findings(summary) if f not in sim2)  # sim1, sec3: no runs
