@@ -115,9 +115,8 @@ def analyze(
         figures: Whether to draw the figures.
         parquet: Whether to write the Parquet tables.
         console: Where progress, failed and skipped runs are reported (stderr by default).
-        mix_versions: Group runs of different package or protocol versions, or of one scenario file before
-            and after an edit, together (by default a folder of several versions has the version in each
-            run's variant).
+        mix_versions: Group runs of several package, protocol or scenario file versions together (by
+            default a folder of several versions has the version in each run's variant).
 
     Returns:
         The analysis.
