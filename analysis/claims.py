@@ -20,8 +20,8 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from pvfh_swarm.analysis.stats import fisher_exact, mann_whitney_u
-from pvfh_swarm.analysis.summary import SummaryRow
+from pvfh_swarm.analysis.stats import mann_whitney_u
+from pvfh_swarm.analysis.summary import SummaryRow, success_p
 
 ALPHA = 0.05
 """The significance level of every verdict."""
@@ -92,7 +92,8 @@ def step_test(a: SummaryRow, b: SummaryRow, lowest: bool) -> Test:
         return Test(
             mw.p_value, _lean(mw.u, len(a.steps) * len(b.steps), not lowest), f"Mann-Whitney p = {mw.p_value:.3g}"
         )
-    p = fisher_exact(a.successes, a.finished - a.successes, b.successes, b.finished - b.successes)
+    p = success_p(a, b)
+    assert p is not None, "both groups have finished runs"  # steps_claim ranks only those
     faster = _sign(a.successes * b.finished - b.successes * a.finished)  # a higher rate: a is faster
     return Test(p, faster if lowest else -faster, f"Fisher p = {p:.3g} on successes")
 
@@ -117,8 +118,12 @@ def left_out(base: Mapping[str, SummaryRow], policies: Sequence[str]) -> str:
     """The evidence's note on the groups a claim cannot rank: no runs, or no finished run."""
     missing = [p for p in policies if p not in base]
     unfinished = [p for p in policies if p in base and not base[p].finished]
-    parts = ("no runs: " + ", ".join(missing) if missing else "", "no finished runs: " + ", ".join(unfinished))
-    return "; ".join(part for part in parts if part and not part.endswith(": "))
+    parts = [
+        f"{what}: {', '.join(names)}"
+        for what, names in (("no runs", missing), ("no finished runs", unfinished))
+        if names
+    ]
+    return "; ".join(parts)
 
 
 def steps_claim(

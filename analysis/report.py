@@ -17,8 +17,8 @@ from pathlib import Path
 from pvfh_swarm.analysis.claims import ALPHA, VERDICTS, Finding, reached_claim, steps_claim, verdict
 from pvfh_swarm.analysis.cli import Analysis
 from pvfh_swarm.analysis.export import markdown_pairwise, markdown_table
-from pvfh_swarm.analysis.stats import fisher_exact, mann_whitney_u
-from pvfh_swarm.analysis.summary import SummaryRow
+from pvfh_swarm.analysis.stats import mann_whitney_u
+from pvfh_swarm.analysis.summary import SummaryRow, success_p
 
 PAPER_TABLE: Mapping[tuple[str, str], str] = {
     ("sec3", "stress"): "5/7 (13, 15, 20, 34, 34)",
@@ -109,7 +109,7 @@ def findings(summary: Sequence[SummaryRow]) -> list[Finding]:
         # the deciding pair: p-VFH against the best other policy (by rate, then by name for a tie)
         rival = max((p for p in rates if p != "pvfh"), key=lambda p: (rates[p], p))
         pv, ri = sim1["pvfh"], sim1[rival]
-        fisher_p = fisher_exact(pv.successes, pv.finished - pv.successes, ri.successes, ri.finished - ri.successes)
+        fisher_p = success_p(pv, ri)  # both have finished runs: their rates are not None
         ev = ", ".join(f"{p} {100 * r:.0f}% ({sim1[p].successes}/{sim1[p].finished})" for p, r in rates.items())
         ev += f"; Fisher p = {fisher_p:.3g} vs {rival}"
         out.append(Finding(claim, verdict(ok, fisher_p), "ours: " + ev))

@@ -232,7 +232,7 @@ def reference_for(row: SummaryRow, by_key: Mapping[tuple[str, str, str], Summary
     return None
 
 
-def _fisher(s: SummaryRow, ref: SummaryRow) -> float | None:
+def success_p(s: SummaryRow, ref: SummaryRow) -> float | None:
     """Fisher's p on (successes, failures) of two groups' finished runs; None if either has none."""
     if not s.finished or not ref.finished:
         return None
@@ -257,7 +257,7 @@ def _pairwise_row(s: SummaryRow, ref: SummaryRow) -> PairwiseRow:
         method=mw.method if mw else "",
         success=f"{s.successes}/{s.finished}",
         success_reference=f"{ref.successes}/{ref.finished}",
-        success_p=_fisher(s, ref),
+        success_p=success_p(s, ref),
         u_reached=mw_reached.u if mw_reached else None,
         p_reached=mw_reached.p_value if mw_reached else None,
     )
