@@ -41,6 +41,8 @@ def on_join(node: WorldNode, key: str) -> None:
         if robot is None or robot not in node.expected:
             _LOG.info("ignoring liveliness token %s: not one of this run's robots", key)
             return
+        if robot in node._joined:
+            return  # reported again (by a second watcher, `rewatch`'s): nothing has changed
         node._joined.add(robot)
         node._last_seen_s[robot] = node.bus.now()
         if robot in node._away:
@@ -68,7 +70,10 @@ def on_leave(node: WorldNode, key: str) -> None:
         if robot is None or robot not in node.expected:
             return
         node._joined.discard(robot)
-        if node.phase is Phase.RUNNING and robot in node.engine.live:
+        if node.phase is Phase.JOINING:
+            _LOG.info("robot %d's token went before the start: asking for the tokens again in %s s", robot, REWATCH_S)
+            schedule_rewatch(node)
+        elif node.phase is Phase.RUNNING and robot in node.engine.live:
             now = node.bus.now()
             silent_ms = (now - node._last_seen_s.get(robot, now)) * 1000.0
             if node.grace_s <= 0:
@@ -80,6 +85,46 @@ def on_leave(node: WorldNode, key: str) -> None:
             step, grace = node.engine.step, node.grace_s
             _LOG.info("robot %d's token went at step %d: lost unless back within %s s", robot, step, grace)
             node.bus.call_later(node.grace_s, lambda: node._locked(node._grace_over, robot, now))
+
+
+REWATCH_S = 1.0
+"""While joining, how long after a robot's token went the world asks the bus again which robots' tokens
+are alive, and how often it asks again while one of them is still missing.
+
+A token can be reported gone while it is alive: a session of a loaded machine whose lease ran out
+reconnects through another router of a mesh, and the route's change reached the world as a leave with
+no join after it (a fresh-clone CI run: 14 of 150 robots, who then failed the run's join timeout). A
+new watcher is told every token alive now, so asking again finds them; the old watcher goes."""
+
+
+def schedule_rewatch(node: WorldNode) -> None:
+    """Ask again in `REWATCH_S` unless an ask is due sooner (lock held)."""
+    at = node.bus.now() + REWATCH_S
+    if node._rewatch_at <= at:
+        return
+    node._rewatch_at = at
+    node.bus.call_later(REWATCH_S, node._rewatch)
+
+
+def rewatch(node: WorldNode) -> None:
+    """While joining with a robot missing, replace the robots' token watcher by a new one (on a bus thread).
+
+    The new watcher reports every token alive now (`on_join` of those already joined does nothing);
+    the old one is closed outside the lock, since closing waits for a callback of its that may be
+    waiting for the lock. Asked again in `REWATCH_S` while the run is still joining.
+    """
+    with node._lock:
+        node._rewatch_at = math.inf
+        if node.phase is not Phase.JOINING or node._robot_watch is None or node._joined >= node.expected:
+            return
+    new = node.bus.watch_tokens(keys.alive_robots(node.run), node._on_join, node._on_leave)
+    with node._lock:
+        if node.phase is not Phase.JOINING or node._robot_watch is None:
+            old = new  # started or closed meanwhile: the new one is not needed
+        else:
+            old, node._robot_watch = node._robot_watch, new
+            schedule_rewatch(node)
+    old.close()
 
 
 EXITED_DETAIL = "exited"

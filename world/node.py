@@ -153,6 +153,9 @@ class WorldNode:
         self._token: Handle | None = None
         self._timer = NodeTimer(bus, self._lock)
         self._joined: set[int] = set()
+        self._robot_watch: Handle | None = None
+        self._rewatch_at = math.inf
+        """When the robots' tokens are next asked for again while joining (membership.rewatch); inf: never."""
         self._present: set[str] = set()
         self._intake = Intake(bus, self.expected, self.engine.limit_m, self._event)
         self._last_seen_s = self._intake.last_seen_s
@@ -176,9 +179,9 @@ class WorldNode:
         self._handles += [
             bus.serve(keys.run_info(run), lambda: info),
             bus.subscribe(keys.all_poses(run), self._on_command),  # answers: a pose and the next command
-            bus.watch_tokens(keys.alive_robots(run), self._on_join, self._on_leave),
             bus.subscribe(keys.orchestrator_event(run), self._on_orchestrator_event),
         ]
+        self._robot_watch = bus.watch_tokens(keys.alive_robots(run), self._on_join, self._on_leave)
         for extra in sorted(self.wait_for):
             self._handles.append(bus.watch_tokens(extra, self._on_join, self._on_leave))
         self._token = bus.declare_token(keys.alive_world(run))
@@ -195,9 +198,12 @@ class WorldNode:
         """Undeclare everything this node declared (the bus stays open)."""
         with self._lock:
             self._timer.cancel()
+            watch, self._robot_watch = self._robot_watch, None
         for h in reversed(self._handles):
             h.close()
         self._handles.clear()
+        if watch is not None:
+            watch.close()
 
     def present(self) -> bool:
         """Whether any robot or awaited observer still holds its token (the process lingers for them)."""
@@ -288,6 +294,7 @@ class WorldNode:
     _grace_over = membership.grace_over
     _reconnected = membership.reconnected
     _rejoin = membership.rejoin
+    _rewatch = membership.rewatch
 
     def _start_if_ready(self) -> None:
         if self.phase is Phase.JOINING and self._joined >= self.expected and self._present >= self.wait_for:

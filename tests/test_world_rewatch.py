@@ -1,0 +1,103 @@
+"""A robot's token reported gone before the start while it is alive (a route's change in a router mesh
+whose re-put never came): the world asks the bus again (`world/membership.rewatch`), in virtual time.
+
+The world and robots are tests/test_world_node_rules.py's; the spurious leave is delivered to the
+node's watcher callback as Zenoh delivers one (a DELETE sample for a token that is still declared).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+
+import pytest
+from test_world_node import RUN, SCENARIO, FakeRobot
+from test_world_node_rules import world
+
+from pvfh_swarm.config.record import RunConfig
+from pvfh_swarm.protocol import keys
+from pvfh_swarm.protocol.transports.memory import InMemoryNetwork
+from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus, free_tcp_port, zenoh_config
+from pvfh_swarm.world.membership import REWATCH_S
+from pvfh_swarm.world.node import WorldNode
+
+
+def spurious_leave(net: InMemoryNetwork, at_s: float, robot: int, node_leave: Callable[[str], None]) -> None:
+    """At `at_s`, tell the node that `robot`'s token went, though the robot's token is still declared."""
+    key = keys.alive_robot(RUN, robot)
+    net.bus().call_later(at_s, lambda: node_leave(key))
+
+
+def watchers(net: InMemoryNetwork) -> int:
+    return len(net._watchers.entries)
+
+
+def test_a_token_reported_gone_but_alive_is_found_again_and_the_run_starts_when_the_last_robot_joins(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, starts_at={1: 5.0})
+    spurious_leave(net, 2.0, 0, w.node._on_leave)
+    before = watchers(net)
+    with caplog.at_level(logging.INFO, logger="pvfh_swarm.world"):
+        w.run()
+    assert w.node.result is not None and w.node.result.failed is None, w.node.result
+    assert w.tick_time(0) == 5.0  # not the join timeout: robot 0 was found again at 3.0 s
+    assert "robot 0's token went before the start" in caplog.text
+    assert [e.robot for e in w.named("robot_joined")] == [0, 0, 1]  # joined, found again (at 3.0 s), joined
+    assert watchers(net) == before  # the old watcher went with the new one's coming
+
+
+def test_the_run_starts_one_rewatch_after_the_leave_when_everyone_else_is_there() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, observer_at=4.5)  # the observer holds the start
+    spurious_leave(net, 4.0, 0, w.node._on_leave)
+    w.run()
+    assert w.tick_time(0) == 4.0 + REWATCH_S
+
+
+def test_a_robot_that_really_left_is_asked_for_until_the_join_timeout_which_names_it() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    gone = FakeRobot(net, 0)
+    w = world([gone, FakeRobot(net, 1)], net, starts_at={1: 5.0}, join_timeout_s=10.0)
+    before = watchers(net)
+
+    def leave() -> None:
+        assert gone.bus is not None
+        gone.bus.close()
+
+    net.bus().call_later(2.0, leave)
+    w.run()
+    result = w.node.result
+    assert result is not None and result.failed == "join timeout: robots [0] did not join within 10.0 s"
+    assert watchers(net) == before  # one watcher at a time, however many times it asked
+    assert REWATCH_S < 10.0 - 2.0
+
+
+def test_on_zenoh_the_new_watcher_finds_a_token_reported_gone_but_alive() -> None:
+    """The same on real Zenoh sessions: the world's router and a robot's client session on loopback."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    config = RunConfig.from_text(SCENARIO.format(max_steps=3), "open.toml", run_id=RUN, policy="none", seed=7)
+    key = keys.alive_robot(RUN, 0)
+    with ZenohBus(zenoh_config("router", listen=[endpoint])) as world_bus:
+        node = WorldNode(world_bus, config)
+        node.open()
+        try:
+            with ZenohBus(zenoh_config("client", connect=[endpoint])) as robot:
+                robot.declare_token(key)
+                assert until(lambda: node._joined == {0}), "the robot's token never reached the world"
+                node._on_leave(key)  # as a DELETE sample of a route's change would
+                assert node._joined == set()
+                assert until(lambda: node._joined == {0}), "the robot was not found again"
+        finally:
+            node.close()
+
+
+def until(condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
