@@ -12,6 +12,8 @@ import time
 from collections.abc import Callable
 
 import pytest
+from test_world_grace import GRACE_S
+from test_world_grace import world as grace_world
 from test_world_node import RUN, SCENARIO, FakeRobot
 from test_world_node_rules import world
 
@@ -73,6 +75,17 @@ def test_a_robot_that_really_left_is_asked_for_until_the_join_timeout_which_name
     assert result is not None and result.failed == "join timeout: robots [0] did not join within 10.0 s"
     assert watchers(net) == before  # one watcher at a time, however many times it asked
     assert REWATCH_S < 10.0 - 2.0
+
+
+def test_in_the_run_a_token_reported_gone_but_alive_is_found_within_the_grace_and_the_robot_not_lost() -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = grace_world([FakeRobot(net, 0), FakeRobot(net, 1)], net, GRACE_S)  # paced: a step every 0.1 s
+    spurious_leave(net, 0.25, 1, w.node._on_leave)  # it answers on, its token declared all along
+    w.run()
+    result = w.node.result
+    assert result is not None and result.failed is None and result.robots_lost == (), result
+    (back,) = [e for e in w.named("robot_joined") if e.detail == "reconnected"]
+    assert back.robot == 1 and back.value == pytest.approx(1000.0 * min(REWATCH_S, GRACE_S / 2))
 
 
 def test_on_zenoh_the_new_watcher_finds_a_token_reported_gone_but_alive() -> None:

@@ -17,6 +17,7 @@ from pvfh_swarm.protocol.codec import DecodeError, decoder, encode
 from pvfh_swarm.protocol.messages import Event
 
 if TYPE_CHECKING:
+    from pvfh_swarm.protocol.handles import Handle
     from pvfh_swarm.world.node import WorldNode
 
 _LOG = logging.getLogger("pvfh_swarm.world")
@@ -85,43 +86,53 @@ def on_leave(node: WorldNode, key: str) -> None:
             step, grace = node.engine.step, node.grace_s
             _LOG.info("robot %d's token went at step %d: lost unless back within %s s", robot, step, grace)
             node.bus.call_later(node.grace_s, lambda: node._locked(node._grace_over, robot, now))
+            schedule_rewatch(node, min(REWATCH_S, grace / 2))  # a token still there is found within the grace
 
 
 REWATCH_S = 1.0
-"""While joining, how long after a robot's token went the world asks the bus again which robots' tokens
-are alive, and how often it asks again while one of them is still missing.
+"""How long after a robot's token went the world asks the bus again which robots' tokens are alive (while
+joining; in the run, within half the grace), and how often again while one is still missing or away.
 
 A token can be reported gone while it is alive: a session of a loaded machine whose lease ran out
 reconnects through another router of a mesh, and the route's change reached the world as a leave with
 no join after it (a fresh-clone CI run: 14 of 150 robots, who then failed the run's join timeout). A
-new watcher is told every token alive now, so asking again finds them; the old watcher goes."""
+new watcher is told every token alive now, so asking again finds them (joined, or back from away
+within the grace); the old watcher goes."""
 
 
-def schedule_rewatch(node: WorldNode) -> None:
-    """Ask again in `REWATCH_S` unless an ask is due sooner (lock held)."""
-    at = node.bus.now() + REWATCH_S
+def schedule_rewatch(node: WorldNode, delay_s: float = REWATCH_S) -> None:
+    """Ask again in `delay_s` unless an ask is due sooner (lock held)."""
+    at = node.bus.now() + delay_s
     if node._rewatch_at <= at:
         return
     node._rewatch_at = at
-    node.bus.call_later(REWATCH_S, node._rewatch)
+    node.bus.call_later(delay_s, node._rewatch)
+
+
+def _missing(node: WorldNode) -> bool:
+    """Whether a robot is missing that asking again could find: not joined yet, or away (lock held)."""
+    if node._robot_watch is None:
+        return False  # closed
+    if node.phase is Phase.JOINING:
+        return not node._joined >= node.expected
+    return node.phase is Phase.RUNNING and bool(node._away)
 
 
 def rewatch(node: WorldNode) -> None:
-    """While joining with a robot missing, replace the robots' token watcher by a new one (on a bus thread).
+    """While a robot is missing, replace the robots' token watcher by a new one (on a bus thread).
 
     The new watcher reports every token alive now (`on_join` of those already joined does nothing);
     the old one is closed outside the lock, since closing waits for a callback of its that may be
-    waiting for the lock. Asked again in `REWATCH_S` while the run is still joining.
+    waiting for the lock. Asked again in `REWATCH_S` while one is still missing.
     """
     with node._lock:
         node._rewatch_at = math.inf
-        if node.phase is not Phase.JOINING or node._robot_watch is None or node._joined >= node.expected:
+        if not _missing(node):
             return
     new = node.bus.watch_tokens(keys.alive_robots(node.run), node._on_join, node._on_leave)
     with node._lock:
-        if node.phase is not Phase.JOINING or node._robot_watch is None:
-            old = new  # started or closed meanwhile: the new one is not needed
-        else:
+        old: Handle = new  # unless still missing: started, found or closed meanwhile, the new one is not needed
+        if _missing(node) and node._robot_watch is not None:
             old, node._robot_watch = node._robot_watch, new
             schedule_rewatch(node)
     old.close()
