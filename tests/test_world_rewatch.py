@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable
 
 import pytest
-from test_world_grace import GRACE_S
+from test_world_grace import GRACE_S, Flaky
 from test_world_grace import world as grace_world
 from test_world_node import RUN, SCENARIO, FakeRobot
 from test_world_node_rules import world
@@ -59,7 +59,13 @@ def test_the_run_starts_one_rewatch_after_the_leave_when_everyone_else_is_there(
     assert w.tick_time(0) == 4.0 + REWATCH_S
 
 
-def test_a_robot_that_really_left_is_asked_for_until_the_join_timeout_which_names_it() -> None:
+def asks(caplog: pytest.LogCaptureFixture) -> int:
+    return sum(r.getMessage() == "asking the bus again for the robots' tokens" for r in caplog.records)
+
+
+def test_a_robot_that_really_left_is_asked_for_every_second_until_the_join_timeout_which_names_it(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
     net = InMemoryNetwork(virtual_time=True)
     gone = FakeRobot(net, 0)
     w = world([gone, FakeRobot(net, 1)], net, starts_at={1: 5.0}, join_timeout_s=10.0)
@@ -70,11 +76,25 @@ def test_a_robot_that_really_left_is_asked_for_until_the_join_timeout_which_name
         gone.bus.close()
 
     net.bus().call_later(2.0, leave)
-    w.run()
+    with caplog.at_level(logging.DEBUG, logger="pvfh_swarm.world"):
+        w.run()
     result = w.node.result
     assert result is not None and result.failed == "join timeout: robots [0] did not join within 10.0 s"
+    assert asks(caplog) == 7  # at 3, 4, ..., 9 s; at 10 s the join timeout (set first) came first
     assert watchers(net) == before  # one watcher at a time, however many times it asked
-    assert REWATCH_S < 10.0 - 2.0
+
+
+def test_an_ask_overtaken_by_an_earlier_one_does_not_start_a_second_series(caplog: pytest.LogCaptureFixture) -> None:
+    """Grace 1 s: robot 0's token goes at 0.25 (asked at 0.75, next at 1.75), robot 1's at 0.95 (asked
+    at 1.45, which overtakes 1.75; next at 2.45); both are lost by their grace (1.25, 1.95), so at 2.45
+    nobody is away. Two asks: the one due at 1.75 was dropped, not a series of its own."""
+    net = InMemoryNetwork(virtual_time=True)
+    robots = [Flaky(net, 0, leave_s=0.25), Flaky(net, 1, leave_s=0.95)]
+    w = grace_world(list(robots), net, GRACE_S)
+    with caplog.at_level(logging.DEBUG, logger="pvfh_swarm.world"):
+        w.run()
+    assert "robot 0 lost at step 3 (liveliness)" in caplog.text and "robot 1 lost at step 4" in caplog.text
+    assert asks(caplog) == 2
 
 
 def test_in_the_run_a_token_reported_gone_but_alive_is_found_within_the_grace_and_the_robot_not_lost() -> None:

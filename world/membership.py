@@ -7,6 +7,7 @@ for the token callbacks, taking it.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 from enum import Enum
@@ -14,10 +15,10 @@ from typing import TYPE_CHECKING
 
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import DecodeError, decoder, encode
+from pvfh_swarm.protocol.handles import BusClosedError, Handle
 from pvfh_swarm.protocol.messages import Event
 
 if TYPE_CHECKING:
-    from pvfh_swarm.protocol.handles import Handle
     from pvfh_swarm.world.node import WorldNode
 
 _LOG = logging.getLogger("pvfh_swarm.world")
@@ -42,7 +43,7 @@ def on_join(node: WorldNode, key: str) -> None:
         if robot is None or robot not in node.expected:
             _LOG.info("ignoring liveliness token %s: not one of this run's robots", key)
             return
-        if robot in node._joined:
+        if robot in node._joined and robot not in node._respawn:
             return  # reported again (by a second watcher, `rewatch`'s): nothing has changed
         node._joined.add(robot)
         node._last_seen_s[robot] = node.bus.now()
@@ -68,11 +69,11 @@ def on_leave(node: WorldNode, key: str) -> None:
                 node._finish(f"{key} left: nobody records the run any more")
             return
         robot = keys.robot_of(key)
-        if robot is None or robot not in node.expected:
-            return
+        if robot is None or robot not in node.expected or robot not in node._joined:
+            return  # not ours, or reported again (by the other watcher while `rewatch` has two)
         node._joined.discard(robot)
         if node.phase is Phase.JOINING:
-            _LOG.info("robot %d's token went before the start: asking for the tokens again in %s s", robot, REWATCH_S)
+            _LOG.info("robot %d's token went before the start: the tokens are asked for again", robot)
             schedule_rewatch(node)
         elif node.phase is Phase.RUNNING and robot in node.engine.live:
             now = node.bus.now()
@@ -101,12 +102,13 @@ within the grace); the old watcher goes."""
 
 
 def schedule_rewatch(node: WorldNode, delay_s: float = REWATCH_S) -> None:
-    """Ask again in `delay_s` unless an ask is due sooner (lock held)."""
+    """Ask again in `delay_s` unless an ask is due sooner (lock held); an ask due later is dropped."""
     at = node.bus.now() + delay_s
     if node._rewatch_at <= at:
         return
-    node._rewatch_at = at
-    node.bus.call_later(delay_s, node._rewatch)
+    with contextlib.suppress(BusClosedError):  # closing: nobody to ask for
+        node.bus.call_later(delay_s, lambda: node._rewatch(at))
+        node._rewatch_at = at
 
 
 def _missing(node: WorldNode) -> bool:
@@ -118,18 +120,31 @@ def _missing(node: WorldNode) -> bool:
     return node.phase is Phase.RUNNING and bool(node._away)
 
 
-def rewatch(node: WorldNode) -> None:
+def rewatch(node: WorldNode, at: float) -> None:
     """While a robot is missing, replace the robots' token watcher by a new one (on a bus thread).
 
+    `at`: when this ask was due; one overtaken by an earlier ask (`schedule_rewatch`) does nothing.
     The new watcher reports every token alive now (`on_join` of those already joined does nothing);
     the old one is closed outside the lock, since closing waits for a callback of its that may be
-    waiting for the lock. Asked again in `REWATCH_S` while one is still missing.
+    waiting for the lock. Asked again in `REWATCH_S` while one is still missing, or if the bus
+    could not declare the new watcher.
     """
     with node._lock:
+        if at != node._rewatch_at:
+            return
         node._rewatch_at = math.inf
         if not _missing(node):
             return
-    new = node.bus.watch_tokens(keys.alive_robots(node.run), node._on_join, node._on_leave)
+    _LOG.debug("asking the bus again for the robots' tokens")
+    try:
+        new = node.bus.watch_tokens(keys.alive_robots(node.run), node._on_join, node._on_leave)
+    except BusClosedError:
+        return
+    except Exception as exc:  # a busy router: ask again later
+        _LOG.warning("asking for the robots' tokens again: %s", exc)
+        with node._lock:
+            schedule_rewatch(node)
+        return
     with node._lock:
         old: Handle = new  # unless still missing: started, found or closed meanwhile, the new one is not needed
         if _missing(node) and node._robot_watch is not None:
