@@ -1,6 +1,6 @@
 """The runtime against the floor of its own architecture, side by side: `bench/skeleton.py`.
 
-    python bench/bench_floor.py [--robots 10,100] [--steps 300] [--repeats 3] [--json]
+    python bench/bench_floor.py [--robots 10,100] [--steps 300] [--repeats 3] [--python PY] [--json]
 
 For each N, alternately (skeleton, ours, skeleton, ours, ...): the skeleton
 (one router process, N spawned agent processes, msgpack feedback in, pose and
@@ -10,6 +10,14 @@ off, for the same number of steps. Throughput is robot-steps per second of
 stepping (ours: the result's `stepping_s`, first tick to last; the skeleton:
 the sum of its step times); join is start to first step (ours: `join_s`; the
 skeleton: its `join_s`). Prints medians and the ratios ours / skeleton.
+
+Both run under one interpreter, `--python` (default: this one), so in one
+environment: a developer's venv (an editable install, the dev extras) makes
+every interpreter's start dearer than a board's core install does, for both
+alike (`site` runs the editable install's import finder) and for ours alone
+(msgspec imports `typing_extensions` where it is installed: the dev extras
+bring it, the core install does not). `--python` of a venv with the package
+installed as a user installs it (`pip install . msgpack`) measures that.
 
 Both run with bytecode caching on (PYTHONDONTWRITEBYTECODE unset, sources
 compiled once beforehand), as on a user's machine: this environment sets it,
@@ -41,10 +49,10 @@ def bytecode_env() -> dict[str, str]:
     return env
 
 
-def skeleton(n: int, steps: int, env: dict[str, str], path: Path) -> dict[str, float]:
+def skeleton(n: int, steps: int, env: dict[str, str], path: Path, python: str = sys.executable) -> dict[str, float]:
     """One skeleton run: its robot-steps/s and join time."""
     done = subprocess.run(
-        [sys.executable, str(path), str(n), str(steps), "--record"],
+        [python, str(path), str(n), str(steps), "--record"],
         env=env,
         capture_output=True,
         text=True,
@@ -56,12 +64,13 @@ def skeleton(n: int, steps: int, env: dict[str, str], path: Path) -> dict[str, f
     return {"robot_steps_per_s": float(data["robot_steps_per_s"]), "join_s": float(data["join_s"])}
 
 
-def ours(n: int, steps: int, env: dict[str, str], out: Path) -> dict[str, float]:
+def ours(n: int, steps: int, env: dict[str, str], out: Path, python: str = sys.executable) -> dict[str, float]:
     """One run of ours: its robot-steps/s of stepping, join time and missed deadlines."""
-    argv = [sys.executable, "-m", "pvfh_swarm.orchestrator.cli", "--robots", str(n), "--policy", "pvfh"]
+    argv = [python, "-m", "pvfh_swarm.orchestrator.cli", "--robots", str(n), "--policy", "pvfh"]
     argv += ["--max-steps", str(steps), "--set", "coverage.target_ratio=1.0", "--json", "--no-progress"]
     argv += ["--out", str(out), "--run-id", f"floor-{n}", "--overwrite"]
-    done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=900)
+    # from `out`: in the checkout, `-m` would find its pvfh_swarm/ folder before an installed package
+    done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=900, cwd=out)
     if done.returncode != 0:
         raise RuntimeError(f"pvfh-orchestrate failed:\n{done.stderr[-2000:]}")
     row = json.loads(done.stdout.strip().splitlines()[-1])
@@ -75,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--skeleton", type=Path, default=SKELETON)
+    ap.add_argument("--python", default=sys.executable, help="the interpreter of both (default: this one)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     env = bytecode_env()
@@ -83,8 +93,8 @@ def main(argv: list[str] | None = None) -> int:
         for n in (int(x) for x in args.robots.split(",")):
             sk, us = [], []
             for _ in range(args.repeats):
-                sk.append(skeleton(n, args.steps, env, args.skeleton))
-                us.append(ours(n, args.steps, env, Path(tmp)))
+                sk.append(skeleton(n, args.steps, env, args.skeleton, args.python))
+                us.append(ours(n, args.steps, env, Path(tmp), args.python))
             ours_rate = statistics.median(r["robot_steps_per_s"] for r in us)
             skel_rate = statistics.median(r["robot_steps_per_s"] for r in sk)
             out[f"robot_steps_per_s_{n}"] = ours_rate
