@@ -13,7 +13,6 @@ from __future__ import annotations
 import stat
 import tomllib
 from collections.abc import Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from pvfh_swarm.config.fields import CONVERTERS, ConfigError, Where, convert, from_table, number, point, replace_config
@@ -45,6 +44,8 @@ from pvfh_swarm.config.scenario import (
 from pvfh_swarm.protocol.keys import MAX_DIGITS, shown
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     from pvfh_swarm.config.groups import Group
     from pvfh_swarm.config.overrides import Override
 
@@ -355,6 +356,8 @@ def _check_spacing(positions: Sequence[tuple[float, float]], radius: float, wher
 def shipped_path(name: str) -> Path:
     """Path of a shipped scenario file (package data beside this module; importlib.resources would cost
     every agent process tempfile, shutil and the compression modules at start)."""
+    from pathlib import Path  # here: a robot reads no file, and pathlib costs its start ~8 ms (urllib, ...)
+
     return Path(__file__).with_name("scenarios") / f"{name}.toml"
 
 
@@ -373,6 +376,8 @@ def read_scenario_text(name_or_path: str | Path) -> tuple[str, str]:
     Raises:
         ConfigError: the file is missing, too large or unreadable.
     """
+    from pathlib import Path
+
     text_name = str(name_or_path)
     if text_name in SHIPPED:
         path = shipped_path(text_name)

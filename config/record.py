@@ -22,8 +22,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Iterable, Mapping
-from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import msgspec
 from msgspec import UNSET, Meta, Struct, UnsetType
@@ -35,6 +34,9 @@ from pvfh_swarm.config.overrides import Override, parse_overrides
 from pvfh_swarm.config.scenario import MAX_ROBOTS, MAX_STEPS, Scenario
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.messages import MAX_ITEMS, MAX_SCENARIO_CHARS, MAX_STR_CHARS, RUN_ID_FIELD_PATTERN, SEED_LIMIT
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 __all__ = [
     "Group",
@@ -369,6 +371,7 @@ def read_config(path: str | Path) -> RunConfig:
         ConfigError: the file cannot be read or holds no valid record.
     """
     import sys
+    from pathlib import Path  # here: a robot reads no file (see config.loader.shipped_path)
 
     try:
         data = sys.stdin.buffer.read() if str(path) == "-" else Path(path).read_bytes()
