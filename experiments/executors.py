@@ -26,6 +26,7 @@ are dropped, and the same command resumes it.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import re
 import secrets
@@ -46,8 +47,11 @@ from typing import Any, Protocol
 import msgspec
 
 from pvfh_swarm.experiments.jobs import RUNNER_CRASHES, Job
+from pvfh_swarm.orchestrator.processes import signals_held
 from pvfh_swarm.protocol.keys import ascii_int
 from pvfh_swarm.world.result import RunResult
+
+_LOG = logging.getLogger("pvfh_swarm.experiments")
 
 MAX_JOB_RETRIES = 3
 """How often a job whose local worker process died is run again before it counts as failed."""
@@ -204,12 +208,13 @@ class _Worker:
         self.job: Job | None = None
 
     def give(self, job: Job, logs: Path, options: RunOptions) -> bool:
-        """Send `job`; False if the worker is gone."""
-        self.job = job
-        try:
-            self.conn.send((job, logs, options))
-        except OSError:
-            return False
+        """Send `job`; False if the worker is gone. A signal waits until it is sent and marked as given."""
+        with signals_held():
+            self.job = job
+            try:
+                self.conn.send((job, logs, options))
+            except OSError:
+                return False
         return True
 
     def close(self) -> None:
@@ -254,11 +259,12 @@ class LocalExecutor:
                 for conn in wait(busy) if busy else ():
                     i = next(i for i, w in enumerate(pool) if w.conn is conn)
                     try:
-                        outcome: Outcome = pool[i].conn.recv()
+                        with signals_held():  # the outcome taken is the job done: not one without the other
+                            outcome: Outcome = pool[i].conn.recv()
+                            pool[i].job = None
                     except (EOFError, OSError):  # the worker died holding its job
                         yield from _replace(pool, i, ctx, queue, lost, logs)
                         continue
-                    pool[i].job = None
                     if outcome.error is not None and outcome.error.startswith(INTERRUPTED):
                         raise SweepInterrupted(outcome.error.split()[-1])
                     yield outcome
@@ -283,6 +289,7 @@ def _stop_busy(pool: Sequence[_Worker], logs: Path) -> None:
                     w.conn.recv()  # its outcome: interrupted (no log), or finished (a whole log)
                 w.job = None
         if w.job is not None and w.proc.is_alive():
+            _LOG.warning("a worker did not stop its run within %s s: killed", INTERRUPT_WAIT_S)
             w.proc.kill()
             w.proc.join()
             drop_partials(w.job.log(logs), w.proc.pid)

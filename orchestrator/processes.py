@@ -298,3 +298,29 @@ def stop_on_signals(stop: list[str]) -> Iterator[None]:
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
+
+
+@contextmanager
+def signals_held() -> Iterator[None]:
+    """While inside (main thread only), SIGINT and SIGTERM wait: each is raised again once out, for its handler.
+
+    For a few statements that must not be cut in the middle by a handler that raises (a job handed to a
+    worker and marked as its, half done, would leave a worker that holds no job taken for a busy one).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+
+    def hold(signum: int, frame: object) -> None:
+        del frame
+        got.append(signum)
+
+    old = {sig: signal.signal(sig, hold) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h if h is not None else signal.SIG_DFL)
+        for signum in dict.fromkeys(got):
+            signal.raise_signal(signum)
