@@ -292,6 +292,7 @@ def _stop_busy(pool: Sequence[_Worker], logs: Path) -> None:
             _LOG.warning("a worker did not stop its run within %s s: killed", INTERRUPT_WAIT_S)
             w.proc.kill()
             w.proc.join()
+        if w.job is not None:  # killed here, or dead already (the signal came before `_replace` cleared up)
             drop_partials(w.job.log(logs), w.proc.pid)
 
 

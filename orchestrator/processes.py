@@ -311,16 +311,23 @@ def signals_held() -> Iterator[None]:
         yield
         return
     got: list[int] = []
+    both = {signal.SIGINT, signal.SIGTERM}
 
     def hold(signum: int, frame: object) -> None:
         del frame
         got.append(signum)
 
-    old = {sig: signal.signal(sig, hold) for sig in (signal.SIGINT, signal.SIGTERM)}
+    old: dict[int, object] = {}
     try:
+        for sig in both:  # one at a time: a handler that raises between two swaps finds the first restored
+            old[sig] = signal.signal(sig, hold)
         yield
     finally:
-        for sig, h in old.items():
-            signal.signal(sig, h if h is not None else signal.SIG_DFL)
-        for signum in dict.fromkeys(got):
-            signal.raise_signal(signum)
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, both)  # no handler runs between the restores
+        try:
+            for signum, h in old.items():
+                signal.signal(signum, h if h is not None else signal.SIG_DFL)  # type: ignore[arg-type]
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        for held in dict.fromkeys(got):
+            signal.raise_signal(held)

@@ -15,6 +15,7 @@ import multiprocessing
 import os
 import signal
 from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import Any
 
@@ -45,13 +46,21 @@ def test_a_signal_while_a_job_is_handed_over_stops_the_worker_without_killing_it
         send(self, obj)
 
     monkeypatch.setattr(Connection, "send", send_then_signal)
+    kills: list[int | None] = []
+    kill = BaseProcess.kill
+
+    def counted_kill(self: BaseProcess) -> None:
+        kills.append(self.pid)
+        kill(self)
+
+    monkeypatch.setattr(BaseProcess, "kill", counted_kill)
     logs = tmp_path / "logs"
     with (
         caplog.at_level(logging.WARNING, logger="pvfh_swarm.experiments"),
         pytest.raises((SweepInterrupted, KeyboardInterrupt)),
     ):
         run_jobs(jobs, logs, LocalExecutor(1), RunOptions())
-    assert "did not stop its run" not in caplog.text  # the worker had its job, and stopped it when told
+    assert kills == [] and "did not stop its run" not in caplog.text  # it had its job, and stopped it when told
     assert len(sent) == 2
     assert log_complete(jobs[0].log(logs)) and not jobs[2].log(logs).exists()  # the second: whole, or none
     assert [p.name for p in logs.iterdir() if p.name.startswith(".")] == []  # no partial file
