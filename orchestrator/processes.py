@@ -282,22 +282,40 @@ class ExitWatcher:
 
 
 @contextmanager
-def stop_on_signals(stop: list[str]) -> Iterator[None]:
-    """While inside, SIGINT and SIGTERM append their name to `stop` instead of raising (main thread only)."""
+def _interrupts_to(handler: Callable[[int, object], None]) -> Iterator[None]:
+    """While inside (main thread only), SIGINT and SIGTERM go to `handler`; their handlers are restored after.
+
+    Swapped one at a time inside the `try` (a handler that raises between two swaps finds the first
+    restored) and restored with both blocked (no handler runs between the restores).
+    """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    both = {signal.SIGINT, signal.SIGTERM}
+    old: dict[int, object] = {}
+    try:
+        for sig in both:
+            old[sig] = signal.signal(sig, handler)
+        yield
+    finally:
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, both)
+        try:
+            for signum, h in old.items():
+                signal.signal(signum, h if h is not None else signal.SIG_DFL)  # type: ignore[arg-type]
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
+@contextmanager
+def stop_on_signals(stop: list[str]) -> Iterator[None]:
+    """While inside, SIGINT and SIGTERM append their name to `stop` instead of raising (main thread only)."""
 
     def handler(signum: int, frame: object) -> None:
         del frame
         stop.append(signal.Signals(signum).name)
 
-    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with _interrupts_to(handler):
         yield
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
 
 
 @contextmanager
@@ -307,27 +325,15 @@ def signals_held() -> Iterator[None]:
     For a few statements that must not be cut in the middle by a handler that raises (a job handed to a
     worker and marked as its, half done, would leave a worker that holds no job taken for a busy one).
     """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
     got: list[int] = []
-    both = {signal.SIGINT, signal.SIGTERM}
 
     def hold(signum: int, frame: object) -> None:
         del frame
         got.append(signum)
 
-    old: dict[int, object] = {}
     try:
-        for sig in both:  # one at a time: a handler that raises between two swaps finds the first restored
-            old[sig] = signal.signal(sig, hold)
-        yield
+        with _interrupts_to(hold):
+            yield
     finally:
-        mask = signal.pthread_sigmask(signal.SIG_BLOCK, both)  # no handler runs between the restores
-        try:
-            for signum, h in old.items():
-                signal.signal(signum, h if h is not None else signal.SIG_DFL)  # type: ignore[arg-type]
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         for held in dict.fromkeys(got):
             signal.raise_signal(held)
