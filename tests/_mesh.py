@@ -58,6 +58,16 @@ class Procs:
                 if stream is not None:
                     stream.close()
 
+    def last_words(self, observer: nh.Lines) -> str:
+        """The observer's and the world's last lines, and the last line of each process that ended."""
+        ended = [
+            f"{name} exited {proc.returncode}: {(self.err[name].text().strip().splitlines() or [''])[-1]}"
+            for name, proc in self.procs.items()
+            if proc.poll() is not None
+        ]
+        world = self.err["world"].text()[-2500:] if "world" in self.err else ""
+        return "\n".join(["[observer]", observer.text()[-1500:], "[world stderr]", world, "[ended]", *ended])
+
     def text(self, name: str) -> str:
         return f"[{name} stdout]\n{self.out[name].text()}\n[{name} stderr]\n{self.err[name].text()}"
 
@@ -108,9 +118,10 @@ def start_observer(procs: Procs, run: str, connect: str, netns: str | None = Non
     return procs.out["observer"]
 
 
-def wait_step(lines: nh.Lines, step: int, timeout_s: float) -> None:
+def wait_step(procs: Procs, lines: nh.Lines, step: int, timeout_s: float) -> None:
+    """Until `lines` (an observer's) show step `step`; else fails with what the processes last said."""
     if lines.wait(lambda line: line.startswith("step ") and int(line.split()[1]) >= step, timeout_s) is None:
-        pytest.fail(f"step {step} not seen within {timeout_s} s:\n{lines.text()[-2000:]}")
+        pytest.fail(f"step {step} not seen within {timeout_s} s:\n{procs.last_words(lines)}")
 
 
 def world_result(procs: Procs, timeout_s: float) -> dict[str, object]:

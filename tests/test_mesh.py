@@ -45,7 +45,7 @@ def test_agents_fail_over_to_the_second_router(procs: m.Procs) -> None:
         line = procs.err[f"agent{robot}"].wait(lambda ln: "session open through router" in ln, 60)
         assert line is not None and r1 in line, procs.text(f"agent{robot}")
     assert observer.wait(lambda ln: ln == f"token join pvfh/{run}/alive/router/r2", 10), observer.text()
-    m.wait_step(observer, kill_at, 60)
+    m.wait_step(procs, observer, kill_at, 60)
     seen = len(observer.lines)
     procs.procs["r1"].kill()
     result = m.world_result(procs, 90)

@@ -118,7 +118,7 @@ def test_a_rovers_router_killed_its_robots_fail_over(sites: nh.Bridged, procs: m
     (one lease), or are lost; nobody else misses a deadline, and the run finishes."""
     run = "sites3-kill"
     site2, observer = start_mesh(procs, sites, run)
-    m.wait_step(observer, KILL_AT, 300)
+    m.wait_step(procs, observer, KILL_AT, 300)
     behind = through(procs, site2)  # mostly site 2's robots (see `through`)
     procs.procs["site2"].kill()  # by its pid: `ip netns exec` execs the router
     result = m.world_result(procs, 240)
@@ -143,7 +143,7 @@ def test_a_rovers_cable_pulled_costs_only_its_robots(sites: nh.Bridged, procs: m
     no one; after one lease the world has no token of theirs, they are lost, the others go on."""
     run = "sites3-cut"
     site2, observer = start_mesh(procs, sites, run)
-    m.wait_step(observer, KILL_AT, 300)
+    m.wait_step(procs, observer, KILL_AT, 300)
     sites.sites[2].cut()
     result = m.world_result(procs, 240)
     # site 2's robots (cut off whichever router they opened through) and any other site's that opened
