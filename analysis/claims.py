@@ -8,7 +8,8 @@ group: Mann-Whitney on the steps of two groups that both met the measure, Fisher
 successes where one never did (there are no steps to rank), Mann-Whitney on robots per
 run in sec3. The claim is "supported" when every test is significant at `ALPHA` the
 claim's way, "contradicted" when one is significant against it, and otherwise "same
-direction" or "opposite direction, not significant" by our ordering (the weakest test
+direction", "opposite direction" or, where the claimed group ties with the best of the
+others, "tied" ("..., not significant") by our ordering (the weakest test
 cited). A significant test is read the way its ranks go, which can be against the
 order of the means (the evidence then says so). An ordering alone never reads as a
 confirmation; a group that has no finished run, or no runs, is named, not ranked.
@@ -31,16 +32,21 @@ VERDICTS = (
     "same direction, not significant",
     "contradicted",
     "opposite direction, not significant",
+    "tied, not significant",
     "not testable",
 )
 """Every verdict a finding can have."""
 
 
-def verdict(agrees: bool, p_value: float | None, alpha: float = ALPHA) -> str:
+def verdict(agrees: bool, p_value: float | None, alpha: float = ALPHA, tied: bool = False) -> str:
     """A claim's verdict from whether our ordering is the paper's and the p-value of the deciding test.
 
-    A p-value that could not be computed (None or NaN) counts as not significant.
+    `tied`: the claimed group ties with the best of the others, so our ordering is neither the
+    paper's nor the opposite; it reads as a tie unless the test is significant (which then decides
+    through `agrees`). A p-value that could not be computed (None or NaN) counts as not significant.
     """
+    if tied and not _significant(p_value, alpha):
+        return VERDICTS[4]
     if agrees:
         return VERDICTS[0] if _significant(p_value, alpha) else VERDICTS[1]
     return VERDICTS[2] if _significant(p_value, alpha) else VERDICTS[3]
@@ -98,20 +104,23 @@ def step_test(a: SummaryRow, b: SummaryRow, lowest: bool) -> Test:
     return Test(p, faster if lowest else -faster, f"Fisher p = {p:.3g} on successes")
 
 
-def decide(claim: str, ordered: bool, tests: Mapping[str, Test], ours: str, left: str = "") -> Finding:
+def decide(claim: str, order: int, tests: Mapping[str, Test], ours: str, left: str = "") -> Finding:
     """The finding from our ordering and the claimed group's test against each other group (in the order
-    of our ranking): any test significant against the claim decides it; else the weakest one does."""
+    of our ranking): any test significant against the claim decides it; else the weakest one does.
+
+    `order`: 1 if our ordering is the claim's, 0 if the claimed group ties with the best of the others,
+    -1 if one of them is ahead of it."""
     against = [name for name, t in tests.items() if _significant(t.p_value) and t.lean < 0]
     name = min(against, key=lambda n: tests[n].p_value) if against else max(tests, key=lambda n: tests[n].p_value)
     t = tests[name]
-    agrees = (t.lean > 0) if _significant(t.p_value) else ordered
+    agrees = (t.lean > 0) if _significant(t.p_value) else order > 0
     sig = "significant" if _significant(t.p_value) else "not significant"
     evidence = f"{ours}; {t.text} vs {name}, {sig} at {ALPHA}"
-    if t.lean and (t.lean > 0) != ordered:
+    if t.lean and order and (t.lean > 0) != (order > 0):
         evidence += "; the test's ranks go the other way from our ordering"
     if len(tests) > 1:
         evidence += " (each: " + ", ".join(f"{n} {tests[n].p_value:.3g}" for n in tests) + ")"
-    return Finding(claim, verdict(agrees, t.p_value), evidence + (f"; {left}" if left else ""))
+    return Finding(claim, verdict(agrees, t.p_value, tied=order == 0), evidence + (f"; {left}" if left else ""))
 
 
 def left_out(base: Mapping[str, SummaryRow], policies: Sequence[str]) -> str:
@@ -136,10 +145,11 @@ def steps_claim(
         return Finding(claim, "not testable", left)
     key = {p: float(s.steps_mean) if s.steps_mean is not None else math.inf for p, s in have.items()}
     ranked = sorted(have, key=lambda p: key[p], reverse=not lowest)
-    ordered = ranked[0] == policy and all(key[p] != key[policy] for p in ranked[1:])
+    best_other = next(key[p] for p in ranked if p != policy)
+    order = 0 if key[policy] == best_other else 1 if ranked[0] == policy else -1
     means = ", ".join(f"{p} {key[p]:.1f}" if key[p] < math.inf else f"{p} never (0/{have[p].finished})" for p in ranked)
     tests = {p: step_test(have[policy], have[p], lowest) for p in ranked if p != policy}
-    return decide(claim, ordered, tests, f"ours (mean steps; never: did not meet the measure): {means}", left)
+    return decide(claim, order, tests, f"ours (mean steps; never: did not meet the measure): {means}", left)
 
 
 def reached_claim(st: SummaryRow, no: SummaryRow, claim: str) -> Finding:
@@ -151,9 +161,9 @@ def reached_claim(st: SummaryRow, no: SummaryRow, claim: str) -> Finding:
         unfinished = ", ".join(s.policy for s in (st, no) if not s.reached_counts)
         return Finding(claim, "not testable", f"{ev}; no finished runs: {unfinished}")
     # the shares, not the totals: a group with runs that failed has fewer finished ones
-    ordered = st.robots_reached * no.robots_total > no.robots_reached * st.robots_total
+    order = _sign(st.robots_reached * no.robots_total - no.robots_reached * st.robots_total)
     mw = mann_whitney_u(st.reached_counts, no.reached_counts)
     lean = _lean(mw.u, len(st.reached_counts) * len(no.reached_counts), higher=True)
     return decide(
-        claim, ordered, {no.policy: Test(mw.p_value, lean, f"Mann-Whitney on robots per run p = {mw.p_value:.3g}")}, ev
+        claim, order, {no.policy: Test(mw.p_value, lean, f"Mann-Whitney on robots per run p = {mw.p_value:.3g}")}, ev
     )

@@ -105,14 +105,14 @@ def findings(summary: Sequence[SummaryRow]) -> list[Finding]:
     rates = {p: s.success_rate for p, s in sim1.items() if s.success_rate is not None}
     if "pvfh" in rates and len(rates) > 1:
         top = rates["pvfh"]
-        ok = all(top > r for p, r in rates.items() if p != "pvfh")
         # the deciding pair: p-VFH against the best other policy (by rate, then by name for a tie)
         rival = max((p for p in rates if p != "pvfh"), key=lambda p: (rates[p], p))
+        ok, tied = top > rates[rival], top == rates[rival]
         pv, ri = sim1["pvfh"], sim1[rival]
         fisher_p = success_p(pv, ri)  # both have finished runs: their rates are not None
         ev = ", ".join(f"{p} {100 * r:.0f}% ({sim1[p].successes}/{sim1[p].finished})" for p, r in rates.items())
         ev += f"; Fisher p = {fisher_p:.3g} vs {rival}"
-        out.append(Finding(claim, verdict(ok, fisher_p), "ours: " + ev))
+        out.append(Finding(claim, verdict(ok, fisher_p, tied=tied), "ours: " + ev))
     else:
         out.append(Finding(claim, "not testable", "no finished sim1 runs of p-VFH and another policy"))
 

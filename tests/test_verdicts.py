@@ -46,6 +46,7 @@ FAST = tuple(range(100, 110))  # ten runs, clearly below SLOW
 SLOW = tuple(range(200, 210))
 SLOWEST = tuple(range(300, 310))
 NEAR = tuple(range(101, 111))  # overlaps FAST almost entirely
+EVEN = (99, *range(101, 109), 110)  # FAST's mean, 104.5, from other values
 
 
 def mw_p(a: tuple[int, ...], b: tuple[int, ...]) -> float:
@@ -62,7 +63,10 @@ def test_verdict_table() -> None:
     assert verdict(False, 0.9) == "opposite direction, not significant"
     assert verdict(True, None) == "same direction, not significant"
     assert verdict(True, float("nan")) == "same direction, not significant"
-    assert set(VERDICTS) >= {verdict(a, p) for a in (True, False) for p in (0.01, 0.5)}
+    assert verdict(False, 0.9, tied=True) == "tied, not significant"
+    assert verdict(True, ALPHA / 2, tied=True) == "supported"  # a significant test decides a tie
+    assert verdict(False, ALPHA / 2, tied=True) == "contradicted"
+    assert set(VERDICTS) >= {verdict(a, p, tied=t) for a in (True, False) for p in (0.01, 0.5) for t in (True, False)}
 
 
 @pytest.mark.parametrize(
@@ -72,6 +76,7 @@ def test_verdict_table() -> None:
         (FAST, NEAR, "same direction, not significant"),
         (SLOW, FAST, "contradicted"),
         (NEAR, FAST, "opposite direction, not significant"),
+        (FAST, EVEN, "tied, not significant"),
     ],
 )
 def test_fewest_steps_claim(pvfh: tuple[int, ...], stress: tuple[int, ...], expected: str) -> None:
@@ -102,6 +107,7 @@ def test_the_readme_case_p_equal_1_is_not_a_confirmation() -> None:
         (6, 4, "same direction, not significant"),
         (1, 9, "contradicted"),
         (4, 5, "opposite direction, not significant"),
+        (5, 5, "tied, not significant"),  # Fisher p = 1; the old verdict: "opposite direction"
     ],
 )
 def test_sim1_success_claim_uses_fisher_on_successes_and_failures(pvfh_ok: int, rival_ok: int, expected: str) -> None:
@@ -123,6 +129,7 @@ def test_sim1_success_claim_uses_fisher_on_successes_and_failures(pvfh_ok: int, 
         ((1, 2, 1, 0, 2, 1, 1, 0, 1, 2), (1, 1, 0, 1, 2, 1, 0, 1, 1, 1), "same direction, not significant"),
         ((0, 1, 0, 1, 0, 0, 1, 0, 0, 1), (3, 4, 3, 4, 3, 4, 3, 4, 3, 4), "contradicted"),
         ((1, 1, 0, 1, 2, 1, 0, 1, 1, 1), (1, 2, 1, 0, 2, 1, 1, 0, 1, 2), "opposite direction, not significant"),
+        ((1, 2, 1, 0, 2, 1, 1, 0, 1, 2), (2, 1, 0, 1, 1, 2, 1, 1, 2, 0), "tied, not significant"),  # 11/70 each
     ],
 )
 def test_sec3_claim(stress: tuple[int, ...], none: tuple[int, ...], expected: str) -> None:
@@ -158,6 +165,18 @@ def test_a_rank_test_significant_against_the_means_is_read_the_way_it_goes() -> 
     # ranks exactly even (p = 1): no note, our ordering decides
     even = finding([row("sim2", "pvfh", steps=(1, 4)), row("sim2", "stress", steps=(3, 3))], "p-VFH needs")
     assert even.verdict == "same direction, not significant" and "other way" not in even.evidence, even
+
+
+def test_a_tie_of_the_means_is_decided_by_a_significant_test_and_reads_as_a_tie_without_one() -> None:
+    # the same mean, 54.5; p-VFH's ranks lower (nine runs of 5 steps), significantly: the test decides
+    pvfh, stress = (5,) * 9 + (500,), (54, 55) * 5
+    assert statistics.fmean(pvfh) == statistics.fmean(stress) and mw_p(pvfh, stress) < ALPHA
+    f = finding([row("sim2", "pvfh", steps=pvfh), row("sim2", "stress", steps=stress)], "p-VFH needs the fewest")
+    assert f.verdict == "supported" and "other way" not in f.evidence, f
+    # tied with the runner-up, ahead of the third: neither the claim's ordering nor the opposite
+    summary = [row("sim2", "pvfh", steps=FAST), row("sim2", "stress", steps=EVEN), row("sim2", "vfh", steps=SLOW)]
+    f = finding(summary, "p-VFH needs the fewest")
+    assert f.verdict == "tied, not significant" and f"p = {mw_p(FAST, EVEN):.3g} vs stress" in f.evidence, f
 
 
 def test_sec3_compares_robots_per_finished_run_not_totals_over_different_numbers_of_runs() -> None:
@@ -221,10 +240,10 @@ def test_the_slowest_of_a_never_met_claim_is_tested_against_the_group_nearest_it
     f = finding(summary, "VFH is slowest in sim2")
     assert f.verdict == "same direction, not significant", f
     assert f"Fisher p = {fisher_p(0, 1):.3g} on successes vs stress" in f.evidence
-    # two groups that never did: tied slowest, so not the claimed group alone
+    # two groups that never did: tied slowest, so not the claimed group alone, nor behind another
     summary = [row("sim2", "backstep", steps=FAST), row("sim2", "stress", steps=()), row("sim2", "vfh", steps=())]
     f = finding(summary, "VFH is slowest in sim2")
-    assert f.verdict == "opposite direction, not significant" and "stress never (0/10), vfh never (0/10)" in f.evidence
+    assert f.verdict == "tied, not significant" and "stress never (0/10), vfh never (0/10)" in f.evidence
 
 
 def test_a_group_with_no_finished_run_is_named_and_not_ranked() -> None:
