@@ -131,6 +131,7 @@ SUMMARY_CSV_COLUMNS = (
     "measure",
     "robots",
     "runs",
+    "duplicates",
     "successes",
     "success_rate",
     "steps_mean",

@@ -20,8 +20,10 @@ from typer.testing import CliRunner
 from pvfh_swarm.analysis.cli import analyze
 from pvfh_swarm.analysis.cli import app as analyze_app
 from pvfh_swarm.analysis.errors import INSTALL_HINT
+from pvfh_swarm.analysis.export import SUMMARY_CSV_COLUMNS, summary_csv
 from pvfh_swarm.analysis.parquet import RUNS_PARQUET, STEPS_PARQUET, write_parquet
 from pvfh_swarm.analysis.reading import load_dataset
+from pvfh_swarm.analysis.summary import SummaryRow
 from pvfh_swarm.orchestrator.inproc import run_logged
 
 EXPECTED_FIGURES = [
@@ -263,3 +265,18 @@ def test_the_core_install_requires_no_plotting_statistics_or_dataframe_library()
     assert names and not names & heavy
     analysis = [r for r in metadata.requires("pvfh-swarm") or [] if 'extra == "analysis"' in r]
     assert {r.split(">")[0].strip() for r in analysis} == {"matplotlib", "scipy", "pyarrow"}
+
+
+@pytest.mark.parametrize("folder", ["results", "results/share", "results/trap"])
+def test_the_committed_summary_csvs_have_todays_columns_and_say_what_their_json_says(folder: str) -> None:
+    """docs/results' table.csv files: the columns `summary_csv` writes now, and where a table.json stands beside
+    one (the trap study has its runs.parquet instead), exactly the CSV of that JSON."""
+    d = Path(__file__).resolve().parent.parent / "docs" / folder
+    text = (d / "table.csv").read_text(encoding="utf-8")
+    assert text.splitlines()[0].split(",") == list(SUMMARY_CSV_COLUMNS)
+    if (d / "table.json").exists():
+        rows = [
+            SummaryRow(**{k: tuple(v) if isinstance(v, list) else v for k, v in r.items()})
+            for r in json.loads((d / "table.json").read_text(encoding="utf-8"))
+        ]
+        assert text == summary_csv(rows)

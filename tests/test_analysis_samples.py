@@ -9,6 +9,8 @@ different package versions are not grouped together unless asked.
 
 from __future__ import annotations
 
+import csv
+import io
 import subprocess
 import sys
 from pathlib import Path
@@ -55,6 +57,9 @@ def test_four_repeats_of_one_run_and_a_fault_run_are_two_groups_of_one(tmp_path:
     assert sum(line.startswith(f"repeats {by_id['same-0'].path}") for line in done.stderr.splitlines()) == 3
     assert "3 repeats of another run counted once" in done.stderr
     assert "| 1 (+3 repeated, counted once) |" in done.stdout
+    table = list(csv.DictReader(io.StringIO((tmp_path / "out" / "table.csv").read_text(encoding="utf-8"))))
+    assert {(r["variant"], r["runs"], r["duplicates"]) for r in table} == {("max_steps=30", "1", "3"), (
+        "max_steps=30,kill=0@10", "1", "0")}  # fmt: skip
 
 
 def test_pace_and_deadline_are_variants(tmp_path: Path) -> None:
