@@ -154,12 +154,32 @@ def find_line(text: str, path: Sequence[str]) -> int | None:
     if not rest:
         return start + 1 if table else None
     key_pattern = re.compile(r"^\s*" + _key(rest[0]) + r"\s*=")
+    depth = 0  # open brackets of a multi-line array value: its lines are neither headers nor keys
     for i in range(start + (1 if table else 0), len(lines)):
-        if re.match(r"^\s*\[", lines[i]) and (not table or i > start):
-            break
-        if key_pattern.match(lines[i]):
-            return i + 1
+        line = lines[i]
+        if depth == 0:
+            if re.match(r"^\s*\[", line) and (not table or i > start):
+                break
+            if key_pattern.match(line):
+                return i + 1
+            line = line.partition("=")[2]
+        depth = max(0, depth + _brackets(line))
     return start + 1 if table else None
+
+
+def _brackets(value: str) -> int:
+    """How many more `[` than `]` a line of TOML value opens (outside strings, up to a comment)."""
+    opened, quote = 0, ""
+    for ch in value:
+        if quote:
+            quote = "" if ch == quote else quote  # (a \" inside a string: best effort)
+        elif ch in "\"'":
+            quote = ch
+        elif ch == "#":
+            break
+        else:
+            opened += (ch == "[") - (ch == "]")
+    return opened
 
 
 def _key(name: str) -> str:

@@ -87,3 +87,27 @@ def test_the_command_names_the_override(tmp_path: Path) -> None:
     assert done.stderr.startswith("error: override 'pvfh.sectors=0' (over "), done.stderr
     assert "field 'pvfh.sectors': expected a number >= 1" in done.stderr
     assert not (tmp_path / "out").exists()
+
+
+POLYGON = """
+name = "t"
+robots = 2
+max_steps = 10
+measure = "coverage"
+
+[[obstacles]]
+kind = "polygon"
+points = [
+    [3.0, 3.0],  # a corner: [x, y] # not a table
+    [5.0, 3.0],
+    [4.0, "]"],
+    [4.0, 5.0]
+]
+label = {label}
+"""
+
+
+def test_an_error_after_a_multi_line_array_names_its_own_line_not_the_tables() -> None:
+    # The array's lines start with "[" as a table header does; the key after it is at line 15, not 7.
+    with pytest.raises(ConfigError, match=r"^t\.toml, line 15: field 'obstacles\[0\]\.label': expected a string"):
+        parse_scenario(POLYGON.format(label="7"), "t.toml")
