@@ -9,6 +9,7 @@ No busy loop outlives the soak (`no_leftover_processes`).
 from __future__ import annotations
 
 import importlib.util
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -53,9 +54,18 @@ def test_rounds_run_beside_busy_loops_and_stop_at_the_first_failure(tmp_path: Pa
     done = soak.soak(3, 2, [str(ok)], say=lambda *a, **_k: said.append(" ".join(map(str, a))))
     assert [r["returncode"] for r in done] == [0, 0, 0], said
     assert all(str(r["summary"]).startswith("1 passed") for r in done), done
+    assert all(isinstance(r["load"], float) and r["load"] >= 0 for r in done), done
+    assert any(line.startswith("round 1: passed: 1 passed") and "load up to" in line for line in said), said
     done = soak.soak(3, 2, [str(bad)], say=lambda *a, **_k: said.append(" ".join(map(str, a))))
     assert [r["returncode"] for r in done] == [1], done
     assert "1 failed" in str(done[0]["summary"]) and any("FAILED" in line and "test_fails" in line for line in said)
     kept = Path(str(done[0]["output"]))
     assert "assert False" in kept.read_text(encoding="utf-8") and f"the round's whole output: {kept}" in said
     kept.unlink()
+
+
+def test_the_json_names_the_checkouts_commit() -> None:
+    head = subprocess.run(["git", "-C", str(BENCH.parents[1]), "rev-parse", "HEAD"], capture_output=True, text=True)
+    if head.returncode != 0:
+        pytest.skip("not a git checkout")
+    assert _soak()._commit().removesuffix("+changes") == head.stdout.strip()
