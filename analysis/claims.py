@@ -74,11 +74,13 @@ class Finding:
 @dataclass(frozen=True, slots=True)
 class Test:
     """The claimed group against one other: the p-value, which way it leans (1: the claim's way, -1:
-    against it, 0: even) and how the evidence states it."""
+    against it, 0: even), how the evidence states it, and which way the two groups' means go (`ahead`,
+    the same signs: the claimed group's mean or share the claim's way, the other's, or equal)."""
 
     p_value: float
     lean: int
     text: str
+    ahead: int
 
 
 def _lean(u: float, pairs: int, higher: bool) -> int:
@@ -93,15 +95,21 @@ def _sign(x: float) -> int:
 
 def step_test(a: SummaryRow, b: SummaryRow, lowest: bool) -> Test:
     """`a` against `b` on steps: Mann-Whitney if both met the measure, else Fisher on successes."""
+    ma, mb = _mean_steps(a), _mean_steps(b)
+    ahead = ((ma < mb) - (ma > mb)) * (1 if lowest else -1)
     if a.steps and b.steps:
         mw = mann_whitney_u(a.steps, b.steps)
-        return Test(
-            mw.p_value, _lean(mw.u, len(a.steps) * len(b.steps), not lowest), f"Mann-Whitney p = {mw.p_value:.3g}"
-        )
+        lean = _lean(mw.u, len(a.steps) * len(b.steps), not lowest)
+        return Test(mw.p_value, lean, f"Mann-Whitney p = {mw.p_value:.3g}", ahead)
     p = success_p(a, b)
     assert p is not None, "both groups have finished runs"  # steps_claim ranks only those
     faster = _sign(a.successes * b.finished - b.successes * a.finished)  # a higher rate: a is faster
-    return Test(p, faster if lowest else -faster, f"Fisher p = {p:.3g} on successes")
+    return Test(p, faster if lowest else -faster, f"Fisher p = {p:.3g} on successes", ahead)
+
+
+def _mean_steps(s: SummaryRow) -> float:
+    """The key a group is ranked by: its mean steps, a group that never met the measure after any that did."""
+    return float(s.steps_mean) if s.steps_mean is not None else math.inf
 
 
 def decide(claim: str, order: int, tests: Mapping[str, Test], ours: str, left: str = "") -> Finding:
@@ -116,7 +124,7 @@ def decide(claim: str, order: int, tests: Mapping[str, Test], ours: str, left: s
     agrees = (t.lean > 0) if _significant(t.p_value) else order > 0
     sig = "significant" if _significant(t.p_value) else "not significant"
     evidence = f"{ours}; {t.text} vs {name}, {sig} at {ALPHA}"
-    if t.lean and order and (t.lean > 0) != (order > 0):
+    if t.lean and t.ahead and t.lean != t.ahead:  # the deciding pair's means one way, its test the other
         evidence += "; the test's ranks go the other way from our ordering"
     if len(tests) > 1:
         evidence += " (each: " + ", ".join(f"{n} {tests[n].p_value:.3g}" for n in tests) + ")"
@@ -143,7 +151,7 @@ def steps_claim(
     left = left_out(base, policies)
     if policy not in have or len(have) < 2:
         return Finding(claim, "not testable", left)
-    key = {p: float(s.steps_mean) if s.steps_mean is not None else math.inf for p, s in have.items()}
+    key = {p: _mean_steps(s) for p, s in have.items()}
     ranked = sorted(have, key=lambda p: key[p], reverse=not lowest)
     best_other = next(key[p] for p in ranked if p != policy)
     order = 0 if key[policy] == best_other else 1 if ranked[0] == policy else -1
@@ -165,5 +173,8 @@ def reached_claim(st: SummaryRow, no: SummaryRow, claim: str) -> Finding:
     mw = mann_whitney_u(st.reached_counts, no.reached_counts)
     lean = _lean(mw.u, len(st.reached_counts) * len(no.reached_counts), higher=True)
     return decide(
-        claim, order, {no.policy: Test(mw.p_value, lean, f"Mann-Whitney on robots per run p = {mw.p_value:.3g}")}, ev
+        claim,
+        order,
+        {no.policy: Test(mw.p_value, lean, f"Mann-Whitney on robots per run p = {mw.p_value:.3g}", order)},
+        ev,
     )

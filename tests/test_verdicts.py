@@ -177,6 +177,29 @@ def test_a_tie_of_the_means_is_decided_by_a_significant_test_and_reads_as_a_tie_
     summary = [row("sim2", "pvfh", steps=FAST), row("sim2", "stress", steps=EVEN), row("sim2", "vfh", steps=SLOW)]
     f = finding(summary, "p-VFH needs the fewest")
     assert f.verdict == "tied, not significant" and f"p = {mw_p(FAST, EVEN):.3g} vs stress" in f.evidence, f
+    # tied with stress, ahead of vfh by the means, and vfh's ranks significantly lower: the note is the pair's
+    pvfh, stress, vfh = (50,) * 9 + (95,), (54, 55) * 5, (40,) * 9 + (600,)
+    assert statistics.fmean(pvfh) == statistics.fmean(stress) < statistics.fmean(vfh) and mw_p(pvfh, vfh) < ALPHA
+    summary = [row("sim2", "pvfh", steps=pvfh), row("sim2", "stress", steps=stress), row("sim2", "vfh", steps=vfh)]
+    f = finding(summary, "p-VFH needs the fewest")
+    assert f.verdict == "contradicted" and f"p = {mw_p(pvfh, vfh):.3g} vs vfh" in f.evidence, f
+    assert "the test's ranks go the other way from our ordering" in f.evidence, f
+    # behind backstep by the means (whose ranks are significantly above p-VFH's, so no test is against the
+    # claim), ahead of stress, whose test is the weakest and goes the means' way: no note (it was given when
+    # the note compared the test with the whole ordering)
+    pvfh, backstep, stress = (5,) * 9 + (500,), (50,) * 10, (5,) * 9 + (600,)
+    assert statistics.fmean(backstep) < statistics.fmean(pvfh) < statistics.fmean(stress)
+    assert mw_p(pvfh, backstep) < ALPHA < mw_p(pvfh, stress)
+    summary = [
+        row("sim2", "pvfh", steps=pvfh),
+        row("sim2", "backstep", steps=backstep),
+        row("sim2", "stress", steps=stress),
+    ]
+    f = finding(summary, "p-VFH needs the fewest")
+    assert (
+        f.verdict == "opposite direction, not significant" and f"p = {mw_p(pvfh, stress):.3g} vs stress" in f.evidence
+    )
+    assert "other way" not in f.evidence, f
 
 
 def test_sec3_compares_robots_per_finished_run_not_totals_over_different_numbers_of_runs() -> None:
