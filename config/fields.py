@@ -154,32 +154,40 @@ def find_line(text: str, path: Sequence[str]) -> int | None:
     if not rest:
         return start + 1 if table else None
     key_pattern = re.compile(r"^\s*" + _key(rest[0]) + r"\s*=")
-    depth = 0  # open brackets of a multi-line array value: its lines are neither headers nor keys
+    depth, open_string = 0, ""  # in a multi-line array or string: its lines are neither headers nor keys
     for i in range(start + (1 if table else 0), len(lines)):
-        line = lines[i]
-        if depth == 0:
-            if re.match(r"^\s*\[", line) and (not table or i > start):
+        if depth == 0 and not open_string:
+            if re.match(r"^\s*\[", lines[i]) and (not table or i > start):
                 break
-            if key_pattern.match(line):
+            if key_pattern.match(lines[i]):
                 return i + 1
-            line = line.partition("=")[2]
-        depth = max(0, depth + _brackets(line))
+        depth, open_string = _after(lines[i], depth, open_string)
     return start + 1 if table else None
 
 
-def _brackets(value: str) -> int:
-    """How many more `[` than `]` a line of TOML value opens (outside strings, up to a comment)."""
-    opened, quote = 0, ""
-    for ch in value:
-        if quote:
-            quote = "" if ch == quote else quote  # (a \" inside a string: best effort)
-        elif ch in "\"'":
-            quote = ch
-        elif ch == "#":
+def _after(line: str, depth: int, open_string: str) -> tuple[int, str]:
+    """The open `[` of arrays and the open multi-line string's quotes (or "") after a line of TOML, from
+    those before it: brackets count outside strings and comments (best effort, for `find_line`)."""
+    i, n = 0, len(line)
+    while i < n:
+        if open_string:
+            end = line.find(open_string, i)
+            if end < 0:
+                return depth, open_string
+            i, open_string = end + 3, ""
+        elif line.startswith(('"""', "'''"), i):
+            i, open_string = i + 3, line[i : i + 3]
+        elif line[i] in "\"'":
+            quote, i = line[i], i + 1
+            while i < n and line[i] != quote:
+                i += 2 if quote == '"' and line[i] == "\\" else 1
+            i += 1
+        elif line[i] == "#":
             break
         else:
-            opened += (ch == "[") - (ch == "]")
-    return opened
+            depth += (line[i] == "[") - (line[i] == "]")
+            i += 1
+    return max(depth, 0), open_string
 
 
 def _key(name: str) -> str:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.fields import ConfigError, find_line
 from pvfh_swarm.config.loader import load_scenario, parse_scenario, shipped_path, with_robots
 
 LABELLED = """
@@ -111,3 +111,19 @@ def test_an_error_after_a_multi_line_array_names_its_own_line_not_the_tables() -
     # The array's lines start with "[" as a table header does; the key after it is at line 15, not 7.
     with pytest.raises(ConfigError, match=r"^t\.toml, line 15: field 'obstacles\[0\]\.label': expected a string"):
         parse_scenario(POLYGON.format(label="7"), "t.toml")
+
+
+@pytest.mark.parametrize(
+    "between",
+    [
+        'points = [\n  [3.0, 3.0],  # [x, y]\n  [4.0, "]"],\n  [5.0, 3.0]\n]',  # an array over lines
+        "# points = [\n#   [3.0, 3.0],\n# ]",  # an array commented out
+        '"x=[" = 1',  # a quoted key holding "=" and "["
+        'notes = """\nratio = [approx\n[not a table]\n"""',  # a multi-line string
+        'tags = ["a\\"b", "[x"]',  # an escaped quote
+        "grid = { a = [\n  1,\n  2 ] }",  # an inline table's array over lines
+    ],
+)
+def test_find_line_finds_a_key_after_lines_that_only_look_like_headers_or_keys(between: str) -> None:
+    text = f'[world]\nkind = "polygon"\n{between}\nsize = "bad"\n\n[next]\nsize = 1\n'
+    assert find_line(text, ["world", "size"]) == text.splitlines().index('size = "bad"') + 1
