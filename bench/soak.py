@@ -55,7 +55,7 @@ def _round(cmd: list[str]) -> tuple[subprocess.CompletedProcess[str], float]:
                 peak = max(peak, os.getloadavg()[0])
     except BaseException:
         proc.kill()
-        proc.wait()
+        proc.communicate()  # reaps it and closes its pipes
         raise
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err), max(peak, os.getloadavg()[0])
 
@@ -107,12 +107,13 @@ def main() -> int:
     ap.add_argument("--json", action="store_true", help="print the rounds as one JSON line at the end")
     ap.add_argument("pytest_args", nargs="*", help="after --: passed to pytest")
     args = ap.parse_args()
+    commit = _commit()  # before the rounds: the checkout soaked, even if it moves meanwhile
     done = soak(args.rounds, args.busy, args.pytest_args)
     row = [r["returncode"] == 0 for r in done]
     in_a_row = row.index(False) if False in row else len(row)
     print(f"{in_a_row} of {args.rounds} rounds passed in a row beside {args.busy} busy loops")
     if args.json:
-        print(json.dumps({"rounds": done, "passed_in_a_row": in_a_row, "busy": args.busy, "commit": _commit()}))
+        print(json.dumps({"rounds": done, "passed_in_a_row": in_a_row, "busy": args.busy, "commit": commit}))
     return 0 if in_a_row == args.rounds else 1
 
 
