@@ -92,7 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=_number(float, "a number", 0.1),
         default=DEFAULT_JOIN_TIMEOUT_S,
         metavar="SECONDS",
-        help="Seconds to keep asking for the world (default: %(default)s).",
+        help="Seconds to keep asking for the world, and before the run begins to wait for its token to come back"
+        " (default: %(default)s).",
     )
     ap.add_argument(
         "--connect-timeout",

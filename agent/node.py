@@ -18,7 +18,9 @@ its result), with the exit code the event says. A finishing event followed by
 feedback for a later step was forged and is forgotten. The world's token going
 away without one stops the robot as failed, unless it is back within
 `END_GRACE_S`: the robot's session failed over to another router of a mesh
-(`pvfh-agent --connect A,B`), which takes milliseconds. A policy move outside
+(`pvfh-agent --connect A,B`), which takes milliseconds. Before the run has
+begun (no feedback yet) the robot waits for it as long as it waits to join
+(`join_timeout_s`). A policy move outside
 the contract (docs/PLUGINS.md) is sent as a `robot_lost` event in place of the
 answer, on the same key, once, and the robot stops. What it drops is logged at most 10 lines
 every 10 s (`RateLimitedLog`), so that a flood of forged payloads cannot fill a disk.
@@ -299,8 +301,13 @@ class AgentNode:
             if self._finishing is not None:
                 self._stop_finished()
                 return
+            # Before its first feedback the run has not begun: nothing is lost while the world waits for its
+            # swarm, and a loaded machine's session can take seconds to reopen (a soak's 150 robots over a
+            # mesh: robots whose tokens went before the start never came back; the world waited out its
+            # join timeout).
+            grace = END_GRACE_S if self._last_step >= 0 else max(END_GRACE_S, self.join_timeout_s)
         with contextlib.suppress(BusClosedError):
-            self.bus.call_later(END_GRACE_S, lambda: self._on_world_gone(leaves))
+            self.bus.call_later(grace, lambda: self._on_world_gone(leaves))
 
     def _stop_finished(self) -> None:
         """The world's end after its finishing event: stop with the exit code it says (lock held)."""
@@ -309,7 +316,7 @@ class AgentNode:
         self._stop(f"the world says {name} at step {step}", EXIT_FINISHED if name == "run_finished" else EXIT_FAILED)
 
     def _on_world_gone(self, leaves: int) -> None:
-        """END_GRACE_S after the world's token went: stop, unless it came back (or went again since)."""
+        """The grace after the world's token went: stop, unless it came back (or went again since)."""
         with self._lock:
             if self._finishing is None and self._world_gone and leaves == self._world_leaves:
                 self._stop("the world disappeared (its liveliness token is gone)", EXIT_FAILED)

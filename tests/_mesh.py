@@ -58,7 +58,7 @@ class Procs:
                 if stream is not None:
                     stream.close()
 
-    def last_words(self, observer: nh.Lines) -> str:
+    def last_words(self, observer: nh.Lines | None) -> str:
         """The observer's and the world's last lines, and the last line of each process that ended."""
         ended = [
             f"{name} exited {proc.returncode}: {(self.err[name].text().strip().splitlines() or [''])[-1]}"
@@ -66,7 +66,8 @@ class Procs:
             if proc.poll() is not None
         ]
         world = self.err["world"].text()[-2500:] if "world" in self.err else ""
-        return "\n".join(["[observer]", observer.text()[-1500:], "[world stderr]", world, "[ended]", *ended])
+        seen = observer.text()[-1500:] if observer is not None else "(none)"
+        return "\n".join(["[observer]", seen, "[world stderr]", world, "[ended]", *ended])
 
     def text(self, name: str) -> str:
         return f"[{name} stdout]\n{self.out[name].text()}\n[{name} stderr]\n{self.err[name].text()}"
@@ -132,7 +133,7 @@ def world_result(procs: Procs, timeout_s: float) -> dict[str, object]:
     except subprocess.TimeoutExpired:
         pytest.fail(f"the world did not finish in {timeout_s} s:\n{procs.text('world')[-3000:]}")
     procs.out["world"].join()
-    assert world.returncode == 0, procs.text("world")
+    assert world.returncode == 0, f"{procs.text('world')}\n{procs.last_words(procs.out.get('observer'))}"
     lines = [line for line in procs.out["world"].lines if line.startswith("{")]
     assert lines, procs.text("world")
     result: dict[str, object] = json.loads(lines[-1])

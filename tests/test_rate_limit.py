@@ -100,3 +100,34 @@ def test_a_run_info_whose_scenario_is_nested_too_deep_stops_the_agent_not_its_ca
     net.run(until=agent.stopped.is_set, max_virtual_s=10)
     assert agent.exit_code == 2 and "unusable RunInfo" in agent.reason and "nested more than 32 deep" in agent.reason
     world_bus.close()
+
+
+def test_before_the_run_begins_an_agent_waits_out_its_join_timeout_for_the_worlds_token(
+    make_config: Callable[..., RunConfig],
+) -> None:
+    """The world's token goes before the first feedback (the agent's session reopening on a loaded machine):
+    the agent waits for it as long as it waits to join, not END_GRACE_S, and stops only if it stays gone."""
+    from pvfh_swarm.agent.node import END_GRACE_S
+
+    config = make_config("sim2", robots=1, max_steps=5)
+    net = InMemoryNetwork(virtual_time=True)
+    world_bus, bus = net.bus(), net.bus()
+    info = codec.encode(RunInfo(run_id=config.run_id, config=config.to_msgpack()))
+    world_bus.serve(keys.run_info(config.run_id), lambda: info)
+    token = world_bus.declare_token(keys.alive_world(config.run_id))
+    agent = AgentNode(bus, config.run_id, 0, join_timeout_s=30.0, on_stop=bus.close)
+    agent.start()
+    net.run(until=lambda: agent.info is not None, max_virtual_s=5)
+    net.run(until=agent.stopped.is_set, max_virtual_s=1)  # it sees the token
+    token.close()
+    net.run(until=agent.stopped.is_set, max_virtual_s=END_GRACE_S * 5)
+    assert not agent.stopped.is_set(), agent.reason
+    token = world_bus.declare_token(keys.alive_world(config.run_id))  # back: it goes on waiting for the start
+    net.run(until=agent.stopped.is_set, max_virtual_s=40)
+    assert not agent.stopped.is_set(), agent.reason
+    token.close()
+    t0 = net.now()
+    net.run(until=agent.stopped.is_set, max_virtual_s=60)
+    assert agent.stopped.is_set() and "the world disappeared" in agent.reason and agent.exit_code == 1
+    assert 30.0 <= net.now() - t0 < 31.0
+    world_bus.close()
