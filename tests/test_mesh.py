@@ -53,7 +53,10 @@ def test_agents_fail_over_to_the_second_router(procs: m.Procs) -> None:
     # Back within the world's grace (one lease, 1 s here) and no step missed meanwhile: never lost.
     assert result["robots_lost"] == [] and result["losses"] == 0, result
     assert observer.wait(lambda ln: ln == "event run_finished -1", 30, seen), observer.text()
-    during = observer.lines[seen : observer.lines.index("event run_finished -1", seen)]
+    # Up to the run's end: the world's token, or its finishing event (seen on another subscription, so
+    # possibly after the robots' tokens left at their exit: a soak of this file beside two busy loops).
+    ends = ("event run_finished -1", f"token leave pvfh/{run}/alive/world")
+    during = observer.lines[seen : next(i for i, ln in enumerate(observer.lines) if i >= seen and ln in ends)]
     world_log = procs.err["world"].text()
     for robot in (0, 1):
         # Its token leaves with R1 and comes back through R2; or, when the session's new route through
