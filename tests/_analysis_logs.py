@@ -7,9 +7,11 @@ by hand.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from pvfh_swarm.analysis.summary import SummaryRow
 from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.orchestrator.log.format import (
     RESULT_METADATA,
@@ -113,3 +115,9 @@ def write_goal_log(
             put(key, payload)
         if result == "metadata":
             rec.add_metadata(RESULT_METADATA, dict(record) if record is not None else result_record(res))
+
+
+def summary_rows(table_json: Path) -> list[SummaryRow]:
+    """The summary rows a `table.json` holds (its lists back as the rows' tuples)."""
+    rows = json.loads(table_json.read_text(encoding="utf-8"))
+    return [SummaryRow(**{k: tuple(v) if isinstance(v, list) else v for k, v in r.items()}) for r in rows]

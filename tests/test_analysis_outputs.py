@@ -14,7 +14,7 @@ from pathlib import Path
 import pandas as pd
 import polars as pl
 import pytest
-from _analysis_logs import spec, write_goal_log
+from _analysis_logs import spec, summary_rows, write_goal_log
 from typer.testing import CliRunner
 
 from pvfh_swarm.analysis.cli import analyze
@@ -23,7 +23,6 @@ from pvfh_swarm.analysis.errors import INSTALL_HINT
 from pvfh_swarm.analysis.export import SUMMARY_CSV_COLUMNS, summary_csv
 from pvfh_swarm.analysis.parquet import RUNS_PARQUET, STEPS_PARQUET, write_parquet
 from pvfh_swarm.analysis.reading import load_dataset
-from pvfh_swarm.analysis.summary import SummaryRow
 from pvfh_swarm.orchestrator.inproc import run_logged
 
 EXPECTED_FIGURES = [
@@ -275,8 +274,4 @@ def test_the_committed_summary_csvs_have_todays_columns_and_say_what_their_json_
     text = (d / "table.csv").read_text(encoding="utf-8")
     assert text.splitlines()[0].split(",") == list(SUMMARY_CSV_COLUMNS)
     if (d / "table.json").exists():
-        rows = [
-            SummaryRow(**{k: tuple(v) if isinstance(v, list) else v for k, v in r.items()})
-            for r in json.loads((d / "table.json").read_text(encoding="utf-8"))
-        ]
-        assert text == summary_csv(rows)
+        assert text == summary_csv(summary_rows(d / "table.json"))

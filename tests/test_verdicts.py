@@ -9,12 +9,12 @@ confirmation, fails here.
 from __future__ import annotations
 
 import dataclasses
-import json
 import statistics
 from pathlib import Path
 
 import pytest
 import scipy.stats
+from _analysis_logs import summary_rows
 
 from pvfh_swarm.analysis.report import ALPHA, VERDICTS, Finding, findings, verdict
 from pvfh_swarm.analysis.summary import SummaryRow
@@ -286,9 +286,7 @@ def test_a_group_with_no_finished_run_is_named_and_not_ranked() -> None:
 def test_the_findings_in_results_md_are_the_report_of_its_committed_table() -> None:
     # docs/RESULTS.md is generated; its findings must be what this analyser says of docs/results/table.json
     docs = Path(__file__).resolve().parent.parent / "docs"
-    rows = []
-    for d in json.loads((docs / "results" / "table.json").read_text(encoding="utf-8")):
-        rows.append(SummaryRow(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}))
+    rows = summary_rows(docs / "results" / "table.json")
     text = (docs / "RESULTS.md").read_text(encoding="utf-8")
     got = findings(rows)
     assert len(got) == 6
