@@ -1,5 +1,6 @@
-"""A robot's token reported gone before the start while it is alive (a route's change in a router mesh
-whose re-put never came): the world asks the bus again (`world/membership.rewatch`), in virtual time.
+"""A robot's (or the recorder's) token reported gone before the start while it is alive (a route's
+change in a router mesh whose re-put never came): the world asks the bus again
+(`world/membership.rewatch`), in virtual time.
 
 The world and robots are tests/test_world_node_rules.py's; the spurious leave is delivered to the
 node's watcher callback as Zenoh delivers one (a DELETE sample for a token that is still declared).
@@ -59,6 +60,41 @@ def test_the_run_starts_one_rewatch_after_the_leave_when_everyone_else_is_there(
     assert w.tick_time(0) == 4.0 + REWATCH_S
 
 
+def test_an_observers_token_reported_gone_but_alive_before_the_start_is_found_again(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """The recorder's token goes at 4.5 s while it is alive; robot 1 comes at 5.0: the run starts when
+    the ask finds the recorder, one REWATCH_S after the leave, not at the join timeout."""
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, starts_at={1: 5.0}, join_timeout_s=60.0)
+    recorder = keys.alive_recorder(RUN)
+    net.bus().call_later(4.5, lambda: w.node._on_leave(recorder))
+    before = watchers(net)
+    with caplog.at_level(logging.INFO, logger="pvfh_swarm.world"):
+        w.run()
+    assert w.node.result is not None and w.node.result.failed is None, w.node.result
+    assert w.tick_time(0) == 4.5 + REWATCH_S
+    assert f"observer {recorder}'s token went before the start" in caplog.text
+    assert watchers(net) == before
+
+
+def test_an_observer_that_really_left_before_the_start_is_asked_for_until_the_join_timeout_names_it(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    net = InMemoryNetwork(virtual_time=True)
+    w = world(
+        [FakeRobot(net, 0), FakeRobot(net, 1)], net, starts_at={1: 3.0}, observer_leaves_at=2.0, join_timeout_s=10.0
+    )
+    before = watchers(net)
+    with caplog.at_level(logging.DEBUG, logger="pvfh_swarm.world"):
+        w.run()
+    result, recorder = w.node.result, keys.alive_recorder(RUN)
+    assert result is not None and result.failed == f"join timeout: observers [{recorder!r}] did not join within 10.0 s"
+    asked = sum(r.getMessage() == f"asking the bus again for observer {recorder}'s token" for r in caplog.records)
+    assert asked == 7  # at 3, 4, ..., 9 s
+    assert watchers(net) == before
+
+
 def asks(caplog: pytest.LogCaptureFixture) -> int:
     return sum(r.getMessage() == "asking the bus again for the robots' tokens" for r in caplog.records)
 
@@ -108,21 +144,28 @@ def test_in_the_run_a_token_reported_gone_but_alive_is_found_within_the_grace_an
     assert back.robot == 1 and back.value == pytest.approx(1000.0 * min(REWATCH_S, GRACE_S / 2))
 
 
-def test_on_zenoh_the_new_watcher_finds_a_token_reported_gone_but_alive() -> None:
-    """The same on real Zenoh sessions: the world's router and a robot's client session on loopback."""
+@pytest.mark.parametrize("who", ["robot", "recorder"])
+def test_on_zenoh_the_new_watcher_finds_a_token_reported_gone_but_alive(who: str) -> None:
+    """The same on real Zenoh sessions: the world's router and a robot's (or the recorder's) client
+    session on loopback."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     config = RunConfig.from_text(SCENARIO.format(max_steps=3), "open.toml", run_id=RUN, policy="none", seed=7)
-    key = keys.alive_robot(RUN, 0)
+    recorder = keys.alive_recorder(RUN)
+    key = keys.alive_robot(RUN, 0) if who == "robot" else recorder
     with ZenohBus(zenoh_config("router", listen=[endpoint])) as world_bus:
-        node = WorldNode(world_bus, config)
+        node = WorldNode(world_bus, config, wait_for=[recorder] if who == "recorder" else [])
+
+        def there() -> bool:
+            return node._joined == {0} if who == "robot" else node._present == {recorder}
+
         node.open()
         try:
-            with ZenohBus(zenoh_config("client", connect=[endpoint])) as robot:
-                robot.declare_token(key)
-                assert until(lambda: node._joined == {0}), "the robot's token never reached the world"
+            with ZenohBus(zenoh_config("client", connect=[endpoint])) as session:
+                session.declare_token(key)
+                assert until(there), f"the {who}'s token never reached the world"
                 node._on_leave(key)  # as a DELETE sample of a route's change would
-                assert node._joined == set()
-                assert until(lambda: node._joined == {0}), "the robot was not found again"
+                assert not there()
+                assert until(there), f"the {who} was not found again"
         finally:
             node.close()
 

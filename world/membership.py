@@ -64,9 +64,14 @@ def on_join(node: WorldNode, key: str) -> None:
 def on_leave(node: WorldNode, key: str) -> None:
     with node._lock:
         if key in node.wait_for:
+            if key not in node._present:
+                return  # reported again (by the other watcher while `rewatch` has two)
             node._present.discard(key)
             if node.phase is Phase.RUNNING:
                 node._finish(f"{key} left: nobody records the run any more")
+            elif node.phase is Phase.JOINING:
+                _LOG.info("observer %s's token went before the start: the tokens are asked for again", key)
+                schedule_rewatch(node)
             return
         robot = keys.robot_of(key)
         if robot is None or robot not in node.expected or robot not in node._joined:
@@ -120,37 +125,76 @@ def _missing(node: WorldNode) -> bool:
     return node.phase is Phase.RUNNING and bool(node._away)
 
 
+def _observers_missing(node: WorldNode) -> list[str]:
+    """The awaited observers' token keys not there while the world waits for the swarm (lock held).
+
+    In the run one that goes fails it at once (what it missed meanwhile is not in its log), so only
+    before the start is an observer asked for again."""
+    if node._robot_watch is None or node.phase is not Phase.JOINING:
+        return []  # closed, or past the start
+    return sorted(node.wait_for - node._present)
+
+
 def rewatch(node: WorldNode, at: float) -> None:
-    """While a robot is missing, replace the robots' token watcher by a new one (on a bus thread).
+    """While a robot or, before the start, an awaited observer is missing, replace the watcher of its
+    tokens by a new one (on a bus thread).
 
     `at`: when this ask was due; one overtaken by an earlier ask (`schedule_rewatch`) does nothing.
-    The new watcher reports every token alive now (`on_join` of those already joined does nothing);
+    A new watcher reports every token alive now (`on_join` of those already there does nothing);
     the old one is closed outside the lock, since closing waits for a callback of its that may be
     waiting for the lock. Asked again in `REWATCH_S` while one is still missing, or if the bus
-    could not declare the new watcher.
+    could not declare a new watcher.
     """
     with node._lock:
         if at != node._rewatch_at:
             return
         node._rewatch_at = math.inf
-        if not _missing(node):
+        robots, observers = _missing(node), _observers_missing(node)
+        if not robots and not observers:
             return
-    _LOG.debug("asking the bus again for the robots' tokens")
     try:
-        new = node.bus.watch_tokens(keys.alive_robots(node.run), node._on_join, node._on_leave)
+        new = _watch_again(node, robots, observers)
     except BusClosedError:
         return
     except Exception as exc:  # a busy router: ask again later
-        _LOG.warning("asking for the robots' tokens again: %s", exc)
+        _LOG.warning("asking for the tokens again: %s", exc)
         with node._lock:
             schedule_rewatch(node)
         return
+    old: list[Handle] = []  # unless still missing (started, found or closed meanwhile), a new one is not needed
     with node._lock:
-        old: Handle = new  # unless still missing: started, found or closed meanwhile, the new one is not needed
-        if _missing(node) and node._robot_watch is not None:
-            old, node._robot_watch = node._robot_watch, new
+        robot_watch = new.pop(None, None)
+        if robot_watch is not None:
+            if _missing(node) and node._robot_watch is not None:
+                robot_watch, node._robot_watch = node._robot_watch, robot_watch
+            old.append(robot_watch)
+        still = _observers_missing(node)
+        for key, watch in new.items():
+            if key in still and key in node._observer_watch:
+                watch, node._observer_watch[key] = node._observer_watch[key], watch
+            old.append(watch)
+        if _missing(node) or still:
             schedule_rewatch(node)
-    old.close()
+    for h in old:
+        h.close()
+
+
+def _watch_again(node: WorldNode, robots: bool, observers: list[str]) -> dict[str | None, Handle]:
+    """New watchers: of the robots' tokens (key None) if `robots`, and of each observer's in `observers`;
+    if the bus refuses one, those already made are closed and its error raised."""
+    new: dict[str | None, Handle] = {}
+    try:
+        if robots:
+            _LOG.debug("asking the bus again for the robots' tokens")
+            new[None] = node.bus.watch_tokens(keys.alive_robots(node.run), node._on_join, node._on_leave)
+        for key in observers:
+            _LOG.debug("asking the bus again for observer %s's token", key)
+            new[key] = node.bus.watch_tokens(key, node._on_join, node._on_leave)
+    except BaseException:
+        for h in new.values():
+            h.close()
+        raise
+    return new
 
 
 EXITED_DETAIL = "exited"

@@ -28,7 +28,8 @@ observers (the recorder logs them as they came).
 Planned losses (`FaultPlan`) are applied at their step, and with `respawn`
 the world waits at the next step for the replacement.
 If an awaited observer (the recorder of the orchestrator that started the run)
-leaves, the run fails: no run goes on without anyone to record it. With `record` the world
+leaves during the run, the run fails: no run goes on without anyone to record it
+(before the start, its token is asked for again as a robot's is). With `record` the world
 hands it the robots' pose and contact traffic in StepRecords (protocol/record.py), flushed
 before each publication of its own: the router does not deliver those to it again.
 
@@ -154,8 +155,8 @@ class WorldNode:
         self._timer = NodeTimer(bus, self._lock)
         self._joined: set[int] = set()
         self._robot_watch: Handle | None = None
-        self._rewatch_at = math.inf
-        """When the robots' tokens are next asked for again while joining (membership.rewatch); inf: never."""
+        self._observer_watch: dict[str, Handle] = {}
+        self._rewatch_at = math.inf  # when tokens are next asked for again (membership.rewatch); inf: never
         self._present: set[str] = set()
         self._intake = Intake(bus, self.expected, self.engine.limit_m, self._event)
         self._last_seen_s = self._intake.last_seen_s
@@ -183,7 +184,7 @@ class WorldNode:
         ]
         self._robot_watch = bus.watch_tokens(keys.alive_robots(run), self._on_join, self._on_leave)
         for extra in sorted(self.wait_for):
-            self._handles.append(bus.watch_tokens(extra, self._on_join, self._on_leave))
+            self._observer_watch[extra] = bus.watch_tokens(extra, self._on_join, self._on_leave)
         self._token = bus.declare_token(keys.alive_world(run))
         self._handles.append(self._token)
         with self._lock:
@@ -199,11 +200,12 @@ class WorldNode:
         with self._lock:
             self._timer.cancel()
             watch, self._robot_watch = self._robot_watch, None
+            observers, self._observer_watch = list(self._observer_watch.values()), {}
         for h in reversed(self._handles):
             h.close()
         self._handles.clear()
-        if watch is not None:
-            watch.close()
+        for h in [*observers, *([watch] if watch is not None else [])]:
+            h.close()
 
     def present(self) -> bool:
         """Whether any robot or awaited observer still holds its token (the process lingers for them)."""
