@@ -6,6 +6,7 @@ Pure standard library plus msgspec, which robot processes load anyway.
 from __future__ import annotations
 
 import copy
+import re
 import tomllib
 from collections.abc import Iterable, Mapping
 from typing import Annotated, Any
@@ -57,7 +58,8 @@ class Override(Struct, frozen=True, forbid_unknown_fields=True):
     Attributes:
         key: The dotted path, e.g. ``pvfh.scope`` or ``obstacles.0.depth_m``.
         value: The TOML value (a bare word is a string).
-        text: ``key=value`` as the user wrote it (labels and job names).
+        text: ``key=value`` in the one form every override is written in (`override_text`): a run's
+            variant label, and what its record says it was given.
     """
 
     key: Annotated[str, Meta(min_length=1, max_length=MAX_STR_CHARS)]
@@ -92,7 +94,8 @@ class Override(Struct, frozen=True, forbid_unknown_fields=True):
             value = raw.strip()
         if not _plain(value):
             raise ConfigError(f"--set {item!r}: dates and times are not scenario values")
-        return cls(".".join(parts), value, item.strip())
+        key = ".".join(parts)
+        return cls(key, value, override_text(key, value))
 
 
 def _plain(value: object) -> bool:
@@ -115,22 +118,56 @@ def parse_overrides(overrides: Mapping[str, Any] | Iterable[str | Override]) -> 
         for key, value in overrides.items():
             if not _plain(value) or not str(key).strip():
                 raise ConfigError(f"override {key!r}: a string, number, boolean, array or table expected")
-            out.append(Override(str(key).strip(), value, f"{str(key).strip()}={_toml(value)}"))
+            out.append(Override(str(key).strip(), value, override_text(str(key).strip(), value)))
         return tuple(out)
     return tuple(o if isinstance(o, Override) else Override.parse(o) for o in overrides)
 
 
+_BARE = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*")
+"""A string (or a table's key) written without quotes: TOML reads it as nothing but that string."""
+_WORDS = ("true", "false", "inf", "nan")
+
+
+def override_text(key: str, value: Any) -> str:
+    """`key=value` as every override is written (its `Override.text`), however it was given: floats keep
+    their repr (``4.0``), a string is bare where TOML reads it as nothing else (as ``--set`` reads a bare
+    word) and quoted otherwise, arrays and tables in TOML's inline syntax. So ``walk.mu_m = 2.50``,
+    ``walk.mu_m=2.5`` and ``{"walk.mu_m": 2.5}`` are one text, and one variant of a table."""
+    return f"{key}={_toml(value)}"
+
+
 def _toml(value: Any) -> str:
-    """`value` as TOML text (the label of an override given as a mapping)."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, str):
-        return msgspec.json.encode(value).decode()
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
+        return value if _BARE.fullmatch(value) and value not in _WORDS else msgspec.json.encode(value).decode()
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_quoted(v) for v in value) + "]"
     if isinstance(value, dict):
-        return "{" + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + "}"
+        return "{" + ", ".join(f"{_key(k)} = {_quoted(v)}" for k, v in value.items()) + "}"
     return repr(value)
+
+
+def _quoted(value: Any) -> str:
+    """A value inside an array or a table: a string is always quoted there (TOML has no bare one)."""
+    return msgspec.json.encode(value).decode() if isinstance(value, str) else _toml(value)
+
+
+def _key(key: str) -> str:
+    return key if _BARE.fullmatch(key) else msgspec.json.encode(key).decode()
+
+
+def as_floats(value: Any) -> Any:
+    """`value` with its integers (not booleans) as floats, through arrays and tables."""
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, int):
+        return float(value)
+    if isinstance(value, list):
+        return [as_floats(v) for v in value]
+    if isinstance(value, dict):
+        return {k: as_floats(v) for k, v in value.items()}
+    return value
 
 
 def _index(item: str, name: str, items: list[Any], part: str) -> int:

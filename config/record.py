@@ -30,7 +30,7 @@ from msgspec import UNSET, Meta, Struct, UnsetType
 from pvfh_swarm.config.faults import NO_FAULTS, FaultPlan
 from pvfh_swarm.config.fields import ConfigError, replace_config
 from pvfh_swarm.config.groups import Group, check_groups, group_of, parse_policy_map, policy_label
-from pvfh_swarm.config.overrides import Override, parse_overrides
+from pvfh_swarm.config.overrides import Override, as_floats, override_text, parse_overrides
 from pvfh_swarm.config.scenario import MAX_ROBOTS, MAX_STEPS, Scenario
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.messages import MAX_ITEMS, MAX_SCENARIO_CHARS, MAX_STR_CHARS, RUN_ID_FIELD_PATTERN, SEED_LIMIT
@@ -202,7 +202,7 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
             most = f"expected a string of at most {MAX_STR_CHARS} characters, got {len(base.name)}"
             raise ConfigError(f"{source}: field 'name': {most}")
         config = msgspec.structs.replace(
-            draft,
+            _floats_where_taken(draft, base),
             scenario=base.name,
             robots=base.robots if robots is None else robots,
             max_steps=base.max_steps if max_steps is None else max_steps,
@@ -243,8 +243,9 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
 
     @property
     def override_texts(self) -> tuple[str, ...]:
-        """The overrides as the ``section.key=value`` texts they were given as."""
-        return tuple(o.text for o in self.overrides)
+        """The overrides as ``section.key=value`` texts in their one written form (`override_text`), also
+        for a record of a version that kept them as typed (``walk.mu_m = 2.50``)."""
+        return tuple(override_text(o.key, o.value) for o in self.overrides)
 
     def to_json(self) -> bytes:
         """The record as JSON (files, logs)."""
@@ -253,6 +254,40 @@ class RunConfig(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     def to_msgpack(self) -> bytes:
         """The record as msgpack (the world's RunInfo)."""
         return msgspec.msgpack.encode(self)
+
+
+def _floats_where_taken(config: RunConfig, base: Scenario) -> RunConfig:
+    """`config` with every override whose integers its scenario takes as floats written with floats.
+
+    ``walk.mu_m=2`` and ``walk.mu_m=2.0`` make one scenario, so they are one record (one digest: a
+    repeat of one is a repeat of the other) and one variant label, ``walk.mu_m=2.0``. An override whose
+    integers stay integers (``max_steps=500``, a plugin's untyped parameter) is kept as given: with
+    floats its scenario would be refused or differ.
+    """
+    overrides, target = list(config.overrides), b""
+    for i, o in enumerate(overrides):
+        floats = as_floats(o.value)
+        if msgspec.msgpack.encode(floats) == msgspec.msgpack.encode(o.value):
+            continue  # no integer in it
+        target = target or _typed(base)
+        trial = [*overrides[:i], Override(o.key, floats, override_text(o.key, floats)), *overrides[i + 1 :]]
+        try:
+            same = _typed(scenario_of(msgspec.structs.replace(config, overrides=tuple(trial)), sized=False)) == target
+        except ConfigError:
+            continue
+        if same:
+            overrides = trial
+    return msgspec.structs.replace(config, overrides=tuple(overrides))
+
+
+def _typed(s: Scenario) -> bytes:
+    """What a scenario makes a run do, as bytes: its fields, with each policy table as its policy's typed
+    config (the tables are kept as written; a policy builds its config from its table)."""
+    from pvfh_swarm.config.policies import BUILTIN_CONFIGS, policy_config
+
+    names = {spec.section: name for name, spec in BUILTIN_CONFIGS.items() if spec.section is not None}
+    configs = [policy_config(names.get(sec, sec), s.policy_params) for sec in sorted(s.policy_params)]
+    return msgspec.msgpack.encode((replace_config(s, policy_params={}), configs))
 
 
 def _mixed(config: RunConfig, groups: tuple[Group, ...], label: str) -> RunConfig:

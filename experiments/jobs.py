@@ -27,7 +27,7 @@ from mcap.reader import make_reader
 
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.loader import SHIPPED, read_scenario_text
-from pvfh_swarm.config.overrides import apply_override, load_toml
+from pvfh_swarm.config.overrides import apply_override, load_toml, override_text
 from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.experiments.spec import (
@@ -37,7 +37,6 @@ from pvfh_swarm.experiments.spec import (
     SweepSpec,
     Value,
     check_job_count,
-    override_text,
 )
 from pvfh_swarm.orchestrator.log.format import RESULT_METADATA, RUN_METADATA, result_from_record, run_digest
 from pvfh_swarm.protocol.keys import ascii_int
@@ -158,7 +157,7 @@ def spec_jobs(
         for scenario in part.scenarios:
             for robots in part.robots:
                 for point in part.iter_points():
-                    overrides = tuple(override_text(k, v) for k, v in point)
+                    overrides = written(scenario, tuple(override_text(k, v) for k, v in point), robots, cap)
                     for policy in part.policies:
                         out += [Job(part.name, scenario, policy, s, overrides, cap, robots) for s in range(1, n + 1)]
     return out
@@ -209,8 +208,22 @@ def build_scenario(scenario: str, overrides: tuple[str, ...], robots: int | None
     Raises:
         ConfigError: naming the field that is wrong.
     """
-    config = RunConfig.from_scenario(scenario, robots=robots, max_steps=max_steps, overrides=overrides)
-    return scenario_of(config)
+    return scenario_of(_cell(scenario, overrides, robots, max_steps))
+
+
+@lru_cache(maxsize=4096)
+def _cell(scenario: str, overrides: tuple[str, ...], robots: int | None, max_steps: int | None) -> RunConfig:
+    return RunConfig.from_scenario(scenario, robots=robots, max_steps=max_steps, overrides=overrides)
+
+
+def written(scenario: str, overrides: tuple[str, ...], robots: int | None, max_steps: int | None) -> tuple[str, ...]:
+    """A cell's overrides as its runs' records write them (`RunConfig.override_texts`: a float field's
+    `2` as `2.0`), so that a job's name and grid point are its log's; as given if the cell does not
+    build (`check_jobs` then names what is wrong)."""
+    try:
+        return _cell(scenario, overrides, robots, max_steps).override_texts
+    except ConfigError:
+        return overrides
 
 
 def parse_shard(text: str) -> tuple[int, int]:

@@ -49,7 +49,6 @@ REPORT_KINDS = ("sweep", "paper")
 SHIPPED_SPECS = ("paper", "trap")
 """The specs shipped in experiments/ (`pvfh-experiment sweep NAME` finds them by name)."""
 _KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*(\.([A-Za-z_][A-Za-z0-9_-]*|[0-9]+))+")
-_BARE = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*")
 
 
 class SpecError(ValueError):
@@ -168,33 +167,6 @@ class SweepSpec:
     def keys(self) -> tuple[str, ...]:
         """Every grid key of every part, in order of first appearance."""
         return tuple(dict.fromkeys(k for part in self.parts for k in part.keys))
-
-
-def override_text(key: str, value: Value) -> str:
-    """The ``--set`` string of a grid value: ``walk.sigma_r_m=4.0``, ``pvfh.scope=on_contact``.
-
-    Floats keep their repr (``4.0``), a string is written bare when TOML would not
-    read it as anything else (as ``--set`` reads a bare word) and quoted otherwise.
-    """
-    return f"{key}={_toml_value(value)}"
-
-
-def _toml_value(value: Value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int | float):
-        return repr(value)
-    if isinstance(value, tuple):
-        return "[" + ", ".join(_quoted(v) for v in value) + "]"
-    if _BARE.fullmatch(value) and value not in ("true", "false", "inf", "nan"):
-        return value
-    return _quoted(value)
-
-
-def _quoted(value: Scalar) -> str:
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    return _toml_value(value)
 
 
 def _where(source: str, path: str) -> str:

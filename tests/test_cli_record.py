@@ -56,7 +56,7 @@ def test_every_flag_that_defines_a_run_lands_in_its_record(tmp_path: Path, capsy
     config = read_run_log(tmp_path / "rec.mcap").config
     assert (config.run_id, config.scenario, config.policy, config.seed) == ("rec", "sec3", "vfh", 9)
     assert (config.robots, config.max_steps, config.step_deadline_s, config.step_period_s) == (3, 4, 0.35, 0.01)
-    assert config.override_texts == ("pvfh.sectors=16", "vfh.window_m=2")
+    assert config.override_texts == ("pvfh.sectors=16", "vfh.window_m=2.0")  # a float field: written as one
     assert (config.faults.kills, config.faults.chaos_rate, config.faults.respawn) == ((KillPlan(1, 2),), 0.1, True)
     (row,) = rows(out)
     assert (row["run_id"], row["seed"], row["log"]) == ("rec", 9, str(tmp_path / "rec.mcap"))

@@ -193,7 +193,7 @@ def test_scenario_groups_bring_their_overrides_and_mix_a_plugin_with_a_built_in(
     scenario = mixed_scenario(tmp_path)
     config = make_config(scenario, max_steps=60, run_id="mixed")
     assert config.policy == "0-3=wallfollow,4-6=wide(pvfh)"
-    assert [g.overrides[0].text for g in config.mix] == ['wallfollow.wall="left"', "walk.sigma_r_m=6.0"]
+    assert [g.overrides[0].text for g in config.mix] == ["wallfollow.wall=left", "walk.sigma_r_m=6.0"]
     runner.run(config, InProc(), tmp_path / "mixed.mcap")
     wall = make_config("sec3", policy="wallfollow", overrides=["wallfollow.wall=left"], max_steps=60, run_id="w")
     wide = make_config("sec3", overrides=["walk.sigma_r_m=6.0"], max_steps=60, run_id="p")

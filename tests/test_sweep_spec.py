@@ -7,10 +7,10 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from pvfh_swarm.config.overrides import apply_override
+from pvfh_swarm.config.overrides import apply_override, override_text
 from pvfh_swarm.experiments.cli import app
 from pvfh_swarm.experiments.jobs import Job, check_jobs, grid_columns, grid_values, spec_jobs
-from pvfh_swarm.experiments.spec import SpecError, load_spec, override_text, parse_spec
+from pvfh_swarm.experiments.spec import SpecError, load_spec, parse_spec
 
 ISSUE_EXAMPLE = """
 name = "trap-depth"
@@ -219,3 +219,29 @@ def test_the_shipped_specs_load_and_check() -> None:
     trap = load_spec("trap")
     assert trap.inproc and trap.runs >= 30 and trap.report.reference == "pvfh"
     assert set(trap.keys) == {"obstacles.0.depth_m", "obstacles.0.width_m", "pvfh.spread_deg", "pvfh.scope"}
+
+
+INT_GRID = """
+name = "ints"
+runs = 1
+scenarios = ["sim1"]
+policies = ["pvfh"]
+[grid]
+"walk.sigma_r_m" = [4, 6.0]
+"pvfh.sectors" = [36]
+"""
+
+
+def test_a_grid_integer_of_a_float_field_is_the_float_its_runs_record() -> None:
+    """A job's overrides are its log's (`RunConfig.override_texts`): the live report's grid points and a
+    report rebuilt from runs.parquet read alike; an integer field keeps its integer."""
+    jobs = spec_jobs(parse_spec(INT_GRID, "s.toml"))
+    assert [j.overrides for j in jobs] == [
+        ("walk.sigma_r_m=4.0", "pvfh.sectors=36"),
+        ("walk.sigma_r_m=6.0", "pvfh.sectors=36"),
+    ]
+    assert [j.name for j in jobs] == [
+        "sim1-pvfh-walk.sigma_r_m_4.0-pvfh.sectors_36-s1",
+        "sim1-pvfh-walk.sigma_r_m_6.0-pvfh.sectors_36-s1",
+    ]
+    assert all(j.config().override_texts == j.overrides for j in jobs)

@@ -59,10 +59,13 @@ def run_digest(config: RunConfig, package_version: str, protocol_version: int = 
     The record is taken whole (`RunConfig.to_msgpack`: the scenario text, the overrides,
     the policy and its config, seed, robots, cap, faults, deadline and pace) but for its
     run id and the label of where its text was read from (`source`: a path that differs
-    from machine to machine). Two runs of one digest are the same sample; a sweep's job
-    whose log has another digest is stale.
+    from machine to machine), with each override's text in its one written form: of a version
+    that kept the texts as typed, a run given ``walk.mu_m = 2.5`` repeats one given
+    ``walk.mu_m=2.5``. Two runs of one digest are the same sample; a sweep's job whose log
+    has another digest is stale.
     """
-    record = msgspec.structs.replace(config, run_id="", source="").to_msgpack()
+    written = tuple(Override(o.key, o.value, t) for o, t in zip(config.overrides, config.override_texts, strict=True))
+    record = msgspec.structs.replace(config, run_id="", source="", overrides=written).to_msgpack()
     h = hashlib.sha256(record)
     h.update(f"\0{package_version}\0{protocol_version}".encode())
     return h.hexdigest()[:DIGEST_CHARS]
