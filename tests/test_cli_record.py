@@ -238,10 +238,10 @@ def test_with_view_a_run_waits_up_to_view_wait_for_a_client(tmp_path: Path, caps
 
     from _foxglove_client import FoxgloveClient
 
-    port, seen = free_tcp_port(), threading.Event()
+    port, seen, subscribed_ns = free_tcp_port(), threading.Event(), [0]
 
     def client() -> None:  # connects as soon as the view listens, subscribes to a channel, leaves at its first frame
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60
         viewer = None
         while viewer is None and time.monotonic() < deadline:
             try:
@@ -251,14 +251,18 @@ def test_with_view_a_run_waits_up_to_view_wait_for_a_client(tmp_path: Path, caps
         if viewer is None:
             return
         try:
-            viewer.wait_for(lambda: len(viewer.channels) > 0, 20)
+            viewer.wait_for(lambda: len(viewer.channels) > 0, 60)
+            subscribed_ns[0] = time.time_ns()
             viewer.subscribe([next(iter(viewer.channels.values()))["topic"]])  # one channel is a client too
             seen.set()
             viewer.wait_for(lambda: bool(viewer.messages), 10)
         finally:
             viewer.close()
 
-    for wait in ("15", "inf"):  # inf: until a client comes (it was an OverflowError from the lock's timeout)
+    # The run starts on the subscription: not before the client sent it, and (120 s) well before the wait
+    # is up, however long a loaded machine takes to connect (a soak's once took over 15 s). inf: until a
+    # client comes (it was an OverflowError from the lock's timeout).
+    for wait in ("120", "inf"):
         seen.clear()
         thread = threading.Thread(target=client, daemon=True)
         thread.start()
@@ -266,9 +270,10 @@ def test_with_view_a_run_waits_up_to_view_wait_for_a_client(tmp_path: Path, caps
         code, _, err = orchestrate(
             [*argv, "--run-id", f"watched-{wait}", "--view", str(port), "--view-wait", wait], capsys
         )
-        thread.join(30)
+        thread.join(60)
         assert code == 0 and seen.is_set(), err
-        assert started_after_s(f"watched-{wait}", t0) < 10  # it started on the subscription, not at the end
+        started = started_after_s(f"watched-{wait}", t0)
+        assert (subscribed_ns[0] - t0) / 1e9 <= started < 100, (subscribed_ns[0] - t0) / 1e9
     assert "waiting for a Foxglove client, for as long as it takes (--view-wait inf)" in err.splitlines(), err
 
 
