@@ -415,7 +415,7 @@ def load_dataset(
 ) -> Dataset:
     """Read every log in `paths` into one dataset; unreadable files are skipped, not fatal.
 
-    Logs of one digest (run record but its id, and the versions) are one sample run
+    Logs of one digest (run record but its id, its scenario as its values, and the versions) are one sample run
     more than once: the first finished one (else the first) counts, every other is
     marked `duplicate_of` it. When the logs are of more than one package version, each run's version is
     part of its variant (unless `mix_versions`), so no group mixes them.

@@ -1,7 +1,8 @@
 """One sample per run: logs of one run marked as its repeats, and package versions kept apart.
 
 A run's digest (`orchestrator.log.format.run_digest`: its run record but the run id,
-and the package and protocol versions) is what the run was: two logs of one digest
+its scenario as what the file says rather than its text, and the package and
+protocol versions) is what the run was: two logs of one digest
 are the same sample run twice (every run lands in ``runs/`` by default), so one
 counts and the others are marked `RunRow.duplicate_of` it, left out of the summary
 (`analysis.summary`). A folder of runs of several package versions, or of several
@@ -18,10 +19,10 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import tomllib
 from collections.abc import Sequence
 
 from pvfh_swarm.analysis.tables import RunRow
+from pvfh_swarm.config.scenario import scenario_values
 
 
 def mark_samples(rows: Sequence[RunRow], mix_versions: bool = False) -> list[RunRow]:
@@ -51,32 +52,13 @@ def mark_samples(rows: Sequence[RunRow], mix_versions: bool = False) -> list[Run
     return out
 
 
-PROSE_KEYS = ("description", "label")
-"""Scenario keys that name or describe and change nothing a run does: left out of `scenario_digest`."""
-
-
 def scenario_digest(text: str) -> str:
-    """Eight hex digits of what a scenario file says: its TOML values as numbers (`20` and `20.0`, `-0.0`
-    and `0.0` are one value), not its comments, order, layout or prose (`PROSE_KEYS`).
-
-    Text that is not TOML (an analysed log's record is checked, so only a crafted one) is hashed as it is.
-    """
-    try:
-        canonical = json.dumps(_values(tomllib.loads(text)), sort_keys=True, default=str)
-    except (tomllib.TOMLDecodeError, ValueError, TypeError):
-        canonical = text
+    """Eight hex digits of what a scenario file says (`config.scenario.scenario_values`: its values as
+    numbers, not its comments, order, layout or prose); text that is not TOML (an analysed log's record
+    is checked, so only a crafted one) is hashed as it is."""
+    values = scenario_values(text)
+    canonical = text if values is None else json.dumps(values, sort_keys=True, default=str)
     return hashlib.sha256(canonical.encode("utf-8", "surrogatepass")).hexdigest()[:8]
-
-
-def _values(value: object) -> object:
-    """A parsed TOML value with its prose left out and every number a float (bool stays bool)."""
-    if isinstance(value, dict):
-        return {k: _values(v) for k, v in value.items() if k not in PROSE_KEYS}
-    if isinstance(value, list):
-        return [_values(v) for v in value]
-    if isinstance(value, int | float) and not isinstance(value, bool):
-        return float(value) + 0.0  # + 0.0: -0.0 is 0.0
-    return value
 
 
 __all__ = ["mark_samples", "scenario_digest"]

@@ -349,3 +349,30 @@ def self_intersection(points: tuple[tuple[float, float], ...]) -> tuple[int, int
             if _segments_cross(a, b, points[j], points[(j + 1) % n]):
                 return i, j
     return None
+
+
+PROSE_KEYS = ("description", "label")
+"""Scenario keys that name or describe and change nothing a run does: left out of `scenario_values`."""
+
+
+def scenario_values(text: str) -> Any:
+    """What a scenario file says, as one value: its TOML tables and values, every number a float (`20` and
+    `20.0`, `-0.0` and `0.0` are one value), without its comments, order, layout or prose (`PROSE_KEYS`);
+    None for text that is not TOML (only a crafted log's record). Two texts of one value make one run.
+    """
+    from pvfh_swarm.config.overrides import load_toml
+
+    try:
+        return _values(load_toml(text))
+    except ValueError:  # tomllib's TOMLDecodeError, TooDeep
+        return None
+
+
+def _values(value: object) -> object:
+    if isinstance(value, dict):
+        return {k: _values(v) for k, v in value.items() if k not in PROSE_KEYS}
+    if isinstance(value, list):
+        return [_values(v) for v in value]
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value) + 0.0  # + 0.0: -0.0 is 0.0
+    return value

@@ -7,8 +7,9 @@ job whose log is complete (footer and result record present) and is of the same
 run (`stale`: the log's recorded digest equals the job's, `orchestrator.log.format.run_digest`)
 is skipped, so a cut sweep resumes, and shards run on several machines merge by
 copying their ``logs`` folders together. A log of another digest (the scenario
-file, the policy's config, the code changed), or whose run was interrupted or
-lost to a crash of the runner, is run again.
+file's values, the policy's config, the code changed; not a comment or the prose
+of the file), or whose run was interrupted or lost to a crash of the runner, is
+run again.
 """
 
 from __future__ import annotations
@@ -250,7 +251,8 @@ def job_digests(jobs: Sequence[Job], step_deadline_s: float) -> dict[str, str]:
     """Each job's identity, by name: `run_digest` of the run record it runs, with this package's version.
 
     The record is built from the scenario file as it is now (each cell once: the seed
-    is the only field its jobs do not share), so an edited file gives its jobs new digests.
+    is the only field its jobs do not share), so a file whose values were edited gives its jobs
+    new digests (one that only gained a comment does not).
 
     Raises:
         ConfigError: a scenario no longer builds.

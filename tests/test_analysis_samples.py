@@ -143,6 +143,32 @@ def test_a_repeated_mixed_run_is_one_sample_in_the_groups_table_and_the_figures(
     assert chosen == {"sec3": "max_steps=12"} and drawn == {"sec3": {mixed: [0]}}
 
 
+def test_a_run_of_a_map_file_that_only_gained_a_comment_and_prose_repeats_the_run_before(tmp_path: Path) -> None:
+    # Its digest was of the file's text: the same seed of the same map, rerun after a comment was added,
+    # was a second sample of one group (both had one variant), and counted twice.
+    from pvfh_swarm.config.loader import shipped_path
+    from pvfh_swarm.orchestrator.log.format import run_digest
+
+    shipped = shipped_path("sim2").read_text(encoding="utf-8")
+    commented = tmp_path / "sim2.toml"
+    commented.write_text("# a comment\n" + shipped.replace('description = "', 'description = "edited: '))
+    edited = tmp_path / "edited.toml"
+    edited.write_text(shipped.replace("sigma_r_m = 4.5", "sigma_r_m = 4.25"))
+    logs = tmp_path / "runs"
+    configs = [
+        RunConfig.from_scenario(scenario, run_id=f"r{i}", policy="stress", seed=1, max_steps=30)
+        for i, scenario in enumerate(("sim2", str(commented), str(edited)))
+    ]
+    digests = [run_digest(c, "1.0") for c in configs]
+    assert digests[0] == digests[1] != digests[2]
+    for config in configs[:2]:
+        run(config, InProc(), logs)
+    rows = load_dataset(sorted(logs.glob("*.mcap"))).runs
+    assert [r.duplicate_of is None for r in rows] == [True, False]
+    (group,) = summarize(rows)
+    assert (group.runs, group.duplicates) == (1, 1)
+
+
 def test_runs_of_an_edited_scenario_file_are_not_grouped_with_the_runs_before_the_edit(tmp_path: Path) -> None:
     # The group key was the scenario's name: a recalibrated walk, rerun into the same folder, pooled with the
     # runs before it (its digest differs, so it was no repeat either), and its maps were drawn on the old map.

@@ -102,12 +102,14 @@ def test_a_log_of_the_previous_format_reads(name: str, expected: dict[str, objec
 
 def test_a_log_of_protocol_3_reads_as_then_and_as_the_same_run_logged_now(tmp_path: Path) -> None:
     """A log of protocol 3 (a robot's pose on `pose`, its command on `cmd`; committed as written) reads into
-    the row the analyser of protocol 3 gave (its digest the one it recorded), and into the rows and long
-    table of the same run logged now, when one answer a robot and step carries both (protocol 4)."""
+    the row the analyser of protocol 3 gave (but its digest: the one it recorded hashed the scenario's text,
+    today's its values), and into the rows and long table of the same run logged now, when one answer a
+    robot and step carries both (protocol 4)."""
     old = DATA / "old-protocol-v3.mcap"
     log = read_run_log(old)
     assert log.run.format == "3" and log.run.protocol_version == 3 and log.result is not None
-    assert log.run.digest == read_log(old).metadata[RUN_METADATA]["digest"] == "54e575c316c8e4dffa827a54d8420561"
+    assert read_log(old).metadata[RUN_METADATA]["digest"] == "54e575c316c8e4dffa827a54d8420561"
+    assert log.run.digest == "4b27ee11c0de124e63a5558e0ec4879f"  # what the run was, as run_digest says it now
     leaves = {m.topic.rsplit("/", 1)[1] for m in read_log(old).messages}
     assert {"pose", "cmd"} <= leaves  # the old wire, as it was
     row, table, _ = read_run(old)

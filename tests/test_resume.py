@@ -57,6 +57,9 @@ def test_editing_a_scenario_file_a_spec_names_reruns_exactly_its_jobs(tmp_path: 
     logs = {p.name: p.stat().st_mtime_ns for p in (out / "logs").glob("*.mcap")}
     again = _sweep(spec, out)
     assert _ran(again) == [] and any("skipping 8 of 8 jobs" in line for line in again)
+    b = tmp_path / "b.toml"  # a comment and prose change no run: nothing runs again
+    b.write_text("# a comment\n" + b.read_text(encoding="utf-8").replace('description = "', 'description = "new: '))
+    assert _ran(_sweep(spec, out)) == []
     a = tmp_path / "a.toml"
     a.write_text(a.read_text(encoding="utf-8").replace("radius_m = 3.0", "radius_m = 4.0"), encoding="utf-8")
     edited = _sweep(spec, out)

@@ -31,6 +31,7 @@ import msgspec
 
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.record import Override, RunConfig, decode_json
+from pvfh_swarm.config.scenario import scenario_values
 from pvfh_swarm.orchestrator.log.reader import LogError, LogRecord, read_log
 from pvfh_swarm.protocol.messages import PROTOCOL_VERSION
 from pvfh_swarm.world.result import RunResult, result_from_json, result_json
@@ -56,17 +57,22 @@ class LogFormatError(ValueError):
 def run_digest(config: RunConfig, package_version: str, protocol_version: int = PROTOCOL_VERSION) -> str:
     """What a run was, as a hex digest: its run record and the package and protocol versions.
 
-    The record is taken whole (`RunConfig.to_msgpack`: the scenario text, the overrides,
-    the policy and its config, seed, robots, cap, faults, deadline and pace) but for its
-    run id and the label of where its text was read from (`source`: a path that differs
-    from machine to machine), with each override's text in its one written form: of a version
-    that kept the texts as typed, a run given ``walk.mu_m = 2.5`` repeats one given
-    ``walk.mu_m=2.5``. Two runs of one digest are the same sample; a sweep's job whose log
-    has another digest is stale.
+    The record is taken whole (`RunConfig.to_msgpack`: the scenario, the overrides, the
+    policy and its config, seed, robots, cap, faults, deadline and pace) but for its run id
+    and the label of where its text was read from (`source`: a path that differs from
+    machine to machine). The scenario is taken as what its file says
+    (`config.scenario.scenario_values`), not its text: a run of a map file that only gained
+    a comment, a description or ``20`` for ``20.0`` repeats the run before. Each override is
+    taken in its one written form: of a version that kept the texts as typed, a run given
+    ``walk.mu_m = 2.5`` repeats one given ``walk.mu_m=2.5``. Two runs of one digest are the
+    same sample; a sweep's job whose log has another digest is stale.
     """
     written = tuple(Override(o.key, o.value, t) for o, t in zip(config.overrides, config.override_texts, strict=True))
-    record = msgspec.structs.replace(config, run_id="", source="", overrides=written).to_msgpack()
-    h = hashlib.sha256(record)
+    values = scenario_values(config.scenario_toml)
+    text = config.scenario_toml if values is None else ""  # its values stand for it
+    record = msgspec.structs.replace(config, run_id="", source="", overrides=written, scenario_toml=text)
+    h = hashlib.sha256(record.to_msgpack())
+    h.update(b"\0" + msgspec.msgpack.encode(values, order="sorted"))
     h.update(f"\0{package_version}\0{protocol_version}".encode())
     return h.hexdigest()[:DIGEST_CHARS]
 
