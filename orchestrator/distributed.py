@@ -59,8 +59,9 @@ JOIN_S_PER_ROBOT = 0.25
 """Join time allowed per robot, for swarms too big for the world's default minute."""
 START_TIMEOUT_S = 60.0
 """Bound on the world coming up."""
-FINAL_WAIT_S = 5.0
-"""How long the observer waits for the world's finishing event after the world printed its result."""
+FINAL_WAIT_S = 30.0
+"""How long the observer waits for the world's finishing event after the world printed its result (and
+then for the answers it counts); it returns as soon as they are in, and says so if they are not."""
 END_NEWS_WAIT_S = 1.0
 """How long an agent's exit with 0 or 1 waits for the world's end to be seen before it is reported."""
 START_WINDOW = max(4, 4 * (os.cpu_count() or 1))
@@ -247,8 +248,11 @@ class _Run:
         # Its own result and finishing event on the bus come after every message the recorder
         # must have but the answers to the final feedback, which the event counts.
         final = observer.wait_final(result, FINAL_WAIT_S)
-        if final is not None:
-            observer.wait_answers(final.step + 1, int(final.value), FINAL_WAIT_S)
+        if final is None or not observer.wait_answers(final.step + 1, int(final.value), FINAL_WAIT_S):
+            what = "finishing event" if final is None else "answers to its final feedback"
+            line = f"orchestrator: the world's {what} did not reach the recorder within {FINAL_WAIT_S:g} s"
+            _LOG.warning("%s: the log may lack the run's last messages", line)
+            print(f"{line}: the log may lack the run's last messages", file=children.log_file, flush=True)
         _check_bus_result(observer, result, children.log_file)
         self.bus.close()  # the recorder's token leaves: the world stops lingering
         children.wait_all(self.nodes(), EXIT_GRACE_S)

@@ -185,7 +185,8 @@ def test_live_view_of_a_secure_distributed_run(tmp_path: Path) -> None:
             stderr=subprocess.DEVNULL,
         )
         for client in clients:
-            assert client.wait_for(lambda c=client: run_finished(c), 120), steps_of(client)  # type: ignore[misc]
+            got = client.wait_for(lambda c=client: run_finished(c), 120)  # type: ignore[misc]
+            assert got, (steps_of(client), "".join(orchestrator.lines[-30:]))
         assert orchestrator.proc.wait(60) == 0, "".join(orchestrator.lines)
         assert orchestrator.proc.stdout is not None
         result = json.loads(orchestrator.proc.stdout.read())
