@@ -245,14 +245,7 @@ class _Run:
                 return failed_result(spec, self.scenario, injector.world_killed, observer.tick)
             why = f"the world exited (code {world.poll()}) without a result{_last_error(children)}"
             return failed_result(spec, self.scenario, why, observer.tick)
-        # Its own result and finishing event on the bus come after every message the recorder
-        # must have but the answers to the final feedback, which the event counts.
-        final = observer.wait_final(result, FINAL_WAIT_S)
-        if final is None or not observer.wait_answers(final.step + 1, int(final.value), FINAL_WAIT_S):
-            what = "finishing event" if final is None else "answers to its final feedback"
-            line = f"orchestrator: the world's {what} did not reach the recorder within {FINAL_WAIT_S:g} s"
-            _LOG.warning("%s: the log may lack the run's last messages", line)
-            print(f"{line}: the log may lack the run's last messages", file=children.log_file, flush=True)
+        _wait_final(observer, result, children.log_file)
         _check_bus_result(observer, result, children.log_file)
         self.bus.close()  # the recorder's token leaves: the world stops lingering
         children.wait_all(self.nodes(), EXIT_GRACE_S)
@@ -390,6 +383,18 @@ def _not_started(spec: RunConfig, scenario: Scenario, children: Children, stop: 
     if code is None:
         return failed_result(spec, scenario, f"the world did not come up within {START_TIMEOUT_S} s")
     return failed_result(spec, scenario, f"the world exited at start (code {code}){_last_error(children)}")
+
+
+def _wait_final(observer: RunObserver, result: RunResult, log_file: IO[str]) -> None:
+    """Wait for the world's own result and finishing event on the bus, which come after every message the
+    recorder must have but the answers to the final feedback, and then for those (the event counts them);
+    say so in the run's log if they do not come within `FINAL_WAIT_S`."""
+    final = observer.wait_final(result, FINAL_WAIT_S)
+    if final is None or not observer.wait_answers(final.step + 1, int(final.value), FINAL_WAIT_S):
+        what = "finishing event" if final is None else "answers to its final feedback"
+        line = f"orchestrator: the world's {what} did not reach the recorder within {FINAL_WAIT_S:g} s"
+        _LOG.warning("%s: the log may lack the run's last messages", line)
+        print(f"{line}: the log may lack the run's last messages", file=log_file, flush=True)
 
 
 def _check_bus_result(observer: RunObserver, result: RunResult, log_file: IO[str]) -> None:
