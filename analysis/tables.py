@@ -78,7 +78,8 @@ class RunRow:
         pace_s: Its pace (``step_period_s``; 0: as fast as it goes).
         package_version: The pvfh-swarm version that ran it.
         protocol_version: The wire protocol version it ran with (0: not known).
-        digest: What the run was (`run_digest`: its run record but the id, and the versions):
+        digest: What the run was (`run_digest`: its run record but the id, its scenario as the file's
+            values, and the versions):
             two logs of one digest are one sample run twice.
         duplicate_of: The log of the first run of the same digest, when this one repeats it
             (left out of the summary: each run counts once).

@@ -53,7 +53,7 @@ OverrideValue = str | int | float | bool | list[Any] | dict[str, Any]
 
 
 class Override(Struct, frozen=True, forbid_unknown_fields=True):
-    """One scenario override, parsed once: the key's path, its typed value and the text it was given as.
+    """One scenario override, parsed once: the key's path, its typed value and its text (`override_text`).
 
     Attributes:
         key: The dotted path, e.g. ``pvfh.scope`` or ``obstacles.0.depth_m``.
@@ -140,7 +140,7 @@ def _toml(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, str):
-        return value if _BARE.fullmatch(value) and value not in _WORDS else msgspec.json.encode(value).decode()
+        return value if _BARE.fullmatch(value) and value not in _WORDS else _string(value)
     if isinstance(value, list | tuple):
         return "[" + ", ".join(_quoted(v) for v in value) + "]"
     if isinstance(value, dict):
@@ -150,11 +150,16 @@ def _toml(value: Any) -> str:
 
 def _quoted(value: Any) -> str:
     """A value inside an array or a table: a string is always quoted there (TOML has no bare one)."""
-    return msgspec.json.encode(value).decode() if isinstance(value, str) else _toml(value)
+    return _string(value) if isinstance(value, str) else _toml(value)
 
 
 def _key(key: str) -> str:
-    return key if _BARE.fullmatch(key) else msgspec.json.encode(key).decode()
+    return key if _BARE.fullmatch(key) else _string(key)
+
+
+def _string(value: str) -> str:
+    """A TOML basic string: JSON's escapes, and DEL escaped too (TOML refuses it bare, JSON does not)."""
+    return msgspec.json.encode(value).decode().replace("\x7f", "\\u007f")
 
 
 def as_floats(value: Any) -> Any:

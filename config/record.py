@@ -266,9 +266,12 @@ def _floats_where_taken(config: RunConfig, base: Scenario) -> RunConfig:
     """
     overrides, target = list(config.overrides), b""
     for i, o in enumerate(overrides):
-        floats = as_floats(o.value)
-        if msgspec.msgpack.encode(floats) == msgspec.msgpack.encode(o.value):
-            continue  # no integer in it
+        try:
+            floats = as_floats(o.value)
+            if msgspec.msgpack.encode(floats) == msgspec.msgpack.encode(o.value):
+                continue  # no integer in it
+        except OverflowError:  # an integer beyond a float (or msgpack): kept as given, for the scenario to judge
+            continue
         target = target or _typed(base)
         trial = [*overrides[:i], Override(o.key, floats, override_text(o.key, floats)), *overrides[i + 1 :]]
         try:

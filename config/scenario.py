@@ -351,28 +351,37 @@ def self_intersection(points: tuple[tuple[float, float], ...]) -> tuple[int, int
     return None
 
 
-PROSE_KEYS = ("description", "label")
-"""Scenario keys that name or describe and change nothing a run does: left out of `scenario_values`."""
+PROSE_KEYS = ("description", "obstacles.label")
+"""Scenario keys that name or describe and change nothing a run does, left out of `scenario_values`: the
+file's `description` and each obstacle's `label` (a plugin's table may have keys of those names that do)."""
 
 
 def scenario_values(text: str) -> Any:
     """What a scenario file says, as one value: its TOML tables and values, every number a float (`20` and
     `20.0`, `-0.0` and `0.0` are one value), without its comments, order, layout or prose (`PROSE_KEYS`);
-    None for text that is not TOML (only a crafted log's record). Two texts of one value make one run.
+    None for text that is not TOML, or holds an integer beyond a float (only a crafted log's record). Two
+    texts of one value make one run.
     """
     from pvfh_swarm.config.overrides import load_toml
 
     try:
-        return _values(load_toml(text))
-    except ValueError:  # tomllib's TOMLDecodeError, TooDeep
+        data = load_toml(text)
+        obstacles = data.get("obstacles")
+        if isinstance(obstacles, list):
+            data["obstacles"] = [
+                {k: v for k, v in o.items() if k != "label"} if isinstance(o, dict) else o for o in obstacles
+            ]
+        return file_numbers({k: v for k, v in data.items() if k != "description"})
+    except (ValueError, OverflowError):  # tomllib's TOMLDecodeError, TooDeep; an integer too big for a float
         return None
 
 
-def _values(value: object) -> object:
+def file_numbers(value: Any) -> Any:
+    """`value` with every number a float as `scenario_values` takes it (bool stays bool), through tables and arrays."""
     if isinstance(value, dict):
-        return {k: _values(v) for k, v in value.items() if k not in PROSE_KEYS}
+        return {k: file_numbers(v) for k, v in value.items()}
     if isinstance(value, list):
-        return [_values(v) for v in value]
+        return [file_numbers(v) for v in value]
     if isinstance(value, int | float) and not isinstance(value, bool):
         return float(value) + 0.0  # + 0.0: -0.0 is 0.0
     return value

@@ -330,6 +330,7 @@ def _file_data(scenario: str) -> dict[str, Any]:
 def reread_scenarios() -> None:
     """Forget the scenarios this process has read and built (a sweep started again in one process sees edits)."""
     build_scenario.cache_clear()
+    _cell.cache_clear()
     _file_data.cache_clear()
 
 

@@ -25,7 +25,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO, TYPE_CHECKING
+from typing import IO, TYPE_CHECKING, TypeVar
 
 import msgspec
 
@@ -54,6 +54,7 @@ if TYPE_CHECKING:
     from pvfh_swarm.protocol.transports.zenoh_bus import ZenohBus
 
 _LOG = logging.getLogger("pvfh_swarm.orchestrator")
+T = TypeVar("T")
 
 JOIN_S_PER_ROBOT = 0.25
 """Join time allowed per robot, for swarms too big for the world's default minute."""
@@ -245,7 +246,7 @@ class _Run:
                 return failed_result(spec, self.scenario, injector.world_killed, observer.tick)
             why = f"the world exited (code {world.poll()}) without a result{_last_error(children)}"
             return failed_result(spec, self.scenario, why, observer.tick)
-        _wait_final(observer, result, children.log_file)
+        _wait_final(observer, result, children.log_file, lambda: bool(self.stop))
         _check_bus_result(observer, result, children.log_file)
         self.bus.close()  # the recorder's token leaves: the world stops lingering
         children.wait_all(self.nodes(), EXIT_GRACE_S)
@@ -385,16 +386,30 @@ def _not_started(spec: RunConfig, scenario: Scenario, children: Children, stop: 
     return failed_result(spec, scenario, f"the world exited at start (code {code}){_last_error(children)}")
 
 
-def _wait_final(observer: RunObserver, result: RunResult, log_file: IO[str]) -> None:
+def _wait_final(observer: RunObserver, result: RunResult, log_file: IO[str], stopped: Callable[[], bool]) -> None:
     """Wait for the world's own result and finishing event on the bus, which come after every message the
     recorder must have but the answers to the final feedback, and then for those (the event counts them);
-    say so in the run's log if they do not come within `FINAL_WAIT_S`."""
-    final = observer.wait_final(result, FINAL_WAIT_S)
-    if final is None or not observer.wait_answers(final.step + 1, int(final.value), FINAL_WAIT_S):
-        what = "finishing event" if final is None else "answers to its final feedback"
+    say so in the run's log if they do not come within `FINAL_WAIT_S` each. A signal (`stopped`) ends
+    the wait within a quarter of a second."""
+    final = _sliced(lambda t: observer.wait_final(result, t), stopped)
+    answered = final is not None and _sliced(
+        lambda t: observer.wait_answers(final.step + 1, int(final.value), t), stopped
+    )
+    if not answered and not stopped():
+        what = "result and finishing event" if final is None else "answers to its final feedback"
         line = f"orchestrator: the world's {what} did not reach the recorder within {FINAL_WAIT_S:g} s"
         _LOG.warning("%s: the log may lack the run's last messages", line)
         print(f"{line}: the log may lack the run's last messages", file=log_file, flush=True)
+
+
+def _sliced(wait: Callable[[float], T], stopped: Callable[[], bool], timeout_s: float = FINAL_WAIT_S) -> T:
+    """`wait(seconds)` in slices of a quarter of a second, until it gives something true, `stopped()`, or
+    `timeout_s` is up; what it gave last."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        got = wait(min(0.25, max(0.0, deadline - time.monotonic())))
+        if got or stopped() or time.monotonic() >= deadline:
+            return got
 
 
 def _check_bus_result(observer: RunObserver, result: RunResult, log_file: IO[str]) -> None:

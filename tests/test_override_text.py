@@ -4,6 +4,7 @@ scenario's float field takes `2` as `2.0` (`config.record._floats_where_taken`).
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import msgspec
@@ -11,6 +12,7 @@ import pytest
 
 from pvfh_swarm.config.overrides import Override, override_text
 from pvfh_swarm.config.record import RunConfig
+from pvfh_swarm.config.scenario import scenario_values
 from pvfh_swarm.orchestrator.log.format import run_digest
 
 
@@ -62,6 +64,7 @@ def test_a_record_that_kept_its_texts_as_typed_reads_and_hashes_as_the_written_f
         "inf",
         "a b",
         'say "hi"\nand\tgo\\',
+        "del\x7fete",
         "2a",
         "ünïcode",
         2,
@@ -78,3 +81,24 @@ def test_a_written_override_reads_back_as_its_value(value: Any) -> None:
     back = Override.parse(text)
     assert back.text == text and back.key == "walk.k"
     assert msgspec.msgpack.encode(back.value) == msgspec.msgpack.encode(value)  # types too: 2 is not 2.0
+
+
+def test_a_map_files_group_table_of_1_and_of_1_0_is_one_run_and_a_plugins_label_key_is_not_prose(
+    tmp_path: Path,
+) -> None:
+    from pvfh_swarm.config.loader import shipped_path
+
+    text = shipped_path("sec3").read_text(encoding="utf-8")
+    groups = (
+        '\n[[groups]]\nids = "0-1"\npolicy = "pvfh"\n[groups.walk]\nsigma_r_m = {}\n'
+        '[[groups]]\nids = "2-6"\npolicy = "stress"\n'
+    )
+    digests = []
+    for i, value in enumerate(("1", "1.0", "1.5")):
+        path = tmp_path / f"g{i}.toml"
+        path.write_text(text + groups.format(value), encoding="utf-8")
+        digests.append(run_digest(RunConfig.from_scenario(str(path), seed=2), "1.0"))
+    assert digests[0] == digests[1] != digests[2]
+    a, b = (scenario_values(text + f'\n[myplugin]\nlabel = "{v}"\n') for v in ("model-a", "model-b"))
+    assert a != b  # a plugin's `label` may change what it does: only an obstacle's is prose
+    assert scenario_values(text) == scenario_values(text.replace('label = "U-trap"', 'label = "the trap"'))

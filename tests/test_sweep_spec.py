@@ -245,3 +245,17 @@ def test_a_grid_integer_of_a_float_field_is_the_float_its_runs_record() -> None:
         "sim1-pvfh-walk.sigma_r_m_6.0-pvfh.sectors_36-s1",
     ]
     assert all(j.config().override_texts == j.overrides for j in jobs)
+
+
+def test_a_scenario_file_edited_between_two_sweeps_of_one_process_is_read_again(tmp_path: Path) -> None:
+    from pvfh_swarm.config.loader import shipped_path
+    from pvfh_swarm.experiments.jobs import reread_scenarios
+
+    path = tmp_path / "map.toml"
+    path.write_text(shipped_path("sim1").read_text(encoding="utf-8"), encoding="utf-8")
+    spec = parse_spec(INT_GRID.replace('["sim1"]', f'["{path}"]'), "s.toml")
+    check_jobs(spec, spec_jobs(spec))
+    path.write_text(path.read_text(encoding="utf-8").replace("robots = 1", "robots = 0"), encoding="utf-8")
+    reread_scenarios()
+    with pytest.raises(SpecError, match="robots"):
+        check_jobs(spec, spec_jobs(spec))

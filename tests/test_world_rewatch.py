@@ -69,13 +69,40 @@ def test_an_observers_token_reported_gone_but_alive_before_the_start_is_found_ag
     w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, starts_at={1: 5.0}, join_timeout_s=60.0)
     recorder = keys.alive_recorder(RUN)
     net.bus().call_later(4.5, lambda: w.node._on_leave(recorder))
-    before = watchers(net)
+    before, first, kept = watchers(net), w.node._observer_watch[recorder], []
+    net.bus().call_later(6.0, lambda: kept.append(w.node._observer_watch[recorder]))
     with caplog.at_level(logging.INFO, logger="pvfh_swarm.world"):
         w.run()
     assert w.node.result is not None and w.node.result.failed is None, w.node.result
     assert w.tick_time(0) == 4.5 + REWATCH_S
     assert f"observer {recorder}'s token went before the start" in caplog.text
     assert watchers(net) == before
+    assert kept and kept[0] is not first  # the new watcher, which found it
+
+
+def test_the_new_watcher_is_kept_when_its_own_join_started_the_run_before_it_was_swapped_in() -> None:
+    """The new watcher's first report can reach the node before `rewatch` takes the lock again (Zenoh
+    delivers on its own threads); if it starts the run, the new watcher is still the one kept: the old
+    one told of a leave of a token that was alive, and may never tell of its real leave."""
+    net = InMemoryNetwork(virtual_time=True)
+    w = world([FakeRobot(net, 0), FakeRobot(net, 1)], net, starts_at={1: 5.0}, join_timeout_s=60.0)
+    recorder, node = keys.alive_recorder(RUN), w.node
+    watch = node.bus.watch_tokens
+
+    def watch_and_report_at_once(key: str, on_join: Callable[[str], None], on_leave: Callable[[str], None]) -> object:
+        handle = watch(key, on_join, on_leave)
+        if key == recorder:
+            on_join(key)  # before rewatch swaps it in
+        return handle
+
+    node.bus.watch_tokens = watch_and_report_at_once  # type: ignore[method-assign]
+    net.bus().call_later(4.5, lambda: node._on_leave(recorder))  # robot 1 comes at 5.0; asked again at 5.5
+    first, kept = node._observer_watch[recorder], []
+    net.bus().call_later(6.0, lambda: kept.append(node._observer_watch[recorder]))
+    w.run()
+    assert w.node.result is not None and w.node.result.failed is None, w.node.result
+    assert w.tick_time(0) == 4.5 + REWATCH_S
+    assert kept and kept[0] is not first
 
 
 def test_an_observer_that_really_left_before_the_start_is_asked_for_until_the_join_timeout_names_it(

@@ -161,19 +161,21 @@ def rewatch(node: WorldNode, at: float) -> None:
         with node._lock:
             schedule_rewatch(node)
         return
-    old: list[Handle] = []  # unless still missing (started, found or closed meanwhile), a new one is not needed
+    # While the node is open a new watcher replaces the old even if what was missing is back meanwhile (its
+    # join reported by the new one): the old one told of a leave of a token still alive, and may never tell
+    # of that token's real leave. Closed meanwhile: the new one goes.
+    old: list[Handle] = []
     with node._lock:
         robot_watch = new.pop(None, None)
         if robot_watch is not None:
-            if _missing(node) and node._robot_watch is not None:
+            if node._robot_watch is not None:
                 robot_watch, node._robot_watch = node._robot_watch, robot_watch
             old.append(robot_watch)
-        still = _observers_missing(node)
         for key, watch in new.items():
-            if key in still and key in node._observer_watch:
+            if key in node._observer_watch:
                 watch, node._observer_watch[key] = node._observer_watch[key], watch
             old.append(watch)
-        if _missing(node) or still:
+        if _missing(node) or _observers_missing(node):
             schedule_rewatch(node)
     for h in old:
         h.close()

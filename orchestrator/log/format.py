@@ -30,8 +30,10 @@ from pathlib import Path
 import msgspec
 
 from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.groups import Group
+from pvfh_swarm.config.overrides import override_text
 from pvfh_swarm.config.record import Override, RunConfig, decode_json
-from pvfh_swarm.config.scenario import scenario_values
+from pvfh_swarm.config.scenario import file_numbers, scenario_values
 from pvfh_swarm.orchestrator.log.reader import LogError, LogRecord, read_log
 from pvfh_swarm.protocol.messages import PROTOCOL_VERSION
 from pvfh_swarm.world.result import RunResult, result_from_json, result_json
@@ -61,8 +63,9 @@ def run_digest(config: RunConfig, package_version: str, protocol_version: int = 
     policy and its config, seed, robots, cap, faults, deadline and pace) but for its run id
     and the label of where its text was read from (`source`: a path that differs from
     machine to machine). The scenario is taken as what its file says
-    (`config.scenario.scenario_values`), not its text: a run of a map file that only gained
-    a comment, a description or ``20`` for ``20.0`` repeats the run before. Each override is
+    (`config.scenario.scenario_values`), not its text, and so are the groups' overrides its
+    ``[[groups]]`` tables gave: a run of a map file that only gained a comment, a description
+    or ``20`` for ``20.0`` repeats the run before. Each override is
     taken in its one written form: of a version that kept the texts as typed, a run given
     ``walk.mu_m = 2.5`` repeats one given ``walk.mu_m=2.5``. Two runs of one digest are the
     same sample; a sweep's job whose log has another digest is stale.
@@ -71,10 +74,24 @@ def run_digest(config: RunConfig, package_version: str, protocol_version: int = 
     values = scenario_values(config.scenario_toml)
     text = config.scenario_toml if values is None else ""  # its values stand for it
     record = msgspec.structs.replace(config, run_id="", source="", overrides=written, scenario_toml=text)
+    if values is not None and config.mix:  # the groups' overrides are the file's [groups] tables: as its values
+        record = msgspec.structs.replace(record, groups=tuple(_as_values(g) for g in config.mix))
     h = hashlib.sha256(record.to_msgpack())
     h.update(b"\0" + msgspec.msgpack.encode(values, order="sorted"))
     h.update(f"\0{package_version}\0{protocol_version}".encode())
     return h.hexdigest()[:DIGEST_CHARS]
+
+
+def _as_values(group: Group) -> Group:
+    """`group` with its overrides' numbers as floats, as `scenario_values` takes the file they came from."""
+    overrides = []
+    for o in group.overrides:
+        try:
+            value = file_numbers(o.value)
+        except OverflowError:
+            value = o.value
+        overrides.append(Override(o.key, value, override_text(o.key, value)))
+    return msgspec.structs.replace(group, overrides=tuple(overrides))
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,7 +158,7 @@ class LoggedRun:
 
     @property
     def overrides(self) -> tuple[str, ...]:
-        """The overrides, as the texts they were given as."""
+        """The overrides, as their texts (`RunConfig.override_texts`: one written form, however typed)."""
         return self.config.override_texts
 
     def to_record(self) -> dict[str, str]:
