@@ -12,7 +12,9 @@ from pvfh_swarm.config.record import RunConfig
 from pvfh_swarm.orchestrator.runner import InProc, Zenoh, run
 from pvfh_swarm.protocol.messages import Tick
 
-PERIOD_S = 0.05
+PERIOD_S = 0.2
+"""Long enough that a tick's arrival delay on a loaded 2-core machine (a soak saw 0.1 s at load 82) stays
+under the one period of delay the bound below allows."""
 
 
 @pytest.mark.usefixtures("no_leftover_processes")
@@ -29,7 +31,7 @@ def test_steps_come_no_faster_than_the_period(tmp_path: Path, transport: str) ->
     # A lower bound (pacing, not speed), seen where the ticks arrive: the world spaces its
     # steps a period apart, but a tick may reach us late and the next one on time, so a single
     # gap may be short by up to that delay. Allowing any tick one period of delay: ticks i < j
-    # arrive at least (j - i - 1) periods apart (a loaded 2-core machine delays some by 10+ ms).
+    # arrive at least (j - i - 1) periods apart (a loaded 2-core machine delays some by 0.1 s).
     times = [t for _, t in seen]
     for (i, ti), (j, tj) in itertools.combinations(enumerate(times), 2):
         assert tj - ti >= (j - i - 1) * PERIOD_S, (i, j, [round(b - a, 4) for a, b in itertools.pairwise(times)])
