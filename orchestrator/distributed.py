@@ -41,6 +41,7 @@ from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import encode
 from pvfh_swarm.protocol.messages import Event
 from pvfh_swarm.protocol.transports.security import (
+    OBSERVERS,
     RECORDER_USER,
     Credentials,
     client_security_config,
@@ -201,7 +202,7 @@ class _Run:
         creds, security = None, {}
         if self.transport.secure:
             where = self.transport.credentials_dir or self.path.with_name(f"{spec.run_id}.credentials")
-            users = (RECORDER_USER, *router_users(self.transport.sites))
+            users = (*OBSERVERS, *router_users(self.transport.sites))
             creds = generate_credentials(where, range(spec.robots), extra_users=users)
             security = client_security_config(RECORDER_USER, creds.password_file(RECORDER_USER))
         argv = world_argv(spec, self.listen, self.transport, creds)

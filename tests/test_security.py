@@ -139,19 +139,19 @@ def mode(path: Path) -> int:
 def test_generated_credentials_are_private_and_stable(tmp_path: Path) -> None:
     creds = security.generate_credentials(tmp_path / "c", [0, 1, 2])
     assert mode(creds.directory) == 0o700
-    assert set(creds.users) == {"robot0", "robot1", "robot2", security.RECORDER_USER}
+    assert set(creds.users) == {"robot0", "robot1", "robot2", security.RECORDER_USER, security.VIEWER_USER}
     files = [creds.dictionary_file, *creds.users.values(), *(creds.client_config_file(u) for u in creds.users)]
     for f in files:
         assert mode(f) == 0o600, f
     lines = creds.dictionary_file.read_text().splitlines()
-    assert len(lines) == 4
+    assert len(lines) == 5
     pw = {u: security.read_password(p) for u, p in creds.users.items()}
-    assert len(set(pw.values())) == 4 and all(len(p) >= 32 for p in pw.values())
+    assert len(set(pw.values())) == 5 and all(len(p) >= 32 for p in pw.values())
     assert f"robot1:{pw['robot1']}" in lines
     # Again, with one more robot: existing passwords are kept (an operator may have handed them out).
     again = security.generate_credentials(tmp_path / "c", [0, 1, 2, 3])
     assert {u: security.read_password(p) for u, p in again.users.items() if u in pw} == pw
-    assert len(again.dictionary_file.read_text().splitlines()) == 5
+    assert len(again.dictionary_file.read_text().splitlines()) == 6
     loaded = security.load_credentials(tmp_path / "c")
     assert set(loaded.users) == set(again.users)
     # The client config is a valid Zenoh config holding the credentials.
@@ -402,6 +402,59 @@ def test_recorder_hears_everything_but_cannot_publish(router: SecureRouter) -> N
     router.bus.watch_tokens(keys.alive_recorder(RUN), tokens.add, lambda key: None)
     assert tokens.wait_for(has(keys.alive_recorder(RUN)))
     assert not [k for k, p in world_side.items if p == b"recorder-spoof"]
+
+
+def test_viewer_hears_everything_and_says_nothing(router: SecureRouter) -> None:
+    """The viewer's password goes to a viewing machine: with it one may listen, never drop a robot.
+
+    A `robot_exited` on `orchestrator/event` loses that robot at once, and the world
+    waits for the recorder's token; the viewer's user may do neither, nor put
+    anything else, and the recorder's `robot_exited`, sent after the viewer's, arrives:
+    the world side was listening. (A client learns only of the subscriptions the ACL
+    lets it see, the world's exact one on `orchestrator/event` for the recorder, none
+    for the viewer, and sends a put only towards those: the ingress rules behind that
+    are held by `test_only_the_recorder_among_observers_may_send`.)
+    """
+    viewer = router.client(security.VIEWER_USER)
+    heard = Inbox()
+    viewer.subscribe(keys.everything(RUN), heard.add)
+    world_side = Inbox()
+    router.bus.subscribe(keys.everything(RUN), world_side.add)
+    router.bus.subscribe(keys.orchestrator_event(RUN), lambda key, payload: None)  # as the world does
+    until_heard(lambda p: router.bus.publish(keys.tick(RUN), p), heard, keys.tick(RUN))
+    robot0 = router.client("robot0")
+    until_heard(lambda p: robot0.publish(keys.pose(RUN, 0), p), world_side, keys.pose(RUN, 0))
+    assert heard.wait_for(has(keys.pose(RUN, 0)))
+    recorder = router.client(security.RECORDER_USER)
+    until_heard(lambda p: recorder.publish(keys.orchestrator_event(RUN), p), world_side, keys.orchestrator_event(RUN))
+    spoofed = [keys.orchestrator_event(RUN), keys.world_event(RUN), keys.pose(RUN, 0), keys.tick(RUN)]
+    for key in spoofed:
+        viewer.publish(key, b"viewer-spoof")
+        viewer.session.put(key, b"viewer-spoof")
+    viewer.declare_token(keys.alive_recorder(RUN))
+    viewer.declare_token(f"{keys.ROOT}/{RUN}/alive/{security.VIEWER_USER}")
+    recorder.session.put(keys.orchestrator_event(RUN), b"after")
+    assert world_side.wait_for(has(keys.orchestrator_event(RUN), b"after"))
+    tokens = Inbox()
+    router.bus.watch_tokens(keys.everything(RUN), tokens.add, lambda key: None)
+    robot0.declare_token(keys.alive_robot(RUN, 0))
+    assert tokens.wait_for(has(keys.alive_robot(RUN, 0)))
+    assert not [k for k, p in world_side.items if p == b"viewer-spoof"]
+    assert tokens.keys() == [keys.alive_robot(RUN, 0)]
+
+
+def test_only_the_recorder_among_observers_may_send() -> None:
+    """Rule by rule: the viewer's ingress is listening only; the recorder's adds its token and its events."""
+    rules = {r["id"]: r for r in security.access_control(RUN, [0])["rules"]}  # type: ignore[attr-defined]
+    ingress = {
+        user: {m for r in rules.values() if r["id"].startswith(f"{user}-") and r["flows"] == ["ingress"]
+               for m in r["messages"]}
+        for user in security.OBSERVERS
+    }  # fmt: skip
+    listening = {"declare_subscriber", "declare_liveliness_subscriber", "query", "liveliness_query"}
+    assert ingress[security.VIEWER_USER] == listening
+    assert ingress[security.RECORDER_USER] == listening | {"put", "liveliness_token"}
+    assert rules["recorder-put"]["key_exprs"] == [keys.orchestrator_event(RUN)]
 
 
 # -- processes --------------------------------------------------------------------------

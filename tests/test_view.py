@@ -170,7 +170,7 @@ def test_live_view_of_a_secure_distributed_run(tmp_path: Path) -> None:
         viewer = Proc(
             [
                 *(sys.executable, "-m", "pvfh_swarm.orchestrator.view.cli", "--connect", endpoint, "--run-id", run),
-                *("--port", "0", "--user", "recorder", "--password-file", str(creds / "recorder.password")),
+                *("--port", "0", "--user", "viewer", "--password-file", str(creds / "viewer.password")),
             ]
         )
         remote = connect_and_subscribe(viewer.url())

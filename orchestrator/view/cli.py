@@ -4,8 +4,9 @@
     pvfh-view --connect ENDPOINT --run-id RUN [--port P] join a run already going
 
 Live: one more Zenoh client on the run's bus, listening like the recorder
-(for a --secure run, with the recorder's read-only credentials: --user
-recorder --password-file <credentials>/recorder.password). It asks the world
+(for a --secure run, with the viewer's credentials, which may listen and
+send nothing: --user viewer --password-file <credentials>/viewer.password).
+It asks the world
 for the run's RunInfo (the scenario), then serves what it hears until the run
 finishes or the world leaves. A viewer that joins late shows the coverage of
 what it saw (the tick's ratio is the world's). Replay: until interrupted.
@@ -222,7 +223,7 @@ def _client_config(
     try:
         keys.check_run_id(run)
         if password_file is not None and user is None:
-            raise ValueError("--password-file needs --user (the recorder's: --user recorder)")
+            raise ValueError("--password-file needs --user (the viewer's: --user viewer)")
         if user is not None and password_file is None:
             raise ValueError("--user needs --password-file")
         extra = client_security_config(user, password_file) if user and password_file else {}

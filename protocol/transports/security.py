@@ -6,7 +6,8 @@ dictionary file) and filters every message through an access-control list
 (Zenoh's `access_control`) that denies everything by default. Each robot's
 user may publish only its own keys and declare only its own liveliness
 token; the recorder's user may listen to the whole run and publish the
-orchestrator's events. See docs/SECURITY.md for the threat model.
+orchestrator's events; the viewer's user (`pvfh-view` on another machine) may
+listen to the whole run and send nothing. See docs/SECURITY.md for the threat model.
 
 Verified with eclipse-zenoh 1.10.2 (tests/test_security.py): a client with a
 wrong password, an unknown user or no credentials is refused at `open`
@@ -38,7 +39,13 @@ from pathlib import Path
 from pvfh_swarm.protocol import keys
 
 RECORDER_USER = "recorder"
-"""User name of the recorder (the orchestrator's session): listens to the whole run."""
+"""User name of the recorder (the orchestrator's session): listens to the whole run, says an agent ended."""
+
+VIEWER_USER = "viewer"
+"""User name of a live view elsewhere (`pvfh-view --connect`): listens to the whole run, publishes nothing."""
+
+OBSERVERS: tuple[str, ...] = (RECORDER_USER, VIEWER_USER)
+"""The users that may listen to the whole run."""
 
 ROUTER_USER_PREFIX = "router-"
 """User names starting with this are mesh routers (`pvfh-router --secure`): trusted to carry the whole run."""
@@ -142,7 +149,7 @@ def generate_credentials(
     directory: str | os.PathLike[str],
     robots: Iterable[int],
     *,
-    extra_users: Sequence[str] = (RECORDER_USER,),
+    extra_users: Sequence[str] = OBSERVERS,
 ) -> Credentials:
     """Create (or complete) a credentials directory for a run.
 
@@ -155,7 +162,7 @@ def generate_credentials(
     Args:
         directory: Where the files go (created with mode 0700 if missing).
         robots: The run's robot ids.
-        extra_users: More users (default: the recorder).
+        extra_users: More users (default: the recorder and the viewer).
 
     Returns:
         The paths of what was written.
@@ -247,23 +254,24 @@ def robot_rules(run: str, robot: int) -> list[JsonObject]:
 
 
 def observer_rules(run: str, user: str) -> list[JsonObject]:
-    """The ACL rules of an observer such as the recorder: listen to everything of the run.
+    """The ACL rules of an observer (the recorder, the viewer): listen to everything of the run.
 
-    Ingress: subscribe to and watch tokens under `pvfh/<run>/**`, query the
-    RunInfo, declare its own token `pvfh/<run>/alive/<user>`. Egress: every
-    put, token and reply of the run. The recorder (the orchestrator) publishes its events (`robot_exited`),
-    seeing the world's subscription to them (a publisher sends only to those it knows); others nothing.
+    Ingress: subscribe to, watch and query `pvfh/<run>/**`. Egress: every put,
+    token and reply of the run. The recorder (the orchestrator) also declares
+    its token `alive/recorder`, which the world waits for, and puts its events
+    (`robot_exited` drops a robot at once), seeing the world's subscription to
+    them (a publisher sends only to those it knows). The viewer sends nothing,
+    so its password may go to a viewing machine.
     """
     everything, ev = keys.everything(run), [keys.orchestrator_event(run)]
     own_token = f"{keys.ROOT}/{keys.check_run_id(run)}/alive/{check_user(user)}"
-    events = [_rule(f"{user}-put", "ingress", ["put"], ev), _rule(f"{user}-subs", "egress", ["declare_subscriber"], ev)]
-    events = events if user == RECORDER_USER else []
+    says = [_rule(f"{user}-token", "ingress", ["liveliness_token"], [own_token])]
+    says += [_rule(f"{user}-put", "ingress", ["put"], ev), _rule(f"{user}-subs", "egress", ["declare_subscriber"], ev)]
     return [
         _rule(f"{user}-sub", "ingress", ["declare_subscriber", "declare_liveliness_subscriber"], [everything]),
         _rule(f"{user}-query", "ingress", ["query", "liveliness_query"], [everything]),
-        _rule(f"{user}-token", "ingress", ["liveliness_token"], [own_token]),
         _rule(f"{user}-recv", "egress", ["put", "liveliness_token", "reply"], [everything]),
-        *events,
+        *(says if user == RECORDER_USER else []),
     ]
 
 
@@ -316,7 +324,7 @@ def access_control(
     run: str,
     robots: Iterable[int],
     *,
-    observers: Sequence[str] = (RECORDER_USER,),
+    observers: Sequence[str] = OBSERVERS,
     routers: Sequence[str] = (),
 ) -> JsonObject:
     """The router's `access_control` section: default deny, one policy per user.
@@ -324,7 +332,7 @@ def access_control(
     Args:
         run: The run id.
         robots: The run's robot ids (user `robot<id>` each).
-        observers: Users allowed to listen to the whole run (the recorder).
+        observers: Users allowed to listen to the whole run (the recorder and the viewer).
         routers: Mesh routers' users (`router-<name>`), which carry the whole run both ways.
 
     Returns:
@@ -369,8 +377,6 @@ def router_security_config(
     run: str,
     robots: Iterable[int],
     credentials_dictionary_path: str | os.PathLike[str],
-    *,
-    observers: Sequence[str] = (RECORDER_USER,),
 ) -> dict[str, str]:
     """The world router's security settings, as `zenoh_config(extra_json5=...)` takes them.
 
@@ -378,7 +384,6 @@ def router_security_config(
         run: The run id.
         robots: The run's robot ids.
         credentials_dictionary_path: The `user:password` dictionary (checked to be 0600).
-        observers: Users allowed to listen to the whole run.
 
     Every mesh router in the dictionary (a user `router-<name>`, `pvfh-router
     --secure`) may carry the whole run: the same call gives every router of a
@@ -394,7 +399,7 @@ def router_security_config(
     routers = [u for u in dictionary_users(path) if u.startswith(ROUTER_USER_PREFIX)]
     settings = {
         "transport/auth/usrpwd/dictionary_file": json.dumps(str(path)),
-        "access_control": json.dumps(access_control(run, robots, observers=observers, routers=routers)),
+        "access_control": json.dumps(access_control(run, robots, routers=routers)),
     }
     if routers:  # a mesh: this (the world's) router has its fixed id; `pvfh-router` replaces it by its own
         settings["id"] = json.dumps(router_zid(run, WORLD_ROUTER))
@@ -430,10 +435,7 @@ def client_config_json5(user: str, password: str) -> str:
 
 
 def settings_json5(settings: Mapping[str, str]) -> str:
-    """Render `extra_json5`-style settings (path -> JSON5 value) as one JSON5 config document.
-
-    Values must be JSON (as the functions of this module produce).
-    """
+    """Render `extra_json5`-style settings (path -> a JSON value, as made here) as one JSON5 config document."""
     doc: JsonObject = {}
     for path, value in settings.items():
         node = doc
