@@ -212,12 +212,15 @@ def _scenarios(meta: LoggedRun) -> tuple[Scenario | None, Scenario | None]:
 
 
 def _variant(meta: LoggedRun, scenario: Scenario | None) -> str:
+    """The run's settings beyond its scenario file's, as a label: overrides, size, cap, faults, pace, deadline.
+
+    Without a scenario to compare with (a log whose scenario this version cannot rebuild), size and cap are
+    named whatever they are, so that such a run is never taken for one of the file's own size and cap."""
     parts = list(meta.overrides)
-    if scenario is not None:
-        if meta.robots != scenario.robots:
-            parts.append(f"robots={meta.robots}")
-        if meta.max_steps != scenario.max_steps:
-            parts.append(f"max_steps={meta.max_steps}")
+    if scenario is None or meta.robots != scenario.robots:
+        parts.append(f"robots={meta.robots}")
+    if scenario is None or meta.max_steps != scenario.max_steps:
+        parts.append(f"max_steps={meta.max_steps}")
     config = meta.config
     if faults := _faults(meta):
         parts.append(faults)

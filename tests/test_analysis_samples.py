@@ -198,3 +198,30 @@ def test_runs_of_an_edited_scenario_file_are_not_grouped_with_the_runs_before_th
     assert [r.variant for r in pooled] == [CAP] * 3 and [g.runs for g in summarize(pooled)] == [3]
     # one version of the file in the folder: no mark at all (the paper's runs keep their variants)
     assert [r.variant for r in load_dataset(sorted(logs.glob("s[12].mcap"))).runs] == [CAP, CAP]
+
+
+def test_a_run_whose_scenario_cannot_be_rebuilt_names_its_size_and_cap(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A log whose scenario this version refuses (an older schema) has no file size and cap to compare with:
+    its variant names both, so runs of 3 and 10 robots are never pooled, nor taken for the file's base runs."""
+    from pvfh_swarm.analysis import reading
+    from pvfh_swarm.config.fields import ConfigError
+
+    logs = tmp_path / "runs"
+    for name, scenario, robots in (("a", "sim1", None), ("b", "sim2", 3), ("c", "sim2", None)):
+        config = RunConfig.from_scenario(scenario, run_id=name, policy="stress", seed=1, max_steps=30, robots=robots)
+        assert run(config, InProc(), logs).log is not None
+    rebuilt = {r.run_id: r.variant for r in load_dataset(sorted(logs.glob("*.mcap"))).runs}
+    assert rebuilt == {"a": "max_steps=30", "b": "robots=3,max_steps=30", "c": "max_steps=30"}
+
+    def refused(*args: object, **kwargs: object) -> None:
+        raise ConfigError("a field this version does not know")
+
+    monkeypatch.setattr(reading, "scenario_of", refused)
+    runs = load_dataset(sorted(logs.glob("*.mcap"))).runs
+    assert {r.run_id: r.variant for r in runs} == {
+        "a": "robots=1,max_steps=30", "b": "robots=3,max_steps=30", "c": "robots=10,max_steps=30"}  # fmt: skip
+    assert sorted((s.scenario, s.variant, s.runs) for s in summarize(runs)) == [
+        ("sim1", "robots=1,max_steps=30", 1), ("sim2", "robots=10,max_steps=30", 1),
+        ("sim2", "robots=3,max_steps=30", 1)]  # fmt: skip
