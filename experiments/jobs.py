@@ -165,7 +165,7 @@ def spec_jobs(
 
 
 def check_jobs(spec: SweepSpec, jobs: Sequence[Job]) -> None:
-    """Check, before anything runs, that every job's scenario can be built and no two jobs share a log.
+    """Check, before anything runs, that every job's scenario can be built and no two jobs share a log or a run.
 
     Each grid key is first tried alone on each scenario of its part, so that a key
     that is not a parameter of a scenario is named as such; then every distinct
@@ -191,6 +191,19 @@ def check_jobs(spec: SweepSpec, jobs: Sequence[Job]) -> None:
         other = seen.setdefault(job.name, job)
         if other is not job:
             raise SpecError(f"spec {spec.source}: parts {other.part!r} and {job.part!r} both make job {job.name}")
+    same: dict[str, Job] = {}
+    digests = job_digests(jobs, SAME_DEADLINE_S)
+    for job in jobs:  # (a cap or size given that is the scenario's own: two names, one run, counted twice)
+        other = same.setdefault(digests[job.name], job)
+        if other is not job:
+            raise SpecError(
+                f"spec {spec.source}: jobs {other.name} (part {other.part!r}) and {job.name} (part {job.part!r}) "
+                "are the same run (one scenario as its file says, robots, cap, policy and seed)"
+            )
+
+
+SAME_DEADLINE_S = 1.0
+"""The step deadline `check_jobs` gives every job's record to compare them (any: it is the same for all)."""
 
 
 def _check_key(spec: SweepSpec, scenario: str, key: str, value: Value) -> None:

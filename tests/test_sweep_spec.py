@@ -196,6 +196,36 @@ def test_the_sweep_command_exits_2_before_making_any_folder(
     assert not out.exists()
 
 
+SAME_RUN_TWICE = """
+name = "twice"
+runs = 2
+scenarios = ["sim1"]
+policies = ["pvfh"]
+grid = { "walk.sigma_r_m" = [5.0] }
+[[parts]]
+name = "plain"
+[[parts]]
+name = "capped"
+max_steps = %s
+"""
+
+
+@pytest.mark.parametrize("part_b", ["max_steps = 200", "robots = [1]"])
+def test_two_parts_that_make_the_same_run_are_refused_before_any_folder(tmp_path: Path, part_b: str) -> None:
+    """sim1's own cap is 200 steps and its size 1 robot: a part that gives them makes the other part's runs
+    under another name, which the sweep report's tables and phase map would count twice."""
+    spec = tmp_path / "s.toml"
+    spec.write_text(SAME_RUN_TWICE.replace("max_steps = %s", part_b))
+    out = tmp_path / "out"
+    done = CliRunner().invoke(app, ["sweep", str(spec), "--out", str(out)])
+    assert done.exit_code == 2, done.output
+    line = done.stderr.strip()
+    assert line.startswith("error: spec ") and "(part 'plain') and sim1-pvfh-" in line and "are the same run" in line
+    assert not out.exists()
+    spec.write_text(SAME_RUN_TWICE % "199")
+    assert CliRunner().invoke(app, ["sweep", str(spec), "--out", str(out), "--dry-run"]).exit_code == 0
+
+
 def test_a_missing_spec_and_an_unreachable_scheduler_exit_2(tmp_path: Path) -> None:
     runner = CliRunner()
     done = runner.invoke(app, ["sweep", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")])
