@@ -25,6 +25,7 @@ from pvfh_swarm.experiments.tables import (
     fmt_value,
     group,
     policy_order,
+    scenario_labels,
     value_order,
 )
 
@@ -134,10 +135,11 @@ def runs_from_parquet(path: Path, keys: Sequence[str]) -> list[SweepRun]:
     """The `SweepRun`s of a sweep's ``runs.parquet`` (grid points from its overrides column)."""
     import pyarrow.parquet as pq
 
-    rows = pq.read_table(path).to_pylist()
+    rows = sorted(pq.read_table(path).to_pylist(), key=lambda r: r["run"])
+    labels = scenario_labels([(r["scenario"], r["robots"], r["max_steps"]) for r in rows])
     return [
         SweepRun(
-            scenario=r["scenario"],
+            scenario=label,
             policy=r["policy"],
             point=dict(item.split("=", 1) for item in r["overrides"]),
             values={k: r[k] for k in keys},
@@ -145,7 +147,8 @@ def runs_from_parquet(path: Path, keys: Sequence[str]) -> list[SweepRun]:
             failed=r["failed"],
             steps=r["steps"],
         )
-        for r in sorted(rows, key=lambda r: r["run"])
+        for r, label in zip(rows, labels, strict=True)
+        if r.get("duplicate_of") is None  # (a runs.parquet of before the column has none)
     ]
 
 
@@ -199,8 +202,14 @@ def write_sweep_report(
 def sweep_runs(
     rows: Sequence[RunRow], points: Sequence[Mapping[str, str]], values: Mapping[str, Sequence[object]]
 ) -> list[SweepRun]:
-    """`SweepRun`s from run rows, each row's grid point and the grid columns (one value per row)."""
+    """`SweepRun`s from run rows, each row's grid point and the grid columns (one value per row).
+
+    A row that repeats another log (`RunRow.duplicate_of`) is left out, as in the
+    summary; the scenario is named with its size and cap where they differ (`scenario_labels`).
+    """
+    labels = scenario_labels([(r.scenario, r.robots, r.max_steps) for r in rows])
     return [
-        SweepRun(r.scenario, r.policy, point, {k: col[i] for k, col in values.items()}, r.success, r.failed, r.steps)
+        SweepRun(labels[i], r.policy, point, {k: col[i] for k, col in values.items()}, r.success, r.failed, r.steps)
         for i, (r, point) in enumerate(zip(rows, points, strict=True))
+        if r.duplicate_of is None
     ]

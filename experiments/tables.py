@@ -109,9 +109,28 @@ def value_order(value: Any) -> tuple[int, float, str]:
 
 
 def policy_order(scenario_policy: tuple[str, str]) -> tuple[int, str, int, str]:
-    """The paper's order of scenarios and policies."""
+    """The paper's order of scenarios (a label of `scenario_labels` by its scenario) and policies."""
     scen, pol = scenario_policy
-    return (SCENARIO_ORDER.get(scen, 9), scen, POLICY_ORDER.get(pol, 9), pol)
+    return (SCENARIO_ORDER.get(scen.split(" (", 1)[0], 9), scen, POLICY_ORDER.get(pol, 9), pol)
+
+
+def scenario_labels(runs: Sequence[tuple[str, int, int]]) -> list[str]:
+    """Each run's scenario as the tables name it, from (scenario, robots, step cap) per run.
+
+    Runs of one scenario at two robot counts or two caps are not one cell: where
+    a scenario's runs differ in them, its label says the run's (``sim1 (40 steps)``,
+    ``sim2 (3 robots, 30 steps)``), so no table, map or test pools them.
+    """
+    seen: dict[str, set[tuple[int, int]]] = {}
+    for scen, robots, cap in runs:
+        seen.setdefault(scen, set()).add((robots, cap))
+    labels = []
+    for scen, robots, cap in runs:
+        sizes = seen[scen]
+        parts = [f"{robots} robots"] if len({n for n, _ in sizes}) > 1 else []
+        parts += [f"{cap} steps"] if len({c for _, c in sizes}) > 1 else []
+        labels.append(f"{scen} ({', '.join(parts)})" if parts else scen)
+    return labels
 
 
 def series_name(policy: str, point: Mapping[str, str], leave_out: Sequence[str]) -> str:

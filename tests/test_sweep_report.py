@@ -10,7 +10,8 @@ from typer.testing import CliRunner
 from pvfh_swarm.analysis.stats import fisher_exact
 from pvfh_swarm.experiments.cli import app
 from pvfh_swarm.experiments.phase import holm, phase_map, reference_tests, verdict_md, winners
-from pvfh_swarm.experiments.tables import SweepRun, pool, series_name
+from pvfh_swarm.experiments.report import runs_from_parquet
+from pvfh_swarm.experiments.tables import SweepRun, pool, scenario_labels, series_name
 
 pl = pytest.importorskip("polars")
 pd = pytest.importorskip("pandas")
@@ -124,6 +125,62 @@ def test_a_sweep_writes_its_parquet_tables_and_report(tmp_path: Path) -> None:
     tail = report.split("## Phase map", 1)[1]
     assert (out / "REPORT.md").read_text().split("## Phase map", 1)[1] == tail  # same logs, same sections
     assert pl.read_parquet(out / "runs.parquet").equals(runs)
+
+
+TWO_CAPS = """
+name = "caps"
+runs = 2
+inproc = true
+scenarios = ["sim1"]
+policies = ["pvfh", "stress"]
+grid = { "walk.sigma_r_m" = [4.0, 5.0], "pvfh.spread_deg" = [0.0] }
+[report]
+phase_map = ["walk.sigma_r_m", "pvfh.spread_deg"]
+reference = "pvfh"
+[[parts]]
+name = "short"
+max_steps = 2
+[[parts]]
+name = "long"
+max_steps = 200
+"""
+
+
+def test_runs_of_two_step_caps_are_two_cells_in_every_table_and_test(tmp_path: Path) -> None:
+    """A 2-step cap makes every run fail its goal, a 200-step one lets some reach it: pooled, one table row
+    (and one Fisher test) would mix the two; each row and map series is of one cap, named in its label."""
+    spec = tmp_path / "caps.toml"
+    spec.write_text(TWO_CAPS)
+    out = tmp_path / "out"
+    done = CliRunner().invoke(app, ["sweep", str(spec), "--out", str(out), "--jobs", "1", "--no-figures"])
+    assert done.exit_code == 0, done.output
+    report = (out / "REPORT.md").read_text()
+    spread = report.split("### `pvfh.spread_deg`", 1)[1].split("##", 1)[0]
+    rows = [line.split(" | ")[:6] for line in spread.splitlines() if line.startswith("| sim1")]
+    assert sorted(rows) == [
+        ["| sim1 (2 steps)", "pvfh", "0", "4", "0", "0% (0/4)"],
+        ["| sim1 (2 steps)", "stress", "0", "4", "0", "0% (0/4)"],
+        *sorted(r for r in rows if r[0] == "| sim1 (200 steps)")]  # fmt: skip
+    assert sorted(r[1] for r in rows if r[0] == "| sim1 (200 steps)") == ["pvfh", "stress"]
+    assert "| sim1 | " not in report.split("## Every group", 1)[0]
+    runs = runs_from_parquet(out / "runs.parquet", ("walk.sigma_r_m", "pvfh.spread_deg"))
+    pm = phase_map(runs, "walk.sigma_r_m", "pvfh.spread_deg")
+    assert sorted({s.scenario for s in pm.series}) == ["sim1 (2 steps)", "sim1 (200 steps)"]
+    assert all(t.reference.scenario == t.other.scenario for t in reference_tests(pm, "pvfh"))
+    assert {sum(pm.cells[s][p].finished for p in pm.cells[s]) for s in pm.series} == {4}
+    table = pl.read_parquet(out / "runs.parquet")
+    repeat = table.head(1).with_columns(
+        pl.lit(table["path"][0]).alias("duplicate_of"), pl.lit(99, dtype=pl.Int64).alias("run")
+    )
+    pl.concat([table, repeat]).write_parquet(tmp_path / "repeated.parquet")
+    assert len(runs_from_parquet(tmp_path / "repeated.parquet", ("walk.sigma_r_m",))) == len(runs) == 16
+
+
+def test_scenario_labels_name_size_and_cap_only_where_a_scenarios_runs_differ() -> None:
+    runs = [("sim2", 3, 30), ("sim2", 10, 30), ("sim1", 1, 40), ("sim1", 1, 40), ("sec3", 7, 10), ("sec3", 5, 20)]
+    assert scenario_labels(runs) == [
+        "sim2 (3 robots)", "sim2 (10 robots)", "sim1", "sim1", "sec3 (7 robots, 10 steps)",
+        "sec3 (5 robots, 20 steps)"]  # fmt: skip
 
 
 @pytest.mark.timeout(240)
