@@ -54,6 +54,7 @@ class ReportContext:
         skipped: Jobs skipped (log already complete).
         failed: Jobs that failed.
         sweep_delta_m: The sigma_r sweep's offset.
+        stale: The sweep's logs left out as stale (not of their job as the spec is now).
     """
 
     runs: int
@@ -64,6 +65,7 @@ class ReportContext:
     skipped: int
     failed: int
     sweep_delta_m: float
+    stale: int = 0
 
 
 def _fmt(x: float | None, digits: int = 1) -> str:
@@ -244,7 +246,8 @@ def _header(analysis: Analysis, ctx: ReportContext) -> list[str]:
         f"Truncated logs: {sum(r.truncated for r in runs)}; results recomputed from messages: "
         f"{sum(r.result_source == 'recomputed' for r in runs)}; files skipped: {len(analysis.dataset.skipped)}; "
         f"repeated runs (the same run record and seed as another log, counted once): "
-        f"{sum(r.duplicate_of is not None for r in runs)}.",
+        f"{sum(r.duplicate_of is not None for r in runs)}."
+        + (f" **{ctx.stale} stale logs left out** (of an older spec or version: rerun them)." if ctx.stale else ""),
         "",
         "Steps are over successful runs (as the paper counts them), mean ± sample std (ddof = 1), "
         "with a 95% percentile-bootstrap CI of the mean (10 000 resamples, seeded).",

@@ -178,8 +178,8 @@ def run_spec(spec: SweepSpec, opts: SweepOptions, say: Callable[[str], None] = p
             from pvfh_swarm.experiments.sweep import SweepContext, analyze_sweep
 
             runs = opts.runs if opts.runs is not None else spec.runs
-            ctx = SweepContext(runs, transport, f"{k}/{m}", describe(executor), stats)
-            report = analyze_sweep(spec, all_jobs, opts.out, ctx, figures=opts.figures)
+            ctx = SweepContext(runs, transport, f"{k}/{m}", describe(executor), stats, options.step_deadline_s)
+            report = analyze_sweep(spec, all_jobs, opts.out, ctx, figures=opts.figures, say=say)
             say(f"wrote {report}")
     return stats
 

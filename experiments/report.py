@@ -43,6 +43,7 @@ class ReportRun:
         skipped: Jobs whose log was already complete.
         failed: Jobs that failed.
         seconds: Wall time of the runs made now.
+        stale: Logs of the spec's jobs left out: not of their job as the spec is now.
     """
 
     runs: int
@@ -53,6 +54,7 @@ class ReportRun:
     skipped: int
     failed: int
     seconds: float
+    stale: int = 0
 
 
 def file_stem(key: str) -> str:
@@ -162,7 +164,8 @@ def header(spec: SweepSpec, run: ReportRun, n_logs: int, failed_runs: int) -> li
         f"Spec `{spec.source}` (parts: {parts}); grid keys: {', '.join(f'`{k}`' for k in spec.keys) or 'none'}. "
         f"{n_logs} run logs analysed ({failed_runs} failed runs, left out of the rates); seeds 1..{run.runs} per cell. "
         f"This invocation (shard {run.shard}, {run.transport}, {run.executor}) ran {run.ran} jobs in "
-        f"{run.seconds:.0f} s, skipped {run.skipped} already complete, {run.failed} failed.",
+        f"{run.seconds:.0f} s, skipped {run.skipped} already complete, {run.failed} failed."
+        + (f" **{run.stale} stale logs left out** (of an older spec or version: rerun them)." if run.stale else ""),
         "",
         "Rates are over finished runs, steps over successful runs; runs of the other grid keys are pooled "
         "in the per-key tables. Per-run rows: `runs.parquet` (one column per grid key), `steps.parquet`.",

@@ -2,7 +2,10 @@
 
 Only the logs of the spec's own jobs (every shard's, as far as they are in
 ``DIR/logs``) are read, in file-name order, so the same logs give the same
-tables whichever machine or executor made them. ``runs.parquet`` carries, beyond
+tables whichever machine or executor made them; a log there that is not of its
+job as the spec and its scenario files are now (another shard's run before an
+edit, or one whose rerun failed) is left out and said so, never reported as the
+edited spec's result. ``runs.parquet`` carries, beyond
 the analyser's columns, the spec's name, the job's part and one column per grid
 key with the value it had in the run's scenario (`experiments.jobs.grid_columns`).
 A spec whose ``[report]`` kind is ``paper`` gets the paper's report
@@ -12,13 +15,14 @@ A spec whose ``[report]`` kind is ``paper`` gets the paper's report
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from pvfh_swarm.analysis.cli import Analysis, analyze
 from pvfh_swarm.analysis.errors import UsageError
-from pvfh_swarm.experiments.jobs import Job, grid_columns, point_of
+from pvfh_swarm.experiments.executors import RunOptions
+from pvfh_swarm.experiments.jobs import Job, grid_columns, job_digests, point_of
 from pvfh_swarm.experiments.resume import SweepStats
 from pvfh_swarm.experiments.spec import SweepSpec
 
@@ -36,6 +40,7 @@ class SweepContext:
         shard: "K/M".
         executor: Where the jobs ran.
         stats: What running them took.
+        step_deadline_s: The step deadline the jobs ran with (part of what a run was).
     """
 
     runs: int
@@ -43,6 +48,7 @@ class SweepContext:
     shard: str
     executor: str
     stats: SweepStats
+    step_deadline_s: float = RunOptions().step_deadline_s
 
 
 def spec_logs(jobs: Sequence[Job], logs: Path) -> list[tuple[Job, Path]]:
@@ -51,7 +57,14 @@ def spec_logs(jobs: Sequence[Job], logs: Path) -> list[tuple[Job, Path]]:
     return sorted(found, key=lambda jp: jp[1])
 
 
-def analyze_sweep(spec: SweepSpec, jobs: Sequence[Job], out: Path, ctx: SweepContext, figures: bool = True) -> Path:
+def analyze_sweep(
+    spec: SweepSpec,
+    jobs: Sequence[Job],
+    out: Path,
+    ctx: SweepContext,
+    figures: bool = True,
+    say: Callable[[str], None] = print,
+) -> Path:
     """Analyse every log of `jobs` in ``out/logs`` into `out`; write REPORT.md.
 
     Args:
@@ -60,12 +73,14 @@ def analyze_sweep(spec: SweepSpec, jobs: Sequence[Job], out: Path, ctx: SweepCon
         out: The sweep's folder.
         ctx: How this invocation ran.
         figures: Draw the figures.
+        say: Where the line naming the stale logs left out goes.
 
     Returns:
         The path of REPORT.md.
 
     Raises:
-        UsageError: No log of the spec's jobs is there, or a module of the analysis extra is missing.
+        UsageError: No log of the spec's jobs is there, none is of the spec as it is now, or a
+            module of the analysis extra is missing.
     """
     from pvfh_swarm.analysis.parquet import write_parquet
 
@@ -74,27 +89,35 @@ def analyze_sweep(spec: SweepSpec, jobs: Sequence[Job], out: Path, ctx: SweepCon
         raise UsageError(f"{out / 'logs'}: no log of this spec's jobs")
     paper = spec.report.kind == "paper"
     result = analyze([p for _, p in present], out, figures=figures and paper)
+    expected = job_digests([j for j, _ in present], ctx.step_deadline_s)
     job_of = {str(p): j for j, p in present}
+    old = {r.path for r in result.dataset.runs if r.digest != expected[job_of[r.path].name]}
+    if old:
+        say(f"left out {len(old)} stale logs (not of their job as the spec is now: rerun them): {min(old)}")
+        present = [(j, p) for j, p in present if str(p) not in old]
+        if not present:
+            raise UsageError(f"{out / 'logs'}: every log of this spec's jobs is stale; none was analysed")
+        result = analyze([p for _, p in present], out, figures=figures and paper)
     ordered = [job_of[r.path] for r in result.dataset.runs]
     columns = grid_columns(ordered, spec.keys)
     extra = {"spec": [spec.name] * len(ordered), "part": [j.part for j in ordered], **columns}
     write_parquet(result.dataset.runs, result.dataset.steps, out, extra)
     if paper:
-        return _paper_report(result, out, ctx)
+        return _paper_report(result, out, ctx, len(old))
     from pvfh_swarm.experiments.report import ReportRun, sweep_runs, write_sweep_report
 
     s = ctx.stats
-    run = ReportRun(ctx.runs, ctx.transport, ctx.shard, ctx.executor, s.ran, s.skipped, s.failed, s.seconds)
+    run = ReportRun(ctx.runs, ctx.transport, ctx.shard, ctx.executor, s.ran, s.skipped, s.failed, s.seconds, len(old))
     runs = sweep_runs(result.dataset.runs, [point_of(j) for j in ordered], columns)
     path, _ = write_sweep_report(spec, runs, result.summary, out, run, figures)
     return path
 
 
-def _paper_report(result: Analysis, out: Path, ctx: SweepContext) -> Path:
+def _paper_report(result: Analysis, out: Path, ctx: SweepContext, stale: int) -> Path:
     from pvfh_swarm.analysis.report import ReportContext, write_report
 
     s = ctx.stats
     report = ReportContext(
-        ctx.runs, ctx.transport, ctx.shard, s.seconds, s.ran, s.skipped, s.failed, PAPER_SIGMA_DELTA_M
+        ctx.runs, ctx.transport, ctx.shard, s.seconds, s.ran, s.skipped, s.failed, PAPER_SIGMA_DELTA_M, stale
     )
     return write_report(result, out, report)

@@ -176,6 +176,36 @@ def test_runs_of_two_step_caps_are_two_cells_in_every_table_and_test(tmp_path: P
     assert len(runs_from_parquet(tmp_path / "repeated.parquet", ("walk.sigma_r_m",))) == len(runs) == 16
 
 
+def test_logs_of_another_shard_made_before_an_edit_of_the_scenario_are_left_out_and_said(tmp_path: Path) -> None:
+    """Shard 1 after the map file was edited reruns its own jobs; shard 2's logs are of the file before the
+    edit: they are left out of every table and the report says so, until shard 2 is rerun too."""
+    from pvfh_swarm.config.loader import shipped_path
+
+    scenario = tmp_path / "m.toml"
+    sim1 = shipped_path("sim1").read_text(encoding="utf-8")
+    scenario.write_text(sim1, encoding="utf-8")
+    spec = tmp_path / "s.toml"
+    spec.write_text(f'name = "edit"\nruns = 2\ninproc = true\nscenarios = ["{scenario}"]\npolicies = ["pvfh"]\n'
+                    'max_steps = 30\ngrid = { "pvfh.spread_deg" = [0.0] }\n')  # fmt: skip
+    out = tmp_path / "out"
+    argv = ["sweep", str(spec), "--out", str(out), "--jobs", "1", "--no-figures"]
+    assert CliRunner().invoke(app, argv).exit_code == 0
+    assert "stale" not in (out / "REPORT.md").read_text()
+    edited = sim1.replace("sigma_r_m = 5.0", "sigma_r_m = 2.0")
+    assert edited != sim1
+    scenario.write_text(edited, encoding="utf-8")
+    done = CliRunner().invoke(app, [*argv, "--shard", "1/2"])
+    assert done.exit_code == 0, done.output
+    assert "left out 1 stale logs (not of their job as the spec is now: rerun them): " in done.stdout
+    assert done.stdout.split("rerun them): ", 1)[1].split("\n", 1)[0].endswith("-s2.mcap")
+    assert "**1 stale logs left out**" in (out / "REPORT.md").read_text()
+    runs = pl.read_parquet(out / "runs.parquet")
+    assert (runs.height, list(runs["seed"])) == (1, [1])
+    again = CliRunner().invoke(app, [*argv, "--shard", "2/2"])
+    assert again.exit_code == 0 and "stale" not in again.stdout and "stale" not in (out / "REPORT.md").read_text()
+    assert pl.read_parquet(out / "runs.parquet").height == 2
+
+
 def test_scenario_labels_name_size_and_cap_only_where_a_scenarios_runs_differ() -> None:
     runs = [("sim2", 3, 30), ("sim2", 10, 30), ("sim1", 1, 40), ("sim1", 1, 40), ("sec3", 7, 10), ("sec3", 5, 20)]
     assert scenario_labels(runs) == [
