@@ -160,6 +160,30 @@ def steps_claim(
     return decide(claim, order, tests, f"ours (mean steps; never: did not meet the measure): {means}", left)
 
 
+def rate_test(a: SummaryRow, b: SummaryRow) -> Test:
+    """`a` against `b` on success: Fisher's exact test on (successes, failures) of their finished runs."""
+    p = success_p(a, b)
+    assert p is not None, "both groups have finished runs"  # success_claim ranks only those
+    higher = _sign(a.successes * b.finished - b.successes * a.finished)  # a's rate against b's
+    return Test(p, higher, f"Fisher p = {p:.3g}", higher)
+
+
+def success_claim(base: Mapping[str, SummaryRow], policy: str, policies: Sequence[str], claim: str) -> Finding:
+    """The claim that `policy` has the highest success rate among `policies`' base runs (over finished runs):
+    tested against each of the others, as `decide` reads them."""
+    have = {p: base[p] for p in policies if p in base and base[p].finished}
+    left = left_out(base, policies)
+    if policy not in have or len(have) < 2:
+        return Finding(claim, "not testable", left)
+    rate = {p: s.successes / s.finished for p, s in have.items()}
+    ranked = sorted(have, key=lambda p: -rate[p])
+    best_other = max(rate[p] for p in have if p != policy)
+    order = _sign(rate[policy] - best_other)
+    rates = ", ".join(f"{p} {100 * rate[p]:.0f}% ({have[p].successes}/{have[p].finished})" for p in ranked)
+    tests = {p: rate_test(have[policy], have[p]) for p in ranked if p != policy}
+    return decide(claim, order, tests, f"ours: {rates}", left)
+
+
 def reached_claim(st: SummaryRow, no: SummaryRow, claim: str) -> Finding:
     """The claim that `st` gets more robots to the goal than `no`: the share over each one's finished runs, and
     Mann-Whitney on robots per finished run."""

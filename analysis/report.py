@@ -14,11 +14,19 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from pvfh_swarm.analysis.claims import ALPHA, VERDICTS, Finding, reached_claim, steps_claim, verdict
+from pvfh_swarm.analysis.claims import (
+    ALPHA,
+    VERDICTS,
+    Finding,
+    reached_claim,
+    steps_claim,
+    success_claim,
+    verdict,
+)
 from pvfh_swarm.analysis.cli import Analysis
 from pvfh_swarm.analysis.export import markdown_pairwise, markdown_table
 from pvfh_swarm.analysis.stats import mann_whitney_u
-from pvfh_swarm.analysis.summary import SummaryRow, success_p
+from pvfh_swarm.analysis.summary import SummaryRow
 
 PAPER_TABLE: Mapping[tuple[str, str], str] = {
     ("sec3", "stress"): "5/7 (13, 15, 20, 34, 34)",
@@ -103,22 +111,9 @@ def findings(summary: Sequence[SummaryRow]) -> list[Finding]:
     sim1, sim2, sec3 = base.get("sim1", {}), base.get("sim2", {}), base.get("sec3", {})
     out: list[Finding] = []
 
-    claim = "p-VFH has the highest sim1 success rate (Table I: 100% against 60/50/60%)"
-    rates = {p: s.success_rate for p, s in sim1.items() if s.success_rate is not None}
-    if "pvfh" in rates and len(rates) > 1:
-        top = rates["pvfh"]
-        # the deciding pair: p-VFH against the best other policy (by rate, then by name for a tie)
-        rival = max((p for p in rates if p != "pvfh"), key=lambda p: (rates[p], p))
-        ok, tied = top > rates[rival], top == rates[rival]
-        pv, ri = sim1["pvfh"], sim1[rival]
-        fisher_p = success_p(pv, ri)  # both have finished runs: their rates are not None
-        ev = ", ".join(f"{p} {100 * r:.0f}% ({sim1[p].successes}/{sim1[p].finished})" for p, r in rates.items())
-        ev += f"; Fisher p = {fisher_p:.3g} vs {rival}"
-        out.append(Finding(claim, verdict(ok, fisher_p, tied=tied), "ours: " + ev))
-    else:
-        out.append(Finding(claim, "not testable", "no finished sim1 runs of p-VFH and another policy"))
-
     four = ("backstep", "stress", "vfh", "pvfh")
+    claim = "p-VFH has the highest sim1 success rate (Table I: 100% against 60/50/60%)"
+    out.append(success_claim(sim1, "pvfh", four, claim))
     out.append(steps_claim(sim1, "vfh", four, True, "VFH needs the fewest steps in sim1 (Table I: 67.83)"))
     out.append(steps_claim(sim2, "backstep", four, True, "Back step is fastest in sim2 (Table I: 142.7)"))
     out.append(steps_claim(sim2, "vfh", four, False, "VFH is slowest in sim2 (Table I: 188.2)"))

@@ -306,3 +306,23 @@ def test_claims_on_a_folder_of_two_versions_of_a_scenario_say_why_they_are_not_t
     why = "its runs are of 2 versions, kept apart (scenario=aaaa0000; scenario=bbbb1111): analyse one version's logs"
     assert all(f.evidence.startswith(why) for f in sim2), sim2
     assert all("versions" not in f.evidence for f in findings(summary) if f not in sim2)  # sim1, sec3: no runs
+
+
+def test_sim1_success_claim_is_decided_by_its_weakest_test_not_by_the_highest_rate() -> None:
+    """pvfh 10/10 against stress 4/10, backstep 4/10 and vfh 0/1 (9 of vfh's runs failed): vfh has the lowest
+    rate but, over one finished run, the weakest test (Fisher p = 0.0909): no "supported" on the runner-up alone."""
+    vfh = dataclasses.replace(row("sim1", "vfh", runs=10), failed_runs=9)
+    summary = [
+        row("sim1", "pvfh", steps=(100,) * 10),
+        row("sim1", "stress", steps=(100,) * 4),
+        row("sim1", "backstep", steps=(100,) * 4),
+        vfh,
+        row("sim1", "none", steps=()),  # not one of Table I's four: not ranked
+    ]
+    f = finding(summary, "p-VFH has the highest sim1 success rate")
+    p_vfh = scipy.stats.fisher_exact([[10, 0], [0, 1]]).pvalue
+    p_stress = scipy.stats.fisher_exact([[10, 0], [4, 6]]).pvalue
+    assert p_stress < ALPHA < p_vfh
+    assert f.verdict == "same direction, not significant"
+    assert f"Fisher p = {p_vfh:.3g} vs vfh" in f.evidence and f"stress {p_stress:.3g}" in f.evidence
+    assert "none" not in f.evidence.split(";")[0]
