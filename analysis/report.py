@@ -153,6 +153,10 @@ def _versions_apart(summary: Sequence[SummaryRow], base: Mapping[str, Mapping[st
     }
 
 
+READINGS = ("pvfh.scope", "pvfh.kernel")
+"""The keys of the ablation table's readings: a run of any other variant (`pvfh.spread_deg=90`) is no row of it."""
+
+
 def _reading(variant: str) -> tuple[str, str]:
     parts = dict(p.split("=", 1) for p in variant.split(",") if "=" in p)
     return parts.get("pvfh.scope", "always"), parts.get("pvfh.kernel", "paper")
@@ -170,7 +174,7 @@ def ablation_md(summary: Sequence[SummaryRow]) -> str:
             for s in summary
             if s.scenario == scen
             and s.policy == "pvfh"
-            and all(p.startswith("pvfh.") for p in s.variant.split(",") if p)
+            and all(p.split("=", 1)[0] in READINGS for p in s.variant.split(",") if p)
         ]
         default = next((s for s in rows if s.variant == ""), None)
         for s in sorted(rows, key=lambda r: _reading(r.variant)):

@@ -140,11 +140,12 @@ def series_name(policy: str, point: Mapping[str, str], leave_out: Sequence[str])
 
 
 def fmt_value(value: Any) -> str:
-    """A grid value for a table: numbers with :g, None as "-"."""
+    """A grid value for a table: a number short (:g) unless that would name two values alike, None as "-"."""
     if value is None:
         return "-"
     if isinstance(value, float):
-        return f"{value:g}"
+        short = f"{value:g}"
+        return short if not math.isfinite(value) or float(short) == value else repr(value)
     return str(value)
 
 

@@ -11,7 +11,7 @@ from pvfh_swarm.analysis.stats import fisher_exact
 from pvfh_swarm.experiments.cli import app
 from pvfh_swarm.experiments.phase import holm, phase_map, reference_tests, verdict_md, winners
 from pvfh_swarm.experiments.report import runs_from_parquet
-from pvfh_swarm.experiments.tables import SweepRun, pool, scenario_labels, series_name
+from pvfh_swarm.experiments.tables import SweepRun, fmt_value, pool, scenario_labels, series_name
 
 pl = pytest.importorskip("polars")
 pd = pytest.importorskip("pandas")
@@ -237,3 +237,11 @@ def test_shards_in_folders_of_their_own_gathered_into_one_are_complete_there(tmp
     assert done.exit_code == 0, done.output
     assert "skipping 4 of 4 jobs" in done.stdout
     assert pl.read_parquet(tmp_path / "all" / "runs.parquet").height == 4
+
+
+def test_grid_values_are_short_but_never_one_label_for_two() -> None:
+    assert [fmt_value(v) for v in (3.0, 5.5, 0.25, 1e-05, None, "always", 36)] == [
+        "3", "5.5", "0.25", "1e-05", "-", "always", "36"]  # fmt: skip
+    assert len({fmt_value(v) for v in (1.0000001, 1.0000002, 1.0)}) == 3
+    assert len({fmt_value(v) for v in (123456.7, 123457.1)}) == 2
+    assert fmt_value(float("inf")) == "inf"

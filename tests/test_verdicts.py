@@ -326,3 +326,16 @@ def test_sim1_success_claim_is_decided_by_its_weakest_test_not_by_the_highest_ra
     assert f.verdict == "same direction, not significant"
     assert f"Fisher p = {p_vfh:.3g} vs vfh" in f.evidence and f"stress {p_stress:.3g}" in f.evidence
     assert "none" not in f.evidence.split(";")[0]
+
+
+def test_the_ablation_table_holds_only_the_readings_it_names() -> None:
+    """A row is labelled by its scope and kernel: a pvfh run of another variant would carry the default's label."""
+    from pvfh_swarm.analysis.report import ablation_md
+
+    def variant(text: str, wins: int) -> SummaryRow:
+        return dataclasses.replace(row("sim1", "pvfh", steps=(100,) * wins), variant=text)
+
+    table = ablation_md([variant("", 3), variant("pvfh.spread_deg=90.0", 4), variant("pvfh.scope=on_contact", 5)])
+    rows = [line for line in table.splitlines() if line.startswith("| sim1")]
+    assert [r.split(" | ")[1:5] for r in rows] == [
+        ["always", "paper", "10", "30%"], ["on_contact", "paper", "10", "50%"]]  # fmt: skip
