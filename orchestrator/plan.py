@@ -165,7 +165,7 @@ def _check_runtime(flags: Flags, base: RunConfig) -> None:
         raise ValueError(f"--view-wait {flags.view_wait}: expected seconds, at least 0 (0: no wait)")
     if flags.secure and flags.insecure:
         raise ValueError("--secure and --insecure: choose one")
-    if flags.credentials_dir is not None and not flags.secure:
+    if flags.credentials_dir is not None and not _secure(flags, []):  # asked for, or on by itself off loopback
         raise ValueError("--credentials-dir is only used with --secure")
 
 

@@ -336,7 +336,10 @@ def test_endpoint_is_loopback_by_its_host_with_or_without_options() -> None:
 
 
 def test_external_agents_from_0_to_every_robot_and_credentials_only_with_secure(tmp_path: Path) -> None:
+    from pvfh_swarm.config.record import RunConfig
+    from pvfh_swarm.orchestrator import plan
     from pvfh_swarm.orchestrator.plan import Flags, prepare
+    from pvfh_swarm.protocol.transports.zenoh_bus import free_tcp_port
 
     out = tmp_path / "runs"
     assert prepare(Flags(robots=2, external_agents=2, max_steps=2, out=out)).transport.boards == 2  # all elsewhere
@@ -347,6 +350,14 @@ def test_external_agents_from_0_to_every_robot_and_credentials_only_with_secure(
     assert prepare(Flags(secure=True, credentials_dir=creds, max_steps=2, out=out)).transport.credentials_dir == creds
     with pytest.raises(ValueError, match=r"^--credentials-dir is only used with --secure$"):
         prepare(Flags(credentials_dir=creds, max_steps=2, out=out))
+    with pytest.raises(ValueError, match=r"^--credentials-dir is only used with --secure$"):
+        prepare(Flags(credentials_dir=creds, listen=f"tcp/127.0.0.1:{free_tcp_port()}", max_steps=2, out=out))
+    # Off loopback --secure is on by itself, and --credentials-dir with it (checked without binding there).
+    base = RunConfig.from_scenario("sim1")
+    plan._check_runtime(Flags(credentials_dir=creds, listen="tcp/0.0.0.0:7447", max_steps=2, out=out), base)
+    with pytest.raises(ValueError, match=r"^--credentials-dir is only used with --secure$"):
+        off = Flags(credentials_dir=creds, listen="tcp/0.0.0.0:7447", insecure=True, max_steps=2, out=out)
+        plan._check_runtime(off, base)
     with pytest.raises(dataclasses.FrozenInstanceError):  # a plan, once checked, is not changed
         prepare(Flags(max_steps=2, out=out)).run_ids = ("other",)  # type: ignore[misc]
     assert not out.exists() and not creds.exists()
