@@ -31,17 +31,13 @@ rates and step statistics (`analysis.summary`).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import msgspec
-import numpy as np
-
 from pvfh_swarm.analysis.errors import AnalysisError
 from pvfh_swarm.analysis.samples import mark_samples, scenario_digest
+from pvfh_swarm.analysis.scan import Scan, long_table, scan_log
 from pvfh_swarm.analysis.tables import SOURCE_EVENT, SOURCE_METADATA, SOURCE_RECOMPUTED, Dataset, LongTable, RunRow
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.record import DEFAULT_STEP_DEADLINE_S, scenario_of
@@ -52,136 +48,11 @@ from pvfh_swarm.orchestrator.log.format import (
     SCENARIO_ATTACHMENT,
     LogFormatError,
     LoggedRun,
-    result_from_format2_json,
     result_from_record,
 )
 from pvfh_swarm.orchestrator.log.reader import Log, LogError, read_log
 from pvfh_swarm.protocol import keys
-from pvfh_swarm.protocol.codec import DecodeError, decode
-from pvfh_swarm.protocol.messages import Event, Feedback, RunResult, Tick
-
-_FEEDBACK, _TICK, _WORLD_EVENT, _ORCHESTRATOR_EVENT, _WORLD_RESULT = range(5)
-
-
-@dataclass
-class _Scan:
-    """What one pass over a log's messages found."""
-
-    step: list[int] = field(default_factory=list)
-    robot: list[int] = field(default_factory=list)
-    x: list[float] = field(default_factory=list)
-    y: list[float] = field(default_factory=list)
-    heading: list[float] = field(default_factory=list)
-    executed: list[bool] = field(default_factory=list)
-    contact: list[bool] = field(default_factory=list)
-    cx: list[float] = field(default_factory=list)
-    cy: list[float] = field(default_factory=list)
-    d_star: list[float] = field(default_factory=list)
-    coverage_at: dict[int, float] = field(default_factory=dict)
-    started: bool = False
-    final: Event | None = None
-    final_result: RunResult | None = None
-    world_killed: Event | None = None
-    lost: set[int] = field(default_factory=set)
-    bad: int = 0
-    format2: bool = False
-    results: list[RunResult] = field(default_factory=list)
-
-    def add_feedback(self, fb: Feedback) -> None:
-        self.step.append(fb.step)
-        self.robot.append(fb.robot)
-        self.x.append(fb.x)
-        self.y.append(fb.y)
-        self.heading.append(fb.heading)
-        self.executed.append(fb.executed)
-        c = fb.contact
-        self.contact.append(c is not None)
-        self.cx.append(math.nan if c is None else c.x)
-        self.cy.append(math.nan if c is None else c.y)
-        self.d_star.append(math.nan if c is None else c.d_star)
-
-    def add_event(self, ev: Event) -> None:
-        if ev.name == "run_started":
-            self.started = True
-        elif ev.name in ("run_finished", "run_failed"):
-            self.final = ev
-            if self.format2 and ev.detail.startswith("{"):  # a log of format 2: the result was the event's detail
-                try:
-                    self.results.append(result_from_format2_json(ev.detail))
-                except Exception:  # not a result (a stray or forged event): the run's end is not known from it
-                    return
-        elif ev.name == "robot_lost":
-            self.lost.add(ev.robot)
-
-
-def _topics(meta: LoggedRun) -> dict[str, int]:
-    """Each key the analysis reads, spelled by `protocol.keys`, to what it carries."""
-    run = meta.run_id
-    topics = {keys.contact(run, r): _FEEDBACK for r in range(meta.robots)}
-    topics[keys.tick(run)] = _TICK
-    topics[keys.world_event(run)] = _WORLD_EVENT
-    topics[keys.orchestrator_event(run)] = _ORCHESTRATOR_EVENT
-    topics[keys.world_result(run)] = _WORLD_RESULT
-    return topics
-
-
-def _scan(log: Log, meta: LoggedRun) -> _Scan:
-    """One pass over the messages; poses and commands are skipped (the feedback holds what we need)."""
-    scan = _Scan(format2=meta.format == "2")
-    kinds = _topics(meta)
-    for rec in log.messages:
-        kind = kinds.get(rec.topic)
-        if kind is None:
-            continue
-        try:
-            msg = decode(rec.payload)
-        except DecodeError:
-            scan.bad += 1
-            continue
-        if kind == _FEEDBACK and type(msg) is Feedback:
-            scan.add_feedback(msg)
-        elif kind == _TICK and type(msg) is Tick:
-            scan.coverage_at[msg.step] = msg.coverage
-        elif kind == _WORLD_EVENT and type(msg) is Event:
-            scan.add_event(msg)
-        elif kind == _ORCHESTRATOR_EVENT and type(msg) is Event and msg.name == "world_killed":
-            scan.world_killed = msg
-        elif kind == _WORLD_RESULT and type(msg) is RunResult:
-            scan.results.append(msg)
-    distinct = {msgspec.json.encode(r) for r in scan.results}
-    scan.final_result = scan.results[-1] if len(distinct) == 1 else None  # two different results: neither
-    return scan
-
-
-def _long_table(run: int, scan: _Scan) -> LongTable:
-    step = np.asarray(scan.step, dtype=np.int64)
-    robot = np.asarray(scan.robot, dtype=np.int64)
-    coverage_at = scan.coverage_at
-    if coverage_at:
-        top = max(max(coverage_at), int(step.max()) if step.size else 0)
-        lookup = np.full(top + 1, np.nan)
-        lookup[list(coverage_at)] = list(coverage_at.values())
-        coverage = lookup[step]
-    else:
-        coverage = np.full(step.shape, np.nan)
-    order = np.lexsort((robot, step))
-    t = LongTable(
-        run=np.full(step.shape, run, dtype=np.int64),
-        step=step,
-        robot=robot,
-        x_m=np.asarray(scan.x, dtype=np.float64),
-        y_m=np.asarray(scan.y, dtype=np.float64),
-        heading_rad=np.asarray(scan.heading, dtype=np.float64),
-        executed=np.asarray(scan.executed, dtype=np.bool_),
-        contact=np.asarray(scan.contact, dtype=np.bool_),
-        contact_x_m=np.asarray(scan.cx, dtype=np.float64),
-        contact_y_m=np.asarray(scan.cy, dtype=np.float64),
-        d_star_m=np.asarray(scan.d_star, dtype=np.float64),
-        coverage=coverage,
-    )
-    if np.all(order[:-1] < order[1:]):
-        return t
-    return LongTable(**{name: col[order] for name, col in t.columns().items()})
+from pvfh_swarm.protocol.messages import RunResult
 
 
 def _metadata(log: Log) -> LoggedRun:
@@ -251,7 +122,7 @@ def _faults(meta: LoggedRun) -> str:
     return " ".join(parts)
 
 
-def _logged_result(log: Log, scan: _Scan, meta: LoggedRun) -> tuple[RunResult | None, str, str | None]:
+def _logged_result(log: Log, scan: Scan, meta: LoggedRun) -> tuple[RunResult | None, str, str | None]:
     """The run's result as logged (record, else the bus's), where it came from, and why a record is not trusted."""
     record = log.metadata.get(RESULT_METADATA)
     if record is not None:
@@ -288,7 +159,7 @@ def _misfit(result: RunResult, meta: LoggedRun) -> str | None:
     return None
 
 
-def _failure(log: Log, result: RunResult | None, scan: _Scan, source: str, record_error: str | None) -> str | None:
+def _failure(log: Log, result: RunResult | None, scan: Scan, source: str, record_error: str | None) -> str | None:
     """Why the world did not finish the run (see the module docstring), or None if it did."""
     if record_error is not None:
         return f"result record not trusted ({record_error})"
@@ -306,18 +177,21 @@ def _failure(log: Log, result: RunResult | None, scan: _Scan, source: str, recor
     if result is None:
         if log.truncated:
             return "log cut off before the run's end (no result, no run_finished)"
+        if scan.final is not None:  # (run_failed returned above)
+            return f"no result, though the world published run_finished at step {scan.final.step}"
         return "no result and no run_finished event (interrupted, or the world died)"
     return None
 
 
 def _recompute(
-    table: LongTable, scan: _Scan, scenario: Scenario | None, meta: LoggedRun
+    table: LongTable, scan: Scan, scenario: Scenario | None, meta: LoggedRun
 ) -> tuple[int | None, dict[int, int], float, int]:
     """A result-less log's (steps, robot_steps, final coverage, last step) from its messages.
 
-    Goal: the first step >= 1 at which each robot's pose is in the goal area (needs the
-    scenario); steps is the last robot's when every robot not lost got there. Coverage:
-    the first tick whose coverage reaches the target ratio.
+    Goal: the first step (0: the start) at which each robot's pose is in the goal area
+    (needs the scenario), or the world's `goal_reached` for it if earlier; steps is the last
+    robot's when every robot not lost at the end got there. Coverage: the first tick whose
+    coverage reaches the target ratio.
     """
     coverage_at = scan.coverage_at
     last_step = int(table.step.max()) if len(table) else (max(coverage_at) if coverage_at else 0)
@@ -330,11 +204,13 @@ def _recompute(
     elif scenario is not None:
         goal = scenario.goal
         for s, r, x, y in zip(table.step, table.robot, table.x_m, table.y_m, strict=True):
-            if s >= 1 and int(r) not in robot_steps and goal.contains(float(x), float(y)):
+            if int(r) not in robot_steps and goal.contains(float(x), float(y)):
                 robot_steps[int(r)] = int(s)
-        expected = meta.robots - len(scan.lost)
-        if expected > 0 and len(robot_steps) >= expected:
-            steps = max(robot_steps.values())
+        for r, s in scan.reached.items():
+            robot_steps[r] = min(s, robot_steps.get(r, s))
+        counted = [r for r in range(meta.robots) if r not in scan.lost]
+        if counted and all(r in robot_steps for r in counted):
+            steps = max(robot_steps[r] for r in counted)
     return steps, dict(sorted(robot_steps.items())), float(final_cov), last_step
 
 
@@ -381,8 +257,8 @@ def read_run(path: str | Path, run: int = 0) -> tuple[RunRow, LongTable, Scenari
         raise AnalysisError(str(exc)) from None
     meta = _metadata(log)
     base, scenario = _scenarios(meta)
-    scan = _scan(log, meta)
-    table = _long_table(run, scan)
+    scan = scan_log(log, meta)
+    table = long_table(run, scan)
     result, source, record_error = _logged_result(log, scan, meta)
     failure = _failure(log, result, scan, source, record_error)
     if result is not None:

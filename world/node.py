@@ -165,7 +165,7 @@ class WorldNode:
         self._pending = _Pending()
         self._sent: dict[int, bytes] = {}
         self._respawn: set[int] = set()
-        self._respawn_deadline_s = 0.0
+        self._respawn_deadline_s, self._decide_at_close = 0.0, False  # (the latter: see `_publish`)
         self._final = False
         self._contact_keys = {r: keys.contact(self.run, r) for r in robots}
         world_record = keys.world_record(self.run)
@@ -327,6 +327,8 @@ class WorldNode:
         """Close the pending step: resolve it and publish, or finish the run."""
         engine, commands = self.engine, self._pending.commands
         self._intake.new_step()
+        if self._decide_at_close:
+            self._decide_at_close, self._final = False, engine.done
         if self._final:
             self._finish(None)  # the answers to the final feedback are in (or timed out)
             return
@@ -382,13 +384,15 @@ class WorldNode:
         if self._halt_step is not None and self.engine.step >= self._halt_step:
             self._halt()
             return
-        self._final = self.engine.done
+        # A replacement awaited (--respawn) is of the swarm: over or all lost is decided when the step closes.
+        awaited = self._decide_at_close = bool(self._respawn)
+        self._final = self.engine.done and not awaited
         now = self._last_publish_s = self.bus.now()
         p = self._pending
         p.deadline_s = now + self.step_deadline_s
         resend_s = p.every_s = self._resend_delay()
         p.resend_s = now + resend_s
-        if not self.engine.live:
+        if not self.engine.live and not awaited:
             self._finish("every robot was lost")
             return
         self._timer.keep_or_set(min(self.step_deadline_s, resend_s), self._on_step_timer)

@@ -28,11 +28,10 @@ def result_of(
     if s.measure == "coverage":
         steps = engine.coverage_step
         success = steps is not None
-    else:
-        reached = [engine.goal_step[r] for r in sorted(engine.goal_step)]
-        expected = s.robots - len(engine.lost)
-        success = len(reached) >= expected and expected > 0
-        steps = max(reached) if success and reached else None
+    else:  # every robot not lost at the end got there (one lost after it got there counts for no other)
+        counted = [r for r in range(s.robots) if r not in engine.lost]
+        success = bool(counted) and all(r in engine.goal_step for r in counted)
+        steps = max(engine.goal_step[r] for r in counted) if success else None
     return RunResult(
         run_id=run_id,
         scenario=s.name,

@@ -8,8 +8,9 @@ Beside the bus traffic (one msgpack channel per key), every MCAP log holds:
   left out) and, for readers that cannot rebuild the scenario, its measure and
   target ratio;
 - attachment `SCENARIO_ATTACHMENT` (`scenario.toml`): the scenario text of the run record;
-- metadata record `RESULT_METADATA` (`pvfh_result`), written last: the run's
-  `RunResult` as JSON under `result` (the same JSON the world printed).
+- metadata record `RESULT_METADATA` (`pvfh_result`), written after every message of
+  the run (the chunk in progress is finished first): the run's `RunResult` as JSON
+  under `result` (the same JSON the world printed).
 
 Logs written before the run record existed (format 2: every `RunMetadata` field as
 text, the result field by field as JSON) are read too: `LoggedRun.from_record`

@@ -245,11 +245,12 @@ class McapRecorder:
             self._messages_written += 1
 
     def add_metadata(self, name: str, mapping: Mapping[str, str]) -> None:
-        """Write a metadata record now, e.g. `format.RESULT_METADATA` just before `close`.
+        """Write a metadata record now, after every message written so far, e.g. `format.RESULT_METADATA`.
 
-        The mcap writer puts metadata records between chunks at the current file
-        position (the chunk in progress stays open), so this works at any time until
-        `close`; after `close` the file is finished and this raises.
+        The chunk in progress is finished first (the mcap writer would keep it open and
+        put the record before it), so a log holding the result record holds every message
+        written before it, whatever cuts the file later. Works at any time until `close`;
+        after `close` the file is finished and this raises.
 
         Args:
             name: Record name; readers key metadata by it.
@@ -264,6 +265,7 @@ class McapRecorder:
         with self._lock:
             self._check_open()
             try:
+                self._writer.flush()  # type: ignore[no-untyped-call]  # the chunk in progress, then the record
                 self._writer.add_metadata(name, data)
             except OSError as exc:
                 self._failure = exc
