@@ -18,7 +18,7 @@ import copy
 import hashlib
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -191,10 +191,12 @@ def check_jobs(spec: SweepSpec, jobs: Sequence[Job]) -> None:
         other = seen.setdefault(job.name, job)
         if other is not job:
             raise SpecError(f"spec {spec.source}: parts {other.part!r} and {job.part!r} both make job {job.name}")
-    same: dict[str, Job] = {}
-    digests = job_digests(jobs, SAME_DEADLINE_S)
+    cells = {(j.scenario, j.overrides, j.robots, j.max_steps, j.policy): replace(j, seed=1) for j in jobs}
+    digest = job_digests(list(cells.values()), SAME_DEADLINE_S)  # each cell's at one seed: equal cells, equal
+    same: dict[tuple[str, int], Job] = {}
     for job in jobs:  # (a cap or size given that is the scenario's own: two names, one run, counted twice)
-        other = same.setdefault(digests[job.name], job)
+        cell = cells[(job.scenario, job.overrides, job.robots, job.max_steps, job.policy)]
+        other = same.setdefault((digest[cell.name], job.seed), job)
         if other is not job:
             raise SpecError(
                 f"spec {spec.source}: jobs {other.name} (part {other.part!r}) and {job.name} (part {job.part!r}) "
@@ -260,17 +262,21 @@ def shard(jobs: Sequence[Job], k: int, m: int) -> list[Job]:
     return list(jobs[k - 1 :: m])
 
 
-def job_digests(jobs: Sequence[Job], step_deadline_s: float) -> dict[str, str]:
+def job_digests(
+    jobs: Sequence[Job], step_deadline_s: float, versions: Mapping[str, tuple[str, int]] | None = None
+) -> dict[str, str]:
     """Each job's identity, by name: `run_digest` of the run record it runs, with this package's version.
 
     The record is built from the scenario file as it is now (each cell once: the seed
     is the only field its jobs do not share), so a file whose values were edited gives its jobs
-    new digests (one that only gained a comment does not).
+    new digests (one that only gained a comment does not). `versions`, by job name: the
+    (package, protocol) versions to hash instead (a log's own: whether its record is its job's).
 
     Raises:
         ConfigError: a scenario no longer builds.
     """
     from pvfh_swarm import package_version
+    from pvfh_swarm.protocol.messages import PROTOCOL_VERSION
 
     version = package_version()
     cells: dict[tuple[str, tuple[str, ...], int | None, int | None, str], RunConfig] = {}
@@ -280,7 +286,8 @@ def job_digests(jobs: Sequence[Job], step_deadline_s: float) -> dict[str, str]:
         base = cells.get(key)
         if base is None:
             base = cells[key] = job.config(step_deadline_s=step_deadline_s)
-        out[job.name] = run_digest(msgspec.structs.replace(base, seed=job.seed), version)
+        versioned = versions.get(job.name, (version, PROTOCOL_VERSION)) if versions else (version, PROTOCOL_VERSION)
+        out[job.name] = run_digest(msgspec.structs.replace(base, seed=job.seed), *versioned)
     return out
 
 

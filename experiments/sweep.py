@@ -19,12 +19,15 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from mcap.reader import make_reader
+
 from pvfh_swarm.analysis.cli import Analysis, analyze
 from pvfh_swarm.analysis.errors import UsageError
 from pvfh_swarm.experiments.executors import RunOptions
 from pvfh_swarm.experiments.jobs import Job, grid_columns, job_digests, point_of
 from pvfh_swarm.experiments.resume import SweepStats
 from pvfh_swarm.experiments.spec import SweepSpec
+from pvfh_swarm.orchestrator.log.format import RUN_METADATA, SCENARIO_ATTACHMENT, LoggedRun
 
 PAPER_SIGMA_DELTA_M = 1.0
 """The paper spec's sigma_r sweep: calibrated -1 m and +1 m (experiments/paper.toml, checked by a test)."""
@@ -57,6 +60,40 @@ def spec_logs(jobs: Sequence[Job], logs: Path) -> list[tuple[Job, Path]]:
     return sorted(found, key=lambda jp: jp[1])
 
 
+def _logged(path: Path) -> LoggedRun | None:
+    """The run record of the log at `path` (read up to it, a cut log too), or None: the analysis says why."""
+    try:
+        with path.open("rb") as f:
+            reader = make_reader(f)
+            record = next((dict(m.metadata) for m in reader.iter_metadata() if m.name == RUN_METADATA), None)
+            if record is None:
+                return None
+            scenario = next((a.data for a in reader.iter_attachments() if a.name == SCENARIO_ATTACHMENT), None)
+        return LoggedRun.from_record(record, scenario)
+    except Exception:  # a file of any damage: the analysis reads it as it can, or refuses it naming it
+        return None
+
+
+def stale_logs(present: Sequence[tuple[Job, Path]], step_deadline_s: float) -> list[Path]:
+    """The logs whose run record is not their job's as the spec and its files are now.
+
+    Compared at the log's own package and protocol versions: a log a worker of another
+    version wrote is of its job (the analysis keeps versions apart), one of the file
+    before an edit, another cell or another seed is not.
+    """
+    by_version: dict[tuple[str, int], list[tuple[Job, Path, LoggedRun]]] = {}
+    for job, path in present:
+        run = _logged(path)
+        if run is not None:  # (no record that reads: the analysis says so)
+            by_version.setdefault((run.package_version, run.protocol_version), []).append((job, path, run))
+    old: list[Path] = []
+    for version, entries in by_version.items():
+        jobs = [job for job, _, _ in entries]
+        expected = job_digests(jobs, step_deadline_s, dict.fromkeys((j.name for j in jobs), version))
+        old += [path for job, path, run in entries if run.digest != expected[job.name]]
+    return sorted(old)
+
+
 def analyze_sweep(
     spec: SweepSpec,
     jobs: Sequence[Job],
@@ -87,17 +124,15 @@ def analyze_sweep(
     present = spec_logs(jobs, out / "logs")
     if not present:
         raise UsageError(f"{out / 'logs'}: no log of this spec's jobs")
+    old = stale_logs(present, ctx.step_deadline_s)
+    if old:
+        present = [(j, p) for j, p in present if p not in set(old)]
+        if not present:
+            raise UsageError(f"{out / 'logs'}: every log of this spec's jobs is stale (rerun them); none was analysed")
+        say(f"left out {len(old)} stale logs (not of their job as the spec is now: rerun them): {old[0]}")
     paper = spec.report.kind == "paper"
     result = analyze([p for _, p in present], out, figures=figures and paper)
-    expected = job_digests([j for j, _ in present], ctx.step_deadline_s)
     job_of = {str(p): j for j, p in present}
-    old = {r.path for r in result.dataset.runs if r.digest != expected[job_of[r.path].name]}
-    if old:
-        say(f"left out {len(old)} stale logs (not of their job as the spec is now: rerun them): {min(old)}")
-        present = [(j, p) for j, p in present if str(p) not in old]
-        if not present:
-            raise UsageError(f"{out / 'logs'}: every log of this spec's jobs is stale; none was analysed")
-        result = analyze([p for _, p in present], out, figures=figures and paper)
     ordered = [job_of[r.path] for r in result.dataset.runs]
     columns = grid_columns(ordered, spec.keys)
     extra = {"spec": [spec.name] * len(ordered), "part": [j.part for j in ordered], **columns}

@@ -127,8 +127,8 @@ def scenario_labels(runs: Sequence[tuple[str, int, int]]) -> list[str]:
     labels = []
     for scen, robots, cap in runs:
         sizes = seen[scen]
-        parts = [f"{robots} robots"] if len({n for n, _ in sizes}) > 1 else []
-        parts += [f"{cap} steps"] if len({c for _, c in sizes}) > 1 else []
+        parts = [f"{robots} robot{'s' * (robots != 1)}"] if len({n for n, _ in sizes}) > 1 else []
+        parts += [f"{cap} step{'s' * (cap != 1)}"] if len({c for _, c in sizes}) > 1 else []
         labels.append(f"{scen} ({', '.join(parts)})" if parts else scen)
     return labels
 

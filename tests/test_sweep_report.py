@@ -207,10 +207,10 @@ def test_logs_of_another_shard_made_before_an_edit_of_the_scenario_are_left_out_
 
 
 def test_scenario_labels_name_size_and_cap_only_where_a_scenarios_runs_differ() -> None:
-    runs = [("sim2", 3, 30), ("sim2", 10, 30), ("sim1", 1, 40), ("sim1", 1, 40), ("sec3", 7, 10), ("sec3", 5, 20)]
+    runs = [("sim2", 3, 30), ("sim2", 10, 30), ("sim1", 1, 40), ("sim1", 1, 40), ("sec3", 7, 10), ("sec3", 1, 1)]
     assert scenario_labels(runs) == [
         "sim2 (3 robots)", "sim2 (10 robots)", "sim1", "sim1", "sec3 (7 robots, 10 steps)",
-        "sec3 (5 robots, 20 steps)"]  # fmt: skip
+        "sec3 (1 robot, 1 step)"]  # fmt: skip
 
 
 @pytest.mark.timeout(240)
@@ -245,3 +245,43 @@ def test_grid_values_are_short_but_never_one_label_for_two() -> None:
     assert len({fmt_value(v) for v in (1.0000001, 1.0000002, 1.0)}) == 3
     assert len({fmt_value(v) for v in (123456.7, 123457.1)}) == 2
     assert fmt_value(float("inf")) == "inf"
+
+
+def test_a_log_of_its_job_written_by_another_version_is_not_stale(tmp_path: Path) -> None:
+    """A worker of another package version wrote the job's run: it is the job's (the analysis keeps versions
+    apart); the same log read after its scenario file changed is not."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    from pvfh_swarm.config.loader import shipped_path
+    from pvfh_swarm.experiments.jobs import reread_scenarios, spec_jobs
+    from pvfh_swarm.experiments.spec import parse_spec
+    from pvfh_swarm.experiments.sweep import stale_logs
+    from pvfh_swarm.orchestrator.log.format import RUN_METADATA
+
+    scenario = tmp_path / "m.toml"
+    sim1 = shipped_path("sim1").read_text(encoding="utf-8")
+    scenario.write_text(sim1, encoding="utf-8")
+    text = f'name = "v"\nruns = 1\ninproc = true\nscenarios = ["{scenario}"]\npolicies = ["pvfh"]\nmax_steps = 20\n'
+    spec_file = tmp_path / "s.toml"
+    spec_file.write_text(text)
+    out = tmp_path / "out"
+    assert CliRunner().invoke(app, ["sweep", str(spec_file), "--out", str(out), "--no-figures"]).exit_code == 0
+    (job,) = spec_jobs(parse_spec(text, str(spec_file)))
+    log = job.log(out / "logs")
+    other = tmp_path / "other.mcap"
+    with log.open("rb") as f, other.open("wb") as g:
+        reader, writer = make_reader(f), Writer(g)
+        writer.start()
+        for record in reader.iter_metadata():
+            meta = dict(record.metadata)
+            if record.name == RUN_METADATA:
+                meta["package_version"] = "0+elsewhere"
+            writer.add_metadata(record.name, meta)
+        for a in reader.iter_attachments():
+            writer.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        writer.finish()
+    assert stale_logs([(job, log), (job, other)], 2.0) == []
+    scenario.write_text(sim1.replace("sigma_r_m = 5.0", "sigma_r_m = 2.0"), encoding="utf-8")
+    reread_scenarios()
+    assert stale_logs([(job, log), (job, other)], 2.0) == sorted([log, other])
