@@ -1,7 +1,12 @@
-"""Every flag a command's `--help` lists is in the README or docs/ (of a `--X/--no-X` pair, either name).
+"""Every flag a command's `--help` lists is documented with that command in the README or docs/.
 
-A flag nobody documented has a default nobody can look up: this caught `pvfh-analyze
---figures`, the sweep's `--analyze` and `--figures`, which no page named.
+Documented with it: named in a paragraph (or table, or code block) of a page that
+names the command, or right after one that does (a table under its heading line); of
+a `--X/--no-X` pair, either name. A flag nobody documented has a default nobody can
+look up: on the pages as they were, this finds `pvfh-analyze --figures`, the sweep's
+`--figures`, `--max-jobs`, `--max-steps` and `--parts`, the world's `--join-timeout`
+and `--wait-recorder`, the agent's `--join-timeout`, `--user` and `--password-file`,
+the view's `--config`, and `--log-level` and `--version` of most commands.
 """
 
 from __future__ import annotations
@@ -27,8 +32,13 @@ COMMANDS = {
 }
 
 
-def documented() -> str:
-    return "\n".join(p.read_text(encoding="utf-8") for p in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))])
+def blocks() -> list[tuple[str, str]]:
+    """Every paragraph of the pages, with the one before it."""
+    out: list[tuple[str, str]] = []
+    for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        parts = re.split(r"\n\s*\n", page.read_text(encoding="utf-8"))
+        out += [(parts[i - 1] if i else "", part) for i, part in enumerate(parts)]
+    return out
 
 
 def help_flags(module: list[str]) -> set[str]:
@@ -41,15 +51,16 @@ def help_flags(module: list[str]) -> set[str]:
 
 @pytest.mark.parametrize("command", sorted(COMMANDS))
 def test_every_flag_of_the_help_is_documented(command: str) -> None:
-    docs = documented()
+    name = command.split()[0]
+    about = [block for before, block in blocks() if name in block or name in before]
     flags = help_flags(COMMANDS[command])
     assert len(flags) >= 2, flags
 
     def named(flag: str) -> bool:
-        return re.search(re.escape(flag) + r"(?![\w-])", docs) is not None
+        return any(re.search(re.escape(flag) + r"(?![\w-])", block) for block in about)
 
     def pair(flag: str) -> str:
         return "--" + flag[5:] if flag.startswith("--no-") else "--no-" + flag[2:]
 
     missing = sorted(f for f in flags if not named(f) and not (pair(f) in flags and named(pair(f))))
-    assert not missing, f"{command}: flags in --help that no page of README.md or docs/ names: {missing}"
+    assert not missing, f"{command}: flags of --help no paragraph about {name} in README.md or docs/ names: {missing}"
