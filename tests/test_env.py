@@ -263,3 +263,38 @@ def test_knobs_that_break_the_policy_contract_lose_the_robot_as_a_run_does() -> 
     assert reasons, "no move outside the contract in 200 steps"
     (agent, why), *_ = reasons.items()
     assert why.startswith("bad move: policy stress returned distance_m=") and agent not in env.agents
+
+
+def test_knobs_that_break_the_contract_lose_the_robot_at_the_step_the_run_does(tmp_path: Path) -> None:
+    """stress at the top of its knobs: the in-process run of those values loses its robots at some steps and
+    ends "every robot was lost"; the env given the same knobs loses them at the same steps, before the step
+    (a robot that gave up on its feedback is not in the next), and its result says the same."""
+    high = SwarmEnv(RunConfig.from_scenario("sim2", robots=3, policy="stress"), action="policy_params")
+    top = high.action_space(high.possible_agents[0]).high
+    overrides = tuple(f"stress.{k}={float(v)!r}" for k, v in zip(KNOBS["stress"], top, strict=True))
+    config = RunConfig.from_scenario("sim2", run_id="top", robots=3, policy="stress", seed=1, max_steps=120,
+                                     overrides=overrides)  # fmt: skip
+    result, _, _ = run_inproc(config, tmp_path)
+    assert result.failed == "every robot was lost" and len(result.robots_lost) == 3  # the case is the one meant
+    env = SwarmEnv(config, action="policy_params")
+    env.reset(seed=1)
+    while env.agents:
+        env.step(dict.fromkeys(env.agents, top))
+    mine = env.result()
+    assert (mine.steps_run, mine.failed, mine.robots_lost, mine.final_coverage) == (
+        result.steps_run, result.failed, result.robots_lost, result.final_coverage)  # fmt: skip
+
+
+def test_a_measure_met_at_the_start_is_an_episode_of_no_step() -> None:
+    env = parallel_env("sim2", robots=3, max_steps=20, overrides=["coverage.target_ratio=0.0001"])
+    env.reset(seed=1)
+    assert env.agents == [] and env.result().steps_run == 0 and env.result().success
+
+
+def test_an_action_for_no_agent_and_a_step_limit_past_the_field_are_refused() -> None:
+    env = parallel_env("sim2", robots=2, max_steps=5)
+    env.reset(seed=1)
+    with pytest.raises(ValueError, match=r"action for 0: not an agent of this environment"):
+        env.step({0: np.array([0.0, 1.0])})
+    with pytest.raises(ValueError, match=r"step_limit_m 1000.0: expected metres in \(0, 28.28"):
+        parallel_env("sim2", robots=1, max_steps=5, step_limit_m=1000.0)

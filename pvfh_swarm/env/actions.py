@@ -45,8 +45,9 @@ class MoveActions:
 
     def __init__(self, scenario: Scenario, step_limit_m: float | None = None) -> None:
         limit = scenario.walk.step_max_m if step_limit_m is None else float(step_limit_m)
-        if not (math.isfinite(limit) and limit > 0.0):
-            raise ValueError(f"step_limit_m {step_limit_m}: expected a positive number of metres")
+        top = scenario.command_limit_m  # the world drops a longer command: an action the robot cannot take
+        if not (math.isfinite(limit) and 0.0 < limit <= top):
+            raise ValueError(f"step_limit_m {step_limit_m}: expected metres in (0, {top:g}] (the field's diagonal)")
         self.low = np.array([0.0, 0.0])
         self.high = np.array([TWO_PI, limit])
 

@@ -106,10 +106,12 @@ class SwarmEnv(ParallelEnv[str, Obs, NDArray[np.float64]]):  # type: ignore[misc
         self.engine = WorldEngine(self.scenario, robots)
         self.actions.reset(list(robots), self.scenario, self.config.seed)
         self.feedback = {}
+        self._last_obs: dict[str, Obs] = {}
         self.paths = {r: [] for r in robots}
         self.contacts = []
         outcome = self.engine.start()
-        self.agents = [self.possible_agents[r] for r in self.engine.live]
+        over = self.engine.done  # (the measure met at the start: the world's run is over at step 0 too)
+        self.agents = [] if over else [self.possible_agents[r] for r in self.engine.live]
         return self._observe(outcome), self._infos(outcome)
 
     def step(self, actions: dict[str, Any]) -> tuple[
@@ -123,7 +125,9 @@ class SwarmEnv(ParallelEnv[str, Obs, NDArray[np.float64]]):  # type: ignore[misc
         bad: dict[int, str] = {}
         for agent, action in actions.items():
             robot = self._ids.get(agent)
-            if robot is None or robot not in engine.live:
+            if robot is None:
+                raise ValueError(f"action for {agent!r}: not an agent of this environment (robot_0, robot_1, ...)")
+            if robot not in engine.live:
                 continue  # a finished agent's action: PettingZoo's convention is to ignore it
             try:
                 cmd = self.actions.command(self.feedback[robot], action)
@@ -132,20 +136,26 @@ class SwarmEnv(ParallelEnv[str, Obs, NDArray[np.float64]]):  # type: ignore[misc
                 continue
             if cmd.distance <= engine.limit_m:  # the world node drops a longer one: the robot stays
                 commands[robot] = cmd
+        for robot in sorted(bad):  # it gave up on its last feedback: lost before this step, as the world loses it
+            engine.remove(robot)
+        if not engine.live:  # every robot lost so: the world ends the run without the step
+            return self._ended_by(bad)
         before, movers = engine.coverage.ratio, list(engine.live)
         outcome = engine.resolve(commands)
         faults = self.config.faults
-        lost = faults.losses_at(self.config.seed, engine.step, engine.live) if faults.active else []
-        lost = [*lost, *(r for r in sorted(bad) if r in engine.live and r not in lost)]
-        for robot in lost:
+        planned = faults.losses_at(self.config.seed, engine.step, engine.live) if faults.active else []
+        for robot in planned:
             engine.remove(robot)  # after the step, as the world node applies a planned loss
+        lost = [*planned, *sorted(bad)]
         rewards_by_id = self.reward_fn(StepView(engine, outcome, before, movers))
         over = engine.done or not engine.live
         truncated = over and not self._measure_met()
         obs, infos = self._observe(outcome), self._infos(outcome)
-        names = [self.possible_agents[r] for r in movers]
-        rewards = {a: float(rewards_by_id.get(r, 0.0)) for a, r in zip(names, movers, strict=True)}
-        terms = {a: (over and not truncated) or r in lost for a, r in zip(names, movers, strict=True)}
+        obs |= self._last_of(bad, infos)
+        robots = [*movers, *sorted(bad)]
+        names = [self.possible_agents[r] for r in robots]
+        rewards = {a: float(rewards_by_id.get(r, 0.0)) for a, r in zip(names, robots, strict=True)}
+        terms = {a: (over and not truncated) or r in lost for a, r in zip(names, robots, strict=True)}
         truncs = {a: truncated and not terms[a] for a in names}
         for robot in lost:
             infos[self.possible_agents[robot]]["lost"] = True
@@ -154,10 +164,29 @@ class SwarmEnv(ParallelEnv[str, Obs, NDArray[np.float64]]):  # type: ignore[misc
         self.agents = [] if over else [self.possible_agents[r] for r in engine.live]
         return obs, rewards, terms, truncs, infos
 
+    def _last_of(self, bad: dict[int, str], infos: dict[str, dict[str, Any]]) -> dict[str, Obs]:
+        """The robots lost before the step (no feedback for it): their last observation; their infos say why."""
+        out = {}
+        for robot in sorted(bad):
+            name = self.possible_agents[robot]
+            out[name] = self._last_obs[name]
+            infos[name] = {"feedback": self.feedback[robot], "lost": True, "lost_reason": f"bad move: {bad[robot]}"}
+        return out
+
+    def _ended_by(self, bad: dict[int, str]) -> tuple[
+        dict[str, Obs], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]
+    ]:  # fmt: skip
+        """The step at which every robot left was lost before it (the run ends, no step resolved)."""
+        infos: dict[str, dict[str, Any]] = {}
+        obs = self._last_of(bad, infos)
+        self.agents = []
+        return obs, dict.fromkeys(obs, 0.0), dict.fromkeys(obs, True), dict.fromkeys(obs, False), infos
+
     def result(self) -> RunResult:
         """The run's result as the world would publish it now (`pvfh-orchestrate` prints the same)."""
         config = self.config
-        return result_of(config.run_id, config.policy, config.seed, self.engine)
+        failed = None if self.engine.live else "every robot was lost"  # as the world ends such a run
+        return result_of(config.run_id, config.policy, config.seed, self.engine, failed=failed)
 
     def _measure_met(self) -> bool:
         engine = self.engine
@@ -177,6 +206,7 @@ class SwarmEnv(ParallelEnv[str, Obs, NDArray[np.float64]]):  # type: ignore[misc
             if c is not None:
                 self.contacts.append((c.x, c.y))
             out[self.possible_agents[fb.robot]] = observe(fb.x, fb.y, fb.heading, fb.centre_x, fb.centre_y, step_m, c)
+        self._last_obs.update(out)
         return out
 
     def _infos(self, outcome: StepOutcome) -> dict[str, dict[str, Any]]:
