@@ -95,7 +95,10 @@ def parse_ids(value: object, what: str) -> tuple[int, ...]:
 
 
 def parse_policy_map(text: str) -> tuple[Group, ...]:
-    """``0-4=pvfh,5-9=stress`` as groups, one per policy (a policy named twice is one group).
+    """``0-4=pvfh,5-9=stress`` as groups, one per policy (a policy named twice is one group), by lowest id.
+
+    The order they are written in is not the run's: ``5-9=stress,0-4=pvfh`` is the same
+    run, with the same label and record.
 
     Raises:
         ConfigError: naming the flag and the part that is wrong.
@@ -106,7 +109,11 @@ def parse_policy_map(text: str) -> tuple[Group, ...]:
         if not sep or not ids.strip() or not policy.strip():
             raise ConfigError(f"--policy-map {shown(text)}: expected IDS=POLICY,..., e.g. 0-4=pvfh,5-9=stress")
         by_policy.setdefault(policy.strip(), []).extend(parse_ids(ids.strip(), "--policy-map"))
-    return tuple(Group(p, tuple(sorted(ids)), p) for p, ids in by_policy.items())
+    return tuple(sorted((Group(p, tuple(sorted(ids)), p) for p, ids in by_policy.items()), key=_lowest))
+
+
+def _lowest(group: Group) -> int:
+    return min(group.ids, default=-1)
 
 
 def groups_from_tables(tables: object, override_tables: Iterable[str]) -> tuple[Group, ...]:
@@ -136,9 +143,11 @@ def groups_from_tables(tables: object, override_tables: Iterable[str]) -> tuple[
             if key not in allowed or not isinstance(value, dict):
                 tables = ", ".join(sorted(allowed))
                 raise ConfigError(f"{where}.{key}: expected one of {', '.join(GROUP_KEYS)} or a table of {tables}")
+            if key not in ("walk", policy):  # another policy's table: nothing of these robots would read it
+                raise ConfigError(f"{where}.{key}: the group runs {policy!r}; it may set [walk] and its own policy's")
             overrides.update(_flat(key, value))
         out.append(Group(name, parse_ids(table["ids"], f"{where}.ids"), policy, parse_overrides(overrides)))
-    return tuple(out)
+    return tuple(sorted(out, key=_lowest))  # (the order of the tables is not the run's, as for --policy-map)
 
 
 def _flat(prefix: str, table: Mapping[str, Any]) -> dict[str, Any]:

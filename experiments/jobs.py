@@ -186,6 +186,10 @@ def check_jobs(spec: SweepSpec, jobs: Sequence[Job]) -> None:
         except ConfigError as exc:
             what = f"grid point {', '.join(overrides)}" if overrides else "its own parameters"
             raise SpecError(f"spec {spec.source}: scenario {scenario!r} with {what}: {exc}") from None
+    for scenario in dict.fromkeys(j.scenario for j in jobs):  # each job's policy would replace the file's groups
+        if "groups" in _file_data(scenario):
+            raise SpecError(f"spec {spec.source}: scenario {scenario!r} has [[groups]] (a mixed swarm), which the "
+                            "sweep's policies would replace on every robot: a sweep runs one policy a job")  # fmt: skip
     seen: dict[str, Job] = {}
     for job in jobs:
         other = seen.setdefault(job.name, job)

@@ -258,3 +258,43 @@ def test_the_help_names_the_scenario_groups_table(module: str) -> None:
     env = {**os.environ, "COLUMNS": "300"}
     done = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, env=env, timeout=60)
     assert done.returncode == 0 and "or the scenario's [[groups]])" in done.stdout, done.stdout
+
+
+def test_one_mix_written_in_two_orders_is_one_run(tmp_path: Path, make_config: Callable[..., RunConfig]) -> None:
+    """--policy-map and [[groups]] tables are taken by their lowest robot id: the order they are written in
+    is not the run's, so both orders give one label, one record and one digest (a repeat, counted once)."""
+    from pvfh_swarm.orchestrator.log.format import run_digest
+
+    a = make_config("sec3", policy_map="0-1=pvfh,2-6=stress", run_id="a")
+    b = make_config("sec3", policy_map="2-6=stress,0-1=pvfh", run_id="a")
+    assert a.policy == b.policy == "0-1=pvfh,2-6=stress" and a == b
+    assert run_digest(a, "v") == run_digest(b, "v")
+    text, _ = read_scenario_text("sec3")
+    first, second = GROUPS.split("\n[[groups]]\nname")
+    swapped = tmp_path / "swapped.toml"
+    swapped.write_text(text + "\n[[groups]]\nname" + second + first)
+    label = "0-3=wallfollow,4-6=wide(pvfh)"
+    assert make_config(swapped).policy == make_config(mixed_scenario(tmp_path)).policy == label
+
+
+def test_a_group_table_of_a_policy_the_group_does_not_run_is_refused(tmp_path: Path) -> None:
+    text, _ = read_scenario_text("sec3")
+    bad = tmp_path / "foreign.toml"
+    bad.write_text(text + GROUPS.replace("[groups.walk]\nsigma_r_m = 6.0", "[groups.stress]\na = 0.9"))
+    with pytest.raises(ConfigError, match=r"groups\[1\]\.stress: the group runs 'pvfh'; it may set \[walk\] and its"):
+        RunConfig.from_scenario(bad)
+
+
+def test_a_sweep_of_a_mixed_scenario_is_refused_before_anything_runs(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from pvfh_swarm.experiments.cli import app as experiment
+
+    text, _ = read_scenario_text("sec3")
+    mixed = tmp_path / "mixed.toml"
+    mixed.write_text(text + GROUPS.replace("wallfollow", "stress").replace('wall = "left"', "a = 0.9"))
+    spec = tmp_path / "s.toml"
+    spec.write_text(f'name = "m"\nruns = 1\ninproc = true\nscenarios = ["{mixed}"]\npolicies = ["pvfh"]\n')
+    done = CliRunner().invoke(experiment, ["sweep", str(spec), "--out", str(tmp_path / "out")])
+    assert done.exit_code == 2 and "has [[groups]] (a mixed swarm)" in done.stderr.strip(), done.output
+    assert len(done.stderr.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
