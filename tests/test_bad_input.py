@@ -456,3 +456,25 @@ def test_a_long_value_is_quoted_in_part_and_its_length_said(
     """A 5,000-character value was echoed whole: one line, but one of 5,000 characters."""
     code, err = orchestrate(["--out", str(tmp_path / "runs"), "--inproc", *args], capsys)
     assert code == 2 and err.startswith(says) and len(err) < 400 and err.count("\n") == 1, err[:600]
+
+
+@pytest.mark.parametrize(
+    ("argv", "named"),
+    [
+        (["--join-timeout", "inf"], "--join-timeout inf: expected seconds in [0.1, 1e+06]"),
+        (["--join-timeout", "nan"], "--join-timeout nan"),
+        (["--join-timeout", "1e10"], "--join-timeout 10000000000.0"),
+        (["--join-timeout", "0.05"], "--join-timeout 0.05"),
+    ],
+)
+def test_the_worlds_bad_join_timeout_exits_2_before_it_opens(argv: list[str], named: str, tmp_path: Path) -> None:
+    """inf or 1e10 s cannot arm a timer (the world's timer thread died of it, and the world then ignored
+    SIGTERM: a process, killed at the timeout, so that a world that starts fails this test); nan compared
+    as no bound at all."""
+    import subprocess
+    import sys
+
+    world = [sys.executable, "-m", "pvfh_swarm.world.cli", *argv, "--robots", "1", "--listen", "tcp/127.0.0.1:1"]
+    done = subprocess.run(world, capture_output=True, text=True, timeout=60, cwd=tmp_path, check=False)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1 and named in lines[0], done.stderr

@@ -399,6 +399,8 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
         ["--connect", "tcp/127.0.0.1:1"],
         ["--connect", "tcp/127.0.0.1:1", "--run-id", "bad id"],
         ["--connect", "tcp/127.0.0.1:1", "--run-id", "r", "--user", "recorder"],
+        *(["--connect", e, "--run-id", "r"] for e in ("127.0.0.1:7447", "nope", "", "tcp/127.0.0.1:99999")),
+        *(["--connect", "tcp/127.0.0.1:1", "--run-id", "r", "--timeout", t] for t in ("inf", "nan", "1e300", "0")),
     ):
         result = CliRunner().invoke(app, argv)
         assert result.exit_code == 2, (argv, result.output)

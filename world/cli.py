@@ -53,7 +53,10 @@ _RunId = Annotated[str, typer.Option(help="Run id (part of every key).", envvar=
 _Listen = Annotated[list[str] | None, typer.Option(help=f"Endpoint to listen on (default {DEFAULT_LISTEN}).")]
 _Connect = Annotated[list[str] | None, typer.Option(help="Router endpoint to connect to instead.")]
 _Config = Annotated[str | None, typer.Option(help="Zenoh JSON5 config file (overrides defaults).")]
-_JoinTimeout = Annotated[float, typer.Option(help="Seconds to wait for every robot to join.", min=0.1)]
+_JoinTimeout = Annotated[float, typer.Option(help="Seconds to wait for every robot to join (0.1 .. 1e6).")]
+
+MAX_JOIN_TIMEOUT_S = 1e6
+"""The longest join wait the world takes (some 12 days): a timer must be armable (`threading.TIMEOUT_MAX`)."""
 _WaitRecorder = Annotated[
     bool,
     typer.Option(
@@ -94,6 +97,8 @@ def world(
     try:
         logs.configure("world", commands.check_log_level(log_level))
         runflags.check_lease_ms(lease_ms)
+        if not 0.1 <= join_timeout <= MAX_JOIN_TIMEOUT_S:  # nan too; a timer of inf or 1e10 s cannot be armed
+            raise ValueError(f"--join-timeout {join_timeout}: expected seconds in [0.1, {MAX_JOIN_TIMEOUT_S:g}]")
         check_endpoints("--listen", listen or [], listen=True)
         check_endpoints("--connect", connect or [], listen=False)
         if run_config is not None:

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from pvfh_swarm import commands, logs
+from pvfh_swarm.argv import check_endpoints
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.record import decode_msgpack, scenario_of
 from pvfh_swarm.config.scenario import Scenario
@@ -42,6 +43,9 @@ if TYPE_CHECKING:
     from zenoh import Config as ZenohConfig
 
     from pvfh_swarm.orchestrator.view.live import LiveView
+
+MAX_TIMEOUT_S = 1e6
+"""The longest --timeout taken (some 12 days)."""
 
 app = typer.Typer(add_completion=False, help=__doc__)
 
@@ -83,7 +87,7 @@ def view(
     config: Annotated[str | None, typer.Option(help="With --connect: Zenoh JSON5 config file.")] = None,
     user: Annotated[str | None, typer.Option(help="With --connect to a --secure run: user, e.g. recorder.")] = None,
     password_file: Annotated[str | None, typer.Option(help="The user's password file (mode 0600).")] = None,
-    timeout: Annotated[float, typer.Option(help="Seconds to keep trying to reach the world.", min=0.1)] = (
+    timeout: Annotated[float, typer.Option(help="Seconds to keep trying to reach the world (0.1 .. 1e6).")] = (
         DEFAULT_TIMEOUT_S
     ),
     log_level: commands.LogLevelOption = "warning",
@@ -102,6 +106,12 @@ def view(
         raise _fail(2, "give either a LOG.mcap to replay or --connect ENDPOINT --run-id RUN")
     if log is not None and (run_id or config or user or password_file):
         raise _fail(2, "--run-id, --config, --user and --password-file go with --connect")
+    if not 0.1 <= timeout <= MAX_TIMEOUT_S:  # nan too; a Zenoh connect timeout is milliseconds in 64 bits
+        raise _fail(2, f"--timeout {timeout}: expected seconds in [0.1, {MAX_TIMEOUT_S:g}]")
+    try:
+        check_endpoints("--connect", [connect] if connect is not None else [], listen=False)
+    except ValueError as exc:
+        raise _fail(2, str(exc)) from None
     try:
         load_sdk()
     except ViewUnavailable as exc:
