@@ -384,10 +384,19 @@ def _collect(futures: dict[Any, Job], logs: Path, started: float, client: Any) -
 
 
 def _probe(address: str, timeout_s: float) -> None:
-    """A refused ``tcp://HOST:PORT`` fails at once (Dask itself would retry until its timeout)."""
-    m = re.fullmatch(r"tcp://\[?([^\]]+?)\]?:(\d+)", address)
+    """An address of no scheme or (tcp, tls) no port, or a refused ``tcp://HOST:PORT``, fails at once.
+
+    Dask itself would retry a refused one until its timeout, and a Client it could not
+    build waits a minute to close at exit, with a traceback.
+    """
+    scheme = re.fullmatch(r"([a-z][a-z0-9+.-]*)://.+", address)
+    if scheme is None:
+        raise OSError(f"--scheduler {address}: expected SCHEME://HOST:PORT, e.g. tcp://10.0.0.5:8786")
+    if scheme.group(1) not in ("tcp", "tls"):
+        return  # another transport of Dask's (inproc://, ws://, ucx://): its own checks
+    m = re.fullmatch(r"[a-z]+://\[?([^\]]+?)\]?:(\d+)", address)
     if m is None:
-        return
+        raise OSError(f"--scheduler {address}: expected {scheme.group(1)}://HOST:PORT (the port is missing)")
     port = ascii_int(m.group(2))  # not int(): 5,000 digits are its ValueError, '٣' a digit it reads
     try:
         if port is None or not 0 < port < 65536:

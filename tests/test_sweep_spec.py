@@ -289,3 +289,20 @@ def test_a_scenario_file_edited_between_two_sweeps_of_one_process_is_read_again(
     reread_scenarios()
     with pytest.raises(SpecError, match="robots"):
         check_jobs(spec, spec_jobs(spec))
+
+
+@pytest.mark.parametrize("scheduler", ["tcp://127.0.0.1", "nope", "127.0.0.1:1", "tls://127.0.0.1"])
+def test_a_scheduler_address_of_no_scheme_or_no_port_is_one_line_at_once(tmp_path: Path, scheduler: str) -> None:
+    """Such an address reached Dask's Client, whose half-built self then waited a minute at exit and printed a
+    traceback (or, without a scheme, retried for its 30 s): now one line, refused before it is tried."""
+    import subprocess
+    import sys
+
+    spec = tmp_path / "s.toml"
+    spec.write_text(ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ""))
+    argv = [sys.executable, "-m", "pvfh_swarm.experiments.cli", "sweep", str(spec), "--out", str(tmp_path / "o")]
+    done = subprocess.run([*argv, "--executor", "dask", "--scheduler", scheduler], capture_output=True, text=True,
+                          timeout=20, check=False)  # fmt: skip
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1 and lines[0].startswith(f"error: --scheduler {scheduler}: expected")
+    assert not (tmp_path / "o").exists()
