@@ -94,6 +94,21 @@ def find_logs(paths: Sequence[Path]) -> list[Path]:
     return sorted(set(found))
 
 
+def _out_folder(out: Path, make: bool) -> None:
+    """Check that `out` can be the output folder (`make`: make it), or UsageError naming it.
+
+    Made, not only checked: where access() says yes and mkdir says no (/proc, an NFS root_squash).
+    """
+    try:
+        commands.check_folder(out)
+        if make:
+            out.mkdir(parents=True, exist_ok=True)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    except OSError as exc:
+        raise UsageError(f"--out {out}: {exc.strerror or exc}") from None
+
+
 def analyze(
     paths: Sequence[Path],
     out: Path,
@@ -128,10 +143,7 @@ def analyze(
     require_analysis_extra([STATISTICS] + [FIGURES] * figures + [PARQUET] * parquet)
     console = console or Console(stderr=True, soft_wrap=True)
     logs = find_logs(paths)
-    try:
-        commands.check_folder(out)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+    _out_folder(out, make=False)
 
     def say(text: str) -> None:
         console.print(text, markup=False, highlight=False)
@@ -144,6 +156,7 @@ def analyze(
             say(line)
     summary = summarize(dataset.runs)
     tests = pairwise(summary)
+    _out_folder(out, make=True)  # once the logs are read: a refused analysis leaves no folder
     files = write_tables(dataset, summary, tests, out)
     if parquet:
         from pvfh_swarm.analysis.parquet import write_parquet

@@ -25,6 +25,19 @@ def _fmt(value: float | None, digits: int = 2) -> str:
     return f"{value:.{digits}f}"
 
 
+def _text(value: str) -> str:
+    """A name as a table cell: `|` escaped, a character that is not printable (a newline, an escape
+    sequence's ESC, a direction override) as its Python escape, so a log's names cannot break a row."""
+    if value.isprintable() and "|" not in value:
+        return value
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in value).replace("|", "\\|")
+
+
+def _group(scenario: str, policy: str, variant: str) -> str:
+    """A row's first three cells: scenario, policy, variant ("-" for none)."""
+    return f"| {_text(scenario)} | {_text(policy)} | {_text(variant) or '-'} |"
+
+
 def _rate(rate: float | None) -> str:
     return "-" if rate is None else f"{100.0 * rate:.0f}%"
 
@@ -44,7 +57,7 @@ def markdown_table(summary: Sequence[SummaryRow]) -> str:
         trunc = str(s.truncated_logs) + (f" ({s.recomputed} recomputed)" if s.recomputed else "")
         runs = f"{s.runs} (+{s.duplicates} repeated, counted once)" if s.duplicates else str(s.runs)
         lines.append(
-            f"| {s.scenario} | {s.policy} | {s.variant or '-'} | {runs} | {s.failed_runs} | {s.successes} | "
+            f"{_group(s.scenario, s.policy, s.variant)} {runs} | {s.failed_runs} | {s.successes} | "
             f"{_rate(s.success_rate)} | {ms} | {ci} | {reached} | {s.robots_lost} | {trunc} |"
         )
     return head + "\n".join(lines) + "\n"
@@ -58,7 +71,7 @@ def markdown_pairwise(rows: Sequence[PairwiseRow]) -> str:
         "| --- | --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
     )
     lines = [
-        f"| {p.scenario} | {p.policy} | {p.variant or '-'} | {p.reference} | {p.n} | {p.n_reference} | "
+        f"{_group(p.scenario, p.policy, p.variant)} {_text(p.reference)} | {p.n} | {p.n_reference} | "
         f"{_fmt(p.median, 1)} | {_fmt(p.median_reference, 1)} | {_fmt(p.u, 1)} | "
         f"{_fmt(p.p_value, 4)}{' (' + p.method + ')' if p.method else ''} | {p.success} | "
         f"{p.success_reference} | {_fmt(p.success_p, 4)} | {_fmt(p.p_reached, 4)} |"
@@ -77,11 +90,11 @@ def markdown_runs(runs: Sequence[RunRow]) -> str:
     lines = []
     for r in sorted(runs, key=lambda r: (*sort_key(r.key), r.seed)):
         reached = r.reached if r.measure == "goal" else "-"
-        failed = r.failure.replace("|", "/") if r.failure is not None else "no"
+        failed = _text(r.failure) if r.failure is not None else "no"
         lines.append(
-            f"| {r.scenario} | {r.policy} | {r.variant or '-'} | {r.seed} | {'yes' if r.success else 'no'} | "
+            f"{_group(r.scenario, r.policy, r.variant)} {r.seed} | {'yes' if r.success else 'no'} | "
             f"{r.steps if r.steps is not None else '-'} | {reached} | {r.final_coverage:.3f} | {r.result_source} | "
-            f"{failed} | {'yes' if r.truncated else 'no'} | {r.bad_payloads} | {Path(r.path).name} |"
+            f"{failed} | {'yes' if r.truncated else 'no'} | {r.bad_payloads} | {_text(Path(r.path).name)} |"
         )
     return head + "\n".join(lines) + "\n"
 
@@ -112,7 +125,8 @@ def markdown_groups(runs: Sequence[RunRow]) -> str:
         if (scenario, label, variant) in coverage:
             reached, median = "-", "-"
         lines.append(
-            f"| {scenario} | {label} | {variant or '-'} | {name} | {policy} | {len(parts)} | {reached} | {median} |"
+            f"{_group(scenario, label, variant)} {_text(name)} | {_text(policy)} | "
+            f"{len(parts)} | {reached} | {median} |"
         )
     return head + "\n".join(lines) + "\n"
 

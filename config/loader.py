@@ -176,8 +176,11 @@ def parse_scenario(
     if goal.kind == "rect" and not (goal.x_min_m < goal.x_max_m and goal.y_min_m < goal.y_max_m):
         raise where.child("goal").error("x_min_m < x_max_m and y_min_m < y_max_m for a rect")
     raw_obstacles = _obstacle_tables(data, where)
+    name = convert(data["name"], str, where.child("name"))
+    if not name or not name.isprintable() or "|" in name:  # a label of every table, log name and run id
+        raise where.child("name").error("a name of printable characters, not empty and without '|'", name)
     scenario = Scenario(
-        name=convert(data["name"], str, where.child("name")),
+        name=name,
         robots=robots,
         max_steps=max_steps,
         measure=convert(data["measure"], Literal["goal", "coverage"], where.child("measure")),

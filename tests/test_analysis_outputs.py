@@ -275,3 +275,11 @@ def test_the_committed_summary_csvs_have_todays_columns_and_say_what_their_json_
     assert text.splitlines()[0].split(",") == list(SUMMARY_CSV_COLUMNS)
     if (d / "table.json").exists():
         assert text == summary_csv(summary_rows(d / "table.json"))
+
+
+def test_a_forged_name_cannot_break_a_markdown_row_or_reach_the_terminal() -> None:
+    from pvfh_swarm.analysis.export import _text
+
+    assert _text("sim1") == "sim1" and _text("0-4=pvfh,5-9=stress") == "0-4=pvfh,5-9=stress"
+    cell = _text("a|b\nc\x1b[31mX\u202e")
+    assert cell == "a\\|b\\nc\\x1b[31mX\\u202e" and "\n" not in cell and "\x1b" not in cell

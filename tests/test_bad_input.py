@@ -478,3 +478,27 @@ def test_the_worlds_bad_join_timeout_exits_2_before_it_opens(argv: list[str], na
     done = subprocess.run(world, capture_output=True, text=True, timeout=60, cwd=tmp_path, check=False)
     lines = done.stderr.strip().splitlines()
     assert done.returncode == 2 and len(lines) == 1 and named in lines[0], done.stderr
+
+
+@pytest.mark.parametrize("name", ['""', '"a|b"', '"a\\nb"', '"red\\u001b[31m"', '"\\u202eabc"'])
+def test_a_scenario_name_that_would_break_a_table_or_a_terminal_is_refused(name: str) -> None:
+    from pvfh_swarm.config.fields import ConfigError
+    from pvfh_swarm.config.record import RunConfig
+
+    with pytest.raises(ConfigError, match=r"field 'name': expected a name of printable characters"):
+        RunConfig.from_scenario("sim1", overrides=(f"name={name}",))
+
+
+def test_an_analysis_out_that_cannot_be_made_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    """/proc lets root pass access() and refuses the mkdir: exit 2 and one line, as the orchestrator says it."""
+    import subprocess
+    import sys
+
+    from pvfh_swarm.config.record import RunConfig
+    from pvfh_swarm.orchestrator.runner import InProc, run
+
+    run(RunConfig.from_scenario("sim1", run_id="a", max_steps=5), InProc(), tmp_path / "runs")
+    argv = [sys.executable, "-m", "pvfh_swarm.analysis.cli", str(tmp_path / "runs"), "--no-figures", "--out", "/proc/x"]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=120, check=False)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: --out /proc/x"), done.stderr
