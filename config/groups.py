@@ -132,8 +132,8 @@ def groups_from_tables(tables: object, override_tables: Iterable[str]) -> tuple[
         if not isinstance(policy, str) or not policy:
             raise ConfigError(f"{where}.policy: expected a policy name")
         name = table.get("name", policy)
-        if not isinstance(name, str) or not name:
-            raise ConfigError(f"{where}.name: expected a non-empty string")
+        if not isinstance(name, str) or not name or not name.isprintable() or "|" in name:
+            raise ConfigError(f"{where}.name: expected a name of printable characters, not empty and without '|'")
         if "ids" not in table:
             raise ConfigError(f'{where}.ids: expected robot ids like "0-4" or an array of integers')
         overrides: dict[str, Any] = {}

@@ -104,8 +104,8 @@ def cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
-def choose_executor(opts: SweepOptions, inproc: bool) -> Executor:
-    """The executor the options ask for, checked (Dask installed and its scheduler reachable).
+def choose_executor(opts: SweepOptions, inproc: bool, connect: bool = True) -> Executor:
+    """The executor the options ask for, checked (Dask installed and, with `connect`, its scheduler reachable).
 
     Raises:
         UsageError: naming the flag or the extra.
@@ -121,7 +121,8 @@ def choose_executor(opts: SweepOptions, inproc: bool) -> Executor:
             raise UsageError(str(exc)) from None
         dask = DaskExecutor(opts.scheduler, shared=opts.shared_logs)
         try:
-            dask.connect().close()
+            if connect:
+                dask.connect().close()
         except OSError as exc:
             raise UsageError(str(exc)) from None
         return dask
@@ -160,10 +161,14 @@ def run_spec(spec: SweepSpec, opts: SweepOptions, say: Callable[[str], None] = p
     all_jobs, mine, (k, m) = plan(spec, opts)
     if opts.analyze and not opts.dry_run:
         require_analysis_extra()
-    executor = SerialExecutor() if opts.dry_run else choose_executor(opts, inproc)
+    executor = choose_executor(opts, inproc, connect=not opts.dry_run)  # a dry run checks the flags, no cluster
     transport = "in-process" if inproc else "distributed (one process per robot, Zenoh)"
     header = f"{len(mine)} of {len(all_jobs)} jobs (shard {k}/{m}), {transport}"
     if opts.dry_run:
+        try:
+            commands.check_folder(opts.out)  # as the run would refuse it; nothing is made
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
         typer.echo(header, err=True)
         for job in mine:
             print(job.part, job.name)

@@ -298,3 +298,12 @@ def test_a_sweep_of_a_mixed_scenario_is_refused_before_anything_runs(tmp_path: P
     done = CliRunner().invoke(experiment, ["sweep", str(spec), "--out", str(tmp_path / "out")])
     assert done.exit_code == 2 and "has [[groups]] (a mixed swarm)" in done.stderr.strip(), done.output
     assert len(done.stderr.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("name", ['""', '"a|b"', '"x\\ny"'])
+def test_a_group_name_that_would_break_the_groups_table_is_refused(tmp_path: Path, name: str) -> None:
+    text, _ = read_scenario_text("sec3")
+    bad = tmp_path / "named.toml"
+    bad.write_text(text + GROUPS.replace('name = "wide"', f"name = {name}"))
+    with pytest.raises(ConfigError, match=r"groups\[1\]\.name: expected a name of printable characters"):
+        RunConfig.from_scenario(bad)

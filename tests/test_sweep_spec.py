@@ -306,3 +306,26 @@ def test_a_scheduler_address_of_no_scheme_or_no_port_is_one_line_at_once(tmp_pat
     lines = done.stderr.strip().splitlines()
     assert done.returncode == 2 and len(lines) == 1 and lines[0].startswith(f"error: --scheduler {scheduler}: expected")
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["--executor", "nope"], "--executor 'nope'"),
+        (["--scheduler", "tcp://127.0.0.1:9"], "--scheduler is for --executor dask"),
+        (["--shared-logs"], "--shared-logs is for --executor dask"),
+        (["--out", "AFILE"], "is not a folder"),
+    ],
+)
+def test_a_dry_run_refuses_what_the_run_would(tmp_path: Path, args: list[str], named: str) -> None:
+    """A dry run is how a command is checked before a cluster run: its flags and --out are refused as the run's
+    would be (only the cluster is not asked)."""
+    spec = tmp_path / "s.toml"
+    spec.write_text(ISSUE_EXAMPLE.replace(', "maps/my_map.toml"', ""))
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    argv = ["sweep", str(spec), "--dry-run", "--out", str(tmp_path / "o")]
+    done = CliRunner().invoke(app, [*argv, *(str(afile) if a == "AFILE" else a for a in args)])
+    lines = done.stderr.strip().splitlines()
+    assert done.exit_code == 2 and len(lines) == 1 and named in lines[0], done.output
+    assert not (tmp_path / "o").exists()
