@@ -14,7 +14,7 @@ are marked failed, counted per group and left out of success rates and steps.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
@@ -109,6 +109,18 @@ def _out_folder(out: Path, make: bool) -> None:
         raise UsageError(f"--out {out}: {exc.strerror or exc}") from None
 
 
+def _read(logs: list[Path], paths: Sequence[str | Path], mix_versions: bool, say: Callable[[str], None]) -> Dataset:
+    """The logs' dataset, each file skipped said; UsageError, one line, if none could be read."""
+    skipped: list[tuple[str, str]] = []
+    dataset = load_dataset(logs, lambda path, reason: skipped.append((path, reason)), mix_versions)
+    if not dataset.runs:  # one line: the first file's reason stands for the rest
+        why = f" ({len(skipped)} skipped; the first: {skipped[0][1]})" if skipped else ""
+        raise UsageError("no readable run log among: " + ", ".join(str(p) for p in paths) + why)
+    for path, reason in skipped:
+        say(f"skipped {path}: {reason}")
+    return dataset
+
+
 def analyze(
     paths: Sequence[Path],
     out: Path,
@@ -148,9 +160,7 @@ def analyze(
     def say(text: str) -> None:
         console.print(text, markup=False, highlight=False)
 
-    dataset = load_dataset(logs, lambda path, reason: say(f"skipped {path}: {reason}"), mix_versions)
-    if not dataset.runs:
-        raise UsageError("no readable run log among: " + ", ".join(str(p) for p in paths))
+    dataset = _read(logs, paths, mix_versions, say)
     for r in dataset.runs:
         for line in _notes(r):
             say(line)

@@ -502,3 +502,19 @@ def test_an_analysis_out_that_cannot_be_made_is_one_line_and_exit_2(tmp_path: Pa
     done = subprocess.run(argv, capture_output=True, text=True, timeout=120, check=False)
     lines = done.stderr.strip().splitlines()
     assert done.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: --out /proc/x"), done.stderr
+
+
+def test_an_analysis_of_no_readable_log_is_one_line_with_the_first_reason(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    junk = tmp_path / "junk"
+    junk.mkdir()
+    for i in range(3):
+        (junk / f"f{i}.mcap").write_text("x\n")
+    argv = [sys.executable, "-m", "pvfh_swarm.analysis.cli", str(junk), "--no-figures", "--out", str(tmp_path / "o")]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=120, check=False)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1, done.stderr
+    assert lines[0].startswith(f"error: no readable run log among: {junk} (3 skipped; the first: ")
+    assert "not an MCAP file" in lines[0] and not (tmp_path / "o").exists()
