@@ -197,10 +197,11 @@ def check_jobs(spec: SweepSpec, jobs: Sequence[Job]) -> None:
             raise SpecError(f"spec {spec.source}: parts {other.part!r} and {job.part!r} both make job {job.name}")
     cells = {(j.scenario, j.overrides, j.robots, j.max_steps, j.policy): replace(j, seed=1) for j in jobs}
     digest = job_digests(list(cells.values()), SAME_DEADLINE_S)  # each cell's at one seed: equal cells, equal
-    same: dict[tuple[str, int], Job] = {}
-    for job in jobs:  # (a cap or size given that is the scenario's own: two names, one run, counted twice)
+    same: dict[tuple[str, str, int], Job] = {}
+    for job in jobs:  # a cap or size given that is the scenario's own: two names, one run (two files alike are
+        # two scenarios that may part, their repeats counted once by the analysis)
         cell = cells[(job.scenario, job.overrides, job.robots, job.max_steps, job.policy)]
-        other = same.setdefault((digest[cell.name], job.seed), job)
+        other = same.setdefault((job.scenario, digest[cell.name], job.seed), job)
         if other is not job:
             raise SpecError(
                 f"spec {spec.source}: jobs {other.name} (part {other.part!r}) and {job.name} (part {job.part!r}) "
