@@ -97,7 +97,7 @@ def join_timeout_s(robots: int) -> float:
 def agent_argv(spec: RunConfig, robot: int, endpoint: str, transport: Zenoh, creds: Credentials | None) -> list[str]:
     """An agent process's command line."""
     argv = [sys.executable, "-m", "pvfh_swarm.agent.cli", "--id", str(robot), "--connect", endpoint]
-    argv += [f"--run-id={spec.run_id}"]  # one argument: an id may start with '-' (a scenario named "")
+    argv += [f"--run-id={spec.run_id}"]  # one argument: an id may start with '-' (--run-id=-dash)
     if transport.lease_ms is not None:
         argv += ["--lease-ms", str(transport.lease_ms)]
     if creds is not None:

@@ -72,13 +72,10 @@ def test_any_scenario_name_keeps_seed_and_time_in_the_run_id(tmp_path: Path, nam
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("argv", [["--scenario", "EMPTY"], ["--run-id=-dash"]])
-def test_a_run_id_that_starts_with_a_dash_reaches_every_process_as_itself(tmp_path: Path, argv: list[str]) -> None:
-    """A scenario named "" makes the id '-pvfh-s1-...', and '--run-id=-dash' is one: each process is given it as
-    '--run-id=ID' (as '--run-id', ID the agents' argparse took it for a flag, so none joined: FAILED after 60 s)."""
-    empty = tmp_path / "empty.toml"
-    empty.write_text(re.sub(r"^name = .*$", 'name = ""', read_scenario_text("sim2")[0], count=1, flags=re.M))
-    argv = [str(empty) if a == "EMPTY" else a for a in argv]
+def test_a_run_id_that_starts_with_a_dash_reaches_every_process_as_itself(tmp_path: Path) -> None:
+    """'--run-id=-dash': each process is given it as '--run-id=ID' (as '--run-id', ID the agents' argparse took
+    it for a flag, so none joined: FAILED after 60 s). (A scenario named "", which made such ids too, is refused.)"""
+    argv = ["--run-id=-dash"]
     out = tmp_path / "out"
     command = [*ORCHESTRATE[:-1], *argv, "--robots", "2", "--sites", "2", "--max-steps", "2", "--out", str(out)]
     done = subprocess.run([*command, "--no-progress"], capture_output=True, text=True, timeout=200, check=False)
