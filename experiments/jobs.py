@@ -194,7 +194,9 @@ def check_jobs(spec: SweepSpec, jobs: Sequence[Job]) -> None:
     for job in jobs:
         other = seen.setdefault(job.name, job)
         if other is not job:
-            raise SpecError(f"spec {spec.source}: parts {other.part!r} and {job.part!r} both make job {job.name}")
+            two = f"parts {other.part!r} and {job.part!r} make"
+            who = f"part {job.part!r} makes" if other.part == job.part else two
+            raise SpecError(f"spec {spec.source}: {who} job {job.name} twice (a scenario listed twice?)")
     cells = {(j.scenario, j.overrides, j.robots, j.max_steps, j.policy): replace(j, seed=1) for j in jobs}
     digest = job_digests(list(cells.values()), SAME_DEADLINE_S)  # each cell's at one seed: equal cells, equal
     same: dict[tuple[str, str, int], Job] = {}

@@ -104,7 +104,8 @@ def prepare(flags: Flags) -> Plan:
     if not 1 <= flags.runs <= MAX_RUNS:
         raise ValueError(f"--runs {flags.runs}: expected 1..{MAX_RUNS}")
     if not isinstance(flags.seed, int) or not 0 <= flags.seed <= SEED_LIMIT - flags.runs:
-        raise ValueError(f"--seed {flags.seed}: expected an integer in [0, {SEED_LIMIT - flags.runs}] (with --runs)")
+        runs = " (with --runs)" if flags.runs > 1 else ""
+        raise ValueError(f"--seed {flags.seed}: expected an integer in [0, {SEED_LIMIT - flags.runs}]{runs}")
     period = flags.step_period
     if period is None:
         period = VIEW_STEP_PERIOD_S if flags.view is not None else 0.0
