@@ -38,6 +38,15 @@ class ConfigError(ValueError):
     """A config (scenario file, override or policy table) that cannot be used; says where and why."""
 
 
+LABEL_RULE = "a name of printable characters, not empty and without '|'"
+"""What `is_label` asks of a scenario's or a group's name, as its error says it."""
+
+
+def is_label(name: str) -> bool:
+    """Whether `name` can label table rows, log names and run ids (`LABEL_RULE`): no newline or escape, no `|`."""
+    return bool(name) and name.isprintable() and "|" not in name
+
+
 class Range(msgspec.Struct, frozen=True):
     """Bounds of a number field, used as `Annotated[float, Range(gt=0.0)]`.
 

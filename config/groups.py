@@ -17,7 +17,7 @@ from typing import Annotated, Any
 
 from msgspec import Meta, Struct
 
-from pvfh_swarm.config.fields import ConfigError
+from pvfh_swarm.config.fields import LABEL_RULE, ConfigError, is_label
 from pvfh_swarm.config.overrides import Override, parse_overrides
 from pvfh_swarm.protocol.keys import ascii_int, shown
 from pvfh_swarm.protocol.messages import MAX_ITEMS, MAX_STR_CHARS
@@ -132,8 +132,8 @@ def groups_from_tables(tables: object, override_tables: Iterable[str]) -> tuple[
         if not isinstance(policy, str) or not policy:
             raise ConfigError(f"{where}.policy: expected a policy name")
         name = table.get("name", policy)
-        if not isinstance(name, str) or not name or not name.isprintable() or "|" in name:
-            raise ConfigError(f"{where}.name: expected a name of printable characters, not empty and without '|'")
+        if not isinstance(name, str) or not is_label(name):
+            raise ConfigError(f"{where}.name: expected {LABEL_RULE}")
         if "ids" not in table:
             raise ConfigError(f'{where}.ids: expected robot ids like "0-4" or an array of integers')
         overrides: dict[str, Any] = {}

@@ -15,7 +15,18 @@ import tomllib
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
-from pvfh_swarm.config.fields import CONVERTERS, ConfigError, Where, convert, from_table, number, point, replace_config
+from pvfh_swarm.config.fields import (
+    CONVERTERS,
+    LABEL_RULE,
+    ConfigError,
+    Where,
+    convert,
+    from_table,
+    is_label,
+    number,
+    point,
+    replace_config,
+)
 from pvfh_swarm.config.overrides import TooDeep, apply_override, load_toml
 from pvfh_swarm.config.scenario import (
     MAX_COORD_M,
@@ -177,8 +188,8 @@ def parse_scenario(
         raise where.child("goal").error("x_min_m < x_max_m and y_min_m < y_max_m for a rect")
     raw_obstacles = _obstacle_tables(data, where)
     name = convert(data["name"], str, where.child("name"))
-    if not name or not name.isprintable() or "|" in name:  # a label of every table, log name and run id
-        raise where.child("name").error("a name of printable characters, not empty and without '|'", name)
+    if not is_label(name):  # a label of every table, log name and run id
+        raise where.child("name").error(LABEL_RULE, name)
     scenario = Scenario(
         name=name,
         robots=robots,
