@@ -43,6 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pvfh_swarm.config.scenario import CoverageConfig, FieldConfig, Obstacle, point_in_obstacle
+from pvfh_swarm.world import kernel
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -79,12 +80,21 @@ class CoverageGrid:
         field: The field (its width and height).
         coverage: Cell side and coverage radius.
         obstacles: Obstacles whose cells are not free.
+        compiled: Mark segments in the compiled loops (`pvfh_swarm.world.kernel`: the same
+            exact test on the same doubles); default: where they were built.
 
     Raises:
         ValueError: the field holds no whole cell along one of its sides.
     """
 
-    def __init__(self, field: FieldConfig, coverage: CoverageConfig, obstacles: tuple[Obstacle, ...]) -> None:
+    def __init__(
+        self,
+        field: FieldConfig,
+        coverage: CoverageConfig,
+        obstacles: tuple[Obstacle, ...],
+        compiled: bool | None = None,
+    ) -> None:
+        self._kernel = kernel.choose(compiled)
         self.cell_m = float(coverage.cell_m)
         self.radius_m = float(coverage.radius_m)
         self.nx = cells_across(field.width_m, self.cell_m)
@@ -122,6 +132,10 @@ class CoverageGrid:
         self._open_count = self._free_count
         self._counted = True
         self._r2 = self.radius_m * self.radius_m
+        self._windows(n_max)
+
+    def _windows(self, n_max: int) -> None:
+        """The numpy code's window shapes (`mark_segments`), for a grid of at most `n_max` cells a side."""
         # Half-width, across the major axis, of the band that holds every cell
         # within r of a segment whose slope against that axis is at most 1.
         band_m = self.radius_m * math.sqrt(2.0)
@@ -193,6 +207,9 @@ class CoverageGrid:
         n = np.shape(x0_m)[0]
         if n == 0:
             return
+        if (loops := self._kernel) is not None:
+            self._cover_compiled(loops, x0_m, y0_m, x1_m, y1_m)
+            return
         # One row each: start x, start y, then end x, end y (replaced by the
         # step sx, sy), then len2 for the exact test.
         rows = np.empty((5, n))
@@ -221,6 +238,16 @@ class CoverageGrid:
             return rows
 
         self._cover(window, per_segment)
+
+    def _cover_compiled(
+        self, loops: kernel.Loops, x0_m: FloatArray, y0_m: FloatArray, x1_m: FloatArray, y1_m: FloatArray
+    ) -> None:
+        """`mark_segments` in the compiled loops: each segment's box, the same exact test, in one call."""
+        ends = (np.ascontiguousarray(v, dtype=np.float64) for v in (x0_m, y0_m, x1_m, y1_m))
+        cleared = loops.cover(
+            self._open_flat, self._side, self.nx, self.ny, self._centre_m, *ends, self.cell_m, self.radius_m, self._r2
+        )
+        self._open_count -= cleared  # counted exactly: a cell is cleared once (stale until recounted if not _counted)
 
     def _box_window(self, low: FloatArray, inv_cell: float, wx: int, wy: int) -> IntArray:
         """Flat indices of the cells within r of each segment's bounding box: (n, wy, wx).

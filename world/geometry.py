@@ -46,6 +46,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pvfh_swarm.config.scenario import FieldConfig, Obstacle, point_in_obstacle
+from pvfh_swarm.world import kernel
 from pvfh_swarm.world.surfaces import N_BLOCKS, N_FEATURES, build_surfaces
 
 FloatArray = NDArray[np.float64]
@@ -128,10 +129,13 @@ class Geometry:
     Args:
         field: The walled field (its size and the stop margin).
         obstacles: Polygons (either orientation) and circles.
+        compiled: Run the arithmetic after the matrix product in the compiled loops
+            (`pvfh_swarm.world.kernel`, the same bits); default: where they were built.
     """
 
-    def __init__(self, field: FieldConfig, obstacles: tuple[Obstacle, ...]) -> None:
+    def __init__(self, field: FieldConfig, obstacles: tuple[Obstacle, ...], compiled: bool | None = None) -> None:
         self.field = field
+        self._kernel = kernel.choose(compiled)
         self.obstacles = obstacles
         self.stop_margin_m = float(field.stop_margin_m)
         s = build_surfaces(field, obstacles)
@@ -276,6 +280,8 @@ class Geometry:
         np.sin(heading, out=feat[4])
         np.multiply(feat[1:3, None], feat[None, 3:5], out=feat[5:].reshape(2, 2, n))
         forms = (self._coef @ feat).reshape(_N_BLOCKS, self._n_surfaces, n)
+        if (loops := self._kernel) is not None:
+            return self._compiled_paths(loops, forms, feat, np.ascontiguousarray(dist))
 
         ne = self._n_edges
         if ne < self._n_surfaces:
@@ -300,6 +306,15 @@ class Geometry:
         end = travel * u
         end += start
         return _Paths(start, u, end, hit, s_hit, s_all, s_min)
+
+    def _compiled_paths(self, loops: kernel.Loops, forms: FloatArray, feat: FloatArray, dist: FloatArray) -> _Paths:
+        """The rest of `_paths` in the compiled loops: the same operations, one call."""
+        ns, n = self._n_surfaces, feat.shape[1]
+        out = np.empty((ns + 4, n))  # s_all, then s_min, s_hit and the end's two rows
+        s_all, s_min, s_hit, end = out[:ns], out[ns], out[ns + 1], out[ns + 2 :]
+        hit = np.empty(n, dtype=np.bool_)
+        loops.paths(forms, feat, dist, ns, self._n_edges, self.stop_margin_m, s_all, s_min, s_hit, hit, end)
+        return _Paths(feat[1:3], feat[3:5], end, hit, s_hit, s_all, s_min)
 
     def _contacts(self, paths: _Paths, s_hit: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Hit points (2, N), d_star (N,) and normals (2, N) for the path lengths `s_hit`."""

@@ -1,0 +1,161 @@
+"""world.kernel: the compiled loops give the numpy code's bits, for the cast, the coverage and whole runs."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from pvfh_swarm.config.record import RunConfig, scenario_of
+from pvfh_swarm.world import kernel
+from pvfh_swarm.world.coverage import CoverageGrid
+from pvfh_swarm.world.geometry import Cast, Geometry
+
+SCENARIOS = ("sim1", "sim2", "sec3")
+
+
+def test_the_dev_install_built_the_compiled_loops() -> None:
+    """Where a C compiler is at hand (CI's machines) the build makes them: a silent fallback would hide a bug."""
+    assert kernel.KERNEL is not None, "pvfh_swarm.world._kernel was not built: pip install -e . needs a C compiler"
+    assert kernel.ENGINE == "compiled"
+
+
+def starts(geometry: Geometry, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Free start points, a third of them on a 0.1 m lattice (on polygon edges and vertices, some)."""
+    field = geometry.field
+    xs: list[float] = []
+    ys: list[float] = []
+    while len(xs) < n:
+        x, y = rng.uniform(0.0, field.width_m), rng.uniform(0.0, field.height_m)
+        if rng.random() < 0.33:
+            x, y = round(x, 1), round(y, 1)
+        if geometry.is_free(x, y):
+            xs.append(x)
+            ys.append(y)
+    return np.array(xs), np.array(ys)
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_the_cast_is_the_numpy_cast_bit_for_bit(name: str) -> None:
+    scen = scenario_of(RunConfig.from_scenario(name))
+    compiled = Geometry(scen.field, scen.obstacles, compiled=True)
+    plain = Geometry(scen.field, scen.obstacles, compiled=False)
+    rng = np.random.default_rng(7)
+    for _ in range(400):
+        n = int(rng.integers(1, 30))
+        x, y = starts(compiled, rng, n)
+        heading = rng.uniform(-7.0, 7.0, n)
+        heading[rng.random(n) < 0.2] = rng.choice([0.0, np.pi / 2, np.pi, -np.pi / 2])
+        dist = rng.choice([0.0, 0.05, 1.0, 3.0, 50.0], n) * rng.uniform(0.0, 1.0, n)
+        a, b = compiled.cast(x, y, heading, dist), plain.cast(x, y, heading, dist)
+        for name_ in Cast.__slots__:
+            assert getattr(a, name_).tobytes() == getattr(b, name_).tobytes(), name_
+        ma, mb = compiled.move(x, y, heading, dist), plain.move(x, y, heading, dist)
+        assert ma.end_m.tobytes() == mb.end_m.tobytes()
+        assert (ma.hits, np.array(ma.contacts).tobytes()) == (mb.hits, np.array(mb.contacts).tobytes())
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_the_coverage_is_the_numpy_coverage_cell_for_cell(name: str) -> None:
+    scen = scenario_of(RunConfig.from_scenario(name))
+    field = scen.field
+    compiled = CoverageGrid(field, scen.coverage, scen.obstacles, compiled=True)
+    plain = CoverageGrid(field, scen.coverage, scen.obstacles, compiled=False)
+    rng = np.random.default_rng(11)
+    for k in range(600):
+        n = int(rng.integers(1, 40))
+        x0 = rng.uniform(-2.0, field.width_m + 2.0, n)  # some off the grid
+        y0 = rng.uniform(-2.0, field.height_m + 2.0, n)
+        length = rng.choice([0.0, 0.3, 3.0, 40.0], n) * rng.uniform(0.0, 1.0, n)  # points, steps, long lines
+        heading = rng.uniform(-4.0, 4.0, n)
+        if k % 4 == 0:  # on cell edges and centres
+            x0, y0 = np.round(x0 / scen.coverage.cell_m * 2) * scen.coverage.cell_m / 2, np.round(y0, 1)
+        x1, y1 = x0 + length * np.cos(heading), y0 + length * np.sin(heading)
+        compiled.mark_segments(x0, y0, x1, y1)
+        plain.mark_segments(x0, y0, x1, y1)
+        if k % 20 == 0:
+            assert np.array_equal(compiled.covered, plain.covered)
+            assert compiled.covered_count == plain.covered_count == int(np.count_nonzero(plain.covered))
+            if plain.ratio > 0.8:
+                compiled.clear()
+                plain.clear()
+    assert np.array_equal(compiled.covered, plain.covered)
+    assert compiled.covered_count == plain.covered_count
+
+
+def fingerprint(spec: RunConfig) -> str:
+    """sha256 of every (key, payload) the run's bus carried, in order, and of its result (timings aside)."""
+    from pvfh_swarm.orchestrator.inproc import run_inproc
+
+    digest = hashlib.sha256()
+
+    def write(key: str, payload: bytes, log_time_ns: int) -> None:
+        digest.update(key.encode() + b"\0" + payload)
+
+    result = run_inproc(spec, write=write)
+    digest.update(repr(result._key()).encode())
+    return digest.hexdigest()
+
+
+RUNS = [("sim2", "pvfh", 10), ("sec3", "vfh", 30), ("sim1", "stress", 1)]
+
+
+@pytest.mark.parametrize(("name", "policy", "robots"), RUNS)
+def test_whole_runs_carry_the_same_bytes_with_either_engine(
+    name: str, policy: str, robots: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    spec = RunConfig.from_scenario(name, run_id="k", robots=robots, max_steps=150, policy=policy, seed=3)
+    with_compiled = fingerprint(spec)
+    monkeypatch.setattr(kernel, "KERNEL", None)
+    assert with_compiled == fingerprint(spec)
+
+
+def test_an_unknown_engine_choice_is_refused_in_one_line() -> None:
+    env = {**os.environ, kernel.ENGINE_ENV: "fast"}
+    done = subprocess.run(
+        [sys.executable, "-c", "import pvfh_swarm.world.engine"], env=env, capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 2
+    assert done.stderr.strip() == "pvfh-swarm: PVFH_ENGINE='fast': expected one of auto, numpy, compiled"
+
+
+def test_asking_for_the_compiled_loops_where_they_are_not_built_fails(monkeypatch: pytest.MonkeyPatch) -> None:
+    import pvfh_swarm.world
+
+    monkeypatch.delattr(pvfh_swarm.world, "_kernel", raising=False)
+    monkeypatch.setitem(sys.modules, "pvfh_swarm.world._kernel", None)  # an import of it now raises ImportError
+    with pytest.raises(ImportError, match=r"PVFH_ENGINE=compiled: pvfh_swarm\.world\._kernel was not built"):
+        kernel.load("compiled")
+    assert kernel.load("auto") is None
+    assert kernel.load("numpy") is None
+
+
+def test_the_loops_refuse_arrays_of_the_wrong_size() -> None:
+    loops = kernel.load("compiled")
+    assert loops is not None
+    n, ns = 3, 5
+    forms, feat, dist = np.zeros((13, ns, n)), np.zeros((9, n)), np.zeros(n)
+    outs = (np.zeros((ns, n)), np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.bool_), np.zeros((2, n)))
+    loops.paths(forms, feat, dist, ns, 4, 0.1, *outs)
+    with pytest.raises(ValueError, match="forms: 195 items"):
+        loops.paths(np.zeros((13, ns - 1, n)), feat, dist, ns, 4, 0.1, *outs)
+    with pytest.raises(ValueError, match="n_edges"):
+        loops.paths(forms, feat, dist, ns, ns + 1, 0.1, *outs)
+    with pytest.raises(ValueError, match="end: 6 items"):
+        loops.paths(forms, feat, dist, ns, 4, 0.1, *outs[:4], np.zeros(2 * n - 1))
+    with pytest.raises(ValueError, match="not C-contiguous"):
+        loops.paths(forms[:, :, :2], feat, dist, ns, 4, 0.1, *outs)
+    with pytest.raises(BufferError):  # a read-only output
+        loops.paths(forms, feat, dist, ns, 4, 0.1, *outs[:4], bytes(16 * n))
+    grid = np.ones(16, dtype=np.bool_)
+    centre = (np.arange(4) + 0.5) * 1.0
+    seg = np.array([0.5])
+    assert loops.cover(grid, 4, 4, 4, centre, seg, seg, seg, seg, 1.0, 0.0, 0.0) == 1
+    with pytest.raises(ValueError, match="y1: 1 items"):
+        loops.cover(grid, 4, 4, 4, centre, seg, seg, seg, np.zeros(2), 1.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="nx"):
+        loops.cover(grid, 4, 5, 4, centre, seg, seg, seg, seg, 1.0, 0.0, 0.0)
