@@ -413,6 +413,8 @@ def load_spec(name_or_path: str | Path) -> SweepSpec:
         SpecError: the file is missing, unreadable or not a valid spec.
     """
     ref = str(name_or_path)
+    if not ref:  # Path('') is the current folder
+        raise SpecError(f"spec '': an empty path (a spec file, or one of {', '.join(SHIPPED_SPECS)})")
     path = shipped_spec_path(ref) if ref in SHIPPED_SPECS else Path(ref)
     try:
         text = path.read_text(encoding="utf-8")

@@ -32,6 +32,7 @@ def run(app: typer.Typer, prog: str, argv: list[str] | None = None) -> NoReturn:
         sys.exit(2)
     command = typer.main.get_command(app)
     _read_numbers_as_ascii(command)
+    _refuse_empty_paths(command)
     try:
         code: Any = command.main(args, prog_name=prog, standalone_mode=False)
     except (typer.Abort, KeyboardInterrupt):
@@ -88,6 +89,33 @@ def _read_numbers_as_ascii(command: Any) -> None:
             param.type = kind
     for sub in getattr(command, "commands", {}).values():
         _read_numbers_as_ascii(sub)
+
+
+def _refuse_empty_paths(command: Any) -> None:
+    """Every path option and argument of `command` (and its subcommands) refuses the empty string.
+
+    pathlib reads '' as '.', so `--out "$DIR"` with DIR unset wrote a run's logs into the current
+    folder, and `pvfh-analyze ''` read it: a slip that must be an error naming the flag.
+    """
+    for param in command.params:
+        kind = param.type
+        if type(kind).__name__ in ("Path", "TyperPath") and hasattr(kind, "file_okay"):  # a path, as typer makes it
+            kind = copy.copy(kind)
+            kind.convert = _non_empty(kind, kind.convert)
+            param.type = kind
+    for sub in getattr(command, "commands", {}).values():
+        _refuse_empty_paths(sub)
+
+
+def _non_empty(kind: Any, convert: Any) -> Any:
+    """`convert`, failing on '' as `kind` fails (click's usage error, naming the parameter)."""
+
+    def checked(value: Any, param: Any, ctx: Any) -> Any:
+        if isinstance(value, str) and not value:
+            kind.fail("an empty path ('' would be the current folder)", param, ctx)
+        return convert(value, param, ctx)
+
+    return checked
 
 
 def _print_version(value: bool) -> None:

@@ -518,3 +518,26 @@ def test_an_analysis_of_no_readable_log_is_one_line_with_the_first_reason(tmp_pa
     assert done.returncode == 2 and len(lines) == 1, done.stderr
     assert lines[0].startswith(f"error: no readable run log among: {junk} (3 skipped; the first: ")
     assert "not an MCAP file" in lines[0] and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "named"),
+    [
+        (["pvfh_swarm.orchestrator.cli", "--inproc", "--max-steps", "2", "--out", ""], "'--out'"),
+        (["pvfh_swarm.analysis.cli", "", "--no-figures"], "'PATHS"),
+        (["pvfh_swarm.analysis.cli", "runs", "--out", ""], "'--out'"),
+        (["pvfh_swarm.experiments.cli", "paper", "--runs", "1", "--inproc", "--out", ""], "'--out'"),
+        (["pvfh_swarm.experiments.cli", "sweep", "", "--out", "x"], "spec ''"),
+    ],
+)
+def test_an_empty_path_is_refused_not_read_as_the_current_folder(argv: list[str], named: str, tmp_path: Path) -> None:
+    """pathlib reads '' as '.': `--out "$DIR"` with DIR unset wrote the logs into the current folder."""
+    import subprocess
+    import sys
+
+    (tmp_path / "runs").mkdir()
+    done = subprocess.run([sys.executable, "-m", *argv], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1, done.stderr
+    assert "an empty path" in lines[0] and named in lines[0], lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["runs"] and not any((tmp_path / "runs").iterdir())
