@@ -76,10 +76,13 @@ def cluster(tmp_path: Path) -> Iterator[Cluster]:
         procs.append(scheduler)
         _wait(lambda: file.is_file() and file.stat().st_size > 0, "the scheduler's file")
         address = json.loads(file.read_text())["address"]
+        temp = tmp_path / "tmp"  # the workers' temp folder: a job's files must not be left there (below)
+        temp.mkdir()
         for i in (1, 2):
             flags = ["--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--name", f"w{i}", *common]
             argv = [*WORKER, address, *flags, "--local-directory", str(tmp_path / f"w{i}")]
-            procs.append(subprocess.Popen(argv, stdout=log, stderr=log))
+            env = {**os.environ, "TMPDIR": str(temp)}
+            procs.append(subprocess.Popen(argv, stdout=log, stderr=log, env=env))
         with distributed.Client(address, timeout=START_TIMEOUT_S, set_as_default=False) as client:
             client.wait_for_workers(2, timeout=START_TIMEOUT_S)
         yield Cluster(address, scheduler, procs[1:])
@@ -139,6 +142,8 @@ def test_a_dask_sweep_with_a_worker_killed_mid_sweep_equals_the_local_one(tmp_pa
     assert _runs(out).equals(_runs(local))
     assert _runs(out).height == len(jobs) and _runs(out)["obstacles.0.depth_m"].unique().sort().to_list() == [3.0, 5.5]
     assert cluster.workers[0].poll() is not None or cluster.workers[1].poll() is not None
+    # The killed worker's job folder is in its local directory, not left in the temp folder for good.
+    assert not list((tmp_path / "tmp").glob("pvfh-job-*"))
 
 
 @pytest.mark.usefixtures("no_leftover_processes")
