@@ -72,7 +72,14 @@ def kill_detect_ms(robots: int, kills: int, out_dir: Path) -> list[float]:
     for robot in range(kills):
         time.sleep(GAP_S)
         killed[robot] = time.time_ns()
-        os.kill(pids[robot], signal.SIGKILL)
+        try:
+            os.kill(pids[robot], signal.SIGKILL)
+        except ProcessLookupError:  # it ended before its kill: no sample, and the run's log says why
+            del killed[robot]
+            print(
+                f"robot {robot}'s agent had exited before its kill; its log:\n{log.read_text()[-3000:]}",
+                file=sys.stderr,
+            )
     time.sleep(GAP_S)
     for robot in range(kills, robots):  # the last agents go too: the world finds every robot lost
         with contextlib.suppress(ProcessLookupError):  # gone already once the run ended
@@ -86,6 +93,8 @@ def kill_detect_ms(robots: int, kills: int, out_dir: Path) -> list[float]:
             continue
         if isinstance(msg, Event) and msg.name == "robot_lost" and msg.robot in killed:
             gaps.append((rec.log_time_ns - killed[msg.robot]) / 1e6)
+    if len(gaps) != len(killed):
+        raise SystemExit(f"{len(killed)} robots killed, {len(gaps)} robot_lost events for them in {path}")
     return gaps
 
 
@@ -100,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     out = {
         "kill_detect_ms": statistics.median(gaps),
         "kill_detect_ms_max": max(gaps),
-        "kill_detect_samples": float(len(gaps)),
+        "kill_detect_samples": float(len(gaps)),  # fewer than --kills: an agent had exited before its kill
     }
     if args.json:
         print(json.dumps(out))
