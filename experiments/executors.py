@@ -410,22 +410,14 @@ def run_job_remote(job: Job, options: RunOptions, shared_logs: str | None) -> tu
     """`run_job` on a Dask worker: into `shared_logs`, or into a temporary folder whose files are returned."""
     if shared_logs is not None:
         return run_job(job, Path(shared_logs), options), {}
-    # In the worker's own local directory: a worker killed mid-job cannot remove its folder, and Dask
-    # purges a dead worker's directory (or the cluster's owner its --local-directory); /tmp keeps it.
-    with tempfile.TemporaryDirectory(prefix="pvfh-job-", dir=_worker_directory()) as tmp:
+    from distributed import get_worker  # (a Dask worker runs this)
+
+    # In the worker's local directory, which Dask purges once its worker is dead: a worker killed mid-job
+    # cannot remove its folder, and in /tmp it would stay.
+    with tempfile.TemporaryDirectory(prefix="pvfh-job-", dir=get_worker().local_directory) as tmp:
         folder = Path(tmp)
         result = run_job(job, folder, options)
         return result, {p.name: p.read_bytes() for p in folder.iterdir() if not p.name.startswith(".")}
-
-
-def _worker_directory() -> str | None:
-    """The local directory of the Dask worker running this (None: not in one, the system's temp folder)."""
-    try:
-        from distributed import get_worker
-
-        return str(get_worker().local_directory)
-    except (ImportError, ValueError):  # ValueError: no worker found (run outside one)
-        return None
 
 
 def write_atomically(path: Path, data: bytes) -> None:
