@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import subprocess
 import sys
@@ -87,6 +88,89 @@ def test_the_coverage_is_the_numpy_coverage_cell_for_cell(name: str) -> None:
     assert compiled.covered_count == plain.covered_count
 
 
+def on_the_boundaries(geometry: Geometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Starts on obstacle edges, vertices and circles, each with the headings along and across its surface."""
+    xs: list[float] = []
+    ys: list[float] = []
+    hs: list[float] = []
+
+    def add(x: float, y: float, *headings: float) -> None:
+        if geometry.is_free(x, y):
+            for h in headings:
+                for near in (h, np.nextafter(h, 10.0), np.nextafter(h, -10.0), h + 1e-9, h - 1e-9):
+                    xs.append(x)
+                    ys.append(y)
+                    hs.append(float(near))
+
+    for (ax, ay), (bx, by), (nx, ny) in zip(
+        geometry.edge_start_m[4:], geometry.edge_end_m[4:], geometry.edge_normal[4:], strict=True
+    ):
+        along = math.atan2(by - ay, bx - ax)
+        normal = math.atan2(ny, nx)
+        for t in (0.0, 0.25, 0.5, 1.0 - 1e-9, 1.0):
+            add(ax + t * (bx - ax), ay + t * (by - ay), along, along + math.pi, normal, normal + math.pi)
+    for (cx, cy), r in zip(geometry.circle_centre_m, geometry.circle_radius_m, strict=True):
+        for a in np.linspace(0.0, 2.0 * math.pi, 12, endpoint=False):
+            x, y = cx + r * math.cos(a), cy + r * math.sin(a)
+            add(x, y, a, a + math.pi, a + math.pi / 2, a - math.pi / 2)
+    return np.array(xs), np.array(ys), np.array(hs)
+
+
+def exactly_at_the_hit(s_min: np.ndarray) -> list[np.ndarray]:
+    """Distances that end exactly at the first surface, a rounding either side of it, and within the end slack."""
+    s = np.where(np.isfinite(s_min), np.maximum(s_min, 0.0), 1.0)
+    return [s, np.nextafter(s, np.inf), np.nextafter(s, 0.0), s / (1.0 + 1e-9), s * (1.0 + 1e-9), s * 0.0, -0.0 * s]
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_the_cast_is_the_numpy_cast_on_the_surfaces_and_at_the_hit(name: str) -> None:
+    """Starts on edges, vertices and circles, moving along and across them, as far as the hit and a rounding more."""
+    scen = scenario_of(RunConfig.from_scenario(name))
+    compiled = Geometry(scen.field, scen.obstacles, compiled=True)
+    plain = Geometry(scen.field, scen.obstacles, compiled=False)
+    x, y, heading = on_the_boundaries(plain)
+    rng = np.random.default_rng(5)
+    rx, ry = starts(plain, rng, 200)
+    x, y = np.concatenate((x, rx)), np.concatenate((y, ry))
+    heading = np.concatenate((heading, rng.uniform(-4.0, 4.0, 200)))
+    assert x.shape[0] > 200
+    first = plain._paths(x, y, heading, np.full(x.shape[0], 1e6)).s_min.copy()  # the path length to the hit
+    for dist in exactly_at_the_hit(first):
+        for part in (slice(None), slice(0, 1), slice(3, 40)):  # the batch size moves the product's bits
+            args = (x[part], y[part], heading[part], dist[part])
+            a, b = compiled.cast(*args), plain.cast(*args)
+            for field in Cast.__slots__:
+                assert getattr(a, field).tobytes() == getattr(b, field).tobytes(), (field, part)
+
+
+def test_the_coverage_is_the_numpy_coverage_at_exactly_the_radius() -> None:
+    """Segments that end exactly r from cell centres (and a rounding nearer or farther), on two grids."""
+    grids = ((), ("coverage.cell_m=0.35", "coverage.radius_m=0.2"), ("coverage.cell_m=0.35", "coverage.radius_m=0.3"))
+    for overrides in grids:
+        scen = scenario_of(RunConfig.from_scenario("sim2", overrides=overrides))
+        cell, r = scen.coverage.cell_m, scen.coverage.radius_m
+        centres = (np.arange(int(scen.field.width_m / cell)) + 0.5) * cell
+        ends: list[tuple[float, float, float, float]] = []
+        for c in centres[::7]:
+            d = r / math.sqrt(2.0)
+            for dx, dy in ((r, 0.0), (-r, 0.0), (0.0, r), (0.0, -r), (d, d), (-d, -d)):
+                for x in (c + dx, np.nextafter(c + dx, np.inf), np.nextafter(c + dx, -np.inf)):
+                    for y in (c + dy, np.nextafter(c + dy, np.inf), np.nextafter(c + dy, -np.inf)):
+                        ends.append((x, y, x, y))  # a point
+                    ends.append((x, c + dy, x + 3.0 * cell, c + dy))  # a step from it
+            ends.append((-1.0, c + r, scen.field.width_m + 1.0, c + r))  # a line r above a row of centres
+        compiled = CoverageGrid(scen.field, scen.coverage, scen.obstacles, compiled=True)
+        plain = CoverageGrid(scen.field, scen.coverage, scen.obstacles, compiled=False)
+        for end in ends:  # one at a time: in a batch, another segment would cover the cell at stake
+            compiled.clear()
+            plain.clear()
+            x0, y0, x1, y1 = (np.array([v]) for v in end)
+            compiled.mark_segments(x0, y0, x1, y1)
+            plain.mark_segments(x0, y0, x1, y1)
+            assert np.array_equal(compiled.covered, plain.covered), end
+            assert compiled.covered_count == plain.covered_count
+
+
 def fingerprint(spec: RunConfig) -> str:
     """sha256 of every (key, payload) the run's bus carried, in order, and of its result (timings aside)."""
     from pvfh_swarm.orchestrator.inproc import run_inproc
@@ -109,9 +193,15 @@ def test_whole_runs_carry_the_same_bytes_with_either_engine(
     name: str, policy: str, robots: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     spec = RunConfig.from_scenario(name, run_id="k", robots=robots, max_steps=150, policy=policy, seed=3)
+    monkeypatch.setattr(kernel, "KERNEL", kernel.load("compiled"))  # whatever PVFH_ENGINE says
     with_compiled = fingerprint(spec)
     monkeypatch.setattr(kernel, "KERNEL", None)
     assert with_compiled == fingerprint(spec)
+
+
+def test_an_empty_engine_choice_is_the_default(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(kernel.ENGINE_ENV, "")
+    assert kernel.load() is kernel.load("auto") is not None
 
 
 def test_an_unknown_engine_choice_is_refused_in_one_line() -> None:
@@ -159,3 +249,46 @@ def test_the_loops_refuse_arrays_of_the_wrong_size() -> None:
         loops.cover(grid, 4, 4, 4, centre, seg, seg, seg, np.zeros(2), 1.0, 0.0, 0.0)
     with pytest.raises(ValueError, match="nx"):
         loops.cover(grid, 4, 5, 4, centre, seg, seg, seg, seg, 1.0, 0.0, 0.0)
+
+
+HOSTILE_SIZES = """
+import numpy as np
+from pvfh_swarm.world import _kernel as K
+k, n = 5, 1
+outs = (np.zeros((k, n)), np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.bool_), np.zeros((2, n)))
+grid, centre, seg = np.ones(16, dtype=np.bool_), (np.arange(4) + 0.5) * 1.0, np.array([2.5])
+calls = [
+    lambda: K.paths(np.zeros((13, k, n)), np.zeros((9, n)), np.zeros(n), 2**61 + k, 0, 0.05, *outs),  # 13 ns n wraps
+    lambda: K.paths(np.zeros((13, 0, n)), np.zeros((9, n)), np.ones(n), 0, 0, 0.05, np.zeros((0, n)), *outs[1:]),
+    lambda: K.paths(np.zeros((13, k, n)), np.zeros((9, n)), np.zeros(n, np.int64), k, 0, 0.05, *outs),
+    lambda: K.cover(grid, 2**61 + 4, 4, 4, centre, seg, seg, seg, seg, 1.0, 0.5, 0.25),  # side * side wraps
+    lambda: K.cover(grid.view(np.uint8), 4, 4, 4, centre, seg, seg, seg, seg, 1.0, 0.5, 0.25),
+    lambda: K.cover(grid, 4, 4, 4, centre, np.array([2], np.int64), seg, seg, seg, 1.0, 0.5, 0.25),
+    lambda: K.cover(grid, 4, 4, 4, centre, np.array([np.nan]), seg, seg, seg, 1.0, 0.5, 0.25),
+]
+for call in calls:
+    try:
+        call()
+    except ValueError as exc:
+        print("refused:", exc)
+    else:
+        print("accepted")
+"""
+
+
+def test_sizes_that_overflow_and_arrays_of_another_kind_are_refused_not_read() -> None:
+    """Found by a review: 2**61 surfaces wrapped the size checks (a segfault); ints were read as doubles."""
+    done = subprocess.run([sys.executable, "-c", HOSTILE_SIZES], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr[-2000:]
+    lines = done.stdout.splitlines()
+    assert len(lines) == 7 and all(line.startswith("refused: ") for line in lines), done.stdout
+    assert "dist: an array of float64 expected" in lines[2] and "open: an array of bool expected" in lines[4]
+    assert "not a number" in lines[6]
+
+
+def test_a_scalar_distance_is_every_robots_distance_either_way() -> None:
+    scen = scenario_of(RunConfig.from_scenario("sim2"))
+    x, y, h = np.array([5.0, 9.0]), np.array([4.0, 9.0]), np.array([0.3, 2.0])
+    a = Geometry(scen.field, scen.obstacles, compiled=True).cast(x, y, h, 2.0)  # type: ignore[arg-type]
+    b = Geometry(scen.field, scen.obstacles, compiled=False).cast(x, y, h, 2.0)  # type: ignore[arg-type]
+    assert a.end_x_m.tobytes() == b.end_x_m.tobytes() and a.end_y_m.tobytes() == b.end_y_m.tobytes()

@@ -3,12 +3,14 @@
  * Two functions, each the same IEEE double operations, in the same order, as the numpy code it
  * stands in for (world/geometry.py `Geometry._paths` after its matrix product, world/coverage.py
  * `CoverageGrid.mark_segments`), so the results are the same bits: built with floating-point
- * contraction off (no fused multiply-add) and without fast-math. numpy's `maximum(a, b)` and
- * `minimum(a, b)` give `b` when the two are equal (so the sign of a zero follows `b`) and propagate
- * a NaN; MAX and MIN below do the same.
+ * contraction off (no fused multiply-add) and without fast-math. numpy's element-wise `maximum(a, b)`
+ * and `minimum(a, b)` give `b` when the two are equal (so the sign of a zero follows `b`) and
+ * propagate a NaN; MAX and MIN below do the same. (numpy's own `minimum.reduce` over a contiguous
+ * row may pick either zero of a +0/-0 tie; no output depends on that sign: s_min is used only
+ * through max(s_min, 0) and s_min + a tolerance.)
  *
  * The module uses only the buffer protocol (no numpy headers): arrays come in as C-contiguous
- * buffers of doubles (or of bytes, for booleans), checked for size here. Optional: where it does
+ * buffers of float64 (or of bool), their kind and size checked here. Optional: where it does
  * not build, the numpy code runs (world/kernel.py).
  */
 #define PY_SSIZE_T_CLEAN
@@ -36,20 +38,41 @@ static void release(Buf *bufs, int n) {
     }
 }
 
-/* Take `obj`'s buffer as C-contiguous, `count` items of `itemsize` bytes (writable if asked). */
-static int take(PyObject *obj, Buf *buf, Py_ssize_t count, Py_ssize_t itemsize, int writable, const char *name) {
+/* Whether a buffer's struct format is `kind` ('d' a double, '?' a bool), native order and size. */
+static int is_kind(const Py_buffer *view, char kind) {
+    const char *f = view->format;
+    if (f != NULL && (f[0] == '@' || f[0] == '=')) {
+        f++;
+    }
+    return f != NULL && f[0] == kind && f[1] == '\0';
+}
+
+/* Take `obj`'s buffer as C-contiguous items of `kind` (writable if asked); its item count in `count`,
+ * which must equal `expect` unless `expect` is negative. */
+static int take(PyObject *obj, Buf *buf, char kind, Py_ssize_t expect, int writable, const char *name,
+                Py_ssize_t *count) {
     int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
     if (PyObject_GetBuffer(obj, &buf->view, flags) < 0) {
         return -1;
     }
     buf->held = 1;
-    if (buf->view.itemsize != itemsize || buf->view.len != count * itemsize) {
-        PyErr_Format(PyExc_ValueError, "%s: %zd items of %zd bytes expected, got %zd bytes in items of %zd",
-                     name, count, itemsize, buf->view.len, buf->view.itemsize);
+    if (!is_kind(&buf->view, kind) || buf->view.itemsize != (kind == 'd' ? 8 : 1)) {
+        PyErr_Format(PyExc_ValueError, "%s: an array of %s expected", name, kind == 'd' ? "float64" : "bool");
         return -1;
+    }
+    Py_ssize_t items = buf->view.len / buf->view.itemsize;
+    if (expect >= 0 && items != expect) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd items expected, got %zd", name, expect, items);
+        return -1;
+    }
+    if (count != NULL) {
+        *count = items;
     }
     return 0;
 }
+
+/* The most robots and surfaces a call takes: the sizes below stay far from overflow. */
+#define MAX_ITEMS ((Py_ssize_t)1 << 24)
 
 PyDoc_STRVAR(paths_doc,
 "paths(forms, feat, dist, n_surfaces, n_edges, margin, s_all, s_min, s_hit, hit, end)\n\n"
@@ -70,22 +93,21 @@ static PyObject *paths(PyObject *self, PyObject *args) {
     memset(b, 0, sizeof b);
     Py_ssize_t n = -1;
     PyObject *out = NULL;
-    if (ns < 0 || ne < 0 || ne > ns) {
-        PyErr_SetString(PyExc_ValueError, "paths: 0 <= n_edges <= n_surfaces expected");
+    if (ns < 1 || ns > MAX_ITEMS || ne < 0 || ne > ns) {
+        PyErr_SetString(PyExc_ValueError, "paths: 0 <= n_edges <= n_surfaces and 1 <= n_surfaces <= 2**24 expected");
         goto done;
     }
-    if (PyObject_GetBuffer(o[2], &b[2].view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+    if (take(o[2], &b[2], 'd', -1, 0, "dist", &n) < 0) {
         goto done;
     }
-    b[2].held = 1;
-    n = b[2].view.len / (Py_ssize_t)sizeof(double);
-    if (b[2].view.itemsize != (Py_ssize_t)sizeof(double) || take(o[0], &b[0], 13 * ns * n, 8, 1, "forms") < 0 ||
-        take(o[1], &b[1], 9 * n, 8, 0, "feat") < 0 || take(o[3], &b[3], ns * n, 8, 1, "s_all") < 0 ||
-        take(o[4], &b[4], n, 8, 1, "s_min") < 0 || take(o[5], &b[5], n, 8, 1, "s_hit") < 0 ||
-        take(o[6], &b[6], n, 1, 1, "hit") < 0 || take(o[7], &b[7], 2 * n, 8, 1, "end") < 0) {
-        if (!PyErr_Occurred()) {
-            PyErr_SetString(PyExc_ValueError, "dist: doubles expected");
-        }
+    if (n > MAX_ITEMS) {
+        PyErr_SetString(PyExc_ValueError, "paths: at most 2**24 robots");
+        goto done;
+    }
+    if (take(o[0], &b[0], 'd', 13 * ns * n, 1, "forms", NULL) < 0 || take(o[1], &b[1], 'd', 9 * n, 0, "feat", NULL) < 0 ||
+        take(o[3], &b[3], 'd', ns * n, 1, "s_all", NULL) < 0 || take(o[4], &b[4], 'd', n, 1, "s_min", NULL) < 0 ||
+        take(o[5], &b[5], 'd', n, 1, "s_hit", NULL) < 0 || take(o[6], &b[6], '?', n, 1, "hit", NULL) < 0 ||
+        take(o[7], &b[7], 'd', 2 * n, 1, "end", NULL) < 0) {
         goto done;
     }
     double *f = b[0].view.buf;
@@ -170,26 +192,26 @@ static PyObject *cover(PyObject *self, PyObject *args) {
     memset(b, 0, sizeof b);
     PyObject *out = NULL;
     Py_ssize_t cleared = 0;
-    if (side < 1 || nx < 1 || ny < 1 || nx > side || ny > side || !(cell > 0.0) || !(radius >= 0.0)) {
+    Py_ssize_t n = -1;
+    if (side < 1 || side > 3037000499 || nx < 1 || ny < 1 || nx > side || ny > side || !(cell > 0.0) ||
+        !(radius >= 0.0)) { /* side * side below 2**63 */
         PyErr_SetString(PyExc_ValueError, "cover: 1 <= nx, ny <= side and cell > 0, radius >= 0 expected");
         goto done;
     }
-    if (PyObject_GetBuffer(o[2], &b[2].view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
-        goto done;
-    }
-    b[2].held = 1;
-    Py_ssize_t n = b[2].view.len / (Py_ssize_t)sizeof(double);
-    if (b[2].view.itemsize != (Py_ssize_t)sizeof(double) || take(o[0], &b[0], side * side, 1, 1, "open") < 0 ||
-        take(o[1], &b[1], side, 8, 0, "centre") < 0 || take(o[3], &b[3], n, 8, 0, "y0") < 0 ||
-        take(o[4], &b[4], n, 8, 0, "x1") < 0 || take(o[5], &b[5], n, 8, 0, "y1") < 0) {
-        if (!PyErr_Occurred()) {
-            PyErr_SetString(PyExc_ValueError, "x0: doubles expected");
-        }
+    if (take(o[2], &b[2], 'd', -1, 0, "x0", &n) < 0 || take(o[0], &b[0], '?', side * side, 1, "open", NULL) < 0 ||
+        take(o[1], &b[1], 'd', side, 0, "centre", NULL) < 0 || take(o[3], &b[3], 'd', n, 0, "y0", NULL) < 0 ||
+        take(o[4], &b[4], 'd', n, 0, "x1", NULL) < 0 || take(o[5], &b[5], 'd', n, 0, "y1", NULL) < 0) {
         goto done;
     }
     unsigned char *open = b[0].view.buf;
     const double *centre = b[1].view.buf, *x0 = b[2].view.buf, *y0 = b[3].view.buf, *x1 = b[4].view.buf,
                  *y1 = b[5].view.buf;
+    for (Py_ssize_t k = 0; k < n; k++) {
+        if (isnan(x0[k]) || isnan(y0[k]) || isnan(x1[k]) || isnan(y1[k])) {
+            PyErr_Format(PyExc_ValueError, "cover: segment %zd has an end that is not a number", k);
+            goto done; /* as the numpy code refuses it (it cannot size the segment's window) */
+        }
+    }
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t k = 0; k < n; k++) {
         const double ax = x0[k], ay = y0[k];
@@ -205,7 +227,7 @@ static PyObject *cover(PyObject *self, PyObject *args) {
         double lo_x = (MIN(ax, x1[k]) - radius) / cell - 1.5, hi_x = (MAX(ax, x1[k]) + radius) / cell + 0.5;
         double lo_y = (MIN(ay, y1[k]) - radius) / cell - 1.5, hi_y = (MAX(ay, y1[k]) + radius) / cell + 0.5;
         if (!(hi_x >= 0.0 && hi_y >= 0.0 && lo_x < (double)nx && lo_y < (double)ny)) {
-            continue; /* off the grid (or not a number) */
+            continue; /* off the grid */
         }
         Py_ssize_t i0 = lo_x > 0.0 ? (Py_ssize_t)lo_x : 0, j0 = lo_y > 0.0 ? (Py_ssize_t)lo_y : 0;
         Py_ssize_t i1 = hi_x < (double)(nx - 1) ? (Py_ssize_t)hi_x + 1 : nx - 1;

@@ -281,7 +281,8 @@ class Geometry:
         np.multiply(feat[1:3, None], feat[None, 3:5], out=feat[5:].reshape(2, 2, n))
         forms = (self._coef @ feat).reshape(_N_BLOCKS, self._n_surfaces, n)
         if (loops := self._kernel) is not None:
-            return self._compiled_paths(loops, forms, feat, np.ascontiguousarray(dist))
+            dist = np.ascontiguousarray(dist if dist.shape == (n,) else np.broadcast_to(dist, (n,)))  # a scalar too
+            return self._compiled_paths(loops, forms, feat, dist)
 
         ne = self._n_edges
         if ne < self._n_surfaces:

@@ -5,7 +5,7 @@ numpy otherwise: the same IEEE double operations in the same order either way, s
 (tests/test_kernel.py holds the two to it). The package builds them where a C compiler is at hand
 and goes on without them where not (setup.py).
 
-`PVFH_ENGINE` chooses: `auto` (unset: the compiled loops if built), `numpy`, or `compiled` (an
+`PVFH_ENGINE` chooses: `auto` (unset or empty: the compiled loops if built), `numpy`, or `compiled` (an
 error where they were not built). Read once, at import: a value that is none of these, or `compiled`
 where they were not built, ends the process there (exit 2, one line on stderr).
 """
@@ -37,7 +37,7 @@ def load(choice: str | None = None) -> Loops | None:
         ImportError: `compiled` was asked for and the module was not built.
         ValueError: `choice` is none of `ENGINE_CHOICES`.
     """
-    choice = os.environ.get(ENGINE_ENV, "auto") if choice is None else choice
+    choice = (os.environ.get(ENGINE_ENV) or "auto") if choice is None else choice  # set but empty: unset
     if choice not in ENGINE_CHOICES:
         raise ValueError(f"{ENGINE_ENV}={choice!r}: expected one of {', '.join(ENGINE_CHOICES)}")
     if choice == "numpy":
