@@ -6,12 +6,12 @@ Each script measures against its own baseline in the same run: distributed
 throughput and join against `bench/skeleton.py` (the floor of the
 architecture, runs alternating), the logged in-process run against the bare
 mcap Writer, the engine against its own step count. `--quick` shrinks every
-run (its figures are indicative only). Keys (issue 9's targets in brackets):
+run (its figures are indicative only). Keys (issue 19's targets in brackets):
 
-- robot_steps_per_s_N, skeleton_robot_steps_per_s_N, floor_ratio_N for N = 10, 100 [floor_ratio >= 0.8]
+- robot_steps_per_s_N, skeleton_robot_steps_per_s_N, floor_ratio_N for N = 10, 100 [floor_ratio >= 1.0]
 - join_s_100, skeleton_join_s_100, join_ratio_100 [join_ratio <= 1.5]
 - join_s_500, missed_deadlines_500 [a 30-step run of 500 agents, no missed deadline]
-- agent_import_ms [<= 60], rss_mb_per_agent [<= 32]
+- agent_import_ratio [<= 2: the entry module against `import zenoh, msgspec`], rss_mb_per_agent [<= 32]
 - robot_steps_per_s_inproc [>= 50,000], inproc_log_ratio [<= 3]
 - inproc_join_s_N, inproc_step_ms_N for N = 100 ... 4096 [4096 robots, 10 steps, in under 60 s; linear]
 - engine_step_us_10 [<= 50], kill_detect_ms [<= 50], the codec's decode and encode times
