@@ -405,6 +405,8 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
         result = CliRunner().invoke(app, argv)
         assert result.exit_code == 2, (argv, result.output)
         assert result.stderr.startswith("error:") and len(result.stderr.strip().splitlines()) == 1, result.stderr
+    missing = CliRunner().invoke(app, [str(tmp_path / "missing.mcap")])  # the path, then the reason in words
+    assert missing.stderr.strip() == f"error: {tmp_path / 'missing.mcap'}: no such file or directory", missing.stderr
 
 
 @pytest.mark.timeout(60)

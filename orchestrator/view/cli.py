@@ -132,8 +132,10 @@ def _replay(path: Path, port: int, host: str) -> None:
         if path.exists() and not path.is_file():  # a named pipe: opening it would wait for a writer
             raise ReplayError(f"{path}: not a file (a run's MCAP log is one)")
         log = ReplayLog.load(path)
-    except (ReplayError, OSError) as exc:
-        raise _fail(2, str(exc)) from None  # both name the file
+    except ReplayError as exc:
+        raise _fail(2, str(exc)) from None  # it names the file
+    except OSError as exc:  # as pvfh-analyze says it: the path, then the reason in words
+        raise _fail(2, f"{path}: {(exc.strerror or str(exc)).lower()}") from None
     try:
         server = ReplayServer(log, port, host)
     except ViewUnavailable as exc:
