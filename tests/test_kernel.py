@@ -7,6 +7,7 @@ import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -292,3 +293,41 @@ def test_a_scalar_distance_is_every_robots_distance_either_way() -> None:
     a = Geometry(scen.field, scen.obstacles, compiled=True).cast(x, y, h, 2.0)  # type: ignore[arg-type]
     b = Geometry(scen.field, scen.obstacles, compiled=False).cast(x, y, h, 2.0)  # type: ignore[arg-type]
     assert a.end_x_m.tobytes() == b.end_x_m.tobytes() and a.end_y_m.tobytes() == b.end_y_m.tobytes()
+
+
+WITHOUT_A_COMPILER = """
+import sys, sysconfig
+sys.path[:0] = [sys.argv[1], sysconfig.get_paths()["purelib"]]  # the wheel's files, then the venv's dependencies
+from pvfh_swarm.world import kernel
+from pvfh_swarm.config.record import RunConfig
+from pvfh_swarm.orchestrator.inproc import run_inproc
+assert kernel.__file__.startswith(sys.argv[1]), kernel.__file__
+result = run_inproc(RunConfig.from_scenario("sim1", run_id="nocc", max_steps=30, seed=2))
+print(kernel.ENGINE, result.steps_run, result.failed)
+"""
+
+
+@pytest.mark.timeout(300)
+def test_without_a_c_compiler_the_build_goes_on_and_the_world_runs_numpy(tmp_path: Path) -> None:
+    """setup.py's promise: the extension is optional. CC=/bin/false makes every compile fail."""
+    import zipfile
+
+    root = Path(__file__).resolve().parents[1]
+    tree = tmp_path / "src"
+    listed = subprocess.run(["git", "ls-files", "-z"], cwd=root, capture_output=True, check=True).stdout
+    for name in listed.decode().split("\0"):
+        if name and (root / name).is_file():
+            (tree / name).parent.mkdir(parents=True, exist_ok=True)
+            (tree / name).write_bytes((root / name).read_bytes())
+    argv = [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w", str(tmp_path), "."]
+    built = subprocess.run(argv, cwd=tree, env={**os.environ, "CC": "/bin/false"}, capture_output=True, timeout=240)
+    assert built.returncode == 0, built.stderr[-2000:]
+    (wheel,) = tmp_path.glob("*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    assert "pvfh_swarm/world/kernel.py" in names and not [n for n in names if n.endswith(".so")]
+    zipfile.ZipFile(wheel).extractall(tmp_path / "site")
+    env = {k: v for k, v in os.environ.items() if k != kernel.ENGINE_ENV}
+    argv = [sys.executable, "-S", "-c", WITHOUT_A_COMPILER, str(tmp_path / "site")]  # -S: no editable finder
+    ran = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=120)
+    assert ran.returncode == 0, ran.stderr[-2000:]
+    assert ran.stdout.split() == ["numpy", "30", "None"], ran.stdout
