@@ -67,11 +67,15 @@ def cluster(tmp_path: Path) -> Iterator[Cluster]:
     common = ["--no-dashboard"]
     procs: list[subprocess.Popen[bytes]] = []
     log = (tmp_path / "cluster.log").open("wb")
+    # The scheduler's scratch space in the test's folder: killed by pid, it cannot remove its own
+    # (it was left in /tmp/dask-scratch-space after every run of the suite).
+    scratch = {**os.environ, "DASK_TEMPORARY_DIRECTORY": str(tmp_path / "scheduler")}
     try:
         scheduler = subprocess.Popen(
             [*SCHEDULER, "--host", "127.0.0.1", "--port", "0", "--scheduler-file", str(file), *common],
             stdout=log,
             stderr=log,
+            env=scratch,
         )
         procs.append(scheduler)
         _wait(lambda: file.is_file() and file.stat().st_size > 0, "the scheduler's file")
