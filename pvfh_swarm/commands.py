@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import os
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
@@ -73,6 +74,13 @@ def _float_of(value: object) -> float:
 _READERS: dict[type, Any] = {int: _int_of, float: _float_of}
 
 
+def _params(command: Any) -> Iterator[Any]:
+    """Every option and argument of `command` and of its subcommands, at any depth."""
+    yield from command.params
+    for sub in getattr(command, "commands", {}).values():
+        yield from _params(sub)
+
+
 def _read_numbers_as_ascii(command: Any) -> None:
     """Every int and float option and argument of `command` (and its subcommands) read as ASCII.
 
@@ -80,15 +88,13 @@ def _read_numbers_as_ascii(command: Any) -> None:
     ' +3': a slip of the keyboard ran `--robots 1_0` as 10 robots, `--chaos 0_1` as a rate of 1.
     What int() and float() refuse stays refused.
     """
-    for param in command.params:
+    for param in _params(command):
         kind = param.type
         reader = _READERS.get(getattr(kind, "_number_class", str))  # click's INT, FLOAT and their ranges
         if reader is not None:  # (typer vendors click: found by what their convert() calls)
             kind = copy.copy(kind)
             kind._number_class = reader
             param.type = kind
-    for sub in getattr(command, "commands", {}).values():
-        _read_numbers_as_ascii(sub)
 
 
 def _refuse_empty_paths(command: Any) -> None:
@@ -97,14 +103,12 @@ def _refuse_empty_paths(command: Any) -> None:
     pathlib reads '' as '.', so `--out "$DIR"` with DIR unset wrote a run's logs into the current
     folder, and `pvfh-analyze ''` read it: a slip that must be an error naming the flag.
     """
-    for param in command.params:
+    for param in _params(command):
         kind = param.type
         if type(kind).__name__ in ("Path", "TyperPath") and hasattr(kind, "file_okay"):  # a path, as typer makes it
             kind = copy.copy(kind)
             kind.convert = _non_empty(kind, kind.convert)
             param.type = kind
-    for sub in getattr(command, "commands", {}).values():
-        _refuse_empty_paths(sub)
 
 
 def _non_empty(kind: Any, convert: Any) -> Any:
