@@ -19,6 +19,8 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from pvfh_swarm.agent import lean_imports  # noqa: F401  # isort: skip  (before msgspec: its docstring)
+
 import msgspec
 
 from pvfh_swarm import logs

@@ -13,13 +13,18 @@ import textwrap
 
 import pytest
 
-HEAVY = ("numpy", "typer", "click", "rich", "matplotlib", "mcap", "dataclasses", "json", "socket")
+HEAVY = (
+    *("numpy", "typer", "click", "rich", "matplotlib", "mcap", "dataclasses", "json", "socket"),
+    *("typing_extensions", "inspect"),
+)
 """What no robot process may load: not needed to decide a step, and milliseconds to tens of ms and MB each.
 
 `dataclasses`: ~1.5 ms for the module and ~0.5 ms for each class it makes (its methods are compiled
 at import, one `exec` each); the robot's own classes are msgspec Structs, made in C. `json` (~0.1 MB)
 and `socket` (~0.25 MB, with select, selectors and array): msgspec.json reads and writes Zenoh's
-config values, and only tests and benches look for a free port.
+config values, and only tests and benches look for a free port. `typing_extensions` (~1.8 MB with
+`inspect`, `ast` and `dis`): msgspec takes it when installed, as in this project's dev environment,
+unless the agent's `lean_imports` hides it (`test_a_plugin_may_still_import_typing_extensions`).
 """
 
 PROBE = textwrap.dedent(
@@ -91,6 +96,24 @@ def test_agent_process_loads_no_heavy_module(probe: dict[str, object]) -> None:
 def test_importing_the_entry_module_leaves_zenoh_for_later(probe: dict[str, object]) -> None:
     """zenoh is imported once the flags are good, so --help and bad flags cost no transport."""
     assert probe["zenoh"] is False
+
+
+def test_a_plugin_may_still_import_typing_extensions() -> None:
+    """Hidden while msgspec loads, typing_extensions stays importable, and msgspec still reads Structs."""
+    code = textwrap.dedent(
+        """
+        import importlib.util, sys
+        assert importlib.util.find_spec("typing_extensions"), "typing_extensions is not installed here"
+        import pvfh_swarm.agent.cli
+        assert "typing_extensions" not in sys.modules, "loaded with msgspec"
+        import typing_extensions, msgspec
+        class Reading(msgspec.Struct):
+            value: typing_extensions.Annotated[float, msgspec.Meta(ge=0)]
+        print(msgspec.msgpack.decode(msgspec.msgpack.encode(Reading(1.5)), type=Reading).value)
+        """
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
+    assert (done.returncode, done.stdout.strip()) == (0, "1.5"), done.stderr[-2000:]
 
 
 # ------------------------------------------------------------------ the command line
