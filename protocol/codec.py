@@ -125,10 +125,7 @@ def encode(msg: Message) -> bytes:
         raise EncodeError(_unencodable(msg, msg.KIND) or f"{msg.KIND}: {exc}") from None
     if len(data) > MAX_PAYLOAD_BYTES:
         raise EncodeError(f"{msg.KIND}: encoded size {len(data)} bytes, over the limit of {MAX_PAYLOAD_BYTES}")
-    try:
-        check.decode(data)
-    except DecodeError as exc:
-        raise EncodeError(str(exc)) from None
+    check.check_limits(data)
     return data
 
 
@@ -168,13 +165,14 @@ class TypedDecoder(Generic[M]):
         cls: The message class decoded.
     """
 
-    __slots__ = ("_count", "_decode", "_header", "cls")
+    __slots__ = ("_count", "_decode", "_header", "_optional", "cls")
 
     def __init__(self, cls: type[M]) -> None:
         self.cls: type[M] = cls
         self._decode: Callable[[bytes], M] = msgspec.msgpack.Decoder(cls).decode
         self._count = _field_count(cls)
         self._header = 0x80 | self._count  # the fixmap byte `encode` writes (< 16 keys; else `_map_len` decides)
+        self._optional: str | None = cls.OPTIONAL[0] if cls.OPTIONAL else None
 
     def decode(self, payload: Payload) -> M:
         """The message in `payload`.
@@ -192,9 +190,25 @@ class TypedDecoder(Generic[M]):
             msg = self._decode(data)
         except (msgspec.MsgspecError, RecursionError) as exc:
             raise DecodeError(_explain(exc, data, self.cls)) from None
-        if data[0] != self._header - _unset(msg) and not _counted(data, msg, self._count):
+        header = self._header  # `_unset` inlined: this runs for every sample a node takes
+        if self._optional is not None and getattr(msg, self._optional) is UNSET:
+            header -= 1
+        if data[0] != header and not _counted(data, msg, self._count):
             raise DecodeError(_miscounted(data, self.cls))
         return msg
+
+    def check_limits(self, data: bytes) -> None:
+        """What `encode` checks its own payload with: every field in its limits (a decode, its result dropped).
+
+        Not the key count `decode` checks as well: msgspec's encoder never repeats a key.
+
+        Raises:
+            EncodeError: A field is out of its limits (named).
+        """
+        try:
+            self._decode(data)
+        except (msgspec.MsgspecError, RecursionError) as exc:
+            raise EncodeError(_explain(exc, data, self.cls)) from None
 
     def __repr__(self) -> str:
         return f"TypedDecoder({self.cls.__name__})"
