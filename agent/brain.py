@@ -20,15 +20,25 @@ from pvfh_swarm.protocol.messages import EVENT_NAMES, MAX_STR_CHARS, Answer, Com
 
 
 class Reply(Struct, frozen=True):
-    """What a robot sends after a step's feedback: its events, then its pose and command as one `Answer`."""
+    """What a robot sends after a step's feedback: its events, then its pose and command as one `Answer`.
 
-    pose: Pose
-    command: Command
+    Attributes:
+        answer: The pose and the command as the one message the agent publishes.
+        events: The policy's events of the step, sent before the answer.
+    """
+
+    answer: Answer
     events: tuple[Event, ...]
 
-    def answer(self) -> Answer:
-        """The pose and the command as the one message the agent publishes."""
-        return Answer.of(self.pose, self.command)
+    @property
+    def pose(self) -> Pose:
+        """The pose the answer carries (after the feedback's step)."""
+        return self.answer.pose()
+
+    @property
+    def command(self) -> Command:
+        """The command the answer carries (for the next step)."""
+        return self.answer.command()
 
 
 class BadMoveError(ValueError):
@@ -132,24 +142,25 @@ class RobotBrain:
         )
         move = self.decide(state, fb)
         self.last_move = move
-        events = tuple(self._event(fb.step, e.name, e.detail) for e in self.policy.drain_events())
+        drained = self.policy.drain_events()  # most steps: none, and no generator made for them
+        events = tuple(self._event(fb.step, e.name, e.detail) for e in drained) if drained else ()
         said = UNSET if move.broadcast is None else self._broadcast(move.broadcast)
         if isinstance(said, str):
             size = float(len(move.broadcast)) if isinstance(move.broadcast, bytes) else 0.0
             events += (Event(step=fb.step + 1, name="broadcast_dropped", robot=self.robot, detail=said, value=size),)
             said = UNSET
-        return Reply(
-            pose=Pose(robot=self.robot, step=fb.step, x=fb.x, y=fb.y, heading=fb.heading),
-            command=Command(
-                robot=self.robot,
-                step=fb.step + 1,
-                heading=move.heading_rad,
-                distance=move.distance_m,
-                avoid=move.avoid,
-                broadcast=said,
-            ),
-            events=events,
+        answer = Answer(  # the pose after this step and the command for the next, built once
+            robot=self.robot,
+            step=fb.step,
+            x=fb.x,
+            y=fb.y,
+            heading=fb.heading,
+            move_heading=move.heading_rad,
+            distance=move.distance_m,
+            avoid=move.avoid,
+            broadcast=said,
         )
+        return Reply(answer=answer, events=events)
 
     def _broadcast(self, payload: object) -> bytes | str:
         """`payload` if the run's ``[comms]`` lets it go, else why it is dropped."""

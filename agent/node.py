@@ -242,7 +242,7 @@ class AgentNode:
             self._last_step = fb.step
             try:
                 reply = self.brain.on_feedback(fb)
-                events, answer = [encode(e) for e in reply.events], encode(reply.answer())
+                events, answer = [encode(e) for e in reply.events], encode(reply.answer)
             except BadMoveError as exc:
                 self._give_up(fb.step, str(exc))
                 return
