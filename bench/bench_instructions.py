@@ -18,6 +18,10 @@ per robot-step, so start-up and imports cancel out:
   package layout of its own pyproject.toml), as `baseline_...`, and
   `instructions_ratio_<bare|logged|log>` (this tree / the baseline).
 
+Both trees run the same engine loops: the baseline's compiled ones are built in
+its worktree, and a count of compiled against numpy loops is refused (exit 2;
+`PVFH_ENGINE=numpy` counts both with numpy's).
+
 Instructions are not time (a cache miss costs more than an add), but a change
 that removes work shows in them whatever the load. Needs valgrind (exit 2
 without it); each count takes about a minute.
@@ -46,6 +50,11 @@ robots, steps, policy, log = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sy
 never = ("coverage.target_ratio=1.0",)
 spec = RunConfig.from_scenario("sim2", robots=robots, max_steps=steps, overrides=never, run_id="count", policy=policy)
 run_inproc(spec) if log == "-" else run_logged(spec, Path(log))
+try:
+    from pvfh_swarm.world.kernel import ENGINE
+except ImportError:  # a tree from before the compiled loops: numpy's
+    ENGINE = "numpy"
+print(f"engine: {ENGINE}")
 """
 
 
@@ -62,8 +71,17 @@ def import_tree(checkout: Path, into: Path) -> Path:
     return into
 
 
-def instructions(tree: Path | None, robots: int, steps: int, policy: str, logged: bool, work: Path) -> int:
-    """Instructions callgrind counts for one run in a fresh interpreter (tree: import pvfh_swarm from there)."""
+def build_kernel(checkout: Path) -> None:
+    """Build a checkout's compiled engine loops in place, if it has them (a worktree holds only its sources);
+    a checkout that cannot build them runs numpy's, which `main` then refuses to compare against the compiled."""
+    if (checkout / "world" / "_kernel.c").exists() and (checkout / "setup.py").exists():
+        build = [sys.executable, "setup.py", "-q", "build_ext", "--inplace"]
+        subprocess.run(build, cwd=checkout, capture_output=True, text=True, timeout=600, check=False)
+
+
+def instructions(tree: Path | None, robots: int, steps: int, policy: str, logged: bool, work: Path) -> tuple[int, str]:
+    """Instructions callgrind counts for one run in a fresh interpreter (tree: import pvfh_swarm from there),
+    and the engine's loops it ran (`world.kernel.ENGINE`: compiled or numpy)."""
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     if tree is not None:
         env |= {"PYTHONSAFEPATH": "1", "PYTHONPATH": str(tree)}
@@ -74,9 +92,10 @@ def instructions(tree: Path | None, robots: int, steps: int, policy: str, logged
     done = subprocess.run(argv, env=env, cwd=work, capture_output=True, text=True, timeout=3600, check=False)
     if done.returncode != 0:
         raise RuntimeError(f"the counted run failed:\n{done.stderr[-2000:]}")
+    engine = done.stdout.rsplit("engine: ", 1)[-1].strip()
     for line in out.read_text(errors="replace").splitlines():
         if line.startswith(("summary:", "totals:")):
-            return int(line.split()[1])
+            return int(line.split()[1]), engine
     raise RuntimeError(f"no instruction total in {out}")
 
 
@@ -84,10 +103,13 @@ def per_robot_step(tree: Path | None, args: argparse.Namespace, work: Path) -> d
     """Instructions per robot-step, bare, logged and the log alone, for one tree."""
     robot_steps = args.robots * (args.steps - args.short)
     out: dict[str, float] = {}
+    engines: set[str] = set()
     for name, logged in (("bare", False), ("logged", True)):
-        long = instructions(tree, args.robots, args.steps, args.policy, logged, work)
-        short = instructions(tree, args.robots, args.short, args.policy, logged, work)
+        long, engine = instructions(tree, args.robots, args.steps, args.policy, logged, work)
+        short, _ = instructions(tree, args.robots, args.short, args.policy, logged, work)
+        engines.add(engine)
         out[f"instructions_per_robot_step_{name}"] = (long - short) / robot_steps
+    (args.engines if tree is None else args.baseline_engines).update(engines)
     out["instructions_per_robot_step_log"] = (
         out["instructions_per_robot_step_logged"] - out["instructions_per_robot_step_bare"]
     )
@@ -110,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench_instructions.py: need 0 < --short ({args.short}) < --steps ({args.steps}) and --robots >= 1",
               file=sys.stderr)  # fmt: skip
         return 2
+    args.engines, args.baseline_engines = set(), set()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         out = per_robot_step(None, args, work)
@@ -121,9 +144,15 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"bench_instructions.py: --baseline {args.baseline}: {done.stderr.strip()}", file=sys.stderr)
                 return 2
             try:
+                build_kernel(checkout)
                 base = per_robot_step(import_tree(checkout, work / "imports"), args, work)
             finally:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(checkout)], check=False)
+            if args.engines != args.baseline_engines:
+                print(f"bench_instructions.py: this tree ran the {'/'.join(sorted(args.engines))} engine and "
+                      f"{args.baseline} the {'/'.join(sorted(args.baseline_engines))} one: set PVFH_ENGINE "
+                      "to count both alike", file=sys.stderr)  # fmt: skip
+                return 2
             for key, value in base.items():
                 out[f"baseline_{key}"] = value
                 out[f"instructions_ratio_{key.rsplit('_', 1)[1]}"] = out[key] / value
