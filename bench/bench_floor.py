@@ -14,10 +14,11 @@ skeleton: its `join_s`). Prints medians and the ratios ours / skeleton.
 Both run under one interpreter, `--python` (default: this one), so in one
 environment: a developer's venv (an editable install, the dev extras) makes
 every interpreter's start dearer than a board's core install does, for both
-alike (`site` runs the editable install's import finder) and for ours alone
-(msgspec imports `typing_extensions` where it is installed: the dev extras
-bring it, the core install does not). `--python` of a venv with the package
-installed as a user installs it (`pip install . msgpack`) measures that.
+alike (`site` runs the editable install's import finder), and it brings
+`typing_extensions`, which msgspec imports where it is installed (into our
+world and recorder; our agents hide it, `agent/lean_imports.py`). `--python` of a
+venv with the package installed as a user installs it (`pip install .
+msgpack`) measures that.
 
 Both run with bytecode caching on (PYTHONDONTWRITEBYTECODE unset, sources
 compiled once beforehand), as on a user's machine: this environment sets it,

@@ -36,6 +36,7 @@ def run(script: str, *args: str) -> dict[str, float]:
     )
     if done.returncode != 0:
         raise RuntimeError(f"{script} failed:\n{done.stderr[-2000:]}")
+    sys.stderr.write(done.stderr)  # its notes (e.g. bench_faults' log of an agent gone before its kill)
     data: dict[str, float] = json.loads(done.stdout.strip().splitlines()[-1])
     print(f"# {script}: {json.dumps(data)}", file=sys.stderr, flush=True)  # a later failure loses nothing
     return data
