@@ -290,6 +290,18 @@ def replace_config(config: T, **changes: Any) -> T:
     return dataclasses.replace(config, **changes)  # type: ignore[type-var]
 
 
+_HINTS: dict[type[Any], dict[str, Any]] = {}
+
+
+def _hints(cls: type[Any]) -> dict[str, Any]:
+    """`cls`'s type hints, extras kept, evaluated once a class: every brain of a swarm builds its policy's
+    config from a table, and evaluating a class's string annotations takes longer than the build."""
+    hints = _HINTS.get(cls)
+    if hints is None:
+        hints = _HINTS[cls] = typing.get_type_hints(cls, include_extras=True)
+    return hints
+
+
 def from_table(cls: type[T], table: object, where: Where) -> T:
     """Build the frozen config class `cls` from a TOML table, naming any bad field.
 
@@ -298,7 +310,7 @@ def from_table(cls: type[T], table: object, where: Where) -> T:
     """
     if not isinstance(table, dict):
         raise where.error("a table", table)
-    hints = typing.get_type_hints(cls, include_extras=True)
+    hints = _hints(cls)
     fields = config_fields(cls)
     names = [name for name, _ in fields]
     unknown = sorted(set(table) - set(names))

@@ -175,8 +175,8 @@ def check_groups(groups: tuple[Group, ...], robots: int, label: str = "groups") 
             if i in seen:
                 raise ConfigError(f"{label}: robot {i} is in groups {seen[i]!r} and {g.name!r}")
             seen[i] = g.name
-    missing = [i for i in range(robots) if i not in seen]
-    if groups and missing:
+    if groups and len(seen) < robots:  # (each id is below `robots` and in `seen` once: so one is missing)
+        missing = [i for i in range(robots) if i not in seen]
         which = f"robot{'s' if len(missing) > 1 else ''} {ids_text(missing)}"
         raise ConfigError(f"{label}: {which} in no group (every robot needs one)")
 

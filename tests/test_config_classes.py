@@ -44,6 +44,22 @@ def test_a_missing_required_key_is_named_for_either_kind() -> None:
     assert from_table(PluginConfig, {"gap_m": 0.5}, Where("t", "")) == PluginConfig(0.5)
 
 
+def test_a_config_class_s_hints_are_evaluated_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every brain of a swarm builds its policy's config: the class's string annotations are read once."""
+    import typing
+
+    @dataclass(frozen=True)
+    class Fresh:  # a class no earlier test has built
+        gap_m: float
+        turns: int = 1
+
+    real, calls = typing.get_type_hints, []
+    monkeypatch.setattr(typing, "get_type_hints", lambda *a, **k: calls.append(a[0]) or real(*a, **k))
+    built = [from_table(Fresh, {"gap_m": 0.5, "turns": t}, Where("t", "")) for t in (1, 2, 3)]
+    assert built == [Fresh(0.5, 1), Fresh(0.5, 2), Fresh(0.5, 3)]
+    assert calls == [Fresh]
+
+
 def test_a_copy_with_changes_for_either_kind_leaves_the_original() -> None:
     pvfh = PvfhConfig()
     changed = replace_config(pvfh, sectors=12)

@@ -149,6 +149,19 @@ def test_a_lost_robot_leaves_the_step_and_the_measure() -> None:
         WorldEngine(box(), robots=[0]).add(1, 6.5, 5.0)
 
 
+def test_is_live_answers_as_the_live_list_through_losses_and_rejoins() -> None:
+    """`is_live` (a set, what the world asks of every answer) and `live` (the list) never disagree."""
+    engine = WorldEngine(box(), robots=[0, 1])
+    engine.start()
+    seen = []
+    for change in ("remove 0", "remove 0", "add 0", "add 0", "remove 1", "add 1", "remove 0"):
+        verb, robot = change.split()
+        getattr(engine, verb)(int(robot))
+        seen.append([r for r in (0, 1, 2) if engine.is_live(r)])
+        assert seen[-1] == engine.live, change
+    assert seen == [[1], [1], [0, 1], [0, 1], [0], [0, 1], [1]]
+
+
 def test_the_centre_handed_on_is_the_next_steps() -> None:
     engine = WorldEngine(box())
     engine.start()

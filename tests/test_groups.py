@@ -307,3 +307,11 @@ def test_a_group_name_that_would_break_the_groups_table_is_refused(tmp_path: Pat
     bad.write_text(text + GROUPS.replace('name = "wide"', f"name = {name}"))
     with pytest.raises(ConfigError, match=r"groups\[1\]\.name: expected a name of printable characters"):
         RunConfig.from_scenario(bad)
+
+
+def test_a_run_of_one_policy_checks_its_groups_without_a_pass_over_its_robots() -> None:
+    """Every robot decodes the run record at its join: its group check must not scan the swarm (4,096
+    robots each scanning 4,096 was a quadratic join). 10**15 robots: done at once, or a scan that never ends."""
+    code = "from pvfh_swarm.config.groups import check_groups; check_groups((), 10**15); print('ok')"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=False)
+    assert (done.returncode, done.stdout.strip()) == (0, "ok"), done.stderr[-2000:]

@@ -52,6 +52,8 @@ class WorldEngine:
         self.y: dict[int, float] = {i: starts[i][1] for i in ids}
         self.heading: dict[int, float] = dict.fromkeys(ids, 0.0)
         self.live: list[int] = list(ids)
+        """The live robots, in id order (read it: `remove` and `add` change it; `is_live` asks of one)."""
+        self._live_set: set[int] = set(ids)
         self.lost: list[int] = []
         self.losses: list[tuple[int, int]] = []
         """Every loss as (robot, step), including robots that later rejoined."""
@@ -72,16 +74,22 @@ class WorldEngine:
 
     # -- membership -----------------------------------------------------------
 
+    def is_live(self, robot: int) -> bool:
+        """Whether `robot` is live: a set's lookup, where `in live` would scan the list (a swarm's answers
+        each step, 4,096 of them, made that a quadratic 0.1 s a step)."""
+        return robot in self._live_set
+
     def remove(self, robot: int) -> None:
         """A robot is gone (its process died): it no longer moves or counts."""
-        if robot in self.live:
+        if robot in self._live_set:
+            self._live_set.discard(robot)
             self.live.remove(robot)
             self.lost.append(robot)
             self.losses.append((robot, self.step))
 
     def add(self, robot: int, x_m: float | None = None, y_m: float | None = None) -> None:
         """A robot (re)joins at (x, y), by default where it was last seen."""
-        if robot in self.live:
+        if robot in self._live_set:
             return
         if x_m is None or y_m is None:
             if robot not in self.x:
@@ -94,6 +102,7 @@ class WorldEngine:
         self.heading.setdefault(robot, 0.0)
         self.live.append(robot)
         self.live.sort()
+        self._live_set.add(robot)
         if robot in self.lost:
             self.lost.remove(robot)
 

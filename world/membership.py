@@ -54,7 +54,7 @@ def on_join(node: WorldNode, key: str) -> None:
         node._event(Event(step=node.engine.step, name="robot_joined", robot=robot))
         if node.phase is Phase.JOINING:
             node._start_if_ready()
-        elif node.phase is Phase.RUNNING and robot not in node.engine.live:
+        elif node.phase is Phase.RUNNING and not node.engine.is_live(robot):
             if node.faults.respawn:
                 node._rejoin(robot)
             else:
@@ -80,7 +80,7 @@ def on_leave(node: WorldNode, key: str) -> None:
         if node.phase is Phase.JOINING:
             _LOG.info("robot %d's token went before the start: the tokens are asked for again", robot)
             schedule_rewatch(node)
-        elif node.phase is Phase.RUNNING and robot in node.engine.live:
+        elif node.phase is Phase.RUNNING and node.engine.is_live(robot):
             now = node.bus.now()
             silent_ms = (now - node._last_seen_s.get(robot, now)) * 1000.0
             if node.grace_s <= 0:
@@ -219,7 +219,7 @@ def on_orchestrator_event(node: WorldNode, key: str, payload: bytes) -> None:
         return
     with node._lock:
         robot = ev.robot
-        if node.phase is not Phase.RUNNING or robot not in node.engine.live:
+        if node.phase is not Phase.RUNNING or not node.engine.is_live(robot):
             return  # lost already (by its token's grace, its plan or a bad move), or not one of ours
         _LOG.info("robot %d: %s", robot, ev.detail)
         if robot in node._away:

@@ -264,7 +264,7 @@ class WorldNode:
                 return
             pending = self._pending.step
             if msg.step == pending:
-                if msg.robot in self.engine.live and msg.robot not in self._pending.commands:
+                if self.engine.is_live(msg.robot) and msg.robot not in self._pending.commands:
                     p = self._pending
                     p.commands[msg.robot] = msg
                     now = self.bus.now()  # the swarm still answers: wait, and repeat to nobody yet
@@ -282,7 +282,7 @@ class WorldNode:
 
     def _on_own_loss(self, ev: Event) -> None:
         """A robot says it is lost (its policy's move broke the contract): lose it at this step, once (lock held)."""
-        if ev.robot not in self.engine.live:
+        if not self.engine.is_live(ev.robot):
             return  # lost already (a repeat), or lost by its token first
         _LOG.warning("robot %d lost at step %d: %s", ev.robot, self.engine.step, ev.detail)
         self._lose(ev.robot, 0.0, f"bad move: {ev.detail}"[:500])  # never FAULT_DETAIL: that kills the process

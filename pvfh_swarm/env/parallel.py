@@ -127,7 +127,7 @@ class SwarmEnv(ParallelEnv[str, Obs, NDArray[np.float64]]):  # type: ignore[misc
             robot = self._ids.get(agent)
             if robot is None:
                 raise ValueError(f"action for {agent!r}: not an agent of this environment (robot_0, robot_1, ...)")
-            if robot not in engine.live:
+            if not engine.is_live(robot):
                 continue  # a finished agent's action: PettingZoo's convention is to ignore it
             try:
                 cmd = self.actions.command(self.feedback[robot], action)
