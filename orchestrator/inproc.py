@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import msgspec
@@ -20,6 +21,7 @@ import msgspec
 from pvfh_swarm.agent.node import AgentNode
 from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario
+from pvfh_swarm.orchestrator import collector
 from pvfh_swarm.orchestrator.faults import FaultInjector
 from pvfh_swarm.orchestrator.observer import Mirror, RunLog, RunObserver, Write
 from pvfh_swarm.orchestrator.processes import stop_on_signals
@@ -96,11 +98,12 @@ def run_inproc(
     launcher = MemoryLauncher(net, spec, world_bus)
     observer = RunObserver(spec.run_id, write, mirror)
     injector = FaultInjector(spec, launcher, observer.record)
-    observer.follow(injector, _paced(spec.step_period_s, on_tick) if spec.step_period_s > 0 else on_tick)
+    ticks = _FirstTick(_paced(spec.step_period_s, on_tick) if spec.step_period_s > 0 else on_tick)
+    observer.follow(injector, ticks)
     observer_bus = net.bus()
     stop: list[str] = []
     try:
-        with stop_on_signals(stop):
+        with stop_on_signals(stop), collector.held_for_the_join() as ticks.joined:
             observer.attach(observer_bus)
             world.open()
             for robot in range(spec.robots):
@@ -135,6 +138,22 @@ def run_logged(spec: RunConfig, path: Path, on_tick: OnTick | None = None, view:
         result = msgspec.structs.replace(result, log=str(path))
         log.finish(result)
     return result
+
+
+class _FirstTick:
+    """The observer's on_tick: at the first tick, `joined()` (the collector's: the swarm has joined, once),
+    then every tick to `ticked`."""
+
+    def __init__(self, ticked: OnTick | None) -> None:
+        self.ticked = ticked
+        self.joined: Callable[[], None] | None = None
+
+    def __call__(self, tick: Tick) -> None:
+        if self.joined is not None:
+            joined, self.joined = self.joined, None
+            joined()
+        if self.ticked is not None:
+            self.ticked(tick)
 
 
 def _paced(period_s: float, on_tick: OnTick | None) -> OnTick:
