@@ -99,8 +99,8 @@ def instructions(tree: Path | None, robots: int, steps: int, policy: str, logged
     raise RuntimeError(f"no instruction total in {out}")
 
 
-def per_robot_step(tree: Path | None, args: argparse.Namespace, work: Path) -> dict[str, float]:
-    """Instructions per robot-step, bare, logged and the log alone, for one tree."""
+def per_robot_step(tree: Path | None, args: argparse.Namespace, work: Path) -> tuple[dict[str, float], set[str]]:
+    """Instructions per robot-step, bare, logged and the log alone, for one tree; and the engines it ran."""
     robot_steps = args.robots * (args.steps - args.short)
     out: dict[str, float] = {}
     engines: set[str] = set()
@@ -109,11 +109,10 @@ def per_robot_step(tree: Path | None, args: argparse.Namespace, work: Path) -> d
         short, _ = instructions(tree, args.robots, args.short, args.policy, logged, work)
         engines.add(engine)
         out[f"instructions_per_robot_step_{name}"] = (long - short) / robot_steps
-    (args.engines if tree is None else args.baseline_engines).update(engines)
     out["instructions_per_robot_step_log"] = (
         out["instructions_per_robot_step_logged"] - out["instructions_per_robot_step_bare"]
     )
-    return out
+    return out, engines
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,10 +131,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench_instructions.py: need 0 < --short ({args.short}) < --steps ({args.steps}) and --robots >= 1",
               file=sys.stderr)  # fmt: skip
         return 2
-    args.engines, args.baseline_engines = set(), set()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        out = per_robot_step(None, args, work)
+        out, engines = per_robot_step(None, args, work)
         if args.baseline:
             checkout = work / "baseline"
             add = ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(checkout), args.baseline]
@@ -145,12 +143,12 @@ def main(argv: list[str] | None = None) -> int:
                 return 2
             try:
                 build_kernel(checkout)
-                base = per_robot_step(import_tree(checkout, work / "imports"), args, work)
+                base, base_engines = per_robot_step(import_tree(checkout, work / "imports"), args, work)
             finally:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(checkout)], check=False)
-            if args.engines != args.baseline_engines:
-                print(f"bench_instructions.py: this tree ran the {'/'.join(sorted(args.engines))} engine and "
-                      f"{args.baseline} the {'/'.join(sorted(args.baseline_engines))} one: set PVFH_ENGINE "
+            if engines != base_engines:
+                print(f"bench_instructions.py: this tree ran the {'/'.join(sorted(engines))} engine and "
+                      f"{args.baseline} the {'/'.join(sorted(base_engines))} one: set PVFH_ENGINE "
                       "to count both alike", file=sys.stderr)  # fmt: skip
                 return 2
             for key, value in base.items():
