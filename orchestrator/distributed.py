@@ -218,7 +218,7 @@ class _Run:
         if self.sites is not None and not wait_routers(self.bus, spec.run_id, self.sites.count, self.gave_up):
             return failed_result(spec, self.scenario, f"the site routers did not all come up{_last_error(children)}")
         observer = self.observer = RunObserver(
-            spec.run_id, self.runlog.write, fan_out(self.runlog.mirror.on_message, mirror), robots=spec.robots
+            spec.run_id, self.runlog, fan_out(self.runlog.mirror.on_message, mirror), robots=spec.robots
         )
         argv_of = lambda r: agent_argv(spec, r, self.connect(r), self.transport, creds)  # noqa: E731
         launcher = self.launcher = ProcessLauncher(children, argv_of, on_exit=self._report_exit)

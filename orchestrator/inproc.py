@@ -23,7 +23,7 @@ from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.config.scenario import Scenario
 from pvfh_swarm.orchestrator import collector
 from pvfh_swarm.orchestrator.faults import FaultInjector
-from pvfh_swarm.orchestrator.observer import Mirror, RunLog, RunObserver, Write
+from pvfh_swarm.orchestrator.observer import Mirror, RunLog, RunObserver, Sink, Write
 from pvfh_swarm.orchestrator.processes import stop_on_signals
 from pvfh_swarm.orchestrator.runs import OnTick, failed_result
 from pvfh_swarm.orchestrator.view.foxglove import fan_out
@@ -72,7 +72,7 @@ class MemoryLauncher:
 
 def run_inproc(
     spec: RunConfig,
-    write: Write | None = None,
+    write: Write | Sink | None = None,
     on_tick: OnTick | None = None,
     mirror: Mirror | None = None,
     scenario: Scenario | None = None,
@@ -81,7 +81,8 @@ def run_inproc(
 
     Args:
         spec: The run.
-        write: Gets (key, payload, log time) for every payload, in bus order.
+        write: Gets (key, payload, log time) for every payload, in bus order (a `Sink`,
+            such as the `RunLog`, a step record's entries in one call).
         on_tick: Called with each tick (progress display).
         mirror: Gets every decoded tick, feedback and world event (the Foxglove channels).
         scenario: `scenario_of(spec)`, if the caller has it already.
@@ -134,7 +135,7 @@ def run_logged(spec: RunConfig, path: Path, on_tick: OnTick | None = None, view:
     """
     scenario = scenario_of(spec)
     with RunLog(spec, scenario, "inproc", path) as log:
-        result = run_inproc(spec, log.write, on_tick, fan_out(log.mirror.on_message, view), scenario)
+        result = run_inproc(spec, log, on_tick, fan_out(log.mirror.on_message, view), scenario)
         result = msgspec.structs.replace(result, log=str(path))
         log.finish(result)
     return result

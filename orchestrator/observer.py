@@ -23,7 +23,7 @@ import contextlib
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Protocol, Self
@@ -46,7 +46,7 @@ from pvfh_swarm.protocol import codec, keys
 from pvfh_swarm.protocol.bus import Bus, Handle
 from pvfh_swarm.protocol.codec import DecodeError, TypedDecoder, encode
 from pvfh_swarm.protocol.messages import Event, Message, RunResult, Tick
-from pvfh_swarm.protocol.record import RecordError, decode_record
+from pvfh_swarm.protocol.record import Entry, RecordError, decode_record
 
 _LOG = logging.getLogger("pvfh_swarm.orchestrator")
 
@@ -54,6 +54,14 @@ Write = Callable[[str, bytes, int], None]
 """Where payloads go: (key, payload, log time in ns since the epoch)."""
 Mirror = Callable[[Message, int], None]
 """Gets decoded ticks, feedback and world events with their log time (the Foxglove channels, a live view)."""
+
+
+class Sink(Protocol):
+    """Where payloads go, one at a time or a step record's entries at once (a `RunLog`, a `McapRecorder`)."""
+
+    def write(self, key: str, payload: bytes, log_time_ns: int) -> None: ...
+
+    def write_entries(self, entries: Sequence[Entry]) -> None: ...
 
 
 class Follower(Protocol):
@@ -99,6 +107,10 @@ class RunLog:
         """Record one payload (OSError or RuntimeError once the file cannot be written)."""
         self.recorder.write(key, payload, log_time_ns)
 
+    def write_entries(self, entries: Sequence[Entry]) -> None:
+        """Record a step record's entries, each under its key and time (see `McapRecorder.write_entries`)."""
+        self.recorder.write_entries(entries)
+
     def finish(self, result: RunResult) -> None:
         """Write the result record (a log that already failed stays as it is: readable up to the failure)."""
         with contextlib.suppress(OSError, RuntimeError):
@@ -124,16 +136,24 @@ class RunObserver:
 
     Args:
         run: The run id.
-        write: Where payloads go (None: nowhere).
+        write: Where payloads go (None: nowhere); a `Sink` takes a step record's
+            entries in one call.
         mirror: Gets every decoded tick, feedback and world event (the Foxglove channels).
         robots: The run's robot ids are `range(robots)`: each one's last answer is
             kept (undecoded) for `wait_answers`; 0 keeps none.
     """
 
-    def __init__(self, run: str, write: Write | None = None, mirror: Mirror | None = None, robots: int = 0) -> None:
+    def __init__(
+        self, run: str, write: Write | Sink | None = None, mirror: Mirror | None = None, robots: int = 0
+    ) -> None:
         self.run = run
         self.robots = robots
-        self.write = write
+        self.write: Write | None
+        self.write_entries: Callable[[Sequence[Entry]], None] | None = None
+        if write is None or callable(write):
+            self.write = write
+        else:
+            self.write, self.write_entries = write.write, write.write_entries
         self.mirror = mirror
         self.follower: Follower | None = None
         self.on_tick: OnTick | None = None
@@ -235,6 +255,17 @@ class RunObserver:
         except (OSError, RuntimeError) as exc:
             self._fail(f"the log cannot be written: {exc}")
 
+    def _write_all(self, entries: list[Entry]) -> None:
+        """A step record's entries, in one call when the sink takes them so (one lock, not one a payload)."""
+        if self.write_entries is None:
+            for key, at_ns, payload in entries:
+                self._write(key, payload, at_ns)
+        elif self.failure is None:
+            try:
+                self.write_entries(entries)
+            except (OSError, RuntimeError) as exc:
+                self._fail(f"the log cannot be written: {exc}")
+
     def _fail(self, reason: str) -> None:
         with self._lock:
             if self.failure is None:
@@ -255,13 +286,16 @@ class RunObserver:
             if refused:
                 what = "a step record held %d entries on no robot's pose or contact key: left out"
                 self._record_log.log(what, refused)
+            # All written first, then followed: no entry (a pose or a feedback) makes the mirror write.
+            self._write_all(entries)
             for entry_key, at_ns, entry in entries:
-                self._take(entry_key, entry, at_ns, keys.parse(entry_key))
+                self._follow(entry, at_ns, keys.parse(entry_key))
             return
-        self._take(key, payload, time.time_ns(), parsed)
-
-    def _take(self, key: str, payload: bytes, now: int, parsed: keys.Parsed | None) -> None:
+        now = time.time_ns()
         self._write(key, payload, now)
+        self._follow(payload, now, parsed)
+
+    def _follow(self, payload: bytes, now: int, parsed: keys.Parsed | None) -> None:
         if parsed is None:
             return
         if parsed.kind is keys.Kind.POSE:

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 import pytest
 from mcap.reader import make_reader
@@ -27,7 +29,7 @@ from pvfh_swarm.orchestrator.view.channels import (
     TICK_TOPIC,
 )
 from pvfh_swarm.orchestrator.view.foxglove import FILE_COVERAGE_EVERY
-from pvfh_swarm.orchestrator.view.scene import decode_grid, grid_cells
+from pvfh_swarm.orchestrator.view.scene import ORIENTATION_DIGITS, POSITION_DIGITS, _pose, decode_grid, grid_cells
 from pvfh_swarm.world.coverage import CoverageGrid
 
 Frames = dict[str, list[tuple[int, Any]]]
@@ -128,3 +130,31 @@ def test_a_fine_grid_is_shown_pooled() -> None:
     assert cells[0, 0] == 255 and cells[1, 0] == round(255 / 9) and cells.sum() == 255 + round(255 / 9)
     small, factor = grid_cells(covered[:100, :100], max_side=200)
     assert factor == 1 and (small == covered[:100, :100] * 255).all()
+
+
+def _rounded_pose(x: float, y: float, heading: float, z: float) -> dict[str, Any]:
+    """What a pose shown was before its rounding was made cheaper: `round` on every component."""
+    p, q = POSITION_DIGITS, ORIENTATION_DIGITS
+    return {
+        "position": {"x": round(x, p), "y": round(y, p), "z": round(z, p)},
+        "orientation": {
+            "x": 0.0,
+            "y": 0.0,
+            "z": round(math.sin(heading / 2.0), q),
+            "w": round(math.cos(heading / 2.0), q),
+        },
+    }
+
+
+def test_a_pose_shown_is_rounded_as_round_rounds_it_byte_for_byte() -> None:
+    """The frames' bytes did not move: halfway-looking decimals, -0.0, tiny, huge and non-finite values too."""
+    rng = np.random.default_rng(11)
+    values = [0.0, -0.0, 2.00005, -2.00005, 0.00005, -0.00004, 1e-9, -1e-9, 1e15, 123456.78905]
+    values += [math.inf, -math.inf, math.nan, *(k * 0.00005 for k in range(-400, 400))]
+    values += rng.uniform(-100.0, 100.0, 3000).tolist() + (np.round(rng.uniform(-60, 60, 3000), 5) + 5e-5).tolist()
+    values += rng.normal(0.0, 1e6, 1000).tolist()
+    for i, x in enumerate(values):
+        y, heading, z = values[-1 - i], values[(7 * i) % len(values)], (0.0, -0.0, 0.05, 0.1, -0.01, x)[i % 6]
+        heading = heading if math.isfinite(heading) else 1.0  # sin and cos have none to give
+        shown, rounded = _pose(x, y, heading, z), _rounded_pose(x, y, heading, z)
+        assert msgspec.json.encode(shown) == msgspec.json.encode(rounded), (x, y, heading, z)

@@ -163,6 +163,37 @@ def test_closed_recorder_refuses_and_close_is_idempotent(tmp_path: Path) -> None
     assert len(read_log(tmp_path / "c.mcap").messages) == 1
 
 
+def test_write_entries_writes_the_file_that_one_write_each_writes(tmp_path: Path) -> None:
+    """A step record's entries in one call: the same bytes, a time that went back held, a new key's channel made."""
+    entries = [
+        (f"pvfh/r1/robot/{i % 4}/{'pose' if i % 2 else 'contact'}", 1000 + 3 * i, bytes([i % 256]) * (i % 50))
+        for i in range(600)
+    ]
+    entries[300] = (entries[300][0], 17, entries[300][2])  # the world's clock stepped back: held at the last time
+    entries.append(("pvfh/r1/robot/99/pose", 5, b"\x91\x01"))
+    one, many = tmp_path / "one.mcap", tmp_path / "many.mcap"
+    with McapRecorder(one, RUN_META_VALUES, chunk_size=2048) as rec:
+        rec.write("pvfh/r1/world/tick", b"\x80", log_time_ns=999)
+        for key, at_ns, payload in entries:
+            rec.write(key, payload, log_time_ns=at_ns)
+        assert rec.messages_written == len(entries) + 1
+    with McapRecorder(many, RUN_META_VALUES, chunk_size=2048) as rec:
+        rec.write("pvfh/r1/world/tick", b"\x80", log_time_ns=999)
+        rec.write_entries(entries[:250])
+        rec.write_entries(entries[250:])
+        assert rec.messages_written == len(entries) + 1
+    assert one.read_bytes() == many.read_bytes()
+    times = [m.log_time_ns for m in read_log(many).messages]
+    assert times == sorted(times) and times[301] == times[300]
+
+
+def test_write_entries_refuses_once_closed(tmp_path: Path) -> None:
+    recorder = McapRecorder(tmp_path / "c.mcap", RUN_META_VALUES)
+    recorder.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        recorder.write_entries([("pvfh/r1/robot/0/pose", 1, b"\x80")])
+
+
 def test_metadata_must_be_str_to_str(tmp_path: Path) -> None:
     with pytest.raises(TypeError, match="seed"):
         McapRecorder(tmp_path / "m.mcap", {"seed": 7})  # type: ignore[dict-item]

@@ -10,6 +10,8 @@ forged answer among them), the log's order, and the observer's side.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import msgspec
 import pytest
 from test_world_node import RUN, FakeRobot, world
@@ -17,7 +19,7 @@ from test_world_node import RUN, FakeRobot, world
 from pvfh_swarm.orchestrator.observer import RunObserver
 from pvfh_swarm.protocol import keys
 from pvfh_swarm.protocol.codec import encode
-from pvfh_swarm.protocol.messages import Answer, Feedback
+from pvfh_swarm.protocol.messages import Answer, Feedback, Tick
 from pvfh_swarm.protocol.record import (
     FLUSH_BYTES,
     MAX_ENTRIES,
@@ -177,6 +179,51 @@ def test_the_observer_writes_each_entry_under_its_key_and_time_and_never_the_rec
     assert written == [(keys.pose(RUN, 1), answer, 5001), (keys.contact(RUN, 0), fb, 5002)]
     assert observer.wait_answers(5, 1, timeout_s=0.0)  # robot 1's answer carries its command for step 5
     assert seen == [(feedback, 5002)]  # the mirror (the Foxglove channels) gets it at the world's time too
+
+
+class _Sink:
+    """A sink as the RunLog is one: payloads one at a time, a record's entries at once."""
+
+    def __init__(self, fail: bool = False) -> None:
+        self.calls: list[object] = []
+        self.fail = fail
+
+    def write(self, key: str, payload: bytes, log_time_ns: int) -> None:
+        self.calls.append((key, payload, log_time_ns))
+
+    def write_entries(self, entries: Sequence[tuple[str, int, bytes]]) -> None:
+        if self.fail:
+            raise OSError(28, "No space left on device")
+        self.calls.append(list(entries))
+
+
+def test_a_sink_gets_a_records_entries_in_one_call_and_the_rest_one_by_one() -> None:
+    sink, seen = _Sink(), []
+    observer = RunObserver(RUN, sink, lambda m, t: seen.append(m), robots=2)
+    feedback = Feedback(0, 4, 1.0, 1.0, 0.0, centre_x=2.0, centre_y=2.0, executed=True, contact=None)
+    answer = encode(Answer(robot=1, step=4, x=1.0, y=2.0, heading=0.0, move_heading=0.5, distance=1.0, avoid=False))
+    sent: list[bytes] = []
+    buf = RecordBuffer(sent.append, clock=_clock(5_000))  # type: ignore[arg-type]
+    buf.add(keys.pose(RUN, 1), answer)
+    buf.add(keys.contact(RUN, 0), encode(feedback))
+    buf.flush()
+    observer.on_sample(keys.world_record(RUN), sent[0])
+    tick = encode(Tick(step=4, coverage=0.1, live=(0, 1), centre_x=2.0, centre_y=2.0))
+    observer.on_sample(keys.tick(RUN), tick)
+    entries = [(keys.pose(RUN, 1), 5001, answer), (keys.contact(RUN, 0), 5002, encode(feedback))]
+    assert sink.calls[0] == entries and sink.calls[1][:2] == (keys.tick(RUN), tick)  # type: ignore[index]
+    assert seen[0] == feedback and observer.tick is not None and observer.wait_answers(5, 1, timeout_s=0.0)
+
+
+def test_a_sink_that_cannot_write_a_record_fails_the_run_once() -> None:
+    observer = RunObserver(RUN, _Sink(fail=True), robots=1)
+    sent: list[bytes] = []
+    buf = RecordBuffer(sent.append, clock=_clock(1))  # type: ignore[arg-type]
+    buf.add(keys.pose(RUN, 0), b"\x80")
+    buf.flush()
+    observer.on_sample(keys.world_record(RUN), sent[0])
+    observer.on_sample(keys.world_record(RUN), sent[0])
+    assert observer.failed.is_set() and observer.failure is not None and "No space left" in observer.failure
 
 
 def test_the_observer_writes_a_record_it_cannot_read_as_it_came() -> None:

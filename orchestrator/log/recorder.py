@@ -21,7 +21,7 @@ from __future__ import annotations
 import os
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -243,6 +243,30 @@ class McapRecorder:
                 self._failure = exc
                 raise
             self._messages_written += 1
+
+    def write_entries(self, entries: Iterable[tuple[str, int, bytes]]) -> None:
+        """`write` for each (key, log time in ns, payload) in turn, under one hold of the lock.
+
+        What a step record hands over (`protocol.record.Entry`): a lock taken, and a
+        call made, once a record and not once a payload. The same messages, in the same
+        order, as one `write` call each; a failure stops where it happened, as there.
+        """
+        with self._lock:
+            self._check_open()
+            add, channels, last = self._writer.add_message, self._channels, self._last_log_time_ns
+            try:
+                for key, log_time_ns, payload in entries:
+                    channel_id = channels.get(key)
+                    if channel_id is None:
+                        channel_id = self._register(key, MESSAGE_ENCODING, None, None)
+                    last = max(last, log_time_ns)  # never backwards: see `write`
+                    add(channel_id, last, payload, last)
+                    self._messages_written += 1
+            except OSError as exc:
+                self._failure = exc
+                raise
+            finally:
+                self._last_log_time_ns = last
 
     def add_metadata(self, name: str, mapping: Mapping[str, str]) -> None:
         """Write a metadata record now, after every message written so far, e.g. `format.RESULT_METADATA`.

@@ -96,17 +96,19 @@ ORIENTATION_DIGITS = 6
 """Decimals kept of a quaternion component shown."""
 
 
+_POSITION = f".{POSITION_DIGITS}f"
+_ORIENTATION = f".{ORIENTATION_DIGITS}f"
+
+
 def _pose(x: float, y: float, heading: float = 0.0, z: float = 0.0) -> dict[str, Any]:
     # Rounded: 17-digit floats would make up half of every frame, for nothing Foxglove can show.
-    p, q = POSITION_DIGITS, ORIENTATION_DIGITS
+    # float(f"{x:.4f}") is round(x, 4) exactly (both are correctly rounded: the same decimal, parsed
+    # back), at less than half its cost; a robot's pose is most of a log's Foxglove frames.
+    p, q = _POSITION, _ORIENTATION
+    half = heading / 2.0
     return {
-        "position": {"x": round(x, p), "y": round(y, p), "z": round(z, p)},
-        "orientation": {
-            "x": 0.0,
-            "y": 0.0,
-            "z": round(math.sin(heading / 2.0), q),
-            "w": round(math.cos(heading / 2.0), q),
-        },
+        "position": {"x": float(f"{x:{p}}"), "y": float(f"{y:{p}}"), "z": float(f"{z:{p}}") if z else z},
+        "orientation": {"x": 0.0, "y": 0.0, "z": float(f"{math.sin(half):{q}}"), "w": float(f"{math.cos(half):{q}}")},
     }
 
 
