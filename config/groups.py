@@ -12,6 +12,8 @@ Pure standard library plus msgspec, which robot processes load anyway.
 
 from __future__ import annotations
 
+import bisect
+import itertools
 from collections.abc import Iterable, Mapping
 from typing import Annotated, Any
 
@@ -156,7 +158,7 @@ def _flat(prefix: str, table: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def check_groups(groups: tuple[Group, ...], robots: int, label: str = "groups") -> None:
-    """Every robot 0..robots-1 in exactly one group, names distinct, at most MAX_GROUPS.
+    """Every robot 0..robots-1 in exactly one group, each group's ids ascending, names distinct, at most MAX_GROUPS.
 
     Raises:
         ConfigError: naming `label` and the robots or the group that are wrong.
@@ -169,6 +171,9 @@ def check_groups(groups: tuple[Group, ...], robots: int, label: str = "groups") 
         raise ConfigError(f"{label}: two groups named {twice[0]!r} (give each a name of its own)")
     seen: dict[int, str] = {}
     for g in groups:
+        wrong = next(((a, b) for a, b in itertools.pairwise(g.ids) if a >= b), None)
+        if wrong is not None:
+            raise ConfigError(f"{label}: group {g.name!r} lists robot {wrong[1]} after robot {wrong[0]} (ids ascend)")
         for i in g.ids:
             if i >= robots:
                 raise ConfigError(f"{label}: group {g.name!r} has robot {i}, the run's robots are 0..{robots - 1}")
@@ -189,8 +194,9 @@ def policy_label(groups: tuple[Group, ...]) -> str:
 
 
 def group_of(groups: tuple[Group, ...], robot: int) -> Group | None:
-    """`robot`'s group, None in a run without groups."""
+    """`robot`'s group, None in a run without groups (a binary search of each group's ascending ids)."""
     for g in groups:
-        if robot in g.ids:
+        at = bisect.bisect_left(g.ids, robot)
+        if at < len(g.ids) and g.ids[at] == robot:
             return g
     return None

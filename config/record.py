@@ -390,8 +390,13 @@ def decode_json(data: bytes | str) -> RunConfig:
         raise ConfigError(f"run record: {exc}") from None
 
 
+@functools.lru_cache(maxsize=4)
 def decode_msgpack(data: bytes) -> RunConfig:
     """A record from its msgpack (a RunInfo's).
+
+    The same bytes give the same (frozen) record: the agents of an in-process run
+    share one, where each would otherwise hold, and check, its own copy of every
+    robot's group (a mixed swarm's record names every robot: n copies of n ids).
 
     Raises:
         ConfigError: not a valid run record (naming the field).

@@ -315,3 +315,24 @@ def test_a_run_of_one_policy_checks_its_groups_without_a_pass_over_its_robots() 
     code = "from pvfh_swarm.config.groups import check_groups; check_groups((), 10**15); print('ok')"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=False)
     assert (done.returncode, done.stdout.strip()) == (0, "ok"), done.stderr[-2000:]
+
+
+def test_the_agents_of_a_mixed_run_share_one_record(make_config: Callable[..., RunConfig]) -> None:
+    """A mixed record names every robot: each of n agents decoding its own copy held n * n ids
+    (866 MB at 4,096 robots in one process). One payload's bytes decode to one record."""
+    config = make_config("sim2", robots=200, policy_map="0-99=pvfh,100-199=stress")
+    payload = config.to_msgpack()
+    first = decode_msgpack(payload)
+    assert first == config and decode_msgpack(bytes(bytearray(payload))) is first  # equal bytes, not the same object
+    assert [config.policy_of(r) for r in range(200)] == ["pvfh"] * 100 + ["stress"] * 100
+    assert config.group_of(200) is None and config.group_of(-1) is None
+
+
+def test_a_record_whose_group_ids_do_not_ascend_is_refused() -> None:
+    """A group's robot is found by a binary search of its ids: a record listing them out of order
+    (hand-written, or forged) would give robots another group's policy, so it is refused."""
+    config = RunConfig.from_scenario("sec3", robots=7, policy_map=MAP)
+    text = config.to_json().replace(b"[0,1,2,3]", b"[0,2,1,3]")
+    assert text != config.to_json()
+    with pytest.raises(ConfigError, match=r"group 'pvfh' lists robot 1 after robot 2 \(ids ascend\)"):
+        decode_json(text)
