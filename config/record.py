@@ -343,34 +343,39 @@ def scenario_of(
         sized: Give it the run's robot count and step cap (False: the file's, with the overrides).
         group: The scenario this group's robots decide with (its overrides applied after the run's).
 
-    The same arguments give the same (frozen) Scenario object: the agents of an in-process
-    run share one instead of each checking every robot's start again.
+    The same scenario text, overrides and size give the same (frozen) Scenario object: the
+    agents of an in-process run share one instead of each checking every robot's start
+    again, and the runs of a sweep (other seeds, policies and run ids) parse the text once.
 
     Raises:
         ConfigError: naming the field or override that is wrong.
     """
+    overrides = config.overrides if group is None else (*config.overrides, *group.overrides)
+    size = (config.robots, config.max_steps) if sized else None
+    what = (config.scenario_toml, config.source, overrides, foreign_tables, size)
     try:
-        hash((config, group))
+        hash(what)
     except TypeError:  # an override's value is an array or a table: not cached
-        return _scenario_of.__wrapped__(config, foreign_tables, sized, group)
-    return _scenario_of(config, foreign_tables, sized, group)
+        return _scenario_of.__wrapped__(*what)
+    return _scenario_of(*what)
 
 
-@functools.lru_cache(maxsize=8)
-def _scenario_of(config: RunConfig, foreign_tables: bool, sized: bool, group: Group | None) -> Scenario:
-
+@functools.lru_cache(maxsize=64)
+def _scenario_of(
+    text: str, source: str, overrides: tuple[Override, ...], foreign_tables: bool, size: tuple[int, int] | None
+) -> Scenario:
     from pvfh_swarm.config.fields import Where
     from pvfh_swarm.config.loader import check_placement, parse_scenario
 
-    overrides = config.overrides if group is None else (*config.overrides, *group.overrides)
-    s = parse_scenario(config.scenario_toml, config.source, overrides, foreign_tables=foreign_tables)
-    if not sized:
+    s = parse_scenario(text, source, overrides, foreign_tables=foreign_tables)
+    if size is None:
         return s
-    if config.robots != s.robots:
-        s = replace_config(s, robots=config.robots)
-        check_placement(s, config.robots, Where(s.source, s.text))
-    if config.max_steps != s.max_steps:
-        s = replace_config(s, max_steps=config.max_steps)
+    robots, max_steps = size
+    if robots != s.robots:
+        s = replace_config(s, robots=robots)
+        check_placement(s, robots, Where(s.source, s.text))
+    if max_steps != s.max_steps:
+        s = replace_config(s, max_steps=max_steps)
     return s
 
 

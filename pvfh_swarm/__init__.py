@@ -33,6 +33,7 @@ package for its version, loads none of them.
 
 from __future__ import annotations
 
+import functools
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -62,8 +63,10 @@ def __getattr__(name: str) -> Any:
     return getattr(importlib.import_module(module), name)
 
 
+@functools.lru_cache(maxsize=1)
 def package_version() -> str:
-    """The installed pvfh-swarm version ("0+unknown" when run from a tree that is not installed)."""
+    """The installed pvfh-swarm version ("0+unknown" when run from a tree that is not installed); read once
+    a process (the package's metadata files, parsed: a millisecond a logged run otherwise)."""
     from importlib import metadata  # here, not at the top: robot processes import this package
 
     try:

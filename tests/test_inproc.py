@@ -128,3 +128,16 @@ def test_run_finished_counts_the_answers_to_the_final_feedback(make_config: Make
     final = [m for _, m in msgs if isinstance(m, Answer) and m.step == end.step]
     assert end.step == r.steps_run == 4
     assert end.value == len(final) == 10
+
+
+def test_runs_of_one_scenario_text_share_its_parse_and_others_do_not() -> None:
+    """A sweep's runs differ in seed, policy and run id: one parse of their scenario serves them all
+    (each run had parsed its TOML again); another override, size or text is another scenario."""
+    base = RunConfig.from_scenario("sim2", robots=6, max_steps=40, overrides=("walk.mu_m=2.5",))
+    first = scenario_of(base)
+    for other in (base.replace(seed=9), base.replace(policy="stress"), base.replace(run_id="another")):
+        assert scenario_of(other) is first
+    assert scenario_of(base.replace(robots=7)).robots == 7 and scenario_of(base.replace(max_steps=41)).max_steps == 41
+    retuned = RunConfig.from_scenario("sim2", robots=6, max_steps=40, overrides=("walk.mu_m=3.0",))
+    assert scenario_of(retuned) is not first and scenario_of(retuned).walk.mu_m == 3.0
+    assert scenario_of(base, sized=False) is not first

@@ -115,11 +115,8 @@ class CoverageGrid:
         """(nx,) x of each column's cell centres."""
         self.centre_y_m: FloatArray = self._centre_m[: self.ny].copy()
         """(ny,) y of each row's cell centres."""
-        # The centre of every cell of the square array by flat index (row * side
-        # + column), so the exact test gathers its centres in the x-y frame
-        # whichever axis a segment's window runs along.
-        flat = np.arange(side * side)
-        self._flat_centre_m: FloatArray = np.stack([self._centre_m[flat % side], self._centre_m[flat // side]])
+        self._flat_centre: FloatArray | None = None
+        """`_flat_centre_m`, once the numpy code has asked for it (the compiled loops never do)."""
         free = np.zeros((side, side), dtype=np.bool_)
         free[: self.ny, : self.nx] = _free_cells(self.centre_x_m, self.centre_y_m, obstacles)
         self._free_all = free
@@ -302,6 +299,15 @@ class CoverageGrid:
         # (n, minor width, width_a): the long axis last, for numpy's inner loop.
         window: IntArray = corner[:, None, :] + (stride_b * self._minor_range)[:, :, None]
         return window
+
+    @property
+    def _flat_centre_m(self) -> FloatArray:
+        """(2, side * side) the centre of every cell of the square array by flat index (row * side + column),
+        so the exact test gathers its centres in the x-y frame whichever axis a segment's window runs along."""
+        if self._flat_centre is None:
+            flat = np.arange(self._side * self._side)
+            self._flat_centre = np.stack([self._centre_m[flat % self._side], self._centre_m[flat // self._side]])
+        return self._flat_centre
 
     def _cover(self, window: IntArray, per_segment: Callable[[], FloatArray]) -> None:
         """Run the exact test on the open cells of each segment's window and cover those within r.

@@ -21,6 +21,7 @@ record and field.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import os
@@ -72,15 +73,23 @@ def run_digest(config: RunConfig, package_version: str, protocol_version: int = 
     same sample; a sweep's job whose log has another digest is stale.
     """
     written = tuple(Override(o.key, o.value, t) for o, t in zip(config.overrides, config.override_texts, strict=True))
-    values = scenario_values(config.scenario_toml)
-    text = config.scenario_toml if values is None else ""  # its values stand for it
+    valued, values = _file_values(config.scenario_toml)
+    text = "" if valued else config.scenario_toml  # its values stand for it
     record = msgspec.structs.replace(config, run_id="", source="", overrides=written, scenario_toml=text)
-    if values is not None and config.mix:  # the groups' overrides are the file's [groups] tables: as its values
+    if valued and config.mix:  # the groups' overrides are the file's [groups] tables: as its values
         record = msgspec.structs.replace(record, groups=tuple(_as_values(g) for g in config.mix))
     h = hashlib.sha256(record.to_msgpack())
-    h.update(b"\0" + msgspec.msgpack.encode(values, order="sorted"))
+    h.update(b"\0" + values)
     h.update(f"\0{package_version}\0{protocol_version}".encode())
     return h.hexdigest()[:DIGEST_CHARS]
+
+
+@functools.lru_cache(maxsize=16)
+def _file_values(text: str) -> tuple[bool, bytes]:
+    """Whether `scenario_values` reads `text`, and its values as sorted msgpack: a scenario parsed once a
+    process, not once a run (a sweep logs hundreds of runs of a few texts)."""
+    values = scenario_values(text)
+    return values is not None, msgspec.msgpack.encode(values, order="sorted")
 
 
 def _as_values(group: Group) -> Group:

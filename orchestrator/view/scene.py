@@ -123,18 +123,24 @@ CENTRE_BLUE = _color(0.1, 0.3, 1.0)
 CONTACT_RED = _color(0.9, 0.1, 0.1)
 
 
-def _entity(entity_id: str, ns: int, **shapes: list[dict[str, Any]]) -> dict[str, Any]:
-    out: dict[str, Any] = {
-        "timestamp": _time(ns),
+def _entity(entity_id: str, ns: int | dict[str, int], **shapes: list[dict[str, Any]]) -> dict[str, Any]:
+    get = shapes.get
+    return {
+        "timestamp": _time(ns) if isinstance(ns, int) else ns,
         "frame_id": FRAME_ID,
         "id": entity_id,
         "lifetime": {"sec": 0, "nsec": 0},
         "frame_locked": False,
         "metadata": [],
+        "arrows": get("arrows", []),
+        "cubes": get("cubes", []),
+        "spheres": get("spheres", []),
+        "cylinders": get("cylinders", []),
+        "lines": get("lines", []),
+        "triangles": get("triangles", []),
+        "texts": get("texts", []),
+        "models": get("models", []),
     }
-    for kind in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"):
-        out[kind] = shapes.get(kind, [])
-    return out
 
 
 def _loop(points: list[tuple[float, float]], color: dict[str, float], thickness: float = 0.05) -> dict[str, Any]:
@@ -282,12 +288,14 @@ class SceneBuilder:
             render: Whether a tick yields its step's frames (False: only the
                 state is updated, as when a viewer that fell behind skips a step).
         """
-        self.last_time_ns = max(self.last_time_ns, log_time_ns)
+        if log_time_ns > self.last_time_ns:
+            self.last_time_ns = log_time_ns
         if isinstance(msg, Feedback):
-            prev = self.latest.get(msg.robot)
-            x0, y0 = (msg.x, msg.y) if prev is None else (prev.x, prev.y)
-            self._segments.append((x0, y0, msg.x, msg.y))
-            self.latest[msg.robot] = msg
+            latest = self.latest
+            prev = latest.get(msg.robot)
+            x, y = msg.x, msg.y
+            self._segments.append((x, y, x, y) if prev is None else (prev.x, prev.y, x, y))
+            latest[msg.robot] = msg
             if msg.contact is not None:
                 self._contacts.append(msg)
             return []
@@ -326,15 +334,16 @@ class SceneBuilder:
         frames = [] if self.map_sent else [self.map_frame(ns)]
         live = set(tick.live)  # a tuple: `in` it for every robot would be quadratic in the swarm
         poses = [_pose(fb.x, fb.y, fb.heading) for r, fb in sorted(self.latest.items()) if r in live]
-        frames.append(Frame(ROBOTS_TOPIC, ns, {"timestamp": _time(ns), "frame_id": FRAME_ID, "poses": poses}))
+        stamp = _time(ns)  # one dict in the step's messages (they are only encoded)
+        frames.append(Frame(ROBOTS_TOPIC, ns, {"timestamp": stamp, "frame_id": FRAME_ID, "poses": poses}))
         centre = {
             "pose": _pose(tick.centre_x, tick.centre_y, z=0.2),
             "size": {"x": 0.4, "y": 0.4, "z": 0.4},
             "color": CENTRE_BLUE,
         }
         entities = [
-            _entity("centre", ns, spheres=[centre]),
-            _entity("contacts", ns, **_contact_shapes(self._step_contacts)),
+            _entity("centre", stamp, spheres=[centre]),
+            _entity("contacts", stamp, **_contact_shapes(self._step_contacts)),
         ]
         frames.append(Frame(SCENE_TOPIC, ns, {"deletions": [], "entities": entities}))
         if tick.step % self.coverage_every == 0:
