@@ -20,6 +20,7 @@ recorder takes only the entries on a robot's pose or contact key of its run.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from typing import Annotated, Final
@@ -81,6 +82,7 @@ def decode_record(payload: bytes, run: str) -> tuple[list[Entry], int]:
     return taken, len(record.entries) - len(taken)
 
 
+@functools.lru_cache(maxsize=8192)
 def _robots_key(key: str, run: str) -> bool:
     if len(key) > MAX_KEY_CHARS:
         return False

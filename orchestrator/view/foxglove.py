@@ -67,8 +67,8 @@ class FoxgloveMirror:
         self._write(self.builder.final_frames())
 
     def _write(self, frames: list[Frame]) -> None:
-        for frame in frames:
-            self.rec.write(frame.topic, frame.payload(), frame.log_time_ns)
+        if frames:  # a step's frames under one hold of the recorder's lock
+            self.rec.write_entries([(frame.topic, frame.log_time_ns, frame.payload()) for frame in frames])
 
 
 def fan_out(*mirrors: Callable[[Message, int], None] | None) -> Callable[[Message, int], None]:
