@@ -198,3 +198,30 @@ def test_reset_when_the_sum_goes_below_zero_with_a_sector_still_open() -> None:
     pol.update(2.2, 0.05)  # one each, sum H = 3 - 2 K > 0: a second reset needs more
     assert pol.resets == 1
     assert [e.detail for e in pol.drain_events()] == ["histogram reset #1"]
+
+
+def _scanned_heading(cdf: list[float], sectors: int, u: float) -> float:
+    """The heading draw as it was first written: a scan of the CDF for the first sector past u."""
+    lo = 0.0
+    for k, hi in enumerate(cdf):
+        if u < hi:
+            return (k + min(max((u - lo) / (hi - lo), 0.0), 1.0)) * (2 * math.pi / sectors)
+        lo = hi
+    raise AssertionError("the cdf ends at 1.0")
+
+
+def test_the_heading_draw_finds_its_sector_as_a_scan_would_bit_for_bit() -> None:
+    """Sectors are found by bisection: the same sector, and the same float, as the scan, with empty
+    sectors (a flat stretch of the CDF) and draws landing exactly on a sector's bound."""
+    import random
+
+    rng = random.Random(5)
+    for _ in range(300):
+        sectors = rng.choice((2, 4, 36, 72))
+        pol = ProbabilisticVFH(WIDE, PvfhConfig(sectors=sectors))
+        pol.h = [0.0 if rng.random() < 0.3 else rng.random() for _ in range(sectors)]
+        pol.h[rng.randrange(sectors)] = 1.0  # one sector at least can be drawn
+        pol._update_distribution()
+        draws = [rng.random() for _ in range(20)] + [0.0, *pol._cdf[:-1]]
+        for u in (u for u in draws if u < 1.0):  # (a sum of the sectors may round to 1.0 before the last)
+            assert pol.sample_heading(RandomStream(iter([u]).__next__)) == _scanned_heading(pol._cdf, sectors, u)

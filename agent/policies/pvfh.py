@@ -21,6 +21,7 @@ without the Metropolis test).
 
 from __future__ import annotations
 
+import bisect
 import math
 from typing import ClassVar
 
@@ -107,14 +108,13 @@ class ProbabilisticVFH(PolicyBase):
         heading is exactly 2pi * U: the base walk's own draw.
         """
         u = rng.uniform()
-        n = self.config.sectors
-        lo = 0.0
-        for k, hi in enumerate(self._cdf):
-            if u < hi:
-                frac = (u - lo) / (hi - lo)
-                return (k + min(max(frac, 0.0), 1.0)) * (TWO_PI / n)
-            lo = hi
-        return TWO_PI * u  # unreachable: cdf ends at 1.0 > u
+        cdf = self._cdf
+        k = bisect.bisect_right(cdf, u)  # the first sector whose cdf passes u (an empty sector never does)
+        if k == len(cdf):
+            return TWO_PI * u  # unreachable: cdf ends at 1.0 > u
+        lo, hi = (cdf[k - 1] if k else 0.0), cdf[k]
+        frac = (u - lo) / (hi - lo)
+        return (k + min(max(frac, 0.0), 1.0)) * (TWO_PI / self.config.sectors)
 
     def decide(self, state: RobotState, contact: Contact | None, rng: RandomStream) -> Move:
         """Algorithm 1: update on unknown contacts, back step on known ones, draw from p."""
