@@ -26,6 +26,8 @@ from pathlib import Path
 
 GAP_S = 0.3
 """Pause between kills."""
+NEVER_COVERED_RADIUS_M = 0.001
+"""The run's coverage radius: small enough that no run covers its field and ends before the kills."""
 
 
 def _agent_pids(parent: int) -> dict[int, int]:
@@ -55,7 +57,10 @@ def kill_detect_ms(robots: int, kills: int, out_dir: Path) -> list[float]:
     if kills >= robots:
         raise SystemExit("--kills must be smaller than --robots (someone has to finish the run)")
     steps = 100_000  # the kills end it early: the script stops the run once they are done
-    never = ("coverage.target_ratio=1.0",)
+    # Coverage must never end the run: with the target at 1.0 alone, a fast minute covered all of sim2
+    # (1,938 steps) before the last kills, whose agents had then exited. A cell counts only if a path
+    # passes within a millimetre of its centre, so the field is never covered; nothing else changes.
+    never = ("coverage.target_ratio=1.0", f"coverage.radius_m={NEVER_COVERED_RADIUS_M}")
     spec = RunConfig.from_scenario(
         "sim2", run_id="bench-faults", robots=robots, seed=1, max_steps=steps, overrides=never
     )
@@ -95,6 +100,11 @@ def kill_detect_ms(robots: int, kills: int, out_dir: Path) -> list[float]:
             gaps.append((rec.log_time_ns - killed[msg.robot]) / 1e6)
     if len(gaps) != len(killed):
         raise SystemExit(f"{len(killed)} robots killed, {len(gaps)} robot_lost events for them in {path}")
+    if len(killed) < kills:  # fewer samples than asked for is not a figure to print
+        ended = box[0].steps_run if box else "?"  # type: ignore[attr-defined]
+        raise SystemExit(
+            f"{kills - len(killed)} of {kills} agents had exited before their kill (the run ran {ended} steps)"
+        )
     return gaps
 
 
@@ -109,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     out = {
         "kill_detect_ms": statistics.median(gaps),
         "kill_detect_ms_max": max(gaps),
-        "kill_detect_samples": float(len(gaps)),  # fewer than --kills: an agent had exited before its kill
+        "kill_detect_samples": float(len(gaps)),  # always --kills: fewer fails above
     }
     if args.json:
         print(json.dumps(out))

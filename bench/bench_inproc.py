@@ -78,12 +78,17 @@ def main(argv: list[str] | None = None) -> int:
             for k in range(args.repeats):
                 spec = base.replace(run_id=f"bench-{policy}-{k}", policy=policy, seed=k + 1)
                 t = time.perf_counter()
-                run_inproc(spec)
+                ran = run_inproc(spec)
                 bare.append(time.perf_counter() - t)
                 log = Path(tmp) / f"{spec.run_id}.mcap"
                 t = time.perf_counter()
-                run_logged(spec, log)
+                ran_logged = run_logged(spec, log)
                 logged.append(time.perf_counter() - t)
+                for result in (ran, ran_logged):  # a rate is of robots x steps: a run cut short would inflate it
+                    if result.failed is not None or result.steps_run != args.steps:
+                        raise SystemExit(
+                            f"{spec.run_id}: ran {result.steps_run} of {args.steps} steps ({result.failed})"
+                        )
                 writer.append(bare_writer_s(messages_of(log), Path(tmp) / "bare.mcap"))
             out[f"robot_steps_per_s_inproc_{policy}"] = robot_steps / statistics.median(bare)
             out[f"robot_steps_per_s_inproc_logged_{policy}"] = robot_steps / statistics.median(logged)
