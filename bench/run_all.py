@@ -12,7 +12,7 @@ run (its figures are indicative only). Keys (issue 19's targets in brackets):
 - join_s_100, skeleton_join_s_100, join_ratio_100 [join_ratio <= 1.5]
 - join_s_500, missed_deadlines_500 [a 30-step run of 500 agents, no missed deadline]
 - agent_import_ratio [<= 2: the entry module against `import zenoh, msgspec`], rss_mb_per_agent [<= 32]
-- robot_steps_per_s_inproc [>= 50,000], inproc_log_ratio [<= 3]
+- robot_steps_per_s_inproc [>= 50,000], inproc_log_ratio [<= 3]; log_split_*: what of a logged run is which part
 - inproc_join_s_N, inproc_step_ms_N for N = 100 ... 4096 [4096 robots, 10 steps, in under 60 s; linear];
   inproc_mixed_join_s_N, inproc_mixed_step_ms_N for N = 100, 1024, 4096: the same, a mixed swarm
 - engine_step_us_10 [<= 50], kill_detect_ms [<= 50], the codec's decode and encode times
@@ -53,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         out |= run("bench_floor.py", "--robots", "10", "--steps", "200", "--repeats", "1")
         out |= run("bench_scale.py", "--robots", "100", "--steps", "30")
         out |= run("bench_inproc.py", "--repeats", "1", "--steps", "200", "--policies", "pvfh")
+        out |= run("bench_log_split.py", "--repeats", "2", "--steps", "200")
         out |= run("bench_inproc_scale.py", "--robots", "100,400")
         out |= run("bench_agent_start.py", "--runs", "3", "--agents", "2")
         out |= run("bench_engine.py", "--robots", "10", "--seeds", "1")
@@ -63,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         out |= run("bench_floor.py", "--robots", "10,100", "--steps", "300", "--repeats", "3")
         out |= run("bench_scale.py", "--robots", "500", "--steps", "30")
         out |= run("bench_inproc.py")
+        out |= run("bench_log_split.py")
         out |= run("bench_inproc_scale.py")
         out |= run("bench_inproc_scale.py", "--mixed", "--robots", "100,1024,4096")
         out |= run("bench_agent_start.py")
