@@ -3,8 +3,10 @@
     python bench/bench_inproc.py [--repeats 5] [--steps 400] [--robots 10] [--policies ...] [--json]
 
 sim2 with its 80% stop disabled (target coverage 1.0), so every run is the
-full step count. Three figures, measured side by side in one process, medians
-of `--repeats` runs each, alternating:
+full step count (a run that ends short of it stops the script). Three figures, measured side by side in one process, medians
+of `--repeats` runs each, alternating (bare, logged, the Writer), a round of
+every policy at a time, so that each policy's runs share the machine's
+minutes:
 
 - `robot_steps_per_s_inproc`: the in-process runner (the real world and agent
   nodes on the in-memory bus in virtual time) without a log, per policy and
@@ -70,32 +72,35 @@ def main(argv: list[str] | None = None) -> int:
     never = ("coverage.target_ratio=1.0",)
     base = RunConfig.from_scenario("sim2", robots=args.robots, max_steps=args.steps, overrides=never)
     robot_steps = args.robots * args.steps
-    out: dict[str, float] = {}
-    bare_rates, ratios, logged_rates = [], [], []
+    policies = args.policies.split(",")
+    bare: dict[str, list[float]] = {p: [] for p in policies}
+    logged: dict[str, list[float]] = {p: [] for p in policies}
+    ratio: dict[str, list[float]] = {p: [] for p in policies}
     with tempfile.TemporaryDirectory() as tmp:
-        for policy in args.policies.split(","):
-            bare, logged, writer = [], [], []
-            for k in range(args.repeats):
+        for k in range(args.repeats):  # a round of every policy at a time: each sees the same minutes
+            for policy in policies:
                 spec = base.replace(run_id=f"bench-{policy}-{k}", policy=policy, seed=k + 1)
                 t = time.perf_counter()
                 ran = run_inproc(spec)
-                bare.append(time.perf_counter() - t)
+                bare[policy].append(time.perf_counter() - t)
                 log = Path(tmp) / f"{spec.run_id}.mcap"
                 t = time.perf_counter()
                 ran_logged = run_logged(spec, log)
-                logged.append(time.perf_counter() - t)
+                logged[policy].append(time.perf_counter() - t)
                 for result in (ran, ran_logged):  # a rate is of robots x steps: a run cut short would inflate it
                     if result.failed is not None or result.steps_run != args.steps:
                         raise SystemExit(
                             f"{spec.run_id}: ran {result.steps_run} of {args.steps} steps ({result.failed})"
                         )
-                writer.append(bare_writer_s(messages_of(log), Path(tmp) / "bare.mcap"))
-            out[f"robot_steps_per_s_inproc_{policy}"] = robot_steps / statistics.median(bare)
-            out[f"robot_steps_per_s_inproc_logged_{policy}"] = robot_steps / statistics.median(logged)
-            out[f"inproc_log_ratio_{policy}"] = statistics.median(lg / w for lg, w in zip(logged, writer, strict=True))
-            bare_rates.append(out[f"robot_steps_per_s_inproc_{policy}"])
-            logged_rates.append(out[f"robot_steps_per_s_inproc_logged_{policy}"])
-            ratios.append(out[f"inproc_log_ratio_{policy}"])
+                ratio[policy].append(logged[policy][-1] / bare_writer_s(messages_of(log), Path(tmp) / "bare.mcap"))
+    out: dict[str, float] = {}
+    for policy in policies:
+        out[f"robot_steps_per_s_inproc_{policy}"] = robot_steps / statistics.median(bare[policy])
+        out[f"robot_steps_per_s_inproc_logged_{policy}"] = robot_steps / statistics.median(logged[policy])
+        out[f"inproc_log_ratio_{policy}"] = statistics.median(ratio[policy])
+    bare_rates = [out[f"robot_steps_per_s_inproc_{p}"] for p in policies]
+    logged_rates = [out[f"robot_steps_per_s_inproc_logged_{p}"] for p in policies]
+    ratios = [out[f"inproc_log_ratio_{p}"] for p in policies]
     out["robot_steps_per_s_inproc"] = statistics.median(bare_rates)
     out["robot_steps_per_s_inproc_logged"] = statistics.median(logged_rates)
     out["inproc_log_ratio"] = statistics.median(ratios)
