@@ -3,10 +3,10 @@
     python bench/bench_inproc.py [--repeats 5] [--steps 400] [--robots 10] [--policies ...] [--json]
 
 sim2 with its 80% stop disabled (target coverage 1.0), so every run is the
-full step count (a run that ends short of it stops the script). Three figures, measured side by side in one process, medians
-of `--repeats` runs each, alternating (bare, logged, the Writer), a round of
-every policy at a time, so that each policy's runs share the machine's
-minutes:
+full step count (a run that ends short of it stops the script). Three
+figures, measured side by side in one process, medians of `--repeats` runs
+each, alternating (bare, logged, the Writer), a round of every policy at a
+time, so that each policy's runs share the machine's minutes:
 
 - `robot_steps_per_s_inproc`: the in-process runner (the real world and agent
   nodes on the in-memory bus in virtual time) without a log, per policy and
