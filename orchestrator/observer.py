@@ -257,6 +257,8 @@ class RunObserver:
 
     def _write_all(self, entries: list[Entry]) -> None:
         """A step record's entries, in one call when the sink takes them so (one lock, not one a payload)."""
+        if not entries:  # every entry refused: nothing to write (and no closed recorder to trip over)
+            return
         if self.write_entries is None:
             for key, at_ns, payload in entries:
                 self._write(key, payload, at_ns)

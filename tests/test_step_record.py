@@ -242,3 +242,16 @@ def test_a_flood_of_records_it_cannot_take_whole_costs_a_few_log_lines(caplog: p
         for _ in range(1000):
             observer.on_sample(keys.world_record(RUN), forged)
     assert 1 <= len(caplog.records) <= 10
+
+
+def test_a_record_whose_every_entry_is_refused_writes_nothing_not_even_an_empty_batch() -> None:
+    """A forged record of keys no robot has, after the log closed: nothing to write, so no failure."""
+
+    class Closed(_Sink):
+        def write_entries(self, entries: Sequence[tuple[str, int, bytes]]) -> None:
+            raise RuntimeError("recorder is closed")
+
+    observer = RunObserver(RUN, Closed(), robots=1)
+    forged = msgspec.msgpack.encode([1, [[f"pvfh/{RUN}/robot/abc/pose", 1, b"x"]]])
+    observer.on_sample(keys.world_record(RUN), forged)
+    assert observer.failure is None and not observer.failed.is_set()
