@@ -201,20 +201,14 @@ class McapRecorder:
                 self._failure = exc
                 raise
 
-    def write(
-        self,
-        key: str,
-        payload: bytes,
-        log_time_ns: int,
-        publish_time_ns: int | None = None,
-    ) -> None:
+    def write(self, key: str, payload: bytes, log_time_ns: int) -> None:
         """Record one payload on the channel of `key`, creating a msgpack channel on first sight.
 
         Args:
             key: Key expression (topic) the payload arrived on.
             payload: The raw payload bytes, stored as they are.
-            log_time_ns: When the recorder received it, in ns since the Unix epoch.
-            publish_time_ns: When it was published, if known; defaults to `log_time_ns`.
+            log_time_ns: When the recorder received it, in ns since the Unix epoch (also
+                its publish time in the file).
 
         Raises:
             RuntimeError: If the recorder is closed or an earlier write failed.
@@ -222,34 +216,14 @@ class McapRecorder:
                 stops: later calls raise RuntimeError, and the file stays a truncated
                 log, which `orchestrator.log.reader.read_log` salvages.
         """
-        with self._lock:
-            self._check_open()
-            try:
-                channel_id = self._channels.get(key)
-                if channel_id is None:
-                    channel_id = self._register(key, MESSAGE_ENCODING, None, None)
-                # Log times never go backwards in the file (the wall clock may step, and
-                # callers stamp before taking the lock), so log-time order is write order.
-                if log_time_ns < self._last_log_time_ns:
-                    log_time_ns = self._last_log_time_ns
-                self._last_log_time_ns = log_time_ns
-                self._writer.add_message(
-                    channel_id=channel_id,
-                    log_time=log_time_ns,
-                    data=payload,
-                    publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
-                )
-            except OSError as exc:
-                self._failure = exc
-                raise
-            self._messages_written += 1
+        self.write_entries(((key, log_time_ns, payload),))
 
     def write_entries(self, entries: Iterable[tuple[str, int, bytes]]) -> None:
         """`write` for each (key, log time in ns, payload) in turn, under one hold of the lock.
 
         What a step record hands over (`protocol.record.Entry`): a lock taken, and a
-        call made, once a record and not once a payload. The same messages, in the same
-        order, as one `write` call each; a failure stops where it happened, as there.
+        call made, once a record and not once a payload. A failure stops where it
+        happened; the entries before it are written. Raises as `write` does.
         """
         with self._lock:
             self._check_open()
@@ -259,7 +233,9 @@ class McapRecorder:
                     channel_id = channels.get(key)
                     if channel_id is None:
                         channel_id = self._register(key, MESSAGE_ENCODING, None, None)
-                    last = max(last, log_time_ns)  # never backwards: see `write`
+                    # Log times never go backwards in the file (the wall clock may step, and
+                    # callers stamp before taking the lock), so log-time order is write order.
+                    last = max(last, log_time_ns)
                     add(channel_id, last, payload, last)
                     self._messages_written += 1
             except OSError as exc:

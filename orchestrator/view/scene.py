@@ -123,10 +123,10 @@ CENTRE_BLUE = _color(0.1, 0.3, 1.0)
 CONTACT_RED = _color(0.9, 0.1, 0.1)
 
 
-def _entity(entity_id: str, ns: int | dict[str, int], **shapes: list[dict[str, Any]]) -> dict[str, Any]:
+def _entity(entity_id: str, stamp: dict[str, int], **shapes: list[dict[str, Any]]) -> dict[str, Any]:
     get = shapes.get
     return {
-        "timestamp": _time(ns) if isinstance(ns, int) else ns,
+        "timestamp": stamp,
         "frame_id": FRAME_ID,
         "id": entity_id,
         "lifetime": {"sec": 0, "nsec": 0},
@@ -159,7 +159,8 @@ def _loop(points: list[tuple[float, float]], color: dict[str, float], thickness:
 def map_entities(scenario: Scenario, ns: int) -> list[dict[str, Any]]:
     """The static scene: field boundary (`field`), obstacles (`obstacle<i>`), goal area (`goal`)."""
     w, h = scenario.field.width_m, scenario.field.height_m
-    out = [_entity("field", ns, lines=[_loop([(0, 0), (w, 0), (w, h), (0, h)], GREY)])]
+    stamp = _time(ns)
+    out = [_entity("field", stamp, lines=[_loop([(0, 0), (w, 0), (w, h), (0, h)], GREY)])]
     for i, ob in enumerate(scenario.obstacles):
         if isinstance(ob, Circle):
             solid = {
@@ -169,9 +170,9 @@ def map_entities(scenario: Scenario, ns: int) -> list[dict[str, Any]]:
                 "bottom_scale": 1.0,
                 "top_scale": 1.0,
             }
-            out.append(_entity(f"obstacle{i}", ns, cylinders=[solid]))
+            out.append(_entity(f"obstacle{i}", stamp, cylinders=[solid]))
         else:
-            out.append(_entity(f"obstacle{i}", ns, lines=[_loop(list(ob.points), DARK, 0.1)]))
+            out.append(_entity(f"obstacle{i}", stamp, lines=[_loop(list(ob.points), DARK, 0.1)]))
     g = scenario.goal
     if scenario.measure == "goal":
         if g.kind == "circle":
@@ -181,7 +182,7 @@ def map_entities(scenario: Scenario, ns: int) -> list[dict[str, Any]]:
             ]
         else:
             ring = [(g.x_min_m, g.y_min_m), (g.x_max_m, g.y_min_m), (g.x_max_m, g.y_max_m), (g.x_min_m, g.y_max_m)]
-        out.append(_entity("goal", ns, lines=[_loop(ring, GOAL_GREEN)]))
+        out.append(_entity("goal", stamp, lines=[_loop(ring, GOAL_GREEN)]))
     return out
 
 
