@@ -16,7 +16,8 @@ run (its figures are indicative only). Keys (issue 19's targets in brackets):
 - inproc_join_s_N, inproc_step_ms_N for N = 100 ... 4096 [4096 robots, 10 steps, in under 60 s; linear];
   inproc_mixed_join_s_N, inproc_mixed_step_ms_N for N = 100, 1024, 4096: the same, a mixed swarm
 - engine_step_us_10 [<= 50], kill_detect_ms [<= 50], the codec's decode and encode times
-- CPU per robot-step by process role, ours and the skeleton's, and cpu_ratio_10 (where the cost sits)
+- CPU per robot-step by process role, ours and the skeleton's, and cpu_ratio_10 (where the cost sits);
+  threads_*: the same split by thread, the interpreter's or Zenoh's (needs perf: left out, said so, without it)
 """
 
 from __future__ import annotations
@@ -43,6 +44,18 @@ def run(script: str, *args: str) -> dict[str, float]:
     return data
 
 
+def threads(*args: str) -> dict[str, float]:
+    """bench_threads.py's figures, or none (and a note) where perf cannot count threads."""
+    sys.path.insert(0, str(HERE))
+    from bench_threads import perf_usable
+
+    problem = perf_usable()
+    if problem is not None:
+        print(f"# bench_threads.py left out: {problem}", file=sys.stderr, flush=True)
+        return {}
+    return run("bench_threads.py", *args)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", action="store_true")
@@ -60,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         out |= run("bench_faults.py", "--robots", "4", "--kills", "2")
         out |= run("bench_codec.py", "--samples", "5", "--inner", "500")
         out |= run("bench_cpu.py", "--steps", "400", "--short", "100", "--repeats", "1")
+        out |= threads("--repeats", "1", "--steps", "4000", "--window", "1.0", "--settle", "2.0")
     else:
         out |= run("bench_floor.py", "--robots", "10,100", "--steps", "300", "--repeats", "3")
         out |= run("bench_scale.py", "--robots", "500", "--steps", "30")
@@ -72,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         out |= run("bench_faults.py")
         out |= run("bench_codec.py")
         out |= run("bench_cpu.py")
+        out |= threads()
     if args.json:  # NaN (a figure that could not be taken) as null: standard JSON
         print(json.dumps({k: None if v != v else v for k, v in out.items()}))
     else:
