@@ -14,8 +14,9 @@ one, and a `put` runs on its caller's) or `zenoh` (Zenoh's runtime: its tx,
 rx, accept, app and net workers). Each figure is CPU microseconds per
 robot-step: the window's CPU over the robot-steps the run made in it, at the
 run's mean stepping rate (a window well inside the stepping, checked).
-Prints medians and the ratios ours / skeleton of the Python and the Zenoh
-totals. Needs `perf` allowed to watch this user's processes (exit 2 without).
+Prints medians (with each kind's mean stepping rate) and the ratios ours /
+skeleton of the Python and the Zenoh totals. Needs `perf` allowed to watch
+this user's processes (exit 2 without).
 """
 
 from __future__ import annotations
@@ -118,7 +119,7 @@ def one_run(kind: str, args: argparse.Namespace, env: dict[str, str], out: Path)
             key = f"{threads[tid]}_{'python' if name.startswith('python') else 'zenoh'}"
             ms[key] = ms.get(key, 0.0) + float(fields[1])
     robot_steps = rate * (end - begin)
-    return {key: value * 1000.0 / robot_steps for key, value in ms.items()}
+    return {key: value * 1000.0 / robot_steps for key, value in ms.items()} | {"rate": rate}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -148,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
                 out[f"threads_{kind}_{role}_{part}_us_{n}"] = statistics.median(
                     r.get(f"{role}_{part}", 0.0) for r in rows
                 )
+        out[f"threads_{kind}_robot_steps_per_s_{n}"] = statistics.median(r["rate"] for r in rows)
         for part in KINDS:
             out[f"threads_{kind}_{part}_us_{n}"] = statistics.median(
                 sum(r.get(f"{role}_{part}", 0.0) for role in ROLES) for r in rows
