@@ -18,12 +18,15 @@ run (its figures are indicative only). Keys (issue 19's targets in brackets):
 - engine_step_us_10 [<= 50], kill_detect_ms [<= 50], the codec's decode and encode times
 - CPU per robot-step by process role, ours and the skeleton's, and cpu_ratio_10 (where the cost sits);
   threads_*: the same split by thread, the interpreter's or Zenoh's (needs perf: left out, said so, without it)
+- footprint_*: an agent step's instructions and cache misses with the caches emptied, ours and the skeleton's
+  (needs valgrind: left out, said so, without it)
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -56,6 +59,14 @@ def threads(*args: str) -> dict[str, float]:
     return run("bench_threads.py", *args)
 
 
+def footprint(*args: str) -> dict[str, float]:
+    """bench_footprint.py's figures, or none (and a note) where valgrind is missing."""
+    if shutil.which("valgrind") is None:
+        print("# bench_footprint.py left out: valgrind is not installed", file=sys.stderr, flush=True)
+        return {}
+    return run("bench_footprint.py", *args)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", action="store_true")
@@ -74,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         out |= run("bench_codec.py", "--samples", "5", "--inner", "500")
         out |= run("bench_cpu.py", "--steps", "400", "--short", "100", "--repeats", "1")
         out |= threads("--repeats", "1", "--steps", "4000", "--window", "1.0", "--settle", "2.0")
+        out |= footprint("--steps", "60")
     else:
         out |= run("bench_floor.py", "--robots", "10,100", "--steps", "300", "--repeats", "3")
         out |= run("bench_scale.py", "--robots", "500", "--steps", "30")
@@ -87,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         out |= run("bench_codec.py")
         out |= run("bench_cpu.py")
         out |= threads()
+        out |= footprint()
     if args.json:  # NaN (a figure that could not be taken) as null: standard JSON
         print(json.dumps({k: None if v != v else v for k, v in out.items()}))
     else:
