@@ -4,18 +4,31 @@ from __future__ import annotations
 
 import math
 
+MIN_GRID_RADIUS_M = 1e-6
+"""The least `known_radius_m` whose map keeps its cell index (a smaller one is searched whole)."""
+
 
 class ContactMap:
     """Contact points, each with a certainty count; points closer than
-    `known_radius_m` to a recorded one are the same point (known)."""
+    `known_radius_m` to a recorded one are the same point (known).
 
-    __slots__ = ("counts", "known_radius_m", "xs", "ys")
+    `record` looks only at the points in the 3x3 cells of side 2 *
+    `known_radius_m` around the contact (a point within the radius is never
+    farther than one cell away, rounding included), so a contact costs the
+    same however many points the map holds; it answers what a search of
+    every point would (the nearest, the lowest index of equals).
+    """
+
+    __slots__ = ("_cell_m", "_cells", "counts", "known_radius_m", "xs", "ys")
 
     def __init__(self, known_radius_m: float) -> None:
         self.known_radius_m = known_radius_m
         self.xs: list[float] = []
         self.ys: list[float] = []
         self.counts: list[int] = []
+        self._cell_m = 2.0 * known_radius_m if known_radius_m >= MIN_GRID_RADIUS_M else 0.0
+        self._cells: dict[tuple[int, int], list[int]] = {}
+        """Cell -> the indices of the points in it, in the order recorded."""
 
     def __len__(self) -> int:
         return len(self.xs)
@@ -29,12 +42,38 @@ class ContactMap:
                 best, best_d = i, d
         return best, best_d
 
+    def _cell(self, x_m: float, y_m: float) -> tuple[int, int] | None:
+        """The cell of a point (None: no index, or a coordinate that is not finite)."""
+        size = self._cell_m
+        if not size or not (math.isfinite(x_m) and math.isfinite(y_m)):
+            return None
+        return math.floor(x_m / size), math.floor(y_m / size)
+
+    def _nearby(self, x_m: float, y_m: float) -> tuple[int, float]:
+        """`nearest` whenever it is within the known radius, from the cells around the point alone."""
+        cell = self._cell(x_m, y_m)
+        if cell is None:
+            return self.nearest(x_m, y_m)
+        cx, cy = cell
+        xs, ys, cells = self.xs, self.ys, self._cells
+        best, best_d = -1, math.inf
+        for gx in (cx - 1, cx, cx + 1):
+            for gy in (cy - 1, cy, cy + 1):
+                for i in cells.get((gx, gy), ()):
+                    d = math.hypot(xs[i] - x_m, ys[i] - y_m)
+                    if d < best_d or (d == best_d and i < best):
+                        best, best_d = i, d
+        return best, best_d
+
     def record(self, x_m: float, y_m: float) -> bool:
         """Record a contact point; True if it was new (unknown), False if known."""
-        i, d = self.nearest(x_m, y_m)
+        i, d = self._nearby(x_m, y_m)
         if i >= 0 and d <= self.known_radius_m:
             self.counts[i] += 1
             return False
+        cell = self._cell(x_m, y_m)
+        if cell is not None:
+            self._cells.setdefault(cell, []).append(len(self.xs))
         self.xs.append(x_m)
         self.ys.append(y_m)
         self.counts.append(1)
