@@ -94,3 +94,17 @@ def test_a_coordinate_that_is_not_finite_is_recorded_as_the_search_records_it(x:
 def test_far_coordinates_and_a_radius_as_large_as_the_field_stay_alike() -> None:
     same_as_scan(0.3, [(1e6, -1e6), (1e6 + 0.2, -1e6), (-1e6, 1e6), (1e6 - 0.3, -1e6 + 1e-9)])
     same_as_scan(250.0, [(0.0, 0.0), (400.0, 0.0), (-499.0, 10.0), (260.0, 0.0)])
+
+
+@pytest.mark.parametrize(
+    ("radius", "points"),
+    [
+        (MIN_GRID_RADIUS_M, [(1e303, 0.0), (1e303, 0.0), (0.0, 0.0), (-1e303, 1.0)]),
+        (0.3, [(1.7e308, 0.0), (0.0, -1.7e308), (1.7e308, 0.0), (0.1, 0.1), (0.0, -1.7e308)]),
+    ],
+)
+def test_a_coordinate_whose_cell_number_overflows_is_recorded_as_the_search_records_it(
+    radius: float, points: list[tuple[float, float]]
+) -> None:
+    """A finite coordinate over the cell side times the largest float (found by review): no OverflowError."""
+    same_as_scan(radius, points)

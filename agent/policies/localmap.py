@@ -19,16 +19,21 @@ class ContactMap:
     every point would (the nearest, the lowest index of equals).
     """
 
-    __slots__ = ("_cell_m", "_cells", "counts", "known_radius_m", "xs", "ys")
+    __slots__ = ("_cell_m", "_cells", "_radius_m", "counts", "xs", "ys")
 
     def __init__(self, known_radius_m: float) -> None:
-        self.known_radius_m = known_radius_m
+        self._radius_m = known_radius_m
         self.xs: list[float] = []
         self.ys: list[float] = []
         self.counts: list[int] = []
         self._cell_m = 2.0 * known_radius_m if known_radius_m >= MIN_GRID_RADIUS_M else 0.0
         self._cells: dict[tuple[int, int], list[int]] = {}
         """Cell -> the indices of the points in it, in the order recorded."""
+
+    @property
+    def known_radius_m(self) -> float:
+        """The radius within which a contact is a recorded point (fixed: the cells are sized by it)."""
+        return self._radius_m
 
     def __len__(self) -> int:
         return len(self.xs)
@@ -43,11 +48,14 @@ class ContactMap:
         return best, best_d
 
     def _cell(self, x_m: float, y_m: float) -> tuple[int, int] | None:
-        """The cell of a point (None: no index, or a coordinate that is not finite)."""
+        """The cell of a point (None: no index, or a coordinate, or its cell number, that is not finite)."""
         size = self._cell_m
-        if not size or not (math.isfinite(x_m) and math.isfinite(y_m)):
+        if not size:
             return None
-        return math.floor(x_m / size), math.floor(y_m / size)
+        qx, qy = x_m / size, y_m / size  # inf for a coordinate near the float's limit and a small radius
+        if not (math.isfinite(qx) and math.isfinite(qy)):
+            return None
+        return math.floor(qx), math.floor(qy)
 
     def _nearby(self, x_m: float, y_m: float) -> tuple[int, float]:
         """`nearest` whenever it is within the known radius, from the cells around the point alone."""
@@ -68,7 +76,7 @@ class ContactMap:
     def record(self, x_m: float, y_m: float) -> bool:
         """Record a contact point; True if it was new (unknown), False if known."""
         i, d = self._nearby(x_m, y_m)
-        if i >= 0 and d <= self.known_radius_m:
+        if i >= 0 and d <= self._radius_m:
             self.counts[i] += 1
             return False
         cell = self._cell(x_m, y_m)
