@@ -57,9 +57,8 @@ class ContactMap:
             return None
         return math.floor(qx), math.floor(qy)
 
-    def _nearby(self, x_m: float, y_m: float) -> tuple[int, float]:
-        """`nearest` whenever it is within the known radius, from the cells around the point alone."""
-        cell = self._cell(x_m, y_m)
+    def _nearby(self, x_m: float, y_m: float, cell: tuple[int, int] | None) -> tuple[int, float]:
+        """`nearest` whenever it is within the known radius, from the cells around the point's `cell` alone."""
         if cell is None:
             return self.nearest(x_m, y_m)
         cx, cy = cell
@@ -75,11 +74,11 @@ class ContactMap:
 
     def record(self, x_m: float, y_m: float) -> bool:
         """Record a contact point; True if it was new (unknown), False if known."""
-        i, d = self._nearby(x_m, y_m)
+        cell = self._cell(x_m, y_m)
+        i, d = self._nearby(x_m, y_m, cell)
         if i >= 0 and d <= self._radius_m:
             self.counts[i] += 1
             return False
-        cell = self._cell(x_m, y_m)
         if cell is not None:
             self._cells.setdefault(cell, []).append(len(self.xs))
         self.xs.append(x_m)
