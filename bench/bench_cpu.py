@@ -90,32 +90,51 @@ def sampled(argv: list[str], env: dict[str, str]) -> tuple[int, dict[int, tuple[
     return proc.pid, last
 
 
+def role_of(kind: str, pid: int, cmd: str, root: int, spawned: list[int]) -> str:
+    """A run's process by role: world, agents, recorder, or other.
+
+    The skeleton's main process (`root`) is the world (router and step loop); of its
+    spawn children (`spawned`, ascending pids) the recorder is started first, the agents
+    after it. Ours: the orchestrator process (`root`) records and supervises; the world
+    and the agents are known by their entry modules.
+    """
+    if kind == "skeleton":
+        if pid == root:
+            return "world"
+        return "other" if pid not in spawned else "recorder" if pid == spawned[0] else "agents"
+    if pid == root:
+        return "recorder"
+    return "world" if "pvfh_swarm.world.cli" in cmd else "agents" if "pvfh_swarm.agent.cli" in cmd else "other"
+
+
+def spawned_of(cmds: dict[int, str]) -> list[int]:
+    """The pids of multiprocessing's spawn children among `cmds` (pid -> command line), ascending."""
+    return sorted(pid for pid, cmd in cmds.items() if "spawn_main" in cmd)
+
+
 def add(roles: dict[str, float], role: str, t: float) -> None:
     roles[role] = roles.get(role, 0.0) + t
 
 
 def skeleton_cpu(n: int, steps: int, env: dict[str, str]) -> dict[str, float]:
-    """CPU seconds by role of one skeleton run: its main process is the world (router and step loop);
-    of its spawn children the recorder is started first (the lowest pid), the agents after it."""
+    """CPU seconds by role (`role_of`) of one skeleton run."""
     root, last = sampled([sys.executable, str(SKELETON), str(n), str(steps), "--record"], env)
-    spawned = sorted(pid for pid, (cmd, _) in last.items() if "spawn_main" in cmd)
+    spawned = spawned_of({pid: cmd for pid, (cmd, _) in last.items()})
     roles: dict[str, float] = {}
-    for pid, (_, t) in last.items():
-        role = "world" if pid == root else "recorder" if spawned and pid == spawned[0] else "agents"
-        add(roles, role if pid == root or pid in spawned else "other", t)
+    for pid, (cmd, t) in last.items():
+        add(roles, role_of("skeleton", pid, cmd, root, spawned), t)
     return roles
 
 
 def ours_cpu(n: int, steps: int, env: dict[str, str], out: Path) -> dict[str, float]:
-    """CPU seconds by role of one of our runs: the orchestrator process records (and supervises)."""
+    """CPU seconds by role (`role_of`) of one of our runs."""
     argv = [sys.executable, "-m", "pvfh_swarm.orchestrator.cli", "--robots", str(n), "--policy", "pvfh"]
     argv += ["--max-steps", str(steps), "--set", "coverage.target_ratio=1.0", "--json", "--no-progress"]
     argv += ["--out", str(out), "--run-id", f"cpu-{n}", "--overwrite"]
     root, last = sampled(argv, env)
     roles: dict[str, float] = {}
     for pid, (cmd, t) in last.items():
-        role = "world" if "pvfh_swarm.world.cli" in cmd else "agents" if "pvfh_swarm.agent.cli" in cmd else "other"
-        add(roles, "recorder" if pid == root else role, t)
+        add(roles, role_of("ours", pid, cmd, root, []), t)
     return roles
 
 

@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_cpu import descendants
+from bench_cpu import descendants, role_of, spawned_of
 from bench_floor import SKELETON, bytecode_env
 
 ROLES = ("world", "agents", "recorder")
@@ -59,15 +59,11 @@ def argv_of(kind: str, n: int, steps: int, out: Path) -> list[str]:
 
 
 def roles_of(kind: str, root: int) -> dict[int, str]:
-    """The run's processes by role (the skeleton's recorder is its first spawn child, as in bench_cpu)."""
-    tree = descendants(root)
-    if kind == "skeleton":
-        spawned = sorted(pid for pid, cmd in tree.items() if "spawn_main" in cmd)
-        return {root: "world"} | {pid: "recorder" if pid == spawned[0] else "agents" for pid in spawned}
-    ours = {
-        pid: "world" if "pvfh_swarm.world.cli" in cmd else "agents" for pid, cmd in tree.items() if "pvfh_swarm" in cmd
-    }
-    return {root: "recorder"} | ours
+    """The run's live processes by role (`bench_cpu.role_of`), those of no role left out."""
+    tree = {root: "", **descendants(root)}
+    spawned = spawned_of(tree)
+    roles = {pid: role_of(kind, pid, cmd, root, spawned) for pid, cmd in tree.items()}
+    return {pid: role for pid, role in roles.items() if role != "other"}
 
 
 def stepping(kind: str, stdout: str, n: int) -> tuple[float, float, float]:
