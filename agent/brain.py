@@ -53,19 +53,26 @@ class BadMoveError(ValueError):
         self.move = move
 
 
+def _number(value: object) -> bool:
+    """An int or a float, not a bool (which msgpack carries as true/false, not as a number)."""
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
 def move_problem(move: object, limit_m: float) -> str | None:
     """What is wrong with a policy's move, or None if it keeps the contract.
 
     A move is a `Move` with a finite heading in [0, 2pi) rad, a finite distance
     in [0, `limit_m`] m (the field's diagonal: the world refuses longer) and a
-    bool `avoid` (docs/PLUGINS.md, "The contract").
+    bool `avoid` (docs/PLUGINS.md, "The contract"). A number is an int or a
+    float (numpy's float64 is one), not a bool. What passes is in the limits of
+    the `Answer` that carries it: the node sends it with `encode_prechecked`.
     """
     if not isinstance(move, Move):
         return f"{type(move).__name__} {move!r:.80}, not a Move"
     heading, distance = move.heading_rad, move.distance_m
-    if not isinstance(heading, int | float) or not (math.isfinite(heading) and 0.0 <= heading < TWO_PI):
+    if not _number(heading) or not (math.isfinite(heading) and 0.0 <= heading < TWO_PI):
         return f"heading_rad={heading!r:.40}, not a finite number in [0, 2pi)"
-    if not isinstance(distance, int | float) or not (math.isfinite(distance) and 0.0 <= distance <= limit_m):
+    if not _number(distance) or not (math.isfinite(distance) and 0.0 <= distance <= limit_m):
         return f"distance_m={distance!r:.40}, not a finite number in [0, {limit_m:.3f}] m"
     if not isinstance(move.avoid, bool):
         return f"avoid={move.avoid!r:.40}, not a bool"

@@ -242,7 +242,9 @@ class AgentNode:
             self._last_step = fb.step
             try:
                 reply = self.brain.on_feedback(fb)
-                events, answer = [encode(e) for e in reply.events], encode(reply.answer)
+                # every field of the answer was checked as it was made (the decoded feedback, the move's
+                # contract, the broadcast's size): sent without encode's second decode
+                events, answer = [encode(e) for e in reply.events], codec.encode_prechecked(reply.answer)
             except BadMoveError as exc:
                 self._give_up(fb.step, str(exc))
                 return

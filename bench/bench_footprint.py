@@ -86,7 +86,7 @@ def child(what: str, steps: int) -> None:
     ]  # fmt: skip
 
     def ours(payload: bytes) -> None:
-        codec.encode(brain.on_feedback(codec.FEEDBACK.decode(payload)).answer)
+        codec.encode_prechecked(brain.on_feedback(codec.FEEDBACK.decode(payload)).answer)  # as the node sends it
 
     def skeleton(payload: bytes) -> None:  # skeleton.py's on_fb, its puts left out
         d = msgpack.unpackb(payload)

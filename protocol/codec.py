@@ -17,7 +17,8 @@ Conversion at the boundary (STYLE principle 3): `encode` accepts numpy scalars a
 (anything with `.tolist()`, so numpy itself is never imported) and lists for tuple fields;
 decoding returns plain Python values (tuples, floats even where the wire carries an int).
 `encode` decodes what it wrote with the kind's typed decoder, so a message that encodes also
-decodes, and a bad message fails at the sender with `EncodeError` rather than at the receiver.
+decodes, and a bad message fails at the sender with `EncodeError` rather than at the receiver
+(`encode_prechecked` skips that decode, for a message built only from values checked already).
 
 Decoding never raises anything but `DecodeError`, whose message names the field
 (`"feedback.contact.d_star: expected a finite float"`). The payload's size is checked before
@@ -116,8 +117,27 @@ def encode(msg: Message) -> bytes:
             non-finite, out of range, too long) or cannot be encoded; the error
             names the field.
     """
-    check = _DECODERS.get(type(msg))
-    if check is None:
+    data = encode_prechecked(msg)
+    _DECODERS[type(msg)].check_limits(data)
+    return data
+
+
+def encode_prechecked(msg: Message) -> bytes:
+    """`encode` without its self-check: for a message whose maker checked every field against its limits.
+
+    `encode` decodes what it wrote to find a field out of its limits (a NaN, a negative
+    distance) at the sender; a message built only from values checked already does not need
+    it. The agent's `Answer` is one (`agent.brain.RobotBrain.on_feedback`): its pose is the
+    world's feedback as decoded, its move passed `agent.brain.move_problem`, its broadcast
+    the run's ``[comms]`` size. That second decode was an eighth of the instructions of an
+    agent's step (docs/PERFORMANCE.md). A field out of its limits here is not caught at the
+    sender: the receiver's decoder refuses the payload.
+
+    Raises:
+        EncodeError: `msg` is not a message, a field cannot be encoded (named), or the
+            payload is over `MAX_PAYLOAD_BYTES`.
+    """
+    if type(msg) not in _DECODERS:
         raise EncodeError(f"not a protocol message: {_type_name(msg)}")
     try:
         data = _ENCODER.encode(msg)
@@ -125,7 +145,6 @@ def encode(msg: Message) -> bytes:
         raise EncodeError(_unencodable(msg, msg.KIND) or f"{msg.KIND}: {exc}") from None
     if len(data) > MAX_PAYLOAD_BYTES:
         raise EncodeError(f"{msg.KIND}: encoded size {len(data)} bytes, over the limit of {MAX_PAYLOAD_BYTES}")
-    check.check_limits(data)
     return data
 
 

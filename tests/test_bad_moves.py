@@ -16,7 +16,10 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from test_distributed import decoded
 from test_plugins import _install
 
@@ -31,6 +34,7 @@ from pvfh_swarm.protocol.transports.memory import InMemoryNetwork
 from pvfh_swarm.world.node import WorldNode
 
 BAD_AT_STEP = 4
+_SIM2 = scenario_of(RunConfig.from_scenario("sim2", robots=4))
 MODULE = f"""
 import math
 from dataclasses import dataclass
@@ -91,6 +95,8 @@ def bad_env(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
         (Move(1.0, -1.0), "distance_m=-1.0"),
         (Move(1.0, 1e9), "distance_m=1000000000.0, not a finite number in [0, 56.569] m"),
         (Move(1.0, 1.0, avoid=1), "avoid=1, not a bool"),  # type: ignore[arg-type]
+        (Move(True, 1.0), "heading_rad=True, not a finite number"),  # msgpack's true, not a number
+        (Move(1.0, False), "distance_m=False, not a finite number"),
         ((1.0, 2.0), "tuple (1.0, 2.0), not a Move"),
     ],
 )
@@ -98,6 +104,42 @@ def test_a_move_outside_the_contract_is_named(move: object, named: str) -> None:
     problem = move_problem(move, math.hypot(40.0, 40.0))
     assert problem is not None and named in problem
     assert move_problem(Move(0.0, 0.0), 1.0) is None and move_problem(Move(6.28, 1.0), 1.0) is None
+
+
+_NUMBERS = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(min_value=0.0, max_value=7.0),
+    st.integers(min_value=-3, max_value=8),
+    st.booleans(),
+    st.floats(min_value=0.0, max_value=7.0).map(np.float64),
+    st.floats(min_value=0.0, max_value=7.0).map(np.float32),
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    heading=_NUMBERS,
+    distance=_NUMBERS,
+    avoid=st.one_of(st.booleans(), st.integers(0, 1)),
+    at=st.tuples(st.floats(-1e300, 1e300), st.floats(-1e300, 1e300), st.floats(-1e300, 1e300)),
+    step=st.integers(0, 2**31 - 2),
+)
+def test_an_answer_sent_without_the_self_check_is_one_the_world_decodes(
+    heading: object, distance: object, avoid: object, at: tuple[float, float, float], step: int
+) -> None:
+    """The agent sends its answer with `encode_prechecked`: whatever the brain lets through must decode."""
+    brain = RobotBrain(3, "none", _SIM2, 1)
+    brain.policy.decide = lambda state, contact, rng: Move(heading, distance, avoid=avoid)  # type: ignore[arg-type, method-assign]
+    x, y, h = at
+    sent = Feedback(robot=3, step=step, x=x, y=y, heading=h, centre_x=y, centre_y=x, executed=True, contact=None)
+    fb = codec.FEEDBACK.decode(encode(sent))  # what the node hands the brain: the feedback as decoded
+    try:
+        reply = brain.on_feedback(fb)
+    except BadMoveError:
+        return
+    payload = codec.encode_prechecked(reply.answer)
+    assert codec.ANSWER.decode(payload) == reply.answer  # the world's check of it
+    assert encode(reply.answer) == payload  # and encode's own check passes on the same bytes
 
 
 def test_the_brain_raises_naming_the_policy_the_value_and_the_step(make_config: Callable[..., RunConfig]) -> None:

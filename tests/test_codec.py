@@ -219,6 +219,22 @@ def test_round_trip(cls: type[Message], data: st.DataObject) -> None:
     assert decoded == msg
     assert type(decoded) is cls
     assert codec.decoder(cls).decode(payload) == msg
+    assert codec.encode_prechecked(msg) == payload
+
+
+def test_encode_prechecked_refuses_what_cannot_be_encoded_but_leaves_the_limits_to_the_receiver() -> None:
+    """What its caller vouches for (every field in its limits) is the one thing it does not check."""
+    with pytest.raises(EncodeError, match="not a protocol message: dict"):
+        codec.encode_prechecked({"k": "pose"})  # type: ignore[arg-type]
+    with pytest.raises(EncodeError, match=r"pose\.x: cannot encode a object"):
+        codec.encode_prechecked(Pose(robot=1, step=1, x=object(), y=0.0, heading=0.0))  # type: ignore[arg-type]
+    wide = RunInfo(run_id="r", config=b"x" * (2 * MAX_SCENARIO_CHARS))
+    with pytest.raises(EncodeError, match="over the limit of 1048576"):
+        codec.encode_prechecked(wide)
+    out_of_limits = Command(robot=1, step=1, heading=0.0, distance=-0.5, avoid=False)
+    payload = codec.encode_prechecked(out_of_limits)
+    with pytest.raises(DecodeError, match=r"command.distance: expected float >= 0.0"):
+        codec.COMMAND.decode(payload)
 
 
 def test_payload_is_a_plain_msgpack_map() -> None:
