@@ -53,7 +53,7 @@ class BadMoveError(ValueError):
         self.move = move
 
 
-def _number(value: object) -> bool:
+def is_number(value: object) -> bool:
     """An int or a float, not a bool (which msgpack carries as true/false, not as a number)."""
     return isinstance(value, int | float) and not isinstance(value, bool)
 
@@ -70,9 +70,9 @@ def move_problem(move: object, limit_m: float) -> str | None:
     if not isinstance(move, Move):
         return f"{type(move).__name__} {move!r:.80}, not a Move"
     heading, distance = move.heading_rad, move.distance_m
-    if not _number(heading) or not (math.isfinite(heading) and 0.0 <= heading < TWO_PI):
+    if not is_number(heading) or not (math.isfinite(heading) and 0.0 <= heading < TWO_PI):
         return f"heading_rad={heading!r:.40}, not a finite number in [0, 2pi)"
-    if not _number(distance) or not (math.isfinite(distance) and 0.0 <= distance <= limit_m):
+    if not is_number(distance) or not (math.isfinite(distance) and 0.0 <= distance <= limit_m):
         return f"distance_m={distance!r:.40}, not a finite number in [0, {limit_m:.3f}] m"
     if not isinstance(move.avoid, bool):
         return f"avoid={move.avoid!r:.40}, not a bool"

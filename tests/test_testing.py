@@ -89,6 +89,7 @@ BREACHES = {
     "too_far": ("", "return Move(0.0, 1000.0 if contact else 0.5)", r"valid moves: distance 1000.0 .* \[0, 28.284\]"),
     "not_a_move": ("", "return (0.0, 1.0)", "valid moves: decide returned .*, not a Move"),
     "avoid_not_bool": ("", "return Move(0.0, 0.1, avoid=1 if contact else False)", "valid moves: avoid 1"),
+    "distance_bool": ("", "return Move(0.0, True if contact else 0.1)", "valid moves: distance True is not a finite"),
     "unknown_event": (
         "class Unknown:\n    name, detail = 'no_such_event', ''\n",
         "self.drain_events = lambda: [Unknown()] if contact else []\nreturn self.walk.explore(state, rng)",

@@ -8,11 +8,12 @@ The checks, each failing with a `PolicyContractError` that names the policy and 
 * **no world access, no clock**: its module and the modules beside it in its package import
   none of `FORBIDDEN_IMPORTS` (the world, the orchestrator, the transport, the log, `time`, `datetime`);
 * **valid moves**: every move is a `Move` with a finite heading in [0, 2pi), a finite distance
-  in [0, the field's diagonal] and a bool `avoid`, its broadcast is None or bytes of at most
-  `MAX_BROADCAST_BYTES` (a scenario's `comms.max_payload` may be smaller: the robot's brain
-  refuses a longer one with a `broadcast_dropped` event), and the policy's events have names the
-  protocol knows (in a run, a robot whose policy breaks this is lost at that step); checked
-  on robots of a real run of the world engine (real contacts) and on random states and contacts;
+  in [0, the field's diagonal] (numbers: ints or floats, not bools) and a bool `avoid`, its
+  broadcast is None or bytes of at most `MAX_BROADCAST_BYTES` (a scenario's `comms.max_payload`
+  may be smaller: the robot's brain refuses a longer one with a `broadcast_dropped` event), and
+  the policy's events have names the protocol knows (in a run, a robot whose policy breaks this
+  is lost at that step); checked on robots of a real run of the world engine (real contacts) and
+  on random states and contacts;
 * **determinism under a seed**: the same seed gives the same moves, while Python's and
   numpy's global random generators are reseeded differently in between (a policy must draw
   only from the `rng` it is handed);
@@ -34,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pvfh_swarm.agent.brain import BadMoveError, RobotBrain
+from pvfh_swarm.agent.brain import BadMoveError, RobotBrain, is_number
 from pvfh_swarm.agent.policies.base import PolicyBase
 from pvfh_swarm.agent.rng import RandomStream
 from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState
@@ -223,9 +224,9 @@ def _valid(cls: type[Any], move: Any, limit_m: float) -> Move:
     if not isinstance(move, Move):
         raise _breach(cls, "valid moves", f"decide returned {move!r}, not a Move")
     h, d = move.heading_rad, move.distance_m
-    if not (isinstance(h, float | int) and math.isfinite(h) and 0.0 <= h < TWO_PI):
+    if not (is_number(h) and math.isfinite(h) and 0.0 <= h < TWO_PI):
         raise _breach(cls, "valid moves", f"heading {h!r} is not a finite number in [0, 2pi): wrap_angle it")
-    if not (isinstance(d, float | int) and math.isfinite(d) and 0.0 <= d <= limit_m):
+    if not (is_number(d) and math.isfinite(d) and 0.0 <= d <= limit_m):
         raise _breach(cls, "valid moves", f"distance {d!r} is not a finite number in [0, {limit_m:.3f}] m")
     if not isinstance(move.avoid, bool):
         raise _breach(cls, "valid moves", f"avoid {move.avoid!r} is not a bool")
