@@ -13,21 +13,34 @@ from mcap.writer import CompressionType, Writer
 from pvfh_swarm.orchestrator.log.fastwriter import CHECKED_MCAP, FastWriter
 
 
-def _write(cls: type[Writer], ops: list[tuple], chunk_size: int) -> bytes:
+def _write(cls: type[Writer], ops: list[tuple], chunk_size: int, *, batched: bool = False) -> bytes:
+    """`ops` written by a `cls` Writer; `batched`: each run of messages in one `add_messages` call."""
     out = io.BytesIO()
     w = cls(out, chunk_size=chunk_size, compression=CompressionType.NONE)
     w.start(profile="pvfh", library="test")
     schema = w.register_schema("s", "jsonschema", b"{}")
     channels = [w.register_channel(topic=f"t{i}", message_encoding="msgpack", schema_id=0) for i in range(3)]
     channels.append(w.register_channel(topic="json", message_encoding="json", schema_id=schema))
+    batch: list[tuple[int, int, bytes]] = []
     for op in ops:
+        if op[0] != "message" and batch:
+            w.add_messages(batch)  # type: ignore[attr-defined]
+            assert w.added == len(batch)  # type: ignore[attr-defined]
+            batch = []
         if op[0] == "message":
             _, ch, log_time, data, publish_time, sequence = op
-            w.add_message(channels[ch], log_time, data, publish_time, sequence)
+            if batched:
+                batch.append((channels[ch], log_time, data))
+            else:
+                w.add_message(channels[ch], log_time, data, publish_time, sequence)
+        elif op[0] == "channel":
+            channels.append(w.register_channel(topic=op[1], message_encoding="msgpack", schema_id=0))
         elif op[0] == "metadata":
             w.add_metadata(op[1], {"k": op[1]})
         else:
             w.add_attachment(create_time=op[1], log_time=op[1], name="a", media_type="text/plain", data=b"x" * op[1])
+    if batch:
+        w.add_messages(batch)  # type: ignore[attr-defined]
     w.finish()  # type: ignore[no-untyped-call]
     return out.getvalue()
 
@@ -57,6 +70,72 @@ def test_the_fast_writer_writes_the_stock_writers_bytes(seed: int, chunk_size: i
     assert fast == _write(Writer, ops, chunk_size)
     messages = [(m.channel_id, m.log_time, m.data) for _, _, m in make_reader(io.BytesIO(fast)).iter_messages()]
     assert len(messages) == sum(op[0] == "message" for op in ops)
+
+
+def _recorder_ops(seed: int, n: int) -> list[tuple]:
+    """What a recorder writes: publish time = log time, sequence 0; times that go back; a channel now and then."""
+    rng = random.Random(seed)
+    ops: list[tuple] = []
+    t, channels = 10, 4
+    for _ in range(n):
+        roll = rng.random()
+        if roll < 0.01:
+            ops.append(("channel", f"late{channels}"))
+            channels += 1
+        elif roll < 0.02:
+            ops.append(("metadata", f"m{len(ops)}"))
+        else:
+            t = max(0, t + rng.choice((-3, 0, 0, 1, 5, 1000)))
+            data = rng.randbytes(rng.choice((0, 1, 90, 131, 3000, 40_000)))
+            ops.append(("message", rng.randrange(channels), t, data, t, 0))
+    return ops
+
+
+@pytest.mark.parametrize(("seed", "chunk_size"), [(1, 32 * 1024), (2, 1024), (3, 1), (4, 1 << 20), (5, 200)])
+def test_a_batch_of_messages_is_the_stock_writers_bytes(seed: int, chunk_size: int) -> None:
+    """`add_messages` (chunks finished inside a batch, several in one, a batch that starts one) is a loop of adds."""
+    ops = _recorder_ops(seed, 800)
+    stock = _write(Writer, ops, chunk_size)
+    assert _write(FastWriter, ops, chunk_size, batched=True) == stock
+    assert _write(FastWriter, ops, chunk_size) == stock
+
+
+class _FailingFile(io.BytesIO):
+    """A file whose writes fail once `fail_after` bytes are in it."""
+
+    def __init__(self, fail_after: int) -> None:
+        super().__init__()
+        self.fail_after = fail_after
+
+    def write(self, data: bytes) -> int:  # type: ignore[override]
+        if self.tell() + len(data) > self.fail_after:
+            raise OSError(28, "No space left on device")
+        return super().write(data)
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_a_batch_that_fails_says_how_many_of_its_messages_were_added(fast: bool) -> None:
+    """As many as a loop of `add_message` calls returns from before one raises."""
+    messages = [(1, t, bytes(100)) for t in range(200)]
+    counted: list[int] = []
+    for batched in (False, True):
+        w = FastWriter(_FailingFile(3000), chunk_size=1000, compression=CompressionType.NONE)
+        w.fast = w.fast and fast
+        w.start(profile="p", library="l")
+        w.register_channel(topic="t", message_encoding="msgpack", schema_id=0)
+        added = 0
+        with pytest.raises(OSError, match="No space left"):
+            if batched:
+                try:
+                    w.add_messages(messages)
+                finally:
+                    added = w.added
+            else:
+                for ch, t, data in messages:
+                    w.add_message(ch, t, data, t)
+                    added += 1
+        counted.append(added)
+    assert counted[0] == counted[1] and 0 < counted[0] < len(messages)
 
 
 def test_the_fast_path_is_taken_exactly_with_the_checked_mcap_releases() -> None:

@@ -10,6 +10,8 @@ one `struct.pack` of its fixed fields (and a chunk's message indexes with one
 per index, not two per message): the file is byte for byte the one the
 stock Writer makes (`tests/test_fastwriter.py` checks it against the stock
 Writer, so an `mcap` release that changes what a message writes fails there).
+`FastWriter.add_messages` takes a batch (a step record's entries, a step's
+Foxglove frames) and reads the Writer's state once for it, not once a message.
 
 It relies on the Writer's private state (the statistics, the chunk builder and
 its `BytesIO`), so it is taken only with the `mcap` releases it was checked
@@ -22,6 +24,7 @@ from __future__ import annotations
 import io
 import itertools
 import struct
+from collections.abc import Sequence
 from typing import Any
 
 import mcap
@@ -68,6 +71,8 @@ class FastWriter(Writer):
         )
         self.fast = fast
         """Whether `add_message` takes the short path (False: the stock one)."""
+        self.added = 0
+        """How many messages of the last `add_messages` batch were added (all, unless it raised)."""
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
         """See `mcap.writer.Writer.add_message`: the same record, index entry and statistics."""
@@ -99,3 +104,63 @@ class FastWriter(Writer):
         buffer.write(data)
         if offset + _MESSAGE.size + size > self._Writer__chunk_size:  # type: ignore[attr-defined]
             self._Writer__finalize_chunk()  # type: ignore[attr-defined]
+
+    def add_messages(self, messages: Sequence[tuple[int, int, bytes]]) -> None:
+        """`add_message(channel_id, log_time, data, log_time)` for each (channel_id, log_time, data) in turn.
+
+        The same file as one `add_message` call each, sequence 0 and the publish time the log
+        time (what a recorder writes), with the Writer's state read once a batch, not once a
+        message. If finishing a chunk raises, the messages before the one that filled it stay
+        added, and `added` says how many of the batch that is (as a loop of `add_message` calls
+        would have returned).
+        """
+        self.added = 0
+        if not self.fast:
+            for channel_id, log_time, data in messages:
+                self.add_message(channel_id, log_time, data, log_time)
+                self.added += 1
+            return
+        if not messages:
+            return
+        stats = self._Writer__statistics  # type: ignore[attr-defined]
+        limit = self._Writer__chunk_size  # type: ignore[attr-defined]
+        counts = stats.channel_message_counts
+        pack, fixed_size, n = _MESSAGE.pack, _MESSAGE.size, len(messages)
+        done = 0
+        while done < n:  # a segment of the batch a chunk: finishing one starts the next
+            chunk = self._Writer__chunk_builder  # type: ignore[attr-defined]
+            buffer: io.BytesIO = chunk.record_writer._buffer
+            write, indices = buffer.write, chunk.message_indices
+            fresh, start, end = chunk.num_messages == 0, chunk.message_start_time, chunk.message_end_time
+            offset, stop = buffer.tell(), n
+            for i in range(done, n):
+                channel_id, log_time, data = messages[i]
+                if fresh or log_time < start:
+                    start, fresh = log_time, False
+                if log_time > end:
+                    end = log_time
+                index = indices.get(channel_id)
+                if index is None:
+                    index = indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
+                index.records.append((log_time, offset))
+                counts[channel_id] += 1
+                size = len(data)
+                write(pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + size, channel_id, 0, log_time, log_time))
+                write(data)
+                offset += fixed_size + size
+                if offset > limit:
+                    stop = i + 1
+                    break
+            chunk.num_messages += stop - done
+            chunk.message_start_time, chunk.message_end_time = start, end
+            # the chunk's times span this segment: the file's are the chunks' outermost
+            if stats.message_count == 0 or start < stats.message_start_time:
+                stats.message_start_time = start
+            if end > stats.message_end_time:
+                stats.message_end_time = end
+            stats.message_count += stop - done
+            done = stop
+            if offset > limit:
+                self.added = stop - 1  # the message that filled the chunk is in no file until it is finished
+                self._Writer__finalize_chunk()  # type: ignore[attr-defined]
+            self.added = stop

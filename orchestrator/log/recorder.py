@@ -227,17 +227,21 @@ class McapRecorder:
         """
         with self._lock:
             self._check_open()
-            add, channels, last = self._writer.add_message, self._channels, self._last_log_time_ns
+            channels, last = self._channels, self._last_log_time_ns
+            batch: list[tuple[int, int, bytes]] = []
             try:
                 for key, log_time_ns, payload in entries:
                     channel_id = channels.get(key)
                     if channel_id is None:
+                        self._add(batch)  # a channel's record goes after the messages before it
+                        batch = []
                         channel_id = self._register(key, MESSAGE_ENCODING, None, None)
                     # Log times never go backwards in the file (the wall clock may step, and
                     # callers stamp before taking the lock), so log-time order is write order.
-                    last = max(last, log_time_ns)
-                    add(channel_id, last, payload, last)
-                    self._messages_written += 1
+                    if log_time_ns > last:
+                        last = log_time_ns
+                    batch.append((channel_id, last, payload))
+                self._add(batch)
             except OSError as exc:
                 self._failure = exc
                 raise
@@ -300,6 +304,13 @@ class McapRecorder:
         self.close()
 
     # --- internals (called with the lock held) ---
+
+    def _add(self, batch: list[tuple[int, int, bytes]]) -> None:
+        """Write (channel id, log time, payload) messages in one writer call; count those written (lock held)."""
+        try:
+            self._writer.add_messages(batch)
+        finally:
+            self._messages_written += self._writer.added
 
     def _register(
         self,
