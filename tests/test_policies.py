@@ -343,6 +343,36 @@ def test_vfh_sector_search_matches_the_rule_over_every_sector(smoothed: list[flo
     assert pol.choose_sector(smoothed, goal_rad) == _nearest_free_by_brute_force(smoothed, goal_rad)
 
 
+@settings(max_examples=300, deadline=None)
+@given(
+    points=st.lists(
+        st.tuples(st.floats(0.0, 7.0), st.floats(-math.pi, math.pi), st.integers(1, 4)), min_size=0, max_size=12
+    ),
+    sectors=st.sampled_from([3, 8, 36, 72, 360]),
+    lw=st.integers(1, 12),
+    window=st.sampled_from([0.5, 3.0, 5.0]),
+    goal=st.floats(-10.0, 10.0),
+    seed=st.integers(0, 2**16),
+)
+def test_vfh_decides_as_its_density_smoothing_and_search_say(
+    points: list[tuple[float, float, int]], sectors: int, lw: int, window: float, goal: float, seed: int
+) -> None:
+    """`decide` visits only the sectors a point reached; it must steer as the three public steps, bit for bit."""
+    pol = ConventionalVFH(WALK, VfhConfig(sectors=sectors, smoothing_l=lw, window_m=window))
+    x, y = 10.0, 10.0
+    for r, angle, count in points:  # some on the window's edge exactly (r = window), some beyond it
+        px, py = x + r * math.cos(angle), y + r * math.sin(angle)
+        for _ in range(count):
+            pol.map.record(px, py)
+    contact = Contact(x=x + 0.1, y=y, bearing=0.0, d_star=0.1, nx=-1.0, ny=0.0)
+    state = RobotState(robot=0, step=3, x_m=x, y_m=y, heading_rad=0.0, centre_x_m=x + goal, centre_y_m=y - goal)
+    move = pol.decide(state, contact, RandomStream(random.Random(seed).random))
+    smoothed = pol.smooth(pol.density(x, y))  # the map as decide left it (the contact recorded)
+    k = pol.choose_sector(smoothed, math.atan2(state.centre_y_m - y, state.centre_x_m - x))
+    assert move.heading_rad == wrap_angle((k + 0.5) * TWO_PI / sectors)
+    assert move.distance_m == WALK.step_length(RandomStream(random.Random(seed).random))
+
+
 @settings(max_examples=200, deadline=None)
 @given(
     h=st.lists(st.one_of(st.just(0.0), st.floats(0.0, 9.0)), min_size=1, max_size=80),

@@ -48,9 +48,14 @@ class ConventionalVFH(PolicyBase):
 
     def density(self, x_m: float, y_m: float) -> list[float]:
         """The raw polar obstacle density h_k around (x, y)."""
+        return self._density(x_m, y_m)[0]
+
+    def _density(self, x_m: float, y_m: float) -> tuple[list[float], set[int]]:
+        """`density`, and the sectors a point fell in (every other one is 0.0)."""
         n, w = self.config.sectors, self.config.window_m
         a, b = 1.0, 1.0 / w
         h = [0.0] * n
+        hit: set[int] = set()
         for px, py, c in zip(self.map.xs, self.map.ys, self.map.counts, strict=True):
             d = math.hypot(px - x_m, py - y_m)
             if d > w:
@@ -58,7 +63,8 @@ class ConventionalVFH(PolicyBase):
             beta = wrap_angle(math.atan2(py - y_m, px - x_m))
             k = min(int(beta / (TWO_PI / n)), n - 1)
             h[k] += c * c * (a - b * d)
-        return h
+            hit.add(k)
+        return h, hit
 
     def smooth(self, h: Sequence[float]) -> list[float]:
         """h'_k = sum_{|j|<l} (l - |j|) h_{k+j} / (2l + 1), circular.
@@ -66,15 +72,21 @@ class ConventionalVFH(PolicyBase):
         Each h'_k is summed over j in ascending order, then divided; sectors
         with h = 0 add nothing, so only the occupied ones are visited.
         """
+        return self._smooth(h, [k for k, v in enumerate(h) if v != 0.0])[0]
+
+    def _smooth(self, h: Sequence[float], occupied: list[int]) -> tuple[list[float], set[int]]:
+        """`smooth` from the occupied sectors (ascending), and the sectors it reached (every other one is 0.0)."""
         n, pad = len(h), len(self._weights) // 2
-        occupied = [(k, v) for k, v in enumerate(h) if v != 0.0]
         acc = [0.0] * n
         for i, wj in enumerate(self._weights):
             j = i - pad
-            for k, v in occupied:  # h_k feeds h'_{k-j}
-                acc[(k - j) % n] += wj * v
+            for k in occupied:  # h_k feeds h'_{k-j}
+                acc[(k - j) % n] += wj * h[k]
         div = float(2 * self.config.smoothing_l + 1)
-        return [t / div for t in acc]
+        reached = {(k - i + pad) % n for k in occupied for i in range(len(self._weights))}
+        for t in reached:  # 0.0 / div is 0.0: the others stay as they are
+            acc[t] /= div
+        return acc, reached
 
     def choose_sector(self, smoothed: Sequence[float], goal_bearing_rad: float) -> int:
         """Minimum-density sector nearest to `goal_bearing_rad`; ties to the lowest index.
@@ -83,10 +95,14 @@ class ConventionalVFH(PolicyBase):
         minimum; of the free sectors whose centre is within `TIE_TOLERANCE` of
         the nearest one's distance to the goal, the lowest index wins.
         """
+        return self._choose(smoothed, goal_bearing_rad, min(smoothed))
+
+    def _choose(self, smoothed: Sequence[float], goal_bearing_rad: float, lowest: float) -> int:
+        """`choose_sector`, given the lowest density (the value of `min(smoothed)`)."""
         n = len(smoothed)
         width = TWO_PI / n
         goal = wrap_angle(goal_bearing_rad)
-        threshold = min(smoothed) + TIE_TOLERANCE
+        threshold = lowest + TIE_TOLERANCE
         g = min(int(goal / width), n - 1)
         # A sector r steps from the goal's sector g has its centre at least (r - 0.5)
         # widths from the goal, and the first free one found r0 steps away at most
@@ -112,8 +128,14 @@ class ConventionalVFH(PolicyBase):
         if contact is None:
             return self.walk.explore(state, rng)
         self.map.record(contact.x, contact.y)
-        smoothed = self.smooth(self.density(state.x_m, state.y_m))
+        # Only the sectors a point fell in, and those their smoothing reached, are visited
+        # (a map holds a few points near the robot: most of the 72 sectors stay 0.0).
+        h, hit = self._density(state.x_m, state.y_m)
+        smoothed, reached = self._smooth(h, sorted(k for k in hit if h[k] != 0.0))
+        lowest = min(smoothed[t] for t in reached) if reached else 0.0
+        if len(reached) < len(smoothed) and lowest > 0.0:
+            lowest = 0.0  # a sector nothing reached
         goal = math.atan2(state.centre_y_m - state.y_m, state.centre_x_m - state.x_m)
-        k = self.choose_sector(smoothed, goal)
+        k = self._choose(smoothed, goal, lowest)
         heading = (k + 0.5) * TWO_PI / self.config.sectors
         return Move(wrap_angle(heading), self.walk.step_length(rng), avoid=True)
