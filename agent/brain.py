@@ -64,8 +64,8 @@ def move_problem(move: object, limit_m: float) -> str | None:
     A move is a `Move` with a finite heading in [0, 2pi) rad, a finite distance
     in [0, `limit_m`] m (the field's diagonal: the world refuses longer) and a
     bool `avoid` (docs/PLUGINS.md, "The contract"). A number is an int or a
-    float (numpy's float64 is one), not a bool. What passes is in the limits of
-    the `Answer` that carries it: the node sends it with `encode_prechecked`.
+    float (numpy's float64 is one), not a bool. A plain int or float that passes
+    is in the limits of the `Answer` that carries it (`agent.node.encode_answer`).
     """
     if not isinstance(move, Move):
         return f"{type(move).__name__} {move!r:.80}, not a Move"

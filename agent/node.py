@@ -37,6 +37,8 @@ import threading
 from collections.abc import Callable
 from enum import Enum
 
+from msgspec import UNSET
+
 from pvfh_swarm.agent.brain import BadMoveError, RobotBrain
 from pvfh_swarm.config.fields import ConfigError
 from pvfh_swarm.config.record import RunConfig, decode_msgpack, scenario_of
@@ -44,9 +46,32 @@ from pvfh_swarm.logs import RateLimitedLog
 from pvfh_swarm.protocol import codec, keys
 from pvfh_swarm.protocol.bus import Bus, BusClosedError, Handle
 from pvfh_swarm.protocol.codec import DecodeError, EncodeError, encode
-from pvfh_swarm.protocol.messages import Event, RunInfo
+from pvfh_swarm.protocol.messages import Answer, Event, RunInfo
 
 _LOG = logging.getLogger("pvfh_swarm.agent")
+
+_PLAIN_NUMBERS = (float, int)
+
+
+def encode_answer(answer: Answer) -> bytes:
+    """The answer's payload: without `encode`'s second decode when every value in it is plain.
+
+    Its pose is the world's feedback as decoded, its move passed `agent.brain.move_problem`
+    and its broadcast the run's size limit; those checks hold of what is encoded only for
+    the exact built-in types (a float subclass may compare, or encode through its `tolist`,
+    as it likes), so a move of any other type is encoded with the check.
+
+    Raises:
+        EncodeError: as `encode` does.
+    """
+    if (
+        type(answer.move_heading) in _PLAIN_NUMBERS
+        and type(answer.distance) in _PLAIN_NUMBERS
+        and (answer.broadcast is UNSET or type(answer.broadcast) is bytes)
+    ):
+        return codec.encode_prechecked(answer)
+    return encode(answer)
+
 
 DEFAULT_JOIN_TIMEOUT_S = 30.0
 """How long an agent keeps asking for the world's RunInfo."""
@@ -242,9 +267,7 @@ class AgentNode:
             self._last_step = fb.step
             try:
                 reply = self.brain.on_feedback(fb)
-                # every field of the answer was checked as it was made (the decoded feedback, the move's
-                # contract, the broadcast's size): sent without encode's second decode
-                events, answer = [encode(e) for e in reply.events], codec.encode_prechecked(reply.answer)
+                events, answer = [encode(e) for e in reply.events], encode_answer(reply.answer)
             except BadMoveError as exc:
                 self._give_up(fb.step, str(exc))
                 return

@@ -63,6 +63,7 @@ def child(what: str, steps: int) -> None:
     import msgpack
 
     from pvfh_swarm.agent.brain import RobotBrain
+    from pvfh_swarm.agent.node import encode_answer
     from pvfh_swarm.config.record import RunConfig, scenario_of
     from pvfh_swarm.protocol import codec
     from pvfh_swarm.world.engine import WorldEngine
@@ -86,7 +87,7 @@ def child(what: str, steps: int) -> None:
     ]  # fmt: skip
 
     def ours(payload: bytes) -> None:
-        codec.encode_prechecked(brain.on_feedback(codec.FEEDBACK.decode(payload)).answer)  # as the node sends it
+        encode_answer(brain.on_feedback(codec.FEEDBACK.decode(payload)).answer)  # as the node sends it
 
     def skeleton(payload: bytes) -> None:  # skeleton.py's on_fb, its puts left out
         d = msgpack.unpackb(payload)

@@ -1,13 +1,12 @@
 """Where a sweep's jobs run: here, a local process pool, or a Dask cluster.
 
-Every executor runs `run_job` (or, on a Dask worker, `run_job_remote`) and
-yields one `Outcome` per job, in the order the jobs finish. A log is written
-beside its final name (a partial file of this process's own, so two processes
-never share one) and renamed into place only once its run is over, so a
-``*.mcap`` in the logs folder is always a whole log, and a job cut off (a
-killed process, a lost worker, SIGINT or SIGTERM) leaves nothing that counts:
-it is run again. A run that a signal interrupted is never put in place: the
-sweep stops (`SweepInterrupted`) with every executor, the jobs it was running
+Every executor runs `run_job` (or, on a Dask worker, `run_job_remote`) and yields one
+`Outcome` per job, in the order the jobs finish. A log is written beside its final name
+(a partial file of this process's own, so two processes never share one) and renamed
+into place only once its run is over, so a ``*.mcap`` in the logs folder is always a
+whole log, and a job cut off (a killed process, a lost worker, SIGINT or SIGTERM) leaves
+nothing that counts: it is run again. A run that a signal interrupted is never put in
+place: the sweep stops (`SweepInterrupted`) with every executor, the jobs it was running
 are dropped, and the same command resumes it.
 
 * `SerialExecutor`: one job after another in this process.
@@ -47,7 +46,7 @@ from typing import Any, Protocol
 import msgspec
 
 from pvfh_swarm.experiments.jobs import RUNNER_CRASHES, Job
-from pvfh_swarm.orchestrator.processes import signals_held
+from pvfh_swarm.orchestrator.processes import born_ignoring_signals, signals_held
 from pvfh_swarm.protocol.keys import ascii_int
 from pvfh_swarm.world.result import RunResult
 
@@ -203,7 +202,8 @@ class _Worker:
     def __init__(self, ctx: SpawnContext) -> None:
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_serve, args=(child,), daemon=True, name="pvfh-sweep-worker")
-        self.proc.start()
+        with born_ignoring_signals():
+            self.proc.start()
         child.close()
         self.job: Job | None = None
 

@@ -337,3 +337,29 @@ def signals_held() -> Iterator[None]:
     finally:
         for held in dict.fromkeys(got):
             signal.raise_signal(held)
+
+
+@contextmanager
+def born_ignoring_signals() -> Iterator[None]:
+    """While inside (main thread), a process started ignores SIGINT and SIGTERM from birth; this one loses none.
+
+    For a sweep's pool worker (`experiments.executors`): it ignores both once it serves jobs;
+    before that it is importing the package, and a Ctrl-C to the sweep's process group then
+    printed a `KeyboardInterrupt` traceback from it. An ignored disposition is inherited
+    through the spawn's exec (a handler is not); the signals are blocked meanwhile, so one
+    that comes is delivered here once out.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    both = {signal.SIGINT, signal.SIGTERM}
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, both)
+    try:
+        old = {signum: signal.signal(signum, signal.SIG_IGN) for signum in both}
+        try:
+            yield
+        finally:
+            for signum, handler in old.items():
+                signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)

@@ -127,11 +127,11 @@ def encode_prechecked(msg: Message) -> bytes:
 
     `encode` decodes what it wrote to find a field out of its limits (a NaN, a negative
     distance) at the sender; a message built only from values checked already does not need
-    it. The agent's `Answer` is one (`agent.brain.RobotBrain.on_feedback`): its pose is the
-    world's feedback as decoded, its move passed `agent.brain.move_problem`, its broadcast
-    the run's ``[comms]`` size. That second decode was an eighth of the instructions of an
-    agent's step (docs/PERFORMANCE.md). A field out of its limits here is not caught at the
-    sender: the receiver's decoder refuses the payload.
+    it. The agent's `Answer` is one (`agent.node.encode_answer`, when the policy's values are
+    of the exact built-in types): its pose is the world's feedback as decoded, its move passed
+    `agent.brain.move_problem`, its broadcast the run's ``[comms]`` size. That second decode
+    was an eighth of the instructions of an agent's step (docs/PERFORMANCE.md). A field out
+    of its limits here is not caught at the sender: the receiver's decoder refuses the payload.
 
     Raises:
         EncodeError: `msg` is not a message, a field cannot be encoded (named), or the

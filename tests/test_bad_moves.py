@@ -24,11 +24,12 @@ from test_distributed import decoded
 from test_plugins import _install
 
 from pvfh_swarm.agent.brain import BadMoveError, RobotBrain, move_problem
+from pvfh_swarm.agent.node import encode_answer
 from pvfh_swarm.agent.walk import Move
 from pvfh_swarm.config.record import RunConfig, scenario_of
 from pvfh_swarm.orchestrator.view.channels import LOG_WARNING, event_level
 from pvfh_swarm.protocol import codec, keys
-from pvfh_swarm.protocol.codec import encode
+from pvfh_swarm.protocol.codec import EncodeError, encode
 from pvfh_swarm.protocol.messages import Answer, Event, Feedback
 from pvfh_swarm.protocol.transports.memory import InMemoryNetwork
 from pvfh_swarm.world.node import WorldNode
@@ -137,9 +138,55 @@ def test_an_answer_sent_without_the_self_check_is_one_the_world_decodes(
         reply = brain.on_feedback(fb)
     except BadMoveError:
         return
-    payload = codec.encode_prechecked(reply.answer)
+    payload = encode_answer(reply.answer)  # as the node sends it
     assert codec.ANSWER.decode(payload) == reply.answer  # the world's check of it
     assert encode(reply.answer) == payload  # and encode's own check passes on the same bytes
+
+
+class _LyingFloat(float):
+    """A float that encodes as NaN (msgspec encodes a float subclass through its `tolist`)."""
+
+    def tolist(self) -> float:
+        return math.nan
+
+
+class _BelowZero(float):
+    """A float subclass that tells a range check it is in range."""
+
+    def __ge__(self, other: object) -> bool:
+        return True
+
+    def __le__(self, other: object) -> bool:
+        return True
+
+    def tolist(self) -> float:
+        return float(self)
+
+
+class _LongBytes(bytes):
+    """One byte long to `len`, 2,000 to the encoder."""
+
+    def tolist(self) -> bytes:
+        return b"x" * 2000
+
+
+@pytest.mark.parametrize(
+    "answer",
+    [
+        Answer(robot=0, step=1, x=0.0, y=0.0, heading=0.0, move_heading=1.0, distance=_LyingFloat(2.0), avoid=True),
+        Answer(robot=0, step=1, x=0.0, y=0.0, heading=0.0, move_heading=_LyingFloat(1.0), distance=1.0, avoid=True),
+        Answer(robot=0, step=1, x=0.0, y=0.0, heading=0.0, move_heading=1.0, distance=_BelowZero(-1.0), avoid=True),
+        Answer(
+            robot=0, step=1, x=0.0, y=0.0, heading=0.0, move_heading=1.0, distance=1.0, avoid=True,
+            broadcast=_LongBytes(b"a"),
+        ),
+    ],
+    ids=["distance-encodes-nan", "heading-encodes-nan", "distance-lies-to-the-check", "broadcast-lies-to-len"],
+)  # fmt: skip
+def test_a_value_that_is_not_a_plain_one_is_sent_only_after_encodes_own_check(answer: Answer) -> None:
+    """What the contract's check cannot vouch for (a subclass that lies) fails at the sender, as before."""
+    with pytest.raises(EncodeError):
+        encode_answer(answer)
 
 
 def test_the_brain_raises_naming_the_policy_the_value_and_the_step(make_config: Callable[..., RunConfig]) -> None:

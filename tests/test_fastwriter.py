@@ -100,6 +100,26 @@ def test_a_batch_of_messages_is_the_stock_writers_bytes(seed: int, chunk_size: i
     assert _write(FastWriter, ops, chunk_size) == stock
 
 
+def test_a_batch_holding_other_than_bytes_fails_as_the_loop_of_adds_would() -> None:
+    """A payload that is not bytes (here a str, which the buffer refuses half-written): the same file as the loop."""
+    messages = [(1, t, b"x" * 10) for t in range(5)] + [(1, 5, "not bytes")] + [(1, t, b"y") for t in range(6, 9)]
+    files = []
+    for batched in (False, True):
+        out = io.BytesIO()
+        w = FastWriter(out, chunk_size=1 << 20, compression=CompressionType.NONE)
+        w.start(profile="p", library="l")
+        w.register_channel(topic="t", message_encoding="msgpack", schema_id=0)
+        with pytest.raises(TypeError):
+            if batched:
+                w.add_messages(messages)  # type: ignore[arg-type]
+            else:
+                for ch, t, data in messages:
+                    w.add_message(ch, t, data, t)  # type: ignore[arg-type]
+        w.finish()  # type: ignore[no-untyped-call]
+        files.append(out.getvalue())
+    assert files[0] == files[1]
+
+
 class _FailingFile(io.BytesIO):
     """A file whose writes fail once `fail_after` bytes are in it."""
 

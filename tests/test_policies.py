@@ -14,6 +14,7 @@ import math
 import random
 from pathlib import Path
 
+import msgspec
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -371,6 +372,17 @@ def test_vfh_decides_as_its_density_smoothing_and_search_say(
     k = pol.choose_sector(smoothed, math.atan2(state.centre_y_m - y, state.centre_x_m - x))
     assert move.heading_rad == wrap_angle((k + 0.5) * TWO_PI / sectors)
     assert move.distance_m == WALK.step_length(RandomStream(random.Random(seed).random))
+
+
+def test_vfh_decides_as_its_public_steps_when_a_density_is_not_a_number() -> None:
+    """A window so small that 1 / window is inf: a point on the robot makes a NaN, wherever -0.0 puts it."""
+    pol = ConventionalVFH(WALK, msgspec.convert({"window_m": 1e-310}, VfhConfig))
+    state = RobotState(robot=0, step=1, x_m=0.0, y_m=0.0, heading_rad=0.0, centre_x_m=1.0, centre_y_m=0.0)
+    contact = Contact(x=-0.0, y=0.0, bearing=0.0, d_star=0.0, nx=1.0, ny=0.0)
+    move = pol.decide(state, contact, RandomStream(random.Random(1).random))
+    assert any(math.isnan(v) for v in pol.density(0.0, 0.0))
+    k = pol.choose_sector(pol.smooth(pol.density(0.0, 0.0)), 0.0)
+    assert move.heading_rad == wrap_angle((k + 0.5) * TWO_PI / pol.config.sectors)
 
 
 @settings(max_examples=200, deadline=None)

@@ -187,6 +187,28 @@ def test_write_entries_writes_the_file_that_one_write_each_writes(tmp_path: Path
     assert times == sorted(times) and times[301] == times[300]
 
 
+def test_an_entry_that_fails_leaves_the_ones_before_it_written(tmp_path: Path) -> None:
+    """Whatever fails (a malformed entry, the iterable itself), the entries before it are in the file."""
+    key = "pvfh/r1/robot/0/pose"
+
+    def failing() -> Iterator[tuple[str, int, bytes]]:
+        yield (key, 1, b"a")
+        yield ("pvfh/r1/robot/1/pose", 2, b"b")  # a new channel: the batch before it written first
+        raise LookupError("the record ran out")
+
+    for name, entries, error in (
+        ("malformed", [(key, 1, b"a"), (key, 2, b"b"), (key, 3, b"c", "extra")], ValueError),
+        ("iterable", failing(), LookupError),
+    ):
+        path = tmp_path / f"{name}.mcap"
+        with McapRecorder(path, RUN_META_VALUES) as rec:
+            with pytest.raises(error):
+                rec.write_entries(entries)  # type: ignore[arg-type]
+            assert rec.messages_written == 2
+            rec.write(key, b"d", log_time_ns=9)  # not a write failure: the recorder goes on
+        assert [m.payload for m in read_log(path).messages] == [b"a", b"b", b"d"]
+
+
 def test_write_entries_refuses_once_closed(tmp_path: Path) -> None:
     recorder = McapRecorder(tmp_path / "c.mcap", RUN_META_VALUES)
     recorder.close()

@@ -25,6 +25,7 @@ from pvfh_swarm.experiments import executors
 from pvfh_swarm.experiments.executors import LocalExecutor, RunOptions, SweepInterrupted
 from pvfh_swarm.experiments.jobs import Job, log_complete
 from pvfh_swarm.experiments.resume import run_jobs
+from pvfh_swarm.orchestrator.processes import born_ignoring_signals
 
 pytestmark = pytest.mark.timeout(120)  # not no_leftover_processes: spawn's resource tracker stays with pytest
 
@@ -65,3 +66,29 @@ def test_a_signal_while_a_job_is_handed_over_stops_the_worker_without_killing_it
     assert log_complete(jobs[0].log(logs)) and not jobs[2].log(logs).exists()  # the second: whole, or none
     assert [p.name for p in logs.iterdir() if p.name.startswith(".")] == []  # no partial file
     assert multiprocessing.active_children() == []  # the worker stopped and reaped
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["sigint", "sigterm"])
+def test_a_worker_signalled_while_it_starts_lives_on_and_stops_when_asked(sig: signal.Signals) -> None:
+    """Ctrl-C to the sweep's process group while a new worker still imports: it ignores it from birth.
+
+    Before, the worker took the signal before its `_serve` ignored it: a `KeyboardInterrupt`
+    traceback from its imports on the sweep's stderr (or, earlier still, killed by it).
+    """
+    worker = executors._Worker(multiprocessing.get_context("spawn"))
+    try:
+        os.kill(worker.proc.pid, sig)  # at once: the interpreter has not got to `_serve` yet
+        worker.proc.join(3.0)  # long enough to import and die of it, were it not ignored
+        assert worker.proc.is_alive(), f"the starting worker died of {sig.name}: exit code {worker.proc.exitcode}"
+    finally:
+        worker.close()
+    assert worker.proc.exitcode == 0
+    held: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    try:
+        with born_ignoring_signals():
+            os.kill(os.getpid(), signal.SIGINT)  # the sweep's own Ctrl-C, meanwhile: kept, not lost
+            assert not held
+        assert held == [signal.SIGINT]
+    finally:
+        signal.signal(signal.SIGINT, previous)

@@ -131,11 +131,14 @@ class ConventionalVFH(PolicyBase):
         # Only the sectors a point fell in, and those their smoothing reached, are visited
         # (a map holds a few points near the robot: most of the 72 sectors stay 0.0).
         h, hit = self._density(state.x_m, state.y_m)
-        smoothed, reached = self._smooth(h, sorted(k for k in hit if h[k] != 0.0))
-        lowest = min(smoothed[t] for t in reached) if reached else 0.0
-        if len(reached) < len(smoothed) and lowest > 0.0:
-            lowest = 0.0  # a sector nothing reached
         goal = math.atan2(state.centre_y_m - state.y_m, state.centre_x_m - state.x_m)
-        k = self._choose(smoothed, goal, lowest)
+        if all(math.isfinite(h[k]) for k in hit):
+            smoothed, reached = self._smooth(h, sorted(k for k in hit if h[k] != 0.0))
+            lowest = min(smoothed[t] for t in reached) if reached else 0.0
+            if len(reached) < len(smoothed) and lowest > 0.0:
+                lowest = 0.0  # a sector nothing reached
+            k = self._choose(smoothed, goal, lowest)
+        else:  # a NaN (a window so small that 1 / window is inf): min's answer depends on where it sits
+            k = self.choose_sector(self.smooth(h), goal)
         heading = (k + 0.5) * TWO_PI / self.config.sectors
         return Move(wrap_angle(heading), self.walk.step_length(rng), avoid=True)

@@ -115,7 +115,8 @@ class FastWriter(Writer):
         would have returned).
         """
         self.added = 0
-        if not self.fast:
+        # Not bytes (a bytearray, a memoryview, a mistake): each its own call, whatever that does with it.
+        if not self.fast or not all(type(m[2]) is bytes for m in messages):
             for channel_id, log_time, data in messages:
                 self.add_message(channel_id, log_time, data, log_time)
                 self.added += 1

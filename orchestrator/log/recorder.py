@@ -230,18 +230,20 @@ class McapRecorder:
             channels, last = self._channels, self._last_log_time_ns
             batch: list[tuple[int, int, bytes]] = []
             try:
-                for key, log_time_ns, payload in entries:
-                    channel_id = channels.get(key)
-                    if channel_id is None:
-                        self._add(batch)  # a channel's record goes after the messages before it
-                        batch = []
-                        channel_id = self._register(key, MESSAGE_ENCODING, None, None)
-                    # Log times never go backwards in the file (the wall clock may step, and
-                    # callers stamp before taking the lock), so log-time order is write order.
-                    if log_time_ns > last:
-                        last = log_time_ns
-                    batch.append((channel_id, last, payload))
-                self._add(batch)
+                try:
+                    for key, log_time_ns, payload in entries:
+                        channel_id = channels.get(key)
+                        if channel_id is None:  # a channel's record goes after the messages before it
+                            before, batch = batch, []
+                            self._add(before)
+                            channel_id = self._register(key, MESSAGE_ENCODING, None, None)
+                        # Log times never go backwards in the file (the wall clock may step, and
+                        # callers stamp before taking the lock), so log-time order is write order.
+                        if log_time_ns > last:
+                            last = log_time_ns
+                        batch.append((channel_id, last, payload))
+                finally:  # also when an entry (or the iterable) fails: the ones before it are written
+                    self._add(batch)
             except OSError as exc:
                 self._failure = exc
                 raise
