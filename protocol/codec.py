@@ -117,8 +117,11 @@ def encode(msg: Message) -> bytes:
             non-finite, out of range, too long) or cannot be encoded; the error
             names the field.
     """
-    data = encode_prechecked(msg)
-    _DECODERS[type(msg)].check_limits(data)
+    check = _DECODERS.get(type(msg))
+    if check is None:
+        raise EncodeError(f"not a protocol message: {_type_name(msg)}")
+    data = _encoded(msg)
+    check.check_limits(data)
     return data
 
 
@@ -139,6 +142,11 @@ def encode_prechecked(msg: Message) -> bytes:
     """
     if type(msg) not in _DECODERS:
         raise EncodeError(f"not a protocol message: {_type_name(msg)}")
+    return _encoded(msg)
+
+
+def _encoded(msg: Message) -> bytes:
+    """The payload of a message (its kind known to be one), its size checked."""
     try:
         data = _ENCODER.encode(msg)
     except (msgspec.MsgspecError, TypeError, ValueError, OverflowError, RecursionError) as exc:
