@@ -153,6 +153,14 @@ def test_a_pose_shown_is_rounded_as_round_rounds_it_byte_for_byte() -> None:
     values += [math.inf, -math.inf, math.nan, *(k * 0.00005 for k in range(-400, 400))]
     values += rng.uniform(-100.0, 100.0, 3000).tolist() + (np.round(rng.uniform(-60, 60, 3000), 5) + 5e-5).tolist()
     values += rng.normal(0.0, 1e6, 1000).tolist()
+    # a ulp or a few either side of a tie of the 4th decimal, and of the 2**51 the arithmetic stops at
+    ties = [(k + 0.5) / 10**POSITION_DIGITS for k in rng.integers(-(10**7), 10**7, 500).tolist()] + [199_999.99995]
+    values += [np.nextafter(t, t + d * math.inf).item() for t in ties for d in (-1, 1)] + ties
+    values += [t + d * math.ulp(t) * 3 for t in ties for d in (-1, 1)]
+    edges = [2.0**51 / 10**POSITION_DIGITS, 2.0**51 / 10**ORIENTATION_DIGITS, 2.0**52 / 10**POSITION_DIGITS]
+    values += [e * f * sign for e in edges for f in (1 - 1e-15, 1.0, 1 + 1e-15) for sign in (1, -1)]
+    values += [1e12 + k * 1.37e-4 for k in range(200)] + [2**53 + 0.5, 1e300, 5e-324]
+    values += np.frombuffer(rng.bytes(8 * 2000), dtype=np.float64).tolist()  # any bits: NaNs, subnormals, huge
     for i, x in enumerate(values):
         y, heading, z = values[-1 - i], values[(7 * i) % len(values)], (0.0, -0.0, 0.05, 0.1, -0.01, x)[i % 6]
         heading = heading if math.isfinite(heading) else 1.0  # sin and cos have none to give

@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import base64
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import msgspec
@@ -70,9 +69,12 @@ COVERED = 255
 _JSON = msgspec.json.Encoder().encode
 
 
-@dataclass(frozen=True, slots=True)
-class Frame:
-    """One Foxglove message to log: topic, log time (ns since the epoch) and the message."""
+class Frame(msgspec.Struct, frozen=True):
+    """One Foxglove message to log: topic, log time (ns since the epoch) and the message.
+
+    A msgspec Struct, not a dataclass: a run makes three or four a step, and a frozen
+    dataclass takes six times as long to make.
+    """
 
     topic: str
     log_time_ns: int
@@ -96,19 +98,38 @@ ORIENTATION_DIGITS = 6
 """Decimals kept of a quaternion component shown."""
 
 
-_POSITION = f".{POSITION_DIGITS}f"
-_ORIENTATION = f".{ORIENTATION_DIGITS}f"
+_POSITION = (10.0**POSITION_DIGITS, f".{POSITION_DIGITS}f")
+_ORIENTATION = (10.0**ORIENTATION_DIGITS, f".{ORIENTATION_DIGITS}f")
+_EXACT = 2.0**51
+"""Below this, a scaled value's nearest integer k and k +- 0.5 are doubles exactly (`_rounded`)."""
+
+
+def _rounded(value: float, scale: float, fmt: str) -> float:
+    """`value` to `fmt`'s decimals: `float(format(value, fmt))` (`round(value, digits)`) to the bit.
+
+    That formatting is correctly rounded: k / 10**digits for k the integer nearest to the exact
+    product value * `scale` (`scale` = 10**digits), parsed back. The product as computed, t, is
+    that real rounded to a double, and rounding is monotonic: while |t| < 2**51, so that
+    k +- 0.5 are doubles, t lies between them too, so `round(t)` is k unless t is exactly on one
+    of them; and k / `scale`, one correctly rounded division of two exact doubles, is the double
+    nearest to that decimal. At a third of the formatting's cost. A t on a tie, a large value,
+    NaN or an infinity is formatted; a zero keeps its sign, as the formatting keeps it.
+    """
+    t = value * scale
+    if -_EXACT < t < _EXACT:
+        k = round(t)
+        if -0.5 < t - k < 0.5:  # exact: t and k are within 0.5 of each other, below 2**51
+            return k / scale if k else math.copysign(0.0, value)
+    return float(format(value, fmt))
 
 
 def _pose(x: float, y: float, heading: float = 0.0, z: float = 0.0) -> dict[str, Any]:
-    # Rounded: 17-digit floats would make up half of every frame, for nothing Foxglove can show.
-    # float(f"{x:.4f}") is round(x, 4) exactly (both are correctly rounded: the same decimal, parsed
-    # back), at less than half its cost; a robot's pose is most of a log's Foxglove frames.
-    p, q = _POSITION, _ORIENTATION
-    half = heading / 2.0
+    # Rounded: 17-digit floats would make up half of every frame, for nothing Foxglove can show;
+    # a robot's pose is most of a log's Foxglove frames.
+    (p, pf), (q, qf), half = _POSITION, _ORIENTATION, heading / 2.0
     return {
-        "position": {"x": float(f"{x:{p}}"), "y": float(f"{y:{p}}"), "z": float(f"{z:{p}}") if z else z},
-        "orientation": {"x": 0.0, "y": 0.0, "z": float(f"{math.sin(half):{q}}"), "w": float(f"{math.cos(half):{q}}")},
+        "position": {"x": _rounded(x, p, pf), "y": _rounded(y, p, pf), "z": _rounded(z, p, pf) if z else z},
+        "orientation": {"x": 0.0, "y": 0.0, "z": _rounded(math.sin(half), q, qf), "w": _rounded(math.cos(half), q, qf)},
     }
 
 
@@ -123,24 +144,28 @@ CENTRE_BLUE = _color(0.1, 0.3, 1.0)
 CONTACT_RED = _color(0.9, 0.1, 0.1)
 
 
+_ENTITY: dict[str, Any] = {
+    "timestamp": None,
+    "frame_id": FRAME_ID,
+    "id": "",
+    "lifetime": {"sec": 0, "nsec": 0},
+    "frame_locked": False,
+    "metadata": (),
+    "arrows": (),
+    "cubes": (),
+    "spheres": (),
+    "cylinders": (),
+    "lines": (),
+    "triangles": (),
+    "texts": (),
+    "models": (),
+}
+"""A SceneEntity's fields in their order, with no shapes (tuples: shared by every entity, never changed)."""
+
+
 def _entity(entity_id: str, stamp: dict[str, int], **shapes: list[dict[str, Any]]) -> dict[str, Any]:
-    get = shapes.get
-    return {
-        "timestamp": stamp,
-        "frame_id": FRAME_ID,
-        "id": entity_id,
-        "lifetime": {"sec": 0, "nsec": 0},
-        "frame_locked": False,
-        "metadata": [],
-        "arrows": get("arrows", []),
-        "cubes": get("cubes", []),
-        "spheres": get("spheres", []),
-        "cylinders": get("cylinders", []),
-        "lines": get("lines", []),
-        "triangles": get("triangles", []),
-        "texts": get("texts", []),
-        "models": get("models", []),
-    }
+    # Each key of `shapes` replaces the template's in place: the same keys in the same order.
+    return {**_ENTITY, "timestamp": stamp, "id": entity_id, **shapes}
 
 
 def _loop(points: list[tuple[float, float]], color: dict[str, float], thickness: float = 0.05) -> dict[str, Any]:
@@ -193,24 +218,14 @@ def _contact_shapes(contacts: list[Feedback]) -> dict[str, list[dict[str, Any]]]
     for fb in contacts:
         c = fb.contact
         assert c is not None
-        dots.append(
-            {
-                "pose": _pose(c.x, c.y, z=0.05),
-                "size": {"x": 0.15, "y": 0.15, "z": 0.15},
-                "color": CONTACT_RED,
-            }
-        )
-        arrows.append(
-            {
-                "pose": _pose(c.x, c.y, heading=math.atan2(c.ny, c.nx), z=0.05),
-                "shaft_length": 0.3,
-                "shaft_diameter": 0.03,
-                "head_length": 0.1,
-                "head_diameter": 0.08,
-                "color": CONTACT_RED,
-            }
-        )
+        dots.append({"pose": _pose(c.x, c.y, z=0.05), "size": _DOT_SIZE, "color": CONTACT_RED})
+        arrows.append({"pose": _pose(c.x, c.y, heading=math.atan2(c.ny, c.nx), z=0.05), **_ARROW})
     return {"spheres": dots, "arrows": arrows}
+
+
+_DOT_SIZE = {"x": 0.15, "y": 0.15, "z": 0.15}
+_ARROW = {"shaft_length": 0.3, "shaft_diameter": 0.03, "head_length": 0.1, "head_diameter": 0.08, "color": CONTACT_RED}
+"""A contact's arrow but its pose (shared, like the colours: a frame's dicts are only encoded)."""
 
 
 def grid_cells(covered: np.ndarray, max_side: int = MAX_GRID_SIDE) -> tuple[np.ndarray, int]:
