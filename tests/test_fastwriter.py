@@ -8,15 +8,15 @@ import random
 import mcap
 import pytest
 from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from pvfh_swarm.orchestrator.log.fastwriter import CHECKED_MCAP, FastWriter
 
 
-def _write(cls: type[Writer], ops: list[tuple], chunk_size: int, *, batched: bool = False) -> bytes:
+def _write(cls: type[Writer], ops: list[tuple], chunk_size: int, *, batched: bool = False, **options: object) -> bytes:
     """`ops` written by a `cls` Writer; `batched`: each run of messages in one `add_messages` call."""
     out = io.BytesIO()
-    w = cls(out, chunk_size=chunk_size, compression=CompressionType.NONE)
+    w = cls(out, chunk_size=chunk_size, **({"compression": CompressionType.NONE} | options))  # type: ignore[arg-type]
     w.start(profile="pvfh", library="test")
     schema = w.register_schema("s", "jsonschema", b"{}")
     channels = [w.register_channel(topic=f"t{i}", message_encoding="msgpack", schema_id=0) for i in range(3)]
@@ -98,6 +98,28 @@ def test_a_batch_of_messages_is_the_stock_writers_bytes(seed: int, chunk_size: i
     stock = _write(Writer, ops, chunk_size)
     assert _write(FastWriter, ops, chunk_size, batched=True) == stock
     assert _write(FastWriter, ops, chunk_size) == stock
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"enable_crcs": False},
+        {"index_types": IndexType.NONE},
+        {"index_types": IndexType.ALL & ~IndexType.MESSAGE},
+        {"enable_data_crcs": True},
+        {"compression": CompressionType.ZSTD},
+        {"compression": CompressionType.LZ4},
+    ],
+)
+def test_the_writers_options_give_the_stock_writers_bytes(options: dict[str, object]) -> None:
+    """The chunks' own path (uncompressed, no data-section CRC) and the stock one it leaves the rest to."""
+    ops = _recorder_ops(6, 600)
+    fast = FastWriter(io.BytesIO(), **({"compression": CompressionType.NONE} | options))  # type: ignore[arg-type]
+    compressed = options.get("compression", CompressionType.NONE) != CompressionType.NONE
+    assert fast.fast_chunks == (fast.fast and not compressed and "enable_data_crcs" not in options)
+    stock = _write(Writer, ops, 4096, **options)
+    assert _write(FastWriter, ops, 4096, batched=True, **options) == stock
+    assert _write(FastWriter, ops, 4096, **options) == stock
 
 
 def test_a_batch_holding_other_than_bytes_fails_as_the_loop_of_adds_would() -> None:

@@ -12,6 +12,9 @@ stock Writer makes (`tests/test_fastwriter.py` checks it against the stock
 Writer, so an `mcap` release that changes what a message writes fails there).
 `FastWriter.add_messages` takes a batch (a step record's entries, a step's
 Foxglove frames) and reads the Writer's state once for it, not once a message.
+A full chunk is finished by a short path too (uncompressed, without a
+data-section CRC, as the recorder writes): the chunk record packed once and
+written with one call, its message indexes (kept flat) packed one a channel.
 
 It relies on the Writer's private state (the statistics, the chunk builder and
 its `BytesIO`), so it is taken only with the `mcap` releases it was checked
@@ -22,15 +25,15 @@ slower and the same.
 from __future__ import annotations
 
 import io
-import itertools
 import struct
+import zlib
 from collections.abc import Sequence
 from typing import Any
 
 import mcap
 from mcap.data_stream import RecordBuilder
-from mcap.records import MessageIndex
-from mcap.writer import Writer
+from mcap.records import ChunkIndex, MessageIndex
+from mcap.writer import CompressionType, IndexType, Writer
 
 CHECKED_MCAP = ("1.6.",)
 """Version prefixes of the `mcap` releases whose Writer internals the fast path was checked against."""
@@ -43,15 +46,27 @@ _MESSAGE_FIXED = 2 + 4 + 8 + 8
 _INDEX = struct.Struct("<BQHI")
 """A Message Index record's opcode, length, channel id and the byte length of its entries."""
 _INDEX_OPCODE = 0x07
+_CHUNK = struct.Struct("<BQQQQIIQ")
+"""An uncompressed Chunk record's opcode, length, times, size, CRC, empty compression name and data length."""
+_CHUNK_OPCODE = 0x06
 
 
 class _MessageIndex(MessageIndex):
-    """A chunk's index of one channel, written with two `struct.pack` calls instead of two per entry."""
+    """A chunk's index of one channel, its entries kept flat and written with one `struct.pack`.
+
+    `records` holds log time, offset, log time, offset, ... (not the stock (log time, offset)
+    pairs): a pair made and unpacked again for each message cost more than its index's write.
+    Only `FastWriter` makes these, and only it reads them.
+    """
 
     def write(self, stream: RecordBuilder) -> None:
-        entries = len(self.records) * 16
-        stream.write(_INDEX.pack(_INDEX_OPCODE, 2 + 4 + entries, self.channel_id, entries))
-        stream.write(struct.pack(f"<{2 * len(self.records)}Q", *itertools.chain.from_iterable(self.records)))
+        stream.write(self.packed())
+
+    def packed(self) -> bytes:
+        """The Message Index record."""
+        flat = self.records
+        size = 8 * len(flat)
+        return _INDEX.pack(_INDEX_OPCODE, 2 + 4 + size, self.channel_id, size) + struct.pack(f"<{len(flat)}Q", *flat)
 
 
 class FastWriter(Writer):
@@ -71,6 +86,16 @@ class FastWriter(Writer):
         )
         self.fast = fast
         """Whether `add_message` takes the short path (False: the stock one)."""
+        self.fast_chunks = (
+            fast
+            and getattr(self, "_Writer__compression", None) == CompressionType.NONE
+            and getattr(self, "_Writer__enable_data_crcs", True) is False
+            and isinstance(getattr(self, "_Writer__enable_crcs", None), bool)
+            and isinstance(getattr(self, "_Writer__chunk_indices", None), list)
+            and isinstance(getattr(self, "_Writer__index_types", None), IndexType)
+            and callable(getattr(self, "_Writer__flush", None))
+        )
+        """Whether a chunk is finished by the short path too (uncompressed, no data-section CRC)."""
         self.added = 0
         """How many messages of the last `add_messages` batch were added (all, unless it raised)."""
 
@@ -96,7 +121,7 @@ class FastWriter(Writer):
         index = chunk.message_indices.get(channel_id)
         if index is None:
             index = chunk.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
-        index.records.append((log_time, offset))
+        index.records += (log_time, offset)
         chunk.num_messages += 1
         size = len(data)
         fixed = _MESSAGE.pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + size, channel_id, sequence, log_time, publish_time)
@@ -143,7 +168,7 @@ class FastWriter(Writer):
                 index = indices.get(channel_id)
                 if index is None:
                     index = indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
-                index.records.append((log_time, offset))
+                index.records += (log_time, offset)
                 counts[channel_id] += 1
                 size = len(data)
                 write(pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + size, channel_id, 0, log_time, log_time))
@@ -165,3 +190,54 @@ class FastWriter(Writer):
                 self.added = stop - 1  # the message that filled the chunk is in no file until it is finished
                 self._Writer__finalize_chunk()  # type: ignore[attr-defined]
             self.added = stop
+
+    def _Writer__finalize_chunk(self) -> None:  # the stock Writer's own calls of `__finalize_chunk` land here
+        """The stock `__finalize_chunk`'s records, uncompressed: the chunk in one write, its indexes in another.
+
+        The stock one writes the chunk field by field into a record builder (a length
+        placeholder patched, the data copied twice) and each channel's message index by way of
+        a `MessageIndex` method: a third of the time a recorder spends writing. Here each
+        record is packed once; the same bytes, the same two writes, the same chunk index and
+        statistics.
+        """
+        if not (self.fast and self.fast_chunks):  # the stock messages' indexes are the stock pairs
+            super()._Writer__finalize_chunk()  # type: ignore[misc]
+            return
+        chunk = self._Writer__chunk_builder  # type: ignore[attr-defined]
+        if not chunk or chunk.num_messages == 0:
+            return
+        self._Writer__statistics.chunk_count += 1  # type: ignore[attr-defined]
+        data = chunk.end()
+        size = len(data)
+        crc = zlib.crc32(data) if self._Writer__enable_crcs else 0  # type: ignore[attr-defined]
+        self._Writer__flush()  # type: ignore[attr-defined]  # whatever the record builder holds goes first
+        stream = self._Writer__stream  # type: ignore[attr-defined]
+        start, begin, end = stream.tell(), chunk.message_start_time, chunk.message_end_time
+        header = _CHUNK.pack(_CHUNK_OPCODE, _CHUNK.size - 9 + size, begin, end, size, crc, 0, size)
+        stream.write(b"".join((header, data)))
+        length = _CHUNK.size + size
+        offsets: dict[int, int] = {}
+        parts: list[bytes] = []
+        if self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
+            at = start + length
+            for channel_id, index in chunk.message_indices.items():
+                offsets[channel_id] = at
+                parts.append(record := index.packed())
+                at += len(record)
+        indexes = b"".join(parts)
+        if indexes:
+            stream.write(indexes)
+        self._Writer__chunk_indices.append(  # type: ignore[attr-defined]
+            ChunkIndex(
+                message_start_time=begin,
+                message_end_time=end,
+                chunk_start_offset=start,
+                chunk_length=length,
+                message_index_offsets=offsets,
+                message_index_length=len(indexes),
+                compression="",
+                compressed_size=size,
+                uncompressed_size=size,
+            )
+        )
+        chunk.reset()
