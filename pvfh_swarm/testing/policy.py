@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pvfh_swarm.agent.brain import BadMoveError, RobotBrain, is_number
+from pvfh_swarm.agent.brain import BadMoveError, RobotBrain, move_problem
 from pvfh_swarm.agent.policies.base import PolicyBase
 from pvfh_swarm.agent.rng import RandomStream
 from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState
@@ -221,20 +221,16 @@ def _global_random(seed: int) -> Iterator[None]:
 
 
 def _valid(cls: type[Any], move: Any, limit_m: float) -> Move:
-    if not isinstance(move, Move):
-        raise _breach(cls, "valid moves", f"decide returned {move!r}, not a Move")
-    h, d = move.heading_rad, move.distance_m
-    if not (is_number(h) and math.isfinite(h) and 0.0 <= h < TWO_PI):
-        raise _breach(cls, "valid moves", f"heading {h!r} is not a finite number in [0, 2pi): wrap_angle it")
-    if not (is_number(d) and math.isfinite(d) and 0.0 <= d <= limit_m):
-        raise _breach(cls, "valid moves", f"distance {d!r} is not a finite number in [0, {limit_m:.3f}] m")
-    if not isinstance(move.avoid, bool):
-        raise _breach(cls, "valid moves", f"avoid {move.avoid!r} is not a bool")
+    """`move` if it keeps the contract a run holds it to (`agent.brain.move_problem`) and its broadcast is sendable."""
+    problem = move_problem(move, limit_m)
+    if problem is not None:
+        hint = " (wrap_angle maps any finite heading into it)" if problem.startswith("heading_rad=") else ""
+        raise _breach(cls, "valid moves", f"decide returned {problem}{hint}")
     b = move.broadcast
     if b is not None and not (isinstance(b, bytes) and len(b) <= MAX_BROADCAST_BYTES):
         what = f"{len(b)} bytes" if isinstance(b, bytes) else type(b).__name__
         raise _breach(cls, "valid moves", f"broadcast of {what} is not None or bytes of at most {MAX_BROADCAST_BYTES}")
-    return move
+    return move  # type: ignore[no-any-return]
 
 
 def _engine_run(
