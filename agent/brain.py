@@ -57,10 +57,10 @@ def is_number(value: object) -> bool:
     """An int or a float, not a bool (which msgpack carries as true/false, not as a number).
 
     A plain float first, and a tuple, not `int | float`: that union is made anew at every call,
-    and this runs twice a robot-step (bool has no subclasses, so `type(value) is not bool` is
-    `not isinstance(value, bool)`).
+    and this runs twice a robot-step. Anything else is asked as before, `isinstance` and all (it
+    also believes an object's `__class__`, which a mock or a proxy may set to bool).
     """
-    return type(value) is float or (isinstance(value, (int, float)) and type(value) is not bool)
+    return type(value) is float or (isinstance(value, (int, float)) and not isinstance(value, bool))
 
 
 def move_problem(move: object, limit_m: float) -> str | None:

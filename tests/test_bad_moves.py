@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 from test_distributed import decoded
 from test_plugins import _install
 
-from pvfh_swarm.agent.brain import BadMoveError, RobotBrain, move_problem
+from pvfh_swarm.agent.brain import BadMoveError, RobotBrain, is_number, move_problem
 from pvfh_swarm.agent.node import encode_answer
 from pvfh_swarm.agent.walk import Move
 from pvfh_swarm.config.record import RunConfig, scenario_of
@@ -105,6 +105,29 @@ def test_a_move_outside_the_contract_is_named(move: object, named: str) -> None:
     problem = move_problem(move, math.hypot(40.0, 40.0))
     assert problem is not None and named in problem
     assert move_problem(Move(0.0, 0.0), 1.0) is None and move_problem(Move(6.28, 1.0), 1.0) is None
+
+
+class _FloatClaimingBool(float):
+    """A float whose `__class__` says bool (as a mock's or a proxy's may): `isinstance` believes it."""
+
+    @property  # type: ignore[misc]
+    def __class__(self) -> type:  # type: ignore[override]
+        return bool
+
+
+def test_what_a_number_is_does_not_depend_on_how_fast_it_is_asked() -> None:
+    """`is_number` is `isinstance(v, int | float) and not isinstance(v, bool)` for every kind of value."""
+    from unittest import mock
+
+    class IntSub(int):
+        pass
+
+    values: list[object] = [1.5, -0.0, math.nan, 3, True, False, IntSub(2), np.float64(1.0), np.float32(1.0)]
+    values += [np.int64(2), np.bool_(True), "1.0", None, b"1", complex(1, 0), _FloatClaimingBool(1.5)]
+    values += [mock.Mock(spec=bool), mock.MagicMock(spec=float), mock.Mock()]
+    for value in values:
+        assert is_number(value) == (isinstance(value, int | float) and not isinstance(value, bool)), value
+    assert move_problem(Move(_FloatClaimingBool(1.5), 0.1), 28.0) is not None
 
 
 _NUMBERS = st.one_of(

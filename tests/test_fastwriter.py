@@ -122,6 +122,38 @@ def test_the_writers_options_give_the_stock_writers_bytes(options: dict[str, obj
     assert _write(FastWriter, ops, 4096, **options) == stock
 
 
+@pytest.mark.parametrize("compression", [CompressionType.NONE, CompressionType.ZSTD])
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_paths_may_change_between_messages(seed: int, compression: CompressionType) -> None:
+    """`fast` switched at random inside chunks, and the stock `add_message` called: still the stock bytes."""
+    rng = random.Random(seed)
+    ops = [op for op in _recorder_ops(seed, 500) if op[0] == "message"]
+    files, chunk_size = [], rng.choice((1, 700, 4096))
+    for cls in (Writer, FastWriter):
+        out = io.BytesIO()
+        w = cls(out, chunk_size=chunk_size, compression=compression)
+        w.start(profile="p", library="l")
+        channels = [w.register_channel(topic=f"t{i}", message_encoding="msgpack", schema_id=0) for i in range(12)]
+        pick = random.Random(seed * 7)
+        for _, ch, t, data, _, _ in ops:
+            channel = channels[ch % len(channels)]
+            if cls is Writer:
+                w.add_message(channel, t, data, t)
+                continue
+            roll = pick.random()
+            if roll < 0.3:
+                w.fast = not w.fast  # type: ignore[attr-defined]
+            if roll > 0.9:
+                Writer.add_message(w, channel, t, data, t)
+            elif roll > 0.6:
+                w.add_messages([(channel, t, data)])  # type: ignore[attr-defined]
+            else:
+                w.add_message(channel, t, data, t)
+        w.finish()  # type: ignore[no-untyped-call]
+        files.append(out.getvalue())
+    assert files[0] == files[1]
+
+
 def test_a_batch_holding_other_than_bytes_fails_as_the_loop_of_adds_would() -> None:
     """A payload that is not bytes (here a str, which the buffer refuses half-written): the same file as the loop."""
     messages = [(1, t, b"x" * 10) for t in range(5)] + [(1, 5, "not bytes")] + [(1, t, b"y") for t in range(6, 9)]

@@ -86,7 +86,7 @@ BREACHES = {
     "nan": (
         "",
         "return Move(math.nan if contact else 0.0, 0.1)",
-        r"valid moves: decide returned heading_rad=nan, not a finite number in \[0, 2pi\) \(wrap_angle",
+        r"valid moves: decide returned heading_rad=nan, not a finite number in \[0, 2pi\)$",
     ),
     "unwrapped": (
         "",

@@ -25,6 +25,7 @@ slower and the same.
 from __future__ import annotations
 
 import io
+import itertools
 import struct
 import zlib
 from collections.abc import Sequence
@@ -51,12 +52,23 @@ _CHUNK = struct.Struct("<BQQQQIIQ")
 _CHUNK_OPCODE = 0x06
 
 
-class _MessageIndex(MessageIndex):
-    """A chunk's index of one channel, its entries kept flat and written with one `struct.pack`.
+class _Entries(list):  # type: ignore[type-arg]
+    """A message index's entries kept flat: log time, offset, log time, offset, ...
 
-    `records` holds log time, offset, log time, offset, ... (not the stock (log time, offset)
-    pairs): a pair made and unpacked again for each message cost more than its index's write.
-    Only `FastWriter` makes these, and only it reads them.
+    `append` takes the stock (log time, offset) pair, so the stock Writer's own path (`fast`
+    switched off, or its `add_message` called) adds to it as it adds to its list of pairs.
+    """
+
+    __slots__ = ()
+
+    def append(self, pair: tuple[int, int]) -> None:
+        self.extend(pair)
+
+
+class _MessageIndex(MessageIndex):
+    """A chunk's index of one channel, its entries flat (`_Entries`) and written with one `struct.pack`.
+
+    A pair made and unpacked again for each message cost more than its index's write.
     """
 
     def write(self, stream: RecordBuilder) -> None:
@@ -67,6 +79,26 @@ class _MessageIndex(MessageIndex):
         flat = self.records
         size = 8 * len(flat)
         return _INDEX.pack(_INDEX_OPCODE, 2 + 4 + size, self.channel_id, size) + struct.pack(f"<{len(flat)}Q", *flat)
+
+
+class _Indices(dict):  # type: ignore[type-arg]
+    """A chunk's indexes by channel, each one ours: an index the stock path puts in is taken over, flat.
+
+    The stock chunk builder makes a `MessageIndex` of pairs for a channel it meets first (its
+    `add_message`, when `fast` is off or called directly); this makes it a `_MessageIndex`, so the
+    short paths, which add flat entries, never meet one of pairs.
+    """
+
+    __slots__ = ()
+
+    def __setitem__(self, channel_id: int, index: MessageIndex) -> None:
+        if type(index) is not _MessageIndex:
+            index = _MessageIndex(channel_id, _Entries(itertools.chain.from_iterable(index.records)))
+        super().__setitem__(channel_id, index)
+
+
+_PUT = dict.__setitem__
+"""How the short paths put their own (flat) indexes into a chunk's `_Indices`, which need no taking over."""
 
 
 class FastWriter(Writer):
@@ -85,7 +117,9 @@ class FastWriter(Writer):
             and isinstance(getattr(chunk, "message_indices", None), dict)
         )
         self.fast = fast
-        """Whether `add_message` takes the short path (False: the stock one)."""
+        """Whether `add_message` takes the short path (False: the stock one; either may add to a chunk)."""
+        if fast and chunk is not None:
+            chunk.message_indices = _Indices(chunk.message_indices)
         self.fast_chunks = (
             fast
             and getattr(self, "_Writer__compression", None) == CompressionType.NONE
@@ -119,9 +153,9 @@ class FastWriter(Writer):
         buffer: io.BytesIO = chunk.record_writer._buffer
         offset = buffer.tell()
         index = chunk.message_indices.get(channel_id)
-        if index is None:
-            index = chunk.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
-        index.records += (log_time, offset)
+        if index is None:  # ours: put in past `_Indices`' check
+            _PUT(chunk.message_indices, channel_id, index := _MessageIndex(channel_id, _Entries()))
+        index.records += (log_time, offset)  # type: ignore[arg-type]  # flat: `_Entries`
         chunk.num_messages += 1
         size = len(data)
         fixed = _MESSAGE.pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + size, channel_id, sequence, log_time, publish_time)
@@ -167,8 +201,8 @@ class FastWriter(Writer):
                     end = log_time
                 index = indices.get(channel_id)
                 if index is None:
-                    index = indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
-                index.records += (log_time, offset)
+                    _PUT(indices, channel_id, index := _MessageIndex(channel_id, _Entries()))
+                index.records += (log_time, offset)  # type: ignore[arg-type]  # flat: `_Entries`
                 counts[channel_id] += 1
                 size = len(data)
                 write(pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + size, channel_id, 0, log_time, log_time))
@@ -198,9 +232,9 @@ class FastWriter(Writer):
         placeholder patched, the data copied twice) and each channel's message index by way of
         a `MessageIndex` method: a third of the time a recorder spends writing. Here each
         record is packed once; the same bytes, the same two writes, the same chunk index and
-        statistics.
+        statistics, whichever path added the chunk's messages (`_Indices`).
         """
-        if not (self.fast and self.fast_chunks):  # the stock messages' indexes are the stock pairs
+        if not self.fast_chunks:
             super()._Writer__finalize_chunk()  # type: ignore[misc]
             return
         chunk = self._Writer__chunk_builder  # type: ignore[attr-defined]
@@ -225,8 +259,7 @@ class FastWriter(Writer):
                 parts.append(record := index.packed())
                 at += len(record)
         indexes = b"".join(parts)
-        if indexes:
-            stream.write(indexes)
+        stream.write(indexes)  # empty without message indexes, as the stock one writes it
         self._Writer__chunk_indices.append(  # type: ignore[attr-defined]
             ChunkIndex(
                 message_start_time=begin,

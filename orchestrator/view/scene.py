@@ -113,7 +113,8 @@ def _rounded(value: float, scale: float, fmt: str) -> float:
     k +- 0.5 are doubles, t lies between them too, so `round(t)` is k unless t is exactly on one
     of them; and k / `scale`, one correctly rounded division of two exact doubles, is the double
     nearest to that decimal. At a third of the formatting's cost. A t on a tie, a large value,
-    NaN or an infinity is formatted; a zero keeps its sign, as the formatting keeps it.
+    NaN or an infinity is formatted; a zero keeps its sign, as the formatting keeps it. For a
+    Python float (what the decoded messages hold): numpy's float32 would multiply in float32.
     """
     t = value * scale
     if -_EXACT < t < _EXACT:

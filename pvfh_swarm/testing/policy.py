@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pvfh_swarm.agent.brain import BadMoveError, RobotBrain, move_problem
+from pvfh_swarm.agent.brain import BadMoveError, RobotBrain, is_number, move_problem
 from pvfh_swarm.agent.policies.base import PolicyBase
 from pvfh_swarm.agent.rng import RandomStream
 from pvfh_swarm.agent.walk import TWO_PI, MetropolisWalk, Move, RobotState
@@ -224,7 +224,8 @@ def _valid(cls: type[Any], move: Any, limit_m: float) -> Move:
     """`move` if it keeps the contract a run holds it to (`agent.brain.move_problem`) and its broadcast is sendable."""
     problem = move_problem(move, limit_m)
     if problem is not None:
-        hint = " (wrap_angle maps any finite heading into it)" if problem.startswith("heading_rad=") else ""
+        finite = problem.startswith("heading_rad=") and is_number(move.heading_rad) and math.isfinite(move.heading_rad)
+        hint = " (wrap_angle maps any finite heading into it)" if finite else ""
         raise _breach(cls, "valid moves", f"decide returned {problem}{hint}")
     b = move.broadcast
     if b is not None and not (isinstance(b, bytes) and len(b) <= MAX_BROADCAST_BYTES):
