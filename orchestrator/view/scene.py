@@ -143,6 +143,11 @@ DARK = _color(0.1, 0.1, 0.1)
 GOAL_GREEN = _color(0.1, 0.7, 0.2)
 CENTRE_BLUE = _color(0.1, 0.3, 1.0)
 CONTACT_RED = _color(0.9, 0.1, 0.1)
+# The constant parts of the shapes sent every step, shared like the colours (a frame's dicts are only encoded).
+_CENTRE_SIZE = {"x": 0.4, "y": 0.4, "z": 0.4}
+_DOT_SIZE = {"x": 0.15, "y": 0.15, "z": 0.15}
+_ARROW = {"shaft_length": 0.3, "shaft_diameter": 0.03, "head_length": 0.1, "head_diameter": 0.08, "color": CONTACT_RED}
+"""A contact's arrow but its pose."""
 
 
 _ENTITY: dict[str, Any] = {
@@ -222,11 +227,6 @@ def _contact_shapes(contacts: list[Feedback]) -> dict[str, list[dict[str, Any]]]
         dots.append({"pose": _pose(c.x, c.y, z=0.05), "size": _DOT_SIZE, "color": CONTACT_RED})
         arrows.append({"pose": _pose(c.x, c.y, heading=math.atan2(c.ny, c.nx), z=0.05), **_ARROW})
     return {"spheres": dots, "arrows": arrows}
-
-
-_DOT_SIZE = {"x": 0.15, "y": 0.15, "z": 0.15}
-_ARROW = {"shaft_length": 0.3, "shaft_diameter": 0.03, "head_length": 0.1, "head_diameter": 0.08, "color": CONTACT_RED}
-"""A contact's arrow but its pose (shared, like the colours: a frame's dicts are only encoded)."""
 
 
 def grid_cells(covered: np.ndarray, max_side: int = MAX_GRID_SIDE) -> tuple[np.ndarray, int]:
@@ -355,7 +355,7 @@ class SceneBuilder:
         frames.append(Frame(ROBOTS_TOPIC, ns, {"timestamp": stamp, "frame_id": FRAME_ID, "poses": poses}))
         centre = {
             "pose": _pose(tick.centre_x, tick.centre_y, z=0.2),
-            "size": {"x": 0.4, "y": 0.4, "z": 0.4},
+            "size": _CENTRE_SIZE,
             "color": CENTRE_BLUE,
         }
         entities = [
